@@ -1,0 +1,297 @@
+"""Scenario files (TOML): load, validate once, and build the frozen objects.
+
+Units are in the key names; angles are in degrees only here and converted on load.
+Every problem is reported as one :class:`ConfigError` line naming the file and the
+key, e.g. ``configs/x.toml: controller.K2: must be three positive numbers``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path as FsPath
+from typing import Any
+
+from controller.adaptive import AdaptivePathFollower, Gains
+from controller.model import CoriolisModel, DampingTerm, VesselModel, parse_term_name
+from controller.paths import (
+    Circle,
+    ConstantSpeed,
+    LemniscateBernoulli,
+    LemniscateGerono,
+    SinusoidalSpeed,
+    StraightLine,
+    nearest_gamma,
+)
+from sim.scenario import Scenario
+
+
+class ConfigError(Exception):
+    """A configuration problem, already phrased as one line for the user."""
+
+
+_MISSING = object()
+
+
+class _Section:
+    """A view of one TOML table that knows its dotted name, for error messages."""
+
+    def __init__(self, source: str, data: dict, prefix: str):
+        self.source, self.data, self.prefix = source, data, prefix
+        self.used: set[str] = set()
+
+    def key(self, k: str) -> str:
+        return f"{self.prefix}.{k}" if self.prefix else k
+
+    def fail(self, k: str | None, msg: str) -> ConfigError:
+        where = self.key(k) if k else (self.prefix or "(top level)")
+        return ConfigError(f"{self.source}: {where}: {msg}")
+
+    def get(self, k: str, default: Any = _MISSING) -> Any:
+        self.used.add(k)
+        if k not in self.data:
+            if default is _MISSING:
+                raise self.fail(k, "missing key")
+            return default
+        return self.data[k]
+
+    def number(self, k: str, default: Any = _MISSING, *, positive: bool = False,
+               non_negative: bool = False) -> float:
+        v = self.get(k, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self.fail(k, f"must be a number, got {type(v).__name__} {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise self.fail(k, "must be finite")
+        if positive and v <= 0.0:
+            raise self.fail(k, f"must be positive, got {v:g}")
+        if non_negative and v < 0.0:
+            raise self.fail(k, f"must not be negative, got {v:g}")
+        return v
+
+    def numbers(self, k: str, n: int, default: Any = _MISSING, *, positive: bool = False,
+                non_negative: bool = False) -> tuple[float, ...]:
+        v = self.get(k, default)
+        if not isinstance(v, list) or len(v) != n:
+            raise self.fail(k, f"must be a list of {n} numbers, got {v!r}")
+        out = []
+        for x in v:
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise self.fail(k, f"must be a list of {n} finite numbers, got {v!r}")
+            if positive and x <= 0.0:
+                raise self.fail(k, f"must be {n} positive numbers, got {v!r}")
+            if non_negative and x < 0.0:
+                raise self.fail(k, f"must be {n} non-negative numbers, got {v!r}")
+            out.append(float(x))
+        return tuple(out)
+
+    def string(self, k: str, default: Any = _MISSING, choices: tuple[str, ...] = ()) -> str:
+        v = self.get(k, default)
+        if not isinstance(v, str):
+            raise self.fail(k, f"must be a string, got {v!r}")
+        if choices and v not in choices:
+            raise self.fail(k, f"must be one of {', '.join(choices)}; got {v!r}")
+        return v
+
+    def boolean(self, k: str, default: Any = _MISSING) -> bool:
+        v = self.get(k, default)
+        if not isinstance(v, bool):
+            raise self.fail(k, f"must be true or false, got {v!r}")
+        return v
+
+    def table(self, k: str, default: Any = _MISSING) -> _Section:
+        v = self.get(k, default)
+        if not isinstance(v, dict):
+            raise self.fail(k, "must be a table")
+        return _Section(self.source, v, self.key(k))
+
+    def finish(self) -> None:
+        """Reject keys nobody read: a typo must not silently fall back to a default."""
+        extra = sorted(set(self.data) - self.used)
+        if extra:
+            raise self.fail(extra[0], "unknown key")
+
+
+PATH_TYPES = ("lemniscate_bernoulli", "lemniscate_gerono", "circle", "line")
+SPEED_TYPES = ("constant", "sinusoid")
+
+
+@dataclass(frozen=True)
+class Config:
+    """A loaded scenario file: the scenario, plus the settings of the other sections."""
+
+    source: str
+    scenario: Scenario
+    sections: dict[str, dict] = field(default_factory=dict)  # raw tables for later layers
+
+
+def load(path: str | FsPath) -> Config:
+    """Read and validate a scenario file. Raises ConfigError (one line) on any problem."""
+    src = str(path)
+    try:
+        text = FsPath(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{src}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{src}: not UTF-8 text") from None
+    return loads(text, source=src)
+
+
+def loads(text: str, source: str = "<config>") -> Config:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    top = _Section(source, data, "")
+    model = _vessel(top.table("vessel"))
+    current = top.table("current")
+    current_ned = (current.number("north_m_s"), current.number("east_m_s"))
+    current.finish()
+    path = _path(top.table("path"))
+    speed = _speed(top.table("speed"))
+    csec = top.table("controller")
+    unknown = model.unknown_names
+    gains = _gains(csec, unknown)
+    try:
+        ctrl = AdaptivePathFollower(model, path, speed, gains)
+    except ValueError as exc:
+        raise csec.fail(None, str(exc)) from None
+
+    init = top.table("initial")
+    xp0 = (init.number("x_m"), init.number("y_m"), math.radians(init.number("psi_deg")),
+           init.number("u_m_s", 0.0), init.number("v_m_s", 0.0),
+           math.radians(init.number("r_deg_s", 0.0)))
+    est = init.table("estimates")
+    vc_hat0 = (est.number("vc_hat_north_m_s"), est.number("vc_hat_east_m_s"))
+    phi_tab = est.table("phi_hat", {})
+    phi_hat0 = tuple(phi_tab.number(n) for n in unknown)
+    phi_tab.finish()
+    est.finish()
+    init.finish()
+
+    g0 = csec.get("gamma0_m", 0.0)
+    if g0 == "nearest":
+        gamma0 = nearest_gamma(path, xp0[0], xp0[1], *_gamma_range(path))
+    elif isinstance(g0, (int, float)) and not isinstance(g0, bool) and math.isfinite(g0):
+        gamma0 = float(g0)
+    else:
+        raise csec.fail("gamma0_m", f"must be a number or \"nearest\", got {g0!r}")
+    rate = csec.number("rate_hz", 20.0, positive=True)
+    csec.finish()
+
+    sim = top.table("simulation", {})
+    try:
+        scenario = Scenario(
+            model=model, current_ned=current_ned, initial_plant_state=xp0, controller=ctrl,
+            initial_controller_state=ctrl.initial_state(vc_hat0, phi_hat0, gamma0),
+            control_rate_hz=rate,
+            plant_rate_hz=sim.number("plant_rate_hz", 100.0, positive=True),
+            duration_s=sim.number("duration_s", 600.0, positive=True),
+            sample_period_s=sim.number("sample_period_s", 1.0, positive=True),
+        )
+        scenario.plant_steps_per_control  # noqa: B018  (validates the rate ratio)
+    except ValueError as exc:
+        raise sim.fail(None, str(exc)) from None
+    sim.finish()
+
+    # Sections read by other layers (bridge, plant endpoint) are kept raw and
+    # validated by their readers; anything else is a typo.
+    others = {}
+    for name in ("bridge", "plant", "link"):
+        if name in data:
+            others[name] = top.table(name).data
+    top.finish()
+    return Config(source=source, scenario=scenario, sections=others)
+
+
+def _vessel(sec: _Section) -> VesselModel:
+    if "mass_matrix_si" in sec.data:
+        rows = sec.get("mass_matrix_si")
+        if (not isinstance(rows, list) or len(rows) != 3
+                or not all(isinstance(r, list) and len(r) == 3 for r in rows)
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                           for r in rows for x in r)):
+            raise sec.fail("mass_matrix_si", "must be a 3x3 list of numbers")
+        M = tuple(tuple(float(x) for x in r) for r in rows)
+    else:
+        M = ((sec.number("m_u_kg", positive=True), 0.0, 0.0),
+             (0.0, sec.number("m_v_kg", positive=True), 0.0),
+             (0.0, 0.0, sec.number("I_r_kg_m2", positive=True)))
+    coriolis = sec.string("coriolis", "paper", tuple(c.value for c in CoriolisModel))
+    tau_max = (sec.number("tau_max_surge_N", positive=True),
+               sec.number("tau_max_sway_N", positive=True),
+               sec.number("tau_max_yaw_N_m", positive=True))
+    raw_terms = sec.get("damping")
+    if not isinstance(raw_terms, list) or not raw_terms:
+        raise sec.fail("damping", "must be a non-empty array of tables [[vessel.damping]]")
+    terms = []
+    for i, raw in enumerate(raw_terms):
+        if not isinstance(raw, dict):
+            raise sec.fail(f"damping[{i}]", "must be a table")
+        t = _Section(sec.source, raw, f"{sec.prefix}.damping[{i}]")
+        name = t.string("name")
+        try:
+            parse_term_name(name)
+        except ValueError as exc:
+            raise t.fail("name", str(exc)) from None
+        terms.append(DampingTerm(name, t.number("coefficient"), t.boolean("known")))
+        t.finish()
+    sec.finish()
+    try:
+        return VesselModel(M, tuple(terms), CoriolisModel(coriolis), tau_max)
+    except ValueError as exc:
+        raise sec.fail(None, str(exc)) from None
+
+
+def _path(sec: _Section):
+    kind = sec.string("type", choices=PATH_TYPES)
+    off = math.radians(sec.number("heading_offset_deg", 0.0))
+    cn, ce = sec.number("center_north_m", 0.0), sec.number("center_east_m", 0.0)
+    if kind == "lemniscate_bernoulli":
+        p = LemniscateBernoulli(sec.number("a_m", positive=True), cn, ce, off)
+    elif kind == "lemniscate_gerono":
+        p = LemniscateGerono(sec.number("a_m", positive=True), cn, ce, off)
+    elif kind == "circle":
+        p = Circle(sec.number("radius_m", positive=True), cn, ce,
+                   sec.boolean("clockwise", True), off)
+    else:
+        p = StraightLine(sec.number("start_north_m", 0.0), sec.number("start_east_m", 0.0),
+                         math.radians(sec.number("course_deg")), off)
+    sec.finish()
+    return p
+
+
+def _gamma_range(path) -> tuple[float, float]:
+    """One period of a closed path (or ±1 km of a line), to search for the nearest point."""
+    if isinstance(path, (LemniscateBernoulli, LemniscateGerono)):
+        return 0.0, 2.0 * math.pi * path.a_m
+    if isinstance(path, Circle):
+        return 0.0, 2.0 * math.pi * path.radius_m
+    return -1000.0, 1000.0
+
+
+def _speed(sec: _Section):
+    kind = sec.string("type", choices=SPEED_TYPES)
+    if kind == "constant":
+        s = ConstantSpeed(sec.number("v0_m_s"))
+    else:
+        s = SinusoidalSpeed(sec.number("v0_m_s"), sec.number("amplitude_m_s"),
+                            sec.number("k_rad_per_m"))
+    sec.finish()
+    return s
+
+
+def _gains(sec: _Section, unknown: tuple[str, ...]) -> Gains:
+    K1 = sec.numbers("K1", 3, positive=True)
+    K2 = sec.numbers("K2", 3, positive=True)
+    lam = sec.number("lambda", positive=True)
+    beta = sec.number("beta", positive=True)
+    Sigma1 = sec.numbers("Sigma1", 2, non_negative=True)
+    gtab = sec.table("Gamma", {})
+    Gamma = tuple(gtab.number(n, non_negative=True) for n in unknown)
+    extra = sorted(set(gtab.data) - set(unknown))
+    if extra:
+        raise gtab.fail(extra[0], "not an uncertain damping term of [vessel] "
+                                  f"(uncertain: {', '.join(unknown) or 'none'})")
+    return Gains(K1, K2, lam, beta, Sigma1, Gamma)

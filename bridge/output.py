@@ -1,0 +1,97 @@
+"""Run outputs shared by ``sim``, ``sitl`` and ``replay``: the CSV, the summary, the console text.
+
+Files are written to a temporary name and renamed, so a reader never sees half a file.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+
+def _atomic_write(path: str | os.PathLike, write) -> None:
+    path = Path(path)
+    if path.parent and not path.parent.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "w", newline="", encoding="utf-8") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def write_csv(path: str | os.PathLike, columns: Sequence[str], rows: Iterable[dict]) -> None:
+    """One row per sample; empty cells for missing values (e.g. V4 without the truth)."""
+    def write(fh):
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(columns)
+        for r in rows:
+            w.writerow([_fmt(r.get(c)) for c in columns])
+    _atomic_write(path, write)
+
+
+def read_csv(path: str | os.PathLike) -> tuple[list[str], list[dict]]:
+    """Read a run CSV back: floats, None for empty cells."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        rd = csv.reader(fh)
+        cols = next(rd)
+        rows = [{c: (float(v) if v != "" else None) for c, v in zip(cols, rec, strict=True)}
+                for rec in rd]
+    return cols, rows
+
+
+def _json_safe(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def write_json(path: str | os.PathLike, obj) -> None:
+    _atomic_write(path, lambda fh: json.dump(_json_safe(obj), fh, indent=2, sort_keys=False))
+
+
+def human_summary(s: dict) -> str:
+    """A few lines for the terminal."""
+    def num(v, fmt):
+        return "n/a" if v is None else format(v, fmt)
+
+    lines = [
+        f"duration            {s['duration_s']:.1f} s simulated in {num(s.get('wall_s'), '.2f')} s",
+        f"final path error    {s['final_pos_err_m']:.4f} m, heading "
+        f"{math.degrees(s['final_heading_err_rad']):+.3f} deg",
+        "converged (<0.1 m)  " + ("never" if s["t_converge_s"] is None
+                                   else f"from t = {s['t_converge_s']:.0f} s"),
+        f"RMS error last 100s {s['rms_pos_err_last_100s_m']:.4f} m",
+        f"current estimate    ({s['vc_hat'][0]:+.4f}, {s['vc_hat'][1]:+.4f}) m/s N,E"
+        + ("" if s.get("vc_err_m_s") is None else f", error {s['vc_err_m_s']:.4f} m/s"),
+    ]
+    if s.get("phi_rel_err_pct"):
+        lines.append("parameter error     " + ", ".join(
+            f"{k} {num(v, '+.1f')} %" for k, v in s["phi_rel_err_pct"].items()))
+    if s.get("V4_max_increase") is not None:
+        lines.append(f"V4 largest increase {s['V4_max_increase']:.3g} between samples")
+    tm = s["max_abs_tau"]
+    lines.append(f"max |tau|           {tm[0]:.1f} N, {tm[1]:.1f} N, {tm[2]:.2f} N m; "
+                 f"saturated {100 * s['saturated_fraction']:.1f} % of samples")
+    return "\n".join(lines)

@@ -1,0 +1,310 @@
+"""The adaptive path-following controller of Almeida, Silvestre & Pascoal (IFAC 2007), Sec. 4.
+
+Implemented from ``shared/design/controller-math.md`` (the OCR-corrected statement);
+equation numbers are the paper's. No clock, no I/O: the caller passes measurements
+and time steps in SI units and gets numbers back.
+
+The controller's own state is explicit, :class:`ControllerState`
+``(γ, γ̇, v̂_c, φ̂)``, and has two faces:
+
+* :meth:`AdaptivePathFollower.derivative` / :meth:`~AdaptivePathFollower.evaluate`:
+  the continuous-time right-hand side, for an ODE solver that integrates plant and
+  controller together;
+* :meth:`AdaptivePathFollower.step`: a sampled step that returns τ for the current
+  sample and integrates the controller's states over ``dt`` with the measurement
+  held (zero-order hold), by Heun's method (explicit trapezoid, 2nd order).
+
+Why Heun: with the measurement held, the controller's states obey a slow, non-stiff
+ODE: φ̂ does not feed back into its own rate (π = Φ_uᵀ z2 does not depend on φ̂), v̂_c
+feeds back with gain ‖Σ J K1 M Jᵀ‖ ≈ 0.04 s⁻¹ and γ with λβ(‖η_dᵞ‖² + …) ≈ 1e−3 s⁻¹
+for the paper's numbers. A second-order scheme is then exact to ~1e−8 relative per
+step at 10–50 Hz (``tests/test_adaptive.py`` checks it against a 1000-substep RK4),
+far below the O(dt) effect of holding the measurement itself, and costs two
+evaluations instead of RK4's four.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
+
+from .model import VesselModel
+from .paths import Path, PathPoint, SpeedAssignment, wrap_angle
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Controller gains of Sec. 4 (diagonal K1, K2, Σ1 and Γ).
+
+    ``Gamma`` lists Γ's diagonal in the order of the model's uncertain terms φ_u.
+    Σ = 0 or Γ = 0 turns the corresponding adaptation off (the estimate is then held).
+    """
+
+    K1: Vec3
+    K2: Vec3
+    lam: float
+    beta: float
+    Sigma1: tuple[float, float]
+    Gamma: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        for name in ("K1", "K2"):
+            vals = getattr(self, name)
+            if len(vals) != 3 or not all(math.isfinite(k) and k > 0.0 for k in vals):
+                raise ValueError(f"{name} must be three positive numbers (K ≻ 0)")
+        for name in ("lam", "beta"):
+            k = getattr(self, name)
+            if not (math.isfinite(k) and k > 0.0):
+                raise ValueError(f"{name} must be positive")
+        if len(self.Sigma1) != 2 or not all(math.isfinite(k) and k >= 0.0 for k in self.Sigma1):
+            raise ValueError("Sigma1 must be two non-negative numbers")
+        if not all(math.isfinite(k) and k >= 0.0 for k in self.Gamma):
+            raise ValueError("Gamma entries must be non-negative")
+        for name in ("K1", "K2", "Sigma1", "Gamma"):
+            object.__setattr__(self, name, tuple(float(x) for x in getattr(self, name)))
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    """The controller's integrator states: γ, γ̇, v̂_c = (north, east) [m/s], φ̂."""
+
+    gamma: float
+    gamma_dot: float
+    vc_hat: tuple[float, float]
+    phi_hat: tuple[float, ...]
+
+    def as_tuple(self) -> tuple[float, ...]:
+        return (self.gamma, self.gamma_dot, self.vc_hat[0], self.vc_hat[1], *self.phi_hat)
+
+    @classmethod
+    def from_sequence(cls, x: Sequence[float]) -> ControllerState:
+        return cls(float(x[0]), float(x[1]), (float(x[2]), float(x[3])),
+                   tuple(float(v) for v in x[4:]))
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the controller needs from the vehicle.
+
+    ``eta`` = (x north [m], y east [m], ψ [rad]) in the local NED frame;
+    ``nu_r`` = (u_r [m/s], v_r [m/s], r [rad/s]), hull velocity relative to the water in
+    body (FRD) axes.
+    """
+
+    eta: Vec3
+    nu_r: Vec3
+
+
+class Diagnostics(NamedTuple):
+    """Signals of Sec. 4 at one sample, for logs and tests."""
+
+    z1: Vec3
+    z2: Vec3
+    zeta: float
+    mu: float
+    alpha: Vec3
+    sigma: Vec3
+    alpha_gamma: Vec3
+    pos_err_m: float
+    heading_err_rad: float
+    path: PathPoint
+    v_d: float
+
+
+class Evaluation(NamedTuple):
+    tau: Vec3
+    state_dot: tuple[float, ...]
+    diagnostics: Diagnostics
+
+
+@dataclass(frozen=True)
+class AdaptivePathFollower:
+    """Control law (15), path-parameter law (21) and adaptation laws (24a, 24b)."""
+
+    model: VesselModel
+    path: Path
+    speed: SpeedAssignment
+    gains: Gains
+    _n_u: int = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        n_u = len(self.model.unknown_terms)
+        if len(self.gains.Gamma) != n_u:
+            raise ValueError(
+                f"Gamma has {len(self.gains.Gamma)} entries but the model has {n_u} "
+                f"uncertain terms ({', '.join(self.model.unknown_names)})"
+            )
+        object.__setattr__(self, "_n_u", n_u)
+
+    def initial_state(self, vc_hat: tuple[float, float], phi_hat: Sequence[float],
+                      gamma0: float = 0.0) -> ControllerState:
+        """γ = γ₀, γ̇ = v_d(γ₀) (math page §4), and the initial estimates."""
+        if len(phi_hat) != self._n_u:
+            raise ValueError(f"phi_hat needs {self._n_u} entries")
+        return ControllerState(float(gamma0), self.speed.evaluate(gamma0)[0],
+                               (float(vc_hat[0]), float(vc_hat[1])),
+                               tuple(float(p) for p in phi_hat))
+
+    # ---- the continuous-time controller --------------------------------------------------
+    def evaluate(self, x: Sequence[float], meas: Measurement, adapt: bool = True) -> Evaluation:
+        """τ (15), the state derivative ((21), (24a), (24b)) and diagnostics.
+
+        ``x`` is the flat state ``(γ, γ̇, v̂_cn, v̂_ce, φ̂_1, …)``
+        (:meth:`ControllerState.as_tuple`). With ``adapt=False`` the estimates are held
+        (their rates are zero) while τ and γ evolve as usual.
+        """
+        g = self.gains
+        model = self.model
+        gamma, gamma_dot, vcn, vce = x[0], x[1], x[2], x[3]
+        phi_hat = x[4:]
+        xn, ye, psi = meas.eta
+        u, v, r = meas.nu_r
+        K1a, K1b, K1c = g.K1
+        K2a, K2b, K2c = g.K2
+
+        p = self.path.evaluate(gamma)
+        vd, vdg = self.speed.evaluate(gamma)
+        c, s = math.cos(psi), math.sin(psi)
+
+        # Position/heading error in the inertial frame, heading wrapped (math page §3).
+        e0, e1, e2 = xn - p.x, ye - p.y, wrap_angle(psi - p.psi)
+        # z1 = Jᵀ (η − η_d)
+        z1a, z1b, z1c = c * e0 + s * e1, -s * e0 + c * e1, e2
+        # ζ = γ̇ − v_d(γ)
+        zeta = gamma_dot - vd
+        # w = Jᵀ (v̂_c − η_dᵞ v_d); α = −w − K1 z1
+        w0, w1, w2 = vcn - p.x_g * vd, vce - p.y_g * vd, -p.psi_g * vd
+        wa, wb, wc = c * w0 + s * w1, -s * w0 + c * w1, w2
+        alpha = (-wa - K1a * z1a, -wb - K1b * z1b, -wc - K1c * z1c)
+        # z2 = ν_r − α
+        z2a, z2b, z2c = u - alpha[0], v - alpha[1], r - alpha[2]
+        Mz2 = model.mass_times(z2a, z2b, z2c)
+        # ρ = J (z1 + K1 M z2)
+        qa, qb = z1a + K1a * Mz2[0], z1b + K1b * Mz2[1]
+        rho0, rho1 = c * qa - s * qb, s * qa + c * qb
+        # (24a) dv̂_c/dt = Σ ρ, third entry zero (irrotational current)
+        if adapt:
+            dvcn, dvce = g.Sigma1[0] * rho0, g.Sigma1[1] * rho1
+        else:
+            dvcn = dvce = 0.0
+        # σ (12) with (24a) substituted:
+        #   σ = −K1 (ν_r − r S z1 + Jᵀ v̂_c) + r S Jᵀ (v̂_c − η_dᵞ v_d) − Jᵀ dv̂_c/dt
+        # with S z = (−z_b, z_a, 0).
+        jvc_a, jvc_b = c * vcn + s * vce, -s * vcn + c * vce
+        jdv_a, jdv_b = c * dvcn + s * dvce, -s * dvcn + c * dvce
+        sig_a = -K1a * (u + r * z1b + jvc_a) - r * wb - jdv_a
+        sig_b = -K1b * (v - r * z1a + jvc_b) + r * wa - jdv_b
+        sig_c = -K1c * r
+        # αᵞ (13) = K1 Jᵀ η_dᵞ + Jᵀ (η_dᵞᵞ v_d + η_dᵞ v_dᵞ)
+        ja, jb = c * p.x_g + s * p.y_g, -s * p.x_g + c * p.y_g
+        h0 = p.x_gg * vd + p.x_g * vdg
+        h1 = p.y_gg * vd + p.y_g * vdg
+        h2 = p.psi_gg * vd + p.psi_g * vdg
+        ag_a = K1a * ja + c * h0 + s * h1
+        ag_b = K1b * jb - s * h0 + c * h1
+        ag_c = K1c * p.psi_g + h2
+        # Control law (15): τ = −z1 − K2 z2 + C ν_r − Φ_k φ_k − Φ_u φ̂ + M (σ + αᵞ v_d)
+        Cn = model.coriolis_force(u, v, r)
+        Dk = model.damping_known(u, v, r)
+        regs = model.unknown_regressor_values(u, v, r)
+        rows = model.unknown_rows
+        Du = [0.0, 0.0, 0.0]
+        for j, reg in enumerate(regs):
+            Du[rows[j]] += reg * phi_hat[j]
+        Ms = model.mass_times(sig_a + ag_a * vd, sig_b + ag_b * vd, sig_c + ag_c * vd)
+        tau = (
+            -z1a - K2a * z2a + Cn[0] - Dk[0] - Du[0] + Ms[0],
+            -z1b - K2b * z2b + Cn[1] - Dk[1] - Du[1] + Ms[1],
+            -z1c - K2c * z2c + Cn[2] - Dk[2] - Du[2] + Ms[2],
+        )
+        # μ = −(η_dᵞ)ᵀ J z1 − (αᵞ)ᵀ M z2, and J z1 = η − η_d (wrapped) = e.
+        mu = (-(p.x_g * e0 + p.y_g * e1 + p.psi_g * e2)
+              - (ag_a * Mz2[0] + ag_b * Mz2[1] + ag_c * Mz2[2]))
+        # (21): γ̈ = −λ ζ − λ β μ + v_dᵞ γ̇
+        gamma_ddot = -g.lam * zeta - g.lam * g.beta * mu + vdg * gamma_dot
+        # (24b): dφ̂/dt = Γ π, π = Φ_uᵀ z2 (column j has one entry, in row rows[j])
+        z2 = (z2a, z2b, z2c)
+        if adapt:
+            dphi = tuple(g.Gamma[j] * regs[j] * z2[rows[j]] for j in range(len(regs)))
+        else:
+            dphi = (0.0,) * len(regs)
+
+        diag = Diagnostics(
+            z1=(z1a, z1b, z1c), z2=z2, zeta=zeta, mu=mu, alpha=alpha,
+            sigma=(sig_a, sig_b, sig_c), alpha_gamma=(ag_a, ag_b, ag_c),
+            pos_err_m=math.hypot(e0, e1), heading_err_rad=e2, path=p, v_d=vd,
+        )
+        return Evaluation(tau, (gamma_dot, gamma_ddot, dvcn, dvce, *dphi), diag)
+
+    def derivative(self, x: Sequence[float], meas: Measurement, adapt: bool = True):
+        """d/dt of the flat controller state (for an ODE solver)."""
+        return self.evaluate(x, meas, adapt).state_dot
+
+    def control(self, state: ControllerState, meas: Measurement) -> Vec3:
+        """τ of (15) at this state and measurement [N, N, N·m]."""
+        return self.evaluate(state.as_tuple(), meas).tau
+
+    # ---- the sampled controller -------------------------------------------------------
+    def step(self, state: ControllerState, meas: Measurement, dt: float,
+             adapt: bool = True) -> tuple[Vec3, ControllerState, Diagnostics]:
+        """τ for this sample, and the state ``dt`` seconds later with ``meas`` held.
+
+        Heun's method (see the module docstring for why it suffices). ``adapt=False``
+        freezes v̂_c and φ̂ (used by the bridge's failsafe on stale telemetry).
+        """
+        if not (dt >= 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be finite and non-negative, got {dt!r}")
+        x0 = state.as_tuple()
+        ev = self.evaluate(x0, meas, adapt)
+        f0 = ev.state_dot
+        if dt == 0.0:
+            return ev.tau, state, ev.diagnostics
+        x1 = [a + dt * b for a, b in zip(x0, f0, strict=True)]
+        f1 = self.evaluate(x1, meas, adapt).state_dot
+        h = 0.5 * dt
+        xn = [a + h * (b + d) for a, b, d in zip(x0, f0, f1, strict=True)]
+        return ev.tau, ControllerState.from_sequence(xn), ev.diagnostics
+
+    # ---- Lyapunov functions (Sec. 4, Step 4 and Step 5) ---------------------------------
+    def lyapunov_V3(self, x: Sequence[float], meas: Measurement) -> float:
+        """V3 (17) = ½ z1ᵀz1 + ½ z2ᵀ M z2 + ζ²/(2λβ)."""
+        d = self.evaluate(x, meas).diagnostics
+        z1, z2 = d.z1, d.z2
+        Mz2 = self.model.mass_times(*z2)
+        return (0.5 * (z1[0] ** 2 + z1[1] ** 2 + z1[2] ** 2)
+                + 0.5 * (z2[0] * Mz2[0] + z2[1] * Mz2[1] + z2[2] * Mz2[2])
+                + d.zeta ** 2 / (2.0 * self.gains.lam * self.gains.beta))
+
+    def lyapunov_V4(self, x: Sequence[float], meas: Measurement,
+                    vc_true: tuple[float, float], phi_u_true: Sequence[float]) -> float:
+        """V4 (22) = V3 + ½ ṽ_cᵀ Σ⁺ ṽ_c + ½ φ̃ᵀ Γ⁻¹ φ̃, needing the truth (v_c, φ_u).
+
+        Σ⁺ and Γ⁻¹ are taken as pseudo-inverses: an estimate whose gain is zero is not
+        adapted and contributes nothing.
+        """
+        g = self.gains
+        V = self.lyapunov_V3(x, meas)
+        for i in range(2):
+            if g.Sigma1[i] > 0.0:
+                V += 0.5 * (vc_true[i] - x[2 + i]) ** 2 / g.Sigma1[i]
+        for j, Gj in enumerate(g.Gamma):
+            if Gj > 0.0:
+                V += 0.5 * (phi_u_true[j] - x[4 + j]) ** 2 / Gj
+        return V
+
+    def dissipation_rate(self, x: Sequence[float], meas: Measurement) -> float:
+        """−V̇4 of (25) = z1ᵀ K1 z1 + z2ᵀ K2 z2 + ζ²/β."""
+        d = self.evaluate(x, meas).diagnostics
+        K1, K2 = self.gains.K1, self.gains.K2
+        return (sum(k * z * z for k, z in zip(K1, d.z1, strict=True))
+                + sum(k * z * z for k, z in zip(K2, d.z2, strict=True))
+                + d.zeta ** 2 / self.gains.beta)
+
+    def without_adaptation(self) -> AdaptivePathFollower:
+        """The same backstepping with Σ = 0 and Γ = 0 (estimates held at their initial values)."""
+        g = replace(self.gains, Sigma1=(0.0, 0.0), Gamma=(0.0,) * self._n_u)
+        return replace(self, gains=g)

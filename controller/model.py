@@ -1,0 +1,218 @@
+"""Vessel model of the paper: mass matrix, Coriolis term and linear-in-parameters damping.
+
+Equation numbers refer to Almeida, Silvestre & Pascoal (IFAC 2007) as corrected in
+``shared/design/controller-math.md``::
+
+    M ν̇_r = τ − C(ν_r) ν_r + Φ(ν_r) φ                                   (6)
+          = τ − C(ν_r) ν_r + Φ_k(ν_r) φ_k + Φ_u(ν_r) φ_u                  (7), (8b)
+
+Damping is a list of named terms in SNAME notation, ``<row>_<regressor>``: the row
+letter says which equation the term acts in (``X`` surge, ``Y`` sway, ``N`` yaw), the
+regressor is one of :data:`REGRESSORS`. So ``Y_|r|v`` is the coefficient of
+``|r| v_r`` in the sway equation. Every column of Φ therefore has exactly one
+non-zero entry, which the hot loop exploits: Φ_u φ̂ and π = Φ_uᵀ z2 cost one
+multiplication per term.
+
+All arithmetic here is scalar float algebra: three degrees of freedom do not pay
+for numpy's per-call overhead.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import StrEnum
+from functools import cached_property
+
+import numpy as np
+
+Vec3 = tuple[float, float, float]
+Mat3 = tuple[Vec3, Vec3, Vec3]
+
+
+class CoriolisModel(StrEnum):
+    """Which C(ν_r) the plant has and the controller cancels."""
+
+    PAPER = "paper"  # Sec. 5: C ν_r = (−m_v r v_r, m_u r u_r, 0)
+    FOSSEN = "fossen"  # full 3-DOF rigid body + added mass: third row (m_v − m_u) u_r v_r
+
+
+#: Regressors available for damping terms, as functions of (u_r, v_r, r).
+#: ``v*v`` is the literal OCR'd form ``v_r v_r`` of Table 1, kept for comparison only:
+#: it is not dissipative (it pushes the hull to one side whatever the sign of v_r).
+REGRESSORS: dict[str, Callable[[float, float, float], float]] = {
+    "u": lambda u, v, r: u,
+    "|u|u": lambda u, v, r: abs(u) * u,
+    "v": lambda u, v, r: v,
+    "|v|v": lambda u, v, r: abs(v) * v,
+    "|r|v": lambda u, v, r: abs(r) * v,
+    "r": lambda u, v, r: r,
+    "|r|r": lambda u, v, r: abs(r) * r,
+    "v*v": lambda u, v, r: v * v,
+}
+
+ROWS = {"X": 0, "Y": 1, "N": 2}
+
+
+def parse_term_name(name: str) -> tuple[int, str]:
+    """Split an SNAME term name such as ``"N_|r|r"`` into (row index, regressor).
+
+    Raises ValueError with a message listing what is accepted.
+    """
+    row, sep, regressor = name.partition("_")
+    if not sep or row not in ROWS or regressor not in REGRESSORS:
+        raise ValueError(
+            f"unknown damping term {name!r}: expected <row>_<regressor> with row one of "
+            f"{'/'.join(ROWS)} and regressor one of {', '.join(REGRESSORS)}"
+        )
+    return ROWS[row], regressor
+
+
+@dataclass(frozen=True)
+class DampingTerm:
+    """One column of Φ(ν_r) with its coefficient, e.g. ``X_|u|u = −0.5 kg/m``."""
+
+    name: str
+    coefficient: float
+    known: bool
+
+    def __post_init__(self) -> None:
+        parse_term_name(self.name)
+        if not math.isfinite(self.coefficient):
+            raise ValueError(f"damping term {self.name}: coefficient must be finite")
+
+    @property
+    def row(self) -> int:
+        return parse_term_name(self.name)[0]
+
+    @property
+    def regressor(self) -> Callable[[float, float, float], float]:
+        return REGRESSORS[parse_term_name(self.name)[1]]
+
+
+@dataclass(frozen=True)
+class VesselModel:
+    """Mass matrix M (added mass included), Coriolis model and damping terms.
+
+    ``mass_matrix`` is 3×3, symmetric positive definite (diagonal in the paper).
+    ``tau_max`` holds the actuators' limits (X_max [N], Y_max [N], N_max [N·m]); it is
+    not used by the control law (15) itself, only by whoever saturates its output.
+    """
+
+    mass_matrix: Mat3
+    damping: tuple[DampingTerm, ...]
+    coriolis: CoriolisModel = CoriolisModel.PAPER
+    tau_max: Vec3 = (math.inf, math.inf, math.inf)
+
+    def __post_init__(self) -> None:
+        M = np.asarray(self.mass_matrix, dtype=float)
+        if M.shape != (3, 3) or not np.all(np.isfinite(M)):
+            raise ValueError("mass matrix must be a finite 3x3 matrix")
+        if not np.allclose(M, M.T, rtol=1e-12, atol=0.0):
+            raise ValueError("mass matrix must be symmetric")
+        if np.linalg.eigvalsh(M).min() <= 0.0:
+            raise ValueError("mass matrix must be positive definite")
+        names = [t.name for t in self.damping]
+        if len(set(names)) != len(names):
+            raise ValueError("damping terms must have distinct names")
+        if any(not (t > 0.0) for t in self.tau_max):
+            raise ValueError("tau_max entries must be positive")
+        # Freeze nested sequences into tuples so the model is hashable and immutable.
+        object.__setattr__(self, "mass_matrix", tuple(tuple(float(x) for x in row) for row in M))
+        object.__setattr__(self, "damping", tuple(self.damping))
+        object.__setattr__(self, "coriolis", CoriolisModel(self.coriolis))
+        object.__setattr__(self, "tau_max", tuple(float(x) for x in self.tau_max))
+
+    # ---- derived, never stored twice -------------------------------------------------
+    @cached_property
+    def mass_matrix_inverse(self) -> Mat3:
+        Minv = np.linalg.inv(np.asarray(self.mass_matrix))
+        return tuple(tuple(float(x) for x in row) for row in Minv)
+
+    @cached_property
+    def known_terms(self) -> tuple[DampingTerm, ...]:
+        return tuple(t for t in self.damping if t.known)
+
+    @cached_property
+    def unknown_terms(self) -> tuple[DampingTerm, ...]:
+        return tuple(t for t in self.damping if not t.known)
+
+    @property
+    def unknown_names(self) -> tuple[str, ...]:
+        return tuple(t.name for t in self.unknown_terms)
+
+    @property
+    def phi_u(self) -> tuple[float, ...]:
+        """True values of the uncertain coefficients φ_u (the truth a simulation knows)."""
+        return tuple(t.coefficient for t in self.unknown_terms)
+
+    @cached_property
+    def _known_compiled(self):
+        return tuple((t.row, t.regressor, t.coefficient) for t in self.known_terms)
+
+    @cached_property
+    def _all_compiled(self):
+        return tuple((t.row, t.regressor, t.coefficient) for t in self.damping)
+
+    @cached_property
+    def unknown_rows(self) -> tuple[int, ...]:
+        return tuple(t.row for t in self.unknown_terms)
+
+    @cached_property
+    def unknown_regressors(self) -> tuple[Callable[[float, float, float], float], ...]:
+        return tuple(t.regressor for t in self.unknown_terms)
+
+    # ---- the terms of (6) ------------------------------------------------------------
+    def mass_times(self, a: float, b: float, c: float) -> Vec3:
+        """M @ (a, b, c)."""
+        m = self.mass_matrix
+        return (
+            m[0][0] * a + m[0][1] * b + m[0][2] * c,
+            m[1][0] * a + m[1][1] * b + m[1][2] * c,
+            m[2][0] * a + m[2][1] * b + m[2][2] * c,
+        )
+
+    def coriolis_force(self, u: float, v: float, r: float) -> Vec3:
+        """C(ν_r) ν_r.
+
+        With p = M ν_r, Fossen's skew-symmetric 3-DOF form is
+        ``C ν_r = (−p_v r, p_u r, p_v u − p_u v)``; the paper's C (Sec. 5) keeps the first
+        two rows and sets the third to zero. For the paper's diagonal M this gives
+        ``(−m_v r v_r, m_u r u_r, 0)`` and ``(m_v − m_u) u_r v_r`` in the third row.
+        """
+        m = self.mass_matrix
+        pu = m[0][0] * u + m[0][1] * v + m[0][2] * r
+        pv = m[1][0] * u + m[1][1] * v + m[1][2] * r
+        if self.coriolis is CoriolisModel.FOSSEN:
+            return (-pv * r, pu * r, pv * u - pu * v)
+        return (-pv * r, pu * r, 0.0)
+
+    def _damping_sum(self, compiled, u: float, v: float, r: float) -> Vec3:
+        f = [0.0, 0.0, 0.0]
+        for row, reg, coef in compiled:
+            f[row] += coef * reg(u, v, r)
+        return (f[0], f[1], f[2])
+
+    def damping_known(self, u: float, v: float, r: float) -> Vec3:
+        """Φ_k(ν_r) φ_k, the damping the controller takes as known."""
+        return self._damping_sum(self._known_compiled, u, v, r)
+
+    def damping_total(self, u: float, v: float, r: float) -> Vec3:
+        """Φ(ν_r) φ with the true coefficients (the plant's damping)."""
+        return self._damping_sum(self._all_compiled, u, v, r)
+
+    def unknown_regressor_values(self, u: float, v: float, r: float) -> tuple[float, ...]:
+        """The single non-zero entry of each column of Φ_u(ν_r), in the order of φ_u."""
+        return tuple(reg(u, v, r) for reg in self.unknown_regressors)
+
+    def regressor_matrix(self, u: float, v: float, r: float, known: bool | None = None):
+        """Φ(ν_r) as a dense 3×n numpy array (for tests and analysis, not the hot loop).
+
+        ``known=True`` gives Φ_k, ``known=False`` Φ_u, ``None`` the whole Φ.
+        """
+        terms = [t for t in self.damping if known is None or t.known == known]
+        out = np.zeros((3, len(terms)))
+        for j, t in enumerate(terms):
+            out[t.row, j] = t.regressor(u, v, r)
+        return out

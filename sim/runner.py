@@ -1,0 +1,199 @@
+"""In-process closed loop: the plant of sim.plant driven by the controller, two ways.
+
+* ``continuous`` — plant and controller states integrated together by
+  ``scipy.integrate.solve_ivp`` (DOP853, tight tolerances): the reference, in which
+  the Lyapunov function V4 (22) must not increase. A last state integrates the
+  dissipation ``∫ (z1ᵀK1z1 + z2ᵀK2z2 + ζ²/β) dt`` so (25) can be checked.
+* ``sampled`` — the plant at its own fixed RK4 step, the controller at its own rate
+  with zero-order hold on τ: what a real loop does.
+
+Both return the same rows (see :func:`columns`), one per output sample.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from controller.adaptive import Diagnostics, Measurement
+from controller.paths import wrap_angle
+
+from .scenario import Scenario
+
+Vec3 = tuple[float, float, float]
+
+
+class Mode(StrEnum):
+    CONTINUOUS = "continuous"
+    SAMPLED = "sampled"
+
+
+BASE_COLUMNS = (
+    "t", "x", "y", "psi", "u_r", "v_r", "r", "gamma", "gamma_dot", "x_d", "y_d", "psi_d",
+    "pos_err", "heading_err", "zeta", "vc_hat_n", "vc_hat_e", "tau_u", "tau_v", "tau_r",
+    "V4", "saturated",
+)
+
+
+def columns(unknown_names: Sequence[str]) -> tuple[str, ...]:
+    """CSV columns: the fixed ones, then ``phi_hat_<term>`` per estimated coefficient."""
+    return BASE_COLUMNS + tuple(f"phi_hat_{n}" for n in unknown_names)
+
+
+def saturate(tau: Vec3, tau_max: Vec3) -> tuple[Vec3, bool]:
+    """Clip each axis to ±tau_max; also say whether any axis was clipped."""
+    out = tuple(max(-m, min(m, t)) for t, m in zip(tau, tau_max, strict=True))
+    return out, out != tuple(tau)
+
+
+def make_row(scenario: Scenario, t: float, xp: Sequence[float], xc: Sequence[float],
+             tau: Vec3, diag: Diagnostics, saturated: bool,
+             V4: float | None) -> dict[str, float | None]:
+    """One output row from the plant truth ``xp``, controller state ``xc`` and τ applied."""
+    p = diag.path
+    row: dict[str, float | None] = {
+        "t": t, "x": xp[0], "y": xp[1], "psi": wrap_angle(xp[2]),
+        "u_r": xp[3], "v_r": xp[4], "r": xp[5],
+        "gamma": xc[0], "gamma_dot": xc[1], "x_d": p.x, "y_d": p.y, "psi_d": p.psi,
+        "pos_err": diag.pos_err_m, "heading_err": diag.heading_err_rad, "zeta": diag.zeta,
+        "vc_hat_n": xc[2], "vc_hat_e": xc[3],
+        "tau_u": tau[0], "tau_v": tau[1], "tau_r": tau[2],
+        "V4": V4, "saturated": float(saturated),
+    }
+    for name, val in zip(scenario.model.unknown_names, xc[4:], strict=True):
+        row[f"phi_hat_{name}"] = val
+    return {k: (None if v is None else float(v)) for k, v in row.items()}
+
+
+def measurement_of(xp: Sequence[float]) -> Measurement:
+    """Perfect sensors: the truth, heading wrapped as an attitude sensor reports it."""
+    return Measurement((xp[0], xp[1], wrap_angle(xp[2])), (xp[3], xp[4], xp[5]))
+
+
+@dataclass
+class RunResult:
+    mode: Mode
+    rows: list[dict[str, float | None]]
+    columns: tuple[str, ...]
+    wall_s: float
+    saturated_steps: int = 0
+    control_steps: int = 0
+    dissipation: list[float] = field(default_factory=list)  # ∫ −V̇4 dt at each row (continuous)
+
+
+def run(scenario: Scenario, *, mode: Mode = Mode.SAMPLED, duration_s: float | None = None,
+        sample_period_s: float | None = None, rtol: float = 1e-10, atol: float = 1e-10,
+        controller_override=None, truth_known: bool = True,
+        tau_hook: Callable[[float, Vec3], Vec3] | None = None) -> RunResult:
+    """Run the closed loop and return one row per output sample.
+
+    ``controller_override`` replaces the scenario's controller (same state layout), e.g.
+    ``scenario.controller.without_adaptation()``. ``truth_known`` fills the V4 column.
+    """
+    T = scenario.duration_s if duration_s is None else float(duration_s)
+    Ts = scenario.sample_period_s if sample_period_s is None else float(sample_period_s)
+    if not (T > 0 and Ts > 0):
+        raise ValueError("duration and sample period must be positive")
+    ctrl = controller_override or scenario.controller
+    t0 = time.perf_counter()
+    if Mode(mode) is Mode.CONTINUOUS:
+        res = _run_continuous(scenario, ctrl, T, Ts, rtol, atol, truth_known)
+    else:
+        res = _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook)
+    res.wall_s = time.perf_counter() - t0
+    return res
+
+
+def _V4(scenario, ctrl, xc, meas, truth_known):
+    if not truth_known:
+        return None
+    return ctrl.lyapunov_V4(xc, meas, scenario.current_ned, scenario.phi_u_true)
+
+
+def _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook) -> RunResult:
+    plant = scenario.plant
+    n_sub = scenario.plant_steps_per_control
+    dt_c = 1.0 / scenario.control_rate_hz
+    dt_p = dt_c / n_sub
+    per_sample = round(Ts * scenario.control_rate_hz)
+    if per_sample < 1 or abs(per_sample - Ts * scenario.control_rate_hz) > 1e-9:
+        raise ValueError("sample period must be a whole number of control periods")
+    n_steps = round(T * scenario.control_rate_hz)
+    tau_max = scenario.model.tau_max
+    xp = tuple(scenario.initial_plant_state)
+    state = scenario.initial_controller_state
+    cols = columns(scenario.model.unknown_names)
+    rows = []
+    sat_count = 0
+    for k in range(n_steps + 1):
+        t = k * dt_c
+        meas = measurement_of(xp)
+        tau_cmd, next_state, diag = ctrl.step(state, meas, dt_c)
+        if tau_hook is not None:
+            tau_cmd = tau_hook(t, tau_cmd)
+        tau, sat = saturate(tau_cmd, tau_max)
+        if k % per_sample == 0:
+            xc = state.as_tuple()
+            rows.append(make_row(scenario, t, xp, xc, tau, diag, sat,
+                                 _V4(scenario, ctrl, xc, meas, truth_known)))
+        if k == n_steps:
+            break
+        sat_count += sat
+        for _ in range(n_sub):
+            xp = plant.rk4_step(xp, tau, dt_p)
+        state = next_state
+    return RunResult(Mode.SAMPLED, rows, cols, 0.0, sat_count, n_steps)
+
+
+def closed_loop_rhs(scenario: Scenario, ctrl) -> Callable:
+    """f(t, y) of the continuous closed loop, y = (plant 6, controller 4+n_u, ∫ −V̇4 dt)."""
+    plant = scenario.plant
+    tau_max = scenario.model.tau_max
+    n_c = 4 + len(scenario.model.unknown_names)
+    K1, K2, beta = ctrl.gains.K1, ctrl.gains.K2, ctrl.gains.beta
+
+    def rhs(_t, y):
+        xp = y[:6]
+        xc = y[6:6 + n_c]
+        ev = ctrl.evaluate(xc, measurement_of(xp))
+        tau, _ = saturate(ev.tau, tau_max)
+        dp = plant.derivative(xp, tau)
+        d = ev.diagnostics
+        diss = (K1[0] * d.z1[0] ** 2 + K1[1] * d.z1[1] ** 2 + K1[2] * d.z1[2] ** 2
+                + K2[0] * d.z2[0] ** 2 + K2[1] * d.z2[1] ** 2 + K2[2] * d.z2[2] ** 2
+                + d.zeta ** 2 / beta)
+        return [*dp, *ev.state_dot, diss]
+
+    return rhs
+
+
+def _run_continuous(scenario, ctrl, T, Ts, rtol, atol, truth_known) -> RunResult:
+    tau_max = scenario.model.tau_max
+    n_c = 4 + len(scenario.model.unknown_names)
+    rhs = closed_loop_rhs(scenario, ctrl)
+    y0 = [*scenario.initial_plant_state, *scenario.initial_controller_state.as_tuple(), 0.0]
+    n = int(math.floor(T / Ts + 1e-9))
+    t_eval = np.arange(n + 1) * Ts
+    sol = solve_ivp(rhs, (0.0, t_eval[-1]), y0, method="DOP853", t_eval=t_eval,
+                    rtol=rtol, atol=atol)
+    if not sol.success:
+        raise RuntimeError(f"continuous integration failed: {sol.message}")
+    cols = columns(scenario.model.unknown_names)
+    rows, diss, sat_count = [], [], 0
+    for i, t in enumerate(sol.t):
+        y = sol.y[:, i]
+        xp, xc = tuple(y[:6]), tuple(y[6:6 + n_c])
+        meas = measurement_of(xp)
+        ev = ctrl.evaluate(xc, meas)
+        tau, sat = saturate(ev.tau, tau_max)
+        sat_count += sat
+        rows.append(make_row(scenario, float(t), xp, xc, tau, ev.diagnostics, sat,
+                             _V4(scenario, ctrl, xc, meas, truth_known)))
+        diss.append(float(y[-1]))
+    return RunResult(Mode.CONTINUOUS, rows, cols, 0.0, sat_count, len(rows), diss)

@@ -1,0 +1,24 @@
+"""Run the installed command line in a subprocess, as a user would."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def vesselguide_cmd() -> list[str]:
+    script = Path(sys.executable).parent / "vesselguide"
+    if script.exists():
+        return [str(script)]
+    return [sys.executable, "-m", "bridge.cli"]
+
+
+def run_cli(*args, timeout=120, cwd=None, env=None) -> subprocess.CompletedProcess:
+    e = dict(os.environ)
+    e["PYTHONPATH"] = str(ROOT) + os.pathsep + e.get("PYTHONPATH", "")
+    if env:
+        e.update(env)
+    return subprocess.run([*vesselguide_cmd(), *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout, cwd=cwd, env=e, stdin=subprocess.DEVNULL)
