@@ -26,6 +26,10 @@ from controller.paths import (
 )
 from sim.scenario import Scenario
 
+from .codecs import RcMapping
+
+DEFAULT_ORIGIN = (38.7369, -9.1427)  # Lisbon (Instituto Superior Técnico), a harmless default
+
 
 class ConfigError(Exception):
     """A configuration problem, already phrased as one line for the user."""
@@ -86,6 +90,15 @@ class _Section:
             out.append(float(x))
         return tuple(out)
 
+    def integer(self, k: str, default: Any = _MISSING, *, minimum: int | None = None,
+                maximum: int | None = None) -> int:
+        v = self.get(k, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.fail(k, f"must be a whole number, got {v!r}")
+        if (minimum is not None and v < minimum) or (maximum is not None and v > maximum):
+            raise self.fail(k, f"must be within {minimum}..{maximum}, got {v}")
+        return v
+
     def string(self, k: str, default: Any = _MISSING, choices: tuple[str, ...] = ()) -> str:
         v = self.get(k, default)
         if not isinstance(v, str):
@@ -119,11 +132,23 @@ SPEED_TYPES = ("constant", "sinusoid")
 
 @dataclass(frozen=True)
 class Config:
-    """A loaded scenario file: the scenario, plus the settings of the other sections."""
+    """A loaded scenario file: the scenario, plus the settings of the other sections.
+
+    ``origin`` is the latitude/longitude [deg] of the local NED origin (GLOBAL_POSITION_INT
+    is about it); ``rc`` the RC_CHANNELS_OVERRIDE mapping shared by bridge and plant;
+    ``sections`` the raw ``[bridge]`` and ``[plant]`` tables, validated by their readers
+    through :func:`section`.
+    """
 
     source: str
     scenario: Scenario
-    sections: dict[str, dict] = field(default_factory=dict)  # raw tables for later layers
+    origin: tuple[float, float] = DEFAULT_ORIGIN
+    rc: RcMapping = RcMapping()
+    sections: dict[str, dict] = field(default_factory=dict)
+
+    def section(self, name: str) -> _Section:
+        """A validating view of a raw section (empty if absent); call ``finish()`` after."""
+        return _Section(self.source, self.sections.get(name, {}), name)
 
 
 def load(path: str | FsPath) -> Config:
@@ -195,14 +220,31 @@ def loads(text: str, source: str = "<config>") -> Config:
         raise sim.fail(None, str(exc)) from None
     sim.finish()
 
-    # Sections read by other layers (bridge, plant endpoint) are kept raw and
+    osec = top.table("origin", {})
+    origin = (osec.number("lat_deg", DEFAULT_ORIGIN[0]), osec.number("lon_deg", DEFAULT_ORIGIN[1]))
+    if abs(origin[0]) > 89.0 or abs(origin[1]) > 180.0:
+        raise osec.fail(None, f"latitude must be within ±89 and longitude ±180 deg, got {origin}")
+    osec.finish()
+    rsec = top.table("rc_override", {})
+    try:
+        rc = RcMapping(
+            surge_channel=rsec.integer("surge_channel", 3),
+            sway_channel=rsec.integer("sway_channel", 4),
+            yaw_channel=rsec.integer("yaw_channel", 1),
+            trim_us=rsec.integer("trim_us", 1500), range_us=rsec.integer("range_us", 500))
+    except ValueError as exc:
+        raise rsec.fail(None, str(exc)) from None
+    rsec.finish()
+
+    # Sections read by other layers (bridge daemon, plant endpoint) are kept raw and
     # validated by their readers; anything else is a typo.
     others = {}
-    for name in ("bridge", "plant", "link"):
+    for name in ("bridge", "plant"):
         if name in data:
             others[name] = top.table(name).data
     top.finish()
-    return Config(source=source, scenario=scenario, sections=others)
+    return Config(source=source, scenario=scenario, origin=origin, rc=rc, sections=others)
+
 
 
 def _vessel(sec: _Section) -> VesselModel:

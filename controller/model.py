@@ -216,3 +216,14 @@ class VesselModel:
         for j, t in enumerate(terms):
             out[t.row, j] = t.regressor(u, v, r)
         return out
+
+
+def saturate(tau: Vec3, tau_max: Vec3) -> tuple[Vec3, tuple[bool, bool, bool]]:
+    """Clip each axis of τ to ±tau_max; also say which axes were clipped.
+
+    A non-finite τ is not clipped into range here: callers reject it before.
+    """
+    out = (max(-tau_max[0], min(tau_max[0], tau[0])),
+           max(-tau_max[1], min(tau_max[1], tau[1])),
+           max(-tau_max[2], min(tau_max[2], tau[2])))
+    return out, (out[0] != tau[0], out[1] != tau[1], out[2] != tau[2])

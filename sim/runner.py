@@ -22,6 +22,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from controller.adaptive import Diagnostics, Measurement
+from controller.model import saturate as model_saturate
 from controller.paths import wrap_angle
 
 from .scenario import Scenario
@@ -47,9 +48,9 @@ def columns(unknown_names: Sequence[str]) -> tuple[str, ...]:
 
 
 def saturate(tau: Vec3, tau_max: Vec3) -> tuple[Vec3, bool]:
-    """Clip each axis to ±tau_max; also say whether any axis was clipped."""
-    out = tuple(max(-m, min(m, t)) for t, m in zip(tau, tau_max, strict=True))
-    return out, out != tuple(tau)
+    """Clip each axis to ±tau_max (the plant's actuators); say whether any axis was clipped."""
+    out, clipped = model_saturate(tau, tau_max)
+    return out, any(clipped)
 
 
 def make_row(scenario: Scenario, t: float, xp: Sequence[float], xc: Sequence[float],

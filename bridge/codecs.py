@@ -1,0 +1,239 @@
+"""Pure codecs between MAVLink messages and SI quantities (``shared/design/mavlink-interface.md``).
+
+* telemetry in: ``ATTITUDE``, ``LOCAL_POSITION_NED``, ``GLOBAL_POSITION_INT`` and the
+  water-relative velocity ``DEBUG_VECT "VEL_WATER"`` → small frozen samples on the
+  vehicle's clock, or :class:`Rejected` with a reason that the caller counts;
+* setpoints out: τ (already saturated) → ``MANUAL_CONTROL``, ``RC_CHANNELS_OVERRIDE``
+  or ``SET_ACTUATOR_CONTROL_TARGET``, normalised by ``tau_max``;
+* the bridge's own state for a ground station: ``DEBUG_VECT``/``NAMED_VALUE_FLOAT``.
+
+No sockets, no clocks: messages are built with the dialect's message classes and
+sent by whoever owns the link.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+
+from .geodesy import ned_from_geodetic
+from .mav import UINT16_MAX, mavlink
+
+Vec3 = tuple[float, float, float]
+
+WATER_VELOCITY_NAME = "VEL_WATER"
+#: DEBUG_VECT names of the bridge's own reports (10 characters at most).
+TAU_REPORT_NAME = "VG_TAU"      # commanded τ [N, N, N·m] of one control step, time = its state
+ERROR_REPORT_NAME = "VG_ERR"    # path error [m], heading error [rad], ζ [m/s]
+CURRENT_REPORT_NAME = "VG_VC"   # v̂_c north, east [m/s], γ
+MANUAL_CONTROL_SCALE = 1000
+MANUAL_CONTROL_Z_NEUTRAL = 500  # ArduSub's legacy 0..1000 throttle: 500 is neutral
+
+
+class Encoder(StrEnum):
+    MANUAL_CONTROL = "manual_control"
+    RC_OVERRIDE = "rc_override"
+    ACTUATOR_CONTROL_TARGET = "actuator_control_target"
+
+
+# ---- telemetry in ---------------------------------------------------------------------
+
+
+class Rejected(Exception):
+    """A telemetry message that decodes but must not be used; ``reason`` is a counter key."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+@dataclass(frozen=True, slots=True)
+class Attitude:
+    t_s: float
+    yaw_rad: float
+    yaw_rate_rad_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class Position:
+    """Local NED position and, when the message has it, ground velocity (NED)."""
+
+    t_s: float
+    north_m: float
+    east_m: float
+    v_north_m_s: float
+    v_east_m_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class GlobalPosition:
+    t_s: float
+    lat_deg: float
+    lon_deg: float
+    v_north_m_s: float
+    v_east_m_s: float
+
+    def to_local(self, origin: tuple[float, float]) -> Position:
+        n, e = ned_from_geodetic(self.lat_deg, self.lon_deg, *origin)
+        return Position(self.t_s, n, e, self.v_north_m_s, self.v_east_m_s)
+
+
+@dataclass(frozen=True, slots=True)
+class WaterVelocity:
+    """ν_r = (u_r, v_r, r): body-frame velocity relative to the water."""
+
+    t_s: float
+    u_m_s: float
+    v_m_s: float
+    r_rad_s: float
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Plausibility limits: anything beyond is a corrupt or hostile field, not a vessel."""
+
+    max_speed_m_s: float = 25.0
+    max_yaw_rate_rad_s: float = 6.0
+    max_position_m: float = 1.0e6
+
+
+def _finite(name: str, *values: float) -> None:
+    for v in values:
+        if not math.isfinite(v):
+            raise Rejected("non_finite", f"{name} has a NaN or infinite field")
+
+
+def _within(name: str, value: float, bound: float, what: str) -> None:
+    if abs(value) > bound:
+        raise Rejected("out_of_range", f"{name}.{what} = {value:g} beyond ±{bound:g}")
+
+
+def decode_telemetry(msg, limits: Limits = Limits(),
+                     water_velocity_name: str = WATER_VELOCITY_NAME):
+    """One MAVLink message → Attitude / Position / GlobalPosition / WaterVelocity.
+
+    Returns None for message types the controller does not use. Raises Rejected for
+    non-finite or implausible fields.
+    """
+    typ = msg.get_type()
+    if typ == "ATTITUDE":
+        _finite(typ, msg.yaw, msg.yawspeed)
+        _within(typ, msg.yaw, 2.0 * math.pi, "yaw")
+        _within(typ, msg.yawspeed, limits.max_yaw_rate_rad_s, "yawspeed")
+        return Attitude(msg.time_boot_ms * 1e-3, msg.yaw, msg.yawspeed)
+    if typ == "LOCAL_POSITION_NED":
+        _finite(typ, msg.x, msg.y, msg.vx, msg.vy)
+        _within(typ, msg.x, limits.max_position_m, "x")
+        _within(typ, msg.y, limits.max_position_m, "y")
+        _within(typ, msg.vx, limits.max_speed_m_s, "vx")
+        _within(typ, msg.vy, limits.max_speed_m_s, "vy")
+        return Position(msg.time_boot_ms * 1e-3, msg.x, msg.y, msg.vx, msg.vy)
+    if typ == "GLOBAL_POSITION_INT":
+        if msg.lat == 0 and msg.lon == 0:
+            raise Rejected("no_fix", "GLOBAL_POSITION_INT at 0,0 (no position yet)")
+        _within(typ, msg.lat * 1e-7, 90.0, "lat")
+        _within(typ, msg.lon * 1e-7, 180.0, "lon")
+        vn, ve = msg.vx * 1e-2, msg.vy * 1e-2
+        _within(typ, vn, limits.max_speed_m_s, "vx")
+        _within(typ, ve, limits.max_speed_m_s, "vy")
+        return GlobalPosition(msg.time_boot_ms * 1e-3, msg.lat * 1e-7, msg.lon * 1e-7, vn, ve)
+    if typ == "DEBUG_VECT":
+        name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else msg.name
+        if name != water_velocity_name:
+            return None
+        _finite(name, msg.x, msg.y, msg.z)
+        _within(name, msg.x, limits.max_speed_m_s, "x")
+        _within(name, msg.y, limits.max_speed_m_s, "y")
+        _within(name, msg.z, limits.max_yaw_rate_rad_s, "z")
+        return WaterVelocity(msg.time_usec * 1e-6, msg.x, msg.y, msg.z)
+    return None
+
+
+# ---- setpoints out --------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RcMapping:
+    """RC_CHANNELS_OVERRIDE channels (1-based) and PWM scaling.
+
+    Defaults follow ArduPilot Rover's omni/vectored MANUAL mode: throttle (ch 3) →
+    surge, the RCMAP_YAW channel (ch 4, lateral on Rover) → sway, the RCMAP_ROLL
+    channel (ch 1, steering) → yaw.
+    """
+
+    surge_channel: int = 3
+    sway_channel: int = 4
+    yaw_channel: int = 1
+    trim_us: int = 1500
+    range_us: int = 500
+
+    def __post_init__(self) -> None:
+        chans = (self.surge_channel, self.sway_channel, self.yaw_channel)
+        if len(set(chans)) != 3 or not all(1 <= c <= 18 for c in chans):
+            raise ValueError("RC channels must be three distinct channels in 1..18")
+        if not (0 < self.range_us and 0 < self.trim_us - self.range_us
+                and self.trim_us + self.range_us < UINT16_MAX - 1):
+            raise ValueError("PWM trim ± range must stay inside 1..65533 µs")
+
+
+def normalise(tau: Vec3, tau_max: Vec3) -> Vec3:
+    """τ / tau_max per axis, clipped to [−1, 1]."""
+    return tuple(max(-1.0, min(1.0, t / m)) for t, m in zip(tau, tau_max, strict=True))
+
+
+def encode_setpoint(encoder: Encoder, tau_norm: Vec3, *, target_system: int,
+                    target_component: int, time_usec: int, rc: RcMapping = RcMapping()):
+    """A normalised wrench (each axis in [−1, 1]) → the encoder's MAVLink message."""
+    nu, nv, nr = tau_norm
+    if encoder is Encoder.MANUAL_CONTROL:
+        s = MANUAL_CONTROL_SCALE
+        return mavlink.MAVLink_manual_control_message(
+            target_system, round(s * nu), round(s * nv), MANUAL_CONTROL_Z_NEUTRAL,
+            round(s * nr), 0)
+    if encoder is Encoder.RC_OVERRIDE:
+        chans = [UINT16_MAX] * 8 + [0] * 10  # ignore: UINT16_MAX on 1-8, 0 on 9-18
+        for ch, val in ((rc.surge_channel, nu), (rc.sway_channel, nv), (rc.yaw_channel, nr)):
+            chans[ch - 1] = round(rc.trim_us + rc.range_us * val)
+        return mavlink.MAVLink_rc_channels_override_message(
+            target_system, target_component, *chans)
+    if encoder is Encoder.ACTUATOR_CONTROL_TARGET:
+        controls = [0.0] * 8
+        controls[2], controls[3], controls[4] = nr, nu, nv  # yaw, surge, sway (PX4 UUV)
+        return mavlink.MAVLink_set_actuator_control_target_message(
+            time_usec, 0, target_system, target_component, controls)
+    raise ValueError(f"unknown encoder {encoder!r}")
+
+
+def setpoint_message_type(encoder: Encoder) -> str:
+    return {Encoder.MANUAL_CONTROL: "MANUAL_CONTROL",
+            Encoder.RC_OVERRIDE: "RC_CHANNELS_OVERRIDE",
+            Encoder.ACTUATOR_CONTROL_TARGET: "SET_ACTUATOR_CONTROL_TARGET"}[encoder]
+
+
+def setpoint_fields(msg) -> tuple:
+    """The fields of a setpoint message that carry the command (for exact comparison)."""
+    typ = msg.get_type()
+    if typ == "MANUAL_CONTROL":
+        return (msg.x, msg.y, msg.z, msg.r, msg.buttons)
+    if typ == "RC_CHANNELS_OVERRIDE":
+        return tuple(getattr(msg, f"chan{i}_raw") for i in range(1, 19))
+    if typ == "SET_ACTUATOR_CONTROL_TARGET":
+        return (msg.group_mlx, *msg.controls)
+    raise ValueError(f"not a setpoint message: {typ}")
+
+
+# ---- the bridge's own reports -----------------------------------------------------------
+
+
+def debug_vect(name: str, time_usec: int, x: float, y: float, z: float):
+    return mavlink.MAVLink_debug_vect_message(name.encode(), time_usec, x, y, z)
+
+
+def named_value_float(name: str, time_boot_ms: int, value: float):
+    return mavlink.MAVLink_named_value_float_message(time_boot_ms, name.encode(), value)
+
+
+def statustext(text: str, severity: int = mavlink.MAV_SEVERITY_WARNING):
+    return mavlink.MAVLink_statustext_message(severity, text[:50].encode())

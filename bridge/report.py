@@ -1,0 +1,346 @@
+"""A run's report: the paper's figures 2-5 (plus forces and V4) as PNGs and a markdown page.
+
+matplotlib is an optional extra (``pip install 'vesselguide[plot]'``) imported only
+inside :func:`write_report`, so nothing else in the package needs it. The ``plot_*``
+functions draw onto axes the caller owns and return the artists they made, keyed by
+name, so what a figure shows can be checked without reading pixels.
+
+Rows are dicts from column name to float or None (:func:`bridge.output.read_csv`,
+:attr:`sim.runner.RunResult.rows`); None and missing cells become gaps. Positions are
+NED: the horizontal axis is east (column ``y``), the vertical north (column ``x``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+from controller.paths import Circle, LemniscateBernoulli, LemniscateGerono
+
+from .output import read_csv
+
+PATH_SAMPLES = 1000
+PHI_PREFIX = "phi_hat_"
+
+
+class PlotExtraMissing(Exception):
+    """matplotlib is not installed."""
+
+
+# ---- data helpers ------------------------------------------------------------------------
+
+def _series(rows: Sequence[dict], key: str, scale: float = 1.0) -> list[float]:
+    """One column as floats, NaN (a gap in the plot) where the cell is None or missing."""
+    out = []
+    for r in rows:
+        v = r.get(key)
+        out.append(math.nan if v is None else scale * v)
+    return out
+
+
+def _has_data(rows: Sequence[dict], key: str) -> bool:
+    return any(r.get(key) is not None for r in rows)
+
+
+def path_gamma_range(path, rows: Sequence[dict]) -> tuple[float, float] | None:
+    """One period of a closed path; for a line, the γ range the run covered (None if unknown)."""
+    if isinstance(path, (LemniscateBernoulli, LemniscateGerono)):
+        return 0.0, 2.0 * math.pi * path.a_m
+    if isinstance(path, Circle):
+        return 0.0, 2.0 * math.pi * path.radius_m
+    gammas = [r["gamma"] for r in rows if r.get("gamma") is not None]
+    return (min(gammas), max(gammas)) if gammas else None
+
+
+def path_curve(path, gamma_range: tuple[float, float],
+               samples: int = PATH_SAMPLES) -> tuple[list[float], list[float]]:
+    """(north, east) of the desired path at ``samples + 1`` values of γ over the range."""
+    g0, g1 = gamma_range
+    pts = [path.evaluate(g0 + (g1 - g0) * i / samples) for i in range(samples + 1)]
+    return [p.x for p in pts], [p.y for p in pts]
+
+
+def _phi_names(columns: Sequence[str]) -> list[str]:
+    return [c[len(PHI_PREFIX):] for c in columns if c.startswith(PHI_PREFIX)]
+
+
+# ---- the figures, one function per figure, drawing onto given axes ------------------------
+
+def plot_trajectory(ax, rows: Sequence[dict], config=None) -> dict:
+    """Fig. 2: the vessel's track and the desired path, east horizontal, north vertical."""
+    art = {}
+    if config is not None:
+        path = config.scenario.controller.path
+        rng = path_gamma_range(path, rows)
+        if rng is not None:
+            north, east = path_curve(path, rng)
+            (art["path"],) = ax.plot(east, north, color="0.6", lw=1.0, label="path")
+    (art["desired"],) = ax.plot(_series(rows, "y_d"), _series(rows, "x_d"), "--",
+                                color="tab:orange", lw=1.0, label="desired point p_d(γ)")
+    (art["vessel"],) = ax.plot(_series(rows, "y"), _series(rows, "x"),
+                               color="tab:blue", lw=1.5, label="vessel")
+    first = rows[0]
+    (art["start"],) = ax.plot([first.get("y")], [first.get("x")], "o", color="tab:blue",
+                              label="vessel start")
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    ax.set_title("Trajectory and desired path (cf. paper Fig. 2)")
+    return art
+
+
+def plot_errors(axes, rows: Sequence[dict]) -> dict:
+    """Fig. 3: ‖p − p_d‖ [m] and ψ − ψ_d [deg] vs time, on two axes."""
+    ax_p, ax_h = axes
+    t = _series(rows, "t")
+    (pos,) = ax_p.plot(t, _series(rows, "pos_err"), color="tab:blue")
+    ax_p.set_ylabel("pos_err [m]")
+    ax_p.set_title("Path-following errors (cf. paper Fig. 3)")
+    (head,) = ax_h.plot(t, _series(rows, "heading_err", math.degrees(1.0)), color="tab:red")
+    ax_h.set_ylabel("heading_err [deg]")
+    ax_h.set_xlabel("t [s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    return {"pos_err": pos, "heading_err": head}
+
+
+def plot_current(ax, rows: Sequence[dict], config=None, *, error_ax=None) -> dict:
+    """Fig. 4: v̂_c (north, east) vs time; with the config, the truth dashed and
+    ‖v_c − v̂_c‖ on ``error_ax``."""
+    t = _series(rows, "t")
+    art = {}
+    vn, ve = _series(rows, "vc_hat_n"), _series(rows, "vc_hat_e")
+    (art["vc_hat_n"],) = ax.plot(t, vn, color="tab:blue", label="v̂_c north")
+    (art["vc_hat_e"],) = ax.plot(t, ve, color="tab:red", label="v̂_c east")
+    if config is not None:
+        cn, ce = config.scenario.current_ned
+        art["vc_n"] = ax.axhline(cn, ls="--", color="tab:blue", lw=1.0, label="v_c north")
+        art["vc_e"] = ax.axhline(ce, ls="--", color="tab:red", lw=1.0, label="v_c east")
+        if error_ax is not None:
+            err = [math.hypot(cn - a, ce - b) for a, b in zip(vn, ve, strict=True)]
+            (art["error"],) = error_ax.plot(t, err, color="k")
+            error_ax.set_ylabel("‖v_c − v̂_c‖ [m/s]")
+            error_ax.set_xlabel("t [s]")
+            error_ax.grid(True, alpha=0.3)
+    if error_ax is None or config is None:
+        ax.set_xlabel("t [s]")
+    ax.set_ylabel("current [m/s]")
+    ax.set_title("Current estimate (cf. paper Fig. 4)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small", ncol=2)
+    return art
+
+
+def plot_parameters(ax, rows: Sequence[dict], names: Sequence[str], config=None) -> dict:
+    """Fig. 5: 100·(φ_u − φ̂)/φ_u [%] per estimated term vs time.
+
+    Needs the truth from the config; without it the raw φ̂ are drawn and the title says
+    so. Terms whose true coefficient is zero have no relative error and are left out.
+    """
+    t = _series(rows, "t")
+    art = {}
+    truth = ({term.name: term.coefficient for term in config.scenario.model.unknown_terms}
+             if config is not None else None)
+    if truth is not None:
+        missing = [n for n in names if n not in truth]
+        if missing:
+            raise ValueError(f"the config has no uncertain term {', '.join(missing)}")
+    for n in names:
+        phi_hat = _series(rows, PHI_PREFIX + n)
+        if truth is None:
+            (art[n],) = ax.plot(t, phi_hat, label=n)
+        elif truth[n] != 0.0:
+            true = truth[n]
+            (art[n],) = ax.plot(t, [100.0 * (true - p) / true for p in phi_hat], label=n)
+    if truth is None:
+        ax.set_ylabel("φ̂ [SI]")
+        ax.set_title("Parameter estimates φ̂, raw: no config, so no truth for Fig. 5")
+    else:
+        ax.axhline(0.0, color="0.5", lw=0.8)
+        ax.set_ylabel("100·(φ_u − φ̂)/φ_u [%]")
+        ax.set_title("Relative parameter errors (cf. paper Fig. 5)")
+    if not names:
+        ax.text(0.5, 0.5, "no estimated parameters", transform=ax.transAxes, ha="center")
+    ax.set_xlabel("t [s]")
+    ax.grid(True, alpha=0.3)
+    if art:
+        ax.legend(loc="best", fontsize="small")
+    return art
+
+
+def plot_forces(axes, rows: Sequence[dict], config=None) -> dict:
+    """τ_u [N], τ_v [N], τ_r [N·m] vs time on three axes, ±tau_max dashed with the config."""
+    t = _series(rows, "t")
+    limits = config.scenario.model.tau_max if config is not None else (None, None, None)
+    art = {}
+    spec = (("tau_u", "tau_u [N]"), ("tau_v", "tau_v [N]"), ("tau_r", "tau_r [N·m]"))
+    for ax, (key, label), lim in zip(axes, spec, limits, strict=True):
+        (art[key],) = ax.plot(t, _series(rows, key), color="tab:blue")
+        if lim is not None and math.isfinite(lim):
+            art[f"{key}_max"] = ax.axhline(lim, ls="--", color="tab:red", lw=1.0)
+            art[f"{key}_min"] = ax.axhline(-lim, ls="--", color="tab:red", lw=1.0)
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title("Control forces and torque" + (", limits dashed" if config else ""))
+    axes[-1].set_xlabel("t [s]")
+    return art
+
+
+def plot_lyapunov(ax, rows: Sequence[dict]) -> dict:
+    """V4 (22) vs time on a log scale."""
+    (line,) = ax.plot(_series(rows, "t"), _series(rows, "V4"), color="tab:purple")
+    ax.set_yscale("log")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("V4")
+    ax.set_title("Lyapunov function V4 (22), non-increasing by Theorem 1")
+    ax.grid(True, which="both", alpha=0.3)
+    return {"V4": line}
+
+
+# ---- markdown --------------------------------------------------------------------------
+
+CAPTIONS = {
+    "trajectory": "Vessel trajectory and desired path in the horizontal plane "
+                  "(the paper's Fig. 2).",
+    "errors": "Position error ‖p − p_d‖ and heading error ψ − ψ_d vs time "
+              "(the paper's Fig. 3).",
+    "current": "Current estimate v̂_c vs time, true current dashed, and the estimation "
+               "error (the paper's Fig. 4).",
+    "parameters": "Relative errors of the estimated damping coefficients, "
+                  "100·(φ_u − φ̂)/φ_u, vs time (the paper's Fig. 5).",
+    "parameters_raw": "Raw parameter estimates φ̂ vs time; without the truth these are "
+                      "not the relative errors of the paper's Fig. 5.",
+    "forces": "Control forces τ_u, τ_v and torque τ_r vs time, actuator limits dashed "
+              "(no figure in the paper).",
+    "lyapunov": "Lyapunov function V4 (22) vs time, log scale (no figure in the paper; "
+                "Theorem 1 says it does not increase).",
+}
+
+
+def _fmt_number(v: float) -> str:
+    if not math.isfinite(v):
+        return str(v)
+    if v == 0.0:
+        return "0"
+    if 1e4 <= abs(v) < 1e9:
+        return f"{v:.0f}"
+    return f"{v:.5g}"
+
+
+def format_value(v) -> str:
+    """A summary value for a markdown cell: numbers to 5 digits, None as n/a."""
+    if v is None:
+        return "n/a"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return _fmt_number(v)
+    if isinstance(v, dict):
+        return ", ".join(f"`{k}` {format_value(x)}" for k, x in v.items())
+    if isinstance(v, (list, tuple)):
+        return "(" + ", ".join(format_value(x) for x in v) + ")"
+    return str(v)
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def render_markdown(title: str, figures: dict[str, str], summary: dict | None) -> str:
+    """The report page: heading, summary table, then each figure with its caption.
+
+    ``figures`` maps a figure name to its caption key in :data:`CAPTIONS`, in order.
+    """
+    lines = [f"# {title}", ""]
+    if summary:
+        lines += ["| quantity | value |", "|---|---|"]
+        lines += [f"| `{_cell(k)}` | {_cell(format_value(v))} |" for k, v in summary.items()]
+        lines.append("")
+    for name, caption_key in figures.items():
+        caption = CAPTIONS[caption_key]
+        lines += [f"![{caption}]({name}.png)", "", f"*{caption}*", ""]
+    return "\n".join(lines)
+
+
+# ---- entry points ------------------------------------------------------------------------
+
+def _pyplot():
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise PlotExtraMissing(
+            "the report needs matplotlib: pip install 'vesselguide[plot]'") from None
+    return plt
+
+
+def write_report(*, rows: list[dict], columns: Sequence[str], out_dir: str | Path,
+                 summary: dict | None = None, config=None,
+                 title: str = "vesselguide run") -> dict[str, Path]:
+    """Draw the figures into ``out_dir`` and write ``report.md`` there.
+
+    Returns {name: path}: trajectory, errors, current, parameters, forces, lyapunov
+    (only if the V4 column has values) and report (the markdown page).
+    """
+    plt = _pyplot()
+    if not rows:
+        raise ValueError("no rows to report on")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+    captions: dict[str, str] = {}
+
+    def save(name: str, fig, caption_key: str | None = None) -> None:
+        fig.suptitle(title, fontsize="small", x=0.01, ha="left")
+        fig.tight_layout()
+        paths[name] = out / f"{name}.png"
+        fig.savefig(paths[name], dpi=120)
+        plt.close(fig)
+        captions[name] = caption_key or name
+
+    fig, ax = plt.subplots(figsize=(6.5, 7.0))
+    plot_trajectory(ax, rows, config)
+    save("trajectory", fig)
+
+    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7.5, 5.5))
+    plot_errors(axes, rows)
+    save("errors", fig)
+
+    if config is not None:
+        fig, (ax, err_ax) = plt.subplots(2, 1, sharex=True, figsize=(7.5, 5.5))
+        plot_current(ax, rows, config, error_ax=err_ax)
+    else:
+        fig, ax = plt.subplots(figsize=(7.5, 4.0))
+        plot_current(ax, rows)
+    save("current", fig)
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    plot_parameters(ax, rows, _phi_names(columns), config)
+    save("parameters", fig, "parameters" if config is not None else "parameters_raw")
+
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7.5, 7.0))
+    plot_forces(axes, rows, config)
+    save("forces", fig)
+
+    if _has_data(rows, "V4"):
+        fig, ax = plt.subplots(figsize=(7.5, 4.0))
+        plot_lyapunov(ax, rows)
+        save("lyapunov", fig)
+
+    paths["report"] = out / "report.md"
+    paths["report"].write_text(render_markdown(title, captions, summary), encoding="utf-8")
+    return paths
+
+
+def report_from_csv(csv_path: str | Path, out_dir: str | Path, *, config=None,
+                    summary: dict | None = None) -> dict[str, Path]:
+    """:func:`write_report` on a run CSV written by :func:`bridge.output.write_csv`."""
+    columns, rows = read_csv(csv_path)
+    return write_report(rows=rows, columns=columns, out_dir=out_dir, summary=summary,
+                        config=config, title=f"vesselguide run: {Path(csv_path).name}")
