@@ -49,9 +49,13 @@ class Rejected(Exception):
         self.detail = detail
 
 
+# Samples carry the vehicle's clock as integer microseconds (exact differences: a
+# 50 ms step is exactly 0.05 s, as in the in-process loop).
+
+
 @dataclass(frozen=True, slots=True)
 class Attitude:
-    t_s: float
+    t_us: int
     yaw_rad: float
     yaw_rate_rad_s: float
 
@@ -60,7 +64,7 @@ class Attitude:
 class Position:
     """Local NED position and, when the message has it, ground velocity (NED)."""
 
-    t_s: float
+    t_us: int
     north_m: float
     east_m: float
     v_north_m_s: float
@@ -69,7 +73,7 @@ class Position:
 
 @dataclass(frozen=True, slots=True)
 class GlobalPosition:
-    t_s: float
+    t_us: int
     lat_deg: float
     lon_deg: float
     v_north_m_s: float
@@ -77,14 +81,14 @@ class GlobalPosition:
 
     def to_local(self, origin: tuple[float, float]) -> Position:
         n, e = ned_from_geodetic(self.lat_deg, self.lon_deg, *origin)
-        return Position(self.t_s, n, e, self.v_north_m_s, self.v_east_m_s)
+        return Position(self.t_us, n, e, self.v_north_m_s, self.v_east_m_s)
 
 
 @dataclass(frozen=True, slots=True)
 class WaterVelocity:
     """ν_r = (u_r, v_r, r): body-frame velocity relative to the water."""
 
-    t_s: float
+    t_us: int
     u_m_s: float
     v_m_s: float
     r_rad_s: float
@@ -122,14 +126,14 @@ def decode_telemetry(msg, limits: Limits = Limits(),
         _finite(typ, msg.yaw, msg.yawspeed)
         _within(typ, msg.yaw, 2.0 * math.pi, "yaw")
         _within(typ, msg.yawspeed, limits.max_yaw_rate_rad_s, "yawspeed")
-        return Attitude(msg.time_boot_ms * 1e-3, msg.yaw, msg.yawspeed)
+        return Attitude(msg.time_boot_ms * 1000, msg.yaw, msg.yawspeed)
     if typ == "LOCAL_POSITION_NED":
         _finite(typ, msg.x, msg.y, msg.vx, msg.vy)
         _within(typ, msg.x, limits.max_position_m, "x")
         _within(typ, msg.y, limits.max_position_m, "y")
         _within(typ, msg.vx, limits.max_speed_m_s, "vx")
         _within(typ, msg.vy, limits.max_speed_m_s, "vy")
-        return Position(msg.time_boot_ms * 1e-3, msg.x, msg.y, msg.vx, msg.vy)
+        return Position(msg.time_boot_ms * 1000, msg.x, msg.y, msg.vx, msg.vy)
     if typ == "GLOBAL_POSITION_INT":
         if msg.lat == 0 and msg.lon == 0:
             raise Rejected("no_fix", "GLOBAL_POSITION_INT at 0,0 (no position yet)")
@@ -138,7 +142,7 @@ def decode_telemetry(msg, limits: Limits = Limits(),
         vn, ve = msg.vx * 1e-2, msg.vy * 1e-2
         _within(typ, vn, limits.max_speed_m_s, "vx")
         _within(typ, ve, limits.max_speed_m_s, "vy")
-        return GlobalPosition(msg.time_boot_ms * 1e-3, msg.lat * 1e-7, msg.lon * 1e-7, vn, ve)
+        return GlobalPosition(msg.time_boot_ms * 1000, msg.lat * 1e-7, msg.lon * 1e-7, vn, ve)
     if typ == "DEBUG_VECT":
         name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else msg.name
         if name != water_velocity_name:
@@ -147,7 +151,7 @@ def decode_telemetry(msg, limits: Limits = Limits(),
         _within(name, msg.x, limits.max_speed_m_s, "x")
         _within(name, msg.y, limits.max_speed_m_s, "y")
         _within(name, msg.z, limits.max_yaw_rate_rad_s, "z")
-        return WaterVelocity(msg.time_usec * 1e-6, msg.x, msg.y, msg.z)
+        return WaterVelocity(int(msg.time_usec), msg.x, msg.y, msg.z)
     return None
 
 

@@ -95,3 +95,34 @@ def human_summary(s: dict) -> str:
     lines.append(f"max |tau|           {tm[0]:.1f} N, {tm[1]:.1f} N, {tm[2]:.2f} N m; "
                  f"saturated {100 * s['saturated_fraction']:.1f} % of samples")
     return "\n".join(lines)
+
+
+class CsvStream:
+    """A CSV written row by row and flushed at least every ``flush_period_s``, so a crash
+    loses at most that much (for logs of long runs, unlike :func:`write_csv`)."""
+
+    def __init__(self, path: str | os.PathLike, columns: Sequence[str],
+                 flush_period_s: float = 1.0):
+        import time
+
+        self._time = time.monotonic
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115
+        self._w = csv.writer(self._fh, lineterminator="\n")
+        self.columns = tuple(columns)
+        self._w.writerow(self.columns)
+        self.flush_period_s = flush_period_s
+        self._next = self._time() + flush_period_s
+
+    def write(self, row: dict) -> None:
+        self._w.writerow([_fmt(row.get(c)) for c in self.columns])
+        now = self._time()
+        if now >= self._next:
+            self._fh.flush()
+            self._next = now + self.flush_period_s
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self._fh.close()

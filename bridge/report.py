@@ -296,42 +296,32 @@ def write_report(*, rows: list[dict], columns: Sequence[str], out_dir: str | Pat
     paths: dict[str, Path] = {}
     captions: dict[str, str] = {}
 
-    def save(name: str, fig, caption_key: str | None = None) -> None:
-        fig.suptitle(title, fontsize="small", x=0.01, ha="left")
-        fig.tight_layout()
-        paths[name] = out / f"{name}.png"
-        fig.savefig(paths[name], dpi=120)
-        plt.close(fig)
+    def figure(name: str, nrows: int, height_in: float, draw, caption_key: str = "",
+               width_in: float = 7.5) -> None:
+        fig, axes = plt.subplots(nrows, 1, sharex=True, figsize=(width_in, height_in))
+        try:
+            draw(axes)
+            fig.suptitle(title, fontsize="small", x=0.01, ha="left")
+            fig.tight_layout()
+            paths[name] = out / f"{name}.png"
+            fig.savefig(paths[name], dpi=120)
+        finally:
+            plt.close(fig)
         captions[name] = caption_key or name
 
-    fig, ax = plt.subplots(figsize=(6.5, 7.0))
-    plot_trajectory(ax, rows, config)
-    save("trajectory", fig)
-
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7.5, 5.5))
-    plot_errors(axes, rows)
-    save("errors", fig)
-
+    figure("trajectory", 1, 7.0, lambda ax: plot_trajectory(ax, rows, config), width_in=6.5)
+    figure("errors", 2, 5.5, lambda axes: plot_errors(axes, rows))
     if config is not None:
-        fig, (ax, err_ax) = plt.subplots(2, 1, sharex=True, figsize=(7.5, 5.5))
-        plot_current(ax, rows, config, error_ax=err_ax)
+        figure("current", 2, 5.5,
+               lambda axes: plot_current(axes[0], rows, config, error_ax=axes[1]))
     else:
-        fig, ax = plt.subplots(figsize=(7.5, 4.0))
-        plot_current(ax, rows)
-    save("current", fig)
-
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    plot_parameters(ax, rows, _phi_names(columns), config)
-    save("parameters", fig, "parameters" if config is not None else "parameters_raw")
-
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7.5, 7.0))
-    plot_forces(axes, rows, config)
-    save("forces", fig)
-
+        figure("current", 1, 4.0, lambda ax: plot_current(ax, rows))
+    figure("parameters", 1, 4.5,
+           lambda ax: plot_parameters(ax, rows, _phi_names(columns), config),
+           "parameters" if config is not None else "parameters_raw")
+    figure("forces", 3, 7.0, lambda axes: plot_forces(axes, rows, config))
     if _has_data(rows, "V4"):
-        fig, ax = plt.subplots(figsize=(7.5, 4.0))
-        plot_lyapunov(ax, rows)
-        save("lyapunov", fig)
+        figure("lyapunov", 1, 4.0, lambda ax: plot_lyapunov(ax, rows))
 
     paths["report"] = out / "report.md"
     paths["report"].write_text(render_markdown(title, captions, summary), encoding="utf-8")

@@ -256,18 +256,28 @@ class AdaptivePathFollower:
         Heun's method (see the module docstring for why it suffices). ``adapt=False``
         freezes v̂_c and φ̂ (used by the bridge's failsafe on stale telemetry).
         """
+        ev = self.evaluate(state.as_tuple(), meas, adapt)
+        return ev.tau, self.advance(state, meas, dt, adapt, ev.state_dot), ev.diagnostics
+
+    def advance(self, state: ControllerState, meas: Measurement, dt: float,
+                adapt: bool = True, state_dot: Sequence[float] | None = None
+                ) -> ControllerState:
+        """The controller state ``dt`` seconds later with ``meas`` held (Heun's method).
+
+        ``state_dot`` may pass the derivative at (state, meas, adapt) already computed
+        by :meth:`evaluate`, saving one evaluation.
+        """
         if not (dt >= 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be finite and non-negative, got {dt!r}")
-        x0 = state.as_tuple()
-        ev = self.evaluate(x0, meas, adapt)
-        f0 = ev.state_dot
         if dt == 0.0:
-            return ev.tau, state, ev.diagnostics
+            return state
+        x0 = state.as_tuple()
+        f0 = self.evaluate(x0, meas, adapt).state_dot if state_dot is None else state_dot
         x1 = [a + dt * b for a, b in zip(x0, f0, strict=True)]
         f1 = self.evaluate(x1, meas, adapt).state_dot
         h = 0.5 * dt
         xn = [a + h * (b + d) for a, b, d in zip(x0, f0, f1, strict=True)]
-        return ev.tau, ControllerState.from_sequence(xn), ev.diagnostics
+        return ControllerState.from_sequence(xn)
 
     # ---- Lyapunov functions (Sec. 4, Step 4 and Step 5) ---------------------------------
     def lyapunov_V3(self, x: Sequence[float], meas: Measurement) -> float:

@@ -91,11 +91,15 @@ class RunResult:
 def run(scenario: Scenario, *, mode: Mode = Mode.SAMPLED, duration_s: float | None = None,
         sample_period_s: float | None = None, rtol: float = 1e-10, atol: float = 1e-10,
         controller_override=None, truth_known: bool = True,
-        tau_hook: Callable[[float, Vec3], Vec3] | None = None) -> RunResult:
+        tau_hook: Callable[[float, Vec3], Vec3] | None = None,
+        sensor_hook: Callable[[Measurement], Measurement] | None = None) -> RunResult:
     """Run the closed loop and return one row per output sample.
 
     ``controller_override`` replaces the scenario's controller (same state layout), e.g.
     ``scenario.controller.without_adaptation()``. ``truth_known`` fills the V4 column.
+    Sampled mode only: ``sensor_hook`` maps the true measurement to what the controller
+    sees, ``tau_hook(t, τ)`` the commanded wrench to what the actuators get (both e.g. to
+    model the float32 and integer fields of MAVLink).
     """
     T = scenario.duration_s if duration_s is None else float(duration_s)
     Ts = scenario.sample_period_s if sample_period_s is None else float(sample_period_s)
@@ -106,7 +110,7 @@ def run(scenario: Scenario, *, mode: Mode = Mode.SAMPLED, duration_s: float | No
     if Mode(mode) is Mode.CONTINUOUS:
         res = _run_continuous(scenario, ctrl, T, Ts, rtol, atol, truth_known)
     else:
-        res = _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook)
+        res = _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook, sensor_hook)
     res.wall_s = time.perf_counter() - t0
     return res
 
@@ -117,7 +121,7 @@ def _V4(scenario, ctrl, xc, meas, truth_known):
     return ctrl.lyapunov_V4(xc, meas, scenario.current_ned, scenario.phi_u_true)
 
 
-def _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook) -> RunResult:
+def _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook, sensor_hook) -> RunResult:
     plant = scenario.plant
     n_sub = scenario.plant_steps_per_control
     dt_c = 1.0 / scenario.control_rate_hz
@@ -135,12 +139,15 @@ def _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook) -> RunResult:
     for k in range(n_steps + 1):
         t = k * dt_c
         meas = measurement_of(xp)
-        tau_cmd, next_state, diag = ctrl.step(state, meas, dt_c)
+        seen = meas if sensor_hook is None else sensor_hook(meas)
+        tau_cmd, next_state, diag = ctrl.step(state, seen, dt_c)
         if tau_hook is not None:
             tau_cmd = tau_hook(t, tau_cmd)
         tau, sat = saturate(tau_cmd, tau_max)
         if k % per_sample == 0:
             xc = state.as_tuple()
+            if sensor_hook is not None:  # rows report errors of the truth, not of the sensors
+                diag = ctrl.evaluate(xc, meas).diagnostics
             rows.append(make_row(scenario, t, xp, xc, tau, diag, sat,
                                  _V4(scenario, ctrl, xc, meas, truth_known)))
         if k == n_steps:

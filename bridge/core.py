@@ -1,0 +1,473 @@
+"""The bridge's decision logic, free of sockets: messages in, messages out.
+
+:class:`BridgeCore` is driven by two calls, ``handle(msg, now)`` for each MAVLink
+message received (from a live link or read from a log) and ``tick(now)`` between
+them; both return the messages to send. ``now`` is the caller's wall clock in
+seconds: it is used only for heartbeats, retries, keep-alives and the staleness
+failsafe. The controller itself integrates with the differences of the *vehicle's*
+timestamps (``time_boot_ms``/``time_usec``), never with ``now``.
+
+Data path (architecture page): message → :func:`bridge.codecs.decode_telemetry` →
+:class:`TelemetryAssembler` (latest attitude, position and velocity on the vehicle
+clock; complete, fresh states) → :meth:`AdaptivePathFollower.evaluate` → saturate →
+:func:`bridge.codecs.encode_setpoint`.
+
+The sampled controller is advanced lazily: at the state of time t_k the core first
+integrates the controller from t_{k−1} to t_k with the measurement of t_{k−1} held
+(the zero-order hold the plant saw), then computes τ_k. With a constant period this
+is exactly the in-process ``sampled`` loop of ``sim.runner``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from controller.adaptive import AdaptivePathFollower, ControllerState, Measurement
+from controller.model import saturate
+
+from . import codecs
+from .codecs import (
+    Attitude,
+    Encoder,
+    GlobalPosition,
+    Limits,
+    Position,
+    RcMapping,
+    Rejected,
+    WaterVelocity,
+)
+from .mav import mavlink
+
+Vec3 = tuple[float, float, float]
+
+
+class VelocitySource(StrEnum):
+    WATER = "water"    # ν_r measured (DEBUG_VECT VEL_WATER): the paper's assumption
+    GROUND = "ground"  # ν_r ≈ Jᵀ (v_ground − v̂_c), certainty equivalence
+
+
+class PositionSource(StrEnum):
+    LOCAL = "local"    # LOCAL_POSITION_NED
+    GLOBAL = "global"  # GLOBAL_POSITION_INT about an origin
+
+
+@dataclass(frozen=True)
+class BridgeSettings:
+    encoder: Encoder = Encoder.MANUAL_CONTROL
+    velocity_source: VelocitySource = VelocitySource.WATER
+    position_source: PositionSource = PositionSource.LOCAL
+    vehicle_system_id: int = 1
+    vehicle_component_id: int = 1
+    system_id: int = 1
+    component_id: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+    telemetry_timeout_s: float = 1.0   # wall clock: no fresh state for this long → failsafe
+    max_skew_s: float = 0.1            # vehicle time between the parts of one state
+    max_gap_s: float = 0.5             # vehicle time: longer gaps hold the controller state
+    keepalive_s: float = 0.25          # wall clock: re-send the last setpoint this often
+    heartbeat_s: float = 1.0
+    stream_retry_s: float = 1.0
+    status_period_s: float = 5.0       # wall clock, one status line
+    report_hz: float = 2.0             # vehicle time: state reports to the GCS
+    reboot_backstep_s: float = 1.0     # a clock going back more than this may be a reboot …
+    reboot_confirm: int = 3            # … once this many messages agree on the new timeline
+    water_velocity_name: str = codecs.WATER_VELOCITY_NAME
+    origin: tuple[float, float] | None = None  # for GLOBAL_POSITION_INT; None: first fix
+    limits: Limits = field(default_factory=Limits)
+    rc: RcMapping = field(default_factory=RcMapping)
+
+
+STREAMS = {  # message id → name, for SET_MESSAGE_INTERVAL
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT",
+    mavlink.MAVLINK_MSG_ID_DEBUG_VECT: "DEBUG_VECT",
+}
+
+
+@dataclass
+class Counters:
+    received: Counter = field(default_factory=Counter)   # by message type, vehicle only
+    rejected: Counter = field(default_factory=Counter)   # by reason
+    foreign: int = 0        # from another system/component than the vehicle
+    steps: int = 0          # control steps run
+    saturated: list = field(default_factory=lambda: [0, 0, 0])  # steps saturated, per axis
+    setpoints_sent: int = 0
+    keepalives: int = 0
+    zero_setpoints: int = 0
+    stale_events: int = 0
+    gaps: int = 0
+    reboots: int = 0
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One control step, in full precision (the bridge's --state-csv row)."""
+
+    t_ms: int
+    state: ControllerState       # the controller state at t (before τ is applied)
+    tau: Vec3                    # commanded after saturation [N, N, N·m]
+    tau_unsaturated: Vec3
+    saturated: tuple[bool, bool, bool]
+    pos_err_m: float
+    heading_err_rad: float
+    zeta: float
+    adapted: bool                # whether the step into this state adapted v̂_c, φ̂
+
+
+class TelemetryAssembler:
+    """The latest attitude, position and velocity, each on the vehicle's clock.
+
+    Rejects duplicated and out-of-order samples; a clock that goes back by more than
+    ``reboot_backstep_s`` on ``reboot_confirm`` consecutive samples that agree with each
+    other is taken as a vehicle reboot, and the timeline restarts.
+    """
+
+    def __init__(self, settings: BridgeSettings):
+        self.s = settings
+        self.need = {"attitude", "position"}
+        if settings.velocity_source is VelocitySource.WATER:
+            self.need.add("water")
+        self.origin = settings.origin
+        self.latest: dict[str, object] = {}
+        self._candidates: list[float] = []
+
+    def reset(self) -> None:
+        self.latest.clear()
+        self._candidates.clear()
+
+    def add(self, sample) -> str | None:
+        """Store a sample. Returns None if kept, else a reason: "duplicate",
+        "out_of_order", "reboot" (kept, timeline restarted), "unused", "reboot_pending"."""
+        if isinstance(sample, Attitude):
+            kind = "attitude"
+        elif isinstance(sample, WaterVelocity):
+            if "water" not in self.need:
+                return "unused"
+            kind = "water"
+        elif isinstance(sample, GlobalPosition):
+            if self.s.position_source is not PositionSource.GLOBAL:
+                return "unused"
+            if self.origin is None:
+                self.origin = (sample.lat_deg, sample.lon_deg)
+            sample = sample.to_local(self.origin)
+            kind = "position"
+        elif isinstance(sample, Position):
+            if self.s.position_source is not PositionSource.LOCAL:
+                return "unused"
+            kind = "position"
+        else:
+            return "unused"
+        prev = self.latest.get(kind)
+        if prev is not None and sample.t_us <= prev.t_us:
+            backstep_us = self.s.reboot_backstep_s * 1e6
+            if prev.t_us - sample.t_us > backstep_us:
+                c = self._candidates
+                if c and not (c[-1] <= sample.t_us <= c[-1] + backstep_us):
+                    c.clear()
+                c.append(sample.t_us)
+                if len(c) < self.s.reboot_confirm:
+                    return "reboot_pending"
+                self.reset()
+                self.latest[kind] = sample
+                return "reboot"
+            return "duplicate" if sample.t_us == prev.t_us else "out_of_order"
+        self._candidates.clear()
+        self.latest[kind] = sample
+        return None
+
+    def missing(self) -> list[str]:
+        return sorted(self.need - set(self.latest))
+
+    def complete(self):
+        """(t_us, attitude, position, water or None) if every part is present and they
+        agree in time within max_skew_s; t_us is the oldest part's time."""
+        if not self.need.issubset(self.latest):
+            return None
+        times = [self.latest[k].t_us for k in self.need]
+        if max(times) - min(times) > self.s.max_skew_s * 1e6:
+            return None
+        return (min(times), self.latest["attitude"], self.latest["position"],
+                self.latest.get("water"))
+
+
+class BridgeCore:
+    """Heartbeat, stream requests, telemetry → controller → setpoints, failsafes."""
+
+    def __init__(self, controller: AdaptivePathFollower, initial_state: ControllerState,
+                 settings: BridgeSettings, tau_max: Vec3, control_rate_hz: float,
+                 log: Callable[[str], None] = lambda line: None,
+                 on_step: Callable[[StepRecord], None] | None = None):
+        self.ctrl = controller
+        self.state = initial_state
+        self.s = settings
+        self.tau_max = tau_max
+        self.period_s = 1.0 / control_rate_hz
+        self._period_us = round(1e6 / control_rate_hz)
+        self.log = log
+        self.on_step = on_step
+        self.counters = Counters()
+        self.assembler = TelemetryAssembler(settings)
+        self.vehicle_seen = False
+        self.streams_ok = False
+        self.stale = False
+        self._t_last: int | None = None          # vehicle time [µs] of the last step
+        self._prev: tuple | None = None           # (measurement, state_dot) of that step
+        self._last_fresh_wall: float | None = None
+        self._last_setpoint = None
+        self._last_send_wall = -math.inf
+        self._next_heartbeat = -math.inf
+        self._next_stream_request = -math.inf
+        self._next_wait_line = -math.inf
+        self._next_status = None
+        self._next_report_t = -math.inf
+        self._acks = 0
+        self._status_steps = 0
+        self._status_t0: float | None = None
+        self.last_record: StepRecord | None = None
+        self._last_time_usec = 0
+
+    # ---- messages in ------------------------------------------------------------------
+    def handle(self, msg, now: float) -> list:
+        typ = msg.get_type()
+        if typ == "BAD_DATA":
+            self.counters.rejected["bad_data"] += 1
+            return []
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != (self.s.vehicle_system_id,
+                                                             self.s.vehicle_component_id):
+            self.counters.foreign += 1
+            return []
+        self.counters.received[typ] += 1
+        out: list = []
+        if typ == "HEARTBEAT":
+            if not self.vehicle_seen:
+                self.vehicle_seen = True
+                self.log(f"vehicle heartbeat from system {self.s.vehicle_system_id} component "
+                         f"{self.s.vehicle_component_id} (type {msg.type}); requesting streams")
+                out += self._stream_requests(now)
+            return out
+        if typ == "COMMAND_ACK":
+            if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                if msg.result == mavlink.MAV_RESULT_ACCEPTED:
+                    self._acks += 1
+                    if self._acks >= len(self._wanted_streams()):
+                        self.streams_ok = True
+                else:
+                    self.counters.rejected["stream_refused"] += 1
+            return out
+        try:
+            sample = codecs.decode_telemetry(msg, self.s.limits, self.s.water_velocity_name)
+        except Rejected as rej:
+            self.counters.rejected[rej.reason] += 1
+            return out
+        if sample is None:
+            return out
+        verdict = self.assembler.add(sample)
+        if verdict == "reboot":
+            self.counters.reboots += 1
+            self.log(f"vehicle clock went back to {sample.t_us / 1e6:.3f} s (reboot?): timeline "
+                     "restarted, streams requested again")
+            self._t_last = None
+            self._prev = None
+            self.streams_ok = False
+            self._acks = 0
+            self._next_stream_request = -math.inf
+            out += self._stream_requests(now)
+        elif verdict in ("duplicate", "out_of_order", "reboot_pending"):
+            self.counters.rejected[verdict] += 1
+            return out
+        elif verdict == "unused":
+            return out
+        if not self.vehicle_seen:
+            return out
+        state = self.assembler.complete()
+        if state is None:
+            return out
+        t_us = state[0]
+        if self._t_last is not None and t_us < self._t_last + self._period_us - 1000:
+            return out  # not yet time for the next step at the configured rate (1 ms slack)
+        return out + self._control_step(state, now)
+
+    # ---- the control step -------------------------------------------------------------
+    def _control_step(self, parts, now: float) -> list:
+        t_us, att, pos, water = parts
+        out: list = []
+        if self.stale:
+            self.stale = False
+            gap = now - (self._last_fresh_wall if self._last_fresh_wall is not None else now)
+            self.log(f"telemetry fresh again after {gap:.1f} s: control resumed")
+            out.append(codecs.statustext("vesselguide: telemetry back, control resumed",
+                                         mavlink.MAV_SEVERITY_INFO))
+        self._last_fresh_wall = now
+        adapted = True
+        if self._t_last is not None and self._prev is not None:
+            dt = (t_us - self._t_last) / 1e6  # exact for whole microseconds
+            if dt > self.s.max_gap_s:
+                self.counters.gaps += 1
+                adapted = False
+                self.log(f"telemetry gap of {dt:.2f} s on the vehicle clock: controller state "
+                         "held, not integrated across it")
+            else:
+                prev_meas, prev_dot = self._prev
+                self.state = self.ctrl.advance(self.state, prev_meas, dt, True, prev_dot)
+        psi = att.yaw_rad
+        if water is not None:
+            nu = (water.u_m_s, water.v_m_s, water.r_rad_s)
+        else:  # ν_r ≈ Jᵀ (v_ground − v̂_c), with the current estimate of this instant
+            c, s = math.cos(psi), math.sin(psi)
+            dn = pos.v_north_m_s - self.state.vc_hat[0]
+            de = pos.v_east_m_s - self.state.vc_hat[1]
+            nu = (c * dn + s * de, -s * dn + c * de, att.yaw_rate_rad_s)
+        meas = Measurement((pos.north_m, pos.east_m, psi), nu)
+        ev = self.ctrl.evaluate(self.state.as_tuple(), meas)
+        self._t_last = t_us
+        self._prev = (meas, ev.state_dot)
+        self.counters.steps += 1
+        self._status_steps += 1
+        if not all(math.isfinite(v) for v in ev.tau):
+            self.counters.rejected["controller_non_finite"] += 1
+            self.log("controller produced a non-finite wrench: zero thrust sent")
+            return out + [self._zero(now, t_us)]
+        tau, clipped = saturate(ev.tau, self.tau_max)
+        for i in range(3):
+            self.counters.saturated[i] += clipped[i]
+        time_usec = t_us
+        t_ms = t_us // 1000
+        sp = codecs.encode_setpoint(
+            self.s.encoder, codecs.normalise(tau, self.tau_max),
+            target_system=self.s.vehicle_system_id,
+            target_component=self.s.vehicle_component_id, time_usec=time_usec, rc=self.s.rc)
+        out.append(sp)
+        out.append(codecs.debug_vect(codecs.TAU_REPORT_NAME, time_usec, *tau))
+        self._last_setpoint = sp
+        self._last_send_wall = now
+        self.counters.setpoints_sent += 1
+        d = ev.diagnostics
+        rec = StepRecord(t_ms, self.state, tau, ev.tau, clipped, d.pos_err_m,
+                         d.heading_err_rad, d.zeta, adapted)
+        self.last_record = rec
+        self._last_time_usec = time_usec
+        if self.on_step is not None:
+            self.on_step(rec)
+        if t_us >= self._next_report_t:
+            self._next_report_t = t_us + 1e6 / self.s.report_hz
+            out += self._reports(rec, time_usec)
+        return out
+
+    def _reports(self, rec: StepRecord, time_usec: int) -> list:
+        """Controller state for a ground station: path error, current estimate, φ̂."""
+        st = rec.state
+        t_ms = rec.t_ms
+        msgs = [
+            codecs.debug_vect(codecs.ERROR_REPORT_NAME, time_usec, rec.pos_err_m,
+                              rec.heading_err_rad, rec.zeta),
+            codecs.debug_vect(codecs.CURRENT_REPORT_NAME, time_usec, st.vc_hat[0],
+                              st.vc_hat[1], st.gamma),
+            codecs.named_value_float("VG_PATHERR", t_ms, rec.pos_err_m),
+        ]
+        for i, v in enumerate(st.phi_hat):
+            msgs.append(codecs.named_value_float(f"VG_PHI{i}", t_ms, v))
+        return msgs
+
+    def _zero(self, now: float, t_us: int | None = None):
+        t = self._last_time_usec if t_us is None else t_us
+        self.counters.zero_setpoints += 1
+        self._last_send_wall = now
+        return codecs.encode_setpoint(
+            self.s.encoder, (0.0, 0.0, 0.0), target_system=self.s.vehicle_system_id,
+            target_component=self.s.vehicle_component_id, time_usec=t, rc=self.s.rc)
+
+    # ---- the clock ----------------------------------------------------------------------
+    def _wanted_streams(self) -> list[int]:
+        ids = [mavlink.MAVLINK_MSG_ID_ATTITUDE]
+        if self.s.position_source is PositionSource.GLOBAL:
+            ids.append(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+        if (self.s.position_source is PositionSource.LOCAL
+                or self.s.velocity_source is VelocitySource.GROUND):
+            ids.append(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+        if self.s.velocity_source is VelocitySource.WATER:
+            ids.append(mavlink.MAVLINK_MSG_ID_DEBUG_VECT)
+        return ids
+
+    def _stream_requests(self, now: float) -> list:
+        if now < self._next_stream_request:
+            return []
+        self._next_stream_request = now + self.s.stream_retry_s
+        interval_us = round(self.period_s * 1e6)
+        return [mavlink.MAVLink_command_long_message(
+            self.s.vehicle_system_id, self.s.vehicle_component_id,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(mid), float(interval_us),
+            0, 0, 0, 0, 0) for mid in self._wanted_streams()]
+
+    def heartbeat(self):
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+            mavlink.MAV_STATE_ACTIVE, 3)
+
+    def tick(self, now: float) -> list:
+        out: list = []
+        if now >= self._next_heartbeat:
+            self._next_heartbeat = now + self.s.heartbeat_s
+            out.append(self.heartbeat())
+        if not self.vehicle_seen:
+            if now >= self._next_wait_line:
+                self._next_wait_line = now + 5.0
+                self.log(f"waiting for the vehicle's heartbeat (system {self.s.vehicle_system_id}"
+                         f", component {self.s.vehicle_component_id})")
+            return out
+        complete = self.assembler.complete() is not None
+        if not self.streams_ok and not (complete and self.counters.steps > 0):
+            out += self._stream_requests(now)
+        if self.counters.steps == 0 and now >= self._next_wait_line:
+            self._next_wait_line = now + 5.0
+            missing = self.assembler.missing()
+            what = ", ".join(missing) if missing else "parts of one state within max_skew_s"
+            self.log(f"waiting for telemetry: {what}")
+        if self._last_fresh_wall is not None:
+            if not self.stale and now - self._last_fresh_wall > self.s.telemetry_timeout_s:
+                self.stale = True
+                self.counters.stale_events += 1
+                self.log(f"no fresh telemetry for {now - self._last_fresh_wall:.1f} s: "
+                         "zero thrust, adaptation frozen")
+                out.append(codecs.statustext("vesselguide: telemetry stale, thrust zeroed"))
+                out.append(self._zero(now))
+            elif self.stale and now - self._last_send_wall >= self.s.keepalive_s:
+                out.append(self._zero(now))
+            elif (not self.stale and self._last_setpoint is not None
+                  and now - self._last_send_wall >= self.s.keepalive_s):
+                self.counters.keepalives += 1
+                self._last_send_wall = now
+                out.append(self._last_setpoint)
+        if self._next_status is None:
+            self._next_status = now + self.s.status_period_s
+            self._status_t0 = now
+        elif now >= self._next_status:
+            self.log(self.status_line(now))
+            self._next_status = now + self.s.status_period_s
+        return out
+
+    def status_line(self, now: float) -> str:
+        c = self.counters
+        span = max(now - (self._status_t0 or now), 1e-9)
+        rate = self._status_steps / span
+        self._status_steps, self._status_t0 = 0, now
+        rec = self.last_record
+        if rec is None:
+            head = "no control step yet"
+        else:
+            head = (f"t={rec.t_ms / 1000:.1f} s path error {rec.pos_err_m:.3f} m heading "
+                    f"{math.degrees(rec.heading_err_rad):+.2f} deg, current "
+                    f"({rec.state.vc_hat[0]:+.3f}, {rec.state.vc_hat[1]:+.3f}) m/s")
+        rej = sum(c.rejected.values())
+        detail = ", ".join(f"{k} {v}" for k, v in sorted(c.rejected.items()))
+        return (f"{head}; {rate:.1f} steps/s; rejected {rej}"
+                + (f" ({detail})" if detail else "")
+                + f"; foreign {c.foreign}; saturated {sum(c.saturated)}"
+                + ("; STALE" if self.stale else ""))
+
+    def shutdown(self, now: float) -> list:
+        """Zero thrust, a few times over (UDP may drop one)."""
+        return [self._zero(now) for _ in range(3)]

@@ -1,0 +1,272 @@
+"""BridgeCore without sockets: the plumbing is exact, and each failsafe does what it says."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from mavwire import Wire, f32, heartbeat, telemetry
+
+from bridge.codecs import Encoder, normalise
+from bridge.core import BridgeCore, BridgeSettings, VelocitySource
+from bridge.mav import mavlink
+from controller.adaptive import Measurement
+from controller.model import saturate
+from sim.runner import Mode, run
+
+SETPOINT = {"SET_ACTUATOR_CONTROL_TARGET", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"}
+
+
+def _core(paper, **kw):
+    logs = []
+    s = BridgeSettings(**kw)
+    core = BridgeCore(paper.controller, paper.initial_controller_state, s,
+                      paper.model.tau_max, paper.control_rate_hz, log=logs.append)
+    return core, logs
+
+
+def _decode_tau(msg, tau_max, rc):
+    """The plant's side of each encoder, written out here independently."""
+    t = msg.get_type()
+    if t == "SET_ACTUATOR_CONTROL_TARGET":
+        n = (msg.controls[3], msg.controls[4], msg.controls[2])
+    elif t == "MANUAL_CONTROL":
+        n = (msg.x / 1000, msg.y / 1000, msg.r / 1000)
+    else:
+        ch = [getattr(msg, f"chan{i}_raw") for i in range(1, 19)]
+        n = tuple((ch[c - 1] - rc.trim_us) / rc.range_us
+                  for c in (rc.surge_channel, rc.sway_channel, rc.yaw_channel))
+    return tuple(a * b for a, b in zip(n, tau_max, strict=True))
+
+
+def _loop(paper, core, seconds):
+    """A plant driven through the core, messages packed and parsed both ways."""
+    veh, wire_out = Wire(1, 1), Wire(1, 191)
+    plant = paper.plant
+    n_sub = paper.plant_steps_per_control
+    dt = 1.0 / paper.control_rate_hz
+    xp = paper.initial_plant_state
+    core.handle(veh(heartbeat()), 0.0)
+    traj, tau = [], (0.0, 0.0, 0.0)
+    for k in range(round(seconds / dt)):
+        if k % round(1 / dt) == 0:
+            traj.append(xp)
+        out = []
+        for m in telemetry(xp, k * dt, paper.current_ned):
+            out += core.handle(veh(m), k * dt)
+        sps = [wire_out(m) for m in out if m.get_type() in SETPOINT]
+        assert len(sps) <= 1
+        if sps:
+            tau = _decode_tau(sps[0], paper.model.tau_max, core.s.rc)
+        for _ in range(n_sub):
+            xp = plant.rk4_step(xp, tau, dt / n_sub)
+    return np.array(traj)
+
+
+def _wire_hooks(paper, scale=None):
+    tm = paper.model.tau_max
+
+    def sensor(m):
+        return Measurement(tuple(f32(v) for v in m.eta), tuple(f32(v) for v in m.nu_r))
+
+    def actuator(t, tau):
+        n = normalise(saturate(tau, tm)[0], tm)
+        n = [f32(a) for a in n] if scale is None else [round(a * scale) / scale for a in n]
+        return tuple(a * b for a, b in zip(n, tm, strict=True))
+
+    return sensor, actuator
+
+
+@pytest.mark.parametrize("encoder, scale", [("actuator_control_target", None),
+                                            ("manual_control", 1000),
+                                            ("rc_override", 500)])
+def test_core_loop_is_the_in_process_sampled_loop_exactly(paper, encoder, scale):
+    """Same states, same dt, same arithmetic: with the in-process loop given the wire's
+    float32 sensors and the encoder's quantisation, the trajectories are identical."""
+    core, _ = _core(paper, encoder=Encoder(encoder))
+    traj = _loop(paper, core, 30.0)
+    sensor, actuator = _wire_hooks(paper, scale)
+    ref = run(paper, mode=Mode.SAMPLED, duration_s=29.0, sensor_hook=sensor, tau_hook=actuator)
+    xy = np.array([[r["x"], r["y"]] for r in ref.rows])
+    np.testing.assert_array_equal(traj[:, :2], xy)
+
+
+def test_dt_comes_from_vehicle_timestamps_not_the_wall_clock(paper):
+    """Two cores fed the same telemetry at different wall times compute the same wrench."""
+    a, _ = _core(paper)
+    b, _ = _core(paper)
+    veh = Wire(1, 1)
+    xp = paper.initial_plant_state
+    for core, wall in ((a, lambda k: 0.05 * k), (b, lambda k: 7.0 + 0.9 * k * k)):
+        core.handle(veh(heartbeat()), wall(0))
+        for k in range(10):
+            for m in telemetry(xp, 0.05 * k, paper.current_ned):
+                core.handle(veh(m), wall(k))
+    assert a.state == b.state and a.last_record.tau == b.last_record.tau
+
+
+def test_messages_from_other_ids_are_ignored(paper):
+    core, _ = _core(paper)
+    stranger = Wire(7, 1)
+    other_comp = Wire(1, 42)
+    core.handle(Wire(1, 1)(heartbeat()), 0.0)
+    for w in (stranger, other_comp):
+        for m in telemetry(paper.initial_plant_state, 0.0):
+            assert core.handle(w(m), 0.0) == []
+    assert core.counters.foreign == 6 and core.counters.steps == 0
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1e9])
+def test_non_finite_or_absurd_fields_are_rejected_and_counted(paper, bad):
+    core, _ = _core(paper)
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    att, lpn, vw = telemetry(paper.initial_plant_state, 0.0)
+    lpn.x = bad
+    outs = [core.handle(veh(m), 0.0) for m in (att, lpn, vw)]
+    assert not any(m.get_type() in SETPOINT for o in outs for m in o)
+    reason = "non_finite" if not math.isfinite(bad) else "out_of_range"
+    assert core.counters.rejected[reason] == 1 and core.counters.steps == 0
+    # the next clean sample is controlled normally
+    lpn2 = telemetry(paper.initial_plant_state, 0.0)[1]
+    out = core.handle(veh(lpn2), 0.0)
+    assert [m.get_type() for m in out if m.get_type() in SETPOINT] == ["MANUAL_CONTROL"]
+
+
+def test_duplicates_and_out_of_order_samples_are_dropped(paper):
+    core, _ = _core(paper)
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    for t in (0.0, 0.05, 0.1):
+        for m in telemetry(paper.initial_plant_state, t):
+            core.handle(veh(m), t)
+    steps = core.counters.steps
+    for m in telemetry(paper.initial_plant_state, 0.1):   # duplicate
+        core.handle(veh(m), 0.2)
+    for m in telemetry(paper.initial_plant_state, 0.05):  # older
+        core.handle(veh(m), 0.2)
+    assert core.counters.steps == steps
+    assert core.counters.rejected["duplicate"] == 3
+    assert core.counters.rejected["out_of_order"] == 3
+
+
+def test_stale_telemetry_zeroes_thrust_freezes_adaptation_and_recovers(paper):
+    core, logs = _core(paper, telemetry_timeout_s=1.0)
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    core.tick(0.0)
+    xp = paper.initial_plant_state
+    for k in range(10):
+        for m in telemetry(xp, 0.05 * k):
+            core.handle(veh(m), 0.05 * k)
+    frozen = core.state
+    out = core.tick(1.6)  # 1.15 s after the last fresh state
+    types = [m.get_type() for m in out]
+    assert "STATUSTEXT" in types and "MANUAL_CONTROL" in types
+    zero = next(m for m in out if m.get_type() == "MANUAL_CONTROL")
+    assert (zero.x, zero.y, zero.r) == (0, 0, 0)
+    assert core.stale and any("zero thrust" in line for line in logs)
+    later = core.tick(1.9)  # zero setpoints keep coming while stale
+    assert [(m.x, m.y, m.r) for m in later if m.get_type() == "MANUAL_CONTROL"] == [(0, 0, 0)]
+    assert core.state == frozen
+    # telemetry returns 5 s later on the vehicle clock: the state is held across the gap
+    for m in telemetry(xp, 5.45):
+        out = core.handle(veh(m), 6.0)
+    assert not core.stale and core.counters.gaps == 1
+    assert core.state.vc_hat == frozen.vc_hat and core.state.gamma == frozen.gamma
+    assert any(m.get_type() == "MANUAL_CONTROL" and m.x != 0 for m in out)
+    for m in telemetry(xp, 5.5):
+        core.handle(veh(m), 6.05)
+    assert core.state.vc_hat != frozen.vc_hat  # adapting again
+
+
+def test_a_vehicle_reboot_restarts_the_timeline_without_a_huge_or_negative_dt(paper):
+    core, logs = _core(paper)
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    xp = paper.initial_plant_state
+    for k in range(200):  # 10 s
+        for m in telemetry(xp, 0.05 * k):
+            core.handle(veh(m), 0.05 * k)
+    before = core.state
+    steps = core.counters.steps
+    seen = []
+    for k in range(3):  # vehicle came back with its clock at 0
+        for m in telemetry(xp, 0.05 * k):
+            seen += core.handle(veh(m), 10.0 + 0.05 * k)
+    assert core.counters.reboots == 1
+    assert any("reboot" in line for line in logs)
+    assert any(m.get_type() == "COMMAND_LONG" for m in seen)  # streams requested again
+    # the first step after the reboot does not integrate (no dt), later ones use 50 ms
+    assert core.counters.steps > steps
+    assert abs(core.state.gamma - before.gamma) < 3 * 0.05 * 1.0
+
+
+def test_a_single_backwards_timestamp_is_not_a_reboot(paper):
+    core, _ = _core(paper)
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    for k in range(100):
+        for m in telemetry(paper.initial_plant_state, 0.05 * k):
+            core.handle(veh(m), 0.0)
+    att = telemetry(paper.initial_plant_state, 0.2)[0]
+    core.handle(veh(att), 0.0)
+    assert core.counters.reboots == 0 and core.counters.rejected["reboot_pending"] == 1
+
+
+def test_saturation_is_applied_and_counted(paper):
+    tiny = replace(paper.model, tau_max=(50.0, 50.0, 5.0))
+    sc = replace(paper, model=tiny)
+    core = BridgeCore(sc.controller, sc.initial_controller_state, BridgeSettings(),
+                      tiny.tau_max, sc.control_rate_hz)
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    out = []
+    for m in telemetry(sc.initial_plant_state, 0.0):
+        out += core.handle(veh(m), 0.0)
+    sp = next(m for m in out if m.get_type() == "MANUAL_CONTROL")
+    assert (sp.x, sp.y, sp.r) == (1000, 1000, 1000)
+    assert core.counters.saturated == [1, 1, 1]
+    assert core.last_record.tau == (50.0, 50.0, 5.0)
+
+
+def test_ground_velocity_source_uses_the_current_estimate(paper):
+    core, _ = _core(paper, velocity_source=VelocitySource.GROUND)
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    xp = (30.0, 0.0, math.pi / 2, 0.4, 0.1, 0.0)
+    att, lpn, _ = telemetry(xp, 0.0, paper.current_ned)
+    core.handle(veh(att), 0.0)
+    out = core.handle(veh(lpn), 0.0)  # complete without VEL_WATER
+    assert any(m.get_type() == "MANUAL_CONTROL" for m in out)
+    # ν_r ≈ Jᵀ (v_ground − v̂_c) with v̂_c = 0.7 v_c: the sensed u_r differs from the truth
+    exp = paper.controller.evaluate(
+        paper.initial_controller_state.as_tuple(),
+        Measurement((30.0, 0.0, f32(math.pi / 2)),
+                    _jt(f32(math.pi / 2), f32(lpn.vx) - 0.7, f32(lpn.vy) + 0.7, 0.0)))
+    assert core.last_record.tau_unsaturated == pytest.approx(exp.tau, rel=1e-9)
+
+
+def _jt(psi, vn, ve, r):
+    c, s = math.cos(psi), math.sin(psi)
+    return (c * vn + s * ve, -s * vn + c * ve, r)
+
+
+def test_no_control_before_the_vehicle_heartbeat(paper):
+    core, logs = _core(paper)
+    core.tick(0.0)
+    assert any("waiting for the vehicle's heartbeat" in line for line in logs)
+    out = []
+    for m in telemetry(paper.initial_plant_state, 0.0):
+        out += core.handle(Wire(1, 1)(m), 0.0)
+    assert out == [] and core.counters.steps == 0
+
+
+def test_stream_requests_ask_for_what_the_sources_need(paper):
+    core, _ = _core(paper)
+    out = core.handle(Wire(1, 1)(heartbeat()), 0.0)
+    asked = sorted(int(m.param1) for m in out if m.get_type() == "COMMAND_LONG")
+    assert asked == sorted([mavlink.MAVLINK_MSG_ID_ATTITUDE,
+                            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                            mavlink.MAVLINK_MSG_ID_DEBUG_VECT])
+    assert all(m.param2 == 50000 for m in out if m.get_type() == "COMMAND_LONG")

@@ -1,0 +1,190 @@
+"""bridge.report: the figures show the run's data, the page links them, matplotlib is optional."""
+
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bridge.output import write_csv
+from bridge.report import (
+    PlotExtraMissing,
+    plot_current,
+    plot_forces,
+    plot_parameters,
+    plot_trajectory,
+    render_markdown,
+    report_from_csv,
+    write_report,
+)
+from sim.metrics import summarize
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+FIGURES = ("trajectory", "errors", "current", "parameters", "forces", "lyapunov")
+
+
+@pytest.fixture(scope="module")
+def short_run(paper):
+    from sim.runner import Mode, run
+    return run(paper, mode=Mode.SAMPLED, duration_s=60.0)
+
+
+@pytest.fixture(scope="module")
+def short_summary(paper, short_run):
+    return summarize(short_run.rows, paper.model.unknown_names,
+                     current_ned=paper.current_ned, phi_u_true=paper.model.phi_u)
+
+
+def _axes(n=1):
+    """Axes on a bare Figure: no pyplot, no global state to clean up."""
+    from matplotlib.figure import Figure
+    fig = Figure()
+    return fig.subplots(n, 1) if n > 1 else fig.subplots()
+
+
+def _column(rows, key):
+    return [r[key] for r in rows]
+
+
+def test_every_figure_is_a_png_linked_from_the_report(tmp_path, short_run, short_summary,
+                                                      paper_config):
+    pytest.importorskip("matplotlib")
+    paths = write_report(rows=short_run.rows, columns=list(short_run.columns),
+                         out_dir=tmp_path / "rep", summary=short_summary, config=paper_config)
+    assert set(paths) == {*FIGURES, "report"}
+    for name in FIGURES:
+        data = paths[name].read_bytes()
+        assert paths[name] == tmp_path / "rep" / f"{name}.png"
+        assert data[:8] == PNG_SIGNATURE, name
+        assert len(data) > 5000, name
+    md = paths["report"].read_text(encoding="utf-8")
+    assert md.startswith("# vesselguide run")
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert sorted(links) == sorted(f"{n}.png" for n in FIGURES)
+    for fig_no in (2, 3, 4, 5):
+        assert f"Fig. {fig_no}" in md
+    for key in short_summary:
+        assert f"`{key}`" in md
+    assert "| `duration_s` | 60 |" in md
+    cell = re.search(r"^\| `final_pos_err_m` \| (\S+) \|$", md, re.M).group(1)
+    assert float(cell) == pytest.approx(short_summary["final_pos_err_m"], rel=1e-4)
+
+
+def test_lyapunov_figure_is_left_out_when_V4_is_unknown(tmp_path, short_run):
+    pytest.importorskip("matplotlib")
+    rows = [{**r, "V4": None} for r in short_run.rows]
+    paths = write_report(rows=rows, columns=list(short_run.columns), out_dir=tmp_path)
+    assert "lyapunov" not in paths
+    assert not (tmp_path / "lyapunov.png").exists()
+    assert "lyapunov.png" not in paths["report"].read_text(encoding="utf-8")
+
+
+def test_trajectory_plots_the_run_east_right_north_up_and_the_whole_path(short_run,
+                                                                         paper_config):
+    pytest.importorskip("matplotlib")
+    ax = _axes()
+    art = plot_trajectory(ax, short_run.rows, paper_config)
+    rows = short_run.rows
+    vessel = art["vessel"]
+    assert list(vessel.get_xdata()) == _column(rows, "y")  # east horizontal
+    assert list(vessel.get_ydata()) == _column(rows, "x")  # north vertical
+    assert list(art["desired"].get_xdata()) == _column(rows, "y_d")
+    assert list(art["desired"].get_ydata()) == _column(rows, "x_d")
+    # The start marker is the vessel's initial position (30 m N, 0 m E).
+    assert list(art["start"].get_xdata()) == pytest.approx([0.0])
+    assert list(art["start"].get_ydata()) == pytest.approx([30.0])
+    # The path curve is the whole lemniscate (a = 40 m), also where the vessel never was.
+    north = art["path"].get_ydata()
+    assert max(north) == pytest.approx(40.0, abs=1e-6)
+    assert min(north) == pytest.approx(-40.0, abs=1e-3)
+    assert min(_column(rows, "x")) > -30.0
+    assert ax.get_aspect() == 1.0
+    assert ax.get_xlabel() == "east [m]" and ax.get_ylabel() == "north [m]"
+
+
+def test_relative_parameter_errors_start_at_30_percent_and_end_at_the_summary(
+        short_run, short_summary, paper_config, paper):
+    pytest.importorskip("matplotlib")
+    names = paper.model.unknown_names
+    art = plot_parameters(_axes(), short_run.rows, names, paper_config)
+    assert list(art) == list(names)
+    for name, line in art.items():
+        assert line.get_xdata()[0] == 0.0
+        assert line.get_ydata()[0] == pytest.approx(30.0, abs=1e-9), name
+        assert line.get_ydata()[-1] == pytest.approx(short_summary["phi_rel_err_pct"][name])
+
+
+def test_without_config_the_raw_estimates_are_plotted_and_the_title_says_so(short_run, paper):
+    pytest.importorskip("matplotlib")
+    ax = _axes()
+    art = plot_parameters(ax, short_run.rows, paper.model.unknown_names)
+    for name, line in art.items():
+        assert list(line.get_ydata()) == _column(short_run.rows, f"phi_hat_{name}")
+    assert "raw" in ax.get_title() and "no config" in ax.get_title()
+
+
+def test_current_figure_shows_truth_and_error_norm(short_run, paper_config):
+    pytest.importorskip("matplotlib")
+    ax, err_ax = _axes(2)
+    art = plot_current(ax, short_run.rows, paper_config, error_ax=err_ax)
+    assert list(art["vc_hat_n"].get_ydata()) == _column(short_run.rows, "vc_hat_n")
+    assert list(art["vc_n"].get_ydata()) == [1.0, 1.0]
+    assert list(art["vc_e"].get_ydata()) == [-1.0, -1.0]
+    expected = [math.hypot(1.0 - r["vc_hat_n"], -1.0 - r["vc_hat_e"]) for r in short_run.rows]
+    assert list(art["error"].get_ydata()) == pytest.approx(expected)
+    assert expected[0] == pytest.approx(math.hypot(0.3, 0.3))
+
+
+def test_force_limits_are_the_vessels_tau_max(short_run, paper_config):
+    pytest.importorskip("matplotlib")
+    art = plot_forces(_axes(3), short_run.rows, paper_config)
+    for key, lim in zip(("tau_u", "tau_v", "tau_r"), (600.0, 600.0, 100.0), strict=True):
+        assert list(art[key].get_ydata()) == _column(short_run.rows, key)
+        assert art[f"{key}_max"].get_ydata()[0] == lim
+        assert art[f"{key}_min"].get_ydata()[0] == -lim
+
+
+def test_report_from_csv_reads_the_run_back(tmp_path, short_run, paper_config):
+    pytest.importorskip("matplotlib")
+    csv_path = tmp_path / "run.csv"
+    write_csv(csv_path, short_run.columns, short_run.rows)
+    paths = report_from_csv(csv_path, tmp_path / "rep", config=paper_config,
+                            summary={"duration_s": 60.0})
+    assert set(paths) == {*FIGURES, "report"}
+    md = paths["report"].read_text(encoding="utf-8")
+    assert "run.csv" in md.splitlines()[0]
+    assert "| `duration_s` | 60 |" in md
+
+
+def test_summary_table_formats_none_lists_dicts_and_escapes_pipes():
+    summary = {"t_converge_s": None, "vc_hat": [0.99912, -1.00049],
+               "phi_rel_err_pct": {"X_|u|u": 12.3456, "N_|r|r": None},
+               "control_effort": [12345.6, 0.000123]}
+    md = render_markdown("t", {}, summary)
+    table = [line for line in md.splitlines() if line.startswith("|")]
+    assert len(table) == 2 + len(summary)
+    for line in table:  # every row has exactly the two cells of the header
+        assert len(re.findall(r"(?<!\\)\|", line)) == 3, line
+    assert "| `t_converge_s` | n/a |" in md
+    assert "(0.99912, -1.0005)" in md
+    assert r"`X_\|u\|u` 12.346" in md and r"`N_\|r\|r` n/a" in md
+    assert "(12346, 0.000123)" in md
+
+
+def test_without_matplotlib_write_report_asks_for_the_plot_extra(monkeypatch, tmp_path,
+                                                                 short_run):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    monkeypatch.setitem(sys.modules, "matplotlib.pyplot", None)
+    with pytest.raises(PlotExtraMissing, match=r"pip install 'vesselguide\[plot\]'") as exc:
+        write_report(rows=short_run.rows, columns=list(short_run.columns), out_dir=tmp_path)
+    assert str(exc.value) == "the report needs matplotlib: pip install 'vesselguide[plot]'"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_importing_the_module_does_not_need_matplotlib():
+    code = ("import sys; sys.modules['matplotlib'] = None; import bridge.report; "
+            "assert 'matplotlib.pyplot' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True,
+                   cwd=Path(__file__).resolve().parent.parent)
