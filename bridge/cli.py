@@ -62,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="run.csv", metavar="CSV", help="default: run.csv")
     s.add_argument("--summary", default="summary.json", metavar="JSON",
                    help="default: summary.json")
+    s.add_argument("--report", metavar="DIR", help="also write figures and report.md to DIR")
     s.set_defaults(func=_cmd_sim)
 
     b = sub.add_parser(
@@ -126,7 +127,42 @@ def build_parser() -> argparse.ArgumentParser:
                     help="output row period (default: simulation.sample_period_s)")
     st.add_argument("--work-dir", metavar="DIR",
                     help="keep the processes' logs and CSVs here (default: a temporary dir)")
+    st.add_argument("--report", metavar="DIR", help="also write figures and report.md to DIR")
     st.set_defaults(func=_cmd_sitl)
+
+    r = sub.add_parser(
+        "replay", help="re-run the controller over a recorded tlog",
+        description="Feed a tlog's vehicle telemetry, in recorded order, through the bridge's "
+                    "own decoding and control path to a fresh controller built from CONFIG. "
+                    "--check compares with the setpoints the bridge recorded; --set re-runs "
+                    "with other settings (open loop) and says how the setpoints differ.",
+    )
+    r.add_argument("log", metavar="LOG.tlog")
+    r.add_argument("--config", required=True, help="scenario file (TOML)")
+    r.add_argument("--out", default="replay.csv", metavar="CSV", help="default: replay.csv")
+    r.add_argument("--summary", default="replay_summary.json", metavar="JSON",
+                   help="default: replay_summary.json")
+    r.add_argument("--check", action="store_true",
+                   help="exit 1 unless every recorded setpoint is reproduced exactly")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set controller.K2=[150,150,150]")
+    _bridge_options(r)
+    r.add_argument("--sample-period", type=_positive_float, metavar="S",
+                   help="output row period (default: simulation.sample_period_s)")
+    r.add_argument("--report", metavar="DIR", help="also write figures and report.md to DIR")
+    r.set_defaults(func=_cmd_replay)
+
+    rp = sub.add_parser(
+        "report", help="figures (the paper's Fig. 2-5 and more) and report.md from a run",
+        description="INPUT is a run CSV (from sim, sitl or replay) or a tlog (replayed first, "
+                    "which needs --config). Needs the plot extra (matplotlib).",
+    )
+    rp.add_argument("input", metavar="INPUT", help="run.csv or LOG.tlog")
+    rp.add_argument("--out", required=True, metavar="DIR")
+    rp.add_argument("--config", help="scenario file: draws the whole path, the true current "
+                                     "and parameters, the actuator limits")
+    rp.add_argument("--summary", metavar="JSON", help="summary.json to tabulate")
+    rp.set_defaults(func=_cmd_report)
     return p
 
 
@@ -228,6 +264,7 @@ def _cmd_sitl(args) -> int:
     write_json(args.summary, summary)
     print(human_summary(summary))
     print(f"wrote {args.out} ({len(res.rows)} rows), {args.summary} and {args.log}")
+    _maybe_report(args.report, res.rows, res.columns, summary, cfg, "vesselguide sitl")
     return 0
 
 
@@ -264,6 +301,129 @@ def _cmd_sim(args) -> int:
     write_json(args.summary, summary)
     print(human_summary(summary))
     print(f"wrote {args.out} ({len(rows)} rows) and {args.summary}")
+    _maybe_report(args.report, rows, cols, summary, _load(args.config), "vesselguide sim")
+    return 0
+
+
+def _maybe_report(out_dir, rows, cols, summary, cfg, title) -> None:
+    if not out_dir:
+        return
+    from .report import PlotExtraMissing, write_report
+
+    try:
+        paths = write_report(rows=rows, columns=list(cols), out_dir=out_dir, summary=summary,
+                             config=cfg, title=title)
+    except PlotExtraMissing as exc:
+        raise UsageError(str(exc)) from None
+    print(f"wrote {len(paths) - 1} figures and {paths['report']}")
+
+
+def _cmd_replay(args) -> int:
+    import time
+
+    from sim.metrics import summarize
+
+    from .codecs import Encoder
+    from .core import PositionSource, VelocitySource
+    from .daemon import bridge_settings
+    from .replay import replay, tty_progress
+
+    try:
+        cfg = config_mod.load(args.config, overrides=args.set)
+        settings = bridge_settings(
+            cfg, encoder=Encoder(args.encoder) if args.encoder else None,
+            velocity_source=VelocitySource(args.velocity_source) if args.velocity_source
+            else None,
+            position_source=PositionSource(args.position_source) if args.position_source
+            else None)
+    except config_mod.ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    t0 = time.perf_counter()
+    try:
+        res = replay(config=cfg, path=args.log, settings=settings,
+                     encoder_given=args.encoder is not None,
+                     sample_period_s=args.sample_period, progress=tty_progress())
+    except FileNotFoundError:
+        raise UsageError(f"{args.log}: no such log file") from None
+    wall = time.perf_counter() - t0
+    for note in res.notes:
+        print(f"vesselguide replay: {note}", file=sys.stderr)
+    sc = cfg.scenario
+    summary = {}
+    if res.rows:
+        summary = summarize(res.rows, sc.model.unknown_names, current_ned=None, phi_u_true=None)
+    cmp = res.comparison()
+    summary.update(
+        log=args.log, messages=res.messages, log_span_s=res.log_span_s, wall_s=wall,
+        messages_per_s=res.messages / wall if wall > 0 else None,
+        steps=res.counters.steps, skipped=dict(res.skipped), notes=res.notes,
+        velocity_source=res.velocity_source, overrides=args.set, comparison=cmp)
+    write_csv(args.out, res.columns, res.rows)
+    write_json(args.summary, summary)
+    skipped = ", ".join(f"{k} {v}" for k, v in sorted(res.skipped.items())) or "none"
+    print(f"replayed {res.messages} messages ({res.log_span_s:.1f} s of log) in {wall:.2f} s: "
+          f"{res.counters.steps} control steps; skipped: {skipped}")
+    if cmp["steps_recorded"]:
+        print(f"setpoints: {cmp['steps_compared']} compared with the recording, "
+              f"{cmp['steps_differing']} differ; max |dtau| "
+              + ", ".join(f"{v:.4g}" for v in cmp["max_abs_dtau"]) + " (N, N, N m)")
+    else:
+        print("setpoints: the log holds no recorded bridge setpoints to compare with")
+    if res.rows:
+        print(human_summary(summary))
+    print(f"wrote {args.out} ({len(res.rows)} rows) and {args.summary}")
+    _maybe_report(args.report, res.rows, res.columns, summary, cfg, f"replay of {args.log}")
+    if args.check:
+        if not cmp["steps_recorded"]:
+            print("vesselguide replay: --check: no recorded setpoints in the log", file=sys.stderr)
+            return 1
+        if cmp["steps_differing"] or cmp["steps_compared"] < cmp["steps_recorded"]:
+            first = cmp["first_difference"]
+            where = (f"first at t = {first['t_s']:.3f} s: computed {first['computed']}, "
+                     f"recorded {first['recorded']}" if first else
+                     f"{cmp['steps_recorded'] - cmp['steps_compared']} recorded steps were "
+                     "not reproduced")
+            print(f"vesselguide replay: --check failed: {where}", file=sys.stderr)
+            return 1
+        print(f"check: all {cmp['steps_compared']} recorded setpoints reproduced exactly")
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from .output import read_csv
+    from .report import PlotExtraMissing, write_report
+
+    cfg = _load(args.config) if args.config else None
+    summary = None
+    if args.summary:
+        import json
+        try:
+            summary = json.loads(open(args.summary, encoding="utf-8").read())
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"{args.summary}: cannot read the summary: {exc}") from None
+    if args.input.endswith(".tlog"):
+        if cfg is None:
+            raise UsageError("a tlog input needs --config to be replayed")
+        from .daemon import bridge_settings
+        from .replay import replay
+        try:
+            res = replay(config=cfg, path=args.input, settings=bridge_settings(cfg))
+        except FileNotFoundError:
+            raise UsageError(f"{args.input}: no such log file") from None
+        rows, cols = res.rows, list(res.columns)
+    else:
+        try:
+            cols, rows = read_csv(args.input)
+        except (OSError, ValueError, StopIteration) as exc:
+            raise UsageError(f"{args.input}: cannot read a run CSV: {exc}") from None
+    if not rows:
+        raise UsageError(f"{args.input}: no rows to plot")
+    try:
+        paths = write_report(rows=rows, columns=cols, out_dir=args.out, summary=summary,
+                             config=cfg, title=f"vesselguide report of {args.input}")
+    except PlotExtraMissing as exc:
+        raise UsageError(str(exc)) from None
+    print(f"wrote {len(paths) - 1} figures and {paths['report']}")
     return 0
 
 

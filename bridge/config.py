@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
@@ -151,8 +152,12 @@ class Config:
         return _Section(self.source, self.sections.get(name, {}), name)
 
 
-def load(path: str | FsPath) -> Config:
-    """Read and validate a scenario file. Raises ConfigError (one line) on any problem."""
+def load(path: str | FsPath, overrides: Sequence[str] = ()) -> Config:
+    """Read and validate a scenario file. Raises ConfigError (one line) on any problem.
+
+    ``overrides`` are ``KEY=VALUE`` strings (``controller.K2=[150,150,150]``) applied
+    before validation; VALUE is a TOML value, or a bare string.
+    """
     src = str(path)
     try:
         text = FsPath(path).read_text(encoding="utf-8")
@@ -160,14 +165,38 @@ def load(path: str | FsPath) -> Config:
         raise ConfigError(f"{src}: cannot read: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{src}: not UTF-8 text") from None
-    return loads(text, source=src)
+    return loads(text, source=src, overrides=overrides)
 
 
-def loads(text: str, source: str = "<config>") -> Config:
+def apply_overrides(data: dict, overrides: Sequence[str], source: str) -> None:
+    """Set dotted keys in parsed TOML data, in place (see :func:`load`)."""
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ConfigError(f"{source}: --set {item!r}: expected KEY=VALUE")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        node = data
+        parts = [p.strip().strip('"') for p in key.split(".")]
+        for p in parts[:-1]:
+            nxt = node.get(p)
+            if nxt is None:
+                nxt = node[p] = {}
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"{source}: --set {key}: {p} is not a table")
+            node = nxt
+        node[parts[-1]] = value
+
+
+def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) -> Config:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    apply_overrides(data, overrides, source)
     top = _Section(source, data, "")
     model = _vessel(top.table("vessel"))
     current = top.table("current")

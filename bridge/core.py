@@ -107,7 +107,8 @@ class Counters:
 class StepRecord:
     """One control step, in full precision (the bridge's --state-csv row)."""
 
-    t_ms: int
+    t_us: int                    # the state's time on the vehicle clock
+    measurement: Measurement     # what the controller was given
     state: ControllerState       # the controller state at t (before τ is applied)
     tau: Vec3                    # commanded after saturation [N, N, N·m]
     tau_unsaturated: Vec3
@@ -116,6 +117,10 @@ class StepRecord:
     heading_err_rad: float
     zeta: float
     adapted: bool                # whether the step into this state adapted v̂_c, φ̂
+
+    @property
+    def t_ms(self) -> int:
+        return self.t_us // 1000
 
 
 class TelemetryAssembler:
@@ -335,7 +340,6 @@ class BridgeCore:
         for i in range(3):
             self.counters.saturated[i] += clipped[i]
         time_usec = t_us
-        t_ms = t_us // 1000
         sp = codecs.encode_setpoint(
             self.s.encoder, codecs.normalise(tau, self.tau_max),
             target_system=self.s.vehicle_system_id,
@@ -346,7 +350,7 @@ class BridgeCore:
         self._last_send_wall = now
         self.counters.setpoints_sent += 1
         d = ev.diagnostics
-        rec = StepRecord(t_ms, self.state, tau, ev.tau, clipped, d.pos_err_m,
+        rec = StepRecord(t_us, meas, self.state, tau, ev.tau, clipped, d.pos_err_m,
                          d.heading_err_rad, d.zeta, adapted)
         self.last_record = rec
         self._last_time_usec = time_usec
