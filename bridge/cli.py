@@ -81,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the controller state of every step (full precision)")
     b.add_argument("--duration", type=_positive_float, metavar="S",
                    help="stop after S seconds of wall time (default: run until signalled)")
+    _signing_option(b)
     b.set_defaults(func=_cmd_bridge)
 
     pl = sub.add_parser(
@@ -100,6 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--duration", type=_positive_float, metavar="S",
                     help="simulated seconds (default: simulation.duration_s)")
     pl.add_argument("--truth", metavar="CSV", help="write the true state every control step")
+    _signing_option(pl)
     pl.set_defaults(func=_cmd_plant)
 
     st = sub.add_parser(
@@ -125,6 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="default: summary.json")
     st.add_argument("--sample-period", type=_positive_float, metavar="S",
                     help="output row period (default: simulation.sample_period_s)")
+    _signing_option(st)
     st.add_argument("--work-dir", metavar="DIR",
                     help="keep the processes' logs and CSVs here (default: a temporary dir)")
     st.add_argument("--report", metavar="DIR", help="also write figures and report.md to DIR")
@@ -178,6 +181,23 @@ def _bridge_options(b) -> None:
                    help="LOCAL_POSITION_NED or GLOBAL_POSITION_INT (default: local)")
 
 
+def _signing_option(p) -> None:
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: a 32-byte key, or a passphrase (SHA-256 as MAVProxy "
+                        "does); the file must not be readable by others. With a key only "
+                        "signed packets are accepted.")
+
+
+def _signing_key(args) -> bytes | None:
+    if not getattr(args, "signing_key", None):
+        return None
+    from .signing import KeyError_, load_key
+    try:
+        return load_key(args.signing_key)
+    except KeyError_ as exc:
+        raise UsageError(str(exc)) from None
+
+
 def _stop_on_signals():
     """A threading.Event set by SIGINT/SIGTERM (the loops check it and stop cleanly)."""
     import signal
@@ -209,10 +229,11 @@ def _cmd_bridge(args) -> int:
             else None)
     except config_mod.ConfigError as exc:
         raise UsageError(str(exc)) from None
+    key = _signing_key(args)
     stop = _stop_on_signals()
     try:
         return run_bridge(config=cfg, connect=args.connect, settings=settings,
-                          tlog_path=args.log, state_csv=args.state_csv,
+                          tlog_path=args.log, state_csv=args.state_csv, signing_key=key,
                           duration_s=args.duration, stop=stop)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -242,10 +263,12 @@ def _cmd_sitl(args) -> int:
     from .sitl import SitlError, run_sitl
 
     cfg = _load(args.config)
+    _signing_key(args)  # fail early, with exit status 2, on a bad key file
     try:
         res = run_sitl(config=cfg, config_path=args.config, duration_s=args.duration,
                        encoder=args.encoder, velocity_source=args.velocity_source,
                        time_mode=args.time, speedup=args.speedup, tlog_path=args.log,
+                       signing_key=args.signing_key,
                        work_dir=args.work_dir, sample_period_s=args.sample_period)
     except SitlError as exc:
         print(f"vesselguide sitl: {exc}", file=sys.stderr)

@@ -239,7 +239,8 @@ class BridgeCore:
     def handle(self, msg, now: float) -> list:
         typ = msg.get_type()
         if typ == "BAD_DATA":
-            self.counters.rejected["bad_data"] += 1
+            reason = getattr(msg, "reason", "") or ""
+            self.counters.rejected["bad_signature" if "signature" in reason else "bad_data"] += 1
             return []
         if (msg.get_srcSystem(), msg.get_srcComponent()) != (self.s.vehicle_system_id,
                                                              self.s.vehicle_component_id):

@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 
+from . import signing
 from .codecs import Limits
 from .config import Config, ConfigError
 from .core import BridgeCore, BridgeSettings, StepRecord
@@ -103,6 +104,7 @@ def open_link(connect: str, settings: BridgeSettings):
 
 def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
                tlog_path: str | None = None, state_csv: str | None = None,
+               signing_key: bytes | None = None,
                duration_s: float | None = None, stop: threading.Event | None = None,
                log: Callable[[str], None] | None = None) -> int:
     """Run until ``stop`` is set (SIGINT/SIGTERM in the command line) or ``duration_s``
@@ -113,13 +115,16 @@ def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
     sc = config.scenario
     names = sc.model.unknown_names
     conn = open_link(connect, settings)
+    if signing_key is not None:
+        signing.enable(conn, signing_key)
     tlog = TlogWriter(tlog_path) if tlog_path else None
     states = CsvStream(state_csv, state_columns(names)) if state_csv else None
     on_step = (lambda rec: states.write(state_row(rec, names))) if states else None
     core = BridgeCore(sc.controller, sc.initial_controller_state, settings,
                       sc.model.tau_max, sc.control_rate_hz, log=log, on_step=on_step)
     log(f"connected to {connect}; encoder {settings.encoder}, velocity source "
-        f"{settings.velocity_source}, position source {settings.position_source}")
+        f"{settings.velocity_source}, position source {settings.position_source}"
+        + ("; MAVLink 2 signing on" if signing_key is not None else ""))
 
     def send(msgs):
         for m in msgs:

@@ -1,0 +1,120 @@
+"""SITL: the bundled plant and the bridge as separate processes over loopback UDP."""
+
+import json
+
+import numpy as np
+import pytest
+from cli_helpers import ROOT, run_cli
+from test_bridge_core import _wire_hooks
+
+from bridge.mav import mavutil
+from bridge.output import read_csv
+from bridge.sitl import run_sitl
+from sim.runner import Mode, run
+
+PAPER = str(ROOT / "configs" / "paper.toml")
+
+
+def _xy(rows):
+    return np.array([[r["x"], r["y"]] for r in rows])
+
+
+@pytest.fixture(scope="module")
+def float_sitl(paper_config, tmp_path_factory):
+    d = tmp_path_factory.mktemp("sitl_float")
+    res = run_sitl(config=paper_config, config_path=PAPER, encoder="actuator_control_target",
+                   tlog_path=str(d / "run.tlog"), log=lambda line: None)
+    return res, d / "run.tlog"
+
+
+def test_lockstep_sitl_matches_the_in_process_sampled_run(float_sitl, paper, sampled_run):
+    """600 s, float encoder, no noise: the same trajectory to 1e-6 m; and bit-identical to
+    the in-process loop that sees the wire's float32 fields (any difference is plumbing)."""
+    res, _ = float_sitl
+    assert res.plant_returncode == 0 and res.bridge_returncode == 0
+    assert len(res.rows) == 601 and res.rows[-1]["t"] == 600.0
+    dev = np.max(np.hypot(*(_xy(res.rows) - _xy(sampled_run.rows)).T))
+    assert dev < 1e-6
+    sensor, actuator = _wire_hooks(paper)
+    wire = run(paper, mode=Mode.SAMPLED, sensor_hook=sensor, tau_hook=actuator)
+    np.testing.assert_array_equal(_xy(res.rows), _xy(wire.rows))
+    np.testing.assert_array_equal([r["vc_hat_n"] for r in res.rows],
+                                  [r["vc_hat_n"] for r in wire.rows])
+
+
+def test_sitl_tlog_holds_telemetry_and_setpoints_in_order(float_sitl):
+    _, tlog = float_sitl
+    log = mavutil.mavlink_connection(str(tlog))
+    seq, stamps = [], []
+    while (m := log.recv_match()) is not None:
+        seq.append((m.get_type(), m.get_srcComponent()))
+        stamps.append(m._timestamp)
+    assert np.all(np.diff(stamps) >= 0)
+    att = [i for i, s in enumerate(seq) if s == ("ATTITUDE", 1)]
+    sps = [i for i, s in enumerate(seq) if s == ("SET_ACTUATOR_CONTROL_TARGET", 191)]
+    assert len(att) >= 12000 and len(sps) >= 12000
+    # each setpoint answers the telemetry just before it: vehicle, then bridge, alternately
+    assert att[0] < sps[0] < att[1] < sps[1] < att[2]
+    assert seq.count(("HEARTBEAT", 1)) >= 600 and ("HEARTBEAT", 191) in seq
+
+
+def test_quantised_manual_control_sitl_still_converges(paper_config, tmp_path):
+    res = run_sitl(config=paper_config, config_path=PAPER, encoder="manual_control",
+                   log=lambda line: None)
+    t = np.array([r["t"] for r in res.rows])
+    err = np.array([r["pos_err"] for r in res.rows])
+    assert np.max(err[t >= 500]) < 0.05
+    vc = res.rows[-1]
+    assert abs(vc["vc_hat_n"] - 1.0) < 0.01 and abs(vc["vc_hat_e"] + 1.0) < 0.01
+
+
+def test_ground_velocity_source_measured_behaviour(paper_config):
+    """ν_r ≈ Jᵀ(v_ground − v̂_c) is outside the paper's proof. Measured (README): the
+    kinematics then hold exactly with the estimate, so z1 carries no information on the
+    current; v̂_c stalls about 0.32 m/s off, the φ̂ absorb the rest, and the path error
+    stays at about 0.28 m RMS — bounded, not converging."""
+    res = run_sitl(config=paper_config, config_path=PAPER, velocity_source="ground",
+                   log=lambda line: None)
+    t = np.array([r["t"] for r in res.rows])
+    err = np.array([r["pos_err"] for r in res.rows])
+    late = err[t >= 500]
+    rms = float(np.sqrt(np.mean(late ** 2)))
+    assert 0.15 < rms < 0.5
+    assert np.max(late) < 1.0
+    last = res.rows[-1]
+    vc_err = np.hypot(last["vc_hat_n"] - 1.0, last["vc_hat_e"] + 1.0)
+    assert 0.2 < vc_err < 0.45
+    assert np.max(err[t >= 100]) < 3.0  # still follows the path, metres not tens
+
+
+def test_realtime_sitl_at_20x_keeps_the_loop_closed(paper_config, sampled_run):
+    res = run_sitl(config=paper_config, config_path=PAPER, time_mode="realtime", speedup=20.0,
+                   duration_s=60.0, encoder="actuator_control_target", log=lambda line: None)
+    assert res.bridge_returncode == 0
+    assert len(res.rows) == 61
+    # the bridge answered (nearly) every state: ~20 Hz of sim time over 60 s
+    assert res.steps >= 0.9 * 60 * 20
+    err = np.array([r["pos_err"] for r in res.rows])
+    ref = np.array([r["pos_err"] for r in sampled_run.rows[:61]])
+    assert err[-1] < 0.6 * err[0]
+    assert np.max(np.abs(err - ref)) < 0.5  # close to the lockstep loop despite jitter
+    assert "setpoint timeouts: 0" in res.plant_stderr
+
+
+def test_sitl_command_line_writes_csv_summary_and_tlog(tmp_path):
+    p = run_cli("sitl", PAPER, "--duration", "20", "--log", tmp_path / "r.tlog", "--out",
+                tmp_path / "r.csv", "--summary", tmp_path / "s.json", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    cols, rows = read_csv(tmp_path / "r.csv")
+    assert cols == _sim_columns(tmp_path)  # the same CSV as `vesselguide sim`
+    assert len(rows) == 21
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["mode"] == "sitl-lockstep" and s["steps"] == 401
+    assert (tmp_path / "r.tlog").stat().st_size > 10000
+
+
+def _sim_columns(tmp_path):
+    p = run_cli("sim", PAPER, "--duration", "2", "--out", tmp_path / "sim.csv", "--summary",
+                tmp_path / "sim.json", cwd=tmp_path)
+    assert p.returncode == 0
+    return read_csv(tmp_path / "sim.csv")[0]
