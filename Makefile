@@ -13,9 +13,10 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/vesselguide sim configs/paper.toml --out out/run.csv --summary out/summary.json
+	$(BIN)/vesselguide sitl configs/paper.toml --log out/run.tlog --out out/run.csv --summary out/summary.json
 
-sim: run
+sim: $(STAMP)
+	$(BIN)/vesselguide sim configs/paper.toml --out out/sim.csv --summary out/sim_summary.json
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

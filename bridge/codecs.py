@@ -14,6 +14,7 @@ sent by whoever owns the link.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -216,15 +217,20 @@ def setpoint_message_type(encoder: Encoder) -> str:
             Encoder.ACTUATOR_CONTROL_TARGET: "SET_ACTUATOR_CONTROL_TARGET"}[encoder]
 
 
+def _f32(v: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", v))[0]
+
+
 def setpoint_fields(msg) -> tuple:
-    """The fields of a setpoint message that carry the command (for exact comparison)."""
+    """The fields of a setpoint message that carry the command, at wire precision
+    (float32 for the actuator controls), for exact comparison."""
     typ = msg.get_type()
     if typ == "MANUAL_CONTROL":
         return (msg.x, msg.y, msg.z, msg.r, msg.buttons)
     if typ == "RC_CHANNELS_OVERRIDE":
         return tuple(getattr(msg, f"chan{i}_raw") for i in range(1, 19))
     if typ == "SET_ACTUATOR_CONTROL_TARGET":
-        return (msg.group_mlx, *msg.controls)
+        return (msg.group_mlx, *(_f32(c) for c in msg.controls))
     raise ValueError(f"not a setpoint message: {typ}")
 
 

@@ -82,6 +82,7 @@ def run_sitl(*, config: Config, config_path: str, duration_s: float | None = Non
     tmp.mkdir(parents=True, exist_ok=True)
     truth_csv, state_csv = tmp / "truth.csv", tmp / "states.csv"
     tlog = tlog_path or str(tmp / "run.tlog")
+    Path(tlog).unlink(missing_ok=True)  # a SITL run's log is its own, like its CSV
     env = dict(os.environ)
     root = str(Path(__file__).resolve().parent.parent)
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")

@@ -18,6 +18,9 @@ _STAMP = struct.Struct(">Q")
 class TlogWriter:
     def __init__(self, path: str | os.PathLike, flush_period_s: float = 1.0):
         self.path = os.fspath(path)
+        parent = os.path.dirname(self.path)
+        if parent:
+            os.makedirs(parent, exist_ok=True)
         self._fh = open(self.path, "ab", buffering=1 << 16)  # noqa: SIM115 (closed in close())
         self.flush_period_s = flush_period_s
         self._next_flush = time.monotonic() + flush_period_s
