@@ -207,8 +207,9 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
     csec = top.table("controller")
     unknown = model.unknown_names
     gains = _gains(csec, unknown)
+    freeze = csec.boolean("freeze_adaptation_when_saturated", True)
     try:
-        ctrl = AdaptivePathFollower(model, path, speed, gains)
+        ctrl = AdaptivePathFollower(model, path, speed, gains, freeze)
     except ValueError as exc:
         raise csec.fail(None, str(exc)) from None
 

@@ -113,6 +113,7 @@ class Diagnostics(NamedTuple):
     heading_err_rad: float
     path: PathPoint
     v_d: float
+    saturated: bool = False  # τ of (15) beyond tau_max on some axis
 
 
 class Evaluation(NamedTuple):
@@ -123,12 +124,19 @@ class Evaluation(NamedTuple):
 
 @dataclass(frozen=True)
 class AdaptivePathFollower:
-    """Control law (15), path-parameter law (21) and adaptation laws (24a, 24b)."""
+    """Control law (15), path-parameter law (21) and adaptation laws (24a, 24b).
+
+    Anti-windup (not in the paper, whose proof assumes τ is applied as computed): with
+    ``freeze_when_saturated`` the adaptation laws are switched off while τ of (15)
+    exceeds the model's ``tau_max`` on any axis, so v̂_c and φ̂ do not integrate an error
+    that the actuators cannot act on. Unsaturated, the laws are exactly (24a, 24b).
+    """
 
     model: VesselModel
     path: Path
     speed: SpeedAssignment
     gains: Gains
+    freeze_when_saturated: bool = True
     _n_u: int = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -221,6 +229,11 @@ class AdaptivePathFollower:
             -z1b - K2b * z2b + Cn[1] - Dk[1] - Du[1] + Ms[1],
             -z1c - K2c * z2c + Cn[2] - Dk[2] - Du[2] + Ms[2],
         )
+        tm = model.tau_max
+        saturated = abs(tau[0]) > tm[0] or abs(tau[1]) > tm[1] or abs(tau[2]) > tm[2]
+        if saturated and self.freeze_when_saturated:
+            adapt = False
+            dvcn = dvce = 0.0
         # μ = −(η_dᵞ)ᵀ J z1 − (αᵞ)ᵀ M z2, and J z1 = η − η_d (wrapped) = e.
         mu = (-(p.x_g * e0 + p.y_g * e1 + p.psi_g * e2)
               - (ag_a * Mz2[0] + ag_b * Mz2[1] + ag_c * Mz2[2]))
@@ -237,6 +250,7 @@ class AdaptivePathFollower:
             z1=(z1a, z1b, z1c), z2=z2, zeta=zeta, mu=mu, alpha=alpha,
             sigma=(sig_a, sig_b, sig_c), alpha_gamma=(ag_a, ag_b, ag_c),
             pos_err_m=math.hypot(e0, e1), heading_err_rad=e2, path=p, v_d=vd,
+            saturated=saturated,
         )
         return Evaluation(tau, (gamma_dot, gamma_ddot, dvcn, dvce, *dphi), diag)
 

@@ -30,14 +30,15 @@ def _meas():
 
 
 def _variants(paper):
-    ctrl = paper.controller
+    ctrl = replace(paper.controller, freeze_when_saturated=False)  # the paper's laws only
     m = ctrl.model
     full_M = ((421.8, 0.0, 0.0), (0.0, 1008.1, 40.0), (0.0, 40.0, 690.5))
     fossen = replace(m, coriolis=CoriolisModel.FOSSEN, mass_matrix=full_M)
     g = replace(ctrl.gains, K1=(0.04, 0.07, 0.1), K2=(150.0, 220.0, 90.0))
     return {
         "paper": ctrl,
-        "fossen_full_M_unequal_gains": AdaptivePathFollower(fossen, ctrl.path, ctrl.speed, g),
+        "fossen_full_M_unequal_gains": AdaptivePathFollower(fossen, ctrl.path, ctrl.speed, g,
+                                                            freeze_when_saturated=False),
     }
 
 
@@ -134,7 +135,7 @@ def test_without_adaptation_and_exact_estimates_it_is_plain_backstepping(paper):
 
 @pytest.mark.parametrize("rate_hz", [10.0, 20.0, 50.0])
 def test_heun_step_matches_a_fine_integration_with_the_measurement_held(paper, rate_hz):
-    ctrl = paper.controller
+    ctrl = replace(paper.controller, freeze_when_saturated=False)  # smooth right-hand side
     dt = 1.0 / rate_hz
     rng = np.random.default_rng(7)
     worst = 0.0
@@ -208,3 +209,19 @@ def test_vessel_model_unchanged_by_controller_use(paper):
     paper.controller.evaluate(paper.initial_controller_state.as_tuple(),
                               measurement_of(paper.initial_plant_state))
     assert paper.model.phi_u == before
+
+
+def test_adaptation_is_frozen_while_the_wrench_saturates(paper):
+    """Anti-windup: beyond tau_max on any axis, dv̂_c/dt = dφ̂/dt = 0; below, (24) as is."""
+    ctrl = paper.controller
+    assert ctrl.freeze_when_saturated
+    x = paper.initial_controller_state.as_tuple()
+    near = Measurement((30.0, 0.0, math.pi / 2), (0.3, 0.1, 0.02))
+    far = Measurement((30.0, 300.0, math.pi / 2), (0.3, 0.1, 0.02))  # 300 m off the path
+    ev_near, ev_far = ctrl.evaluate(x, near), ctrl.evaluate(x, far)
+    assert not ev_near.diagnostics.saturated and ev_far.diagnostics.saturated
+    assert any(v != 0.0 for v in ev_near.state_dot[2:])
+    assert all(v == 0.0 for v in ev_far.state_dot[2:])
+    free = replace(ctrl, freeze_when_saturated=False).evaluate(x, far)
+    assert any(v != 0.0 for v in free.state_dot[2:])
+    assert free.tau == ev_far.tau and free.state_dot[:2] == ev_far.state_dot[:2]
