@@ -63,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--summary", default="summary.json", metavar="JSON",
                    help="default: summary.json")
     s.add_argument("--report", metavar="DIR", help="also write figures and report.md to DIR")
+    _set_option(s)
     s.set_defaults(func=_cmd_sim)
 
     b = sub.add_parser(
@@ -81,7 +82,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the controller state of every step (full precision)")
     b.add_argument("--duration", type=_positive_float, metavar="S",
                    help="stop after S seconds of wall time (default: run until signalled)")
+    b.add_argument("--checkpoint", metavar="JSON",
+                   help="save the controller state (gamma, current and damping estimates) "
+                        "here every --checkpoint-period s, atomically, and resume from it "
+                        "on start")
+    b.add_argument("--checkpoint-period", type=_positive_float, default=1.0, metavar="S",
+                   help="default: 1 s")
     _signing_option(b)
+    _set_option(b)
     b.set_defaults(func=_cmd_bridge)
 
     pl = sub.add_parser(
@@ -102,6 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="simulated seconds (default: simulation.duration_s)")
     pl.add_argument("--truth", metavar="CSV", help="write the true state every control step")
     _signing_option(pl)
+    _set_option(pl)
     pl.set_defaults(func=_cmd_plant)
 
     st = sub.add_parser(
@@ -131,6 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--work-dir", metavar="DIR",
                     help="keep the processes' logs and CSVs here (default: a temporary dir)")
     st.add_argument("--report", metavar="DIR", help="also write figures and report.md to DIR")
+    _set_option(st)
     st.set_defaults(func=_cmd_sitl)
 
     r = sub.add_parser(
@@ -147,8 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="default: replay_summary.json")
     r.add_argument("--check", action="store_true",
                    help="exit 1 unless every recorded setpoint is reproduced exactly")
-    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, e.g. --set controller.K2=[150,150,150]")
+    _set_option(r)
     _bridge_options(r)
     r.add_argument("--sample-period", type=_positive_float, metavar="S",
                    help="output row period (default: simulation.sample_period_s)")
@@ -179,6 +188,12 @@ def _bridge_options(b) -> None:
                    help="default: [bridge] velocity_source or water")
     b.add_argument("--position-source", choices=("local", "global"),
                    help="LOCAL_POSITION_NED or GLOBAL_POSITION_INT (default: local)")
+
+
+def _set_option(p) -> None:
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value (TOML syntax), e.g. "
+                        "--set controller.K2=[150,150,150]; repeatable")
 
 
 def _signing_option(p) -> None:
@@ -218,7 +233,7 @@ def _cmd_bridge(args) -> int:
     from .core import PositionSource, VelocitySource
     from .daemon import bridge_settings, run_bridge
 
-    cfg = _load(args.config)
+    cfg = _load(args.config, args.set)
     try:
         settings = bridge_settings(
             cfg,
@@ -234,6 +249,8 @@ def _cmd_bridge(args) -> int:
     try:
         return run_bridge(config=cfg, connect=args.connect, settings=settings,
                           tlog_path=args.log, state_csv=args.state_csv, signing_key=key,
+                          checkpoint_path=args.checkpoint,
+                          checkpoint_period_s=args.checkpoint_period,
                           duration_s=args.duration, stop=stop)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -242,7 +259,7 @@ def _cmd_bridge(args) -> int:
 def _cmd_plant(args) -> int:
     from sim.mavlink_plant import plant_settings, run_plant
 
-    cfg = _load(args.config)
+    cfg = _load(args.config, args.set)
     try:
         plant_settings(cfg)
     except config_mod.ConfigError as exc:
@@ -262,13 +279,13 @@ def _cmd_sitl(args) -> int:
 
     from .sitl import SitlError, run_sitl
 
-    cfg = _load(args.config)
+    cfg = _load(args.config, args.set)
     _signing_key(args)  # fail early, with exit status 2, on a bad key file
     try:
         res = run_sitl(config=cfg, config_path=args.config, duration_s=args.duration,
                        encoder=args.encoder, velocity_source=args.velocity_source,
                        time_mode=args.time, speedup=args.speedup, tlog_path=args.log,
-                       signing_key=args.signing_key,
+                       signing_key=args.signing_key, overrides=tuple(args.set),
                        work_dir=args.work_dir, sample_period_s=args.sample_period)
     except SitlError as exc:
         print(f"vesselguide sitl: {exc}", file=sys.stderr)
@@ -291,20 +308,21 @@ def _cmd_sitl(args) -> int:
     return 0
 
 
-def _load(path: str):
+def _load(path: str, sets=()):
     try:
-        return config_mod.load(path)
+        return config_mod.load(path, overrides=sets)
     except config_mod.ConfigError as exc:
         raise UsageError(str(exc)) from None
 
 
 def run_sim(*, config_path: str, mode: str = "sampled", duration_s: float | None = None,
-            sample_period_s: float | None = None) -> tuple[list[str], list[dict], dict]:
+            sample_period_s: float | None = None,
+            overrides=()) -> tuple[list[str], list[dict], dict]:
     """Run a scenario in process; return (columns, rows, summary)."""
     from sim.metrics import summarize
     from sim.runner import Mode, run
 
-    cfg = _load(config_path)
+    cfg = _load(config_path, overrides)
     sc = cfg.scenario
     try:
         res = run(sc, mode=Mode(mode), duration_s=duration_s, sample_period_s=sample_period_s)
@@ -319,12 +337,14 @@ def run_sim(*, config_path: str, mode: str = "sampled", duration_s: float | None
 
 def _cmd_sim(args) -> int:
     cols, rows, summary = run_sim(config_path=args.config, mode=args.mode,
-                                  duration_s=args.duration, sample_period_s=args.sample_period)
+                                  duration_s=args.duration, sample_period_s=args.sample_period,
+                                  overrides=args.set)
     write_csv(args.out, cols, rows)
     write_json(args.summary, summary)
     print(human_summary(summary))
     print(f"wrote {args.out} ({len(rows)} rows) and {args.summary}")
-    _maybe_report(args.report, rows, cols, summary, _load(args.config), "vesselguide sim")
+    _maybe_report(args.report, rows, cols, summary, _load(args.config, args.set),
+                  "vesselguide sim")
     return 0
 
 

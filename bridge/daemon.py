@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 
-from . import signing
+from . import checkpoint, signing
 from .codecs import Limits
 from .config import Config, ConfigError
 from .core import BridgeCore, BridgeSettings, StepRecord
@@ -104,7 +104,8 @@ def open_link(connect: str, settings: BridgeSettings):
 
 def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
                tlog_path: str | None = None, state_csv: str | None = None,
-               signing_key: bytes | None = None,
+               signing_key: bytes | None = None, checkpoint_path: str | None = None,
+               checkpoint_period_s: float = 1.0,
                duration_s: float | None = None, stop: threading.Event | None = None,
                log: Callable[[str], None] | None = None) -> int:
     """Run until ``stop`` is set (SIGINT/SIGTERM in the command line) or ``duration_s``
@@ -120,7 +121,18 @@ def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
     tlog = TlogWriter(tlog_path) if tlog_path else None
     states = CsvStream(state_csv, state_columns(names)) if state_csv else None
     on_step = (lambda rec: states.write(state_row(rec, names))) if states else None
-    core = BridgeCore(sc.controller, sc.initial_controller_state, settings,
+    initial = sc.initial_controller_state
+    if checkpoint_path:
+        try:
+            initial, age = checkpoint.load(checkpoint_path, names)
+            log(f"resumed from checkpoint {checkpoint_path} ({age:.1f} s old): gamma "
+                f"{initial.gamma:.3f}, current ({initial.vc_hat[0]:+.3f}, "
+                f"{initial.vc_hat[1]:+.3f}) m/s")
+        except FileNotFoundError:
+            log(f"no checkpoint at {checkpoint_path}: starting fresh")
+        except checkpoint.CheckpointError as exc:
+            log(f"{exc}: starting fresh")
+    core = BridgeCore(sc.controller, initial, settings,
                       sc.model.tau_max, sc.control_rate_hz, log=log, on_step=on_step)
     log(f"connected to {connect}; encoder {settings.encoder}, velocity source "
         f"{settings.velocity_source}, position source {settings.position_source}"
@@ -132,12 +144,24 @@ def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
             if tlog is not None:
                 tlog.write(m.get_msgbuf())
 
+    def save_checkpoint():
+        rec = core.last_record
+        if checkpoint_path and rec is not None:
+            try:
+                checkpoint.save(checkpoint_path, rec.state, names, rec.t_us)
+            except OSError as exc:
+                log(f"could not write checkpoint {checkpoint_path}: {exc}")
+
     t_end = None if duration_s is None else time.monotonic() + duration_s
+    next_checkpoint = time.monotonic() + checkpoint_period_s
     try:
         while not stop.is_set():
             now = time.monotonic()
             if t_end is not None and now >= t_end:
                 break
+            if now >= next_checkpoint:
+                save_checkpoint()
+                next_checkpoint = now + checkpoint_period_s
             send(core.tick(now))
             try:
                 ready, _, _ = select.select([conn.fd], [], [], 0.02)
@@ -159,6 +183,7 @@ def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
                     tlog.write(msg.get_msgbuf())
                 send(core.handle(msg, time.monotonic()))
     finally:
+        save_checkpoint()
         try:
             send(core.shutdown(time.monotonic()))
         except OSError as exc:

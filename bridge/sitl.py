@@ -72,7 +72,8 @@ def _read_ready(proc: subprocess.Popen, timeout_s: float) -> str:
 def run_sitl(*, config: Config, config_path: str, duration_s: float | None = None,
              encoder: str | None = None, velocity_source: str | None = None,
              time_mode: str = "lockstep", speedup: float = 1.0, tlog_path: str | None = None,
-             signing_key: str | None = None, extra_plant_args: tuple[str, ...] = (),
+             signing_key: str | None = None, overrides: tuple[str, ...] = (),
+             extra_plant_args: tuple[str, ...] = (),
              extra_bridge_args: tuple[str, ...] = (), work_dir: str | None = None,
              sample_period_s: float | None = None, timeout_s: float | None = None,
              log=lambda line: print(line, file=sys.stderr, flush=True)) -> SitlResult:
@@ -96,6 +97,9 @@ def run_sitl(*, config: Config, config_path: str, duration_s: float | None = Non
     if signing_key:
         plant_cmd += ["--signing-key", signing_key]
         bridge_cmd += ["--signing-key", signing_key]
+    for item in overrides:
+        plant_cmd += ["--set", item]
+        bridge_cmd += ["--set", item]
     if timeout_s is None:
         timeout_s = 60.0 + (T / speedup if time_mode == "realtime" else T)
     t0 = time.perf_counter()
