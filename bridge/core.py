@@ -79,6 +79,11 @@ class BridgeSettings:
     limits: Limits = field(default_factory=Limits)
     rc: RcMapping = field(default_factory=RcMapping)
 
+    def __post_init__(self) -> None:  # accept the enums' string values too
+        object.__setattr__(self, "encoder", Encoder(self.encoder))
+        object.__setattr__(self, "velocity_source", VelocitySource(self.velocity_source))
+        object.__setattr__(self, "position_source", PositionSource(self.position_source))
+
 
 STREAMS = {  # message id → name, for SET_MESSAGE_INTERVAL
     mavlink.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
