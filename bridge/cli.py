@@ -264,11 +264,12 @@ def _cmd_plant(args) -> int:
         plant_settings(cfg)
     except config_mod.ConfigError as exc:
         raise UsageError(str(exc)) from None
+    key = _signing_key(args)
     stop = _stop_on_signals()
     try:
         return run_plant(config=cfg, listen=args.listen, time_mode=args.time,
                          speedup=args.speedup, duration_s=args.duration,
-                         truth_csv=args.truth, stop=stop,
+                         truth_csv=args.truth, stop=stop, signing_key=key,
                          ready=lambda line: print(line, flush=True))
     except ValueError as exc:
         raise UsageError(str(exc)) from None

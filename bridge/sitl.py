@@ -115,10 +115,18 @@ def run_sitl(*, config: Config, config_path: str, duration_s: float | None = Non
                                   stderr=bridge_err, text=True, env=env,
                                   stdin=subprocess.DEVNULL)
         log(f"sitl: plant on {addr} ({time_mode}), bridge started; simulating {T:g} s")
-        try:
-            plant.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            raise SitlError(f"the plant did not finish within {timeout_s:.0f} s") from None
+        deadline = time.monotonic() + timeout_s
+        while plant.poll() is None:
+            if bridge.poll() is not None:  # a dead bridge would stall a lockstep plant
+                plant.send_signal(signal.SIGTERM)
+                plant.wait(timeout=15.0)
+                bridge_err.seek(0)
+                last = (bridge_err.read().strip().splitlines() or ["(no output)"])[-1]
+                raise SitlError(f"the bridge exited early with status {bridge.returncode}: "
+                                f"{last}")
+            if time.monotonic() > deadline:
+                raise SitlError(f"the plant did not finish within {timeout_s:.0f} s")
+            time.sleep(0.05)
         if bridge.poll() is None:
             bridge.send_signal(signal.SIGTERM)
         try:

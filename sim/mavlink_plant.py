@@ -70,6 +70,9 @@ DEBUG_VECT = mavlink.MAVLINK_MSG_ID_DEBUG_VECT                    # 250
 STREAM_ORDER = (HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, DEBUG_VECT)
 #: Streams that carry the vessel's state (a HEARTBEAT alone is not answered).
 STATE_STREAMS = frozenset(STREAM_ORDER[1:])
+#: the parts of one state the bridge needs (default sources): lockstep waits for an
+#: answer only when all of them, sent at one instant, have been delivered
+ANSWERED_STREAMS = frozenset({ATTITUDE, LOCAL_POSITION_NED, DEBUG_VECT})
 
 TRUTH_COLUMNS = ("t_ms", "t", "x", "y", "psi", "u_r", "v_r", "r", "tau_u", "tau_v", "tau_r")
 
@@ -121,6 +124,11 @@ class PlantSettings:
     seed: int = 1
     answer_timeout_s: float = 0.5
     connect_timeout_s: float = 30.0
+    outage_start_s: float = math.inf   # a telemetry outage (fault injection), sim time
+    outage_s: float = 0.0
+
+    def in_outage(self, t_s: float) -> bool:
+        return self.outage_start_s <= t_s < self.outage_start_s + self.outage_s
 
     def stream_intervals_s(self) -> dict[int, float | None]:
         """The default interval of each stream by message id (None = not published)."""
@@ -170,6 +178,9 @@ def plant_settings(config: Config) -> PlantSettings:
         seed=sec.integer("seed", 1, minimum=0),
         answer_timeout_s=sec.number("answer_timeout_s", 0.5, positive=True),
         connect_timeout_s=sec.number("connect_timeout_s", 30.0, positive=True),
+        outage_start_s=sec.number("telemetry_outage_start_s", math.inf, non_negative=True)
+        if "telemetry_outage_start_s" in sec.data else math.inf,
+        outage_s=sec.number("telemetry_outage_s", 0.0, non_negative=True),
     )
     sec.finish()
     return settings
@@ -427,6 +438,7 @@ class Counters:
     setpoints_superseded: int = 0  # arrived but never applied: a newer one was taken
     telemetry_sent: int = 0
     telemetry_lost: int = 0      # by the telemetry link model
+    telemetry_withheld: int = 0  # by an injected outage
     late_answers: int = 0        # lockstep: no answer within answer_timeout_s
     setpoint_timeouts: int = 0   # times the setpoint in force went stale
     max_lag_s: float = 0.0       # realtime: worst wall-clock lag behind the schedule
@@ -440,7 +452,8 @@ class Counters:
                 f"superseded); "
                 f"rejected: {fmt(self.rejected)}; late answers: {self.late_answers}; "
                 f"setpoint timeouts: {self.setpoint_timeouts}; telemetry: "
-                f"{self.telemetry_sent} sent, {self.telemetry_lost} lost on the link")
+                f"{self.telemetry_sent} sent, {self.telemetry_lost} lost on the link, "
+                f"{self.telemetry_withheld} withheld by an outage")
 
 
 def _readable(fd: int, timeout_s: float) -> bool:
@@ -480,6 +493,8 @@ class _Endpoint:
         sensor_rng, telemetry_rng, setpoint_rng = (
             np.random.default_rng(s) for s in np.random.SeedSequence(settings.seed).spawn(3))
         self.sensors = Sensors(self.plant, settings.noise, sensor_rng)
+        # per send time: [state messages sent, delivered, any lost] (see publish)
+        self._in_flight: dict[float, list] = {}
         self.telemetry_link: DelayLine[tuple[int, float, Message]] = DelayLine(
             settings.telemetry_link, telemetry_rng)
         self.setpoint_link: DelayLine[Setpoint] = DelayLine(settings.setpoint_link,
@@ -637,23 +652,38 @@ class _Endpoint:
     def publish(self, t_s: float) -> tuple[bool, set[int]]:
         """Put the telemetry due at t_s on the telemetry link and send what has arrived.
 
-        Returns whether a state stream was due at t_s, and the stamps (µs) of the state
-        messages delivered now: ``time_usec`` and ``time_boot_ms`` × 1000, so an answer
-        stamped from either field matches.
+        Returns whether a state stream was due at t_s, and the stamps (µs) of the states
+        that became complete now: every state message (attitude, local position, water
+        velocity) sent at one instant delivered, none lost. Only such a state can be
+        answered, so lockstep waits for an answer only then. Stamps are ``time_usec``
+        and ``time_boot_ms`` × 1000, so an answer stamped from either field matches.
         """
         due = self.schedule.due(t_s)
+        if due and self.settings.in_outage(t_s):  # injected outage: nothing leaves
+            self.counters.telemetry_withheld += len(due)
+            due = []
         state_due = any(m in STATE_STREAMS for m in due)
         reading = self.sensors.read(self.x) if state_due else None
         for m in due:
             msg = telemetry_message(m, t_s, reading, self.config.origin)
             self.counters.telemetry_sent += 1
-            if not self.telemetry_link.send((m, t_s, msg), t_s):
+            delivered = self.telemetry_link.send((m, t_s, msg), t_s)
+            if not delivered:
                 self.counters.telemetry_lost += 1
+            if m in ANSWERED_STREAMS:
+                group = self._in_flight.setdefault(t_s, [0, 0, False])
+                group[0] += 1
+                group[2] |= not delivered
         stamps: set[int] = set()
         for _, _, (m, sent_s, msg) in self.telemetry_link.arrived(t_s):
             self.conn.mav.send(msg)
-            if m in STATE_STREAMS:
-                stamps.update((time_usec(sent_s), time_boot_ms(sent_s) * 1000))
+            group = self._in_flight.get(sent_s)
+            if m in ANSWERED_STREAMS and group is not None:
+                group[1] += 1
+                if group[1] == group[0] and not group[2]:
+                    stamps.update((time_usec(sent_s), time_boot_ms(sent_s) * 1000))
+        for sent_s in [k for k, g in self._in_flight.items() if g[2] or g[1] == g[0]]:
+            del self._in_flight[sent_s]
         return state_due, stamps
 
     def write_truth(self, t_s: float) -> None:
