@@ -30,6 +30,7 @@ def save(path: str, state: ControllerState, unknown_names, t_us: int,
         "version": VERSION, "unknown_names": list(unknown_names),
         "gamma": state.gamma, "gamma_dot": state.gamma_dot,
         "vc_hat": list(state.vc_hat), "phi_hat": list(state.phi_hat),
+        # ξ, χ (the anti-windup filter) are transients: they restart at zero
         "vehicle_time_us": t_us, "written_unix_s": time.time() if wall_s is None else wall_s,
     })
 
@@ -50,7 +51,7 @@ def load(path: str, unknown_names) -> tuple[ControllerState, float]:
         if list(d["unknown_names"]) != list(unknown_names):
             raise CheckpointError(f"checkpoint {path}: estimates of {d['unknown_names']}, "
                                   f"the config estimates {list(unknown_names)}")
-        nums = [d["gamma"], d["gamma_dot"], *d["vc_hat"], *d["phi_hat"]]
+        nums = [d["gamma"], d["gamma_dot"], *d["vc_hat"], *d["phi_hat"], *(0.0,) * 6]
         if len(d["vc_hat"]) != 2 or len(d["phi_hat"]) != len(unknown_names) or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
                 for v in nums):

@@ -207,20 +207,32 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
     csec = top.table("controller")
     unknown = model.unknown_names
     gains = _gains(csec, unknown)
-    freeze = csec.boolean("freeze_adaptation_when_saturated", True)
+    vc_max = csec.number("vc_hat_max_m_s", 5.0, positive=True)
+    init = top.table("initial")
+    est = init.table("estimates")
+    phi_tab = est.table("phi_hat", {})
+    phi_hat0 = tuple(phi_tab.number(n) for n in unknown)
+    btab = csec.table("phi_hat_bounds", {})
+    bounds = []
+    for n, p0 in zip(unknown, phi_hat0, strict=True):
+        # default: ±100 |φ̂(0)|, wide enough never to act in the paper's example
+        wide = 100.0 * abs(p0) if p0 != 0.0 else math.inf
+        lo, hi = btab.numbers(n, 2, [-wide, wide]) if n in btab.data else (-wide, wide)
+        if not lo < hi:
+            raise btab.fail(n, f"must be [low, high] with low < high, got {[lo, hi]}")
+        bounds.append((lo, hi))
+    extra = sorted(set(btab.data) - set(unknown))
+    if extra:
+        raise btab.fail(extra[0], "not an uncertain damping term of [vessel]")
     try:
-        ctrl = AdaptivePathFollower(model, path, speed, gains, freeze)
+        ctrl = AdaptivePathFollower(model, path, speed, gains, vc_max, tuple(bounds))
     except ValueError as exc:
         raise csec.fail(None, str(exc)) from None
 
-    init = top.table("initial")
     xp0 = (init.number("x_m"), init.number("y_m"), math.radians(init.number("psi_deg")),
            init.number("u_m_s", 0.0), init.number("v_m_s", 0.0),
            math.radians(init.number("r_deg_s", 0.0)))
-    est = init.table("estimates")
     vc_hat0 = (est.number("vc_hat_north_m_s"), est.number("vc_hat_east_m_s"))
-    phi_tab = est.table("phi_hat", {})
-    phi_hat0 = tuple(phi_tab.number(n) for n in unknown)
     phi_tab.finish()
     est.finish()
     init.finish()

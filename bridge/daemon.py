@@ -70,7 +70,8 @@ def _choice(sec, key, default):
 
 def state_columns(unknown_names) -> tuple[str, ...]:
     return ("t_ms", "gamma", "gamma_dot", "vc_hat_n", "vc_hat_e",
-            *(f"phi_hat_{n}" for n in unknown_names),
+            *(f"phi_hat_{n}" for n in unknown_names), "xi_u", "xi_v", "xi_r",
+            "chi_u", "chi_v", "chi_r",
             "tau_u", "tau_v", "tau_r", "tau_u_unsat", "tau_v_unsat", "tau_r_unsat",
             "sat_u", "sat_v", "sat_r", "pos_err", "heading_err", "zeta", "adapted")
 
@@ -87,6 +88,8 @@ def state_row(rec: StepRecord, unknown_names) -> dict:
            "heading_err": rec.heading_err_rad, "zeta": rec.zeta, "adapted": int(rec.adapted)}
     for n, v in zip(unknown_names, st.phi_hat, strict=True):
         row[f"phi_hat_{n}"] = v
+    row["xi_u"], row["xi_v"], row["xi_r"] = st.xi
+    row["chi_u"], row["chi_v"], row["chi_r"] = st.chi
     return row
 
 

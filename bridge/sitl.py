@@ -192,7 +192,9 @@ def merge_rows(config: Config, truth: list[dict], states: list[dict],
             continue
         st = by_t[times[j]]
         xc = ControllerState(st["gamma"], st["gamma_dot"], (st["vc_hat_n"], st["vc_hat_e"]),
-                             tuple(st[f"phi_hat_{n}"] for n in names)).as_tuple()
+                             tuple(st[f"phi_hat_{n}"] for n in names),
+                             (st["xi_u"], st["xi_v"], st["xi_r"]),
+                             (st["chi_u"], st["chi_v"], st["chi_r"])).as_tuple()
         xp = (tr["x"], tr["y"], tr["psi"], tr["u_r"], tr["v_r"], tr["r"])
         meas = measurement_of(xp)
         ev = ctrl.evaluate(xc, meas)

@@ -34,6 +34,7 @@ from .model import VesselModel
 from .paths import Path, PathPoint, SpeedAssignment, wrap_angle
 
 Vec3 = tuple[float, float, float]
+FILTER_STATES = 6  # ξ and χ of the anti-windup filter
 
 
 @dataclass(frozen=True)
@@ -70,20 +71,34 @@ class Gains:
 
 @dataclass(frozen=True)
 class ControllerState:
-    """The controller's integrator states: γ, γ̇, v̂_c = (north, east) [m/s], φ̂."""
+    """The controller's integrator states: γ, γ̇, v̂_c = (north, east) [m/s], φ̂, ξ, χ.
+
+    ξ [m, m, rad] and χ [m/s, m/s, rad/s] are the anti-windup filter (see
+    :class:`AdaptivePathFollower`); both stay zero while the wrench never saturates.
+    """
 
     gamma: float
     gamma_dot: float
     vc_hat: tuple[float, float]
     phi_hat: tuple[float, ...]
+    xi: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    chi: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def as_tuple(self) -> tuple[float, ...]:
-        return (self.gamma, self.gamma_dot, self.vc_hat[0], self.vc_hat[1], *self.phi_hat)
+        """Flat layout ``(γ, γ̇, v̂_cn, v̂_ce, φ̂_1 … φ̂_n, ξ_u, ξ_v, ξ_r, χ_u, χ_v, χ_r)``."""
+        return (self.gamma, self.gamma_dot, self.vc_hat[0], self.vc_hat[1], *self.phi_hat,
+                *self.xi, *self.chi)
 
     @classmethod
     def from_sequence(cls, x: Sequence[float]) -> ControllerState:
+        n_u = len(x) - FILTER_STATES - 4
+        if n_u < 0:
+            raise ValueError(f"a controller state has at least {FILTER_STATES + 4} numbers")
+        k = 4 + n_u
         return cls(float(x[0]), float(x[1]), (float(x[2]), float(x[3])),
-                   tuple(float(v) for v in x[4:]))
+                   tuple(float(v) for v in x[4:k]),
+                   (float(x[k]), float(x[k + 1]), float(x[k + 2])),
+                   (float(x[k + 3]), float(x[k + 4]), float(x[k + 5])))
 
 
 @dataclass(frozen=True)
@@ -114,6 +129,8 @@ class Diagnostics(NamedTuple):
     path: PathPoint
     v_d: float
     saturated: bool = False  # τ of (15) beyond tau_max on some axis
+    z1_bar: Vec3 = (0.0, 0.0, 0.0)  # compensated errors (anti-windup); = z1, z2 unsaturated
+    z2_bar: Vec3 = (0.0, 0.0, 0.0)
 
 
 class Evaluation(NamedTuple):
@@ -126,17 +143,32 @@ class Evaluation(NamedTuple):
 class AdaptivePathFollower:
     """Control law (15), path-parameter law (21) and adaptation laws (24a, 24b).
 
-    Anti-windup (not in the paper, whose proof assumes τ is applied as computed): with
-    ``freeze_when_saturated`` the adaptation laws are switched off while τ of (15)
-    exceeds the model's ``tau_max`` on any axis, so v̂_c and φ̂ do not integrate an error
-    that the actuators cannot act on. Unsaturated, the laws are exactly (24a, 24b).
+    Anti-windup (not in the paper, whose proof assumes τ is applied as computed), two
+    standard mechanisms that change nothing while the wrench stays within ``tau_max``:
+
+    * a saturation-compensation filter (as in command-filtered backstepping, Farrell,
+      Polycarpou, Sharma & Dong, IEEE TAC 2009): with Δτ = sat(τ) − τ,
+
+          ξ̇ = −r S ξ − K1 ξ + χ,        M χ̇ = −K2 χ − ξ + Δτ,        ξ(0) = χ(0) = 0,
+
+      and the laws (21), (24a), (24b) use the compensated errors z̄1 = z1 − ξ and
+      z̄2 = z2 − χ in ρ, π and μ. Subtracting the filter from (26a, 26b) with the
+      saturated wrench applied leaves exactly the unsaturated error dynamics in z̄1, z̄2,
+      so V4 written in z̄1, z̄2 still obeys (25) under saturation: the estimates stay
+      bounded by V4(0) whatever the actuators can do, instead of integrating an error
+      they cannot remove. The control law (15) itself keeps z1, z2;
+    * projection onto a box: each component of v̂_c stays within ±``vc_hat_max_m_s``
+      and each φ̂_j within ``phi_hat_bounds[j]``; at a bound a rate pointing outwards
+      is set to zero (the sampled step clamps to the box). With the truth inside the
+      box this does not increase V4 (Ioannou & Sun, Robust Adaptive Control, §8.5).
     """
 
     model: VesselModel
     path: Path
     speed: SpeedAssignment
     gains: Gains
-    freeze_when_saturated: bool = True
+    vc_hat_max_m_s: float = math.inf
+    phi_hat_bounds: tuple[tuple[float, float], ...] | None = None
     _n_u: int = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -147,6 +179,13 @@ class AdaptivePathFollower:
                 f"uncertain terms ({', '.join(self.model.unknown_names)})"
             )
         object.__setattr__(self, "_n_u", n_u)
+        if not self.vc_hat_max_m_s > 0.0:
+            raise ValueError("vc_hat_max_m_s must be positive")
+        if self.phi_hat_bounds is None:
+            object.__setattr__(self, "phi_hat_bounds", ((-math.inf, math.inf),) * n_u)
+        elif len(self.phi_hat_bounds) != n_u or any(
+                not lo < hi for lo, hi in self.phi_hat_bounds):
+            raise ValueError(f"phi_hat_bounds needs {n_u} (low, high) pairs with low < high")
 
     def initial_state(self, vc_hat: tuple[float, float], phi_hat: Sequence[float],
                       gamma0: float = 0.0) -> ControllerState:
@@ -161,14 +200,16 @@ class AdaptivePathFollower:
     def evaluate(self, x: Sequence[float], meas: Measurement, adapt: bool = True) -> Evaluation:
         """τ (15), the state derivative ((21), (24a), (24b)) and diagnostics.
 
-        ``x`` is the flat state ``(γ, γ̇, v̂_cn, v̂_ce, φ̂_1, …)``
+        ``x`` is the flat state ``(γ, γ̇, v̂_cn, v̂_ce, φ̂_1 … φ̂_n, χ_u, χ_v, χ_r)``
         (:meth:`ControllerState.as_tuple`). With ``adapt=False`` the estimates are held
         (their rates are zero) while τ and γ evolve as usual.
         """
         g = self.gains
         model = self.model
+        n_u = self._n_u
         gamma, gamma_dot, vcn, vce = x[0], x[1], x[2], x[3]
-        phi_hat = x[4:]
+        phi_hat = x[4:4 + n_u]
+        xi_a, xi_b, xi_c, chi_a, chi_b, chi_c = x[4 + n_u:10 + n_u]
         xn, ye, psi = meas.eta
         u, v, r = meas.nu_r
         K1a, K1b, K1c = g.K1
@@ -190,13 +231,22 @@ class AdaptivePathFollower:
         alpha = (-wa - K1a * z1a, -wb - K1b * z1b, -wc - K1c * z1c)
         # z2 = ν_r − α
         z2a, z2b, z2c = u - alpha[0], v - alpha[1], r - alpha[2]
-        Mz2 = model.mass_times(z2a, z2b, z2c)
-        # ρ = J (z1 + K1 M z2)
-        qa, qb = z1a + K1a * Mz2[0], z1b + K1b * Mz2[1]
+        # compensated errors z̄1 = z1 − ξ, z̄2 = z2 − χ (= z1, z2 unless τ saturated)
+        z1ba, z1bb, z1bc = z1a - xi_a, z1b - xi_b, z1c - xi_c
+        zba, zbb, zbc = z2a - chi_a, z2b - chi_b, z2c - chi_c
+        Mzb = model.mass_times(zba, zbb, zbc)
+        # ρ = J (z̄1 + K1 M z̄2)
+        qa, qb = z1ba + K1a * Mzb[0], z1bb + K1b * Mzb[1]
         rho0, rho1 = c * qa - s * qb, s * qa + c * qb
-        # (24a) dv̂_c/dt = Σ ρ, third entry zero (irrotational current)
+        # (24a) dv̂_c/dt = Σ ρ, third entry zero (irrotational current), projected onto
+        # the box |v̂_c,i| ≤ vc_hat_max (see the class docstring)
         if adapt:
             dvcn, dvce = g.Sigma1[0] * rho0, g.Sigma1[1] * rho1
+            bound = self.vc_hat_max_m_s
+            if (vcn >= bound and dvcn > 0.0) or (vcn <= -bound and dvcn < 0.0):
+                dvcn = 0.0
+            if (vce >= bound and dvce > 0.0) or (vce <= -bound and dvce < 0.0):
+                dvce = 0.0
         else:
             dvcn = dvce = 0.0
         # σ (12) with (24a) substituted:
@@ -229,30 +279,61 @@ class AdaptivePathFollower:
             -z1b - K2b * z2b + Cn[1] - Dk[1] - Du[1] + Ms[1],
             -z1c - K2c * z2c + Cn[2] - Dk[2] - Du[2] + Ms[2],
         )
+        # Anti-windup filter: ξ̇ = −r S ξ − K1 ξ + χ,  M χ̇ = −K2 χ − ξ + Δτ
         tm = model.tau_max
-        saturated = abs(tau[0]) > tm[0] or abs(tau[1]) > tm[1] or abs(tau[2]) > tm[2]
-        if saturated and self.freeze_when_saturated:
-            adapt = False
-            dvcn = dvce = 0.0
-        # μ = −(η_dᵞ)ᵀ J z1 − (αᵞ)ᵀ M z2, and J z1 = η − η_d (wrapped) = e.
-        mu = (-(p.x_g * e0 + p.y_g * e1 + p.psi_g * e2)
-              - (ag_a * Mz2[0] + ag_b * Mz2[1] + ag_c * Mz2[2]))
+        d0 = max(-tm[0], min(tm[0], tau[0])) - tau[0]
+        d1 = max(-tm[1], min(tm[1], tau[1])) - tau[1]
+        d2 = max(-tm[2], min(tm[2], tau[2])) - tau[2]
+        saturated = d0 != 0.0 or d1 != 0.0 or d2 != 0.0
+        dxi = (r * xi_b - K1a * xi_a + chi_a, -r * xi_a - K1b * xi_b + chi_b,
+               -K1c * xi_c + chi_c)
+        Mi = model.mass_matrix_inverse
+        f0 = d0 - K2a * chi_a - xi_a
+        f1 = d1 - K2b * chi_b - xi_b
+        f2 = d2 - K2c * chi_c - xi_c
+        dchi = (Mi[0][0] * f0 + Mi[0][1] * f1 + Mi[0][2] * f2,
+                Mi[1][0] * f0 + Mi[1][1] * f1 + Mi[1][2] * f2,
+                Mi[2][0] * f0 + Mi[2][1] * f1 + Mi[2][2] * f2)
+        # μ = −(η_dᵞ)ᵀ J z̄1 − (αᵞ)ᵀ M z̄2, with J z̄1 = (η − η_d, wrapped) − J ξ
+        jx0, jx1 = c * xi_a - s * xi_b, s * xi_a + c * xi_b
+        mu = (-(p.x_g * (e0 - jx0) + p.y_g * (e1 - jx1) + p.psi_g * (e2 - xi_c))
+              - (ag_a * Mzb[0] + ag_b * Mzb[1] + ag_c * Mzb[2]))
         # (21): γ̈ = −λ ζ − λ β μ + v_dᵞ γ̇
         gamma_ddot = -g.lam * zeta - g.lam * g.beta * mu + vdg * gamma_dot
-        # (24b): dφ̂/dt = Γ π, π = Φ_uᵀ z2 (column j has one entry, in row rows[j])
+        # (24b): dφ̂/dt = Γ π, π = Φ_uᵀ z̄2 (column j has one entry, in row rows[j]),
+        # projected onto [low_j, high_j]
         z2 = (z2a, z2b, z2c)
+        zb = (zba, zbb, zbc)
         if adapt:
-            dphi = tuple(g.Gamma[j] * regs[j] * z2[rows[j]] for j in range(len(regs)))
+            dphi = tuple(self._project(j, phi_hat[j], g.Gamma[j] * regs[j] * zb[rows[j]])
+                         for j in range(n_u))
         else:
-            dphi = (0.0,) * len(regs)
+            dphi = (0.0,) * n_u
 
         diag = Diagnostics(
             z1=(z1a, z1b, z1c), z2=z2, zeta=zeta, mu=mu, alpha=alpha,
             sigma=(sig_a, sig_b, sig_c), alpha_gamma=(ag_a, ag_b, ag_c),
+            z1_bar=(z1ba, z1bb, z1bc), z2_bar=zb,
             pos_err_m=math.hypot(e0, e1), heading_err_rad=e2, path=p, v_d=vd,
             saturated=saturated,
         )
-        return Evaluation(tau, (gamma_dot, gamma_ddot, dvcn, dvce, *dphi), diag)
+        return Evaluation(tau, (gamma_dot, gamma_ddot, dvcn, dvce, *dphi, *dxi, *dchi), diag)
+
+    def _project(self, j: int, value: float, rate: float) -> float:
+        """Projection of (24b) onto [low_j, high_j]: no rate outwards at a bound."""
+        lo, hi = self.phi_hat_bounds[j]
+        if (value >= hi and rate > 0.0) or (value <= lo and rate < 0.0):
+            return 0.0
+        return rate
+
+    def clamp(self, x: Sequence[float]) -> list[float]:
+        """The flat state with the estimates clamped into their boxes."""
+        b = self.vc_hat_max_m_s
+        n_u = self._n_u
+        out = [x[0], x[1], min(b, max(-b, x[2])), min(b, max(-b, x[3]))]
+        out += [min(hi, max(lo, v)) for v, (lo, hi) in zip(x[4:4 + n_u], self.phi_hat_bounds,
+                                                           strict=True)]
+        return out + list(x[4 + n_u:])
 
     def derivative(self, x: Sequence[float], meas: Measurement, adapt: bool = True):
         """d/dt of the flat controller state (for an ODE solver)."""
@@ -291,13 +372,14 @@ class AdaptivePathFollower:
         f1 = self.evaluate(x1, meas, adapt).state_dot
         h = 0.5 * dt
         xn = [a + h * (b + d) for a, b, d in zip(x0, f0, f1, strict=True)]
-        return ControllerState.from_sequence(xn)
+        return ControllerState.from_sequence(self.clamp(xn))
 
     # ---- Lyapunov functions (Sec. 4, Step 4 and Step 5) ---------------------------------
     def lyapunov_V3(self, x: Sequence[float], meas: Measurement) -> float:
-        """V3 (17) = ½ z1ᵀz1 + ½ z2ᵀ M z2 + ζ²/(2λβ)."""
+        """V3 (17) = ½ z1ᵀz1 + ½ z2ᵀ M z2 + ζ²/(2λβ), in the compensated errors z̄1, z̄2
+        (the paper's z1, z2 unless the wrench has saturated; see the class docstring)."""
         d = self.evaluate(x, meas).diagnostics
-        z1, z2 = d.z1, d.z2
+        z1, z2 = d.z1_bar, d.z2_bar
         Mz2 = self.model.mass_times(*z2)
         return (0.5 * (z1[0] ** 2 + z1[1] ** 2 + z1[2] ** 2)
                 + 0.5 * (z2[0] * Mz2[0] + z2[1] * Mz2[1] + z2[2] * Mz2[2])
@@ -321,14 +403,19 @@ class AdaptivePathFollower:
         return V
 
     def dissipation_rate(self, x: Sequence[float], meas: Measurement) -> float:
-        """−V̇4 of (25) = z1ᵀ K1 z1 + z2ᵀ K2 z2 + ζ²/β."""
-        d = self.evaluate(x, meas).diagnostics
-        K1, K2 = self.gains.K1, self.gains.K2
-        return (sum(k * z * z for k, z in zip(K1, d.z1, strict=True))
-                + sum(k * z * z for k, z in zip(K2, d.z2, strict=True))
-                + d.zeta ** 2 / self.gains.beta)
+        """−V̇4 of (25) = z̄1ᵀ K1 z̄1 + z̄2ᵀ K2 z̄2 + ζ²/β."""
+        return dissipation(self.gains, self.evaluate(x, meas).diagnostics)
 
     def without_adaptation(self) -> AdaptivePathFollower:
         """The same backstepping with Σ = 0 and Γ = 0 (estimates held at their initial values)."""
         g = replace(self.gains, Sigma1=(0.0, 0.0), Gamma=(0.0,) * self._n_u)
         return replace(self, gains=g)
+
+
+def dissipation(gains: Gains, d: Diagnostics) -> float:
+    """−V̇4 of (25) from a step's diagnostics: z̄1ᵀ K1 z̄1 + z̄2ᵀ K2 z̄2 + ζ²/β."""
+    K1, K2 = gains.K1, gains.K2
+    a, b = d.z1_bar, d.z2_bar
+    return (K1[0] * a[0] ** 2 + K1[1] * a[1] ** 2 + K1[2] * a[2] ** 2
+            + K2[0] * b[0] ** 2 + K2[1] * b[1] ** 2 + K2[2] * b[2] ** 2
+            + d.zeta ** 2 / gains.beta)

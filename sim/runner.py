@@ -21,7 +21,7 @@ from enum import StrEnum
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from controller.adaptive import Diagnostics, Measurement
+from controller.adaptive import FILTER_STATES, Diagnostics, Measurement, dissipation
 from controller.model import saturate as model_saturate
 from controller.paths import wrap_angle
 
@@ -67,7 +67,8 @@ def make_row(scenario: Scenario, t: float, xp: Sequence[float], xc: Sequence[flo
         "tau_u": tau[0], "tau_v": tau[1], "tau_r": tau[2],
         "V4": V4, "saturated": float(saturated),
     }
-    for name, val in zip(scenario.model.unknown_names, xc[4:], strict=True):
+    names = scenario.model.unknown_names
+    for name, val in zip(names, xc[4:4 + len(names)], strict=True):
         row[f"phi_hat_{name}"] = val
     return {k: (None if v is None else float(v)) for k, v in row.items()}
 
@@ -163,8 +164,7 @@ def closed_loop_rhs(scenario: Scenario, ctrl) -> Callable:
     """f(t, y) of the continuous closed loop, y = (plant 6, controller 4+n_u, ∫ −V̇4 dt)."""
     plant = scenario.plant
     tau_max = scenario.model.tau_max
-    n_c = 4 + len(scenario.model.unknown_names)
-    K1, K2, beta = ctrl.gains.K1, ctrl.gains.K2, ctrl.gains.beta
+    n_c = 4 + FILTER_STATES + len(scenario.model.unknown_names)  # ControllerState.as_tuple
 
     def rhs(_t, y):
         xp = y[:6]
@@ -172,18 +172,14 @@ def closed_loop_rhs(scenario: Scenario, ctrl) -> Callable:
         ev = ctrl.evaluate(xc, measurement_of(xp))
         tau, _ = saturate(ev.tau, tau_max)
         dp = plant.derivative(xp, tau)
-        d = ev.diagnostics
-        diss = (K1[0] * d.z1[0] ** 2 + K1[1] * d.z1[1] ** 2 + K1[2] * d.z1[2] ** 2
-                + K2[0] * d.z2[0] ** 2 + K2[1] * d.z2[1] ** 2 + K2[2] * d.z2[2] ** 2
-                + d.zeta ** 2 / beta)
-        return [*dp, *ev.state_dot, diss]
+        return [*dp, *ev.state_dot, dissipation(ctrl.gains, ev.diagnostics)]
 
     return rhs
 
 
 def _run_continuous(scenario, ctrl, T, Ts, rtol, atol, truth_known) -> RunResult:
     tau_max = scenario.model.tau_max
-    n_c = 4 + len(scenario.model.unknown_names)
+    n_c = 4 + FILTER_STATES + len(scenario.model.unknown_names)
     rhs = closed_loop_rhs(scenario, ctrl)
     y0 = [*scenario.initial_plant_state, *scenario.initial_controller_state.as_tuple(), 0.0]
     n = int(math.floor(T / Ts + 1e-9))

@@ -41,7 +41,10 @@ def reference(ctrl, x, eta, nu, *, vc_true=None, phi_u_true=None):
     x = np.asarray(x, dtype=float)
     gamma, gamma_dot = x[0], x[1]
     vc_hat = np.array([x[2], x[3], 0.0]) if vc_true is None else np.array([*vc_true, 0.0])
-    phi_hat = x[4:] if phi_u_true is None else np.asarray(phi_u_true, dtype=float)
+    n_u = len(model.unknown_terms)
+    phi_hat = x[4:4 + n_u] if phi_u_true is None else np.asarray(phi_u_true, dtype=float)
+    xi = x[4 + n_u:7 + n_u]
+    chi = x[7 + n_u:10 + n_u]
     eta = np.asarray(eta, dtype=float)
     nu = np.asarray(nu, dtype=float)
     K1, K2 = np.diag(g.K1), np.diag(g.K2)
@@ -62,7 +65,8 @@ def reference(ctrl, x, eta, nu, *, vc_true=None, phi_u_true=None):
     zeta = gamma_dot - vd
     alpha = -Jm.T @ (vc_hat - eta_dg * vd) - K1 @ z1
     z2 = nu - alpha
-    rho = Jm @ (z1 + K1 @ M @ z2)
+    z1b, zb = z1 - xi, z2 - chi  # the anti-windup's compensated errors
+    rho = Jm @ (z1b + K1 @ M @ zb)
     dvc = Sigma @ rho if vc_true is None else np.zeros(3)
     r = nu[2]
     sigma = (-K1 @ (nu - r * S @ z1 + Jm.T @ vc_hat)
@@ -74,12 +78,16 @@ def reference(ctrl, x, eta, nu, *, vc_true=None, phi_u_true=None):
     C = coriolis_matrix(model, nu)
     tau = (-z1 - K2 @ z2 + C @ nu - Phi_k @ phi_k - Phi_u @ phi_hat
            + M @ (sigma + alpha_g * vd))                                      # (15)
-    mu = -eta_dg @ Jm @ z1 - alpha_g @ M @ z2
+    mu = -eta_dg @ Jm @ z1b - alpha_g @ M @ zb
     gamma_ddot = -g.lam * zeta - g.lam * g.beta * mu + vdg * gamma_dot       # (21)
-    dphi = Gamma @ (Phi_u.T @ z2) if vc_true is None else np.zeros(len(phi_hat))  # (24b)
+    dphi = Gamma @ (Phi_u.T @ zb) if vc_true is None else np.zeros(len(phi_hat))  # (24b)
+    tau_max = np.asarray(model.tau_max)
+    dtau = np.clip(tau, -tau_max, tau_max) - tau
+    dxi = -r * S @ xi - K1 @ xi + chi
+    dchi = np.linalg.solve(M, -K2 @ chi - xi + dtau)
     return dict(tau=tau, z1=z1, z2=z2, zeta=zeta, alpha=alpha, sigma=sigma,
                 alpha_gamma=alpha_g, mu=mu, rho=rho, gamma_ddot=gamma_ddot,
-                dvc=dvc[:2], dphi=dphi)
+                dvc=dvc[:2], dphi=dphi, dxi=dxi, dchi=dchi)
 
 
 def plant_rhs(model, current, xp, tau):

@@ -22,6 +22,8 @@ def _states():
         f(-200, 200), f(-1, 1.5),                       # γ, γ̇
         f(-2, 2), f(-2, 2),                             # v̂_c
         f(-1, 0), f(-500, 0), f(-200, 0), f(-3000, 0),  # φ̂
+        f(-2, 2), f(-2, 2), f(-0.1, 0.1),               # ξ
+        f(-0.5, 0.5), f(-0.5, 0.5), f(-0.05, 0.05),     # χ
     )
 
 
@@ -30,15 +32,14 @@ def _meas():
 
 
 def _variants(paper):
-    ctrl = replace(paper.controller, freeze_when_saturated=False)  # the paper's laws only
+    ctrl = paper.controller
     m = ctrl.model
     full_M = ((421.8, 0.0, 0.0), (0.0, 1008.1, 40.0), (0.0, 40.0, 690.5))
     fossen = replace(m, coriolis=CoriolisModel.FOSSEN, mass_matrix=full_M)
     g = replace(ctrl.gains, K1=(0.04, 0.07, 0.1), K2=(150.0, 220.0, 90.0))
     return {
         "paper": ctrl,
-        "fossen_full_M_unequal_gains": AdaptivePathFollower(fossen, ctrl.path, ctrl.speed, g,
-                                                            freeze_when_saturated=False),
+        "fossen_full_M_unequal_gains": AdaptivePathFollower(fossen, ctrl.path, ctrl.speed, g),
     }
 
 
@@ -61,7 +62,9 @@ def test_scalar_controller_equals_matrix_reference(paper, variant, x, y):
     np.testing.assert_allclose(ev.state_dot[0], x[1], **tol)
     np.testing.assert_allclose(ev.state_dot[1], ref["gamma_ddot"], **tol)
     np.testing.assert_allclose(ev.state_dot[2:4], ref["dvc"], **tol)
-    np.testing.assert_allclose(ev.state_dot[4:], ref["dphi"], rtol=1e-9, atol=1e-6)
+    np.testing.assert_allclose(ev.state_dot[4:8], ref["dphi"], rtol=1e-9, atol=1e-6)
+    np.testing.assert_allclose(ev.state_dot[8:11], ref["dxi"], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(ev.state_dot[11:], ref["dchi"], rtol=1e-9, atol=1e-9)
 
 
 def _trajectory(paper, T=80.0):
@@ -81,7 +84,7 @@ def test_derived_dynamics_hold_along_a_trajectory(paper):
 
     def at(t):
         y = sol.sol(t)
-        xp, xc = y[:6], y[6:14]
+        xp, xc = y[:6], y[6:20]
         return xp, xc, ctrl.evaluate(xc, measurement_of(xp)).diagnostics
 
     for t in np.linspace(1.0, 79.0, 23):
@@ -118,14 +121,14 @@ def test_without_adaptation_and_exact_estimates_it_is_plain_backstepping(paper):
         ref = reference(ctrl, x, eta, nu, vc_true=paper.current_ned,
                         phi_u_true=paper.phi_u_true)
         np.testing.assert_allclose(ev.tau, ref["tau"], rtol=1e-10, atol=1e-9)
-        assert ev.state_dot[2:] == (0.0,) * (len(x) - 2)
+        assert ev.state_dot[2:8] == (0.0,) * 6  # estimates held (χ may move if saturated)
 
     sc = replace(paper, controller=ctrl, initial_controller_state=exact)
     rhs = closed_loop_rhs(sc, ctrl)
     y0 = [*sc.initial_plant_state, *exact.as_tuple(), 0.0]
     t = np.arange(0.0, 301.0, 1.0)
     sol = solve_ivp(rhs, (0, 300), y0, method="DOP853", rtol=1e-10, atol=1e-10, t_eval=t)
-    V3 = np.array([ctrl.lyapunov_V3(sol.y[6:14, i], measurement_of(sol.y[:6, i]))
+    V3 = np.array([ctrl.lyapunov_V3(sol.y[6:20, i], measurement_of(sol.y[:6, i]))
                    for i in range(len(t))])
     assert np.all(np.diff(V3) <= 1e-8 * V3[0])
     assert V3[-1] < 1e-3 * V3[0]
@@ -135,7 +138,8 @@ def test_without_adaptation_and_exact_estimates_it_is_plain_backstepping(paper):
 
 @pytest.mark.parametrize("rate_hz", [10.0, 20.0, 50.0])
 def test_heun_step_matches_a_fine_integration_with_the_measurement_held(paper, rate_hz):
-    ctrl = replace(paper.controller, freeze_when_saturated=False)  # smooth right-hand side
+    unlimited = replace(paper.model, tau_max=(math.inf,) * 3)  # the smooth laws (24), (21)
+    ctrl = replace(paper.controller, model=unlimited)
     dt = 1.0 / rate_hz
     rng = np.random.default_rng(7)
     worst = 0.0
@@ -211,17 +215,47 @@ def test_vessel_model_unchanged_by_controller_use(paper):
     assert paper.model.phi_u == before
 
 
-def test_adaptation_is_frozen_while_the_wrench_saturates(paper):
-    """Anti-windup: beyond tau_max on any axis, dv̂_c/dt = dφ̂/dt = 0; below, (24) as is."""
+def test_saturation_feeds_the_anti_windup_filter_not_the_adaptation(paper):
+    """Below tau_max: χ stays 0 and the laws are (24) exactly. Beyond: Δτ drives χ, and the
+    adaptation sees z̄2 = z2 − χ; (15) itself is unchanged."""
     ctrl = paper.controller
-    assert ctrl.freeze_when_saturated
-    x = paper.initial_controller_state.as_tuple()
+    x = list(paper.initial_controller_state.as_tuple())
     near = Measurement((30.0, 0.0, math.pi / 2), (0.3, 0.1, 0.02))
     far = Measurement((30.0, 300.0, math.pi / 2), (0.3, 0.1, 0.02))  # 300 m off the path
     ev_near, ev_far = ctrl.evaluate(x, near), ctrl.evaluate(x, far)
     assert not ev_near.diagnostics.saturated and ev_far.diagnostics.saturated
-    assert any(v != 0.0 for v in ev_near.state_dot[2:])
-    assert all(v == 0.0 for v in ev_far.state_dot[2:])
-    free = replace(ctrl, freeze_when_saturated=False).evaluate(x, far)
-    assert any(v != 0.0 for v in free.state_dot[2:])
-    assert free.tau == ev_far.tau and free.state_dot[:2] == ev_far.state_dot[:2]
+    assert ev_near.state_dot[8:] == (0.0,) * 6
+    tm = paper.model.tau_max
+    dtau = [max(-m, min(m, t)) - t for t, m in zip(ev_far.tau, tm, strict=True)]
+    M = paper.model.mass_matrix
+    assert ev_far.state_dot[8:11] == (0.0, 0.0, 0.0)  # ξ̇ = χ − … = 0 at rest
+    assert ev_far.state_dot[11:] == pytest.approx([d / M[i][i] for i, d in enumerate(dtau)])
+    # a χ equal to z2 leaves (24b) nothing to integrate and (24a) only z1: ρ = J z1
+    x_chi = x[:8] + [0.0, 0.0, 0.0] + list(ev_far.diagnostics.z2)
+    ev = ctrl.evaluate(x_chi, far)
+    assert ev.state_dot[4:8] == pytest.approx([0.0] * 4, abs=1e-12)
+    z1 = ev.diagnostics.z1
+    c, s = math.cos(far.eta[2]), math.sin(far.eta[2])
+    rho = (c * z1[0] - s * z1[1], s * z1[0] + c * z1[1])
+    assert ev.state_dot[2:4] == pytest.approx([1e-3 * rho[0], 1e-3 * rho[1]])
+
+
+def test_projection_keeps_estimates_in_their_boxes(paper):
+    ctrl = replace(paper.controller, vc_hat_max_m_s=0.7,
+                   phi_hat_bounds=((-1.0, 0.0), (-400.0, -200.0), (-200.0, 0.0),
+                                   (-1234.94, -1000.0)))
+    x = paper.initial_controller_state.as_tuple()  # v̂_c = (0.7, −0.7): on the box
+    meas = Measurement((30.0, 5.0, math.pi / 2), (0.3, 0.6, 0.05))
+    free = paper.controller.evaluate(x, meas).state_dot
+    boxed = ctrl.evaluate(x, meas).state_dot
+    for i, bound in ((2, 0.7), (3, -0.7), (7, -1234.94)):
+        if (x[i] >= abs(bound) and free[i] > 0) or (x[i] <= -abs(bound) and free[i] < 0) \
+                or (i == 7 and free[i] < 0):
+            assert boxed[i] == 0.0
+        else:
+            assert boxed[i] == free[i]
+    s = paper.initial_controller_state
+    for _ in range(200):
+        _, s, _ = ctrl.step(s, meas, 0.05)
+    assert all(abs(v) <= 0.7 for v in s.vc_hat)
+    assert all(lo <= v <= hi for v, (lo, hi) in zip(s.phi_hat, ctrl.phi_hat_bounds, strict=True))
