@@ -98,7 +98,7 @@ def open_link(connect: str, settings: BridgeSettings):
     try:
         return mavutil.mavlink_connection(connect, source_system=settings.system_id,
                                           source_component=settings.component_id,
-                                          autoreconnect=True)
+                                          autoreconnect=True, retries=0)
     # mavutil raises OSError, ValueError, serial.SerialException, … depending on the
     # kind of link: all mean the same thing to the user.
     except Exception as exc:

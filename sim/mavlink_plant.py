@@ -796,9 +796,11 @@ def run_plant(*, config: Config, listen: str, time_mode: str = TimeMode.LOCKSTEP
         try:
             conn = mavutil.mavlink_connection(listen, source_system=settings.system_id,
                                               source_component=settings.component_id)
-        except (OSError, ValueError) as exc:
-            log(f"plant: cannot open {listen}: {exc}")
-            return 1
+        # mavutil raises OSError, ValueError, serial.SerialException, … depending on the
+        # kind of link; to the user each means "fix --listen": usage error, status 2
+        except Exception as exc:
+            log(f"plant: cannot open link {listen!r}: {exc}")
+            return 2
         try:
             if signing_key is not None:
                 signing.enable(conn, signing_key)
