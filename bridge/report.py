@@ -160,8 +160,11 @@ def plot_parameters(ax, rows: Sequence[dict], names: Sequence[str], config=None)
         ax.set_title("Parameter estimates φ̂, raw: no config, so no truth for Fig. 5")
     else:
         ax.axhline(0.0, color="0.5", lw=0.8)
-        ax.set_ylabel("100·(φ_u − φ̂)/φ_u [%]")
+        ax.set_ylabel("100·(φ_u − φ̂)/φ_u [%], symlog")
         ax.set_title("Relative parameter errors (cf. paper Fig. 5)")
+        # transients of thousands of % (X_|u|u early on) would flatten the ±30 % that the
+        # figure is about: linear within ±50 %, logarithmic beyond
+        ax.set_yscale("symlog", linthresh=50.0)
     if not names:
         ax.text(0.5, 0.5, "no estimated parameters", transform=ax.transAxes, ha="center")
     ax.set_xlabel("t [s]")

@@ -188,3 +188,37 @@ def test_importing_the_module_does_not_need_matplotlib():
             "assert 'matplotlib.pyplot' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True,
                    cwd=Path(__file__).resolve().parent.parent)
+
+
+def test_report_command_line_from_a_csv_and_from_a_tlog(tmp_path):
+    pytest.importorskip("matplotlib")
+    from cli_helpers import ROOT, run_cli
+    paper = ROOT / "configs" / "paper.toml"
+    p = run_cli("sim", paper, "--duration", "30", "--report", tmp_path / "a", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "a" / "report.md").exists() and (tmp_path / "a" / "trajectory.png").exists()
+    p = run_cli("sitl", paper, "--duration", "10", "--log", tmp_path / "r.tlog", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    p = run_cli("report", tmp_path / "r.tlog", "--out", tmp_path / "b", "--config", paper,
+                cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    md = (tmp_path / "b" / "report.md").read_text()
+    assert "](errors.png)" in md and (tmp_path / "b" / "errors.png").stat().st_size > 5000
+
+
+def test_replay_progress_bar_only_on_a_terminal():
+    import io
+
+    from bridge.replay import tty_progress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    assert tty_progress(io.StringIO()) is None
+    out = Tty()
+    show = tty_progress(out)
+    show(0.5)
+    show(1.0)
+    text = out.getvalue()
+    assert "\rreplay [" in text and " 50.0 %" in text and text.endswith("100.0 %\n")
