@@ -24,6 +24,7 @@ from controller.paths import (
     SinusoidalSpeed,
     StraightLine,
     nearest_gamma,
+    period,
 )
 from sim.scenario import Scenario
 
@@ -347,12 +348,9 @@ def _path(sec: _Section):
 
 
 def _gamma_range(path) -> tuple[float, float]:
-    """One period of a closed path (or ±1 km of a line), to search for the nearest point."""
-    if isinstance(path, (LemniscateBernoulli, LemniscateGerono)):
-        return 0.0, 2.0 * math.pi * path.a_m
-    if isinstance(path, Circle):
-        return 0.0, 2.0 * math.pi * path.radius_m
-    return -1000.0, 1000.0
+    """One lap of a closed path (or ±1 km of a line), to search for the nearest point."""
+    lap = period(path)
+    return (0.0, lap) if lap is not None else (-1000.0, 1000.0)
 
 
 def _speed(sec: _Section):

@@ -13,7 +13,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 
-def _atomic_write(path: str | os.PathLike, write) -> None:
+def atomic_write(path: str | os.PathLike, write) -> None:
     path = Path(path)
     if path.parent and not path.parent.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -44,7 +44,7 @@ def write_csv(path: str | os.PathLike, columns: Sequence[str], rows: Iterable[di
         w.writerow(columns)
         for r in rows:
             w.writerow([_fmt(r.get(c)) for c in columns])
-    _atomic_write(path, write)
+    atomic_write(path, write)
 
 
 def read_csv(path: str | os.PathLike) -> tuple[list[str], list[dict]]:
@@ -68,7 +68,7 @@ def _json_safe(obj):
 
 
 def write_json(path: str | os.PathLike, obj) -> None:
-    _atomic_write(path, lambda fh: json.dump(_json_safe(obj), fh, indent=2, sort_keys=False))
+    atomic_write(path, lambda fh: json.dump(_json_safe(obj), fh, indent=2, sort_keys=False))
 
 
 def human_summary(s: dict) -> str:

@@ -16,9 +16,9 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from controller.paths import Circle, LemniscateBernoulli, LemniscateGerono
+from controller.paths import period
 
-from .output import read_csv
+from .output import atomic_write, read_csv
 
 PATH_SAMPLES = 1000
 PHI_PREFIX = "phi_hat_"
@@ -45,10 +45,9 @@ def _has_data(rows: Sequence[dict], key: str) -> bool:
 
 def path_gamma_range(path, rows: Sequence[dict]) -> tuple[float, float] | None:
     """One period of a closed path; for a line, the γ range the run covered (None if unknown)."""
-    if isinstance(path, (LemniscateBernoulli, LemniscateGerono)):
-        return 0.0, 2.0 * math.pi * path.a_m
-    if isinstance(path, Circle):
-        return 0.0, 2.0 * math.pi * path.radius_m
+    lap = period(path)
+    if lap is not None:
+        return 0.0, lap
     gammas = [r["gamma"] for r in rows if r.get("gamma") is not None]
     return (min(gammas), max(gammas)) if gammas else None
 
@@ -327,7 +326,8 @@ def write_report(*, rows: list[dict], columns: Sequence[str], out_dir: str | Pat
         figure("lyapunov", 1, 4.0, lambda ax: plot_lyapunov(ax, rows))
 
     paths["report"] = out / "report.md"
-    paths["report"].write_text(render_markdown(title, captions, summary), encoding="utf-8")
+    text = render_markdown(title, captions, summary)
+    atomic_write(paths["report"], lambda fh: fh.write(text))
     return paths
 
 

@@ -209,6 +209,15 @@ def wrap_angle(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def period(path) -> float | None:
+    """The γ-length of one lap of a closed path (None for an open one, a line)."""
+    if isinstance(path, (LemniscateBernoulli, LemniscateGerono)):
+        return 2.0 * math.pi * path.a_m
+    if isinstance(path, Circle):
+        return 2.0 * math.pi * path.radius_m
+    return None
+
+
 def nearest_gamma(path: Path, north_m: float, east_m: float, gamma_min: float,
                   gamma_max: float, samples: int = 2000) -> float:
     """γ of the path point nearest (north, east) on [γ_min, γ_max] (grid then golden refine).
