@@ -77,7 +77,8 @@ def human_summary(s: dict) -> str:
         return "n/a" if v is None else format(v, fmt)
 
     lines = [
-        f"duration            {s['duration_s']:.1f} s simulated in {num(s.get('wall_s'), '.2f')} s",
+        f"duration            {s['duration_s']:.1f} s of vehicle time, "
+        f"{num(s.get('wall_s'), '.2f')} s wall",
         f"final path error    {s['final_pos_err_m']:.4f} m, heading "
         f"{math.degrees(s['final_heading_err_rad']):+.3f} deg",
         "converged (<0.1 m)  " + ("never" if s["t_converge_s"] is None
