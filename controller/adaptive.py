@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
-from .model import VesselModel
+from .model import CoriolisModel, VesselModel, regressor_table
 from .paths import Path, PathPoint, SpeedAssignment, wrap_angle
 
 Vec3 = tuple[float, float, float]
@@ -69,9 +69,10 @@ class Gains:
             object.__setattr__(self, name, tuple(float(x) for x in getattr(self, name)))
 
 
-@dataclass(frozen=True)
-class ControllerState:
+class ControllerState(NamedTuple):
     """The controller's integrator states: γ, γ̇, v̂_c = (north, east) [m/s], φ̂, ξ, χ.
+
+    Immutable (a NamedTuple: cheap to build, which matters at 20 Hz in Python).
 
     ξ [m, m, rad] and χ [m/s, m/s, rad/s] are the anti-windup filter (see
     :class:`AdaptivePathFollower`); both stay zero while the wrench never saturates.
@@ -94,11 +95,10 @@ class ControllerState:
         n_u = len(x) - FILTER_STATES - 4
         if n_u < 0:
             raise ValueError(f"a controller state has at least {FILTER_STATES + 4} numbers")
+        x = [float(v) for v in x]
         k = 4 + n_u
-        return cls(float(x[0]), float(x[1]), (float(x[2]), float(x[3])),
-                   tuple(float(v) for v in x[4:k]),
-                   (float(x[k]), float(x[k + 1]), float(x[k + 2])),
-                   (float(x[k + 3]), float(x[k + 4]), float(x[k + 5])))
+        return cls(x[0], x[1], (x[2], x[3]), tuple(x[4:k]), tuple(x[k:k + 3]),
+                   tuple(x[k + 3:k + 6]))
 
 
 @dataclass(frozen=True)
@@ -170,6 +170,7 @@ class AdaptivePathFollower:
     vc_hat_max_m_s: float = math.inf
     phi_hat_bounds: tuple[tuple[float, float], ...] | None = None
     _n_u: int = field(init=False, repr=False)
+    _k: tuple = field(init=False, repr=False, compare=False)  # constants of the hot loop
 
     def __post_init__(self) -> None:
         n_u = len(self.model.unknown_terms)
@@ -186,6 +187,16 @@ class AdaptivePathFollower:
         elif len(self.phi_hat_bounds) != n_u or any(
                 not lo < hi for lo, hi in self.phi_hat_bounds):
             raise ValueError(f"phi_hat_bounds needs {n_u} (low, high) pairs with low < high")
+        m, g = self.model, self.gains
+        # Everything evaluate() needs that does not change, looked up once: the entries
+        # of M and M⁻¹, the gains, the damping terms as indices into regressor_table.
+        object.__setattr__(self, "_k", (
+            tuple(v for row in m.mass_matrix for v in row),
+            tuple(v for row in m.mass_matrix_inverse for v in row),
+            g.K1, g.K2, g.lam, g.beta, g.Sigma1, g.Gamma, m.tau_max,
+            m.known_table_terms, m.unknown_table_index, m.unknown_rows,
+            m.coriolis is CoriolisModel.FOSSEN, tuple(self.phi_hat_bounds),
+        ))
 
     def initial_state(self, vc_hat: tuple[float, float], phi_hat: Sequence[float],
                       gamma0: float = 0.0) -> ControllerState:
@@ -197,23 +208,27 @@ class AdaptivePathFollower:
                                tuple(float(p) for p in phi_hat))
 
     # ---- the continuous-time controller --------------------------------------------------
-    def evaluate(self, x: Sequence[float], meas: Measurement, adapt: bool = True) -> Evaluation:
-        """τ (15), the state derivative ((21), (24a), (24b)) and diagnostics.
+    def evaluate(self, x: Sequence[float], meas: Measurement, adapt: bool = True,
+                 diagnostics: bool = True) -> Evaluation:
+        """τ (15), the state derivative ((21), (24a), (24b), anti-windup) and diagnostics.
 
-        ``x`` is the flat state ``(γ, γ̇, v̂_cn, v̂_ce, φ̂_1 … φ̂_n, χ_u, χ_v, χ_r)``
-        (:meth:`ControllerState.as_tuple`). With ``adapt=False`` the estimates are held
-        (their rates are zero) while τ and γ evolve as usual.
+        ``x`` is the flat state ``(γ, γ̇, v̂_cn, v̂_ce, φ̂_1 … φ̂_n, ξ_u, ξ_v, ξ_r,
+        χ_u, χ_v, χ_r)`` (:meth:`ControllerState.as_tuple`). With ``adapt=False`` the
+        estimates are held (their rates are zero) while τ and γ evolve as usual. With
+        ``diagnostics=False`` the returned diagnostics are None (the integrator's inner
+        evaluations need only τ and the rates).
+
+        Scalar 3-DOF algebra, written out: S z = (−z_b, z_a, 0), Jᵀw = (c w0 + s w1,
+        −s w0 + c w1, w2), J q = (c q0 − s q1, s q0 + c q1, q2).
         """
-        g = self.gains
-        model = self.model
+        (M, Mi, (K1a, K1b, K1c), (K2a, K2b, K2c), lam, beta, Sigma1, Gamma, tm,
+         known, unknown_idx, rows, fossen, bounds) = self._k
         n_u = self._n_u
         gamma, gamma_dot, vcn, vce = x[0], x[1], x[2], x[3]
         phi_hat = x[4:4 + n_u]
         xi_a, xi_b, xi_c, chi_a, chi_b, chi_c = x[4 + n_u:10 + n_u]
         xn, ye, psi = meas.eta
         u, v, r = meas.nu_r
-        K1a, K1b, K1c = g.K1
-        K2a, K2b, K2c = g.K2
 
         p = self.path.evaluate(gamma)
         vd, vdg = self.speed.evaluate(gamma)
@@ -228,20 +243,22 @@ class AdaptivePathFollower:
         # w = Jᵀ (v̂_c − η_dᵞ v_d); α = −w − K1 z1
         w0, w1, w2 = vcn - p.x_g * vd, vce - p.y_g * vd, -p.psi_g * vd
         wa, wb, wc = c * w0 + s * w1, -s * w0 + c * w1, w2
-        alpha = (-wa - K1a * z1a, -wb - K1b * z1b, -wc - K1c * z1c)
+        al_a, al_b, al_c = -wa - K1a * z1a, -wb - K1b * z1b, -wc - K1c * z1c
         # z2 = ν_r − α
-        z2a, z2b, z2c = u - alpha[0], v - alpha[1], r - alpha[2]
+        z2a, z2b, z2c = u - al_a, v - al_b, r - al_c
         # compensated errors z̄1 = z1 − ξ, z̄2 = z2 − χ (= z1, z2 unless τ saturated)
         z1ba, z1bb, z1bc = z1a - xi_a, z1b - xi_b, z1c - xi_c
         zba, zbb, zbc = z2a - chi_a, z2b - chi_b, z2c - chi_c
-        Mzb = model.mass_times(zba, zbb, zbc)
+        Mzb0 = M[0] * zba + M[1] * zbb + M[2] * zbc
+        Mzb1 = M[3] * zba + M[4] * zbb + M[5] * zbc
+        Mzb2 = M[6] * zba + M[7] * zbb + M[8] * zbc
         # ρ = J (z̄1 + K1 M z̄2)
-        qa, qb = z1ba + K1a * Mzb[0], z1bb + K1b * Mzb[1]
+        qa, qb = z1ba + K1a * Mzb0, z1bb + K1b * Mzb1
         rho0, rho1 = c * qa - s * qb, s * qa + c * qb
         # (24a) dv̂_c/dt = Σ ρ, third entry zero (irrotational current), projected onto
         # the box |v̂_c,i| ≤ vc_hat_max (see the class docstring)
         if adapt:
-            dvcn, dvce = g.Sigma1[0] * rho0, g.Sigma1[1] * rho1
+            dvcn, dvce = Sigma1[0] * rho0, Sigma1[1] * rho1
             bound = self.vc_hat_max_m_s
             if (vcn >= bound and dvcn > 0.0) or (vcn <= -bound and dvcn < 0.0):
                 dvcn = 0.0
@@ -251,7 +268,6 @@ class AdaptivePathFollower:
             dvcn = dvce = 0.0
         # σ (12) with (24a) substituted:
         #   σ = −K1 (ν_r − r S z1 + Jᵀ v̂_c) + r S Jᵀ (v̂_c − η_dᵞ v_d) − Jᵀ dv̂_c/dt
-        # with S z = (−z_b, z_a, 0).
         jvc_a, jvc_b = c * vcn + s * vce, -s * vcn + c * vce
         jdv_a, jdv_b = c * dvcn + s * dvce, -s * dvcn + c * dvce
         sig_a = -K1a * (u + r * z1b + jvc_a) - r * wb - jdv_a
@@ -266,74 +282,74 @@ class AdaptivePathFollower:
         ag_b = K1b * jb - s * h0 + c * h1
         ag_c = K1c * p.psi_g + h2
         # Control law (15): τ = −z1 − K2 z2 + C ν_r − Φ_k φ_k − Φ_u φ̂ + M (σ + αᵞ v_d)
-        Cn = model.coriolis_force(u, v, r)
-        Dk = model.damping_known(u, v, r)
-        regs = model.unknown_regressor_values(u, v, r)
-        rows = model.unknown_rows
-        Du = [0.0, 0.0, 0.0]
-        for j, reg in enumerate(regs):
-            Du[rows[j]] += reg * phi_hat[j]
-        Ms = model.mass_times(sig_a + ag_a * vd, sig_b + ag_b * vd, sig_c + ag_c * vd)
+        # C ν_r with p = M ν_r: (−p_v r, p_u r, p_v u − p_u v), third row 0 for "paper"
+        pu = M[0] * u + M[1] * v + M[2] * r
+        pv = M[3] * u + M[4] * v + M[5] * r
+        Cn2 = pv * u - pu * v if fossen else 0.0
+        tab = regressor_table(u, v, r)
+        D = [0.0, 0.0, 0.0]           # Φ_k φ_k + Φ_u φ̂
+        for row, i, coef in known:
+            D[row] += coef * tab[i]
+        regs = [tab[i] for i in unknown_idx]
+        for j in range(n_u):
+            D[rows[j]] += regs[j] * phi_hat[j]
+        m0, m1, m2 = sig_a + ag_a * vd, sig_b + ag_b * vd, sig_c + ag_c * vd
         tau = (
-            -z1a - K2a * z2a + Cn[0] - Dk[0] - Du[0] + Ms[0],
-            -z1b - K2b * z2b + Cn[1] - Dk[1] - Du[1] + Ms[1],
-            -z1c - K2c * z2c + Cn[2] - Dk[2] - Du[2] + Ms[2],
+            -z1a - K2a * z2a - pv * r - D[0] + M[0] * m0 + M[1] * m1 + M[2] * m2,
+            -z1b - K2b * z2b + pu * r - D[1] + M[3] * m0 + M[4] * m1 + M[5] * m2,
+            -z1c - K2c * z2c + Cn2 - D[2] + M[6] * m0 + M[7] * m1 + M[8] * m2,
         )
-        # Anti-windup filter: ξ̇ = −r S ξ − K1 ξ + χ,  M χ̇ = −K2 χ − ξ + Δτ
-        tm = model.tau_max
+        # Anti-windup filter: ξ̇ = −r S ξ − K1 ξ + χ,  M χ̇ = −K2 χ − ξ + Δτ, Δτ = sat(τ) − τ
         d0 = max(-tm[0], min(tm[0], tau[0])) - tau[0]
         d1 = max(-tm[1], min(tm[1], tau[1])) - tau[1]
         d2 = max(-tm[2], min(tm[2], tau[2])) - tau[2]
-        saturated = d0 != 0.0 or d1 != 0.0 or d2 != 0.0
-        dxi = (r * xi_b - K1a * xi_a + chi_a, -r * xi_a - K1b * xi_b + chi_b,
-               -K1c * xi_c + chi_c)
-        Mi = model.mass_matrix_inverse
         f0 = d0 - K2a * chi_a - xi_a
         f1 = d1 - K2b * chi_b - xi_b
         f2 = d2 - K2c * chi_c - xi_c
-        dchi = (Mi[0][0] * f0 + Mi[0][1] * f1 + Mi[0][2] * f2,
-                Mi[1][0] * f0 + Mi[1][1] * f1 + Mi[1][2] * f2,
-                Mi[2][0] * f0 + Mi[2][1] * f1 + Mi[2][2] * f2)
         # μ = −(η_dᵞ)ᵀ J z̄1 − (αᵞ)ᵀ M z̄2, with J z̄1 = (η − η_d, wrapped) − J ξ
         jx0, jx1 = c * xi_a - s * xi_b, s * xi_a + c * xi_b
         mu = (-(p.x_g * (e0 - jx0) + p.y_g * (e1 - jx1) + p.psi_g * (e2 - xi_c))
-              - (ag_a * Mzb[0] + ag_b * Mzb[1] + ag_c * Mzb[2]))
+              - (ag_a * Mzb0 + ag_b * Mzb1 + ag_c * Mzb2))
         # (21): γ̈ = −λ ζ − λ β μ + v_dᵞ γ̇
-        gamma_ddot = -g.lam * zeta - g.lam * g.beta * mu + vdg * gamma_dot
+        gamma_ddot = -lam * zeta - lam * beta * mu + vdg * gamma_dot
         # (24b): dφ̂/dt = Γ π, π = Φ_uᵀ z̄2 (column j has one entry, in row rows[j]),
         # projected onto [low_j, high_j]
-        z2 = (z2a, z2b, z2c)
         zb = (zba, zbb, zbc)
-        if adapt:
-            dphi = tuple(self._project(j, phi_hat[j], g.Gamma[j] * regs[j] * zb[rows[j]])
-                         for j in range(n_u))
-        else:
-            dphi = (0.0,) * n_u
-
+        rates = [gamma_dot, gamma_ddot, dvcn, dvce]
+        for j in range(n_u):
+            rate = Gamma[j] * regs[j] * zb[rows[j]] if adapt else 0.0
+            lo, hi = bounds[j]
+            if (phi_hat[j] >= hi and rate > 0.0) or (phi_hat[j] <= lo and rate < 0.0):
+                rate = 0.0
+            rates.append(rate)
+        rates += (r * xi_b - K1a * xi_a + chi_a, -r * xi_a - K1b * xi_b + chi_b,
+                  -K1c * xi_c + chi_c,
+                  Mi[0] * f0 + Mi[1] * f1 + Mi[2] * f2,
+                  Mi[3] * f0 + Mi[4] * f1 + Mi[5] * f2,
+                  Mi[6] * f0 + Mi[7] * f1 + Mi[8] * f2)
+        if not diagnostics:
+            return Evaluation(tau, rates, None)
         diag = Diagnostics(
-            z1=(z1a, z1b, z1c), z2=z2, zeta=zeta, mu=mu, alpha=alpha,
-            sigma=(sig_a, sig_b, sig_c), alpha_gamma=(ag_a, ag_b, ag_c),
+            z1=(z1a, z1b, z1c), z2=(z2a, z2b, z2c), zeta=zeta, mu=mu,
+            alpha=(al_a, al_b, al_c), sigma=(sig_a, sig_b, sig_c),
+            alpha_gamma=(ag_a, ag_b, ag_c), pos_err_m=math.hypot(e0, e1),
+            heading_err_rad=e2, path=p, v_d=vd,
+            saturated=d0 != 0.0 or d1 != 0.0 or d2 != 0.0,
             z1_bar=(z1ba, z1bb, z1bc), z2_bar=zb,
-            pos_err_m=math.hypot(e0, e1), heading_err_rad=e2, path=p, v_d=vd,
-            saturated=saturated,
         )
-        return Evaluation(tau, (gamma_dot, gamma_ddot, dvcn, dvce, *dphi, *dxi, *dchi), diag)
+        return Evaluation(tau, tuple(rates), diag)
 
-    def _project(self, j: int, value: float, rate: float) -> float:
-        """Projection of (24b) onto [low_j, high_j]: no rate outwards at a bound."""
-        lo, hi = self.phi_hat_bounds[j]
-        if (value >= hi and rate > 0.0) or (value <= lo and rate < 0.0):
-            return 0.0
-        return rate
-
-    def clamp(self, x: Sequence[float]) -> list[float]:
-        """The flat state with the estimates clamped into their boxes."""
+    def clamp(self, x: list[float]) -> list[float]:
+        """The flat state with the estimates clamped into their boxes (in place)."""
         b = self.vc_hat_max_m_s
-        n_u = self._n_u
-        out = [x[0], x[1], min(b, max(-b, x[2])), min(b, max(-b, x[3]))]
-        out += [min(hi, max(lo, v)) for v, (lo, hi) in zip(x[4:4 + n_u], self.phi_hat_bounds,
-                                                           strict=True)]
-        return out + list(x[4 + n_u:])
+        for i in (2, 3):
+            if not -b <= x[i] <= b:
+                x[i] = min(b, max(-b, x[i]))
+        for j, (lo, hi) in enumerate(self.phi_hat_bounds):
+            v = x[4 + j]
+            if not lo <= v <= hi:
+                x[4 + j] = min(hi, max(lo, v))
+        return x
 
     def derivative(self, x: Sequence[float], meas: Measurement, adapt: bool = True):
         """d/dt of the flat controller state (for an ODE solver)."""
@@ -351,8 +367,9 @@ class AdaptivePathFollower:
         Heun's method (see the module docstring for why it suffices). ``adapt=False``
         freezes v̂_c and φ̂ (used by the bridge's failsafe on stale telemetry).
         """
-        ev = self.evaluate(state.as_tuple(), meas, adapt)
-        return ev.tau, self.advance(state, meas, dt, adapt, ev.state_dot), ev.diagnostics
+        x0 = state.as_tuple()
+        ev = self.evaluate(x0, meas, adapt)
+        return ev.tau, self._advance(state, x0, meas, dt, adapt, ev.state_dot), ev.diagnostics
 
     def advance(self, state: ControllerState, meas: Measurement, dt: float,
                 adapt: bool = True, state_dot: Sequence[float] | None = None
@@ -362,17 +379,22 @@ class AdaptivePathFollower:
         ``state_dot`` may pass the derivative at (state, meas, adapt) already computed
         by :meth:`evaluate`, saving one evaluation.
         """
+        return self._advance(state, state.as_tuple(), meas, dt, adapt, state_dot)
+
+    def _advance(self, state, x0, meas, dt, adapt, state_dot) -> ControllerState:
         if not (dt >= 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be finite and non-negative, got {dt!r}")
         if dt == 0.0:
             return state
-        x0 = state.as_tuple()
-        f0 = self.evaluate(x0, meas, adapt).state_dot if state_dot is None else state_dot
-        x1 = [a + dt * b for a, b in zip(x0, f0, strict=True)]
-        f1 = self.evaluate(x1, meas, adapt).state_dot
+        if state_dot is None:
+            state_dot = self.evaluate(x0, meas, adapt, diagnostics=False).state_dot
+        x1 = [a + dt * b for a, b in zip(x0, state_dot, strict=True)]
+        f1 = self.evaluate(x1, meas, adapt, diagnostics=False).state_dot
         h = 0.5 * dt
-        xn = [a + h * (b + d) for a, b, d in zip(x0, f0, f1, strict=True)]
-        return ControllerState.from_sequence(self.clamp(xn))
+        xn = self.clamp([a + h * (b + d) for a, b, d in zip(x0, state_dot, f1, strict=True)])
+        k = 4 + self._n_u  # the layout of ControllerState.as_tuple
+        return ControllerState(xn[0], xn[1], (xn[2], xn[3]), tuple(xn[4:k]),
+                               tuple(xn[k:k + 3]), tuple(xn[k + 3:k + 6]))
 
     # ---- Lyapunov functions (Sec. 4, Step 4 and Step 5) ---------------------------------
     def lyapunov_V3(self, x: Sequence[float], meas: Measurement) -> float:

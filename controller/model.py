@@ -53,6 +53,18 @@ REGRESSORS: dict[str, Callable[[float, float, float], float]] = {
 }
 
 ROWS = {"X": 0, "Y": 1, "N": 2}
+#: index of each regressor in :func:`regressor_table`
+REGRESSOR_INDEX = {name: i for i, name in enumerate(REGRESSORS)}
+
+
+def regressor_table(u: float, v: float, r: float) -> tuple[float, ...]:
+    """Every regressor of :data:`REGRESSORS` at (u_r, v_r, r), in that order.
+
+    Computed once per evaluation and indexed, which is cheaper than calling one
+    function per damping term.
+    """
+    au, av, ar = abs(u), abs(v), abs(r)
+    return (u, au * u, v, av * v, ar * v, r, ar * r, v * v)
 
 
 def parse_term_name(name: str) -> tuple[int, str]:
@@ -150,6 +162,17 @@ class VesselModel:
     @cached_property
     def _known_compiled(self):
         return tuple((t.row, t.regressor, t.coefficient) for t in self.known_terms)
+
+    @cached_property
+    def known_table_terms(self) -> tuple[tuple[int, int, float], ...]:
+        """(row, index in regressor_table, coefficient) of each known term."""
+        return tuple((t.row, REGRESSOR_INDEX[parse_term_name(t.name)[1]], t.coefficient)
+                     for t in self.known_terms)
+
+    @cached_property
+    def unknown_table_index(self) -> tuple[int, ...]:
+        """Index in regressor_table of each uncertain term, in the order of φ_u."""
+        return tuple(REGRESSOR_INDEX[parse_term_name(t.name)[1]] for t in self.unknown_terms)
 
     @cached_property
     def _all_compiled(self):
