@@ -21,6 +21,9 @@ sim: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+bench: $(STAMP)
+	$(BIN)/vesselguide bench
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 

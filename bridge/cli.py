@@ -175,7 +175,23 @@ def build_parser() -> argparse.ArgumentParser:
                                      "and parameters, the actuator limits")
     rp.add_argument("--summary", metavar="JSON", help="summary.json to tabulate")
     rp.set_defaults(func=_cmd_report)
+
+    be = sub.add_parser(
+        "bench", help="speed and control-quality benchmarks (python -m benchmarks)",
+        description="Speed of the controller, the simulation, SITL, the bridge and replay, and "
+                    "control quality against baselines; prints tables and writes a JSON file.",
+    )
+    be.add_argument("--quick", action="store_true", help="small sizes, well under a minute")
+    be.add_argument("--out", metavar="JSON", help="default: benchmarks/results.json")
+    be.set_defaults(func=_cmd_bench)
     return p
+
+
+def _cmd_bench(args) -> int:
+    from benchmarks.suite import main as bench_main
+
+    return bench_main((["--quick"] if args.quick else []) + (["--out", args.out] if args.out
+                                                             else []))
 
 
 ENCODERS = ("manual_control", "rc_override", "actuator_control_target")

@@ -1,0 +1,188 @@
+"""Realtime bridge latency: telemetry sent → setpoint received, against the real daemon.
+
+A fake plant (like ``tests/peer.py``) listens on ``udpin:127.0.0.1:0``, starts the
+bridge as a subprocess (``python -m bridge.cli bridge CONFIG --connect udpout:…
+--encoder actuator_control_target``), answers its heartbeat and stream requests, then
+sends one state every 1/rate seconds of wall clock: ATTITUDE, LOCAL_POSITION_NED and
+DEBUG_VECT "VEL_WATER" with the same time stamp, a new one each time (the states of a
+sampled run of the scenario, so the controller does its usual work). The latency of a
+state is from the return of the ``sendto`` of its last message to the return of
+``recv_msg`` with the SET_ACTUATOR_CONTROL_TARGET whose ``time_usec`` is that state's
+time: it includes the bridge's decode, control step and encode, both kernels' loopback
+path, and this peer's own parse of the setpoint (a few tens of µs). The bridge is
+stopped with SIGTERM; its peak RSS comes from :mod:`benchmarks.rss_wrapper`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bridge.codecs import WATER_VELOCITY_NAME
+from bridge.mav import mavlink, mavutil
+
+from .rss_wrapper import read_rss_mb, wrapped
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass
+class LatencyResult:
+    latencies_ms: list[float]
+    sent: int
+    missed: int                   # states whose setpoint never came (within the timeout)
+    warmup: int
+    bridge_returncode: int | None
+    bridge_maxrss_mb: float | None
+    bridge_stderr_tail: list[str] = field(default_factory=list)
+
+
+def telemetry(xp, t_us: int, current=(0.0, 0.0)) -> list:
+    """ATTITUDE, LOCAL_POSITION_NED, DEBUG_VECT VEL_WATER of a true plant state at t_us
+    (``tests/mavwire.py``'s ``telemetry``, with a whole-millisecond time)."""
+    x, y, psi, u, v, r = xp
+    c, s = math.cos(psi), math.sin(psi)
+    vn, ve = c * u - s * v + current[0], s * u + c * v + current[1]
+    t_ms = t_us // 1000
+    yaw = (psi + math.pi) % (2 * math.pi) - math.pi
+    return [
+        mavlink.MAVLink_attitude_message(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, r),
+        mavlink.MAVLink_local_position_ned_message(t_ms, x, y, 0.0, vn, ve, 0.0),
+        mavlink.MAVLink_debug_vect_message(WATER_VELOCITY_NAME.encode(), t_us, u, v, r),
+    ]
+
+
+def heartbeat():
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SURFACE_BOAT,
+                                             mavlink.MAV_AUTOPILOT_GENERIC, 0, 0,
+                                             mavlink.MAV_STATE_ACTIVE, 3)
+
+
+class FakePlant:
+    """The vehicle end of the link: ``udpin`` on a free loopback port."""
+
+    def __init__(self):
+        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=1,
+                                               source_component=1)
+        self.port = self.conn.port.getsockname()[1]
+        self.fd = self.conn.fd
+
+    def send(self, msg) -> None:
+        self.conn.write(msg.pack(self.conn.mav))
+
+    def recv_ready(self, timeout_s: float) -> list:
+        """Messages that arrive within ``timeout_s`` (returns on the first batch), each
+        with the perf_counter time at which ``recv_msg`` returned it."""
+        r, _, _ = select.select([self.fd], [], [], max(0.0, timeout_s))
+        out = []
+        if r:
+            while (m := self.conn.recv_msg()) is not None:
+                out.append((time.perf_counter(), m))
+        return out
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
+            rate_hz: float = 20.0, warmup: int = 20, answer_timeout_s: float = 0.5,
+            log=lambda line: None) -> LatencyResult:
+    """Drive a fresh bridge with ``states`` (plant states at consecutive control steps)."""
+    peer = FakePlant()
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    err = tempfile.TemporaryFile(mode="w+")
+    work = tempfile.TemporaryDirectory(prefix="vesselguide-latency-")
+    rss_json = Path(work.name) / "rss.json"
+    cmd = [sys.executable, "-m", "bridge.cli", "bridge", str(config_path), "--connect",
+           f"udpout:127.0.0.1:{peer.port}", "--encoder", "actuator_control_target"]
+    proc = subprocess.Popen(wrapped(cmd, rss_json), stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=err, env=env,
+                            start_new_session=True)  # a group of our own, to clean up
+    latencies: list[float] = []
+    pending: dict[int, float] = {}
+    missed = 0
+    rss_mb = None
+    period = 1.0 / rate_hz
+    period_us = round(1e6 * period)
+    want = "SET_ACTUATOR_CONTROL_TARGET"
+
+    def handle(batch):
+        for t_rx, m in batch:
+            typ = m.get_type()
+            if typ == want:
+                t_send = pending.pop(m.time_usec, None)
+                if t_send is not None and m.time_usec > warm_until_us:
+                    latencies.append(1e3 * (t_rx - t_send))
+            elif typ == "COMMAND_LONG":
+                peer.send(mavlink.MAVLink_command_ack_message(
+                    m.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, m.get_srcSystem(),
+                    m.get_srcComponent()))
+
+    warm_until_us = warmup * period_us
+    try:
+        # The bridge speaks first (udpout): its heartbeat tells the peer where it is.
+        deadline = time.monotonic() + 30.0
+        seen = False
+        while not seen and time.monotonic() < deadline:
+            if proc.poll() is not None:
+                break
+            for _, m in peer.recv_ready(0.1):
+                seen = seen or m.get_type() == "HEARTBEAT"
+        if not seen:
+            raise RuntimeError("the bridge sent no heartbeat within 30 s")
+        peer.send(heartbeat())
+        t_hb = time.monotonic()
+        end = time.perf_counter() + 0.3  # let it request its streams
+        while time.perf_counter() < end:
+            handle(peer.recv_ready(end - time.perf_counter()))
+        t0 = time.perf_counter()
+        for k, xp in enumerate(states):
+            t_due = t0 + k * period
+            while (left := t_due - time.perf_counter()) > 0:
+                handle(peer.recv_ready(left))
+            t_us = (k + 1) * period_us
+            bufs = [m.pack(peer.conn.mav) for m in telemetry(xp, t_us, current)]
+            for b in bufs:
+                peer.conn.write(b)
+            pending[t_us] = time.perf_counter()
+            # Wait for this state's answer (or the next state's time, whichever is first).
+            stop_at = t0 + (k + 1) * period
+            while t_us in pending and (left := stop_at - time.perf_counter()) > 0:
+                handle(peer.recv_ready(left))
+            for old in [t for t, ts in pending.items()
+                        if time.perf_counter() - ts > answer_timeout_s]:
+                del pending[old]
+                missed += old > warm_until_us
+            if time.monotonic() - t_hb >= 1.0:  # in the idle time, not before a state
+                peer.send(heartbeat())
+                t_hb = time.monotonic()
+        end = time.perf_counter() + answer_timeout_s
+        while pending and time.perf_counter() < end:
+            handle(peer.recv_ready(end - time.perf_counter()))
+        missed += sum(1 for t in pending if t > warm_until_us)
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=15.0)
+        except subprocess.TimeoutExpired:
+            pass
+        rss_mb = read_rss_mb(rss_json)
+    finally:
+        if proc.poll() is None:  # SIGKILL is not forwarded: end the wrapper's group
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        peer.close()
+        err.seek(0)
+        tail = err.read().strip().splitlines()[-5:]
+        err.close()
+        work.cleanup()
+    log(f"latency: {len(latencies)} samples, {missed} missed; bridge exit {proc.returncode}")
+    return LatencyResult(latencies, len(states), missed, warmup, proc.returncode, rss_mb, tail)

@@ -1,0 +1,322 @@
+"""The benchmark suite: speed figures with targets, and control quality against baselines.
+
+``python -m benchmarks [--quick] [--out benchmarks/results.json]`` runs everything in
+sequence (never two measurements at once: the machine has two cores), prints the
+tables (Markdown) and writes the JSON. :func:`run` is the keyword-only entry point,
+:func:`main` the thin command line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from bridge.config import load
+from controller.baselines import TUNED, PIDPathTracker, tuned_gains
+
+from . import inprocess, latency, mavlink_runs
+from .closedloop import quality, run_loop
+from .stats import Figure, Target, machine, now_iso, percentile, source_revision, versions
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / "configs" / "paper.toml"
+CIRCLE = ROOT / "configs" / "circle.toml"
+DEFAULT_OUT = ROOT / "benchmarks" / "results.json"
+
+#: Every figure the suite produces, in the order printed.
+FIGURES = (
+    "controller_step_median_us", "controller_step_p99_us", "plant_step_us",
+    "closed_loop_plant_steps_per_s", "sampled_run_wall_s", "sampled_run_realtime_factor",
+    "sitl_wall_s", "sitl_round_trips_per_s", "sitl_realtime_factor",
+    "latency_p50_ms", "latency_p99_ms", "latency_max_ms", "replay_messages_per_s",
+    "sitl_peak_rss_mb", "replay_peak_rss_mb", "bridge_peak_rss_mb",
+)
+CONTROLLERS = ("adaptive", "oracle", "wrong_fixed", "pid")
+CONTROLLER_LABELS = {
+    "adaptive": "(a) adaptive (paper)",
+    "oracle": "(b) backstepping, true v_c and φ (no adaptation)",
+    "wrong_fixed": "(c) backstepping, 30 %-wrong v_c and φ (no adaptation)",
+    "pid": "(d) PID tracking of the moving point",
+}
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """How much of everything: ``QUICK`` well under a minute, ``FULL`` a few minutes."""
+
+    pairs: int               # (state, measurement) pairs for the per-step timings
+    pairs_duration_s: float  # spread over a run this long
+    step_repeats: int
+    sampled_duration_s: float
+    sampled_repeats: int
+    sitl_duration_s: float
+    sitl_repeats: int
+    latency_samples: int     # per session, after warm-up
+    latency_sessions: int
+    replay_repeats: int
+    memory_sitl_duration_s: float
+    quality_duration_s: float
+
+
+FULL = Sizes(pairs=1000, pairs_duration_s=600.0, step_repeats=7, sampled_duration_s=600.0,
+             sampled_repeats=5, sitl_duration_s=600.0, sitl_repeats=3, latency_samples=1000,
+             latency_sessions=3, replay_repeats=3, memory_sitl_duration_s=600.0,
+             quality_duration_s=600.0)
+QUICK = Sizes(pairs=1000, pairs_duration_s=60.0, step_repeats=3, sampled_duration_s=60.0,
+              sampled_repeats=2, sitl_duration_s=60.0, sitl_repeats=1, latency_samples=200,
+              latency_sessions=1, replay_repeats=2, memory_sitl_duration_s=20.0,
+              quality_duration_s=60.0)
+LATENCY_WARMUP = 20
+
+
+def _per_600(base: float, duration_s: float) -> float:
+    return base * duration_s / 600.0
+
+
+# ---- control quality -----------------------------------------------------------------
+
+
+def quality_tables(duration_s: float, log: Callable[[str], None]) -> dict:
+    """(a)–(d) on the paper's scenario and on the circle, same loop, same metrics.
+
+    The error window is the last 100 s (the last half of a shorter, quick run)."""
+    window = min(100.0, duration_s / 2.0)
+    out = {}
+    for name, path in (("paper", PAPER), ("circle", CIRCLE)):
+        sc = load(path).scenario
+        ctrl = sc.controller
+        x0 = sc.initial_controller_state
+        fixed = ctrl.without_adaptation()
+        pid = PIDPathTracker(sc.model, ctrl.path, ctrl.speed, tuned_gains(sc.model))
+        runs = {
+            "adaptive": (ctrl, x0),
+            "oracle": (fixed, ctrl.initial_state(sc.current_ned, sc.model.phi_u, x0.gamma)),
+            "wrong_fixed": (fixed, x0),
+            "pid": (pid, pid.initial_state(x0.gamma)),
+        }
+        table = {}
+        for key, (c, s0) in runs.items():
+            res = run_loop(sc, c, s0, duration_s=duration_s)
+            table[key] = {"label": CONTROLLER_LABELS[key], **quality(res.rows, window)}
+        out[name] = {"config": str(path.relative_to(ROOT)), "duration_s": duration_s,
+                     "window_s": window, "controllers": table}
+        log(f"quality: {name} done")
+    out["pid_design"] = TUNED._asdict()
+    return out
+
+
+# ---- the suite -------------------------------------------------------------------------
+
+
+def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
+        log: Callable[[str], None] = lambda line: print(line, file=sys.stderr, flush=True)
+        ) -> dict:
+    """Run every benchmark; return the results (and write them to ``out`` unless None)."""
+    z = QUICK if quick else FULL
+    load_start = os.getloadavg()
+    cfg = load(PAPER)
+    sc = cfg.scenario
+    dt_c = 1.0 / sc.control_rate_hz
+    dt_p = dt_c / sc.plant_steps_per_control
+    figs: list[Figure] = []
+
+    # 1, 2: per-step timings on states of the paper's trajectory
+    log(f"collecting {z.pairs} states from a {z.pairs_duration_s:g} s sampled run")
+    cpairs, ppairs, traj = inprocess.trajectory_pairs(sc, duration_s=z.pairs_duration_s,
+                                                      n_pairs=z.pairs)
+    med, p99 = inprocess.time_controller_step(sc.controller, cpairs, dt_c, z.step_repeats)
+    figs.append(Figure("controller_step_median_us", "controller step (median)", "µs", med,
+                       Target("<=", 30.0, "≤ 30 µs"), {"pairs": len(cpairs)}))
+    figs.append(Figure("controller_step_p99_us", "controller step (p99)", "µs", p99,
+                       None, {"pairs": len(cpairs)}))
+    figs.append(Figure("plant_step_us", "plant RK4 step (median)", "µs",
+                       inprocess.time_plant_step(sc.plant, ppairs, dt_p, z.step_repeats),
+                       None, {"pairs": len(ppairs)}))
+    log("per-step timings done")
+
+    # 2, 3: sampled in-process runs
+    D = z.sampled_duration_s
+    walls, plant_steps = inprocess.time_sampled_runs(sc, duration_s=D, repeats=z.sampled_repeats)
+    ctx = {"duration_s": D, "plant_steps": plant_steps}
+    figs.append(Figure("closed_loop_plant_steps_per_s", "closed loop in process", "plant steps/s",
+                       [plant_steps / w for w in walls], Target(">=", 20000.0, "≥ 20 000 /s"),
+                       ctx))
+    figs.append(Figure("sampled_run_wall_s", f"sampled run, {D:g} s simulated", "s", walls,
+                       Target("<=", _per_600(2.0, D), f"≤ {_per_600(2.0, D):g} s "
+                                                      "(2 s per 600 s)"), ctx))
+    figs.append(Figure("sampled_run_realtime_factor", "sampled run, real-time factor", "×",
+                       [D / w for w in walls], Target(">=", 300.0, "≥ 300× (2 s per 600 s)"),
+                       ctx))
+    log("sampled runs done")
+
+    with tempfile.TemporaryDirectory(prefix="vesselguide-bench-") as tmp:
+        # 4: lockstep SITL
+        Ds = z.sitl_duration_s
+        tlog = str(Path(tmp) / "sitl.tlog")
+        walls, steps, tlog = mavlink_runs.time_sitl(cfg, PAPER, duration_s=Ds,
+                                                   repeats=z.sitl_repeats, tlog_path=tlog)
+        ctx = {"duration_s": Ds, "encoder": mavlink_runs.ENCODER, "steps": steps}
+        figs.append(Figure("sitl_wall_s", f"lockstep SITL, {Ds:g} s simulated", "s", walls,
+                           Target("<=", _per_600(10.0, Ds), f"≤ {_per_600(10.0, Ds):g} s "
+                                                            "(10 s per 600 s)"), ctx))
+        figs.append(Figure("sitl_round_trips_per_s", "lockstep SITL round trips", "steps/s",
+                           [s / w for s, w in zip(steps, walls, strict=True)], None, ctx))
+        figs.append(Figure("sitl_realtime_factor", "lockstep SITL, real-time factor", "×",
+                           [Ds / w for w in walls], Target(">=", 60.0, "≥ 60×"), ctx))
+        log("SITL done")
+
+        # 5: realtime bridge latency
+        n_states = LATENCY_WARMUP + z.latency_samples
+        states = traj.plant_states[:n_states]
+        while len(states) < n_states:  # a short trajectory: go round it again
+            states = states + traj.plant_states[:n_states - len(states)]
+        p50s, p99s, maxs, pooled, missed, rss = [], [], [], [], 0, []
+        for _ in range(z.latency_sessions):
+            res = latency.measure(config_path=PAPER, states=states, current=sc.current_ned,
+                                  rate_hz=sc.control_rate_hz, warmup=LATENCY_WARMUP, log=log)
+            if not res.latencies_ms:
+                raise RuntimeError(f"no latency samples; bridge said {res.bridge_stderr_tail}")
+            p50s.append(percentile(res.latencies_ms, 50))
+            p99s.append(percentile(res.latencies_ms, 99))
+            maxs.append(max(res.latencies_ms))
+            pooled += res.latencies_ms
+            missed += res.missed
+            if res.bridge_maxrss_mb is not None:
+                rss.append(res.bridge_maxrss_mb)
+        ctx = {"samples_per_session": z.latency_samples, "sessions": z.latency_sessions,
+               "samples": len(pooled), "missed": missed, "rate_hz": sc.control_rate_hz,
+               "pooled_p50": percentile(pooled, 50), "pooled_p99": percentile(pooled, 99),
+               "pooled_max": max(pooled)}
+        figs.append(Figure("latency_p50_ms", "realtime latency p50", "ms", p50s, None, ctx))
+        figs.append(Figure("latency_p99_ms", "realtime latency p99", "ms", p99s,
+                           Target("<=", 2.0, "≤ 2 ms"), ctx))
+        figs.append(Figure("latency_max_ms", "realtime latency max", "ms", maxs, None, ctx))
+        figs.append(Figure("bridge_peak_rss_mb", "peak RSS, bridge daemon (latency run)", "MB",
+                           rss, None, {"seconds": n_states / sc.control_rate_hz}))
+        log("latency done")
+
+        # 6: replay throughput, on the SITL log
+        walls, n_msgs = mavlink_runs.time_replay(cfg, tlog, repeats=z.replay_repeats)
+        figs.append(Figure("replay_messages_per_s", f"replay of a {Ds:g} s SITL log",
+                           "messages/s", [n_msgs / w for w in walls],
+                           Target(">=", 50000.0, "≥ 50 000 /s"),
+                           {"messages": n_msgs, "log_s": Ds, "wall_s": walls}))
+        log("replay done")
+
+        # 7: peak memory of the CLI's sitl and replay, as child processes
+        Dm = z.memory_sitl_duration_s
+        figs.append(Figure("sitl_peak_rss_mb", f"peak RSS, vesselguide sitl ({Dm:g} s)", "MB",
+                           [mavlink_runs.memory_sitl(PAPER, duration_s=Dm, work=tmp)], None,
+                           {"duration_s": Dm, "note": "largest of orchestrator, plant, bridge"}))
+        figs.append(Figure("replay_peak_rss_mb", f"peak RSS, vesselguide replay ({Ds:g} s log)",
+                           "MB", [mavlink_runs.memory_replay(PAPER, tlog, work=tmp)], None,
+                           {"log_s": Ds}))
+        log("memory done")
+
+    qual = quality_tables(z.quality_duration_s, log)
+    results = {
+        "machine": {**machine(), "loadavg_1_5_15_start": load_start,
+                    "loadavg_1_5_15_end": os.getloadavg()},
+        **versions(),
+        "date": now_iso(),
+        "source": source_revision(ROOT),
+        "quick": quick,
+        "sizes": z.__dict__,
+        "figures": {f.key: f.summary() for f in figs},
+        "quality": qual,
+    }
+    missing = set(FIGURES) - set(results["figures"])
+    if missing:
+        raise RuntimeError(f"figures not produced: {sorted(missing)}")
+    results["markdown"] = {"speed": speed_table(results),
+                           "quality_paper": quality_table(results, "paper"),
+                           "quality_circle": quality_table(results, "circle")}
+    if out is not None:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(json.dumps(results, indent=2, ensure_ascii=False) + "\n",
+                             encoding="utf-8")
+    return results
+
+
+# ---- printing ---------------------------------------------------------------------------
+
+
+def _num(v: float | None, digits: int = 4) -> str:
+    if v is None:
+        return "never"
+    if not math.isfinite(v):
+        return str(v)
+    a = abs(v)
+    if a >= 1000:
+        return f"{v:,.0f}".replace(",", " ")
+    if a >= 100:
+        return f"{v:.1f}"
+    return f"{v:.{digits}g}"
+
+
+def speed_table(results: dict) -> str:
+    lines = ["| figure | median | min | max | repeats | unit | target | met |",
+             "|---|---:|---:|---:|---:|---|---|---|"]
+    for key in FIGURES:
+        f = results["figures"][key]
+        tgt = f.get("target", {}).get("text", "")
+        met = "" if "met" not in f else ("met" if f["met"] else "**not met**")
+        lines.append(f"| {f['label']} | {_num(f['median'])} | {_num(f['min'])} | "
+                     f"{_num(f['max'])} | {f['repeats']} | {f['unit']} | {tgt} | {met} |")
+    return "\n".join(lines)
+
+
+def quality_table(results: dict, scenario: str) -> str:
+    q = results["quality"][scenario]
+    w = f"{q['window_s']:g}"
+    lines = [f"**{q['config']}**, sampled in process, {q['duration_s']:g} s "
+             "(100 Hz plant, 20 Hz control, saturation at tau_max)",
+             "",
+             f"| controller | converged < 0.1 m from [s] | RMS path error, last {w} s [m] "
+             f"| max, last {w} s [m] | ∫\\|τ\\|dt, sum of axes | ∫\\|τ_u\\|dt [N·s] "
+             "| ∫\\|τ_v\\|dt [N·s] | ∫\\|τ_r\\|dt [N·m·s] |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for key in CONTROLLERS:
+        r = q["controllers"][key]
+        lines.append(f"| {r['label']} | {_num(r['t_converge_s'])} | "
+                     f"{_num(r['rms_pos_err_last_m'], 3)} | {_num(r['max_pos_err_last_m'], 3)} | "
+                     f"{_num(r['effort_total'])} | {_num(r['effort_u_N_s'])} | "
+                     f"{_num(r['effort_v_N_s'])} | {_num(r['effort_r_N_m_s'])} |")
+    return "\n".join(lines)
+
+
+def report(results: dict) -> str:
+    m = results["machine"]
+    head = (f"vesselguide benchmarks{' (quick)' if results['quick'] else ''}, {results['date']}"
+            f"\n{m['processor']}, {m['cpu_count']} CPUs, {m['platform']}; Python "
+            f"{results['python']}, numpy {results['numpy']}")
+    lat = results["figures"]["latency_p99_ms"]
+    foot = (f"Latency: {lat['samples']} samples in {lat['sessions']} session(s) at "
+            f"{lat['rate_hz']:g} Hz, {lat['missed']} missed; pooled p50/p99/max "
+            f"{lat['pooled_p50']:.3f} / {lat['pooled_p99']:.3f} / {lat['pooled_max']:.3f} ms.")
+    if results["quick"]:
+        foot += (" Quick run: the targets of whole runs are scaled to the shorter durations,"
+                 " where process start-up (about 0.7 s for SITL) weighs more; only a full run"
+                 " judges them.")
+    return "\n\n".join([head, speed_table(results), foot, quality_table(results, "paper"),
+                        quality_table(results, "circle")])
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true",
+                    help="small sizes (short runs, few repeats): well under a minute")
+    ap.add_argument("--out", default=str(DEFAULT_OUT), metavar="JSON",
+                    help=f"results file (default: {DEFAULT_OUT.relative_to(ROOT)})")
+    args = ap.parse_args(argv)
+    results = run(quick=args.quick, out=args.out)
+    print(report(results))
+    print(f"\nwrote {args.out}")
+    return 0

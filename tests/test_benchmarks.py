@@ -1,0 +1,129 @@
+"""The benchmark suite (benchmarks/): that it produces every figure, well formed.
+
+No timing thresholds here (timing belongs in the benchmarks themselves): the quick run
+is checked for completeness and consistency only.
+"""
+
+import datetime as dt
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))  # the benchmarks package lives at the top of the repo
+
+from benchmarks import FIGURES, report, run  # noqa: E402
+from benchmarks.closedloop import run_loop  # noqa: E402
+from benchmarks.suite import CONTROLLERS  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "results.json"
+    results = run(quick=True, out=out, log=lambda line: None)
+    return results, out
+
+
+def test_every_figure_is_produced_finite_positive_and_ordered(quick):
+    results, _ = quick
+    figs = results["figures"]
+    assert set(FIGURES) <= set(figs)
+    for key in FIGURES:
+        f = figs[key]
+        assert f["repeats"] >= 1 and f["repeats"] == len(f["values"]), key
+        for stat in ("min", "median", "max"):
+            assert math.isfinite(f[stat]) and f[stat] > 0.0, (key, stat, f[stat])
+        assert f["min"] <= f["median"] <= f["max"], key
+        assert f["min"] == min(f["values"]) and f["max"] == max(f["values"]), key
+        assert f["unit"] and f["label"], key
+
+
+def test_a_target_is_judged_on_the_median(quick):
+    results, _ = quick
+    judged = [f for f in results["figures"].values() if "target" in f]
+    assert {"controller_step_median_us", "closed_loop_plant_steps_per_s", "sampled_run_wall_s",
+            "sitl_wall_s", "sitl_realtime_factor", "latency_p99_ms",
+            "replay_messages_per_s"} <= {k for k, f in results["figures"].items()
+                                         if "target" in f}
+    for f in judged:
+        t = f["target"]
+        expect = f["median"] <= t["value"] if t["op"] == "<=" else f["median"] >= t["value"]
+        assert f["met"] is expect
+
+
+def test_results_json_has_the_machine_versions_and_date(quick):
+    results, out = quick
+    data = json.loads(out.read_text(encoding="utf-8"))
+    assert data == json.loads(json.dumps(results))  # what was returned is what was written
+    for key in ("platform", "processor", "cpu_count"):
+        assert data["machine"][key], key
+    assert data["python"] == sys.version.split()[0]
+    import numpy
+    assert data["numpy"] == numpy.__version__
+    when = dt.datetime.fromisoformat(data["date"])
+    assert abs((dt.datetime.now(dt.UTC) - when).total_seconds()) < 3600
+    assert data["quick"] is True
+    assert set(data["source"]) == {"commit", "modified"}
+
+
+def test_latency_samples_were_all_answered(quick):
+    f = quick[0]["figures"]["latency_p99_ms"]
+    assert f["samples"] == f["samples_per_session"] * f["sessions"] > 0
+    assert f["missed"] == 0
+    assert f["pooled_p50"] <= f["pooled_p99"] <= f["pooled_max"]
+
+
+def test_quality_tables_cover_both_scenarios_and_the_four_controllers(quick):
+    results, _ = quick
+    text = report(results)
+    for scenario in ("paper", "circle"):
+        table = results["quality"][scenario]["controllers"]
+        assert set(table) == set(CONTROLLERS)
+        for key, q in table.items():
+            assert math.isfinite(q["rms_pos_err_last_m"]) and q["rms_pos_err_last_m"] > 0, key
+            axes = q["effort_u_N_s"] + q["effort_v_N_s"] + q["effort_r_N_m_s"]
+            assert q["effort_total"] == pytest.approx(axes) and axes > 0, key
+            assert q["t_converge_s"] is None or 0.0 <= q["t_converge_s"] <= q["duration_s"]
+            assert q["label"] in text
+    assert "| controller step (median) |" in text
+
+
+def test_the_oracle_starts_from_the_truth_and_the_fixed_one_from_the_config(quick, paper):
+    """(b) and (c) differ only in their initial estimates: same first τ would mean the
+    oracle was not given the truth."""
+    q = quick[0]["quality"]["paper"]["controllers"]
+    assert q["oracle"]["effort_total"] != q["wrong_fixed"]["effort_total"]
+
+
+def test_the_benchmark_loop_reproduces_the_runner_for_the_adaptive_controller(paper):
+    """The quality tables' loop is sim.runner's sampled loop, row for row."""
+    from sim.runner import Mode
+    from sim.runner import run as sim_run
+    ref = sim_run(paper, mode=Mode.SAMPLED, duration_s=30.0)
+    mine = run_loop(paper, paper.controller, paper.initial_controller_state, duration_s=30.0)
+    assert len(mine.rows) == len(ref.rows) == 31
+    for a, b in zip(mine.rows, ref.rows, strict=True):
+        for k in ("t", "pos_err", "heading_err", "tau_u", "tau_v", "tau_r", "saturated"):
+            assert a[k] == b[k], k
+
+
+def test_the_command_line_has_help():
+    p = subprocess.run([sys.executable, "-m", "benchmarks", "--help"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and "--quick" in p.stdout
+
+
+def test_peak_rss_is_the_commands_own_not_this_processs(tmp_path):
+    """A child spawned from a large process counts the parent's pre-exec address space;
+    the wrapper's figure must not (this test process is well over 100 MB with numpy)."""
+    from benchmarks.rss_wrapper import read_rss_mb, wrapped
+    out = tmp_path / "rss.json"
+    code = "x = bytearray(40 * 2**20)\nfor i in range(0, len(x), 4096): x[i] = 1"
+    p = subprocess.run(wrapped([sys.executable, "-S", "-c", code], out), timeout=60)
+    assert p.returncode == 0
+    mb = read_rss_mb(out)
+    assert 40.0 <= mb < 60.0, mb
