@@ -185,7 +185,8 @@ class RcMapping:
 
 def normalise(tau: Vec3, tau_max: Vec3) -> Vec3:
     """τ / tau_max per axis, clipped to [−1, 1]."""
-    return tuple(max(-1.0, min(1.0, t / m)) for t, m in zip(tau, tau_max, strict=True))
+    return (max(-1.0, min(1.0, tau[0] / tau_max[0])), max(-1.0, min(1.0, tau[1] / tau_max[1])),
+            max(-1.0, min(1.0, tau[2] / tau_max[2])))
 
 
 def encode_setpoint(encoder: Encoder, tau_norm: Vec3, *, target_system: int,
@@ -217,8 +218,7 @@ def setpoint_message_type(encoder: Encoder) -> str:
             Encoder.ACTUATOR_CONTROL_TARGET: "SET_ACTUATOR_CONTROL_TARGET"}[encoder]
 
 
-def _f32(v: float) -> float:
-    return struct.unpack("<f", struct.pack("<f", v))[0]
+_F32X8 = struct.Struct("<8f")
 
 
 def setpoint_fields(msg) -> tuple:
@@ -230,7 +230,7 @@ def setpoint_fields(msg) -> tuple:
     if typ == "RC_CHANNELS_OVERRIDE":
         return tuple(getattr(msg, f"chan{i}_raw") for i in range(1, 19))
     if typ == "SET_ACTUATOR_CONTROL_TARGET":
-        return (msg.group_mlx, *(_f32(c) for c in msg.controls))
+        return (msg.group_mlx, *_F32X8.unpack(_F32X8.pack(*msg.controls)))
     raise ValueError(f"not a setpoint message: {typ}")
 
 

@@ -25,6 +25,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import NamedTuple
 
 from controller.adaptive import AdaptivePathFollower, ControllerState, Measurement
 from controller.model import saturate
@@ -108,8 +109,7 @@ class Counters:
     reboots: int = 0
 
 
-@dataclass(frozen=True)
-class StepRecord:
+class StepRecord(NamedTuple):
     """One control step, in full precision (the bridge's --state-csv row)."""
 
     t_us: int                    # the state's time on the vehicle clock

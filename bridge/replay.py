@@ -26,7 +26,8 @@ from sim.runner import columns, make_row
 from . import codecs
 from .config import Config
 from .core import BridgeCore, BridgeSettings, StepRecord, VelocitySource
-from .mav import mavutil
+from .mav import mavlink
+from .tlog import read_tlog
 
 SETPOINT_TYPES = {"MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE", "SET_ACTUATOR_CONTROL_TARGET"}
 
@@ -89,34 +90,31 @@ def f32(v: float) -> float:
 def prescan(path: str, settings: BridgeSettings) -> tuple[bool, str | None]:
     """Whether the vehicle logged DEBUG_VECT VEL_WATER, and which setpoint message the
     bridge recorded (None if none). Stops reading as soon as both are known."""
-    log = mavutil.mavlink_connection(path, robust_parsing=True)
     vehicle = (settings.vehicle_system_id, settings.vehicle_component_id)
     bridge = (settings.system_id, settings.component_id)
     water, setpoint = False, None
-    stuck_at = -1
-    try:
-        while not (water and setpoint):
-            try:
-                m = log.recv_msg()
-            except (struct.error, ValueError, IndexError):
-                break
-            if m is None:
-                pos = log.f.tell()
-                if pos >= log.filesize or pos == stuck_at:
-                    break
-                stuck_at = pos
-                continue
-            src = (m.get_srcSystem(), m.get_srcComponent()) if m.get_type() != "BAD_DATA" \
-                else None
-            if (src == vehicle and m.get_type() == "DEBUG_VECT"
-                    and m.name == settings.water_velocity_name):
-                water = True
-            elif src == bridge and setpoint is None and m.get_type() in SETPOINT_TYPES:
-                setpoint = m.get_type()
-    finally:
-        log.close()
+    for m in read_tlog(path):
+        typ = m.get_type()
+        if typ == "BAD_DATA":
+            continue
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        if src == vehicle and typ == "DEBUG_VECT" and m.name == settings.water_velocity_name:
+            water = True
+        elif src == bridge and setpoint is None and typ in SETPOINT_TYPES:
+            setpoint = typ
+        if water and setpoint:
+            break
     return water, setpoint
 
+
+#: the messages replay decodes; the others are counted from their header and skipped
+WANTED_IDS = frozenset({
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mavlink.MAVLINK_MSG_ID_DEBUG_VECT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
+    mavlink.MAVLINK_MSG_ID_MANUAL_CONTROL, mavlink.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE,
+    mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET,
+})
 
 ENCODER_OF = {"MANUAL_CONTROL": codecs.Encoder.MANUAL_CONTROL,
               "RC_CHANNELS_OVERRIDE": codecs.Encoder.RC_OVERRIDE,
@@ -157,67 +155,47 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
     recorded: dict[int, RecordedStep] = {}
     last_bridge_setpoint = None
     skipped: Counter = Counter()
-    log = mavutil.mavlink_connection(path, robust_parsing=True)
     n = 0
     t_first = t_last = None
-    size = max(os.path.getsize(path), 1)
-    next_progress = 0.0
-    stuck_at = -1
-    try:
-        while True:
-            try:
-                msg = log.recv_msg()
-            except (struct.error, ValueError, IndexError) as exc:  # a mangled record
-                skipped["unreadable"] += 1
-                notes.append(f"stopped at an unreadable record: {exc}")
-                break
-            if msg is None:
-                pos = log.f.tell()
-                if pos >= log.filesize or pos == stuck_at:
-                    break
-                stuck_at = pos
-                continue
-            n += 1
-            typ = msg.get_type()
-            if typ == "BAD_DATA":
-                skipped["bad_data"] += 1
-                continue
-            now = getattr(msg, "_timestamp", 0.0)
-            t_first = now if t_first is None else t_first
-            t_last = now
+    for msg in read_tlog(path, progress=progress, wanted=WANTED_IDS):
+        n += 1
+        typ = msg.get_type()
+        if typ == "BAD_DATA":
+            skipped["truncated" if msg.reason == "truncated" else "bad_data"] += 1
+            continue
+        if typ == "UNUSED":
             src = (msg.get_srcSystem(), msg.get_srcComponent())
-            if src == bridge_ids:
-                if typ in SETPOINT_TYPES:
-                    last_bridge_setpoint = msg
-                elif (typ == "DEBUG_VECT" and msg.name == codecs.TAU_REPORT_NAME
-                      and last_bridge_setpoint is not None):
-                    recorded[msg.time_usec] = RecordedStep(
-                        msg.time_usec, codecs.setpoint_fields(last_bridge_setpoint),
-                        (msg.x, msg.y, msg.z))
-                    last_bridge_setpoint = None
-                skipped["bridge_output"] += 1
-                continue
-            if src != vehicle_ids:
-                skipped["other_component"] += 1
-                continue
-            before = core.counters.steps
-            out = core.handle(msg, now)
-            if core.counters.steps != before and core.last_record is not None:
-                rec = core.last_record
-                sp = next((m for m in out if m.get_type() in SETPOINT_TYPES), None)
-                if sp is not None:
-                    computed[rec.t_us] = (codecs.setpoint_fields(sp), rec.tau)
-                steps.append(rec)
-            elif typ not in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
-                             "DEBUG_VECT", "HEARTBEAT", "COMMAND_ACK"):
-                skipped["unused_type"] += 1
-            if progress is not None and n % 2000 == 0:
-                frac = log.f.tell() / size
-                if frac >= next_progress:
-                    progress(frac)
-                    next_progress = frac + 0.01
-    finally:
-        log.close()
+            skipped["bridge_output" if src == bridge_ids else "unused_type"] += 1
+            continue
+        now = msg._timestamp
+        t_first = now if t_first is None else t_first
+        t_last = now
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if src == bridge_ids:
+            if typ in SETPOINT_TYPES:
+                last_bridge_setpoint = msg
+            elif (typ == "DEBUG_VECT" and msg.name == codecs.TAU_REPORT_NAME
+                  and last_bridge_setpoint is not None):
+                recorded[msg.time_usec] = RecordedStep(
+                    msg.time_usec, codecs.setpoint_fields(last_bridge_setpoint),
+                    (msg.x, msg.y, msg.z))
+                last_bridge_setpoint = None
+            skipped["bridge_output"] += 1
+            continue
+        if src != vehicle_ids:
+            skipped["other_component"] += 1
+            continue
+        before = core.counters.steps
+        out = core.handle(msg, now)
+        if core.counters.steps != before and core.last_record is not None:
+            rec = core.last_record
+            sp = next((m for m in out if m.get_type() in SETPOINT_TYPES), None)
+            if sp is not None:
+                computed[rec.t_us] = (codecs.setpoint_fields(sp), rec.tau)
+            steps.append(rec)
+        elif typ not in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+                         "DEBUG_VECT", "HEARTBEAT", "COMMAND_ACK"):
+            skipped["unused_type"] += 1
     if progress is not None:
         progress(1.0)
     for reason, k in core.counters.rejected.items():

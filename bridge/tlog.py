@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import struct
 import time
+from pathlib import Path
 
 _STAMP = struct.Struct(">Q")
 
@@ -49,3 +50,110 @@ class TlogWriter:
         if not self._fh.closed:
             self.flush()
             self._fh.close()
+
+
+_DAY3_S = 3 * 24 * 3600.0
+
+
+class BadRecord:
+    """Stands for bytes of a tlog that are not a MAVLink packet (counted, then skipped)."""
+
+    def __init__(self, reason: str, size: int):
+        self.reason = reason
+        self.size = size
+
+    def get_type(self) -> str:
+        return "BAD_DATA"
+
+
+class UnusedRecord:
+    """A packet whose message type the reader was told it need not decode."""
+
+    def __init__(self, msgid: int, system: int, component: int, ts: float):
+        self.msgid, self._src, self._timestamp = msgid, (system, component), ts
+
+    def get_type(self) -> str:
+        return "UNUSED"
+
+    def get_srcSystem(self) -> int:  # noqa: N802 (pymavlink's spelling)
+        return self._src[0]
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return self._src[1]
+
+
+def read_tlog(path: str | os.PathLike, mav=None, progress=None, wanted=None):
+    """Yield the packets of a tlog as pymavlink messages, each with ``_timestamp`` [s].
+
+    The frames are decoded by pymavlink's own ``MAVLink.decode`` (CRC, signature and
+    field unpacking exactly as on a live link), but the records are split here, on the
+    tlog's layout (8-byte big-endian µs timestamp, then one MAVLink 1 or 2 frame): that
+    is three times faster than ``mavutil``'s byte-by-byte reader, which replay needs.
+    Anything that is not a plausible record (garbage, a frame cut short, a timestamp
+    more than 3 days from the previous one) yields one :class:`BadRecord` per run of bad
+    bytes, and reading resynchronises on the next plausible record; a truncated tail
+    yields a ``BadRecord("truncated", n)``. ``progress(fraction)`` is called now and
+    then with the share of the file read. With ``wanted`` (a set of message ids), other
+    packets are not decoded but yielded as :class:`UnusedRecord` (id and source from the
+    header), which saves the decoding of what a reader would throw away.
+    """
+    from .mav import mavlink
+
+    if mav is None:
+        mav = mavlink.MAVLink(None)
+    data = memoryview(Path(path).read_bytes())
+    n = len(data)
+    i = 0
+    last_ts = None
+    bad_from = None
+    unpack = _STAMP.unpack_from
+    while i + 8 < n:
+        ts = unpack(data, i)[0] * 1e-6
+        j = i + 8
+        b0 = data[j]
+        size = None
+        if b0 == 0xFD and j + 3 <= n:
+            size = 12 + data[j + 1] + (13 if data[j + 2] & 0x01 else 0)
+        elif b0 == 0xFE and j + 2 <= n:
+            size = 8 + data[j + 1]
+        plausible = (size is not None and j + size <= n
+                     and (last_ts is None or abs(ts - last_ts) <= _DAY3_S))
+        if not plausible:
+            if size is not None and j + size > n and bad_from is None and last_ts is not None \
+                    and abs(ts - last_ts) <= _DAY3_S:
+                yield BadRecord("truncated", n - i)
+                return
+            if bad_from is None:
+                bad_from = i
+            i += 1
+            continue
+        if bad_from is not None:
+            yield BadRecord("garbage", i - bad_from)
+            bad_from = None
+        if wanted is not None:
+            if b0 == 0xFD:
+                msgid = data[j + 7] | data[j + 8] << 8 | data[j + 9] << 16
+                system, component = data[j + 5], data[j + 6]
+            else:
+                msgid, system, component = data[j + 5], data[j + 3], data[j + 4]
+            if msgid not in wanted:
+                yield UnusedRecord(msgid, system, component, ts)
+                last_ts = ts
+                i = j + size
+                continue
+        try:
+            msg = mav.decode(bytearray(data[j:j + size]))
+        except mavlink.MAVError as exc:
+            yield BadRecord(str(exc), size)
+            i = j + size
+            continue
+        msg._timestamp = ts
+        last_ts = ts
+        yield msg
+        i = j + size
+        if progress is not None and i & 0xFFFF < size:
+            progress(i / n)
+    if bad_from is not None:
+        yield BadRecord("garbage", n - bad_from)
+    elif i < n:
+        yield BadRecord("truncated", n - i)
