@@ -116,7 +116,8 @@ class CsvStream:
         self._next = self._time() + flush_period_s
 
     def write(self, row: dict) -> None:
-        self._w.writerow([_fmt(row.get(c)) for c in self.columns])
+        # csv writes floats with repr (full precision) and None as an empty cell
+        self._w.writerow([row.get(c) for c in self.columns])
         now = self._time()
         if now >= self._next:
             self._fh.flush()

@@ -412,7 +412,8 @@ class TruthWriter:
         self._dirty = True
 
     def row(self, t_s: float, x: PlantState, tau: Vec3) -> None:
-        self._csv.writerow([time_boot_ms(t_s), repr(t_s), *map(repr, x), *map(repr, tau)])
+        # csv writes floats with repr: full precision
+        self._csv.writerow([time_boot_ms(t_s), t_s, *x, *tau])
         self._dirty = True
         self.flush_if_due()
 
