@@ -135,7 +135,8 @@ def test_a_vehicle_reboot_is_detected_and_handled(peer, paper_config, paper, tmp
     assert after and all(abs(m.x) <= 1000 for m in after)
 
 
-def test_sigterm_sends_zero_thrust_closes_the_log_and_exits_0(peer, paper, tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_sends_zero_thrust_closes_the_log_and_exits_0(peer, paper, tmp_path, sig):
     tlog = tmp_path / "run.tlog"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "bridge",
@@ -147,7 +148,7 @@ def test_sigterm_sends_zero_thrust_closes_the_log_and_exits_0(peer, paper, tmp_p
         peer.send(heartbeat())
         sps = _drive(peer, paper, 0.0, 10)
         assert any((m.x, m.y, m.r) != (0, 0, 0) for m in sps)
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         rc = proc.wait(timeout=10)
     finally:
         if proc.poll() is None:
