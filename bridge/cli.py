@@ -51,18 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "(one row per --sample-period) and summary.json.",
     )
     s.add_argument("config", help="scenario file (TOML), e.g. configs/paper.toml")
-    s.add_argument("--duration", type=_positive_float, metavar="S",
-                   help="simulated seconds (default: simulation.duration_s of the config)")
+    _sim_duration_option(s)
     s.add_argument("--mode", choices=("continuous", "sampled"), default="sampled",
                    help="continuous: plant+controller by solve_ivp (reference); sampled: "
                         "plant RK4 at plant_rate_hz, controller at rate_hz with zero-order "
                         "hold (default)")
-    s.add_argument("--sample-period", type=_positive_float, metavar="S",
-                   help="output row period (default: simulation.sample_period_s, 1 s)")
-    s.add_argument("--out", default="run.csv", metavar="CSV", help="default: run.csv")
-    s.add_argument("--summary", default="summary.json", metavar="JSON",
-                   help="default: summary.json")
-    s.add_argument("--report", metavar="DIR", help="also write figures and report.md to DIR")
+    _run_output_options(s, "run.csv", "summary.json")
     _set_option(s)
     s.set_defaults(func=_cmd_sim)
 
@@ -101,13 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--listen", required=True, metavar="URL",
                     help="pymavlink connection string, e.g. udpin:127.0.0.1:0 (port 0: any "
                          "free port; the bound address is printed as READY host:port)")
-    pl.add_argument("--time", choices=("lockstep", "realtime"), default="lockstep",
-                    help="lockstep: wait for each setpoint (deterministic, fast); realtime: "
-                         "paced by the wall clock")
-    pl.add_argument("--speedup", type=_positive_float, default=1.0,
-                    help="realtime mode: simulated seconds per wall second (default 1)")
-    pl.add_argument("--duration", type=_positive_float, metavar="S",
-                    help="simulated seconds (default: simulation.duration_s)")
+    _time_options(pl)
+    _sim_duration_option(pl)
     pl.add_argument("--truth", metavar="CSV", help="write the true state every control step")
     _signing_option(pl)
     _set_option(pl)
@@ -120,26 +109,14 @@ def build_parser() -> argparse.ArgumentParser:
                     "`sim` (from the plant's truth), plus the tlog.",
     )
     st.add_argument("config", help="scenario file (TOML)")
-    st.add_argument("--duration", type=_positive_float, metavar="S",
-                    help="simulated seconds (default: simulation.duration_s)")
-    st.add_argument("--encoder", choices=ENCODERS,
-                    help="setpoint message (default: [bridge] encoder or manual_control)")
-    st.add_argument("--velocity-source", choices=("water", "ground"),
-                    help="water: VEL_WATER (default); ground: LOCAL_POSITION_NED velocity "
-                         "minus the current estimate")
-    st.add_argument("--time", choices=("lockstep", "realtime"), default="lockstep")
-    st.add_argument("--speedup", type=_positive_float, default=1.0,
-                    help="realtime mode: simulated seconds per wall second")
+    _sim_duration_option(st)
+    _bridge_options(st)
+    _time_options(st)
     st.add_argument("--log", metavar="TLOG", default="run.tlog", help="default: run.tlog")
-    st.add_argument("--out", default="run.csv", metavar="CSV", help="default: run.csv")
-    st.add_argument("--summary", default="summary.json", metavar="JSON",
-                    help="default: summary.json")
-    st.add_argument("--sample-period", type=_positive_float, metavar="S",
-                    help="output row period (default: simulation.sample_period_s)")
+    _run_output_options(st, "run.csv", "summary.json")
     _signing_option(st)
     st.add_argument("--work-dir", metavar="DIR",
                     help="keep the processes' logs and CSVs here (default: a temporary dir)")
-    st.add_argument("--report", metavar="DIR", help="also write figures and report.md to DIR")
     _set_option(st)
     st.set_defaults(func=_cmd_sitl)
 
@@ -152,16 +129,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("log", metavar="LOG.tlog")
     r.add_argument("--config", required=True, help="scenario file (TOML)")
-    r.add_argument("--out", default="replay.csv", metavar="CSV", help="default: replay.csv")
-    r.add_argument("--summary", default="replay_summary.json", metavar="JSON",
-                   help="default: replay_summary.json")
+    _run_output_options(r, "replay.csv", "replay_summary.json")
     r.add_argument("--check", action="store_true",
                    help="exit 1 unless every recorded setpoint is reproduced exactly")
     _set_option(r)
     _bridge_options(r)
-    r.add_argument("--sample-period", type=_positive_float, metavar="S",
-                   help="output row period (default: simulation.sample_period_s)")
-    r.add_argument("--report", metavar="DIR", help="also write figures and report.md to DIR")
     r.set_defaults(func=_cmd_replay)
 
     rp = sub.add_parser(
@@ -195,6 +167,28 @@ def _cmd_bench(args) -> int:
 
 
 ENCODERS = ("manual_control", "rc_override", "actuator_control_target")
+
+
+def _sim_duration_option(p) -> None:
+    p.add_argument("--duration", type=_positive_float, metavar="S",
+                   help="simulated seconds (default: simulation.duration_s of the config)")
+
+
+def _time_options(p) -> None:
+    p.add_argument("--time", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: the plant waits for each setpoint (deterministic, as fast "
+                        "as the machine allows); realtime: paced by the wall clock")
+    p.add_argument("--speedup", type=_positive_float, default=1.0,
+                   help="realtime mode: simulated seconds per wall second (default 1)")
+
+
+def _run_output_options(p, csv_default: str, json_default: str) -> None:
+    p.add_argument("--out", default=csv_default, metavar="CSV", help=f"default: {csv_default}")
+    p.add_argument("--summary", default=json_default, metavar="JSON",
+                   help=f"default: {json_default}")
+    p.add_argument("--sample-period", type=_positive_float, metavar="S",
+                   help="output row period (default: simulation.sample_period_s, 1 s)")
+    p.add_argument("--report", metavar="DIR", help="also write figures and report.md to DIR")
 
 
 def _bridge_options(b) -> None:
@@ -301,6 +295,7 @@ def _cmd_sitl(args) -> int:
     try:
         res = run_sitl(config=cfg, config_path=args.config, duration_s=args.duration,
                        encoder=args.encoder, velocity_source=args.velocity_source,
+                       position_source=args.position_source,
                        time_mode=args.time, speedup=args.speedup, tlog_path=args.log,
                        signing_key=args.signing_key, overrides=tuple(args.set),
                        work_dir=args.work_dir, sample_period_s=args.sample_period)

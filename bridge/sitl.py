@@ -71,6 +71,7 @@ def _read_ready(proc: subprocess.Popen, timeout_s: float) -> str:
 
 def run_sitl(*, config: Config, config_path: str, duration_s: float | None = None,
              encoder: str | None = None, velocity_source: str | None = None,
+             position_source: str | None = None,
              time_mode: str = "lockstep", speedup: float = 1.0, tlog_path: str | None = None,
              signing_key: str | None = None, overrides: tuple[str, ...] = (),
              extra_plant_args: tuple[str, ...] = (),
@@ -93,6 +94,7 @@ def run_sitl(*, config: Config, config_path: str, duration_s: float | None = Non
     bridge_cmd = [*_cli(), "bridge", config_path, "--log", tlog, "--state-csv", str(state_csv),
                   *(["--encoder", encoder] if encoder else []),
                   *(["--velocity-source", velocity_source] if velocity_source else []),
+                  *(["--position-source", position_source] if position_source else []),
                   *extra_bridge_args]
     if signing_key:
         plant_cmd += ["--signing-key", signing_key]

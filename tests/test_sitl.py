@@ -118,3 +118,13 @@ def _sim_columns(tmp_path):
                 tmp_path / "sim.json", cwd=tmp_path)
     assert p.returncode == 0
     return read_csv(tmp_path / "sim.csv")[0]
+
+
+def test_global_position_source_follows_the_local_one(paper_config, float_sitl):
+    """GLOBAL_POSITION_INT (1e-7 deg ≈ 1 cm) about the configured origin instead of
+    LOCAL_POSITION_NED: the same loop to within its quantisation."""
+    res = run_sitl(config=paper_config, config_path=PAPER, encoder="actuator_control_target",
+                   position_source="global", duration_s=120.0, log=lambda line: None)
+    local, _ = float_sitl
+    dev = np.max(np.hypot(*(_xy(res.rows) - _xy(local.rows[:121])).T))
+    assert 1e-6 < dev < 0.05  # different (quantised), and close
