@@ -26,8 +26,16 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bridge.codecs import WATER_VELOCITY_NAME
 from bridge.mav import mavlink, mavutil
+from controller.paths import wrap_angle
+from sim.mavlink_plant import (
+    ATTITUDE,
+    DEBUG_VECT,
+    HEARTBEAT,
+    LOCAL_POSITION_NED,
+    telemetry_message,
+)
+from sim.sensors import SensorReading
 
 from .rss_wrapper import read_rss_mb, wrapped
 
@@ -46,24 +54,20 @@ class LatencyResult:
 
 
 def telemetry(xp, t_us: int, current=(0.0, 0.0)) -> list:
-    """ATTITUDE, LOCAL_POSITION_NED, DEBUG_VECT VEL_WATER of a true plant state at t_us
-    (``tests/mavwire.py``'s ``telemetry``, with a whole-millisecond time)."""
+    """ATTITUDE, LOCAL_POSITION_NED, DEBUG_VECT VEL_WATER of a true plant state at t_us,
+    built by the bundled plant's own encoder (no sensor noise)."""
     x, y, psi, u, v, r = xp
     c, s = math.cos(psi), math.sin(psi)
-    vn, ve = c * u - s * v + current[0], s * u + c * v + current[1]
-    t_ms = t_us // 1000
-    yaw = (psi + math.pi) % (2 * math.pi) - math.pi
-    return [
-        mavlink.MAVLink_attitude_message(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, r),
-        mavlink.MAVLink_local_position_ned_message(t_ms, x, y, 0.0, vn, ve, 0.0),
-        mavlink.MAVLink_debug_vect_message(WATER_VELOCITY_NAME.encode(), t_us, u, v, r),
-    ]
+    reading = SensorReading(north_m=x, east_m=y, heading_rad=wrap_angle(psi),
+                            yaw_rate_rad_s=r, u_r_m_s=u, v_r_m_s=v,
+                            v_north_m_s=c * u - s * v + current[0],
+                            v_east_m_s=s * u + c * v + current[1])
+    return [telemetry_message(m, t_us / 1e6, reading, (0.0, 0.0))
+            for m in (ATTITUDE, LOCAL_POSITION_NED, DEBUG_VECT)]
 
 
 def heartbeat():
-    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SURFACE_BOAT,
-                                             mavlink.MAV_AUTOPILOT_GENERIC, 0, 0,
-                                             mavlink.MAV_STATE_ACTIVE, 3)
+    return telemetry_message(HEARTBEAT, 0.0, None, (0.0, 0.0))
 
 
 class FakePlant:
