@@ -238,6 +238,8 @@ class BridgeCore:
         self._status_steps = 0
         self._status_t0: float | None = None
         self.last_record: StepRecord | None = None
+        #: extra figures of the link for the status line (the daemon's: packets lost)
+        self.link_status: Callable[[], str] | None = None
         self._last_time_usec = 0
 
     # ---- messages in ------------------------------------------------------------------
@@ -476,6 +478,7 @@ class BridgeCore:
         return (f"{head}; {rate:.1f} steps/s; rejected {rej}"
                 + (f" ({detail})" if detail else "")
                 + f"; foreign {c.foreign}; saturated {sum(c.saturated)}"
+                + (f"; {self.link_status()}" if self.link_status else "")
                 + ("; STALE" if self.stale else ""))
 
     def shutdown(self, now: float) -> list:

@@ -137,6 +137,8 @@ def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
             log(f"{exc}: starting fresh")
     core = BridgeCore(sc.controller, initial, settings,
                       sc.model.tau_max, sc.control_rate_hz, log=log, on_step=on_step)
+    # packets lost, as pymavlink infers from gaps in each sender's sequence numbers
+    core.link_status = lambda: f"dropped {conn.mav_loss} of {conn.mav_count + conn.mav_loss}"
     log(f"connected to {connect}; encoder {settings.encoder}, velocity source "
         f"{settings.velocity_source}, position source {settings.position_source}"
         + ("; MAVLink 2 signing on" if signing_key is not None else ""))

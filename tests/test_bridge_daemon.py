@@ -64,6 +64,8 @@ def test_heartbeat_stream_requests_and_a_setpoint_per_state(peer, paper_config, 
     sps = _drive(peer, paper, 0.0, 10)
     sps += [m for m in peer.pump(0.2) if _is_setpoint(m)]
     assert b.stop() == 0
+    status = [line for line in b.logs if "steps/s" in line]
+    assert status and "dropped 0 of" in status[-1] and "path error" in status[-1]
     distinct = {(m.x, m.y, m.r) for m in sps}
     assert len(sps) >= 10 and len(distinct) >= 5  # a new wrench per state, plus keep-alives
     assert all(m.target == 1 and m.z == 500 for m in sps)
@@ -171,3 +173,13 @@ def test_bad_connection_string_is_one_line_and_status_2(tmp_path):
                 "--duration", "1", cwd=tmp_path)
     assert p.returncode == 2, p.stderr
     assert "cannot open link" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_the_status_line_counts_packets_lost_on_the_link(peer, paper_config, paper, tmp_path):
+    b = _start(peer, paper_config, tmp_path)
+    _drive(peer, paper, 0.0, 5)
+    peer.conn.mav.seq = (peer.conn.mav.seq + 7) % 256  # seven packets "lost" in transit
+    _drive(peer, paper, 0.25, 5)
+    peer.pump(0.6)  # a status line is due every 0.5 s
+    assert b.stop() == 0
+    assert "dropped 7 of" in b.logs[-1]
