@@ -62,9 +62,11 @@ def test_what_if_replay_reports_how_much_the_setpoints_differ(paper_config, sitl
 
 
 def _damaged_log(tlog, out):
-    """No VEL_WATER, a foreign camera component and a GCS, junk bytes, a truncated tail."""
+    """No VEL_WATER, a foreign camera component and a GCS, parameter traffic, a 10 s gap,
+    junk bytes, records cut short, a truncated tail."""
     gcs = Wire(255, 190)
     cam = Wire(1, 100)
+    vehicle = Wire(1, 1)
     items = []
     n_vel = 0
     for i, (ts, pkt) in enumerate(packets(tlog)):
@@ -72,7 +74,12 @@ def _damaged_log(tlog, out):
         if msgid == mavlink.MAVLINK_MSG_ID_DEBUG_VECT and comp == 1:
             n_vel += 1
             continue
+        if 6000 <= i < 8000:  # a stretch of the recording missing (about 20 s)
+            continue
         items.append((ts, pkt))
+        if i % 100 == 0:
+            items.append((ts, vehicle.bytes(mavlink.MAVLink_param_value_message(
+                b"SYSID_THISMAV", 1.0, mavlink.MAV_PARAM_TYPE_REAL32, 900, i // 100))))
         if i % 50 == 0:
             items.append((ts, gcs.bytes(heartbeat())))
             items.append((ts, cam.bytes(mavlink.MAVLink_attitude_message(0, 0, 0, 9.9, 0, 0, 0))))
@@ -102,9 +109,10 @@ def test_a_damaged_foreign_style_log_replays_to_a_summary(paper_config, sitl_log
     assert sk["other_component"] >= 2 * (n_vel // 60)
     assert sk["bad_data"] >= 3
     assert sk["bridge_output"] > 2000
-    assert s["steps"] > 2000
+    assert sk["unused_type"] >= 100  # PARAM_VALUE of the vehicle, skipped and counted
+    assert s["steps"] > 1500
     # the ground-source controller computes its own setpoints: they differ from the log's
-    assert s["comparison"]["steps_compared"] > 2000
+    assert s["comparison"]["steps_compared"] > 1500
 
 
 def test_replay_of_a_missing_file_is_a_usage_error(tmp_path):
