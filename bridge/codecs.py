@@ -104,15 +104,13 @@ class Limits:
     max_position_m: float = 1.0e6
 
 
-def _finite(name: str, *values: float) -> None:
-    for v in values:
-        if not math.isfinite(v):
-            raise Rejected("non_finite", f"{name} has a NaN or infinite field")
-
-
-def _within(name: str, value: float, bound: float, what: str) -> None:
-    if abs(value) > bound:
-        raise Rejected("out_of_range", f"{name}.{what} = {value:g} beyond ±{bound:g}")
+def _check(name: str, *fields: tuple[str, float, float]) -> None:
+    """Each (field, value, bound): |value| ≤ bound, which NaN and ±inf fail too."""
+    for what, value, bound in fields:
+        if not abs(value) <= bound:
+            if not math.isfinite(value):
+                raise Rejected("non_finite", f"{name}.{what} is {value}")
+            raise Rejected("out_of_range", f"{name}.{what} = {value:g} beyond ±{bound:g}")
 
 
 def decode_telemetry(msg, limits: Limits = Limits(),
@@ -124,34 +122,26 @@ def decode_telemetry(msg, limits: Limits = Limits(),
     """
     typ = msg.get_type()
     if typ == "ATTITUDE":
-        _finite(typ, msg.yaw, msg.yawspeed)
-        _within(typ, msg.yaw, 2.0 * math.pi, "yaw")
-        _within(typ, msg.yawspeed, limits.max_yaw_rate_rad_s, "yawspeed")
+        _check(typ, ("yaw", msg.yaw, 2.0 * math.pi),
+               ("yawspeed", msg.yawspeed, limits.max_yaw_rate_rad_s))
         return Attitude(msg.time_boot_ms * 1000, msg.yaw, msg.yawspeed)
     if typ == "LOCAL_POSITION_NED":
-        _finite(typ, msg.x, msg.y, msg.vx, msg.vy)
-        _within(typ, msg.x, limits.max_position_m, "x")
-        _within(typ, msg.y, limits.max_position_m, "y")
-        _within(typ, msg.vx, limits.max_speed_m_s, "vx")
-        _within(typ, msg.vy, limits.max_speed_m_s, "vy")
+        _check(typ, ("x", msg.x, limits.max_position_m), ("y", msg.y, limits.max_position_m),
+               ("vx", msg.vx, limits.max_speed_m_s), ("vy", msg.vy, limits.max_speed_m_s))
         return Position(msg.time_boot_ms * 1000, msg.x, msg.y, msg.vx, msg.vy)
     if typ == "GLOBAL_POSITION_INT":
         if msg.lat == 0 and msg.lon == 0:
             raise Rejected("no_fix", "GLOBAL_POSITION_INT at 0,0 (no position yet)")
-        _within(typ, msg.lat * 1e-7, 90.0, "lat")
-        _within(typ, msg.lon * 1e-7, 180.0, "lon")
         vn, ve = msg.vx * 1e-2, msg.vy * 1e-2
-        _within(typ, vn, limits.max_speed_m_s, "vx")
-        _within(typ, ve, limits.max_speed_m_s, "vy")
+        _check(typ, ("lat", msg.lat * 1e-7, 90.0), ("lon", msg.lon * 1e-7, 180.0),
+               ("vx", vn, limits.max_speed_m_s), ("vy", ve, limits.max_speed_m_s))
         return GlobalPosition(msg.time_boot_ms * 1000, msg.lat * 1e-7, msg.lon * 1e-7, vn, ve)
     if typ == "DEBUG_VECT":
         name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else msg.name
         if name != water_velocity_name:
             return None
-        _finite(name, msg.x, msg.y, msg.z)
-        _within(name, msg.x, limits.max_speed_m_s, "x")
-        _within(name, msg.y, limits.max_speed_m_s, "y")
-        _within(name, msg.z, limits.max_yaw_rate_rad_s, "z")
+        _check(name, ("x", msg.x, limits.max_speed_m_s), ("y", msg.y, limits.max_speed_m_s),
+               ("z", msg.z, limits.max_yaw_rate_rad_s))
         return WaterVelocity(int(msg.time_usec), msg.x, msg.y, msg.z)
     return None
 

@@ -195,13 +195,15 @@ class TelemetryAssembler:
     def complete(self):
         """(t_us, attitude, position, water or None) if every part is present and they
         agree in time within max_skew_s; t_us is the oldest part's time."""
-        if not self.need.issubset(self.latest):
+        latest = self.latest
+        att, pos, water = latest.get("attitude"), latest.get("position"), latest.get("water")
+        if att is None or pos is None or (water is None and "water" in self.need):
             return None
-        times = [self.latest[k].t_us for k in self.need]
-        if max(times) - min(times) > self.s.max_skew_s * 1e6:
+        t_w = att.t_us if water is None else water.t_us
+        t_lo, t_hi = min(att.t_us, pos.t_us, t_w), max(att.t_us, pos.t_us, t_w)
+        if t_hi - t_lo > self.s.max_skew_s * 1e6:
             return None
-        return (min(times), self.latest["attitude"], self.latest["position"],
-                self.latest.get("water"))
+        return t_lo, att, pos, water
 
 
 class BridgeCore:

@@ -56,6 +56,16 @@ def _heading_point(
     return PathPoint(x, y, psi, x1, y1, psi_g, x2, y2, psi_gg)
 
 
+def _quotient_derivatives(N, Dd):
+    """q = N/D and its first three derivatives, from those of N and D (Leibniz on N = qD)."""
+    D, D1, D2, D3 = Dd
+    q0 = N[0] / D
+    q1 = (N[1] - q0 * D1) / D
+    q2 = (N[2] - 2.0 * q1 * D1 - q0 * D2) / D
+    q3 = (N[3] - 3.0 * q2 * D1 - 3.0 * q1 * D2 - q0 * D3) / D
+    return q0, q1, q2, q3
+
+
 @dataclass(frozen=True)
 class LemniscateBernoulli:
     """Lemniscate of Bernoulli of half-width ``a`` [m], θ = γ/a (math page §3)::
@@ -83,16 +93,9 @@ class LemniscateBernoulli:
         Nx = (a * c, -a * s, -a * c, a * s)
         Ny = (0.5 * a * s2, a * c2, -2.0 * a * s2, -4.0 * a * c2)
 
-        def quotient(N):
-            # q = N / D by Leibniz on N = q D.
-            q0 = N[0] / D
-            q1 = (N[1] - q0 * D1) / D
-            q2 = (N[2] - 2.0 * q1 * D1 - q0 * D2) / D
-            q3 = (N[3] - 3.0 * q2 * D1 - 3.0 * q1 * D2 - q0 * D3) / D
-            return q0, q1, q2, q3
-
-        x0, x1, x2, x3 = quotient(Nx)
-        y0, y1, y2, y3 = quotient(Ny)
+        Dd = (D, D1, D2, D3)
+        x0, x1, x2, x3 = _quotient_derivatives(Nx, Dd)
+        y0, y1, y2, y3 = _quotient_derivatives(Ny, Dd)
         k1, k2, k3 = 1.0 / a, 1.0 / (a * a), 1.0 / (a * a * a)  # d/dγ = (1/a) d/dθ
         return _heading_point(
             x0 + self.center_north_m, y0 + self.center_east_m,
