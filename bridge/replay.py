@@ -1,9 +1,11 @@
 """Replay: the bridge's own decode-and-control path, fed from a recorded tlog.
 
-A tlog opens with the same ``mavutil.mavlink_connection`` as a live link, and every
-message goes through the same :class:`bridge.core.BridgeCore` as in flight, in
-recorded order, with the log's timestamps as the wall clock and the vehicle's
-timestamps for the controller's dt. What the core sends is collected instead of sent.
+The log's packets are decoded by pymavlink exactly as on a live link (see
+:func:`bridge.tlog.read_tlog`; ``mavutil.mavlink_connection`` opens the same files, three
+times slower), and every message goes through the same :class:`bridge.core.BridgeCore`
+as in flight, in recorded order, with the log's timestamps as the wall clock and the
+vehicle's timestamps for the controller's dt. What the core sends is collected instead
+of sent.
 
 With ``check``, the setpoints computed are compared with those the bridge recorded:
 each control step of a live bridge logs its setpoint followed by a ``DEBUG_VECT
