@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 
 from controller.adaptive import ControllerState
@@ -61,7 +60,3 @@ def load(path: str, unknown_names) -> tuple[ControllerState, float]:
     except (KeyError, TypeError) as exc:
         raise CheckpointError(f"checkpoint {path}: malformed ({exc})") from None
     return state, age
-
-
-def exists(path: str) -> bool:
-    return os.path.exists(path)

@@ -453,9 +453,12 @@ def _cmd_report(args) -> int:
     if args.summary:
         import json
         try:
-            summary = json.loads(open(args.summary, encoding="utf-8").read())
+            with open(args.summary, encoding="utf-8") as fh:
+                summary = json.load(fh)
         except (OSError, ValueError) as exc:
             raise UsageError(f"{args.summary}: cannot read the summary: {exc}") from None
+        if not isinstance(summary, dict):
+            raise UsageError(f"{args.summary}: not a summary (a JSON object of figures)")
     if args.input.endswith(".tlog"):
         if cfg is None:
             raise UsageError("a tlog input needs --config to be replayed")

@@ -101,7 +101,7 @@ class Limits:
 
     max_speed_m_s: float = 25.0
     max_yaw_rate_rad_s: float = 6.0
-    max_position_m: float = 1.0e6
+    max_position_m: float = 1.0e5  # from the local origin: a path-following vessel's range
 
 
 def _check(name: str, *fields: tuple[str, float, float]) -> None:
@@ -200,12 +200,6 @@ def encode_setpoint(encoder: Encoder, tau_norm: Vec3, *, target_system: int,
         return mavlink.MAVLink_set_actuator_control_target_message(
             time_usec, 0, target_system, target_component, controls)
     raise ValueError(f"unknown encoder {encoder!r}")
-
-
-def setpoint_message_type(encoder: Encoder) -> str:
-    return {Encoder.MANUAL_CONTROL: "MANUAL_CONTROL",
-            Encoder.RC_OVERRIDE: "RC_CHANNELS_OVERRIDE",
-            Encoder.ACTUATOR_CONTROL_TARGET: "SET_ACTUATOR_CONTROL_TARGET"}[encoder]
 
 
 _F32X8 = struct.Struct("<8f")

@@ -136,15 +136,17 @@ SPEED_TYPES = ("constant", "sinusoid")
 class Config:
     """A loaded scenario file: the scenario, plus the settings of the other sections.
 
-    ``origin`` is the latitude/longitude [deg] of the local NED origin (GLOBAL_POSITION_INT
-    is about it); ``rc`` the RC_CHANNELS_OVERRIDE mapping shared by bridge and plant;
+    ``origin`` is the latitude/longitude [deg] of the local NED origin from ``[origin]``
+    (None without that section: the bridge then takes the vehicle's first fix, the
+    plant publishes about :data:`DEFAULT_ORIGIN`); ``rc`` the RC_CHANNELS_OVERRIDE mapping
+    shared by bridge and plant;
     ``sections`` the raw ``[bridge]`` and ``[plant]`` tables, validated by their readers
     through :func:`section`.
     """
 
     source: str
     scenario: Scenario
-    origin: tuple[float, float] = DEFAULT_ORIGIN
+    origin: tuple[float, float] | None = None
     rc: RcMapping = RcMapping()
     sections: dict[str, dict] = field(default_factory=dict)
 
@@ -263,11 +265,14 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
         raise sim.fail(None, str(exc)) from None
     sim.finish()
 
-    osec = top.table("origin", {})
-    origin = (osec.number("lat_deg", DEFAULT_ORIGIN[0]), osec.number("lon_deg", DEFAULT_ORIGIN[1]))
-    if abs(origin[0]) > 89.0 or abs(origin[1]) > 180.0:
-        raise osec.fail(None, f"latitude must be within ±89 and longitude ±180 deg, got {origin}")
-    osec.finish()
+    origin = None
+    if "origin" in data:
+        osec = top.table("origin")
+        origin = (osec.number("lat_deg"), osec.number("lon_deg"))
+        if abs(origin[0]) > 89.0 or abs(origin[1]) > 180.0:
+            raise osec.fail(None, f"latitude must be within ±89 and longitude ±180 deg, got "
+                                  f"{origin}")
+        osec.finish()
     rsec = top.table("rc_override", {})
     try:
         rc = RcMapping(

@@ -151,7 +151,8 @@ class TelemetryAssembler:
 
     def add(self, sample) -> str | None:
         """Store a sample. Returns None if kept, else a reason: "duplicate",
-        "out_of_order", "reboot" (kept, timeline restarted), "unused", "reboot_pending"."""
+        "out_of_order", "reboot" (kept, timeline restarted), "unused", "reboot_pending",
+        "out_of_range" (a global fix farther than max_position_m from the origin)."""
         if isinstance(sample, Attitude):
             kind = "attitude"
         elif isinstance(sample, WaterVelocity):
@@ -164,6 +165,9 @@ class TelemetryAssembler:
             if self.origin is None:
                 self.origin = (sample.lat_deg, sample.lon_deg)
             sample = sample.to_local(self.origin)
+            limit = self.s.limits.max_position_m
+            if not (abs(sample.north_m) <= limit and abs(sample.east_m) <= limit):
+                return "out_of_range"  # a fix far from the origin: a wrong origin or a glitch
             kind = "position"
         elif isinstance(sample, Position):
             if self.s.position_source is not PositionSource.LOCAL:
@@ -291,7 +295,7 @@ class BridgeCore:
             self._acks = 0
             self._next_stream_request = -math.inf
             out += self._stream_requests(now)
-        elif verdict in ("duplicate", "out_of_order", "reboot_pending"):
+        elif verdict in ("duplicate", "out_of_order", "reboot_pending", "out_of_range"):
             self.counters.rejected[verdict] += 1
             return out
         elif verdict == "unused":
@@ -310,6 +314,7 @@ class BridgeCore:
     def _control_step(self, parts, now: float) -> list:
         t_us, att, pos, water = parts
         out: list = []
+        recovering = self.stale
         if self.stale:
             self.stale = False
             gap = now - (self._last_fresh_wall if self._last_fresh_wall is not None else now)
@@ -320,7 +325,9 @@ class BridgeCore:
         adapted = True
         if self._t_last is not None and self._prev is not None:
             dt = (t_us - self._t_last) / 1e6  # exact for whole microseconds
-            if dt > self.s.max_gap_s:
+            # Across a stale period the thrust was zero, not the τ the controller computed:
+            # hold its state (no adaptation, no path progress) rather than integrate it.
+            if recovering or dt > self.s.max_gap_s:
                 self.counters.gaps += 1
                 adapted = False
                 self.log(f"telemetry gap of {dt:.2f} s on the vehicle clock: controller state "
@@ -399,8 +406,7 @@ class BridgeCore:
         ids = [mavlink.MAVLINK_MSG_ID_ATTITUDE]
         if self.s.position_source is PositionSource.GLOBAL:
             ids.append(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
-        if (self.s.position_source is PositionSource.LOCAL
-                or self.s.velocity_source is VelocitySource.GROUND):
+        if self.s.position_source is PositionSource.LOCAL:  # global carries ground velocity
             ids.append(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
         if self.s.velocity_source is VelocitySource.WATER:
             ids.append(mavlink.MAVLINK_MSG_ID_DEBUG_VECT)

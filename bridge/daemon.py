@@ -7,6 +7,7 @@ the link and every packet sent is appended to the tlog.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import select
 import sys
@@ -46,9 +47,11 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
             status_period_s=sec.number("status_period_s", d.status_period_s, positive=True),
             report_hz=sec.number("report_hz", d.report_hz, positive=True),
             water_velocity_name=sec.string("water_velocity_name", d.water_velocity_name),
-            origin=config.origin if sec.boolean("origin_from_config", True) else None,
+            origin=config.origin,
             limits=Limits(
                 max_speed_m_s=sec.number("max_speed_m_s", Limits.max_speed_m_s, positive=True),
+                max_position_m=sec.number("max_position_m", Limits.max_position_m,
+                                          positive=True),
                 max_yaw_rate_rad_s=math.radians(sec.number(
                     "max_yaw_rate_deg_s", math.degrees(Limits.max_yaw_rate_rad_s),
                     positive=True))),
@@ -116,13 +119,25 @@ def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
     log = log or (lambda line: print(f"vesselguide bridge: {line}", file=sys.stderr,
                                      flush=True))
     stop = stop or threading.Event()
+    with contextlib.ExitStack() as resources:  # closed in reverse, whatever happens
+        return _run(config, connect, settings, tlog_path, state_csv, signing_key,
+                    checkpoint_path, checkpoint_period_s, duration_s, stop, log, resources)
+
+
+def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoint_path,
+         checkpoint_period_s, duration_s, stop, log, resources) -> int:
     sc = config.scenario
     names = sc.model.unknown_names
     conn = open_link(connect, settings)
+    resources.callback(conn.close)
     if signing_key is not None:
         signing.enable(conn, signing_key)
     tlog = TlogWriter(tlog_path) if tlog_path else None
+    if tlog is not None:
+        resources.callback(tlog.close)
     states = CsvStream(state_csv, state_columns(names)) if state_csv else None
+    if states is not None:
+        resources.callback(states.close)
     on_step = (lambda rec: states.write(state_row(rec, names))) if states else None
     initial = sc.initial_controller_state
     if checkpoint_path:
@@ -196,11 +211,6 @@ def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
         log("stopped: " + core.status_line(time.monotonic())
             + f"; {core.counters.steps} steps, {core.counters.setpoints_sent} setpoints, "
               f"{core.counters.stale_events} stale events, {core.counters.reboots} reboots")
-        if tlog is not None:
-            tlog.close()
-        if states is not None:
-            states.close()
-        conn.close()
     return 0
 
 

@@ -365,7 +365,7 @@ class AdaptivePathFollower:
         """τ for this sample, and the state ``dt`` seconds later with ``meas`` held.
 
         Heun's method (see the module docstring for why it suffices). ``adapt=False``
-        freezes v̂_c and φ̂ (used by the bridge's failsafe on stale telemetry).
+        holds v̂_c and φ̂ while γ and the filter states evolve.
         """
         x0 = state.as_tuple()
         ev = self.evaluate(x0, meas, adapt)

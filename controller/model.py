@@ -160,10 +160,6 @@ class VesselModel:
         return tuple(t.coefficient for t in self.unknown_terms)
 
     @cached_property
-    def _known_compiled(self):
-        return tuple((t.row, t.regressor, t.coefficient) for t in self.known_terms)
-
-    @cached_property
     def known_table_terms(self) -> tuple[tuple[int, int, float], ...]:
         """(row, index in regressor_table, coefficient) of each known term."""
         return tuple((t.row, REGRESSOR_INDEX[parse_term_name(t.name)[1]], t.coefficient)
@@ -217,17 +213,9 @@ class VesselModel:
             f[row] += coef * reg(u, v, r)
         return (f[0], f[1], f[2])
 
-    def damping_known(self, u: float, v: float, r: float) -> Vec3:
-        """Φ_k(ν_r) φ_k, the damping the controller takes as known."""
-        return self._damping_sum(self._known_compiled, u, v, r)
-
     def damping_total(self, u: float, v: float, r: float) -> Vec3:
         """Φ(ν_r) φ with the true coefficients (the plant's damping)."""
         return self._damping_sum(self._all_compiled, u, v, r)
-
-    def unknown_regressor_values(self, u: float, v: float, r: float) -> tuple[float, ...]:
-        """The single non-zero entry of each column of Φ_u(ν_r), in the order of φ_u."""
-        return tuple(reg(u, v, r) for reg in self.unknown_regressors)
 
     def regressor_matrix(self, u: float, v: float, r: float, known: bool | None = None):
         """Φ(ν_r) as a dense 3×n numpy array (for tests and analysis, not the hot loop).

@@ -45,7 +45,7 @@ import numpy as np
 
 from bridge import signing
 from bridge.codecs import MANUAL_CONTROL_SCALE, WATER_VELOCITY_NAME, RcMapping
-from bridge.config import Config, ConfigError
+from bridge.config import DEFAULT_ORIGIN, Config, ConfigError
 from bridge.geodesy import geodetic_from_ned
 from bridge.mav import UINT16_MAX, mavlink, mavutil
 
@@ -666,7 +666,7 @@ class _Endpoint:
         state_due = any(m in STATE_STREAMS for m in due)
         reading = self.sensors.read(self.x) if state_due else None
         for m in due:
-            msg = telemetry_message(m, t_s, reading, self.config.origin)
+            msg = telemetry_message(m, t_s, reading, self.config.origin or DEFAULT_ORIGIN)
             self.counters.telemetry_sent += 1
             delivered = self.telemetry_link.send((m, t_s, msg), t_s)
             if not delivered:

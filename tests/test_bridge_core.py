@@ -270,3 +270,49 @@ def test_stream_requests_ask_for_what_the_sources_need(paper):
                             mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                             mavlink.MAVLINK_MSG_ID_DEBUG_VECT])
     assert all(m.param2 == 50000 for m in out if m.get_type() == "COMMAND_LONG")
+
+
+def _gpi(t_s, lat, lon):
+    return mavlink.MAVLink_global_position_int_message(
+        round(t_s * 1000), round(lat * 1e7), round(lon * 1e7), 0, 0, 0, 0, 0, 0)
+
+
+def test_a_global_fix_far_from_the_origin_is_rejected(paper):
+    from bridge.core import PositionSource
+    core, _ = _core(paper, position_source=PositionSource.GLOBAL, origin=(38.7369, -9.1427),
+                    velocity_source=VelocitySource.GROUND)
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    att = telemetry(paper.initial_plant_state, 0.0)[0]
+    core.handle(veh(att), 0.0)
+    out = core.handle(veh(_gpi(0.0, 47.0, 8.0)), 0.0)  # 1 500 km away
+    assert out == [] and core.counters.rejected["out_of_range"] == 1
+    assert core.counters.steps == 0
+
+
+def test_without_an_origin_the_first_fix_is_the_origin(paper):
+    from bridge.core import PositionSource
+    core, _ = _core(paper, position_source=PositionSource.GLOBAL, origin=None,
+                    velocity_source=VelocitySource.GROUND)
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    core.handle(veh(telemetry(paper.initial_plant_state, 0.0)[0]), 0.0)
+    core.handle(veh(_gpi(0.0, 47.0, 8.0)), 0.0)
+    assert core.counters.steps == 1
+    assert core.last_record.measurement.eta[:2] == pytest.approx((0.0, 0.0), abs=1e-9)
+
+
+def test_the_state_is_held_across_a_stale_period_even_with_a_long_max_gap(paper):
+    core, _ = _core(paper, telemetry_timeout_s=0.5, max_gap_s=100.0)
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    xp = (30.0, 0.0, math.pi / 2, 0.4, 0.1, 0.01)
+    for k in range(5):
+        for m in telemetry(xp, 0.05 * k):
+            core.handle(veh(m), 0.05 * k)
+    held = core.state
+    core.tick(1.0)
+    assert core.stale
+    for m in telemetry(xp, 3.0):
+        core.handle(veh(m), 3.0)
+    assert not core.stale and core.state == held  # not integrated over the 2.8 s

@@ -61,3 +61,10 @@ def test_an_unusable_checkpoint_is_reported_and_the_bridge_starts_fresh(tmp_path
     assert p.returncode == 0
     assert "the config estimates" in p.stderr and "starting fresh" in p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_a_summary_that_is_not_an_object_is_a_usage_error(tmp_path):
+    bad = tmp_path / "s.json"
+    bad.write_text("[1, 2]")
+    p = run_cli("report", bad, "--out", tmp_path / "rep", "--summary", bad, cwd=tmp_path)
+    assert p.returncode == 2 and "not a summary" in p.stderr and "Traceback" not in p.stderr

@@ -21,7 +21,7 @@ import pytest
 
 from bridge import signing
 from bridge.codecs import Encoder, encode_setpoint
-from bridge.config import ConfigError
+from bridge.config import DEFAULT_ORIGIN, ConfigError
 from bridge.geodesy import ned_from_geodetic
 from bridge.mav import mavlink, mavutil
 from controller.paths import wrap_angle
@@ -256,7 +256,8 @@ def test_telemetry_reports_the_truth_in_order_with_yaw_wrapped(paper_config, tmp
                                    pytest.approx(row["r"], **f32))
         if t_ms in gpi:
             g = gpi[t_ms]
-            n, e = ned_from_geodetic(g.lat * 1e-7, g.lon * 1e-7, *config.origin)
+            n, e = ned_from_geodetic(g.lat * 1e-7, g.lon * 1e-7,
+                                     *(config.origin or DEFAULT_ORIGIN))
             assert math.hypot(n - row["x"], e - row["y"]) < 0.02
             assert (g.alt, g.relative_alt, g.vz) == (0, 0, 0)
             assert abs(g.vx - vn * 100) <= 0.5 + 1e-6 and abs(g.vy - ve * 100) <= 0.5 + 1e-6
