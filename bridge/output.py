@@ -91,7 +91,8 @@ def human_summary(s: dict) -> str:
         lines.append("parameter error     " + ", ".join(
             f"{k} {num(v, '+.1f')} %" for k, v in s["phi_rel_err_pct"].items()))
     if s.get("V4_max_increase") is not None:
-        lines.append(f"V4 largest increase {s['V4_max_increase']:.3g} between samples")
+        lines.append(f"V4 largest change  {s['V4_max_increase']:+.3g} between samples "
+                     "(negative: it always decreased)")
     tm = s["max_abs_tau"]
     lines.append(f"max |tau|           {tm[0]:.1f} N, {tm[1]:.1f} N, {tm[2]:.2f} N m; "
                  f"saturated {100 * s['saturated_fraction']:.1f} % of samples")
