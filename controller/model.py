@@ -20,7 +20,6 @@ for numpy's per-call overhead.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 from functools import cached_property
@@ -38,19 +37,10 @@ class CoriolisModel(StrEnum):
     FOSSEN = "fossen"  # full 3-DOF rigid body + added mass: third row (m_v − m_u) u_r v_r
 
 
-#: Regressors available for damping terms, as functions of (u_r, v_r, r).
-#: ``v*v`` is the literal OCR'd form ``v_r v_r`` of Table 1, kept for comparison only:
-#: it is not dissipative (it pushes the hull to one side whatever the sign of v_r).
-REGRESSORS: dict[str, Callable[[float, float, float], float]] = {
-    "u": lambda u, v, r: u,
-    "|u|u": lambda u, v, r: abs(u) * u,
-    "v": lambda u, v, r: v,
-    "|v|v": lambda u, v, r: abs(v) * v,
-    "|r|v": lambda u, v, r: abs(r) * v,
-    "r": lambda u, v, r: r,
-    "|r|r": lambda u, v, r: abs(r) * r,
-    "v*v": lambda u, v, r: v * v,
-}
+#: Regressors available for damping terms, in the order :func:`regressor_table` gives
+#: them. ``v*v`` is the literal OCR'd form ``v_r v_r`` of Table 1, kept for comparison
+#: only: it is not dissipative (it pushes the hull to one side whatever the sign of v_r).
+REGRESSORS = ("u", "|u|u", "v", "|v|v", "|r|v", "r", "|r|r", "v*v")
 
 ROWS = {"X": 0, "Y": 1, "N": 2}
 #: index of each regressor in :func:`regressor_table`
@@ -58,7 +48,8 @@ REGRESSOR_INDEX = {name: i for i, name in enumerate(REGRESSORS)}
 
 
 def regressor_table(u: float, v: float, r: float) -> tuple[float, ...]:
-    """Every regressor of :data:`REGRESSORS` at (u_r, v_r, r), in that order.
+    """Every regressor of :data:`REGRESSORS` at (u_r [m/s], v_r [m/s], r [rad/s]), in
+    that order: the one definition of the regressors, for the plant and the controller.
 
     Computed once per evaluation and indexed, which is cheaper than calling one
     function per damping term.
@@ -99,8 +90,9 @@ class DampingTerm:
         return parse_term_name(self.name)[0]
 
     @property
-    def regressor(self) -> Callable[[float, float, float], float]:
-        return REGRESSORS[parse_term_name(self.name)[1]]
+    def index(self) -> int:
+        """Position of this term's regressor in :func:`regressor_table`."""
+        return REGRESSOR_INDEX[parse_term_name(self.name)[1]]
 
 
 @dataclass(frozen=True)
@@ -162,25 +154,20 @@ class VesselModel:
     @cached_property
     def known_table_terms(self) -> tuple[tuple[int, int, float], ...]:
         """(row, index in regressor_table, coefficient) of each known term."""
-        return tuple((t.row, REGRESSOR_INDEX[parse_term_name(t.name)[1]], t.coefficient)
-                     for t in self.known_terms)
+        return tuple((t.row, t.index, t.coefficient) for t in self.known_terms)
+
+    @cached_property
+    def _table_terms(self) -> tuple[tuple[int, int, float], ...]:
+        return tuple((t.row, t.index, t.coefficient) for t in self.damping)
 
     @cached_property
     def unknown_table_index(self) -> tuple[int, ...]:
         """Index in regressor_table of each uncertain term, in the order of φ_u."""
-        return tuple(REGRESSOR_INDEX[parse_term_name(t.name)[1]] for t in self.unknown_terms)
-
-    @cached_property
-    def _all_compiled(self):
-        return tuple((t.row, t.regressor, t.coefficient) for t in self.damping)
+        return tuple(t.index for t in self.unknown_terms)
 
     @cached_property
     def unknown_rows(self) -> tuple[int, ...]:
         return tuple(t.row for t in self.unknown_terms)
-
-    @cached_property
-    def unknown_regressors(self) -> tuple[Callable[[float, float, float], float], ...]:
-        return tuple(t.regressor for t in self.unknown_terms)
 
     # ---- the terms of (6) ------------------------------------------------------------
     def mass_times(self, a: float, b: float, c: float) -> Vec3:
@@ -207,15 +194,13 @@ class VesselModel:
             return (-pv * r, pu * r, pv * u - pu * v)
         return (-pv * r, pu * r, 0.0)
 
-    def _damping_sum(self, compiled, u: float, v: float, r: float) -> Vec3:
-        f = [0.0, 0.0, 0.0]
-        for row, reg, coef in compiled:
-            f[row] += coef * reg(u, v, r)
-        return (f[0], f[1], f[2])
-
     def damping_total(self, u: float, v: float, r: float) -> Vec3:
-        """Φ(ν_r) φ with the true coefficients (the plant's damping)."""
-        return self._damping_sum(self._all_compiled, u, v, r)
+        """Φ(ν_r) φ (6) with the true coefficients (the plant's damping) [N, N, N·m]."""
+        tab = regressor_table(u, v, r)
+        f = [0.0, 0.0, 0.0]
+        for row, i, coef in self._table_terms:
+            f[row] += coef * tab[i]
+        return (f[0], f[1], f[2])
 
     def regressor_matrix(self, u: float, v: float, r: float, known: bool | None = None):
         """Φ(ν_r) as a dense 3×n numpy array (for tests and analysis, not the hot loop).
@@ -223,9 +208,10 @@ class VesselModel:
         ``known=True`` gives Φ_k, ``known=False`` Φ_u, ``None`` the whole Φ.
         """
         terms = [t for t in self.damping if known is None or t.known == known]
+        tab = regressor_table(u, v, r)
         out = np.zeros((3, len(terms)))
         for j, t in enumerate(terms):
-            out[t.row, j] = t.regressor(u, v, r)
+            out[t.row, j] = tab[t.index]
         return out
 
 
