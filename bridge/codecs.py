@@ -41,8 +41,14 @@ class Encoder(StrEnum):
 # ---- telemetry in ---------------------------------------------------------------------
 
 
+#: the messages that carry a setpoint, one per encoder
+SETPOINT_TYPES = frozenset({"MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE",
+                            "SET_ACTUATOR_CONTROL_TARGET"})
+
+
 class Rejected(Exception):
-    """A telemetry message that decodes but must not be used; ``reason`` is a counter key."""
+    """A message that decodes but must not be used (telemetry here, setpoints in the
+    plant); ``reason`` is a counter key."""
 
     def __init__(self, reason: str, detail: str):
         super().__init__(f"{reason}: {detail}")

@@ -31,8 +31,6 @@ from .core import BridgeCore, BridgeSettings, StepRecord, VelocitySource
 from .mav import mavlink
 from .tlog import read_tlog
 
-SETPOINT_TYPES = {"MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE", "SET_ACTUATOR_CONTROL_TARGET"}
-
 
 @dataclass
 class RecordedStep:
@@ -102,7 +100,7 @@ def prescan(path: str, settings: BridgeSettings) -> tuple[bool, str | None]:
         src = (m.get_srcSystem(), m.get_srcComponent())
         if src == vehicle and typ == "DEBUG_VECT" and m.name == settings.water_velocity_name:
             water = True
-        elif src == bridge and setpoint is None and typ in SETPOINT_TYPES:
+        elif src == bridge and setpoint is None and typ in codecs.SETPOINT_TYPES:
             setpoint = typ
         if water and setpoint:
             break
@@ -174,7 +172,7 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
         t_last = now
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if src == bridge_ids:
-            if typ in SETPOINT_TYPES:
+            if typ in codecs.SETPOINT_TYPES:
                 last_bridge_setpoint = msg
             elif (typ == "DEBUG_VECT" and msg.name == codecs.TAU_REPORT_NAME
                   and last_bridge_setpoint is not None):
@@ -191,7 +189,7 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
         out = core.handle(msg, now)
         if core.counters.steps != before and core.last_record is not None:
             rec = core.last_record
-            sp = next((m for m in out if m.get_type() in SETPOINT_TYPES), None)
+            sp = next((m for m in out if m.get_type() in codecs.SETPOINT_TYPES), None)
             if sp is not None:
                 computed[rec.t_us] = (codecs.setpoint_fields(sp), rec.tau)
             steps.append(rec)

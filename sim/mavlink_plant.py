@@ -44,7 +44,12 @@ from typing import IO, Generic, TypeVar
 import numpy as np
 
 from bridge import signing
-from bridge.codecs import MANUAL_CONTROL_SCALE, WATER_VELOCITY_NAME, RcMapping
+from bridge.codecs import (
+    MANUAL_CONTROL_SCALE,
+    WATER_VELOCITY_NAME,
+    RcMapping,
+    Rejected,
+)
 from bridge.config import DEFAULT_ORIGIN, Config, ConfigError
 from bridge.geodesy import geodetic_from_ned
 from bridge.mav import UINT16_MAX, mavlink, mavutil
@@ -188,20 +193,10 @@ def plant_settings(config: Config) -> PlantSettings:
 
 # ---- setpoints in (pure) ----------------------------------------------------------------
 
-SETPOINT_TYPES = ("MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE", "SET_ACTUATOR_CONTROL_TARGET")
 #: RC channel values that carry no command: UINT16_MAX and 0 ("ignore" per the spec on
 #: channels 1-8 / 9-18) and UINT16_MAX − 1 ("release to RC" on 9-18). Read as a PWM they
 #: would be full thrust, so they count as zero on that axis.
 RC_NO_COMMAND = frozenset({0, UINT16_MAX, UINT16_MAX - 1})
-
-
-class SetpointRejected(Exception):
-    """A setpoint message that must not move the vessel; ``reason`` is a counter key."""
-
-    def __init__(self, reason: str, detail: str):
-        super().__init__(f"{reason}: {detail}")
-        self.reason = reason
-        self.detail = detail
 
 
 @dataclass(frozen=True, slots=True)
@@ -224,7 +219,7 @@ def _rc_axis(pwm: int, rc: RcMapping) -> float:
 
 def _check_target(msg: Message, system_id: int, component_id: int) -> None:
     if msg.target_system != system_id or msg.target_component not in (component_id, 0):
-        raise SetpointRejected(
+        raise Rejected(
             "wrong_target", f"{msg.get_type()} for {msg.target_system}/{msg.target_component}")
 
 
@@ -236,14 +231,14 @@ def decode_setpoint(msg: Message, *, system_id: int, component_id: int,
     (``z`` ignored; INT16_MAX marks an invalid axis, read as 0); RC_CHANNELS_OVERRIDE
     ``(pwm − trim) / range`` on ``rc``'s channels (see :data:`RC_NO_COMMAND`);
     SET_ACTUATOR_CONTROL_TARGET group 0 ``controls[3], [4], [2]``. Axes are clipped to
-    [−1, 1]. Raises SetpointRejected for a message addressed elsewhere, a control group
+    [−1, 1]. Raises Rejected for a message addressed elsewhere, a control group
     other than 0, or non-finite controls.
     """
     typ = msg.get_type()
     time_usec = None
     if typ == "MANUAL_CONTROL":
         if msg.target != system_id:
-            raise SetpointRejected("wrong_target", f"MANUAL_CONTROL for {msg.target}")
+            raise Rejected("wrong_target", f"MANUAL_CONTROL for {msg.target}")
         n = tuple(0.0 if a == INT16_MAX else a / MANUAL_CONTROL_SCALE
                   for a in (msg.x, msg.y, msg.r))
     elif typ == "RC_CHANNELS_OVERRIDE":
@@ -253,10 +248,10 @@ def decode_setpoint(msg: Message, *, system_id: int, component_id: int,
     elif typ == "SET_ACTUATOR_CONTROL_TARGET":
         _check_target(msg, system_id, component_id)
         if msg.group_mlx != 0:
-            raise SetpointRejected("wrong_group", f"control group {msg.group_mlx}, not 0")
+            raise Rejected("wrong_group", f"control group {msg.group_mlx}, not 0")
         controls = msg.controls
         if not all(math.isfinite(c) for c in controls):
-            raise SetpointRejected("non_finite", "SET_ACTUATOR_CONTROL_TARGET has NaN/inf")
+            raise Rejected("non_finite", "SET_ACTUATOR_CONTROL_TARGET has NaN/inf")
         n = (controls[3], controls[4], controls[2])  # surge, sway, yaw (old PX4 UUV)
         time_usec = msg.time_usec
     else:
@@ -554,7 +549,7 @@ class _Endpoint:
         try:
             sp = decode_setpoint(msg, system_id=self.settings.system_id,
                                  component_id=self.settings.component_id, rc=self.config.rc)
-        except SetpointRejected as exc:
+        except Rejected as exc:
             self.counters.rejected[exc.reason] += 1
             return None
         if sp is None:

@@ -11,10 +11,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bridge.codecs import Encoder, RcMapping, encode_setpoint
+from bridge.codecs import Encoder, RcMapping, Rejected, encode_setpoint
 from bridge.mav import UINT16_MAX, mavlink
 from sim.mavlink_plant import (
-    SetpointRejected,
     decode_setpoint,
     wrench_from_normalised,
 )
@@ -85,21 +84,21 @@ def test_wrench_is_the_normalised_axes_times_tau_max():
 
 @pytest.mark.parametrize("encoder", list(Encoder))
 def test_setpoint_for_another_system_is_rejected(encoder):
-    with pytest.raises(SetpointRejected) as exc:
+    with pytest.raises(Rejected) as exc:
         decode(encode(encoder, (0.5, 0.5, 0.5), target_system=2))
     assert exc.value.reason == "wrong_target"
 
 
 @pytest.mark.parametrize("encoder", [Encoder.RC_OVERRIDE, Encoder.ACTUATOR_CONTROL_TARGET])
 def test_setpoint_for_another_component_is_rejected_but_broadcast_is_accepted(encoder):
-    with pytest.raises(SetpointRejected) as exc:
+    with pytest.raises(Rejected) as exc:
         decode(encode(encoder, (0.5, 0.5, 0.5), target_component=7))
     assert exc.value.reason == "wrong_target"
     assert decode(encode(encoder, (0.5, 0.0, 0.0), target_component=0)).tau_norm[0] == 0.5
 
 
 def test_plant_with_another_id_rejects_what_is_addressed_to_system_1():
-    with pytest.raises(SetpointRejected):
+    with pytest.raises(Rejected):
         decode(encode(Encoder.MANUAL_CONTROL, (0.5, 0.0, 0.0)), system_id=3)
 
 
@@ -133,14 +132,14 @@ def test_non_finite_actuator_controls_are_rejected(bad, index):
     controls = [0.1] * 8
     controls[index] = bad
     msg = mavlink.MAVLink_set_actuator_control_target_message(1, 0, SYSID, COMPID, controls)
-    with pytest.raises(SetpointRejected) as exc:
+    with pytest.raises(Rejected) as exc:
         decode(msg)
     assert exc.value.reason == "non_finite"
 
 
 def test_actuator_control_group_other_than_zero_is_rejected():
     msg = mavlink.MAVLink_set_actuator_control_target_message(1, 1, SYSID, COMPID, [0.5] * 8)
-    with pytest.raises(SetpointRejected) as exc:
+    with pytest.raises(Rejected) as exc:
         decode(msg)
     assert exc.value.reason == "wrong_group"
 
