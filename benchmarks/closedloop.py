@@ -1,11 +1,9 @@
 """One sampled closed loop for any controller with ``step(state, meas, dt)``, and its figures.
 
-The loop is :func:`sim.runner._run_sampled` restated without the row format that ties
-the runner to the adaptive controller's state layout (v̂_c, φ̂): plant RK4 at the
-scenario's plant rate, the controller at its own rate with zero-order hold on τ,
-saturation at the vessel's ``tau_max``, one row per sample period. For the adaptive
-controller it gives the runner's rows exactly (``tests/test_benchmarks.py`` checks), so
-the PID baseline is scored by the same loop and the same metrics as the adaptive law.
+The loop is :func:`sim.runner.sampled_steps`, the runner's own, with rows that do not
+depend on the adaptive controller's state layout (v̂_c, φ̂): one per sample period. For
+the adaptive controller they are the runner's rows (``tests/test_benchmarks.py``
+checks), so the PID baseline is scored by the same loop and the same metrics.
 """
 
 from __future__ import annotations
@@ -15,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from sim.metrics import CONVERGED_POS_ERR_M, control_effort, rms_last, time_to_converge
-from sim.runner import measurement_of, saturate
+from sim.runner import sampled_steps, samples_per_row
 from sim.scenario import Scenario
 
 
@@ -37,26 +35,14 @@ def run_loop(scenario: Scenario, controller, state0, *, duration_s: float,
     (state, measurement) pairs). ``keep_trajectory`` keeps the plant state and applied τ
     of every control step.
     """
-    plant = scenario.plant
-    n_sub = scenario.plant_steps_per_control
-    dt_c = 1.0 / scenario.control_rate_hz
-    dt_p = dt_c / n_sub
     Ts = scenario.sample_period_s if sample_period_s is None else sample_period_s
-    per_sample = round(Ts * scenario.control_rate_hz)
-    if per_sample < 1 or abs(per_sample - Ts * scenario.control_rate_hz) > 1e-9:
-        raise ValueError("sample period must be a whole number of control periods")
+    per_sample = samples_per_row(scenario, Ts)
     n_steps = round(duration_s * scenario.control_rate_hz)
-    tau_max = scenario.model.tau_max
-    xp = tuple(scenario.initial_plant_state)
-    state = state0
     out = LoopResult([])
-    for k in range(n_steps + 1):
-        t = k * dt_c
-        meas = measurement_of(xp)
+    for k, t, xp, state, meas, tau, sat, diag in sampled_steps(scenario, controller, state0,
+                                                               duration_s):
         if on_step is not None:
             on_step(k, state, meas)
-        tau_cmd, next_state, diag = controller.step(state, meas, dt_c)
-        tau, sat = saturate(tau_cmd, tau_max)
         if k % per_sample == 0:
             out.rows.append({"t": t, "pos_err": diag.pos_err_m,
                              "heading_err": diag.heading_err_rad, "tau_u": tau[0],
@@ -64,12 +50,8 @@ def run_loop(scenario: Scenario, controller, state0, *, duration_s: float,
         if keep_trajectory:
             out.plant_states.append(xp)
             out.taus.append(tau)
-        if k == n_steps:
-            break
-        out.saturated_steps += sat
-        for _ in range(n_sub):
-            xp = plant.rk4_step(xp, tau, dt_p)
-        state = next_state
+        if k < n_steps:
+            out.saturated_steps += sat
     out.control_steps = n_steps
     return out
 

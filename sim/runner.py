@@ -122,21 +122,33 @@ def _V4(scenario, ctrl, xc, meas, truth_known):
     return ctrl.lyapunov_V4(xc, meas, scenario.current_ned, scenario.phi_u_true)
 
 
-def _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook, sensor_hook) -> RunResult:
+def samples_per_row(scenario: Scenario, sample_period_s: float) -> int:
+    """Control steps per output row; the sample period must be a whole number of them."""
+    per_sample = round(sample_period_s * scenario.control_rate_hz)
+    if per_sample < 1 or abs(per_sample - sample_period_s * scenario.control_rate_hz) > 1e-9:
+        raise ValueError("sample period must be a whole number of control periods")
+    return per_sample
+
+
+def sampled_steps(scenario: Scenario, ctrl, state0, duration_s: float, *,
+                  tau_hook: Callable[[float, Vec3], Vec3] | None = None,
+                  sensor_hook: Callable[[Measurement], Measurement] | None = None):
+    """The sampled loop, for any controller with ``step(state, meas, dt)``.
+
+    Plant RK4 at the scenario's plant rate, the controller at its own rate, zero-order
+    hold on τ, saturation at ``tau_max``. Yields ``(k, t, xp, state, meas, tau, saturated,
+    diag)`` at each control step k = 0 … n — the true plant state and measurement, the
+    controller state before the step and the wrench applied from t on — before the plant
+    moves on; callers build their rows from it.
+    """
     plant = scenario.plant
     n_sub = scenario.plant_steps_per_control
     dt_c = 1.0 / scenario.control_rate_hz
     dt_p = dt_c / n_sub
-    per_sample = round(Ts * scenario.control_rate_hz)
-    if per_sample < 1 or abs(per_sample - Ts * scenario.control_rate_hz) > 1e-9:
-        raise ValueError("sample period must be a whole number of control periods")
-    n_steps = round(T * scenario.control_rate_hz)
+    n_steps = round(duration_s * scenario.control_rate_hz)
     tau_max = scenario.model.tau_max
     xp = tuple(scenario.initial_plant_state)
-    state = scenario.initial_controller_state
-    cols = columns(scenario.model.unknown_names)
-    rows = []
-    sat_count = 0
+    state = state0
     for k in range(n_steps + 1):
         t = k * dt_c
         meas = measurement_of(xp)
@@ -145,19 +157,32 @@ def _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook, sensor_hook) -> R
         if tau_hook is not None:
             tau_cmd = tau_hook(t, tau_cmd)
         tau, sat = saturate(tau_cmd, tau_max)
+        yield k, t, xp, state, meas, tau, sat, diag
+        if k == n_steps:
+            return
+        for _ in range(n_sub):
+            xp = plant.rk4_step(xp, tau, dt_p)
+        state = next_state
+
+
+def _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook, sensor_hook) -> RunResult:
+    per_sample = samples_per_row(scenario, Ts)
+    n_steps = round(T * scenario.control_rate_hz)
+    rows = []
+    sat_count = 0
+    for k, t, xp, state, meas, tau, sat, diag in sampled_steps(
+            scenario, ctrl, scenario.initial_controller_state, T, tau_hook=tau_hook,
+            sensor_hook=sensor_hook):
         if k % per_sample == 0:
             xc = state.as_tuple()
             if sensor_hook is not None:  # rows report errors of the truth, not of the sensors
                 diag = ctrl.evaluate(xc, meas).diagnostics
             rows.append(make_row(scenario, t, xp, xc, tau, diag, sat,
                                  _V4(scenario, ctrl, xc, meas, truth_known)))
-        if k == n_steps:
-            break
-        sat_count += sat
-        for _ in range(n_sub):
-            xp = plant.rk4_step(xp, tau, dt_p)
-        state = next_state
-    return RunResult(Mode.SAMPLED, rows, cols, 0.0, sat_count, n_steps)
+        if k < n_steps:
+            sat_count += sat
+    return RunResult(Mode.SAMPLED, rows, columns(scenario.model.unknown_names), 0.0,
+                     sat_count, n_steps)
 
 
 def closed_loop_rhs(scenario: Scenario, ctrl) -> Callable:
