@@ -33,40 +33,31 @@ def trajectory_pairs(scenario: Scenario, *, duration_s: float, n_pairs: int):
     return ctrl_pairs, plant_pairs, res
 
 
-def time_controller_step(controller, pairs, dt: float, repeats: int):
-    """Per repeat: median and p99 [µs] of ``controller.step`` over the pairs."""
-    step = controller.step
+def _time_calls(fn, pairs, dt: float, repeats: int) -> list[list[float]]:
+    """Per repeat, the µs of each call ``fn(a, b, dt)`` over the pairs (after a warm-up)."""
     clock = time.perf_counter_ns
-    for state, meas in pairs[:50]:  # warm-up
-        step(state, meas, dt)
-    medians, p99s = [], []
+    for a, b in pairs[:50]:
+        fn(a, b, dt)
+    out = []
     for _ in range(repeats):
         ns = []
-        for state, meas in pairs:
+        for a, b in pairs:
             t0 = clock()
-            step(state, meas, dt)
+            fn(a, b, dt)
             ns.append(clock() - t0)
-        us = [x / 1e3 for x in ns]
-        medians.append(percentile(us, 50))
-        p99s.append(percentile(us, 99))
-    return medians, p99s
+        out.append([x / 1e3 for x in ns])
+    return out
+
+
+def time_controller_step(controller, pairs, dt: float, repeats: int):
+    """Per repeat: median and p99 [µs] of ``controller.step`` over (state, meas) pairs."""
+    runs = _time_calls(controller.step, pairs, dt, repeats)
+    return [percentile(us, 50) for us in runs], [percentile(us, 99) for us in runs]
 
 
 def time_plant_step(plant, pairs, dt: float, repeats: int):
-    """Per repeat: median [µs] of ``plant.rk4_step``."""
-    rk4 = plant.rk4_step
-    clock = time.perf_counter_ns
-    for xp, tau in pairs[:50]:
-        rk4(xp, tau, dt)
-    medians = []
-    for _ in range(repeats):
-        ns = []
-        for xp, tau in pairs:
-            t0 = clock()
-            rk4(xp, tau, dt)
-            ns.append(clock() - t0)
-        medians.append(percentile([x / 1e3 for x in ns], 50))
-    return medians
+    """Per repeat: median [µs] of ``plant.rk4_step`` over (state, τ) pairs."""
+    return [percentile(us, 50) for us in _time_calls(plant.rk4_step, pairs, dt, repeats)]
 
 
 def time_sampled_runs(scenario: Scenario, *, duration_s: float, repeats: int):
