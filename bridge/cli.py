@@ -169,6 +169,17 @@ def _cmd_bench(args) -> int:
 ENCODERS = ("manual_control", "rc_override", "actuator_control_target")
 
 
+def _bridge_settings(cfg, args):
+    """[bridge] of the config with the command line's --encoder/--*-source on top."""
+    from .daemon import bridge_settings
+
+    try:
+        return bridge_settings(cfg, encoder=args.encoder, velocity_source=args.velocity_source,
+                               position_source=args.position_source)
+    except config_mod.ConfigError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def _sim_duration_option(p) -> None:
     p.add_argument("--duration", type=_positive_float, metavar="S",
                    help="simulated seconds (default: simulation.duration_s of the config)")
@@ -239,21 +250,10 @@ def _stop_on_signals():
 
 
 def _cmd_bridge(args) -> int:
-    from .codecs import Encoder
-    from .core import PositionSource, VelocitySource
-    from .daemon import bridge_settings, run_bridge
+    from .daemon import run_bridge
 
     cfg = _load(args.config, args.set)
-    try:
-        settings = bridge_settings(
-            cfg,
-            encoder=Encoder(args.encoder) if args.encoder else None,
-            velocity_source=VelocitySource(args.velocity_source) if args.velocity_source
-            else None,
-            position_source=PositionSource(args.position_source) if args.position_source
-            else None)
-    except config_mod.ConfigError as exc:
-        raise UsageError(str(exc)) from None
+    settings = _bridge_settings(cfg, args)
     key = _signing_key(args)
     stop = _stop_on_signals()
     try:
@@ -378,21 +378,10 @@ def _cmd_replay(args) -> int:
 
     from sim.metrics import summarize
 
-    from .codecs import Encoder
-    from .core import PositionSource, VelocitySource
-    from .daemon import bridge_settings
     from .replay import replay, tty_progress
 
-    try:
-        cfg = config_mod.load(args.config, overrides=args.set)
-        settings = bridge_settings(
-            cfg, encoder=Encoder(args.encoder) if args.encoder else None,
-            velocity_source=VelocitySource(args.velocity_source) if args.velocity_source
-            else None,
-            position_source=PositionSource(args.position_source) if args.position_source
-            else None)
-    except config_mod.ConfigError as exc:
-        raise UsageError(str(exc)) from None
+    cfg = _load(args.config, args.set)
+    settings = _bridge_settings(cfg, args)
     t0 = time.perf_counter()
     try:
         res = replay(config=cfg, path=args.log, settings=settings,
