@@ -76,7 +76,8 @@ class BridgeSettings:
     reboot_backstep_s: float = 1.0     # a clock going back more than this may be a reboot …
     reboot_confirm: int = 3            # … once this many messages agree on the new timeline
     water_velocity_name: str = codecs.WATER_VELOCITY_NAME
-    origin: tuple[float, float] | None = None  # for GLOBAL_POSITION_INT; None: first fix
+    origin: tuple[float, float] | None = None  # (lat, lon) [deg] of the local NED (0, 0)
+    #                                            for GLOBAL_POSITION_INT; None: first fix
     limits: Limits = field(default_factory=Limits)
     rc: RcMapping = field(default_factory=RcMapping)
 

@@ -282,7 +282,9 @@ class AdaptivePathFollower:
         ag_b = K1b * jb - s * h0 + c * h1
         ag_c = K1c * p.psi_g + h2
         # Control law (15): τ = −z1 − K2 z2 + C ν_r − Φ_k φ_k − Φ_u φ̂ + M (σ + αᵞ v_d)
-        # C ν_r with p = M ν_r: (−p_v r, p_u r, p_v u − p_u v), third row 0 for "paper"
+        # C ν_r with p = M ν_r: (−p_v r, p_u r, p_v u − p_u v), third row 0 for "paper" —
+        # VesselModel.coriolis_force written out here to save two calls per evaluation;
+        # tests/test_adaptive.py checks τ against the matrix form for both models
         pu = M[0] * u + M[1] * v + M[2] * r
         pv = M[3] * u + M[4] * v + M[5] * r
         Cn2 = pv * u - pu * v if fossen else 0.0
