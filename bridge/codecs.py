@@ -128,7 +128,8 @@ def decode_telemetry(msg, limits: Limits = Limits(),
     """
     typ = msg.get_type()
     if typ == "ATTITUDE":
-        _check(typ, ("yaw", msg.yaw, 2.0 * math.pi),
+        _check(typ, ("roll", msg.roll, 2.0 * math.pi), ("pitch", msg.pitch, 2.0 * math.pi),
+               ("yaw", msg.yaw, 2.0 * math.pi),
                ("yawspeed", msg.yawspeed, limits.max_yaw_rate_rad_s))
         return Attitude(msg.time_boot_ms * 1000, msg.yaw, msg.yawspeed)
     if typ == "LOCAL_POSITION_NED":
