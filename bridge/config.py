@@ -217,18 +217,29 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
     phi_hat0 = tuple(phi_tab.number(n) for n in unknown)
     btab = csec.table("phi_hat_bounds", {})
     bounds = []
-    for n, p0 in zip(unknown, phi_hat0, strict=True):
-        # default: ±100 |φ̂(0)|, wide enough never to act in the paper's example
+    for n, p0, c in zip(unknown, phi_hat0, model.phi_u, strict=True):
+        # default: the sign of the nominal coefficient (dissipative damping stays
+        # dissipative: [−100 |φ̂(0)|, 0] for a negative one), and ±100 |φ̂(0)| on the other
+        # side, wide enough never to act in the paper's example
         wide = 100.0 * abs(p0) if p0 != 0.0 else math.inf
-        lo, hi = btab.numbers(n, 2, [-wide, wide]) if n in btab.data else (-wide, wide)
+        dlo, dhi = (-wide, 0.0) if c < 0.0 else (0.0, wide) if c > 0.0 else (-wide, wide)
+        if dlo == dhi:  # φ̂(0) = 0 and a signed coefficient
+            dlo, dhi = (-math.inf, 0.0) if c < 0.0 else (0.0, math.inf)
+        lo, hi = btab.numbers(n, 2) if n in btab.data else (dlo, dhi)
         if not lo < hi:
             raise btab.fail(n, f"must be [low, high] with low < high, got {[lo, hi]}")
         bounds.append((lo, hi))
     extra = sorted(set(btab.data) - set(unknown))
     if extra:
         raise btab.fail(extra[0], "not an uncertain damping term of [vessel]")
+    vd_sup = speed_bound(speed)
+    gd_max = csec.number("gamma_dot_max_m_s", max(1.0, 3.0 * vd_sup), positive=True)
+    if not gd_max > vd_sup:
+        raise csec.fail("gamma_dot_max_m_s", f"must exceed the largest speed assignment "
+                                             f"|v_d| = {vd_sup:g} m/s, got {gd_max:g}")
     try:
-        ctrl = AdaptivePathFollower(model, path, speed, gains, vc_max, tuple(bounds))
+        ctrl = AdaptivePathFollower(model, path, speed, gains, vc_max, tuple(bounds),
+                                    gamma_dot_max=gd_max)
     except ValueError as exc:
         raise csec.fail(None, str(exc)) from None
 
@@ -356,6 +367,13 @@ def _gamma_range(path) -> tuple[float, float]:
     """One lap of a closed path (or ±1 km of a line), to search for the nearest point."""
     lap = period(path)
     return (0.0, lap) if lap is not None else (-1000.0, 1000.0)
+
+
+def speed_bound(speed) -> float:
+    """sup over γ of |v_d(γ)| [m/s]."""
+    if isinstance(speed, SinusoidalSpeed):
+        return abs(speed.v0_m_s) + abs(speed.amplitude_m_s)
+    return abs(speed.v0_m_s)
 
 
 def _speed(sec: _Section):

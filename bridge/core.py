@@ -41,6 +41,7 @@ from .codecs import (
     Rejected,
     WaterVelocity,
 )
+from .gate import GateSettings, PlausibilityGate
 from .mav import mavlink
 
 Vec3 = tuple[float, float, float]
@@ -75,6 +76,9 @@ class BridgeSettings:
     report_hz: float = 2.0             # vehicle time: state reports to the GCS
     reboot_backstep_s: float = 1.0     # a clock going back more than this may be a reboot …
     reboot_confirm: int = 3            # … once this many messages agree on the new timeline
+    future_jump_s: float = 1.0         # a sample this far ahead of the newest accepted one
+    #                                    is held back until other streams confirm the jump
+    gate: GateSettings = field(default_factory=GateSettings)  # plausibility (bridge.gate)
     water_velocity_name: str = codecs.WATER_VELOCITY_NAME
     origin: tuple[float, float] | None = None  # (lat, lon) [deg] of the local NED (0, 0)
     #                                            for GLOBAL_POSITION_INT; None: first fix
@@ -132,9 +136,18 @@ class StepRecord(NamedTuple):
 class TelemetryAssembler:
     """The latest attitude, position and velocity, each on the vehicle's clock.
 
-    Rejects duplicated and out-of-order samples; a clock that goes back by more than
-    ``reboot_backstep_s`` on ``reboot_confirm`` consecutive samples that agree with each
-    other is taken as a vehicle reboot, and the timeline restarts.
+    Rejects duplicated and out-of-order samples, samples far ahead of the timeline, and
+    implausible ones (:class:`bridge.gate.PlausibilityGate`). A jump of the timeline is
+    adopted only on consistent evidence from more than one stream: each stream keeps its
+    own list of pending samples (a clock that went back by more than
+    ``reboot_backstep_s``, or ahead of the newest accepted time of any stream by more
+    than ``future_jump_s``), consecutive and agreeing with each other; once at least two
+    streams have pending samples whose newest times agree within ``reboot_backstep_s``
+    and ``reboot_confirm`` samples are pending in all, the jump is adopted: a vehicle
+    reboot (back: the timeline restarts) or the end of a telemetry outage (ahead). A
+    stream's own in-order sample clears its pending list, so a single forged or corrupt
+    timestamp, however far ahead or behind, is rejected (``future_timestamp``,
+    ``reboot_pending``) and never locks the genuine stream out.
     """
 
     def __init__(self, settings: BridgeSettings):
@@ -144,16 +157,46 @@ class TelemetryAssembler:
             self.need.add("water")
         self.origin = settings.origin
         self.latest: dict[str, object] = {}
-        self._candidates: list[float] = []
+        self._pending: dict[str, list] = {}  # kind → consecutive agreeing jumped samples
+        self.gate = PlausibilityGate(settings.gate)
+        self.jumps = 0  # forward timeline jumps adopted (outages ended)
 
     def reset(self) -> None:
         self.latest.clear()
-        self._candidates.clear()
+        self._pending.clear()
+        self.gate.reset()
+
+    def _pend(self, kind: str, sample) -> str | None:
+        """Add a jumped sample to its stream's pending list; "reboot" or "jump" once
+        confirmed across streams, else None."""
+        window_us = self.s.reboot_backstep_s * 1e6
+        c = self._pending.setdefault(kind, [])
+        if c and not (c[-1].t_us < sample.t_us <= c[-1].t_us + window_us):
+            c.clear()
+        c.append(sample)
+        del c[:-max(self.s.reboot_confirm, 1)]
+        newest = [p[-1].t_us for p in self._pending.values() if p]
+        if (len(newest) < 2 or max(newest) - min(newest) > window_us
+                or sum(len(p) for p in self._pending.values()) < self.s.reboot_confirm):
+            return None
+        back = any(k in self.latest and p and p[-1].t_us < self.latest[k].t_us
+                   for k, p in self._pending.items())
+        adopted = {k: p[-1] for k, p in self._pending.items() if p}
+        if back:
+            self.reset()
+        else:
+            self._pending.clear()
+            self.gate.reset()  # the vehicle may have moved during the outage
+        self.latest.update(adopted)
+        return "reboot" if back else "jump"
 
     def add(self, sample) -> str | None:
         """Store a sample. Returns None if kept, else a reason: "duplicate",
-        "out_of_order", "reboot" (kept, timeline restarted), "unused", "reboot_pending",
-        "out_of_range" (a global fix farther than max_position_m from the origin)."""
+        "out_of_order", "reboot" (kept, timeline restarted), "jump" (kept, the timeline
+        jumped ahead on every stream), "unused", "reboot_pending", "future_timestamp",
+        "out_of_range" (a global fix farther than max_position_m from the origin), an
+        ``implausible_*`` reason of the gate, or "reanchor" (kept: the vehicle really
+        moved)."""
         if isinstance(sample, Attitude):
             kind = "attitude"
         elif isinstance(sample, WaterVelocity):
@@ -178,21 +221,19 @@ class TelemetryAssembler:
             return "unused"
         prev = self.latest.get(kind)
         if prev is not None and sample.t_us <= prev.t_us:
-            backstep_us = self.s.reboot_backstep_s * 1e6
-            if prev.t_us - sample.t_us > backstep_us:
-                c = self._candidates
-                if c and not (c[-1] <= sample.t_us <= c[-1] + backstep_us):
-                    c.clear()
-                c.append(sample.t_us)
-                if len(c) < self.s.reboot_confirm:
-                    return "reboot_pending"
-                self.reset()
-                self.latest[kind] = sample
-                return "reboot"
+            if prev.t_us - sample.t_us > self.s.reboot_backstep_s * 1e6:
+                return self._pend(kind, sample) or "reboot_pending"
             return "duplicate" if sample.t_us == prev.t_us else "out_of_order"
-        self._candidates.clear()
+        if self.latest:
+            t_ref = max(p.t_us for p in self.latest.values())
+            if sample.t_us > t_ref + self.s.future_jump_s * 1e6:
+                return self._pend(kind, sample) or "future_timestamp"
+        self._pending.pop(kind, None)
+        verdict = self.gate.check(kind, sample)
+        if verdict is not None and verdict != "reanchor":
+            return verdict
         self.latest[kind] = sample
-        return None
+        return verdict
 
     def missing(self) -> list[str]:
         return sorted(self.need - set(self.latest))

@@ -161,6 +161,13 @@ class AdaptivePathFollower:
       and each φ̂_j within ``phi_hat_bounds[j]``; at a bound a rate pointing outwards
       is set to zero (the sampled step clamps to the box). With the truth inside the
       box this does not increase V4 (Ioannou & Sun, Robust Adaptive Control, §8.5).
+      By default (``phi_hat_bounds=None``) the box respects the sign of each uncertain
+      term's nominal coefficient (``model.unknown_terms``): [−∞, 0] for a negative one
+      (dissipative damping), [0, ∞] for a positive one, unbounded for zero;
+    * the path parameter's rate: |γ̇| ≤ ``gamma_dot_max`` by the same projection (γ̈ set
+      to zero at a bound when it points outwards; the sampled step clamps γ̇). With
+      ``gamma_dot_max`` ≥ sup |v_d| the removed γ̈ has the sign of ζ = γ̇ − v_d at the
+      bound, so the projection only lowers V̇4 (docs/robustness.md).
     """
 
     model: VesselModel
@@ -169,6 +176,7 @@ class AdaptivePathFollower:
     gains: Gains
     vc_hat_max_m_s: float = math.inf
     phi_hat_bounds: tuple[tuple[float, float], ...] | None = None
+    gamma_dot_max: float = math.inf
     _n_u: int = field(init=False, repr=False)
     _k: tuple = field(init=False, repr=False, compare=False)  # constants of the hot loop
 
@@ -182,8 +190,10 @@ class AdaptivePathFollower:
         object.__setattr__(self, "_n_u", n_u)
         if not self.vc_hat_max_m_s > 0.0:
             raise ValueError("vc_hat_max_m_s must be positive")
+        if not self.gamma_dot_max > 0.0:
+            raise ValueError("gamma_dot_max must be positive")
         if self.phi_hat_bounds is None:
-            object.__setattr__(self, "phi_hat_bounds", ((-math.inf, math.inf),) * n_u)
+            object.__setattr__(self, "phi_hat_bounds", sign_bounds(self.model))
         elif len(self.phi_hat_bounds) != n_u or any(
                 not lo < hi for lo, hi in self.phi_hat_bounds):
             raise ValueError(f"phi_hat_bounds needs {n_u} (low, high) pairs with low < high")
@@ -196,6 +206,7 @@ class AdaptivePathFollower:
             g.K1, g.K2, g.lam, g.beta, g.Sigma1, g.Gamma, m.tau_max,
             m.known_table_terms, m.unknown_table_index, m.unknown_rows,
             m.coriolis is CoriolisModel.FOSSEN, tuple(self.phi_hat_bounds),
+            self.gamma_dot_max,
         ))
 
     def initial_state(self, vc_hat: tuple[float, float], phi_hat: Sequence[float],
@@ -222,7 +233,7 @@ class AdaptivePathFollower:
         −s w0 + c w1, w2), J q = (c q0 − s q1, s q0 + c q1, q2).
         """
         (M, Mi, (K1a, K1b, K1c), (K2a, K2b, K2c), lam, beta, Sigma1, Gamma, tm,
-         known, unknown_idx, rows, fossen, bounds) = self._k
+         known, unknown_idx, rows, fossen, bounds, gd_max) = self._k
         n_u = self._n_u
         gamma, gamma_dot, vcn, vce = x[0], x[1], x[2], x[3]
         phi_hat = x[4:4 + n_u]
@@ -314,6 +325,10 @@ class AdaptivePathFollower:
               - (ag_a * Mzb0 + ag_b * Mzb1 + ag_c * Mzb2))
         # (21): γ̈ = −λ ζ − λ β μ + v_dᵞ γ̇
         gamma_ddot = -lam * zeta - lam * beta * mu + vdg * gamma_dot
+        # projection of γ̇ onto [−γ̇_max, γ̇_max] (see the class docstring)
+        if (gamma_dot >= gd_max and gamma_ddot > 0.0) or (gamma_dot <= -gd_max
+                                                          and gamma_ddot < 0.0):
+            gamma_ddot = 0.0
         # (24b): dφ̂/dt = Γ π, π = Φ_uᵀ z̄2 (column j has one entry, in row rows[j]),
         # projected onto [low_j, high_j]
         zb = (zba, zbb, zbc)
@@ -342,7 +357,10 @@ class AdaptivePathFollower:
         return Evaluation(tau, tuple(rates), diag)
 
     def clamp(self, x: list[float]) -> list[float]:
-        """The flat state with the estimates clamped into their boxes (in place)."""
+        """The flat state with γ̇ and the estimates clamped into their boxes (in place)."""
+        g = self.gamma_dot_max
+        if not -g <= x[1] <= g:
+            x[1] = min(g, max(-g, x[1]))
         b = self.vc_hat_max_m_s
         for i in (2, 3):
             if not -b <= x[i] <= b:
@@ -434,6 +452,21 @@ class AdaptivePathFollower:
         """The same backstepping with Σ = 0 and Γ = 0 (estimates held at their initial values)."""
         g = replace(self.gains, Sigma1=(0.0, 0.0), Gamma=(0.0,) * self._n_u)
         return replace(self, gains=g)
+
+
+def sign_bounds(model: VesselModel) -> tuple[tuple[float, float], ...]:
+    """The default box of φ̂: the sign of each uncertain term's nominal coefficient.
+
+    A negative coefficient (dissipative damping, e.g. X_|u|u, N_|r|r) gives [−∞, 0], a
+    positive one [0, ∞], zero no bound: the estimate may be wrong in size but never
+    turns damping into anti-damping.
+    """
+    out = []
+    for t in model.unknown_terms:
+        c = t.coefficient
+        out.append((-math.inf, 0.0) if c < 0.0 else (0.0, math.inf) if c > 0.0
+                   else (-math.inf, math.inf))
+    return tuple(out)
 
 
 def dissipation(gains: Gains, d: Diagnostics) -> float:

@@ -37,9 +37,11 @@ def _variants(paper):
     full_M = ((421.8, 0.0, 0.0), (0.0, 1008.1, 40.0), (0.0, 40.0, 690.5))
     fossen = replace(m, coriolis=CoriolisModel.FOSSEN, mass_matrix=full_M)
     g = replace(ctrl.gains, K1=(0.04, 0.07, 0.1), K2=(150.0, 220.0, 90.0))
+    free = ((-math.inf, math.inf),) * len(ctrl.gains.Gamma)  # the reference has no projection
     return {
-        "paper": ctrl,
-        "fossen_full_M_unequal_gains": AdaptivePathFollower(fossen, ctrl.path, ctrl.speed, g),
+        "paper": replace(ctrl, phi_hat_bounds=free, gamma_dot_max=math.inf),
+        "fossen_full_M_unequal_gains": AdaptivePathFollower(fossen, ctrl.path, ctrl.speed, g,
+                                                            phi_hat_bounds=free),
     }
 
 
@@ -139,7 +141,8 @@ def test_without_adaptation_and_exact_estimates_it_is_plain_backstepping(paper):
 @pytest.mark.parametrize("rate_hz", [10.0, 20.0, 50.0])
 def test_heun_step_matches_a_fine_integration_with_the_measurement_held(paper, rate_hz):
     unlimited = replace(paper.model, tau_max=(math.inf,) * 3)  # the smooth laws (24), (21)
-    ctrl = replace(paper.controller, model=unlimited)
+    free = ((-math.inf, math.inf),) * 4  # random states: a box would act (projection, not ODE)
+    ctrl = replace(paper.controller, model=unlimited, phi_hat_bounds=free)
     dt = 1.0 / rate_hz
     rng = np.random.default_rng(7)
     worst = 0.0
