@@ -21,7 +21,7 @@ is exactly the in-process ``sampled`` loop of ``sim.runner``.
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -29,6 +29,7 @@ from typing import NamedTuple
 
 from controller.adaptive import AdaptivePathFollower, ControllerState, Measurement
 from controller.model import saturate
+from controller.recovery import diverged, reseat
 
 from . import codecs
 from .codecs import (
@@ -45,6 +46,7 @@ from .gate import GateSettings, PlausibilityGate
 from .mav import mavlink
 
 Vec3 = tuple[float, float, float]
+FLOAT32_MAX = 3.4028234663852886e38
 
 
 class VelocitySource(StrEnum):
@@ -79,6 +81,9 @@ class BridgeSettings:
     future_jump_s: float = 1.0         # a sample this far ahead of the newest accepted one
     #                                    is held back until other streams confirm the jump
     gate: GateSettings = field(default_factory=GateSettings)  # plausibility (bridge.gate)
+    divergence_path_error_m: float = 25.0   # path error beyond this: recovery (_recover)
+    divergence_at_bound_s: float = 300.0    # vehicle time an estimate may sit at its bound
+    #                                         before it is reset to its initial value
     water_velocity_name: str = codecs.WATER_VELOCITY_NAME
     origin: tuple[float, float] | None = None  # (lat, lon) [deg] of the local NED (0, 0)
     #                                            for GLOBAL_POSITION_INT; None: first fix
@@ -112,6 +117,11 @@ class Counters:
     stale_events: int = 0
     gaps: int = 0
     reboots: int = 0
+    jumps: int = 0          # timeline jumps ahead adopted (the end of an outage)
+    reanchors: int = 0      # position/heading jumps confirmed by consistent samples
+    recoveries: Counter = field(default_factory=Counter)   # controller re-seated, by reason
+    step_errors: Counter = field(default_factory=Counter)  # exceptions caught, by type
+    reports_skipped: int = 0  # GCS reports not sent: a non-finite or float32-overflowing field
 
 
 class StepRecord(NamedTuple):
@@ -289,9 +299,47 @@ class BridgeCore:
         #: extra figures of the link for the status line (the daemon's: packets lost)
         self.link_status: Callable[[], str] | None = None
         self._last_time_usec = 0
+        self._initial_state = initial_state
+        self._needs_reseat: str | None = None   # why the next step must re-seat γ
+        self._at_bound_since: dict[int, int] = {}  # flat index → vehicle time [µs]
+        self._last_recovery_log: dict[str, int] = {}
+        # estimates learnt while near the path, one every 10 s of vehicle time: what a
+        # path-error recovery goes back to (the newest at least 10 s old)
+        self._snapshots: deque = deque([(-(1 << 62), initial_state.vc_hat,
+                                         initial_state.phi_hat)], maxlen=4)
+        self._diverged_episode = False  # far off the path since the last recovery
+
+    # ---- guarded entry points ---------------------------------------------------------
+    def handle(self, msg, now: float) -> list:
+        """Messages to send in answer to ``msg``. Never raises: an exception inside is
+        counted by type, logged once per type, answered with a zero setpoint, and the
+        controller is re-seated at the next step."""
+        try:
+            return self._handle(msg, now)
+        except Exception as exc:  # noqa: BLE001  (no input may end the daemon)
+            return self._step_error(exc, now)
+
+    def tick(self, now: float) -> list:
+        """Heartbeat, retries, keep-alive, failsafe. Never raises (as :meth:`handle`)."""
+        try:
+            return self._tick(now)
+        except Exception as exc:  # noqa: BLE001
+            return self._step_error(exc, now)
+
+    def _step_error(self, exc: Exception, now: float) -> list:
+        kind = type(exc).__name__
+        self.counters.step_errors[kind] += 1
+        if self.counters.step_errors[kind] == 1:
+            self.log(f"internal error ({kind}: {exc}): zero thrust, controller re-seated at "
+                     "the next step (logged once per kind)")
+        self._needs_reseat = "step_error"
+        try:
+            return [self._zero(now)]
+        except Exception:  # noqa: BLE001
+            return []
 
     # ---- messages in ------------------------------------------------------------------
-    def handle(self, msg, now: float) -> list:
+    def _handle(self, msg, now: float) -> list:
         typ = msg.get_type()
         if typ == "BAD_DATA":
             reason = getattr(msg, "reason", "") or ""
@@ -333,14 +381,28 @@ class BridgeCore:
                      "restarted, streams requested again")
             self._t_last = None
             self._prev = None
+            self._last_recovery_log.clear()   # vehicle-time marks of the old timeline
+            self._snapshots = deque([(-(1 << 62), *self._snapshots[-1][1:])], maxlen=4)
+            self._at_bound_since.clear()
             self.streams_ok = False
             self._acks = 0
             self._next_stream_request = -math.inf
             out += self._stream_requests(now)
-        elif verdict in ("duplicate", "out_of_order", "reboot_pending", "out_of_range"):
-            self.counters.rejected[verdict] += 1
-            return out
+        elif verdict == "jump":
+            self.counters.jumps += 1
+            self.log(f"vehicle clock jumped ahead to {sample.t_us / 1e6:.3f} s on every stream "
+                     "(telemetry back after an outage)")
+        elif verdict == "reanchor":
+            self.counters.reanchors += 1
+            self._needs_reseat = "reanchor"
+            self.log(f"{type(sample).__name__} jumped and stayed there for "
+                     f"{self.s.gate.reanchor_samples} samples: accepted, the controller is "
+                     "re-seated on the path")
+            out.append(codecs.statustext("vesselguide: vehicle jumped, path re-seated"))
         elif verdict == "unused":
+            return out
+        elif verdict is not None:  # duplicate, out_of_order, future_timestamp, implausible_…
+            self.counters.rejected[verdict] += 1
             return out
         if not self.vehicle_seen:
             return out
@@ -376,7 +438,11 @@ class BridgeCore:
                          "held, not integrated across it")
             else:
                 prev_meas, prev_dot = self._prev
-                self.state = self.ctrl.advance(self.state, prev_meas, dt, True, prev_dot)
+                if self._diverged_episode:  # far off the path: learn nothing (see _recover)
+                    adapted = False
+                    self.state = self.ctrl.advance(self.state, prev_meas, dt, False)
+                else:
+                    self.state = self.ctrl.advance(self.state, prev_meas, dt, True, prev_dot)
         psi = att.yaw_rad
         if water is not None:
             nu = (water.u_m_s, water.v_m_s, water.r_rad_s)
@@ -386,7 +452,27 @@ class BridgeCore:
             de = pos.v_east_m_s - self.state.vc_hat[1]
             nu = (c * dn + s * de, -s * dn + c * de, att.yaw_rate_rad_s)
         meas = Measurement((pos.north_m, pos.east_m, psi), nu)
-        ev = self.ctrl.evaluate(self.state.as_tuple(), meas)
+        why = self._needs_reseat or diverged(self.ctrl, self.state.as_tuple())
+        if why:
+            out += self._recover(why, pos, t_us)
+        elif self._long_at_bound(t_us):
+            out += self._recover("at_bound", pos, t_us)
+        ev = self.ctrl.evaluate(self.state.as_tuple(), meas, not self._diverged_episode)
+        err = ev.diagnostics.pos_err_m
+        if not all(math.isfinite(v) for v in ev.tau):
+            out += self._recover("controller_non_finite", pos, t_us)
+            ev = self.ctrl.evaluate(self.state.as_tuple(), meas, not self._diverged_episode)
+        elif not self._diverged_episode and err > self.s.divergence_path_error_m:
+            out += self._recover("path_error", pos, t_us)
+            ev = self.ctrl.evaluate(self.state.as_tuple(), meas, False)
+        elif self._diverged_episode and err < 0.5 * self.s.divergence_path_error_m:
+            self._diverged_episode = False
+            ev = self.ctrl.evaluate(self.state.as_tuple(), meas)
+            self.log(f"path error back to {err:.1f} m: adaptation resumed")
+            out.append(codecs.statustext("vesselguide: back near the path, adapting again",
+                                         mavlink.MAV_SEVERITY_INFO))
+        if not self._diverged_episode and t_us - self._snapshots[-1][0] >= 10_000_000:
+            self._snapshots.append((t_us, self.state.vc_hat, self.state.phi_hat))
         self._t_last = t_us
         self._prev = (meas, ev.state_dot)
         self.counters.steps += 1
@@ -404,7 +490,7 @@ class BridgeCore:
             target_system=self.s.vehicle_system_id,
             target_component=self.s.vehicle_component_id, time_usec=time_usec, rc=self.s.rc)
         out.append(sp)
-        out.append(codecs.debug_vect(codecs.TAU_REPORT_NAME, time_usec, *tau))
+        out += self._checked([codecs.TAU_REPORT_NAME, time_usec, *tau])
         self._last_setpoint = sp
         self._last_send_wall = now
         self.counters.setpoints_sent += 1
@@ -424,16 +510,87 @@ class BridgeCore:
         """Controller state for a ground station: path error, current estimate, φ̂."""
         st = rec.state
         t_ms = rec.t_ms
-        msgs = [
-            codecs.debug_vect(codecs.ERROR_REPORT_NAME, time_usec, rec.pos_err_m,
-                              rec.heading_err_rad, rec.zeta),
-            codecs.debug_vect(codecs.CURRENT_REPORT_NAME, time_usec, st.vc_hat[0],
-                              st.vc_hat[1], st.gamma),
-            codecs.named_value_float("VG_PATHERR", t_ms, rec.pos_err_m),
-        ]
+        msgs = (self._checked([codecs.ERROR_REPORT_NAME, time_usec, rec.pos_err_m,
+                               rec.heading_err_rad, rec.zeta])
+                + self._checked([codecs.CURRENT_REPORT_NAME, time_usec, st.vc_hat[0],
+                                 st.vc_hat[1], st.gamma])
+                + self._checked(["VG_PATHERR", t_ms, rec.pos_err_m]))
         for i, v in enumerate(st.phi_hat):
-            msgs.append(codecs.named_value_float(f"VG_PHI{i}", t_ms, v))
+            msgs += self._checked([f"VG_PHI{i}", t_ms, v])
         return msgs
+
+    def _checked(self, fields: list) -> list:
+        """[name, time, x, y, z] → a DEBUG_VECT, [name, time, v] → a NAMED_VALUE_FLOAT,
+        or nothing (counted) if a value is not a finite float32 or the time is not a
+        valid field: a diverged state must never stop the daemon in ``pack``."""
+        name, t, *vals = fields
+        if not (all(math.isfinite(v) and abs(v) <= FLOAT32_MAX for v in vals)
+                and 0 <= t < (1 << 63)):
+            self.counters.reports_skipped += 1
+            return []
+        if len(vals) == 3:
+            return [codecs.debug_vect(name, t, *vals)]
+        return [codecs.named_value_float(name, min(t, 0xFFFFFFFF), vals[0])]
+
+    # ---- divergence ---------------------------------------------------------------------
+    def _long_at_bound(self, t_us: int) -> str | None:
+        """"at_bound" if an estimate has sat at its bound for divergence_at_bound_s of
+        vehicle time (the at-bound estimates are then reset to their initial values)."""
+        x = self.state.as_tuple()
+        ctrl = self.ctrl
+        boxes = [(2, -ctrl.vc_hat_max_m_s, ctrl.vc_hat_max_m_s),
+                 (3, -ctrl.vc_hat_max_m_s, ctrl.vc_hat_max_m_s)]
+        boxes += [(4 + j, lo, hi) for j, (lo, hi) in enumerate(ctrl.phi_hat_bounds)]
+        long_ = False
+        for i, lo, hi in boxes:
+            if x[i] <= lo or x[i] >= hi:
+                since = self._at_bound_since.setdefault(i, t_us)
+                long_ |= t_us - since > self.s.divergence_at_bound_s * 1e6
+            else:
+                self._at_bound_since.pop(i, None)
+        return "at_bound" if long_ else None
+
+    def _recover(self, why: str, pos, t_us: int) -> list:
+        """Put the controller back on its feet.
+
+        * "at_bound": the estimates that sat at a bound for divergence_at_bound_s are
+          reset to their initial values (nothing else changes);
+        * "path_error" (the vessel more than divergence_path_error_m off the path: a
+          disturbance the model does not know, e.g. thrust from another sender): the
+          estimates go back to those learnt at least 10 s before (what was learnt while
+          the disturbance built up is discarded), γ is re-seated at the nearest path
+          point, the anti-windup filter zeroed, and adaptation is frozen until the error
+          is below half the bound again;
+        * anything else (non-finite or absurd state, an internal error, a confirmed jump
+          of the vehicle): γ re-seated, filter zeroed, non-finite estimates replaced by
+          the initial ones.
+        """
+        self._needs_reseat = None
+        self.counters.recoveries[why] += 1
+        st = self.state
+        if why == "at_bound":
+            x, x0 = list(st.as_tuple()), self._initial_state.as_tuple()
+            for i in self._at_bound_since:
+                x[i] = x0[i]
+            self.state = ControllerState.from_sequence(x)
+            self._at_bound_since.clear()
+            what = "estimates long at a bound reset to their initial values"
+        else:
+            if why == "path_error":
+                self._diverged_episode = True
+                old = [sn for sn in self._snapshots if sn[0] <= t_us - 10_000_000]
+                _, vc, phi = old[-1] if old else self._snapshots[0]
+                st = st._replace(vc_hat=vc, phi_hat=phi)
+            self.state = reseat(self.ctrl, st, pos.north_m, pos.east_m, self._initial_state)
+            what = (f"γ re-seated at {self.state.gamma:.2f} m, the nearest path point to "
+                    f"({pos.north_m:.1f}, {pos.east_m:.1f}) m; anti-windup filter reset"
+                    + ("; estimates of 10 s before restored, adaptation frozen until back"
+                       if why == "path_error" else ""))
+        if t_us - self._last_recovery_log.get(why, -(1 << 62)) < 5_000_000:
+            return []  # logged and announced at most once per 5 s (vehicle time) per reason
+        self._last_recovery_log[why] = t_us
+        self.log(f"controller recovery ({why}): {what}")
+        return [codecs.statustext(f"vesselguide: recovery ({why})")]
 
     def _zero(self, now: float, t_us: int | None = None):
         t = self._last_time_usec if t_us is None else t_us
@@ -469,7 +626,7 @@ class BridgeCore:
             mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
             mavlink.MAV_STATE_ACTIVE, 3)
 
-    def tick(self, now: float) -> list:
+    def _tick(self, now: float) -> list:
         out: list = []
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + self.s.heartbeat_s

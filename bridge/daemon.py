@@ -20,6 +20,7 @@ from . import checkpoint, signing
 from .codecs import Limits
 from .config import Config, ConfigError
 from .core import BridgeCore, BridgeSettings, StepRecord
+from .gate import robustness_settings
 from .mav import mavutil
 from .output import CsvStream
 from .tlog import TlogWriter
@@ -56,6 +57,7 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
                     "max_yaw_rate_deg_s", math.degrees(Limits.max_yaw_rate_rad_s),
                     positive=True))),
             rc=config.rc,
+            **robustness_settings(sec),
         )
     except ValueError as exc:
         raise sec.fail(None, str(exc)) from None
