@@ -20,7 +20,7 @@ def gamma_window(ctrl: AdaptivePathFollower, gamma: float, north_m: float,
                  east_m: float) -> tuple[float, float]:
     """Where to look for the nearest path point: one lap centred on γ for a closed
     path, else about the current point out to twice the vessel's distance from it."""
-    centre = gamma if math.isfinite(gamma) else 0.0
+    centre = gamma if abs(gamma) <= 1e9 else 0.0  # NaN or absurd: search from 0
     lap = period(ctrl.path)
     if lap is not None:
         return centre - 0.5 * lap, centre + 0.5 * lap
@@ -44,12 +44,13 @@ def reseat(ctrl: AdaptivePathFollower, state: ControllerState, north_m: float, e
 
 def diverged(ctrl: AdaptivePathFollower, x: Sequence[float],
              max_abs: float = 1e6) -> str | None:
-    """"non_finite" or "absurd" (γ̇, v̂_c, ξ or χ beyond ±max_abs, or |γ̇| beyond its
-    bound by more than 10 %), else None."""
+    """"non_finite" or "absurd" (γ beyond ±1000·max_abs, γ̇, v̂_c, ξ or χ beyond
+    ±max_abs, or |γ̇| beyond its bound by more than 10 %), else None."""
     if not all(math.isfinite(v) for v in x):
         return "non_finite"
     n_u = len(ctrl.gains.Gamma)  # φ̂ are bounded by their own box and scaled as they are
-    if (any(abs(v) > max_abs for v in (x[1], x[2], x[3], *x[4 + n_u:]))
+    if (abs(x[0]) > 1e3 * max_abs
+            or any(abs(v) > max_abs for v in (x[1], x[2], x[3], *x[4 + n_u:]))
             or abs(x[1]) > 1.1 * ctrl.gamma_dot_max):
         return "absurd"
     return None
