@@ -376,33 +376,41 @@ def _maybe_report(out_dir, rows, cols, summary, cfg, title) -> None:
 def _cmd_replay(args) -> int:
     import time
 
-    from sim.metrics import summarize
+    from sim.runner import columns
 
-    from .replay import replay, tty_progress
+    from .output import CsvRowStream
+    from .replay import ReplayInputError, replay, tty_progress
 
     cfg = _load(args.config, args.set)
     settings = _bridge_settings(cfg, args)
     t0 = time.perf_counter()
+    # streamed: rows go to the CSV as they are made (written atomically at the end)
+    csv_out = CsvRowStream(args.out, columns(cfg.scenario.model.unknown_names))
     try:
         res = replay(config=cfg, path=args.log, settings=settings,
                      encoder_given=args.encoder is not None,
-                     sample_period_s=args.sample_period, progress=tty_progress())
+                     sample_period_s=args.sample_period, progress=tty_progress(),
+                     on_row=csv_out.write, keep_rows=bool(args.report))
     except FileNotFoundError:
+        csv_out.abort()
         raise UsageError(f"{args.log}: no such log file") from None
+    except ReplayInputError as exc:
+        csv_out.abort()
+        raise UsageError(f"{args.log}: {exc}") from None
+    except BaseException:
+        csv_out.abort()
+        raise
     wall = time.perf_counter() - t0
     for note in res.notes:
         print(f"vesselguide replay: {note}", file=sys.stderr)
-    sc = cfg.scenario
-    summary = {}
-    if res.rows:
-        summary = summarize(res.rows, sc.model.unknown_names, current_ned=None, phi_u_true=None)
+    summary = res.summary()
     cmp = res.comparison()
     summary.update(
         log=args.log, messages=res.messages, log_span_s=res.log_span_s, wall_s=wall,
         messages_per_s=res.messages / wall if wall > 0 else None,
         steps=res.counters.steps, skipped=dict(res.skipped), notes=res.notes,
         velocity_source=res.velocity_source, overrides=args.set, comparison=cmp)
-    write_csv(args.out, res.columns, res.rows)
+    csv_out.close()
     write_json(args.summary, summary)
     skipped = ", ".join(f"{k} {v}" for k, v in sorted(res.skipped.items())) or "none"
     print(f"replayed {res.messages} messages ({res.log_span_s:.1f} s of log) in {wall:.2f} s: "
@@ -413,9 +421,9 @@ def _cmd_replay(args) -> int:
               + ", ".join(f"{v:.4g}" for v in cmp["max_abs_dtau"]) + " (N, N, N m)")
     else:
         print("setpoints: the log holds no recorded bridge setpoints to compare with")
-    if res.rows:
+    if res.n_rows:
         print(human_summary(summary))
-    print(f"wrote {args.out} ({len(res.rows)} rows) and {args.summary}")
+    print(f"wrote {args.out} ({res.n_rows} rows) and {args.summary}")
     _maybe_report(args.report, res.rows, res.columns, summary, cfg, f"replay of {args.log}")
     if args.check:
         if not cmp["steps_recorded"]:
@@ -452,11 +460,13 @@ def _cmd_report(args) -> int:
         if cfg is None:
             raise UsageError("a tlog input needs --config to be replayed")
         from .daemon import bridge_settings
-        from .replay import replay
+        from .replay import ReplayInputError, replay
         try:
             res = replay(config=cfg, path=args.input, settings=bridge_settings(cfg))
         except FileNotFoundError:
             raise UsageError(f"{args.input}: no such log file") from None
+        except ReplayInputError as exc:
+            raise UsageError(f"{args.input}: {exc}") from None
         rows, cols = res.rows, list(res.columns)
     else:
         try:

@@ -129,3 +129,33 @@ class CsvStream:
             self._fh.flush()
             os.fsync(self._fh.fileno())
             self._fh.close()
+
+
+class CsvRowStream:
+    """Rows written one at a time, as :func:`write_csv` formats them, to a temporary file
+    renamed onto ``path`` by :meth:`close` (atomic, like write_csv, but without holding
+    the rows); :meth:`abort` removes the temporary file."""
+
+    def __init__(self, path: str | os.PathLike, columns: Sequence[str]):
+        self.path = Path(path)
+        if self.path.parent and not self.path.parent.exists():
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = self.path.with_name(f".{self.path.name}.tmp{os.getpid()}")
+        self._fh = open(self.tmp, "w", newline="", encoding="utf-8")  # noqa: SIM115
+        self._w = csv.writer(self._fh, lineterminator="\n")
+        self.columns = tuple(columns)
+        self._w.writerow(self.columns)
+
+    def write(self, row: dict) -> None:
+        self._w.writerow([_fmt(row.get(c)) for c in self.columns])
+
+    def close(self) -> None:
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        self._fh.close()
+        os.replace(self.tmp, self.path)
+
+    def abort(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+        self.tmp.unlink(missing_ok=True)

@@ -19,7 +19,7 @@ import math
 import os
 import struct
 import sys
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -39,12 +39,77 @@ class RecordedStep:
     tau: tuple[float, float, float]   # VG_TAU: the commanded wrench [N, N, N·m] (float32)
 
 
+class Comparison:
+    """Computed against recorded setpoints, matched by the state's time as they stream by.
+
+    A step is computed when the vehicle's telemetry of time t is read, and the live
+    bridge's setpoint for it was recorded just after, so at most a few are ever waiting
+    for their partner; the waiting ones are bounded (``max_pending`` each way, the
+    oldest dropped and left unmatched), so memory does not grow with the log.
+    """
+
+    def __init__(self, max_pending: int = 4096):
+        self.max_pending = max_pending
+        self._computed: dict[int, tuple] = {}
+        self._recorded: dict[int, RecordedStep] = {}
+        self.n_computed = self.n_recorded = self.n_compared = self.n_diff = 0
+        self.first = None
+        self.max_dtau = [0.0, 0.0, 0.0]
+        self.sq = [0.0, 0.0, 0.0]
+
+    def computed(self, t_us: int, fields: tuple, tau) -> None:
+        self.n_computed += 1
+        rec = self._recorded.pop(t_us, None)
+        if rec is not None:
+            self._match(t_us, fields, tau, rec)
+        else:
+            self._put(self._computed, t_us, (fields, tau))
+
+    def recorded(self, rec: RecordedStep) -> None:
+        self.n_recorded += 1
+        comp = self._computed.pop(rec.t_us, None)
+        if comp is not None:
+            self._match(rec.t_us, comp[0], comp[1], rec)
+        else:
+            self._put(self._recorded, rec.t_us, rec)
+
+    def _put(self, d: dict, k, v) -> None:
+        d.pop(k, None)
+        d[k] = v
+        if len(d) > self.max_pending:
+            del d[next(iter(d))]
+
+    def _match(self, t_us, fields, tau, rec: RecordedStep) -> None:
+        self.n_compared += 1
+        if fields != rec.fields:
+            self.n_diff += 1
+            if self.first is None or t_us / 1e6 < self.first["t_s"]:
+                self.first = {"t_s": t_us / 1e6, "computed": list(fields),
+                              "recorded": list(rec.fields)}
+        for i in range(3):
+            d = abs(f32(tau[i]) - rec.tau[i])
+            self.max_dtau[i] = max(self.max_dtau[i], d)
+            self.sq[i] += d * d
+
+    def summary(self) -> dict:
+        n = self.n_compared
+        return {
+            "steps_compared": n,
+            "steps_recorded": self.n_recorded,
+            "steps_computed": self.n_computed,
+            "steps_differing": self.n_diff,
+            "first_difference": self.first,
+            "max_abs_dtau": list(self.max_dtau),
+            "rms_dtau": [math.sqrt(s / n) if n else None for s in self.sq],
+        }
+
+
 @dataclass
 class ReplayResult:
-    rows: list[dict]
+    rows: list[dict] | None                    # None unless replay(keep_rows=True)
     columns: tuple[str, ...]
-    computed: dict[int, tuple]                 # t_us → (setpoint fields, τ [N])
-    recorded: dict[int, RecordedStep]
+    compare: Comparison
+    running: RunningSummary
     messages: int = 0
     skipped: Counter = field(default_factory=Counter)
     velocity_source: str = "water"
@@ -52,34 +117,17 @@ class ReplayResult:
     counters: object = None
     log_span_s: float = 0.0
 
+    @property
+    def n_rows(self) -> int:
+        return self.running.n
+
     def comparison(self) -> dict:
         """How the computed setpoints differ from the recorded ones, step by step."""
-        common = sorted(set(self.computed) & set(self.recorded))
-        first = None
-        n_diff = 0
-        max_dtau = [0.0, 0.0, 0.0]
-        sq = [0.0, 0.0, 0.0]
-        for t in common:
-            fields, tau = self.computed[t]
-            rec = self.recorded[t]
-            if fields != rec.fields:
-                n_diff += 1
-                if first is None:
-                    first = {"t_s": t / 1e6, "computed": list(fields), "recorded": list(rec.fields)}
-            for i in range(3):
-                d = abs(f32(tau[i]) - rec.tau[i])
-                max_dtau[i] = max(max_dtau[i], d)
-                sq[i] += d * d
-        n = len(common)
-        return {
-            "steps_compared": n,
-            "steps_recorded": len(self.recorded),
-            "steps_computed": len(self.computed),
-            "steps_differing": n_diff,
-            "first_difference": first,
-            "max_abs_dtau": max_dtau,
-            "rms_dtau": [math.sqrt(s / n) if n else None for s in sq],
-        }
+        return self.compare.summary()
+
+    def summary(self) -> dict:
+        """sim.metrics.summarize of the rows (computed as they went by); {} if none."""
+        return self.running.summary() if self.running.n else {}
 
 
 def f32(v: float) -> float:
@@ -87,24 +135,65 @@ def f32(v: float) -> float:
     return struct.unpack("<f", struct.pack("<f", v))[0]
 
 
-def prescan(path: str, settings: BridgeSettings) -> tuple[bool, str | None]:
-    """Whether the vehicle logged DEBUG_VECT VEL_WATER, and which setpoint message the
-    bridge recorded (None if none). Stops reading as soon as both are known."""
+class ReplayInputError(Exception):
+    """The log cannot be replayed (empty, not a tlog, nothing to control from): one line."""
+
+
+@dataclass
+class Prescan:
+    water: bool = False             # the vehicle logged DEBUG_VECT VEL_WATER
+    setpoint: str | None = None     # the setpoint message type the bridge recorded
+    packets: int = 0                # MAVLink packets found
+    attitude: bool = False          # the vehicle's ATTITUDE
+    position: bool = False          # the vehicle's position, of the configured source
+
+
+def prescan(path: str, settings: BridgeSettings) -> Prescan:
+    """What the log holds for replay; stops reading as soon as everything is known."""
+    from .core import PositionSource
+
     vehicle = (settings.vehicle_system_id, settings.vehicle_component_id)
     bridge = (settings.system_id, settings.component_id)
-    water, setpoint = False, None
-    for m in read_tlog(path):
+    pos_type = ("GLOBAL_POSITION_INT" if settings.position_source is PositionSource.GLOBAL
+                else "LOCAL_POSITION_NED")
+    p = Prescan()
+    for m in read_tlog(path, wanted=WANTED_IDS):
         typ = m.get_type()
         if typ == "BAD_DATA":
             continue
+        p.packets += 1
+        if typ == "UNUSED":
+            continue
         src = (m.get_srcSystem(), m.get_srcComponent())
-        if src == vehicle and typ == "DEBUG_VECT" and m.name == settings.water_velocity_name:
-            water = True
-        elif src == bridge and setpoint is None and typ in codecs.SETPOINT_TYPES:
-            setpoint = typ
-        if water and setpoint:
+        if src == vehicle:
+            if typ == "DEBUG_VECT" and m.name == settings.water_velocity_name:
+                p.water = True
+            elif typ == "ATTITUDE":
+                p.attitude = True
+            elif typ == pos_type:
+                p.position = True
+        elif src == bridge and p.setpoint is None and typ in codecs.SETPOINT_TYPES:
+            p.setpoint = typ
+        if p.water and p.setpoint and p.attitude and p.position:
             break
-    return water, setpoint
+    return p
+
+
+def check_usable(path: str, p: Prescan, settings: BridgeSettings) -> None:
+    """Raise ReplayInputError saying why the log cannot be replayed, if it cannot."""
+    if os.path.getsize(path) == 0:
+        raise ReplayInputError("the log is empty")
+    if p.packets == 0:
+        raise ReplayInputError("not a tlog: no MAVLink packet in it")
+    ids = f"system {settings.vehicle_system_id} component {settings.vehicle_component_id}"
+    if not p.attitude and not p.position:
+        raise ReplayInputError(f"no usable telemetry: no ATTITUDE or position from the "
+                               f"vehicle ({ids})")
+    if not p.position:
+        raise ReplayInputError(f"the log has no position to control from (no "
+                               f"{settings.position_source.value} position from {ids})")
+    if not p.attitude:
+        raise ReplayInputError(f"no usable telemetry: no ATTITUDE from the vehicle ({ids})")
 
 
 #: the messages replay decodes; the others are counted from their header and skipped
@@ -123,19 +212,29 @@ ENCODER_OF = {"MANUAL_CONTROL": codecs.Encoder.MANUAL_CONTROL,
 
 def replay(*, config: Config, path: str, settings: BridgeSettings,
            encoder_given: bool = False, sample_period_s: float | None = None,
-           progress: Callable[[float], None] | None = None) -> ReplayResult:
+           progress: Callable[[float], None] | None = None,
+           on_row: Callable[[dict], None] | None = None,
+           keep_rows: bool = True) -> ReplayResult:
     """Run the controller of ``config`` over the log at ``path``.
 
     Without ``encoder_given`` the encoder is the one whose setpoints the log recorded
     (so that ``--check`` compares like with like). Without VEL_WATER from the vehicle
     the ground velocity source is used. Both choices are stated in ``notes``.
+
+    Streams: the log is read in chunks, each row (one per sample period) goes to
+    ``on_row`` and into a running summary as it is made, setpoints are compared as they
+    come; only with ``keep_rows`` are the rows also kept (for a report). Memory is then
+    independent of the log's length. Raises ReplayInputError for a log that cannot be
+    replayed, FileNotFoundError for a missing one.
     """
     sc = config.scenario
     names = sc.model.unknown_names
     notes: list[str] = []
     if not os.path.isfile(path):
         raise FileNotFoundError(path)
-    water, recorded_type = prescan(path, settings)
+    pre = prescan(path, settings)
+    check_usable(path, pre, settings)
+    water, recorded_type = pre.water, pre.setpoint
     if settings.velocity_source is VelocitySource.WATER and not water:
         settings = replace(settings, velocity_source=VelocitySource.GROUND)
         notes.append(f"the log has no DEBUG_VECT {settings.water_velocity_name} from system "
@@ -145,14 +244,23 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
         settings = replace(settings, encoder=ENCODER_OF[recorded_type])
         notes.append(f"the log's setpoints are {recorded_type}: encoding with "
                      f"{settings.encoder}")
-    steps: list[StepRecord] = []
-    computed: dict[int, tuple] = {}
+    rows: list[dict] | None = [] if keep_rows else None
+    running = RunningSummary()
+    compare = Comparison()
+
+    def row(r: dict) -> None:
+        running.add(r)
+        if rows is not None:
+            rows.append(r)
+        if on_row is not None:
+            on_row(r)
+
+    rower = _Rower(config, sample_period_s or sc.sample_period_s, row)
     core = BridgeCore(sc.controller, sc.initial_controller_state, settings, sc.model.tau_max,
                       sc.control_rate_hz, log=lambda line: None)
     core.vehicle_seen = True  # no handshake in a log: telemetry counts from the start
     bridge_ids = (settings.system_id, settings.component_id)
     vehicle_ids = (settings.vehicle_system_id, settings.vehicle_component_id)
-    recorded: dict[int, RecordedStep] = {}
     last_bridge_setpoint = None
     skipped: Counter = Counter()
     n = 0
@@ -176,9 +284,9 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
                 last_bridge_setpoint = msg
             elif (typ == "DEBUG_VECT" and msg.name == codecs.TAU_REPORT_NAME
                   and last_bridge_setpoint is not None):
-                recorded[msg.time_usec] = RecordedStep(
+                compare.recorded(RecordedStep(
                     msg.time_usec, codecs.setpoint_fields(last_bridge_setpoint),
-                    (msg.x, msg.y, msg.z))
+                    (msg.x, msg.y, msg.z)))
                 last_bridge_setpoint = None
             skipped["bridge_output"] += 1
             continue
@@ -191,8 +299,8 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
             rec = core.last_record
             sp = next((m for m in out if m.get_type() in codecs.SETPOINT_TYPES), None)
             if sp is not None:
-                computed[rec.t_us] = (codecs.setpoint_fields(sp), rec.tau)
-            steps.append(rec)
+                compare.computed(rec.t_us, codecs.setpoint_fields(sp), rec.tau)
+            rower.step(rec)
         elif typ not in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
                          "DEBUG_VECT", "HEARTBEAT", "COMMAND_ACK"):
             skipped["unused_type"] += 1
@@ -202,29 +310,107 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
         skipped[f"rejected_{reason}"] += k
     if core.counters.foreign:
         skipped["foreign"] += core.counters.foreign
-    rows = _rows(config, steps, sample_period_s or sc.sample_period_s)
-    return ReplayResult(rows, columns(names), computed, recorded, n, skipped,
+    return ReplayResult(rows, columns(names), compare, running, n, skipped,
                         settings.velocity_source.value, notes, core.counters,
                         (t_last - t_first) if t_first is not None else 0.0)
 
 
-def _rows(config: Config, steps, sample_period_s: float) -> list[dict]:
+class _Rower:
     """One row per sample period of the replayed steps (measured state, no truth)."""
-    sc = config.scenario
-    ctrl = sc.controller
-    out = []
-    next_t = -math.inf
-    for rec in steps:
-        meas = rec.measurement
+
+    def __init__(self, config: Config, sample_period_s: float, sink):
+        self.sc, self.period, self.sink = config.scenario, sample_period_s, sink
+        self.next_t = -math.inf
+
+    def step(self, rec: StepRecord) -> None:
         t = rec.t_us / 1e6
-        if t + 1e-9 < next_t:
-            continue
-        next_t = t + sample_period_s
+        if t + 1e-9 < self.next_t:
+            return
+        self.next_t = t + self.period
+        meas = rec.measurement
         xc = rec.state.as_tuple()
-        ev = ctrl.evaluate(xc, meas)
+        ev = self.sc.controller.evaluate(xc, meas)
         xp = (*meas.eta, *meas.nu_r)
-        out.append(make_row(sc, t, xp, xc, rec.tau, ev.diagnostics, any(rec.saturated), None))
-    return out
+        self.sink(make_row(self.sc, t, xp, xc, rec.tau, ev.diagnostics, any(rec.saturated),
+                           None))
+
+
+class RunningSummary:
+    """:func:`sim.metrics.summarize` of rows seen one at a time, without keeping them:
+    the same figures, bit for bit (same sums in the same order), for replay's rows
+    (no truth: current and φ errors are None). Keeps the last 100 s of path error."""
+
+    WINDOW_S = 100.0
+
+    def __init__(self, unknown_names=None):
+        self.n = 0
+        self.first = self.last = None
+        self._window: deque = deque()     # (t, pos_err) of the last 100 s
+        self._conv_t = None               # t of the row after the last one ≥ threshold
+        self._prev_bad = False
+        self._any_bad = False
+        self._max_tau = [0.0, 0.0, 0.0]
+        self._sat = 0.0
+        self._effort = [0.0, 0.0, 0.0]
+        self._v4_all = True
+        self._v4_prev = None
+        self._v4_max_inc = None
+
+    def add(self, r: dict) -> None:
+        from sim.metrics import CONVERGED_POS_ERR_M
+
+        if self.first is None:
+            self.first = r
+        prev = self.last
+        self.n += 1
+        t, e = r["t"], r["pos_err"]
+        if self._prev_bad:
+            self._conv_t = t
+        bad = not e < CONVERGED_POS_ERR_M
+        self._prev_bad = bad
+        self._any_bad |= bad
+        self._window.append((t, e))
+        w = self._window
+        while w[0][0] < t - self.WINDOW_S - 1e-9:
+            w.popleft()
+        for i, k in enumerate(("tau_u", "tau_v", "tau_r")):
+            self._max_tau[i] = max(self._max_tau[i], abs(r[k]))
+            if prev is not None:
+                self._effort[i] += 0.5 * (abs(prev[k]) + abs(r[k])) * (t - prev["t"])
+        self._sat += r.get("saturated") or 0.0
+        v = r.get("V4")
+        if v is None:
+            self._v4_all = False
+        elif self._v4_prev is not None:
+            inc = v - self._v4_prev
+            self._v4_max_inc = inc if self._v4_max_inc is None else max(self._v4_max_inc, inc)
+        self._v4_prev = v
+        self.last = r
+
+    def summary(self) -> dict:
+        last, t0, t1 = self.last, self.first["t"], self.last["t"]
+        names = [k[len("phi_hat_"):] for k in last if k.startswith("phi_hat_")]
+        sel = [e for ti, e in self._window if ti >= t1 - self.WINDOW_S - 1e-9]
+        if self._prev_bad:
+            conv = None
+        else:
+            conv = self._conv_t if self._any_bad else float(t0)
+        return {
+            "duration_s": t1 - t0,
+            "final_pos_err_m": last["pos_err"],
+            "final_heading_err_rad": last["heading_err"],
+            "t_converge_s": None if conv is None else float(conv),
+            "rms_pos_err_last_100s_m": math.sqrt(sum(e * e for e in sel) / len(sel)),
+            "max_pos_err_last_100s_m": max(sel),
+            "vc_hat": [last["vc_hat_n"], last["vc_hat_e"]],
+            "vc_err_m_s": None,
+            "phi_hat": {n: last[f"phi_hat_{n}"] for n in names},
+            "phi_rel_err_pct": None,
+            "V4_max_increase": (self._v4_max_inc if self._v4_all and self.n > 1 else None),
+            "max_abs_tau": list(self._max_tau),
+            "saturated_fraction": self._sat / self.n,
+            "control_effort": list(self._effort),
+        }
 
 
 def tty_progress(stream=sys.stderr):

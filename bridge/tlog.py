@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import struct
 import time
-from pathlib import Path
 
 _STAMP = struct.Struct(">Q")
 
@@ -96,18 +95,41 @@ def read_tlog(path: str | os.PathLike, mav=None, progress=None, wanted=None):
     then with the share of the file read. With ``wanted`` (a set of message ids), other
     packets are not decoded but yielded as :class:`UnusedRecord` (id and source from the
     header), which saves the decoding of what a reader would throw away.
+
+    The file is read in 256 KB chunks, so memory does not grow with the log's length.
     """
     from .mav import mavlink
 
     if mav is None:
         mav = mavlink.MAVLink(None)
-    data = memoryview(Path(path).read_bytes())
-    n = len(data)
+    with open(path, "rb") as fh:
+        total = os.fstat(fh.fileno()).st_size
+        yield from _records(fh, total, mav, mavlink.MAVError, progress, wanted)
+
+
+_CHUNK = 1 << 18   # bytes read at a time: memory is bounded by this, not by the log
+_LOOKAHEAD = 512   # > the largest record (8 + 280 bytes): decisions never need more
+
+
+def _records(fh, total, mav, MAVError, progress, wanted):  # noqa: N803
+    buf = b""
+    base = 0           # file offset of buf[0]
+    eof = False
     i = 0
     last_ts = None
-    bad_from = None
+    bad_from = None    # file offset where a run of bad bytes began
     unpack = _STAMP.unpack_from
-    while i + 8 < n:
+    while True:
+        if not eof and len(buf) - i < _LOOKAHEAD:
+            more = fh.read(_CHUNK)
+            eof = not more
+            base += i
+            buf = buf[i:] + more
+            i = 0
+        data = buf
+        n = len(data)
+        if not i + 8 < n:
+            break
         ts = unpack(data, i)[0] * 1e-6
         j = i + 8
         b0 = data[j]
@@ -124,11 +146,11 @@ def read_tlog(path: str | os.PathLike, mav=None, progress=None, wanted=None):
                 yield BadRecord("truncated", n - i)
                 return
             if bad_from is None:
-                bad_from = i
+                bad_from = base + i
             i += 1
             continue
         if bad_from is not None:
-            yield BadRecord("garbage", i - bad_from)
+            yield BadRecord("garbage", base + i - bad_from)
             bad_from = None
         if wanted is not None:
             if b0 == 0xFD:
@@ -143,7 +165,7 @@ def read_tlog(path: str | os.PathLike, mav=None, progress=None, wanted=None):
                 continue
         try:
             msg = mav.decode(bytearray(data[j:j + size]))
-        except mavlink.MAVError as exc:
+        except MAVError as exc:
             yield BadRecord(str(exc), size)
             i = j + size
             continue
@@ -151,9 +173,10 @@ def read_tlog(path: str | os.PathLike, mav=None, progress=None, wanted=None):
         last_ts = ts
         yield msg
         i = j + size
-        if progress is not None and i & 0xFFFF < size:
-            progress(i / n)
+        if progress is not None and (base + i) & 0xFFFF < size:
+            progress((base + i) / total if total else 1.0)
+    n = len(buf)
     if bad_from is not None:
-        yield BadRecord("garbage", n - bad_from)
+        yield BadRecord("garbage", base + n - bad_from)
     elif i < n:
         yield BadRecord("truncated", n - i)

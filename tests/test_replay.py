@@ -120,11 +120,98 @@ def test_replay_of_a_missing_file_is_a_usage_error(tmp_path):
     assert p.returncode == 2 and "no such log file" in p.stderr
 
 
-def test_replay_of_an_empty_or_junk_file_finishes_with_a_summary(tmp_path):
+@pytest.mark.parametrize("content, says", [
+    (b"", "the log is empty"),
+    (struct.pack(">Q", 1) + b"\x01\x02\x03" * 1000, "not a tlog"),
+])
+def test_replay_of_an_empty_or_junk_file_is_a_usage_error(tmp_path, content, says):
     junk = tmp_path / "junk.tlog"
-    junk.write_bytes(struct.pack(">Q", 1) + b"\x01\x02\x03" * 1000)
+    junk.write_bytes(content)
     p = run_cli("replay", junk, "--config", PAPER, "--summary", tmp_path / "s.json",
                 "--out", tmp_path / "r.csv", cwd=tmp_path)
-    assert p.returncode == 0, p.stderr
-    s = json.loads((tmp_path / "s.json").read_text())
-    assert s["steps"] == 0 and "no recorded bridge setpoints" in p.stdout
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and says in lines[0] and "Traceback" not in p.stderr
+    assert not (tmp_path / "r.csv").exists()  # nothing half-written left behind
+
+
+def _vehicle_only(path, types):
+    veh = Wire(1, 1)
+    items = []
+    for k in range(40):
+        t = 0.05 * k
+        if "HEARTBEAT" in types:
+            items.append((round(1.7e15 + t * 1e6), veh.bytes(heartbeat())))
+        if "ATTITUDE" in types:
+            items.append((round(1.7e15 + t * 1e6), veh.bytes(
+                mavlink.MAVLink_attitude_message(round(t * 1000), 0, 0, 1.0, 0, 0, 0))))
+    write(path, items)
+
+
+@pytest.mark.parametrize("types, says", [
+    ({"HEARTBEAT"}, "no usable telemetry"),
+    ({"HEARTBEAT", "ATTITUDE"}, "the log has no position to control from"),
+])
+def test_replay_of_a_log_without_telemetry_or_position_says_so(tmp_path, types, says):
+    log = tmp_path / "v.tlog"
+    _vehicle_only(log, types)
+    p = run_cli("replay", log, "--config", PAPER, "--out", tmp_path / "r.csv",
+                "--summary", tmp_path / "s.json", cwd=tmp_path)
+    assert p.returncode == 2 and says in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_the_running_summary_is_summarize_of_the_rows(paper_config, tmp_path):
+    """Streaming changes nothing: the summary made row by row equals sim.metrics'
+    summarize of all rows, and the CSV rows are the rows."""
+    from benchmarks.replay_memory import write_synthetic_log
+    from sim.metrics import summarize
+    log = tmp_path / "syn.tlog"
+    write_synthetic_log(log, 150.0)
+    seen = []
+    res = replay(config=paper_config, path=str(log), settings=bridge_settings(paper_config),
+                 on_row=seen.append, keep_rows=True)
+    assert seen == res.rows and res.n_rows == len(seen) > 100
+    ref = summarize(res.rows, paper_config.scenario.model.unknown_names, current_ned=None,
+                    phi_u_true=None)
+    assert res.summary() == ref
+    cmp = res.comparison()
+    assert cmp["steps_recorded"] == cmp["steps_compared"] == 3000
+    assert cmp["steps_differing"] > 0 and cmp["first_difference"]["t_s"] == 0.0
+
+
+def test_reading_a_tlog_in_chunks_changes_nothing(sitl_log, monkeypatch):
+    """The same records with a tiny chunk (every record straddles a refill) as with the
+    default; and the damaged-log reasons are unchanged (tested above at default size)."""
+    from bridge import tlog as tl
+    _, log = sitl_log
+    ref = [(m.get_type(), getattr(m, "_timestamp", None)) for m in tl.read_tlog(log)]
+    monkeypatch.setattr(tl, "_CHUNK", 700)
+    small = [(m.get_type(), getattr(m, "_timestamp", None)) for m in tl.read_tlog(log)]
+    assert small == ref and len(ref) > 10_000
+
+
+@pytest.mark.slow
+def test_replay_memory_does_not_grow_with_the_log(paper_config, tmp_path, monkeypatch):
+    """tracemalloc peak of a replay of a 20 s and a 10x longer synthetic log (check,
+    summary and CSV sink included): within 30 % + 64 KB. Reading the whole file, or
+    keeping a record per step, would make the long one about 10x larger."""
+    import tracemalloc
+
+    from benchmarks.replay_memory import write_synthetic_log
+    from bridge import tlog as tl
+    monkeypatch.setattr(tl, "_CHUNK", 1 << 15)  # both logs several chunks long
+    settings = bridge_settings(paper_config)
+    peaks = []
+    for seconds in (20.0, 200.0):
+        log = tmp_path / f"syn{seconds:g}.tlog"
+        write_synthetic_log(log, seconds)
+        out = open(tmp_path / "rows.csv", "w")  # noqa: SIM115
+        tracemalloc.start()
+        res = replay(config=paper_config, path=str(log), settings=settings,
+                     keep_rows=False, on_row=lambda r, out=out: out.write(repr(r)))
+        res.summary()
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+        out.close()
+        assert res.rows is None and res.comparison()["steps_compared"] == seconds * 20
+    assert peaks[1] <= 1.3 * peaks[0] + 65536, peaks
