@@ -125,7 +125,10 @@ def build_parser() -> argparse.ArgumentParser:
         description="Feed a tlog's vehicle telemetry, in recorded order, through the bridge's "
                     "own decoding and control path to a fresh controller built from CONFIG. "
                     "--check compares with the setpoints the bridge recorded; --set re-runs "
-                    "with other settings (open loop) and says how the setpoints differ.",
+                    "with other settings (open loop) and says how the setpoints differ. "
+                    "The log is streamed (memory does not grow with its length); an empty "
+                    "file, a file that is not a tlog, or a log with no telemetry or no "
+                    "position to control from exits 2 saying which.",
     )
     r.add_argument("log", metavar="LOG.tlog")
     r.add_argument("--config", required=True, help="scenario file (TOML)")
