@@ -73,10 +73,10 @@ def write_synthetic_log(path, duration_s: float, *, rate_hz: float = 20.0,
     return n
 
 
-def measure(hours: float, work: str) -> dict:
+def measure(hours: float, work: str, rate_hz: float = 20.0) -> dict:
     log = os.path.join(work, f"synthetic_{hours:g}h.tlog")
     t0 = time.perf_counter()
-    packets = write_synthetic_log(log, hours * 3600.0)
+    packets = write_synthetic_log(log, hours * 3600.0, rate_hz=rate_hz)
     t_gen = time.perf_counter() - t0
     rss_json = os.path.join(work, f"rss_{hours:g}h.json")
     env = dict(os.environ)
@@ -99,14 +99,17 @@ def measure(hours: float, work: str) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, nargs="+", default=[1.0, 24.0])
+    ap.add_argument("--rate-hz", type=float, default=20.0,
+                    help="telemetry and step rate of the synthetic logs (default 20 Hz)")
     ap.add_argument("--work", default=None, help="directory for the logs (default: a temp dir)")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(dir=a.work) as work:
         print("| log | packets | size | replay wall | peak RSS |")
         print("|---|---:|---:|---:|---:|")
         for h in a.hours:
-            r = measure(h, work)
-            print(f"| {h:g} h synthetic | {r['packets']:,} | {r['log_MB']:.0f} MB | "
+            r = measure(h, work, a.rate_hz)
+            print(f"| {h:g} h synthetic at {a.rate_hz:g} Hz | {r['packets']:,} | "
+                  f"{r['log_MB']:.0f} MB | "
                   f"{r['replay_wall_s']:.0f} s | {r['peak_rss_MB']:.1f} MB |"
                   + (f" (exit {r['returncode']}: {r['stderr_tail']})" if r["returncode"]
                      else ""), flush=True)

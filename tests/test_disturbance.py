@@ -44,3 +44,14 @@ def test_after_the_disturbance_the_loop_is_back_to_undisturbed_precision(paper):
     assert d["recovery_time_after_disturbance_s"] is not None
     assert d["recovery_time_after_disturbance_s"] < 600.0
     assert u["recoveries"] == {}  # the undisturbed run never triggers a recovery
+
+
+def test_V4_never_increases_while_the_sign_projection_acts(continuous_run):
+    """In the paper run X_|u|u sits at its sign bound (0) for a while: the projection is
+    active, and V4 (22) still never increases (docs/robustness.md)."""
+    rows = continuous_run.rows
+    at_bound = [r["t"] for r in rows if r["phi_hat_X_|u|u"] >= 0.0]
+    assert len(at_bound) > 50  # seconds with the projection active
+    assert all(r["phi_hat_X_|u|u"] <= 0.0 for r in rows)
+    V4 = [r["V4"] for r in rows]
+    assert max(b - a for a, b in zip(V4, V4[1:], strict=False)) <= 1e-9 * V4[0]
