@@ -1,8 +1,13 @@
 """The bridge daemon: a MAVLink link, :class:`bridge.core.BridgeCore`, a tlog, a state log.
 
-Single-threaded: ``select`` on the link with a short timeout, drain what arrived
-through ``BridgeCore.handle``, then ``BridgeCore.tick``. Every packet received from
-the link and every packet sent is appended to the tlog.
+One control thread: wait on the link's socket until the next tick is due (at most
+``TICK_S``), read and decode what arrived through :class:`bridge.link.Link` (at most
+``POLL_FRAMES`` datagrams and ``POLL_S`` seconds per round), hand the vehicle's
+messages to ``BridgeCore.handle``, then ``BridgeCore.tick``. The receive round yields
+to the tick by time and by count, so the failsafe, the heartbeat and the keep-alive run
+on schedule however fast input arrives. Files (tlog, state CSV, checkpoint) are written
+by :class:`bridge.writer.BackgroundWriter`'s thread. The tlog holds every packet sent
+and every received packet that passed the id and signature checks; the rest is counted.
 """
 
 from __future__ import annotations
@@ -20,9 +25,14 @@ from . import checkpoint, signing
 from .codecs import Limits
 from .config import Config, ConfigError
 from .core import BridgeCore, BridgeSettings, StepRecord
-from .mav import mavutil
+from .link import Link
 from .output import CsvStream
 from .tlog import TlogWriter
+from .writer import BackgroundWriter
+
+TICK_S = 0.02       # the longest wait between two ticks of the core
+POLL_FRAMES = 256   # datagrams (or stream chunks) read in one receive round …
+POLL_S = 0.01       # … and the time it may take before the core ticks again
 
 
 def bridge_settings(config: Config, **overrides) -> BridgeSettings:
@@ -96,16 +106,27 @@ def state_row(rec: StepRecord, unknown_names) -> dict:
     return row
 
 
-def open_link(connect: str, settings: BridgeSettings):
-    """A pymavlink connection; raises ConfigError-like ValueError with one line on failure."""
+def open_link(connect: str, settings: BridgeSettings) -> Link:
+    """The bridge's link (:mod:`bridge.link`); raises ValueError with one line on failure."""
     try:
-        return mavutil.mavlink_connection(connect, source_system=settings.system_id,
-                                          source_component=settings.component_id,
-                                          autoreconnect=True, retries=0)
-    # mavutil raises OSError, ValueError, serial.SerialException, … depending on the
-    # kind of link: all mean the same thing to the user.
+        return Link(connect, source_system=settings.system_id,
+                    source_component=settings.component_id,
+                    vehicle=(settings.vehicle_system_id, settings.vehicle_component_id))
+    # OSError, ValueError, serial.SerialException, … depending on the kind of link: all
+    # mean the same thing to the user.
     except Exception as exc:
         raise ValueError(f"cannot open link {connect!r}: {exc}") from None
+
+
+def link_status(link: Link) -> str:
+    """The link's figures for the status line: the vehicle's packets lost (from gaps in
+    its sequence numbers), and what was dropped undecoded, by reason."""
+    rx = link.rx
+    line = f"dropped {rx.vehicle_lost} of {rx.vehicle_received + rx.vehicle_lost}"
+    if rx.dropped:
+        line += " (undecoded: " + ", ".join(
+            f"{k} {v}" for k, v in sorted(rx.dropped.items(), key=lambda kv: str(kv[0]))) + ")"
+    return line
 
 
 def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
@@ -128,17 +149,23 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
          checkpoint_period_s, duration_s, stop, log, resources) -> int:
     sc = config.scenario
     names = sc.model.unknown_names
-    conn = open_link(connect, settings)
-    resources.callback(conn.close)
+    link = open_link(connect, settings)
+    resources.callback(link.close)
     if signing_key is not None:
-        signing.enable(conn, signing_key)
+        signing.enable(link, signing_key)
     tlog = TlogWriter(tlog_path) if tlog_path else None
-    if tlog is not None:
-        resources.callback(tlog.close)
     states = CsvStream(state_csv, state_columns(names)) if state_csv else None
-    if states is not None:
-        resources.callback(states.close)
-    on_step = (lambda rec: states.write(state_row(rec, names))) if states else None
+
+    def write_checkpoint(rec):
+        try:
+            checkpoint.save(checkpoint_path, rec.state, names, rec.t_us)
+        except OSError as exc:
+            log(f"could not write checkpoint {checkpoint_path}: {exc}")
+
+    writer = BackgroundWriter(tlog=tlog, states=states, row=lambda rec: state_row(rec, names),
+                              save_checkpoint=write_checkpoint if checkpoint_path else None,
+                              log=log)
+    resources.callback(writer.close)  # drains the queue, then closes tlog and CSV
     initial = sc.initial_controller_state
     if checkpoint_path:
         try:
@@ -151,59 +178,51 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
         except checkpoint.CheckpointError as exc:
             log(f"{exc}: starting fresh")
     core = BridgeCore(sc.controller, initial, settings,
-                      sc.model.tau_max, sc.control_rate_hz, log=log, on_step=on_step)
-    # packets lost, as pymavlink infers from gaps in each sender's sequence numbers
-    core.link_status = lambda: f"dropped {conn.mav_loss} of {conn.mav_count + conn.mav_loss}"
+                      sc.model.tau_max, sc.control_rate_hz, log=log,
+                      on_step=writer.step if states is not None else None)
+    core.link_status = lambda: link_status(link) + (
+        f"; log queue dropped {writer.dropped}" if writer.dropped else "")
     log(f"connected to {connect}; encoder {settings.encoder}, velocity source "
         f"{settings.velocity_source}, position source {settings.position_source}"
         + ("; MAVLink 2 signing on" if signing_key is not None else ""))
 
     def send(msgs):
         for m in msgs:
-            conn.mav.send(m)
-            if tlog is not None:
-                tlog.write(m.get_msgbuf())
-
-    def save_checkpoint():
-        rec = core.last_record
-        if checkpoint_path and rec is not None:
-            try:
-                checkpoint.save(checkpoint_path, rec.state, names, rec.t_us)
-            except OSError as exc:
-                log(f"could not write checkpoint {checkpoint_path}: {exc}")
+            buf = link.send(m)
+            writer.packet(buf)
 
     t_end = None if duration_s is None else time.monotonic() + duration_s
     next_checkpoint = time.monotonic() + checkpoint_period_s
+    fd = link.fileno()
     try:
         while not stop.is_set():
             now = time.monotonic()
             if t_end is not None and now >= t_end:
                 break
             if now >= next_checkpoint:
-                save_checkpoint()
+                writer.checkpoint(core.last_record)
                 next_checkpoint = now + checkpoint_period_s
             send(core.tick(now))
             try:
-                ready, _, _ = select.select([conn.fd], [], [], 0.02)
+                ready, _, _ = select.select([fd], [], [], TICK_S)
             except (OSError, ValueError):
                 ready = [True]
             if not ready:
                 continue
-            while True:
-                try:
-                    msg = conn.recv_msg()
-                except (OSError, ConnectionError) as exc:
-                    core.counters.rejected["link_error"] += 1
-                    log(f"link error: {exc}")
-                    time.sleep(0.05)
-                    break
-                if msg is None:
-                    break
-                if tlog is not None and msg.get_type() != "BAD_DATA":
-                    tlog.write(msg.get_msgbuf())
+            try:
+                msgs = link.poll(POLL_FRAMES, POLL_S)
+            except (OSError, ConnectionError) as exc:
+                core.counters.rejected["link_error"] += 1
+                log(f"link error: {exc}")
+                stop.wait(0.05)
+                continue
+            core.counters.foreign = link.rx.foreign_count
+            for msg in msgs:
+                if msg.get_type() != "BAD_DATA":
+                    writer.packet(msg.get_msgbuf())
                 send(core.handle(msg, time.monotonic()))
     finally:
-        save_checkpoint()
+        writer.checkpoint(core.last_record)
         try:
             send(core.shutdown(time.monotonic()))
         except OSError as exc:

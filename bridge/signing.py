@@ -16,8 +16,10 @@ packets rejected; :func:`enable` installs a check that verifies the signature fi
 from __future__ import annotations
 
 import hashlib
+import hmac
 import os
 import stat
+import time
 
 KEY_LEN = 32
 
@@ -55,7 +57,7 @@ def _check_signature_first(mav, msgbuf, src_system, src_component) -> bool:
     h = hashlib.sha256()
     h.update(signing.secret_key)
     h.update(msgbuf[:-6])
-    if h.digest()[:6] != bytes(msgbuf[-6:]):
+    if not hmac.compare_digest(h.digest()[:6], bytes(msgbuf[-6:])):
         return False
     tlow, thigh = mav.mav_sign_unpacker.unpack(msgbuf[-12:-6])
     timestamp = tlow + (thigh << 32)
@@ -70,8 +72,23 @@ def _check_signature_first(mav, msgbuf, src_system, src_component) -> bool:
     return True
 
 
+_EPOCH_2015 = 1420070400  # MAVLink 2 signing timestamps count 10 µs units from 2015
+
+
 def enable(conn, key: bytes, link_id: int = 0) -> None:
-    """Sign everything sent on ``conn`` and accept only packets signed with ``key``."""
-    conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=None, link_id=link_id)
+    """Sign everything sent on ``conn`` (anything with a pymavlink ``MAVLink`` as ``mav``:
+    a ``mavfile`` or a :class:`bridge.link.Link`) and accept only packets signed with
+    ``key``. Without ``conn.setup_signing`` (a Link), sets what ``mavfile.setup_signing``
+    sets, on ``conn.mav`` directly."""
     mav = conn.mav
+    if hasattr(conn, "setup_signing"):
+        conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=None,
+                           link_id=link_id)
+    else:
+        sig = mav.signing
+        sig.secret_key = key
+        sig.sign_outgoing = True
+        sig.allow_unsigned_callback = None
+        sig.link_id = link_id
+        sig.timestamp = int((max(time.time(), _EPOCH_2015) - _EPOCH_2015) * 100 * 1000)
     mav.check_signature = lambda buf, s, c: _check_signature_first(mav, buf, s, c)
