@@ -42,6 +42,7 @@ from .codecs import (
     WaterVelocity,
 )
 from .mav import mavlink
+from .streams import StreamWatch
 
 Vec3 = tuple[float, float, float]
 
@@ -247,6 +248,10 @@ class BridgeCore:
         self.last_record: StepRecord | None = None
         #: extra figures of the link for the status line (the daemon's: packets lost)
         self.link_status: Callable[[], str] | None = None
+        #: a hint for the "waiting for the vehicle's heartbeat" line (the daemon's link)
+        self.wait_hint: Callable[[], str] | None = None
+        self._started: float | None = None
+        self._streams = StreamWatch(control_rate_hz)
         self._last_time_usec = 0
 
     # ---- messages in ------------------------------------------------------------------
@@ -261,6 +266,7 @@ class BridgeCore:
             self.counters.foreign += 1
             return []
         self.counters.received[typ] += 1
+        self._streams.seen(getattr(msg, "id", -1))
         out: list = []
         if typ == "HEARTBEAT":
             if not self.vehicle_seen:
@@ -270,6 +276,10 @@ class BridgeCore:
                 out += self._stream_requests(now)
             return out
         if typ == "COMMAND_ACK":
+            ts, tc = getattr(msg, "target_system", 0), getattr(msg, "target_component", 0)
+            if (ts, tc) != (0, 0) and (ts, tc) != (self.s.system_id, self.s.component_id):
+                self.counters.rejected["ack_for_another"] += 1  # another GCS's command
+                return out
             if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
                 if msg.result == mavlink.MAV_RESULT_ACCEPTED:
                     self._acks += 1
@@ -433,15 +443,31 @@ class BridgeCore:
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + self.s.heartbeat_s
             out.append(self.heartbeat())
+        if self._started is None:
+            self._started = now
         if not self.vehicle_seen:
             if now >= self._next_wait_line:
                 self._next_wait_line = now + 5.0
+                waited = now - self._started
+                hint = (self.wait_hint() if self.wait_hint else "") or (
+                    "check the connection URL and port, and the vehicle's system and "
+                    "component ids ([bridge] vehicle_system_id, vehicle_component_id)")
                 self.log(f"waiting for the vehicle's heartbeat (system {self.s.vehicle_system_id}"
-                         f", component {self.s.vehicle_component_id})")
+                         f", component {self.s.vehicle_component_id})"
+                         + (f" for {waited:.0f} s: {hint}" if waited >= 1.0 else ""))
             return out
         complete = self.assembler.complete() is not None
         if not self.streams_ok and not (complete and self.counters.steps > 0):
             out += self._stream_requests(now)
+        elif self.counters.steps > 0 and not self.stale:
+            # another GCS may have lowered a stream: ask again for those received too slowly
+            slow = self._streams.slow(self._wanted_streams(), now)
+            if slow:
+                interval_us = round(self.period_s * 1e6)
+                out += [mavlink.MAVLink_command_long_message(
+                    self.s.vehicle_system_id, self.s.vehicle_component_id,
+                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(mid), float(interval_us),
+                    0, 0, 0, 0, 0) for mid in slow]
         if self.counters.steps == 0 and now >= self._next_wait_line:
             self._next_wait_line = now + 5.0
             missing = self.assembler.missing()

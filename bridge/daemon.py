@@ -182,6 +182,7 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
                       on_step=writer.step if states is not None else None)
     core.link_status = lambda: link_status(link) + (
         f"; log queue dropped {writer.dropped}" if writer.dropped else "")
+    core.wait_hint = link.hint
     log(f"connected to {connect}; encoder {settings.encoder}, velocity source "
         f"{settings.velocity_source}, position source {settings.position_source}"
         + ("; MAVLink 2 signing on" if signing_key is not None else ""))

@@ -154,6 +154,8 @@ class Receiver:
         self.vehicle_received = 0
         self.vehicle_lost = 0
         self.vehicle_addr = None
+        #: the address whose sequence numbers count as the vehicle's (None: any)
+        self.primary = None
         self._stream_buf = bytearray()
 
     def _allow(self, key, now: float) -> bool:
@@ -203,14 +205,16 @@ class Receiver:
         if isinstance(msg, mavlink.MAVLink_unknown):
             self.dropped.add("unknown_id")
             return True
-        # passed the id and signature checks: the vehicle's own sequence numbers
-        seq = msg.get_seq()
-        if self._last_seq is not None:
-            lost = (seq - self._last_seq - 1) % 256
-            if lost < 128:  # larger: a duplicate or reordering, not a loss
-                self.vehicle_lost += lost
-        self._last_seq = seq
-        self.vehicle_received += 1
+        # passed the id and signature checks: the vehicle's own sequence numbers (from
+        # the address the link talks to: others are forgers or a second link)
+        if self.primary is None or addr == self.primary:
+            seq = msg.get_seq()
+            if self._last_seq is not None:
+                lost = (seq - self._last_seq - 1) % 256
+                if lost < 128:  # larger: a duplicate or reordering, not a loss
+                    self.vehicle_lost += lost
+            self._last_seq = seq
+            self.vehicle_received += 1
         if addr is not None:
             self.vehicle_addr = addr
         out.append(msg)
@@ -308,6 +312,7 @@ class Link:
             s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF)
             if scheme == "udpout":
                 self._dest = (socket.gethostbyname(host), port)
+                self.rx.primary = self._dest
             else:
                 s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 s.bind((host, port))
@@ -338,7 +343,9 @@ class Link:
     def write(self, buf) -> None:
         try:
             if self.kind == "udp":
-                dest = self.rx.vehicle_addr or self._dest or self._last_addr
+                # udpout: always the given address; udpin: the source of the vehicle's
+                # last accepted packet, or before it is heard, of the last datagram
+                dest = self._dest or self.rx.vehicle_addr or self._last_addr
                 if dest is not None:
                     self._sock.sendto(buf, dest)
             elif self.kind == "tcp":
@@ -361,6 +368,19 @@ class Link:
             self._sock.close()
         if self._serial is not None:
             self._serial.close()
+
+    def hint(self) -> str:
+        """Why the vehicle may not be heard, from what was received (for the waiting line)."""
+        rx = self.rx
+        if self.datagrams == 0 and self.bytes == 0:
+            return (f"nothing received on {self.url}: check the URL and the port, and that "
+                    "the vehicle sends to this address")
+        if rx.vehicle_received == 0 and rx.foreign:
+            top = ", ".join(f"system {k[0]} component {k[1]}" for k, _ in
+                            rx.foreign.most_common(3) if isinstance(k, tuple))
+            return (f"heard only other ids ({top}): check [bridge] vehicle_system_id and "
+                    "vehicle_component_id")
+        return ""
 
     # ---- receiving -------------------------------------------------------------------
     def poll(self, max_frames: int = 200, max_s: float = 0.01) -> list:
