@@ -33,7 +33,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 TAU_MAX = (600.0, 600.0, 100.0)
 MASS = (421.8, 1008.1, 690.5)     # surge, sway, yaw inertia of a 4 m survey boat
-DAMP = (120.0, 400.0, 300.0)      # linear damping, for a bounded response
+# damping forces of a surface vessel of that size: linear and quadratic, dissipative
+DAMP_LIN = (0.5, 30.0, 0.26)
+DAMP_QUAD = (0.5, 121.2, 1764.2)
 CURRENT = (0.7, -0.7)             # m/s north, east
 
 
@@ -96,6 +98,10 @@ class HostilePeer:
         self.boot_offset_ms = 10_000
         self.state = [30.0, 0.0, math.pi / 2, 1.0, 0.0, 0.0]  # x, y, ψ, u, v, r
         self.tau = (0.0, 0.0, 0.0)
+        #: a wrench applied instead of the bridge's (a second sender's setpoints), or None
+        self.override_tau = None
+        #: applied once to the next cycle's telemetry (a list of messages), then cleared
+        self.mutate_next = None
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     @property
@@ -143,10 +149,11 @@ class HostilePeer:
     # ---- the vessel ------------------------------------------------------------------
     def _integrate(self, dt: float) -> None:
         x, y, psi, u, v, r = self.state
-        tu, tv, tr = self.tau
-        u += dt * (tu - DAMP[0] * u) / MASS[0]
-        v += dt * (tv - DAMP[1] * v) / MASS[1]
-        r += dt * (tr - DAMP[2] * r) / MASS[2]
+        tu, tv, tr = self.override_tau or self.tau
+        dt = min(dt, 0.2)
+        u += dt * (tu - DAMP_LIN[0] * u - DAMP_QUAD[0] * abs(u) * u + MASS[1] * v * r) / MASS[0]
+        v += dt * (tv - DAMP_LIN[1] * v - DAMP_QUAD[1] * abs(v) * v - MASS[0] * u * r) / MASS[1]
+        r += dt * (tr - DAMP_LIN[2] * r - DAMP_QUAD[2] * abs(r) * r) / MASS[2]
         c, s = math.cos(psi), math.sin(psi)
         x += dt * (c * u - s * v + CURRENT[0])
         y += dt * (s * u + c * v + CURRENT[1])
@@ -200,7 +207,10 @@ class HostilePeer:
                             next_hb = now + 1.0
                             self.send(self.heartbeat())
                         t_ms = self.t_boot_ms()
-                        for m in self.telemetry(t_ms):
+                        msgs = self.telemetry(t_ms)
+                        if self.mutate_next is not None:
+                            msgs, self.mutate_next = self.mutate_next(msgs), None
+                        for m in msgs:
                             self.send(m)
                         self.sent_states.append((now, t_ms))
                         self.cycles += 1

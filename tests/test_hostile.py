@@ -91,11 +91,11 @@ def test_heavy_garbage_keeps_telemetry_fresh_and_the_failsafe_on_schedule(tmp_pa
     """Defect 5: 64 KB datagrams of ``00 FE`` (2.6 MB/s) grew pymavlink's buffer: steps on
     telemetry 5–22 s old, no heartbeat for 31 s, no stale event."""
     with bridge_against(tmp_path) as (peer, proc):
-        f = Flooder(bridge_port(peer), "zerofe", 40, 10.0, 1)
+        f = Flooder(bridge_port(peer), "zerofe", 40, 15.0, 1)
         try:
             t0 = time.monotonic()
-            steps = wait_steps(peer, 40, t0, 20.0)
-            assert len(steps) >= 40
+            steps = wait_steps(peer, 100, t0, 30.0)  # about 5 s of the garbage
+            assert len(steps) >= 100
             sent = list(peer.sent_states)
             lags = []
             for t_arr, t_us in steps:
