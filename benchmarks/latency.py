@@ -98,8 +98,10 @@ class FakePlant:
 
 def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
             rate_hz: float = 20.0, warmup: int = 20, answer_timeout_s: float = 0.5,
-            log=lambda line: None) -> LatencyResult:
-    """Drive a fresh bridge with ``states`` (plant states at consecutive control steps)."""
+            log=lambda line: None, with_files: bool = False) -> LatencyResult:
+    """Drive a fresh bridge with ``states`` (plant states at consecutive control steps).
+    ``with_files``: the bridge also writes a tlog, a state CSV and a checkpoint (the
+    writes that the control step must not wait for)."""
     peer = FakePlant()
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
@@ -108,6 +110,9 @@ def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
     rss_json = Path(work.name) / "rss.json"
     cmd = [sys.executable, "-m", "bridge.cli", "bridge", str(config_path), "--connect",
            f"udpout:127.0.0.1:{peer.port}", "--encoder", "actuator_control_target"]
+    if with_files:
+        cmd += ["--log", str(Path(work.name) / "b.tlog"), "--state-csv",
+                str(Path(work.name) / "b.csv"), "--checkpoint", str(Path(work.name) / "b.json")]
     proc = subprocess.Popen(wrapped(cmd, rss_json), stdin=subprocess.DEVNULL,
                             stdout=subprocess.DEVNULL, stderr=err, env=env,
                             start_new_session=True)  # a group of our own, to clean up
@@ -190,3 +195,37 @@ def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
         work.cleanup()
     log(f"latency: {len(latencies)} samples, {missed} missed; bridge exit {proc.returncode}")
     return LatencyResult(latencies, len(states), missed, warmup, proc.returncode, rss_mb, tail)
+
+
+def main(argv=None) -> int:
+    """``python -m benchmarks.latency [--samples N] [--with-files]``: p50/p99/max."""
+    import argparse
+
+    from bridge.config import load
+
+    from .inprocess import trajectory_pairs
+    from .stats import percentile
+
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.latency", description=main.__doc__)
+    ap.add_argument("--samples", type=int, default=2000)
+    ap.add_argument("--with-files", action="store_true",
+                    help="the bridge writes --log, --state-csv and --checkpoint too")
+    a = ap.parse_args(argv)
+    paper = ROOT / "configs" / "paper.toml"
+    sc = load(paper).scenario
+    warm = 20
+    n = warm + a.samples
+    _, _, traj = trajectory_pairs(sc, duration_s=n / sc.control_rate_hz + 1, n_pairs=10)
+    states = traj.plant_states[:n]
+    res = measure(config_path=paper, states=states, current=sc.current_ned,
+                  rate_hz=sc.control_rate_hz, warmup=warm, with_files=a.with_files)
+    lat = res.latencies_ms
+    print(f"latency over {len(lat)} states ({res.missed} missed, files "
+          f"{'on' if a.with_files else 'off'}): p50 {percentile(lat, 50):.3f} ms, "
+          f"p99 {percentile(lat, 99):.3f} ms, max {max(lat):.3f} ms; bridge exit "
+          f"{res.bridge_returncode}, peak RSS {res.bridge_maxrss_mb} MB")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -17,7 +17,8 @@ Here:
 - TCP and serial links are byte streams: a buffer of at most ``STREAM_BUFFER`` bytes,
   resynchronised byte by byte on garbage (the oldest bytes are dropped past the cap);
 - frames from senders other than the vehicle are counted from their header and never
-  decoded; each sender (source address, system id, component id) has a token bucket of
+  decoded (in a stream, where a bogus header would swallow what follows, their CRC is
+  checked first); each sender (source address, system id, component id) has a token bucket of
   ``rate_per_s`` frames, beyond which its frames are dropped undecoded;
 - every counter table (by reason, by sender) is a :class:`BoundedCounter`: at most
   ``max_keys`` distinct keys, the rest lumped into ``"other"``.
@@ -49,6 +50,16 @@ RCVBUF = 1 << 20         # socket receive buffer asked of the kernel (bounded, n
 
 #: message id → payload length without MAVLink 2's truncation, for the dialect's messages
 _PAYLOAD = {mid: cls.unpacker.size for mid, cls in mavlink.mavlink_map.items()}
+_CRC_EXTRA = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
+
+
+def crc_ok(data, j: int, size: int, msgid: int) -> bool:
+    """Whether the frame's checksum is right (pymavlink's x25crc with the CRC extra)."""
+    sig = 13 if data[j] == 0xFD and data[j + 2] & 0x01 else 0
+    end = j + size - sig
+    buf = bytearray(data[j + 1:end - 2])
+    buf.append(_CRC_EXTRA[msgid])
+    return mavlink.x25crc(buf).crc == (data[end - 2] | data[end - 1] << 8)
 
 
 class BoundedCounter(Counter):
@@ -175,7 +186,8 @@ class Receiver:
         b[0] = tokens - 1.0
         return True
 
-    def _frame(self, data, j: int, size: int, addr, now: float, out: list) -> bool:
+    def _frame(self, data, j: int, size: int, addr, now: float, out: list,
+               check_foreign: bool = False) -> bool:
         """Decode one frame if it is from the vehicle and within its sender's rate; False
         if it was a bad frame (CRC, signature, length)."""
         system, component, msgid = frame_header(data, j)
@@ -185,11 +197,14 @@ class Receiver:
         full = _PAYLOAD.get(msgid)
         if full is None:
             self.dropped.add("unknown_id")  # pymavlink would return it unchecked
-            return True
+            return not check_foreign  # in a stream, uncheckable: look inside it too
         if data[j + 1] > full:
             out.append(BadFrame("bad_data"))  # longer than the message can be
             return False
         if (system, component) != self.vehicle:
+            if check_foreign and not crc_ok(data, j, size, msgid):
+                out.append(BadFrame("bad_data"))  # in a stream: resynchronise after it
+                return False
             self.foreign_count += 1
             self.foreign.add((system, component))
             return True
@@ -258,7 +273,7 @@ class Receiver:
                 i = j
                 break
             frames += 1
-            if self._frame(buf, j, size, None, now, out):
+            if self._frame(buf, j, size, None, now, out, check_foreign=True):
                 i = j + size
             else:
                 i = j + 1  # a bad frame: resynchronise on the next magic byte
