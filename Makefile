@@ -7,9 +7,9 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: run test test-fast sim lint bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev,plot]'
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[dev,plot]'
 	touch $(STAMP)
 
 run: $(STAMP)

@@ -13,6 +13,7 @@ and every received packet that passed the id and signature checks; the rest is c
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import select
 import sys
@@ -195,6 +196,12 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
     t_end = None if duration_s is None else time.monotonic() + duration_s
     next_checkpoint = time.monotonic() + checkpoint_period_s
     fd = link.fileno()
+    # Latency: the writer thread hands the interpreter back within 0.5 ms (not 5 ms) when
+    # the control thread wakes, and the start-up objects leave the collector's scans.
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(5e-4)
+    resources.callback(sys.setswitchinterval, switch)
+    gc.freeze()
     try:
         while not stop.is_set():
             now = time.monotonic()
