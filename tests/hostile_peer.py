@@ -102,6 +102,10 @@ class HostilePeer:
         self.override_tau = None
         #: applied once to the next cycle's telemetry (a list of messages), then cleared
         self.mutate_next = None
+        #: message type → N: send that stream on one cycle in N only (a lowered rate) until
+        #: the bridge asks for it again with SET_MESSAGE_INTERVAL
+        self.thin: dict[str, int] = {}
+        self.rate_requests: list = []     # (time, message id, interval µs) received
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     @property
@@ -178,6 +182,11 @@ class HostilePeer:
                 self.tau = tuple(t * f / 1000.0 for t, f in zip(TAU_MAX, (m.x, m.y, m.r),
                                                                   strict=True))
             elif typ == "COMMAND_LONG":
+                if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                    self.rate_requests.append((now, int(m.param1), int(m.param2)))
+                    cls = mavlink.mavlink_map.get(int(m.param1))
+                    if cls is not None:
+                        self.thin.pop(cls.msgname, None)
                 self.send(mavlink.MAVLink_command_ack_message(
                     m.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, m.get_srcSystem(),
                     m.get_srcComponent()))
@@ -211,6 +220,9 @@ class HostilePeer:
                         if self.mutate_next is not None:
                             msgs, self.mutate_next = self.mutate_next(msgs), None
                         for m in msgs:
+                            n = self.thin.get(m.get_type())
+                            if n and self.cycles % n:
+                                continue
                             self.send(m)
                         self.sent_states.append((now, t_ms))
                         self.cycles += 1

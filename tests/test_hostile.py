@@ -151,3 +151,17 @@ def test_control_of_a_clean_stream_resumes_after_every_hostile_phase(tmp_path):
             hit = fresh_step_after(peer, time.monotonic(), 10.0)
             assert hit is not None and is_setpoint(peer.messages("MANUAL_CONTROL")[-1][1]), kind
         assert len(tau_reports(peer)) > 0
+
+
+def test_a_stream_rate_lowered_by_another_gcs_is_asserted_again(tmp_path):
+    """Minor: a stream another ground station lowered (the bridge then ran at 20 Hz on
+    10 Hz attitude) was never requested again."""
+    with bridge_against(tmp_path, name="rates") as (peer, proc):
+        assert wait_steps(peer, 10, time.monotonic(), 30.0)
+        t0 = time.monotonic()
+        peer.thin["ATTITUDE"] = 2  # as if another GCS had set ATTITUDE to 10 Hz
+        hit = peer.wait_for(lambda m: m.get_type() == "COMMAND_LONG"
+                            and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+                            and int(m.param1) == mavlink.MAVLINK_MSG_ID_ATTITUDE, 20.0, since=t0)
+        assert hit is not None, "ATTITUDE at half rate was not requested again"
+        assert int(hit[1].param2) == 50_000  # the control period, 20 Hz
