@@ -27,6 +27,7 @@ from .codecs import Limits
 from .config import Config, ConfigError
 from .core import BridgeCore, BridgeSettings, StepRecord
 from .link import Link
+from .mav import mavlink
 from .output import CsvStream
 from .tlog import TlogWriter
 from .writer import BackgroundWriter
@@ -34,6 +35,10 @@ from .writer import BackgroundWriter
 TICK_S = 0.02       # the longest wait between two ticks of the core
 POLL_FRAMES = 256   # datagrams (or stream chunks) read in one receive round …
 POLL_S = 0.01       # … and the time it may take before the core ticks again
+#: the vehicle's messages the core reads; the link decodes (and the tlog keeps) only these
+WANTED = {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
+          mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+          mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_DEBUG_VECT}
 
 
 def bridge_settings(config: Config, **overrides) -> BridgeSettings:
@@ -112,7 +117,8 @@ def open_link(connect: str, settings: BridgeSettings) -> Link:
     try:
         return Link(connect, source_system=settings.system_id,
                     source_component=settings.component_id,
-                    vehicle=(settings.vehicle_system_id, settings.vehicle_component_id))
+                    vehicle=(settings.vehicle_system_id, settings.vehicle_component_id),
+                    wanted=WANTED, debug_names={settings.water_velocity_name.encode()})
     # OSError, ValueError, serial.SerialException, … depending on the kind of link: all
     # mean the same thing to the user.
     except Exception as exc:

@@ -50,6 +50,7 @@ RCVBUF = 1 << 20         # socket receive buffer asked of the kernel (bounded, n
 
 #: message id → payload length without MAVLink 2's truncation, for the dialect's messages
 _PAYLOAD = {mid: cls.unpacker.size for mid, cls in mavlink.mavlink_map.items()}
+_DEBUG_VECT = mavlink.MAVLINK_MSG_ID_DEBUG_VECT
 _CRC_EXTRA = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
 
 
@@ -148,9 +149,14 @@ class Receiver:
     fuzz mode drives."""
 
     def __init__(self, mav, vehicle: tuple[int, int] = (1, 1), *, rate_per_s: float = 2000.0,
-                 burst: float | None = None, max_keys: int = 64):
+                 burst: float | None = None, max_keys: int = 64,
+                 wanted: set[int] | None = None, debug_names: set[bytes] | None = None):
         self.mav = mav
         self.vehicle = vehicle
+        #: the message ids decoded (None: all); the vehicle's others are counted "unused"
+        self.wanted = wanted
+        #: the DEBUG_VECT names decoded (None: all), read from the payload before decoding
+        self.debug_names = debug_names
         self.rate_per_s = rate_per_s
         self.burst = burst if burst is not None else rate_per_s
         self._buckets: dict = {}
@@ -208,6 +214,24 @@ class Receiver:
             self.foreign_count += 1
             self.foreign.add((system, component))
             return True
+        primary = self.primary is None or addr == self.primary
+        if primary:  # the vehicle's sequence numbers, from the address the link talks to
+            seq = data[j + 4] if data[j] == 0xFD else data[j + 2]
+            if self._last_seq is not None:
+                lost = (seq - self._last_seq - 1) % 256
+                if lost < 128:  # larger: a duplicate or reordering, not a loss
+                    self.vehicle_lost += lost
+            self._last_seq = seq
+            self.vehicle_received += 1
+        if self.wanted is not None and msgid not in self.wanted:
+            self.dropped.add("unused")  # nothing the bridge reads: not decoded
+            return True
+        if msgid == _DEBUG_VECT and self.debug_names is not None:
+            h = 10 if data[j] == 0xFD else 6
+            name = bytes(data[j + h + 20:min(j + h + 30, j + h + data[j + 1])]).rstrip(b"\0")
+            if name not in self.debug_names:
+                self.dropped.add("unused")
+                return True
         if not self._allow((addr, system, component), now):
             self.dropped.add("rate_limited")
             return True
@@ -220,16 +244,6 @@ class Receiver:
         if isinstance(msg, mavlink.MAVLink_unknown):
             self.dropped.add("unknown_id")
             return True
-        # passed the id and signature checks: the vehicle's own sequence numbers (from
-        # the address the link talks to: others are forgers or a second link)
-        if self.primary is None or addr == self.primary:
-            seq = msg.get_seq()
-            if self._last_seq is not None:
-                lost = (seq - self._last_seq - 1) % 256
-                if lost < 128:  # larger: a duplicate or reordering, not a loss
-                    self.vehicle_lost += lost
-            self._last_seq = seq
-            self.vehicle_received += 1
         if addr is not None:
             self.vehicle_addr = addr
         out.append(msg)
@@ -239,6 +253,12 @@ class Receiver:
         """The messages of one datagram, parsed on its own."""
         now = time.monotonic() if now is None else now
         out: list = []
+        n = len(data)
+        if n >= 8 and (data[0] == 0xFE and n == 8 + data[1]
+                       or data[0] == 0xFD and n >= 12
+                       and n == 12 + data[1] + (13 if data[2] & 0x01 else 0)):
+            self._frame(data, 0, n, addr, now, out)  # the usual case: exactly one frame
+            return out
         bad = 0
         for j, size in split_frames(data):
             if size is None:
@@ -299,12 +319,13 @@ class Link:
 
     def __init__(self, url: str, *, source_system: int, source_component: int,
                  vehicle: tuple[int, int] = (1, 1), rate_per_s: float = 2000.0,
-                 burst: float | None = None, max_keys: int = 64):
+                 burst: float | None = None, max_keys: int = 64,
+                 wanted: set[int] | None = None, debug_names: set[bytes] | None = None):
         self.url = url
         self.mav = mavlink.MAVLink(self, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
         self.rx = Receiver(self.mav, vehicle, rate_per_s=rate_per_s, burst=burst,
-                           max_keys=max_keys)
+                           max_keys=max_keys, wanted=wanted, debug_names=debug_names)
         self.datagrams = 0
         self.bytes = 0
         self.send_errors = BoundedCounter(8)

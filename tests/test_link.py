@@ -159,3 +159,15 @@ def test_fuzzed_datagrams_never_escape_the_receive_path(signing):
     assert res["dropped_keys"] <= 64 and res["foreign_keys"] <= 64 and res["buckets"] <= 64
     assert res["stream_buffer"] <= STREAM_BUFFER
     assert res["steps"] > 0  # the genuine part of the stream was controlled
+
+
+def test_only_wanted_ids_and_debug_names_are_decoded(paper):
+    mav = mavlink.MAVLink(None)
+    rx = Receiver(mav, (1, 1), wanted={mavlink.MAVLINK_MSG_ID_ATTITUDE,
+                                       mavlink.MAVLINK_MSG_ID_DEBUG_VECT},
+                  debug_names={b"VEL_WATER"})
+    att, pos, water = _frames(paper)
+    other = _bytes(mavlink.MAVLink_debug_vect_message(b"RANDOM1234", 1, 1, 2, 3))
+    got = [m.get_type() for d in (att, pos, water, other) for m in rx.datagram(d)]
+    assert got == ["ATTITUDE", "DEBUG_VECT"]
+    assert rx.dropped["unused"] == 2 and rx.vehicle_received == 4
