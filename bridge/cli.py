@@ -68,10 +68,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("config", help="scenario file (TOML): vessel, path, gains, [bridge] settings")
     b.add_argument("--connect", required=True, metavar="URL",
-                   help="pymavlink connection string, e.g. udpout:127.0.0.1:14550, "
-                        "udpin:0.0.0.0:14551, tcp:host:5760, /dev/ttyUSB0")
+                   help="pymavlink connection string: udpout:127.0.0.1:14550, "
+                        "udpin:0.0.0.0:14551 (or udp:), tcp:host:5760, /dev/ttyUSB0[,BAUD]")
     _bridge_options(b)
-    b.add_argument("--log", metavar="TLOG", help="append every packet in and out to this tlog")
+    b.add_argument("--log", metavar="TLOG",
+                   help="append to this tlog every packet sent and every received packet "
+                        "that passed the id, CRC and signature checks (the rest is counted)")
     b.add_argument("--state-csv", metavar="CSV",
                    help="write the controller state of every step (full precision)")
     b.add_argument("--duration", type=_positive_float, metavar="S",
