@@ -205,8 +205,11 @@ def _run_output_options(p, csv_default: str, json_default: str) -> None:
 def _bridge_options(b) -> None:
     b.add_argument("--encoder", choices=ENCODERS,
                    help="setpoint message (default: [bridge] encoder or manual_control)")
-    b.add_argument("--velocity-source", choices=("water", "ground"),
-                   help="default: [bridge] velocity_source or water")
+    b.add_argument("--velocity-source", choices=("water", "ground", "observer"),
+                   help="water: DEBUG_VECT VEL_WATER; ground: J^T(v_ground - vc_hat) (for "
+                        "comparison); observer: an EKF on GNSS, heading and the applied "
+                        "wrench ([observer]); default: [bridge] velocity_source or water, "
+                        "switching to observer when no VEL_WATER arrives")
     b.add_argument("--position-source", choices=("local", "global"),
                    help="LOCAL_POSITION_NED or GLOBAL_POSITION_INT (default: local)")
 

@@ -202,9 +202,7 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
     apply_overrides(data, overrides, source)
     top = _Section(source, data, "")
     model = _vessel(top.table("vessel"))
-    current = top.table("current")
-    current_ned = (current.number("north_m_s"), current.number("east_m_s"))
-    current.finish()
+    current_ned, current_model = _current(top.table("current"))
     path = _path(top.table("path"))
     speed = _speed(top.table("speed"))
     csec = top.table("controller")
@@ -259,6 +257,7 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
             plant_rate_hz=sim.number("plant_rate_hz", 100.0, positive=True),
             duration_s=sim.number("duration_s", 600.0, positive=True),
             sample_period_s=sim.number("sample_period_s", 1.0, positive=True),
+            current_model=current_model,
         )
         scenario.plant_steps_per_control  # noqa: B018  (validates the rate ratio)
     except ValueError as exc:
@@ -287,7 +286,7 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
     # Sections read by other layers (bridge daemon, plant endpoint) are kept raw and
     # validated by their readers; anything else is a typo.
     others = {}
-    for name in ("bridge", "plant"):
+    for name in ("bridge", "plant", "observer"):
         if name in data:
             others[name] = top.table(name).data
     top.finish()
@@ -332,6 +331,43 @@ def _vessel(sec: _Section) -> VesselModel:
         return VesselModel(M, tuple(terms), CoriolisModel(coriolis), tau_max)
     except ValueError as exc:
         raise sec.fail(None, str(exc)) from None
+
+
+CURRENT_TYPES = ("constant", "drift", "tidal")
+
+
+def _current(sec: _Section):
+    """[current]: v_c(0) = (north_m_s, east_m_s) and, for type "drift" or "tidal", a
+    time-varying model (sim.current). Returns (v_c(0), model or None)."""
+    from sim.current import DriftingCurrent, TidalCurrent
+
+    kind = sec.string("type", "constant", CURRENT_TYPES)
+    vc0 = (sec.number("north_m_s"), sec.number("east_m_s"))
+    model = None
+    try:
+        if kind == "drift":
+            model = DriftingCurrent(
+                vc0[0], vc0[1],
+                speed_rate_m_s2=sec.number("speed_rate_m_s_per_min", 0.0) / 60.0,
+                rotation_rate_rad_s=math.radians(sec.number("rotation_rate_deg_per_min",
+                                                            0.0)) / 60.0,
+                gm_speed_std_m_s=sec.number("gauss_markov_speed_std_m_s", 0.0,
+                                            non_negative=True),
+                gm_direction_std_rad=math.radians(sec.number(
+                    "gauss_markov_direction_std_deg", 0.0, non_negative=True)),
+                gm_time_constant_s=sec.number("gauss_markov_time_constant_s", 300.0,
+                                              positive=True),
+                seed=sec.integer("seed", 1, minimum=0),
+                duration_s=sec.number("gauss_markov_span_s", 7200.0, positive=True))
+        elif kind == "tidal":
+            model = TidalCurrent(
+                vc0[0], vc0[1], period_s=sec.number("rotation_period_s", positive=True),
+                speed_amplitude_m_s=sec.number("speed_amplitude_m_s", 0.0,
+                                               non_negative=True))
+    except ValueError as exc:
+        raise sec.fail(None, str(exc)) from None
+    sec.finish()
+    return vc0, model
 
 
 def _path(sec: _Section):

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import NamedTuple
 
@@ -41,6 +41,7 @@ from .codecs import (
     Rejected,
     WaterVelocity,
 )
+from .estimation import EstimatorSettings, VelocityEstimator
 from .mav import mavlink
 
 Vec3 = tuple[float, float, float]
@@ -49,6 +50,7 @@ Vec3 = tuple[float, float, float]
 class VelocitySource(StrEnum):
     WATER = "water"    # ν_r measured (DEBUG_VECT VEL_WATER): the paper's assumption
     GROUND = "ground"  # ν_r ≈ Jᵀ (v_ground − v̂_c), certainty equivalence
+    OBSERVER = "observer"  # ν̂_r, v̂_c of an observer on GNSS + heading + τ (estimation.py)
 
 
 class PositionSource(StrEnum):
@@ -76,9 +78,11 @@ class BridgeSettings:
     reboot_backstep_s: float = 1.0     # a clock going back more than this may be a reboot …
     reboot_confirm: int = 3            # … once this many messages agree on the new timeline
     water_velocity_name: str = codecs.WATER_VELOCITY_NAME
+    water_wait_s: float = 3.0  # wall clock: no VEL_WATER this long → observer (see tick)
     origin: tuple[float, float] | None = None  # (lat, lon) [deg] of the local NED (0, 0)
     #                                            for GLOBAL_POSITION_INT; None: first fix
     limits: Limits = field(default_factory=Limits)
+    observer: EstimatorSettings = field(default_factory=EstimatorSettings)  # [observer]
     rc: RcMapping = field(default_factory=RcMapping)
 
     def __post_init__(self) -> None:  # accept the enums' string values too
@@ -228,6 +232,9 @@ class BridgeCore:
         self.on_step = on_step
         self.counters = Counters()
         self.assembler = TelemetryAssembler(settings)
+        #: the observer velocity source (None for water and ground)
+        self.estimator = (VelocityEstimator(controller.model, settings.observer, initial_state)
+                          if settings.velocity_source is VelocitySource.OBSERVER else None)
         self.vehicle_seen = False
         self.streams_ok = False
         self.stale = False
@@ -248,6 +255,7 @@ class BridgeCore:
         #: extra figures of the link for the status line (the daemon's: packets lost)
         self.link_status: Callable[[], str] | None = None
         self._last_time_usec = 0
+        self._no_water_since: float | None = None
 
     # ---- messages in ------------------------------------------------------------------
     def handle(self, msg, now: float) -> list:
@@ -292,6 +300,8 @@ class BridgeCore:
                      "restarted, streams requested again")
             self._t_last = None
             self._prev = None
+            if self.estimator is not None:
+                self.estimator.reset(self.state)
             self.streams_ok = False
             self._acks = 0
             self._next_stream_request = -math.inf
@@ -303,7 +313,11 @@ class BridgeCore:
             return out
         if not self.vehicle_seen:
             return out
-        state = self.assembler.complete()
+        if self.estimator is not None:  # a step at each attitude once the observer runs
+            state = self.assembler.latest.get("attitude")
+            state = (state.t_us, state, None, None) if self.estimator.add(sample) else None
+        else:
+            state = self.assembler.complete()
         if state is None:
             return out
         t_us = state[0]
@@ -337,14 +351,17 @@ class BridgeCore:
                 prev_meas, prev_dot = self._prev
                 self.state = self.ctrl.advance(self.state, prev_meas, dt, True, prev_dot)
         psi = att.yaw_rad
-        if water is not None:
+        if self.estimator is not None:
+            meas = self.estimator.measurement(t_us, self.state)
+        elif water is not None:
             nu = (water.u_m_s, water.v_m_s, water.r_rad_s)
         else:  # ν_r ≈ Jᵀ (v_ground − v̂_c), with the current estimate of this instant
             c, s = math.cos(psi), math.sin(psi)
             dn = pos.v_north_m_s - self.state.vc_hat[0]
             de = pos.v_east_m_s - self.state.vc_hat[1]
             nu = (c * dn + s * de, -s * dn + c * de, att.yaw_rate_rad_s)
-        meas = Measurement((pos.north_m, pos.east_m, psi), nu)
+        if self.estimator is None:
+            meas = Measurement((pos.north_m, pos.east_m, psi), nu)
         ev = self.ctrl.evaluate(self.state.as_tuple(), meas)
         self._t_last = t_us
         self._prev = (meas, ev.state_dot)
@@ -355,6 +372,8 @@ class BridgeCore:
             self.log("controller produced a non-finite wrench: zero thrust sent")
             return out + [self._zero(now, t_us)]
         tau, clipped = saturate(ev.tau, self.tau_max)
+        if self.estimator is not None:
+            self.estimator.applied(t_us, tau)
         for i in range(3):
             self.counters.saturated[i] += clipped[i]
         time_usec = t_us
@@ -396,6 +415,8 @@ class BridgeCore:
 
     def _zero(self, now: float, t_us: int | None = None):
         t = self._last_time_usec if t_us is None else t_us
+        if self.estimator is not None:
+            self.estimator.applied(t, (0.0, 0.0, 0.0))
         self.counters.zero_setpoints += 1
         self._last_send_wall = now
         return codecs.encode_setpoint(
@@ -439,6 +460,7 @@ class BridgeCore:
                 self.log(f"waiting for the vehicle's heartbeat (system {self.s.vehicle_system_id}"
                          f", component {self.s.vehicle_component_id})")
             return out
+        self._maybe_switch_to_observer(now)
         complete = self.assembler.complete() is not None
         if not self.streams_ok and not (complete and self.counters.steps > 0):
             out += self._stream_requests(now)
@@ -469,6 +491,24 @@ class BridgeCore:
             self.log(self.status_line(now))
             self._next_status = now + self.s.status_period_s
         return out
+
+    def _maybe_switch_to_observer(self, now: float) -> None:
+        """Water velocity configured but none arrives while attitude and position do (for
+        water_wait_s of wall time, before any step): switch to the observer, once, saying so."""
+        if (self.s.velocity_source is not VelocitySource.WATER or self.counters.steps
+                or "water" in self.assembler.latest
+                or not {"attitude", "position"} <= set(self.assembler.latest)):
+            self._no_water_since = None
+            return
+        if self._no_water_since is None:
+            self._no_water_since = now
+        elif now - self._no_water_since >= self.s.water_wait_s:
+            self.log(f"no DEBUG_VECT {self.s.water_velocity_name} for "
+                     f"{now - self._no_water_since:.1f} s while attitude and position arrive: "
+                     "switching to the observer velocity source (GNSS + heading + model)")
+            self.s = replace(self.s, velocity_source=VelocitySource.OBSERVER)
+            self.assembler.need.discard("water")
+            self.estimator = VelocityEstimator(self.ctrl.model, self.s.observer, self.state)
 
     def status_line(self, now: float) -> str:
         c = self.counters

@@ -20,6 +20,7 @@ from . import checkpoint, signing
 from .codecs import Limits
 from .config import Config, ConfigError
 from .core import BridgeCore, BridgeSettings, StepRecord
+from .estimation import estimator_settings
 from .mav import mavutil
 from .output import CsvStream
 from .tlog import TlogWriter
@@ -47,6 +48,7 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
             status_period_s=sec.number("status_period_s", d.status_period_s, positive=True),
             report_hz=sec.number("report_hz", d.report_hz, positive=True),
             water_velocity_name=sec.string("water_velocity_name", d.water_velocity_name),
+            water_wait_s=sec.number("water_wait_s", d.water_wait_s, positive=True),
             origin=config.origin,
             limits=Limits(
                 max_speed_m_s=sec.number("max_speed_m_s", Limits.max_speed_m_s, positive=True),
@@ -56,6 +58,7 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
                     "max_yaw_rate_deg_s", math.degrees(Limits.max_yaw_rate_rad_s),
                     positive=True))),
             rc=config.rc,
+            observer=estimator_settings(config),
         )
     except ValueError as exc:
         raise sec.fail(None, str(exc)) from None

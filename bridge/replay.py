@@ -128,7 +128,7 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
 
     Without ``encoder_given`` the encoder is the one whose setpoints the log recorded
     (so that ``--check`` compares like with like). Without VEL_WATER from the vehicle
-    the ground velocity source is used. Both choices are stated in ``notes``.
+    the observer velocity source is used. Both choices are stated in ``notes``.
     """
     sc = config.scenario
     names = sc.model.unknown_names
@@ -137,10 +137,10 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
         raise FileNotFoundError(path)
     water, recorded_type = prescan(path, settings)
     if settings.velocity_source is VelocitySource.WATER and not water:
-        settings = replace(settings, velocity_source=VelocitySource.GROUND)
+        settings = replace(settings, velocity_source=VelocitySource.OBSERVER)
         notes.append(f"the log has no DEBUG_VECT {settings.water_velocity_name} from system "
                      f"{settings.vehicle_system_id}/{settings.vehicle_component_id}: "
-                     "using the ground velocity source")
+                     "using the observer velocity source")
     if recorded_type and not encoder_given and ENCODER_OF[recorded_type] != settings.encoder:
         settings = replace(settings, encoder=ENCODER_OF[recorded_type])
         notes.append(f"the log's setpoints are {recorded_type}: encoding with "

@@ -79,7 +79,8 @@ STATE_STREAMS = frozenset(STREAM_ORDER[1:])
 #: answer only when all of them, sent at one instant, have been delivered
 ANSWERED_STREAMS = frozenset({ATTITUDE, LOCAL_POSITION_NED, DEBUG_VECT})
 
-TRUTH_COLUMNS = ("t_ms", "t", "x", "y", "psi", "u_r", "v_r", "r", "tau_u", "tau_v", "tau_r")
+TRUTH_COLUMNS = ("t_ms", "t", "x", "y", "psi", "u_r", "v_r", "r", "tau_u", "tau_v", "tau_r",
+                 "vc_n", "vc_e")  # the true current v_c(t) [m/s]
 
 
 class TimeMode(StrEnum):
@@ -399,7 +400,8 @@ class TruthWriter:
 
     FLUSH_EVERY_S = 1.0
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, plant: Plant | None = None):
+        self._plant = plant
         self._file: IO[str] = open(path, "w", newline="", encoding="utf-8")
         self._csv = csv.writer(self._file)
         self._csv.writerow(TRUTH_COLUMNS)
@@ -408,7 +410,8 @@ class TruthWriter:
 
     def row(self, t_s: float, x: PlantState, tau: Vec3) -> None:
         # csv writes floats with repr: full precision
-        self._csv.writerow([time_boot_ms(t_s), t_s, *x, *tau])
+        vc = self._plant.current_at(t_s) if self._plant is not None else (math.nan, math.nan)
+        self._csv.writerow([time_boot_ms(t_s), t_s, *x, *tau, *vc])
         self._dirty = True
         self.flush_if_due()
 
@@ -482,7 +485,7 @@ class _Endpoint:
         scenario = config.scenario
         self.conn, self.config, self.settings = conn, config, settings
         self.truth, self.log, self.stop = truth, log, stop
-        self.plant = Plant(scenario.model, scenario.current_ned)
+        self.plant = scenario.plant
         self.x: PlantState = tuple(scenario.initial_plant_state)
         self.tau: Vec3 = (0.0, 0.0, 0.0)
         # Independent streams, so e.g. enabling loss does not change the sensor noise.
@@ -659,7 +662,7 @@ class _Endpoint:
             self.counters.telemetry_withheld += len(due)
             due = []
         state_due = any(m in STATE_STREAMS for m in due)
-        reading = self.sensors.read(self.x) if state_due else None
+        reading = self.sensors.read(self.x, t_s) if state_due else None
         for m in due:
             msg = telemetry_message(m, t_s, reading, self.config.origin or DEFAULT_ORIGIN)
             self.counters.telemetry_sent += 1
@@ -713,8 +716,8 @@ class _Endpoint:
             self.steps += 1
             if k == n_steps:
                 return
-            for _ in range(n_sub):
-                self.x = self.plant.rk4_step(self.x, self.tau, dt_p)
+            for i in range(n_sub):
+                self.x = self.plant.rk4_step(self.x, self.tau, dt_p, t + i * dt_p)
 
     def run_realtime(self, duration_s: float, speedup: float) -> None:
         """Per plant step: receive, apply, publish, integrate; paced by the wall clock."""
@@ -734,7 +737,7 @@ class _Endpoint:
             self.steps += 1
             if j == n_steps:
                 return
-            self.x = self.plant.rk4_step(self.x, self.tau, dt_p)
+            self.x = self.plant.rk4_step(self.x, self.tau, dt_p, t)
             tick = wall0 + (j + 1) * dt_p / speedup  # against the start: no drift
             lag = time.monotonic() - tick
             self.counters.max_lag_s = max(self.counters.max_lag_s, lag)
@@ -784,7 +787,7 @@ def run_plant(*, config: Config, listen: str, time_mode: str = TimeMode.LOCKSTEP
         return 2
     stop = stop if stop is not None else threading.Event()
     try:
-        truth = TruthWriter(truth_csv) if truth_csv else None
+        truth = TruthWriter(truth_csv, config.scenario.plant) if truth_csv else None
     except OSError as exc:
         log(f"plant: cannot write {truth_csv}: {exc.strerror or exc}")
         return 1

@@ -160,8 +160,8 @@ def sampled_steps(scenario: Scenario, ctrl, state0, duration_s: float, *,
         yield k, t, xp, state, meas, tau, sat, diag
         if k == n_steps:
             return
-        for _ in range(n_sub):
-            xp = plant.rk4_step(xp, tau, dt_p)
+        for i in range(n_sub):
+            xp = plant.rk4_step(xp, tau, dt_p, t + i * dt_p)
         state = next_state
 
 

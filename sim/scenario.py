@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from controller.adaptive import AdaptivePathFollower, ControllerState
 from controller.model import VesselModel
 
+from .current import CurrentModel
 from .plant import Plant, PlantState
 
 
@@ -29,6 +30,9 @@ class Scenario:
     plant_rate_hz: float = 100.0
     duration_s: float = 600.0
     sample_period_s: float = 1.0
+    #: a time-varying current (sim.current); None: the constant ``current_ned``, which
+    #: is then v_c(0)
+    current_model: CurrentModel | None = None
 
     def __post_init__(self) -> None:
         for name in ("control_rate_hz", "plant_rate_hz", "duration_s", "sample_period_s"):
@@ -38,7 +42,7 @@ class Scenario:
 
     @property
     def plant(self) -> Plant:
-        return Plant(self.model, self.current_ned)
+        return Plant(self.model, self.current_ned, self.current_model)
 
     @property
     def plant_steps_per_control(self) -> int:

@@ -66,11 +66,12 @@ class Sensors:
     def _noisy(self, value: float, std: float) -> float:
         return value + float(self._rng.normal(0.0, std)) if std > 0.0 else value
 
-    def read(self, x: PlantState) -> SensorReading:
-        """One reading of the true state ``x`` (ψ unwrapped) through the noise model."""
+    def read(self, x: PlantState, t: float = 0.0) -> SensorReading:
+        """One reading of the true state ``x`` (ψ unwrapped) at time t through the noise
+        model."""
         n = self._noise
         north, east, psi, u_r, v_r, r = x
-        v_north, v_east = self._plant.ground_velocity_ned(x)
+        v_north, v_east = self._plant.ground_velocity_ned(x, t)
         return SensorReading(
             north_m=self._noisy(north, n.position_std_m),
             east_m=self._noisy(east, n.position_std_m),

@@ -102,16 +102,16 @@ def test_a_damaged_foreign_style_log_replays_to_a_summary(paper_config, sitl_log
                 tmp_path / "s.json", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert "Traceback" not in p.stderr
-    assert "using the ground velocity source" in p.stderr
+    assert "using the observer velocity source" in p.stderr
     s = json.loads((tmp_path / "s.json").read_text())
-    assert s["velocity_source"] == "ground"
+    assert s["velocity_source"] == "observer"
     sk = s["skipped"]
     assert sk["other_component"] >= 2 * (n_vel // 60)
     assert sk["bad_data"] >= 3
     assert sk["bridge_output"] > 2000
     assert sk["unused_type"] >= 100  # PARAM_VALUE of the vehicle, skipped and counted
     assert s["steps"] > 1500
-    # the ground-source controller computes its own setpoints: they differ from the log's
+    # the observer-source controller computes its own setpoints: they differ from the log's
     assert s["comparison"]["steps_compared"] > 1500
 
 

@@ -1,0 +1,186 @@
+"""The observer velocity source: decoded telemetry → :class:`VelocityObserver` → ν̂_r.
+
+Sits between the :class:`bridge.core.TelemetryAssembler` and the controller. Every
+accepted sample is given to the observer with its vehicle timestamp (attitude: heading
+and yaw rate; a position fix: position and, if enabled, velocity over ground); a control
+step is due at each attitude sample once the observer has started, and the controller
+then gets the observer's (η̂, ν̂_r) predicted to that instant. After the step the core
+reports the wrench it sent (saturated), which drives the observer's model from then on.
+
+Used by the bridge, replay (the same :class:`BridgeCore`) and the in-process sampled
+simulation (``sim.observed``), so all three run the same code.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from controller.adaptive import ControllerState, Measurement
+from controller.model import VesselModel
+from controller.observer import Estimate, ObserverSnapshot, ObserverTuning, VelocityObserver
+
+from .codecs import Attitude, Position
+
+
+class ObserverDamping(StrEnum):
+    """Which uncertain damping coefficients the observer's model uses."""
+
+    CONTROLLER = "controller"  # the controller's current φ̂ (shared with the adaptation)
+    NOMINAL = "nominal"        # the configured initial estimates φ̂(0), held
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    tuning: ObserverTuning = field(default_factory=ObserverTuning)
+    damping: ObserverDamping = ObserverDamping.CONTROLLER
+    use_ground_velocity: bool = True
+    #: a restored observer state is used only if the first fix is within this of it
+    #: [s, vehicle time]; otherwise the observer restarts, keeping the current estimate
+    resume_window_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "damping", ObserverDamping(self.damping))
+
+
+class VelocityEstimator:
+    """Feeds the observer from decoded samples and gives the controller its measurement."""
+
+    def __init__(self, model: VesselModel, settings: EstimatorSettings,
+                 initial: ControllerState):
+        self.s = settings
+        self.model = model
+        self._initial = initial
+        self.observer = VelocityObserver(model, settings.tuning, initial.phi_hat)
+        self._attitude: Attitude | None = None
+        self._pending: ObserverSnapshot | None = None  # restored from a checkpoint
+        self.last: Estimate | None = None
+
+    @property
+    def started(self) -> bool:
+        return self.observer.started
+
+    def reset(self, state: ControllerState | None = None) -> None:
+        """A new timeline (vehicle reboot): start again at the next fix, keeping the
+        current estimate of ``state`` (or the last one)."""
+        cur = self.observer.estimate(self.observer.t_us).current if self.started else None
+        self.observer = VelocityObserver(self.model, self.s.tuning, self.observer.phi_u)
+        self._attitude = None
+        if cur is not None:
+            self._initial = self._initial._replace(vc_hat=cur)
+        if state is not None:
+            self._initial = state
+
+    def restore(self, snap: ObserverSnapshot) -> None:
+        """Resume from a checkpointed observer state at the first fix (see resume_window_s)."""
+        self._pending = snap
+
+    def snapshot(self) -> ObserverSnapshot | None:
+        return self.observer.snapshot() if self.started else None
+
+    def add(self, sample) -> bool:
+        """Give an accepted sample to the observer. True if a control step is due now
+        (an attitude sample, observer running)."""
+        obs = self.observer
+        if isinstance(sample, Attitude):
+            self._attitude = sample
+            if obs.started:
+                obs.measure(sample.t_us, "heading", (sample.yaw_rad,))
+                obs.measure(sample.t_us, "yaw_rate", (sample.yaw_rate_rad_s,))
+                return True
+            return False
+        if isinstance(sample, Position):
+            if not obs.started:
+                self._start(sample)
+                return False
+            obs.measure(sample.t_us, "position", (sample.north_m, sample.east_m))
+            if self.s.use_ground_velocity:
+                obs.measure(sample.t_us, "ground_velocity",
+                            (sample.v_north_m_s, sample.v_east_m_s))
+        return False
+
+    def _start(self, pos: Position) -> None:
+        att = self._attitude
+        if att is None:
+            return  # a heading is needed too
+        snap, self._pending = self._pending, None
+        obs = self.observer
+        if snap is not None:
+            if abs(pos.t_us - snap.t_us) <= self.s.resume_window_s * 1e6:
+                obs.restore(snap)
+                obs.measure(pos.t_us, "position", (pos.north_m, pos.east_m))
+                return
+            self._initial = self._initial._replace(vc_hat=(snap.x[6], snap.x[7]))
+        vg = (pos.v_north_m_s, pos.v_east_m_s) if self.s.use_ground_velocity else None
+        obs.start(pos.t_us, pos.north_m, pos.east_m, att.yaw_rad, self._initial.vc_hat, vg,
+                  att.yaw_rate_rad_s)
+
+    def measurement(self, t_us: int, state: ControllerState) -> Measurement:
+        """The controller's measurement at ``t_us``: the observer's η̂ and ν̂_r there."""
+        if self.s.damping is ObserverDamping.CONTROLLER:
+            self.observer.set_damping(state.phi_hat)
+        est = self.observer.estimate(t_us)
+        self.last = est
+        return Measurement(est.eta, est.nu_r)
+
+    def applied(self, t_us: int, tau) -> None:
+        """The wrench sent at ``t_us`` (saturated; zero when the bridge zeroes thrust)."""
+        if all(math.isfinite(v) for v in tau):
+            self.observer.set_input(t_us, tuple(tau))
+
+    def counters(self) -> dict:
+        o = self.observer
+        return {"accepted": dict(o.accepted), "rejected": dict(o.rejected),
+                "too_late": o.too_late, "reacquired": o.reacquired}
+
+
+def estimator_settings(config) -> EstimatorSettings:
+    """The ``[observer]`` section of a scenario file, validated (units in the key names,
+    angles in degrees, unknown keys are errors). Raises ConfigError."""
+    sec = config.section("observer")
+    d = ObserverTuning()
+    e = EstimatorSettings()
+    try:
+        tuning = ObserverTuning(
+            position_std_m=sec.number("position_std_m", d.position_std_m, positive=True),
+            ground_velocity_std_m_s=sec.number("ground_velocity_std_m_s",
+                                               d.ground_velocity_std_m_s, positive=True),
+            heading_std_rad=math.radians(sec.number(
+                "heading_std_deg", math.degrees(d.heading_std_rad), positive=True)),
+            yaw_rate_std_rad_s=math.radians(sec.number(
+                "yaw_rate_std_deg_s", math.degrees(d.yaw_rate_std_rad_s), positive=True)),
+            force_noise_N=(
+                sec.number("force_noise_surge_N", d.force_noise_N[0], non_negative=True),
+                sec.number("force_noise_sway_N", d.force_noise_N[1], non_negative=True),
+                sec.number("force_noise_yaw_N_m", d.force_noise_N[2], non_negative=True)),
+            current_walk_m_s_sqrt_s=sec.number("current_walk_m_s_sqrt_s",
+                                               d.current_walk_m_s_sqrt_s, non_negative=True),
+            initial_position_std_m=sec.number("initial_position_std_m",
+                                              d.initial_position_std_m, positive=True),
+            initial_heading_std_rad=math.radians(sec.number(
+                "initial_heading_std_deg", math.degrees(d.initial_heading_std_rad),
+                positive=True)),
+            initial_velocity_std_m_s=sec.number("initial_velocity_std_m_s",
+                                                d.initial_velocity_std_m_s, positive=True),
+            initial_yaw_rate_std_rad_s=math.radians(sec.number(
+                "initial_yaw_rate_std_deg_s", math.degrees(d.initial_yaw_rate_std_rad_s),
+                positive=True)),
+            initial_current_std_m_s=sec.number("initial_current_std_m_s",
+                                               d.initial_current_std_m_s, positive=True),
+            gate_chi2=sec.number("gate_chi2", d.gate_chi2, positive=True),
+            gate_reset_count=sec.integer("gate_reset_count", d.gate_reset_count, minimum=1),
+            history_s=sec.number("history_s", d.history_s, non_negative=True),
+            max_step_s=sec.number("max_step_s", d.max_step_s, positive=True),
+        )
+        out = EstimatorSettings(
+            tuning=tuning,
+            damping=sec.string("damping", e.damping.value,
+                               tuple(m.value for m in ObserverDamping)),
+            use_ground_velocity=sec.boolean("use_ground_velocity", e.use_ground_velocity),
+            resume_window_s=sec.number("resume_window_s", e.resume_window_s, positive=True),
+        )
+    except ValueError as exc:
+        raise sec.fail(None, str(exc)) from None
+    sec.finish()
+    return out
