@@ -14,7 +14,7 @@ simulation (``sim.observed``), so all three run the same code.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
 from controller.adaptive import ControllerState, Measurement
@@ -27,6 +27,7 @@ from .codecs import Attitude, Position
 class ObserverDamping(StrEnum):
     """Which uncertain damping coefficients the observer's model uses."""
 
+    ESTIMATED = "estimated"    # the observer estimates φ_u itself, from φ̂(0) (joint EKF)
     CONTROLLER = "controller"  # the controller's current φ̂ (shared with the adaptation)
     NOMINAL = "nominal"        # the configured initial estimates φ̂(0), held
 
@@ -34,7 +35,7 @@ class ObserverDamping(StrEnum):
 @dataclass(frozen=True)
 class EstimatorSettings:
     tuning: ObserverTuning = field(default_factory=ObserverTuning)
-    damping: ObserverDamping = ObserverDamping.CONTROLLER
+    damping: ObserverDamping = ObserverDamping.ESTIMATED
     use_ground_velocity: bool = True
     #: a restored observer state is used only if the first fix is within this of it
     #: [s, vehicle time]; otherwise the observer restarts, keeping the current estimate
@@ -42,6 +43,8 @@ class EstimatorSettings:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "damping", ObserverDamping(self.damping))
+        object.__setattr__(self, "tuning", replace(
+            self.tuning, estimate_damping=self.damping is ObserverDamping.ESTIMATED))
 
 
 class VelocityEstimator:

@@ -79,6 +79,11 @@ class ObserverTuning:
     gate_reset_count: int = 20       # consecutive rejections of one kind → re-acquire
     history_s: float = 1.0           # how late a measurement may arrive
     max_step_s: float = 0.05         # longest integration step of the prediction
+    #: estimate the uncertain damping coefficients φ_u as states too (joint estimation),
+    #: starting from the given φ_u with this relative standard deviation
+    estimate_damping: bool = True
+    initial_damping_rel_std: float = 0.5
+    damping_walk_rel_sqrt_s: float = 1e-3  # random walk of φ_u, relative to |φ_u(0)|
 
     def __post_init__(self) -> None:
         for name in ("position_std_m", "ground_velocity_std_m_s", "heading_std_rad",
@@ -122,7 +127,8 @@ class ObserverSnapshot(NamedTuple):
             tau, phi = [float(v) for v in d["tau"]], [float(v) for v in d["phi_u"]]
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"observer state malformed ({exc})") from None
-        if len(x) != N_STATES or len(P) != N_STATES ** 2 or len(tau) != 3 or len(phi) != n_u:
+        if (len(x) not in (N_STATES, N_STATES + n_u) or len(P) != len(x) ** 2 or len(tau) != 3
+                or len(phi) != n_u):
             raise ValueError("observer state has the wrong number of entries")
         if not all(math.isfinite(v) for v in (*x, *P, *tau, *phi)):
             raise ValueError("observer state has non-finite numbers")
@@ -163,6 +169,11 @@ class VelocityObserver:
         if len(phi) != n_u:
             raise ValueError(f"phi_u needs {n_u} entries")
         self._phi_u = tuple(phi)
+        self._phi0 = tuple(phi)
+        self.n_p = n_u if tuning.estimate_damping else 0
+        self.n = N_STATES + self.n_p
+        # φ_u stays on the side of zero it starts on, within 10 |φ_u(0)| (dissipative)
+        self._phi_box = tuple((min(0.0, 10.0 * p), max(0.0, 10.0 * p)) for p in phi)
         self._known = model.known_table_terms
         self._unknown = tuple(zip(model.unknown_rows, model.unknown_table_index, strict=True))
         self._M = model.mass_matrix
@@ -171,10 +182,15 @@ class VelocityObserver:
         qf = np.asarray(tuning.force_noise_N) ** 2
         Mi = self._Mi
         self._Q_nu = Mi @ np.diag(qf) @ Mi.T        # acceleration noise density
-        self._q_c = tuning.current_walk_m_s_sqrt_s ** 2
+        Q = np.zeros((self.n, self.n))
+        Q[U:R + 1, U:R + 1] = self._Q_nu
+        Q[VCN, VCN] = Q[VCE, VCE] = tuning.current_walk_m_s_sqrt_s ** 2
+        for j in range(self.n_p):
+            Q[N_STATES + j, N_STATES + j] = (tuning.damping_walk_rel_sqrt_s * phi[j]) ** 2
+        self._Q = Q  # process noise density
         self.t_us: int | None = None                 # time of the filter (last event)
-        self.x = np.zeros(N_STATES)
-        self.P = np.eye(N_STATES)
+        self.x = np.zeros(self.n)
+        self.P = np.eye(self.n)
         self.tau: Vec3 = (0.0, 0.0, 0.0)
         self._inputs: list[tuple[int, Vec3]] = []    # (from t_us, τ), sorted, history
         self._snaps: list[tuple[_Event, ObserverSnapshot]] = []  # after each event
@@ -192,6 +208,9 @@ class VelocityObserver:
 
     @property
     def phi_u(self) -> tuple[float, ...]:
+        """The damping coefficients of the model now (estimated ones if estimate_damping)."""
+        if self.n_p:
+            return tuple(float(v) for v in self.x[N_STATES:])
         return self._phi_u
 
     def start(self, t_us: int, north: float, east: float, psi: float,
@@ -200,7 +219,8 @@ class VelocityObserver:
         """Initialise at a first fix. ν_r from the ground velocity minus ``current`` if
         given, else zero; the covariance from the tuning's initial standard deviations."""
         tn = self.tuning
-        x = np.zeros(N_STATES)
+        x = np.zeros(self.n)
+        x[N_STATES:] = self._phi_u[:self.n_p] if self.n_p else ()
         x[NORTH], x[EAST], x[PSI], x[R] = north, east, wrap_angle(psi), yaw_rate
         x[VCN], x[VCE] = current
         if v_ground is not None:
@@ -212,7 +232,9 @@ class VelocityObserver:
                          + [tn.initial_heading_std_rad ** 2]
                          + [tn.initial_velocity_std_m_s ** 2] * 2
                          + [tn.initial_yaw_rate_std_rad_s ** 2]
-                         + [tn.initial_current_std_m_s ** 2] * 2)
+                         + [tn.initial_current_std_m_s ** 2] * 2
+                         + [max(1e-12, (tn.initial_damping_rel_std * p) ** 2)
+                            for p in self._phi0[:self.n_p]])
         self.t_us = int(t_us)
         self._inputs = [(self.t_us, self.tau)]
         self._snaps = []
@@ -227,9 +249,9 @@ class VelocityObserver:
     def restore(self, snap: ObserverSnapshot) -> None:
         """Continue from a snapshot (a checkpoint); the history of late measurements is
         lost (a measurement older than the snapshot is counted as too late)."""
-        P = np.asarray(snap.P, dtype=float).reshape(N_STATES, N_STATES)
-        if len(snap.phi_u) != len(self._phi_u):
-            raise ValueError("observer snapshot has other damping terms")
+        if len(snap.phi_u) != len(self._phi_u) or len(snap.x) != self.n:
+            raise ValueError("observer snapshot has other damping terms or states")
+        P = np.asarray(snap.P, dtype=float).reshape(self.n, self.n)
         self.x = np.asarray(snap.x, dtype=float)
         self.P = 0.5 * (P + P.T)
         self.t_us = int(snap.t_us)
@@ -239,7 +261,8 @@ class VelocityObserver:
         self._snaps = []
 
     def set_damping(self, phi_u: Sequence[float]) -> None:
-        """Use these coefficients for the uncertain damping terms from now on."""
+        """Use these coefficients for the uncertain damping terms from now on (ignored
+        while the observer estimates them itself)."""
         phi = tuple(float(p) for p in phi_u)
         if len(phi) != len(self._phi_u):
             raise ValueError(f"phi_u needs {len(self._phi_u)} entries")
@@ -257,7 +280,7 @@ class VelocityObserver:
             self.tau = tau
 
     # ---- the model --------------------------------------------------------------------
-    def _nu_dot(self, u: float, v: float, r: float, tau: Vec3) -> np.ndarray:
+    def _nu_dot(self, u: float, v: float, r: float, tau: Vec3, phi) -> np.ndarray:
         M = self._M
         pu = M[0][0] * u + M[0][1] * v + M[0][2] * r
         pv = M[1][0] * u + M[1][1] * v + M[1][2] * r
@@ -266,19 +289,24 @@ class VelocityObserver:
         f = [tau[0] + pv * r, tau[1] - pu * r, tau[2] - c2]
         for row, i, coef in self._known:
             f[row] += coef * tab[i]
-        for (row, i), coef in zip(self._unknown, self._phi_u, strict=True):
+        for (row, i), coef in zip(self._unknown, phi, strict=True):
             f[row] += coef * tab[i]
         return self._Mi @ np.asarray(f)
+
+    def _phi(self, x: np.ndarray):
+        return x[N_STATES:] if self.n_p else self._phi_u
 
     def _f(self, x: np.ndarray, tau: Vec3) -> np.ndarray:
         c, s = math.cos(x[PSI]), math.sin(x[PSI])
         u, v, r = x[U], x[V], x[R]
-        nd = self._nu_dot(u, v, r, tau)
-        return np.array([c * u - s * v + x[VCN], s * u + c * v + x[VCE], r,
-                         nd[0], nd[1], nd[2], 0.0, 0.0])
+        nd = self._nu_dot(u, v, r, tau, self._phi(x))
+        out = np.zeros(self.n)
+        out[:6] = (c * u - s * v + x[VCN], s * u + c * v + x[VCE], r, nd[0], nd[1], nd[2])
+        return out
 
     def _jacobian(self, x: np.ndarray, tau: Vec3) -> np.ndarray:
-        A = np.zeros((N_STATES, N_STATES))
+        A = np.zeros((self.n, self.n))
+        phi = self._phi(x)
         c, s = math.cos(x[PSI]), math.sin(x[PSI])
         u, v = x[U], x[V]
         A[NORTH, PSI], A[NORTH, U], A[NORTH, V], A[NORTH, VCN] = -s * u - c * v, c, -s, 1.0
@@ -290,7 +318,12 @@ class VelocityObserver:
             a, b = list(nu), list(nu)
             a[j] += h
             b[j] -= h
-            A[U:R + 1, U + j] = (self._nu_dot(*a, tau) - self._nu_dot(*b, tau)) / (2.0 * h)
+            A[U:R + 1, U + j] = (self._nu_dot(*a, tau, phi)
+                                 - self._nu_dot(*b, tau, phi)) / (2.0 * h)
+        if self.n_p:  # ∂ν̇/∂φ_j = M⁻¹ e_row(j) · regressor_j(ν_r)
+            tab = regressor_table(x[U], x[V], x[R])
+            for j, (row, i) in enumerate(self._unknown):
+                A[U:R + 1, N_STATES + j] = self._Mi[:, row] * tab[i]
         return A
 
     def _rk4(self, x: np.ndarray, tau: Vec3, h: float) -> np.ndarray:
@@ -329,17 +362,14 @@ class VelocityObserver:
                 if P is not None:
                     A = self._jacobian(x, tau)
                     Ah = A * h
-                    F = np.eye(N_STATES) + Ah + 0.5 * Ah @ Ah
-                    Q = np.zeros((N_STATES, N_STATES))
-                    Q[U:R + 1, U:R + 1] = self._Q_nu * h
-                    Q[VCN, VCN] = Q[VCE, VCE] = self._q_c * h
-                    P = F @ P @ F.T + Q
+                    F = np.eye(self.n) + Ah + 0.5 * Ah @ Ah
+                    P = F @ P @ F.T + self._Q * h
                 x = self._rk4(x, tau, h)
         return x, P, tau_end
 
     # ---- measurements -----------------------------------------------------------------
     def _h(self, kind: str, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        H = np.zeros((KINDS[kind], N_STATES))
+        H = np.zeros((KINDS[kind], self.n))
         if kind == "position":
             H[0, NORTH] = H[1, EAST] = 1.0
             return np.array([x[NORTH], x[EAST]]), H
@@ -390,7 +420,9 @@ class VelocityObserver:
             K = P @ H.T @ Si
             x = x + K @ y
             x[PSI] = wrap_angle(x[PSI])
-            IKH = np.eye(N_STATES) - K @ H
+            for j, (lo, hi) in enumerate(self._phi_box[:self.n_p]):
+                x[N_STATES + j] = min(hi, max(lo, x[N_STATES + j]))
+            IKH = np.eye(self.n) - K @ H
             P = IKH @ P @ IKH.T + K @ Rm @ K.T
             self.accepted[ev.kind] += 1
         else:
@@ -437,7 +469,7 @@ class VelocityObserver:
     def _load(self, snap: ObserverSnapshot) -> None:
         self.t_us = snap.t_us
         self.x = np.asarray(snap.x)
-        self.P = np.asarray(snap.P).reshape(N_STATES, N_STATES)
+        self.P = np.asarray(snap.P).reshape(self.n, self.n)
         self.tau = snap.tau
 
     def _remember(self, ev: _Event) -> None:
