@@ -4,6 +4,9 @@ So that a bridge killed mid-run (SIGKILL, power loss) and started again keeps wh
 had learnt of the current and the damping instead of starting 30 % off again. The file
 is JSON, replaced atomically (temporary file, fsync, rename): a reader sees the old
 checkpoint or the new one, never half of one.
+
+Version 2 adds the observer's state (``"observer"``, see ``controller.observer``) when the
+bridge runs the observer velocity source; version-1 files (no observer) still load.
 """
 
 from __future__ import annotations
@@ -13,10 +16,12 @@ import math
 import time
 
 from controller.adaptive import ControllerState
+from controller.observer import ObserverSnapshot
 
 from .output import write_json
 
-VERSION = 1
+VERSION = 2
+READABLE = (1, 2)
 
 
 class CheckpointError(Exception):
@@ -24,8 +29,9 @@ class CheckpointError(Exception):
 
 
 def save(path: str, state: ControllerState, unknown_names, t_us: int,
-         wall_s: float | None = None) -> None:
-    write_json(path, {
+         wall_s: float | None = None, observer: ObserverSnapshot | None = None) -> None:
+    extra = {} if observer is None else {"observer": observer.as_dict()}
+    write_json(path, {**extra,
         "version": VERSION, "unknown_names": list(unknown_names),
         "gamma": state.gamma, "gamma_dot": state.gamma_dot,
         "vc_hat": list(state.vc_hat), "phi_hat": list(state.phi_hat),
@@ -37,6 +43,13 @@ def save(path: str, state: ControllerState, unknown_names, t_us: int,
 def load(path: str, unknown_names) -> tuple[ControllerState, float]:
     """(state, age in seconds). Raises FileNotFoundError if absent, CheckpointError if
     unusable (other terms, non-finite numbers, not JSON)."""
+    state, age, _ = load_all(path, unknown_names)
+    return state, age
+
+
+def load_all(path: str, unknown_names
+             ) -> tuple[ControllerState, float, ObserverSnapshot | None]:
+    """(state, age in seconds, observer state or None); errors as :func:`load`."""
     try:
         with open(path, encoding="utf-8") as fh:
             d = json.load(fh)
@@ -45,8 +58,9 @@ def load(path: str, unknown_names) -> tuple[ControllerState, float]:
     except (OSError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {path}: unreadable: {exc}") from None
     try:
-        if d["version"] != VERSION:
-            raise CheckpointError(f"checkpoint {path}: version {d['version']} not {VERSION}")
+        if d["version"] not in READABLE:
+            raise CheckpointError(f"checkpoint {path}: version {d['version']}, this bridge "
+                                  f"reads versions {', '.join(map(str, READABLE))}")
         if list(d["unknown_names"]) != list(unknown_names):
             raise CheckpointError(f"checkpoint {path}: estimates of {d['unknown_names']}, "
                                   f"the config estimates {list(unknown_names)}")
@@ -57,6 +71,12 @@ def load(path: str, unknown_names) -> tuple[ControllerState, float]:
             raise CheckpointError(f"checkpoint {path}: missing or non-finite numbers")
         state = ControllerState.from_sequence(nums)
         age = max(0.0, time.time() - float(d.get("written_unix_s", time.time())))
+        snap = None
+        if d.get("observer") is not None:
+            try:
+                snap = ObserverSnapshot.from_dict(d["observer"], len(unknown_names))
+            except ValueError as exc:
+                raise CheckpointError(f"checkpoint {path}: {exc}") from None
     except (KeyError, TypeError) as exc:
         raise CheckpointError(f"checkpoint {path}: malformed ({exc})") from None
-    return state, age
+    return state, age, snap

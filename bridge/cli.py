@@ -7,6 +7,7 @@ line on stderr, never a traceback).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 
@@ -56,6 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continuous: plant+controller by solve_ivp (reference); sampled: "
                         "plant RK4 at plant_rate_hz, controller at rate_hz with zero-order "
                         "hold (default)")
+    s.add_argument("--velocity-source", choices=("water", "ground", "observer"),
+                   help="sampled mode through the simulated sensors ([plant] noise, gnss_hz, "
+                        "gnss_latency_s, seed; quantised like GLOBAL_POSITION_INT with "
+                        "[bridge] position_source = global), the controller's nu_r from "
+                        "this source as in the bridge; without it the controller sees the "
+                        "plant's exact state")
     _run_output_options(s, "run.csv", "summary.json")
     _set_option(s)
     s.set_defaults(func=_cmd_sim)
@@ -331,7 +338,7 @@ def _load(path: str, sets=()):
 
 
 def run_sim(*, config_path: str, mode: str = "sampled", duration_s: float | None = None,
-            sample_period_s: float | None = None,
+            sample_period_s: float | None = None, velocity_source: str | None = None,
             overrides=()) -> tuple[list[str], list[dict], dict]:
     """Run a scenario in process; return (columns, rows, summary)."""
     from sim.metrics import summarize
@@ -340,20 +347,65 @@ def run_sim(*, config_path: str, mode: str = "sampled", duration_s: float | None
     cfg = _load(config_path, overrides)
     sc = cfg.scenario
     try:
-        res = run(sc, mode=Mode(mode), duration_s=duration_s, sample_period_s=sample_period_s)
+        if velocity_source is None:
+            res = run(sc, mode=Mode(mode), duration_s=duration_s,
+                      sample_period_s=sample_period_s)
+        else:
+            if mode != "sampled":
+                raise UsageError("--velocity-source needs --mode sampled")
+            res = _run_through_sensors(cfg, velocity_source, duration_s, sample_period_s)
     except ValueError as exc:
         raise UsageError(f"{config_path}: {exc}") from None
-    summary = summarize(res.rows, sc.model.unknown_names, current_ned=sc.current_ned,
+    vc_true = sc.plant.current_at(res.rows[-1]["t"]) if res.rows else sc.current_ned
+    summary = summarize(res.rows, sc.model.unknown_names, current_ned=vc_true,
                         phi_u_true=sc.phi_u_true)
     summary.update(mode=mode, wall_s=res.wall_s, control_rate_hz=sc.control_rate_hz,
                    plant_rate_hz=sc.plant_rate_hz, config=config_path)
+    est = getattr(res, "estimator", None)
+    if velocity_source is not None:
+        summary["velocity_source"] = velocity_source
+    if est is not None:
+        summary["observer"] = est.counters()
+        last = res.rows[-1]
+        if last.get("obs_vc_n") is not None:
+            summary["observer"]["vc_err_m_s"] = math.hypot(last["obs_vc_n"] - vc_true[0],
+                                                           last["obs_vc_e"] - vc_true[1])
     return list(res.columns), res.rows, summary
+
+
+def _run_through_sensors(cfg, source: str, duration_s, sample_period_s):
+    """sim.observed with the config's [plant] sensors and GNSS, [observer] and [bridge]."""
+    from sim.mavlink_plant import plant_settings
+    from sim.observed import GnssModel, run_observed
+
+    from .config import DEFAULT_ORIGIN
+    from .core import PositionSource
+    from .estimation import estimator_settings
+
+    try:
+        ps = plant_settings(cfg)
+        bs = _bridge_settings_of(cfg)
+        est = estimator_settings(cfg)
+    except config_mod.ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    sc = cfg.scenario
+    gnss = GnssModel(rate_hz=ps.gnss_hz or sc.control_rate_hz, latency_s=ps.gnss_latency_s,
+                     quantised=bs.position_source is PositionSource.GLOBAL,
+                     origin=cfg.origin or DEFAULT_ORIGIN)
+    return run_observed(sc, source=source, noise=ps.noise, gnss=gnss, estimator=est,
+                        seed=ps.seed, duration_s=duration_s, sample_period_s=sample_period_s)
+
+
+def _bridge_settings_of(cfg):
+    from .daemon import bridge_settings
+
+    return bridge_settings(cfg)
 
 
 def _cmd_sim(args) -> int:
     cols, rows, summary = run_sim(config_path=args.config, mode=args.mode,
                                   duration_s=args.duration, sample_period_s=args.sample_period,
-                                  overrides=args.set)
+                                  velocity_source=args.velocity_source, overrides=args.set)
     write_csv(args.out, cols, rows)
     write_json(args.summary, summary)
     print(human_summary(summary))

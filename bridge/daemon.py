@@ -143,9 +143,10 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
         resources.callback(states.close)
     on_step = (lambda rec: states.write(state_row(rec, names))) if states else None
     initial = sc.initial_controller_state
+    observer_snap = None
     if checkpoint_path:
         try:
-            initial, age = checkpoint.load(checkpoint_path, names)
+            initial, age, observer_snap = checkpoint.load_all(checkpoint_path, names)
             log(f"resumed from checkpoint {checkpoint_path} ({age:.1f} s old): gamma "
                 f"{initial.gamma:.3f}, current ({initial.vc_hat[0]:+.3f}, "
                 f"{initial.vc_hat[1]:+.3f}) m/s")
@@ -155,6 +156,8 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
             log(f"{exc}: starting fresh")
     core = BridgeCore(sc.controller, initial, settings,
                       sc.model.tau_max, sc.control_rate_hz, log=log, on_step=on_step)
+    if observer_snap is not None and core.estimator is not None:
+        core.estimator.restore(observer_snap)
     # packets lost, as pymavlink infers from gaps in each sender's sequence numbers
     core.link_status = lambda: f"dropped {conn.mav_loss} of {conn.mav_count + conn.mav_loss}"
     log(f"connected to {connect}; encoder {settings.encoder}, velocity source "
@@ -171,7 +174,8 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
         rec = core.last_record
         if checkpoint_path and rec is not None:
             try:
-                checkpoint.save(checkpoint_path, rec.state, names, rec.t_us)
+                checkpoint.save(checkpoint_path, rec.state, names, rec.t_us, observer=(
+                    core.estimator.snapshot() if core.estimator is not None else None))
             except OSError as exc:
                 log(f"could not write checkpoint {checkpoint_path}: {exc}")
 

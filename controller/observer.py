@@ -68,7 +68,7 @@ class ObserverTuning:
     ground_velocity_std_m_s: float = 0.05
     heading_std_rad: float = math.radians(0.3)
     yaw_rate_std_rad_s: float = math.radians(0.1)
-    force_noise_N: Vec3 = (5.0, 5.0, 2.0)
+    force_noise_N: Vec3 = (1.0, 1.0, 0.5)
     current_walk_m_s_sqrt_s: float = 2e-3
     initial_position_std_m: float = 1.0
     initial_heading_std_rad: float = math.radians(5.0)

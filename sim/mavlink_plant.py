@@ -132,6 +132,10 @@ class PlantSettings:
     connect_timeout_s: float = 30.0
     outage_start_s: float = math.inf   # a telemetry outage (fault injection), sim time
     outage_s: float = 0.0
+    #: GNSS model: position fixes at gnss_hz (0: every position message is a fresh fix,
+    #: as before), each published gnss_latency_s later, stamped with the fix's time
+    gnss_hz: float = 0.0
+    gnss_latency_s: float = 0.0
 
     def in_outage(self, t_s: float) -> bool:
         return self.outage_start_s <= t_s < self.outage_start_s + self.outage_s
@@ -187,6 +191,8 @@ def plant_settings(config: Config) -> PlantSettings:
         outage_start_s=sec.number("telemetry_outage_start_s", math.inf, non_negative=True)
         if "telemetry_outage_start_s" in sec.data else math.inf,
         outage_s=sec.number("telemetry_outage_s", 0.0, non_negative=True),
+        gnss_hz=sec.number("gnss_hz", 0.0, non_negative=True),
+        gnss_latency_s=sec.number("gnss_latency_s", 0.0, non_negative=True),
     )
     sec.finish()
     return settings
@@ -506,6 +512,10 @@ class _Endpoint:
         self.timed_out = False
         self.t_s = 0.0
         self.steps = 0
+        self._fixes: list[tuple[float, SensorReading]] = []  # GNSS fixes not yet available
+        self._fix_due = 0.0
+        self._fix_sent: dict[int, float] = {}  # position stream → stamp of its last fix
+        self._latest_fix: tuple[float, SensorReading] | None = None
 
     # -- receiving ----------------------------------------------------------------------
 
@@ -661,10 +671,25 @@ class _Endpoint:
         if due and self.settings.in_outage(t_s):  # injected outage: nothing leaves
             self.counters.telemetry_withheld += len(due)
             due = []
+        gnss = self.settings.gnss_hz > 0.0
+        fix_now = gnss and t_s >= self._fix_due - TIME_EPS_S
         state_due = any(m in STATE_STREAMS for m in due)
-        reading = self.sensors.read(self.x, t_s) if state_due else None
+        reading = self.sensors.read(self.x, t_s) if state_due or fix_now else None
+        if fix_now:
+            self._fixes.append((t_s, reading))
+            self._fix_due = StreamSchedule._first_multiple_after(t_s, 1.0 / self.settings.gnss_hz)
+        fix = None
+        while self._fixes and self._fixes[0][0] + self.settings.gnss_latency_s <= t_s + TIME_EPS_S:
+            fix = self._fixes.pop(0)  # the newest fix available by now
         for m in due:
-            msg = telemetry_message(m, t_s, reading, self.config.origin or DEFAULT_ORIGIN)
+            stamp, rd = t_s, reading
+            if gnss and m in (LOCAL_POSITION_NED, GLOBAL_POSITION_INT):
+                latest = fix if fix is not None else self._latest_fix
+                if latest is None or self._fix_sent.get(m) == latest[0]:
+                    continue  # no new fix for this stream
+                stamp, rd = latest
+                self._fix_sent[m] = stamp
+            msg = telemetry_message(m, stamp, rd, self.config.origin or DEFAULT_ORIGIN)
             self.counters.telemetry_sent += 1
             delivered = self.telemetry_link.send((m, t_s, msg), t_s)
             if not delivered:
@@ -673,6 +698,8 @@ class _Endpoint:
                 group = self._in_flight.setdefault(t_s, [0, 0, False])
                 group[0] += 1
                 group[2] |= not delivered
+        if fix is not None:
+            self._latest_fix = fix
         stamps: set[int] = set()
         for _, _, (m, sent_s, msg) in self.telemetry_link.arrived(t_s):
             self.conn.mav.send(msg)
