@@ -89,8 +89,7 @@ class VelocityEstimator:
         if isinstance(sample, Attitude):
             self._attitude = sample
             if obs.started:
-                obs.measure(sample.t_us, "heading", (sample.yaw_rad,))
-                obs.measure(sample.t_us, "yaw_rate", (sample.yaw_rate_rad_s,))
+                obs.measure(sample.t_us, "attitude", (sample.yaw_rad, sample.yaw_rate_rad_s))
                 return True
             return False
         if isinstance(sample, Position):

@@ -16,7 +16,8 @@ measured). Measurements, each optional and at its own rate:
 
 * GNSS position (north, east) [m];
 * velocity over ground (v_north, v_east) [m/s]  h = J(ψ) ν_r + v_c;
-* heading ψ [rad] (innovation wrapped) and yaw rate r [rad/s].
+* heading ψ [rad] (innovation wrapped) and yaw rate r [rad/s], separately or together
+  as ``attitude`` (ψ, r).
 
 Why ν_r and v_c separate: only their sum J ν_r + v_c is seen by the kinematics, but the
 model (8b) predicts ν_r from the applied τ, and the two errors evolve differently: an
@@ -50,7 +51,7 @@ N_STATES = 8
 NORTH, EAST, PSI, U, V, R, VCN, VCE = range(N_STATES)
 
 #: measurement kinds and their dimension
-KINDS = {"position": 2, "ground_velocity": 2, "heading": 1, "yaw_rate": 1}
+KINDS = {"position": 2, "ground_velocity": 2, "heading": 1, "yaw_rate": 1, "attitude": 2}
 
 
 @dataclass(frozen=True)
@@ -193,8 +194,9 @@ class VelocityObserver:
         self.P = np.eye(self.n)
         self.tau: Vec3 = (0.0, 0.0, 0.0)
         self._inputs: list[tuple[int, Vec3]] = []    # (from t_us, τ), sorted, history
-        self._snaps: list[tuple[_Event, ObserverSnapshot]] = []  # after each event
+        self._snaps: list[tuple[_Event, tuple]] = []  # (event, (t, x, P, τ) after it)
         self._seq = 0
+        self._I = np.eye(self.n)
         self.accepted = dict.fromkeys(KINDS, 0)
         self.rejected = dict.fromkeys(KINDS, 0)
         self.too_late = 0
@@ -362,7 +364,7 @@ class VelocityObserver:
                 if P is not None:
                     A = self._jacobian(x, tau)
                     Ah = A * h
-                    F = np.eye(self.n) + Ah + 0.5 * Ah @ Ah
+                    F = self._I + Ah + 0.5 * Ah @ Ah
                     P = F @ P @ F.T + self._Q * h
                 x = self._rk4(x, tau, h)
         return x, P, tau_end
@@ -379,6 +381,9 @@ class VelocityObserver:
         if kind == "yaw_rate":
             H[0, R] = 1.0
             return np.array([x[R]]), H
+        if kind == "attitude":
+            H[0, PSI] = H[1, R] = 1.0
+            return np.array([x[PSI], x[R]]), H
         c, s = math.cos(x[PSI]), math.sin(x[PSI])
         u, v = x[U], x[V]
         H[0, PSI], H[0, U], H[0, V], H[0, VCN] = -s * u - c * v, c, -s, 1.0
@@ -387,6 +392,8 @@ class VelocityObserver:
 
     def _R(self, kind: str) -> np.ndarray:
         tn = self.tuning
+        if kind == "attitude":
+            return np.diag([tn.heading_std_rad ** 2, tn.yaw_rate_std_rad_s ** 2])
         std = {"position": tn.position_std_m, "ground_velocity": tn.ground_velocity_std_m_s,
                "heading": tn.heading_std_rad, "yaw_rate": tn.yaw_rate_std_rad_s}[kind]
         return np.eye(KINDS[kind]) * std ** 2
@@ -397,7 +404,7 @@ class VelocityObserver:
         self.t_us, self.tau = ev.t_us, tau
         hx, H = self._h(ev.kind, x)
         y = np.asarray(ev.z) - hx
-        if ev.kind == "heading":
+        if ev.kind in ("heading", "attitude"):
             y[0] = wrap_angle(y[0])
         Rm = self._R(ev.kind)
         S = H @ P @ H.T + Rm
@@ -422,7 +429,7 @@ class VelocityObserver:
             x[PSI] = wrap_angle(x[PSI])
             for j, (lo, hi) in enumerate(self._phi_box[:self.n_p]):
                 x[N_STATES + j] = min(hi, max(lo, x[N_STATES + j]))
-            IKH = np.eye(self.n) - K @ H
+            IKH = self._I - K @ H
             P = IKH @ P @ IKH.T + K @ Rm @ K.T
             self.accepted[ev.kind] += 1
         else:
@@ -449,7 +456,7 @@ class VelocityObserver:
             return "accepted" if ok else "rejected"
         # Late: roll back to the last snapshot not after it, re-filter what followed.
         later, self._popped = [], []
-        while self._snaps and self._snaps[-1][1].t_us > t_us:
+        while self._snaps and self._snaps[-1][1][0] > t_us:
             item = self._snaps.pop()
             self._popped.insert(0, item)
             later.append(item[0])
@@ -466,20 +473,20 @@ class VelocityObserver:
             self._remember(e)
         return "accepted" if ok else "rejected"
 
-    def _load(self, snap: ObserverSnapshot) -> None:
-        self.t_us = snap.t_us
-        self.x = np.asarray(snap.x)
-        self.P = np.asarray(snap.P).reshape(self.n, self.n)
-        self.tau = snap.tau
+    def _load(self, snap: tuple) -> None:
+        self.t_us, x, P, self.tau = snap
+        self.x, self.P = x.copy(), P.copy()
 
     def _remember(self, ev: _Event) -> None:
-        snap = ObserverSnapshot(self.t_us, tuple(self.x), tuple(self.P.ravel()), self.tau,
-                                self._phi_u)
-        self._snaps.append((ev, snap))
+        self._snaps.append((ev, (self.t_us, self.x.copy(), self.P.copy(), self.tau)))
         horizon = self.t_us - round(self.tuning.history_s * 1e6)
         # keep one snapshot at or before the horizon to roll back to
-        while len(self._snaps) > 1 and self._snaps[1][1].t_us <= horizon:
-            self._snaps.pop(0)
+        snaps = self._snaps
+        k = 0
+        while k + 1 < len(snaps) and snaps[k + 1][1][0] <= horizon:
+            k += 1
+        if k:
+            del snaps[:k]
         inp = self._inputs
         while len(inp) > 1 and inp[1][0] <= horizon:
             inp.pop(0)
