@@ -84,3 +84,28 @@ def test_bad_arguments_give_one_line_and_status_2(tmp_path):
 def test_the_shipped_configs_load():
     for path in sorted((ROOT / "configs").glob("*.toml")):
         assert load(path).scenario.duration_s > 0
+
+
+def test_current_types_and_observer_section_are_validated(tmp_path):
+    from bridge.daemon import bridge_settings
+    from bridge.estimation import estimator_settings
+
+    text = (ROOT / "configs" / "paper.toml").read_text()
+    cfg = loads(text, overrides=["current.type=tidal", "current.rotation_period_s=7200"])
+    # v_c(0) = (1, -1) points to 315 deg; a quarter turn clockwise later, to 045 deg
+    assert cfg.scenario.current_model.at(1800.0) == pytest.approx((1.0, 1.0))
+    with pytest.raises(ConfigError, match=r"current\.rotation_period_s: missing key"):
+        loads(text, overrides=["current.type=tidal"])
+    with pytest.raises(ConfigError, match=r"current\.speed_rate_m_s_per_min: unknown key"):
+        loads(text, overrides=["current.speed_rate_m_s_per_min=0.02"])
+    with pytest.raises(ConfigError, match=r"current\.type: must be one of"):
+        loads(text, overrides=["current.type=wavy"])
+    cfg = loads(text, overrides=["observer.position_std_m=0.5", "observer.damping=nominal"])
+    est = estimator_settings(cfg)
+    assert est.tuning.position_std_m == 0.5 and not est.tuning.estimate_damping
+    assert bridge_settings(cfg).observer == est
+    for bad, msg in (("observer.position_std=1", "unknown key"),
+                     ("observer.position_std_m=-1", "must be positive"),
+                     ("observer.damping=magic", "must be one of")):
+        with pytest.raises(ConfigError, match=msg):
+            estimator_settings(loads(text, overrides=[bad]))

@@ -629,3 +629,20 @@ def test_with_a_signing_key_only_signed_setpoints_move_the_vessel(paper_config, 
     assert all((r["tau_u"], r["tau_v"]) == (300.0, 0.0) for r in truth)
     assert run.count("bad_signature") >= 20
     assert run.count("MANUAL_CONTROL") == 21
+
+
+def test_gnss_fixes_come_at_their_rate_late_and_stamped_with_the_fix_time(paper_config,
+                                                                        tmp_path):
+    """gnss_hz = 5, gnss_latency_s = 0.2: LOCAL_POSITION_NED only for new fixes, stamped
+    with the fix time, published 0.2 s after it; attitude still every step."""
+    config = with_plant(paper_config, gnss_hz=5.0, gnss_latency_s=0.2)
+    with PlantRun(config, tmp_path, duration_s=2.0) as run:
+        run.serve(constant((0.5, 0.0, 0.0)))
+    pos = run.of_type("LOCAL_POSITION_NED")
+    assert [m.time_boot_ms for m in pos] == list(range(0, 1801, 200))
+    assert len(run.of_type("ATTITUDE")) == 41
+    truth = {r["t_ms"]: r for r in run.truth()}
+    for m in pos:  # each fix reports the state at its own stamp
+        assert m.x == pytest.approx(truth[m.time_boot_ms]["x"], abs=1e-5)
+    # and the truth CSV has the true current
+    assert truth[1000]["vc_n"] == 1.0 and truth[1000]["vc_e"] == -1.0
