@@ -415,8 +415,8 @@ class BridgeCore:
 
     def _zero(self, now: float, t_us: int | None = None):
         t = self._last_time_usec if t_us is None else t_us
-        if self.estimator is not None:
-            self.estimator.applied(t, (0.0, 0.0, 0.0))
+        if self.estimator is not None:  # zero thrust from this step on, or just after the last
+            self.estimator.applied(t if t_us is not None else t + 1, (0.0, 0.0, 0.0))
         self.counters.zero_setpoints += 1
         self._last_send_wall = now
         return codecs.encode_setpoint(

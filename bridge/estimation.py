@@ -70,10 +70,8 @@ class VelocityEstimator:
         cur = self.observer.estimate(self.observer.t_us).current if self.started else None
         self.observer = VelocityObserver(self.model, self.s.tuning, self.observer.phi_u)
         self._attitude = None
-        if cur is not None:
-            self._initial = self._initial._replace(vc_hat=cur)
-        if state is not None:
-            self._initial = state
+        base = self._initial if state is None else state
+        self._initial = base if cur is None else base._replace(vc_hat=cur)
 
     def restore(self, snap: ObserverSnapshot) -> None:
         """Resume from a checkpointed observer state at the first fix (see resume_window_s)."""
