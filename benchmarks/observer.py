@@ -18,7 +18,7 @@ import json
 import math
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
 
@@ -181,12 +181,23 @@ def main(argv=None) -> int:
     cs = [c for c in cases(args.quick)
           if (args.only is None or args.only in c["label"])
           and (args.scenario is None or c["scenario"] == args.scenario)]
+    results: list[dict | None] = [None] * len(cs)
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        results = []
-        for r in pool.map(run_case, cs):
+        futures = {pool.submit(run_case, c): i for i, c in enumerate(cs)}
+        for fut in as_completed(futures):
+            i = futures[fut]
+            try:
+                r = fut.result()
+            except Exception as exc:  # one failed case must not lose the others
+                print(f"failed: {cs[i]['scenario']}: {cs[i]['label']}: {exc!r}",
+                      file=sys.stderr, flush=True)
+                continue
+            results[i] = r
             print(f"done: {r['scenario']}: {r['label']} ({r['wall_s']:.0f} s)", file=sys.stderr,
                   flush=True)
-            results.append(r)
+            if args.out:  # as they come, so an interrupted run keeps what it had
+                Path(args.out).write_text(json.dumps([x for x in results if x], indent=1))
+    results = [r for r in results if r is not None]
     print(table(results))
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=1))

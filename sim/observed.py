@@ -63,8 +63,8 @@ class GnssModel:
 
 
 def run_observed(scenario: Scenario, *, source: str = "observer",
-                 noise: SensorNoise = SensorNoise(), gnss: GnssModel = GnssModel(),
-                 estimator: EstimatorSettings = EstimatorSettings(), seed: int = 1,
+                 noise: SensorNoise | None = None, gnss: GnssModel | None = None,
+                 estimator: EstimatorSettings | None = None, seed: int = 1,
                  duration_s: float | None = None, sample_period_s: float | None = None,
                  controller_override=None, state0=None) -> RunResult:
     """Run the closed loop through sensors; rows as ``sim.runner`` plus EXTRA_COLUMNS
@@ -77,6 +77,10 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
     if source not in SOURCES:
         raise ValueError(f"velocity source must be one of {', '.join(SOURCES)}")
     import time as _time
+
+    noise = SensorNoise() if noise is None else noise
+    gnss = GnssModel() if gnss is None else gnss
+    estimator = EstimatorSettings() if estimator is None else estimator
 
     t_wall = _time.perf_counter()
     sc = scenario
@@ -92,14 +96,18 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
     delay_steps = math.ceil(gnss.latency_s * rate - 1e-9)
     plant = sc.plant
     sensors = Sensors(plant, noise, np.random.default_rng(seed))
-    est = (VelocityEstimator(sc.model, estimator, state) if source == "observer" else None)
+    adaptive = isinstance(ctrl, AdaptivePathFollower)
+    # the observer starts from the scenario's initial estimates (v̂_c, φ̂) whatever the
+    # controller (the PID baseline has none of its own)
+    est_state = state if adaptive_state(state) else sc.initial_controller_state
+    est = (VelocityEstimator(sc.model, estimator, est_state) if source == "observer"
+           else None)
     n_sub = sc.plant_steps_per_control
     dt_c = 1.0 / rate
     dt_p = dt_c / n_sub
     period_us = round(1e6 / rate)
     n_steps = round(T * rate)
     tau_max = sc.model.tau_max
-    adaptive = isinstance(ctrl, AdaptivePathFollower)
     xp = tuple(sc.initial_plant_state)
     tau = (0.0, 0.0, 0.0)
     sat = False
@@ -122,7 +130,7 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
         meas = None
         if est is not None:
             if est.add(att):
-                meas = est.measurement(t_us, state)
+                meas = est.measurement(t_us, state if adaptive else est_state)
         else:
             if last_fix is not None:
                 if source == "water":
@@ -157,6 +165,10 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
     res = RunResult(Mode.SAMPLED, rows, cols, _time.perf_counter() - t_wall, sat_count, steps)
     res.estimator = est  # type: ignore[attr-defined]  (its counters, for the summary)
     return res
+
+
+def adaptive_state(state) -> bool:
+    return hasattr(state, "vc_hat") and hasattr(state, "phi_hat")
 
 
 def _row(sc, ctrl, adaptive, t, xp, state, tau, sat, est, plant) -> dict:
