@@ -607,7 +607,7 @@ def test_stop_ends_the_run_cleanly_with_a_complete_truth_csv(paper_config, tmp_p
     assert run.status == 0
     truth = run.truth()
     assert 1.0 <= truth[-1]["t"] < 600.0
-    assert all(len(row) == 11 for row in truth)
+    assert all(len(row) == 13 for row in truth)  # TRUTH_COLUMNS, the true current last
     assert "plant: lockstep stopped" in run.summary()
 
 
