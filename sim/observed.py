@@ -5,7 +5,8 @@ loop measures the plant through ``sim.sensors`` (seeded noise) and a GNSS model 
 rate, latency, the 1e−7 deg / 1 cm/s quantisation of GLOBAL_POSITION_INT), and builds
 the controller's measurement the way the bridge does, from one of three sources:
 
-* ``water`` — ν_r from the (noisy) water-velocity sensor, η from the last fix;
+* ``water`` — ν_r from the (noisy) water-velocity sensor, η from the last fix delivered
+  (this instant's, without latency: the bridge steps when VEL_WATER completes a state);
 * ``ground`` — ν_r ≈ Jᵀ(v_ground − v̂_c) (the bridge's ground source);
 * ``observer`` — ``bridge.estimation.VelocityEstimator``, the bridge's own observer code,
   fed with the same decoded samples (``bridge.codecs.Attitude``/``Position``) in the
@@ -131,7 +132,9 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
         if est is not None:
             if est.add(att):
                 meas = est.measurement(t_us, state if adaptive else est_state)
-        else:
+        else:  # the bridge steps once VEL_WATER, published last, completes the state
+            if arrived:
+                last_fix = arrived[-1]
             if last_fix is not None:
                 if source == "water":
                     nu = (rd.u_r_m_s, rd.v_r_m_s, rd.yaw_rate_rad_s)
@@ -150,10 +153,9 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
             if est is not None:
                 est.applied(t_us, tau)
             steps += 1
-        for fix in arrived:  # after the attitude-triggered step, as on the wire
-            if est is not None:
+        if est is not None:
+            for fix in arrived:  # after the attitude-triggered step, as on the wire
                 est.add(fix)
-            last_fix = fix
         if k % per_sample == 0:
             rows.append(_row(sc, ctrl, adaptive, t, xp, state, tau, sat, est, plant))
         if k == n_steps:

@@ -287,3 +287,24 @@ def test_current_models_start_at_the_configured_current_and_vary_as_stated():
     same = DriftingCurrent(1.0, 0.0, gm_speed_std_m_s=0.1, gm_direction_std_rad=0.1, seed=3)
     assert gm.at(1234.5) == same.at(1234.5) != gm.at(1300.0)
     assert gm.at(10.0) == pytest.approx(gm.at(10.0 + 1e-6), abs=1e-6)  # continuous in t
+
+
+def test_invariant_an_exact_observer_on_the_exact_model_is_the_water_loop(paper):
+    """Started at the truth, with the true damping and the plant's step, the observer's
+    innovations are zero, so it stays exact and the closed loop through it is the loop
+    that measures ν_r (to round-off): a sign or term wrong anywhere in the observer's
+    model, its input timing or the estimator's plumbing breaks this at once."""
+    ctrl = paper.controller
+    x0 = paper.initial_controller_state
+    exact0 = ctrl.initial_state(paper.current_ned, paper.model.phi_u, x0.gamma)
+    tn = replace(ObserverTuning(), max_step_s=0.01)
+    est = EstimatorSettings(tuning=tn, damping="nominal")
+    # "nominal" uses the initial estimates, here the true φ_u
+    obs_run = run_observed(paper, source="observer", duration_s=30.0, state0=exact0,
+                           estimator=est, sample_period_s=0.05)
+    a = obs_run.rows[1:]  # from the first fix on (the observer starts there)
+    assert max(r["obs_nu_err"] for r in a) < 1e-9
+    assert max(r["obs_pos_err"] for r in a) < 1e-9
+    last = a[-1]  # the observer's current never moved off the truth it started at
+    assert (last["obs_vc_n"], last["obs_vc_e"]) == pytest.approx(paper.current_ned, abs=1e-9)
+
