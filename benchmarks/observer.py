@@ -44,9 +44,9 @@ def _case(scenario: str, label: str, source: str, *, noise: str = "none",
                 controller=controller, duration_s=duration_s, latency_s=latency_s)
 
 
-def cases(quick: bool) -> list[dict]:
+def cases(quick: bool, varying_s: float | None = None) -> list[dict]:
     T = 200.0 if quick else 600.0
-    Tv = 300.0 if quick else 1200.0
+    Tv = varying_s or (300.0 if quick else 1200.0)
     out = []
     for sc in CONFIGS:
         out += [
@@ -176,9 +176,11 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
     ap.add_argument("--only", help="run only cases whose label contains this text")
     ap.add_argument("--scenario", choices=tuple(CONFIGS), help="one scenario only")
+    ap.add_argument("--varying-duration", type=float, metavar="S",
+                    help="length of the drifting/tidal runs (default 1200 s, quick 300 s)")
     ap.add_argument("--out", help="also write the results as JSON here")
     args = ap.parse_args(argv)
-    cs = [c for c in cases(args.quick)
+    cs = [c for c in cases(args.quick, args.varying_duration)
           if (args.only is None or args.only in c["label"])
           and (args.scenario is None or c["scenario"] == args.scenario)]
     results: list[dict | None] = [None] * len(cs)
