@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections import Counter, deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import NamedTuple
 
@@ -42,6 +42,7 @@ from .codecs import (
     Rejected,
     WaterVelocity,
 )
+from .estimation import EstimatorSettings, VelocityEstimator
 from .gate import GateSettings, PlausibilityGate
 from .mav import mavlink
 from .streams import StreamWatch
@@ -53,6 +54,7 @@ FLOAT32_MAX = 3.4028234663852886e38
 class VelocitySource(StrEnum):
     WATER = "water"    # ν_r measured (DEBUG_VECT VEL_WATER): the paper's assumption
     GROUND = "ground"  # ν_r ≈ Jᵀ (v_ground − v̂_c), certainty equivalence
+    OBSERVER = "observer"  # ν̂_r, v̂_c of an observer on GNSS + heading + τ (estimation.py)
 
 
 class PositionSource(StrEnum):
@@ -86,9 +88,11 @@ class BridgeSettings:
     divergence_at_bound_s: float = 300.0    # vehicle time an estimate may sit at its bound
     #                                         before it is reset to its initial value
     water_velocity_name: str = codecs.WATER_VELOCITY_NAME
+    water_wait_s: float = 3.0  # wall clock: no VEL_WATER this long → observer (see tick)
     origin: tuple[float, float] | None = None  # (lat, lon) [deg] of the local NED (0, 0)
     #                                            for GLOBAL_POSITION_INT; None: first fix
     limits: Limits = field(default_factory=Limits)
+    observer: EstimatorSettings = field(default_factory=EstimatorSettings)  # [observer]
     rc: RcMapping = field(default_factory=RcMapping)
 
     def __post_init__(self) -> None:  # accept the enums' string values too
@@ -280,6 +284,9 @@ class BridgeCore:
         self.on_step = on_step
         self.counters = Counters()
         self.assembler = TelemetryAssembler(settings)
+        #: the observer velocity source (None for water and ground)
+        self.estimator = (VelocityEstimator(controller.model, settings.observer, initial_state)
+                          if settings.velocity_source is VelocitySource.OBSERVER else None)
         self.vehicle_seen = False
         self.streams_ok = False
         self.stale = False
@@ -304,6 +311,7 @@ class BridgeCore:
         self._started: float | None = None
         self._streams = StreamWatch(control_rate_hz)
         self._last_time_usec = 0
+        self._no_water_since: float | None = None
         self._initial_state = initial_state
         self._needs_reseat: str | None = None   # why the next step must re-seat γ
         self._at_bound_since: dict[int, int] = {}  # flat index → vehicle time [µs]
@@ -394,6 +402,8 @@ class BridgeCore:
             self._last_recovery_log.clear()   # vehicle-time marks of the old timeline
             self._snapshots = deque([(-(1 << 62), *self._snapshots[-1][1:])], maxlen=4)
             self._at_bound_since.clear()
+            if self.estimator is not None:
+                self.estimator.reset(self.state)
             self.streams_ok = False
             self._acks = 0
             self._next_stream_request = -math.inf
@@ -416,7 +426,11 @@ class BridgeCore:
             return out
         if not self.vehicle_seen:
             return out
-        state = self.assembler.complete()
+        if self.estimator is not None:  # a step at each attitude once the observer runs
+            state = self.assembler.latest.get("attitude")
+            state = (state.t_us, state, None, None) if self.estimator.add(sample) else None
+        else:
+            state = self.assembler.complete()
         if state is None:
             return out
         t_us = state[0]
@@ -454,26 +468,30 @@ class BridgeCore:
                 else:
                     self.state = self.ctrl.advance(self.state, prev_meas, dt, True, prev_dot)
         psi = att.yaw_rad
-        if water is not None:
+        if self.estimator is not None:
+            meas = self.estimator.measurement(t_us, self.state)
+        elif water is not None:
             nu = (water.u_m_s, water.v_m_s, water.r_rad_s)
         else:  # ν_r ≈ Jᵀ (v_ground − v̂_c), with the current estimate of this instant
             c, s = math.cos(psi), math.sin(psi)
             dn = pos.v_north_m_s - self.state.vc_hat[0]
             de = pos.v_east_m_s - self.state.vc_hat[1]
             nu = (c * dn + s * de, -s * dn + c * de, att.yaw_rate_rad_s)
-        meas = Measurement((pos.north_m, pos.east_m, psi), nu)
+        if self.estimator is None:
+            meas = Measurement((pos.north_m, pos.east_m, psi), nu)
+        here = meas.eta[:2]  # where the vessel is (measured, or the observer's estimate)
         why = self._needs_reseat or diverged(self.ctrl, self.state.as_tuple())
         if why:
-            out += self._recover(why, pos, t_us)
+            out += self._recover(why, here, t_us)
         elif self._long_at_bound(t_us):
-            out += self._recover("at_bound", pos, t_us)
+            out += self._recover("at_bound", here, t_us)
         ev = self.ctrl.evaluate(self.state.as_tuple(), meas, not self._diverged_episode)
         err = ev.diagnostics.pos_err_m
         if not all(math.isfinite(v) for v in ev.tau):
-            out += self._recover("controller_non_finite", pos, t_us)
+            out += self._recover("controller_non_finite", here, t_us)
             ev = self.ctrl.evaluate(self.state.as_tuple(), meas, not self._diverged_episode)
         elif not self._diverged_episode and err > self.s.divergence_path_error_m:
-            out += self._recover("path_error", pos, t_us)
+            out += self._recover("path_error", here, t_us)
             ev = self.ctrl.evaluate(self.state.as_tuple(), meas, False)
         elif self._diverged_episode and err < 0.5 * self.s.divergence_path_error_m:
             self._diverged_episode = False
@@ -492,6 +510,8 @@ class BridgeCore:
             self.log("controller produced a non-finite wrench: zero thrust sent")
             return out + [self._zero(now, t_us)]
         tau, clipped = saturate(ev.tau, self.tau_max)
+        if self.estimator is not None:
+            self.estimator.applied(t_us, tau)
         for i in range(3):
             self.counters.saturated[i] += clipped[i]
         time_usec = t_us
@@ -560,7 +580,7 @@ class BridgeCore:
                 self._at_bound_since.pop(i, None)
         return "at_bound" if long_ else None
 
-    def _recover(self, why: str, pos, t_us: int) -> list:
+    def _recover(self, why: str, here: tuple[float, float], t_us: int) -> list:
         """Put the controller back on its feet.
 
         * "at_bound": the estimates that sat at a bound for divergence_at_bound_s are
@@ -591,9 +611,9 @@ class BridgeCore:
                 old = [sn for sn in self._snapshots if sn[0] <= t_us - 10_000_000]
                 _, vc, phi = old[-1] if old else self._snapshots[0]
                 st = st._replace(vc_hat=vc, phi_hat=phi)
-            self.state = reseat(self.ctrl, st, pos.north_m, pos.east_m, self._initial_state)
+            self.state = reseat(self.ctrl, st, here[0], here[1], self._initial_state)
             what = (f"γ re-seated at {self.state.gamma:.2f} m, the nearest path point to "
-                    f"({pos.north_m:.1f}, {pos.east_m:.1f}) m; anti-windup filter reset"
+                    f"({here[0]:.1f}, {here[1]:.1f}) m; anti-windup filter reset"
                     + ("; estimates of 10 s before restored, adaptation frozen until back"
                        if why == "path_error" else ""))
         if t_us - self._last_recovery_log.get(why, -(1 << 62)) < 5_000_000:
@@ -604,6 +624,8 @@ class BridgeCore:
 
     def _zero(self, now: float, t_us: int | None = None):
         t = self._last_time_usec if t_us is None else t_us
+        if self.estimator is not None:  # zero thrust from this step on, or just after the last
+            self.estimator.applied(t if t_us is not None else t + 1, (0.0, 0.0, 0.0))
         self.counters.zero_setpoints += 1
         self._last_send_wall = now
         return codecs.encode_setpoint(
@@ -654,6 +676,7 @@ class BridgeCore:
                          f", component {self.s.vehicle_component_id})"
                          + (f" for {waited:.0f} s: {hint}" if waited >= 1.0 else ""))
             return out
+        self._maybe_switch_to_observer(now)
         complete = self.assembler.complete() is not None
         if not self.streams_ok and not (complete and self.counters.steps > 0):
             out += self._stream_requests(now)
@@ -693,6 +716,24 @@ class BridgeCore:
             self.log(self.status_line(now))
             self._next_status = now + self.s.status_period_s
         return out
+
+    def _maybe_switch_to_observer(self, now: float) -> None:
+        """Water velocity configured but none arrives while attitude and position do (for
+        water_wait_s of wall time, before any step): switch to the observer, once, saying so."""
+        if (self.s.velocity_source is not VelocitySource.WATER or self.counters.steps
+                or "water" in self.assembler.latest
+                or not {"attitude", "position"} <= set(self.assembler.latest)):
+            self._no_water_since = None
+            return
+        if self._no_water_since is None:
+            self._no_water_since = now
+        elif now - self._no_water_since >= self.s.water_wait_s:
+            self.log(f"no DEBUG_VECT {self.s.water_velocity_name} for "
+                     f"{now - self._no_water_since:.1f} s while attitude and position arrive: "
+                     "switching to the observer velocity source (GNSS + heading + model)")
+            self.s = replace(self.s, velocity_source=VelocitySource.OBSERVER)
+            self.assembler.need.discard("water")
+            self.estimator = VelocityEstimator(self.ctrl.model, self.s.observer, self.state)
 
     def status_line(self, now: float) -> str:
         c = self.counters

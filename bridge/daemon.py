@@ -26,6 +26,7 @@ from . import checkpoint, signing
 from .codecs import Limits
 from .config import Config, ConfigError
 from .core import BridgeCore, BridgeSettings, StepRecord
+from .estimation import estimator_settings
 from .gate import robustness_settings
 from .link import Link
 from .mav import mavlink
@@ -64,6 +65,7 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
             status_period_s=sec.number("status_period_s", d.status_period_s, positive=True),
             report_hz=sec.number("report_hz", d.report_hz, positive=True),
             water_velocity_name=sec.string("water_velocity_name", d.water_velocity_name),
+            water_wait_s=sec.number("water_wait_s", d.water_wait_s, positive=True),
             origin=config.origin,
             limits=Limits(
                 max_speed_m_s=sec.number("max_speed_m_s", Limits.max_speed_m_s, positive=True),
@@ -74,6 +76,7 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
                     positive=True))),
             rc=config.rc,
             **robustness_settings(sec),
+            observer=estimator_settings(config),
         )
     except ValueError as exc:
         raise sec.fail(None, str(exc)) from None
@@ -165,9 +168,10 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
     tlog = TlogWriter(tlog_path) if tlog_path else None
     states = CsvStream(state_csv, state_columns(names)) if state_csv else None
 
-    def write_checkpoint(rec):
+    def write_checkpoint(payload):
+        rec, observer = payload
         try:
-            checkpoint.save(checkpoint_path, rec.state, names, rec.t_us)
+            checkpoint.save(checkpoint_path, rec.state, names, rec.t_us, observer=observer)
         except OSError as exc:
             log(f"could not write checkpoint {checkpoint_path}: {exc}")
 
@@ -176,9 +180,10 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
                               log=log)
     resources.callback(writer.close)  # drains the queue, then closes tlog and CSV
     initial = sc.initial_controller_state
+    observer_snap = None
     if checkpoint_path:
         try:
-            initial, age = checkpoint.load(checkpoint_path, names)
+            initial, age, observer_snap = checkpoint.load_all(checkpoint_path, names)
             log(f"resumed from checkpoint {checkpoint_path} ({age:.1f} s old): gamma "
                 f"{initial.gamma:.3f}, current ({initial.vc_hat[0]:+.3f}, "
                 f"{initial.vc_hat[1]:+.3f}) m/s")
@@ -189,6 +194,8 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
     core = BridgeCore(sc.controller, initial, settings,
                       sc.model.tau_max, sc.control_rate_hz, log=log,
                       on_step=writer.step if states is not None else None)
+    if observer_snap is not None and core.estimator is not None:
+        core.estimator.restore(observer_snap)
     core.link_status = lambda: link_status(link) + (
         f"; log queue dropped {writer.dropped}" if writer.dropped else "")
     core.wait_hint = link.hint
@@ -200,6 +207,12 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
         for m in msgs:
             buf = link.send(m)
             writer.packet(buf)
+
+    def save_checkpoint():
+        rec = core.last_record
+        if rec is not None:  # the observer's state is taken here, on the control thread
+            writer.checkpoint((rec, core.estimator.snapshot()
+                               if core.estimator is not None else None))
 
     t_end = None if duration_s is None else time.monotonic() + duration_s
     next_checkpoint = time.monotonic() + checkpoint_period_s
@@ -216,7 +229,7 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
             if t_end is not None and now >= t_end:
                 break
             if now >= next_checkpoint:
-                writer.checkpoint(core.last_record)
+                save_checkpoint()
                 next_checkpoint = now + checkpoint_period_s
             send(core.tick(now))
             try:
@@ -238,7 +251,7 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
                     writer.packet(msg.get_msgbuf())
                 send(core.handle(msg, time.monotonic()))
     finally:
-        writer.checkpoint(core.last_record)
+        save_checkpoint()
         try:
             send(core.shutdown(time.monotonic()))
         except OSError as exc:

@@ -79,7 +79,8 @@ STATE_STREAMS = frozenset(STREAM_ORDER[1:])
 #: answer only when all of them, sent at one instant, have been delivered
 ANSWERED_STREAMS = frozenset({ATTITUDE, LOCAL_POSITION_NED, DEBUG_VECT})
 
-TRUTH_COLUMNS = ("t_ms", "t", "x", "y", "psi", "u_r", "v_r", "r", "tau_u", "tau_v", "tau_r")
+TRUTH_COLUMNS = ("t_ms", "t", "x", "y", "psi", "u_r", "v_r", "r", "tau_u", "tau_v", "tau_r",
+                 "vc_n", "vc_e")  # the true current v_c(t) [m/s]
 
 
 class TimeMode(StrEnum):
@@ -131,6 +132,10 @@ class PlantSettings:
     connect_timeout_s: float = 30.0
     outage_start_s: float = math.inf   # a telemetry outage (fault injection), sim time
     outage_s: float = 0.0
+    #: GNSS model: position fixes at gnss_hz (0: every position message is a fresh fix,
+    #: as before), each published gnss_latency_s later, stamped with the fix's time
+    gnss_hz: float = 0.0
+    gnss_latency_s: float = 0.0
 
     def in_outage(self, t_s: float) -> bool:
         return self.outage_start_s <= t_s < self.outage_start_s + self.outage_s
@@ -186,6 +191,8 @@ def plant_settings(config: Config) -> PlantSettings:
         outage_start_s=sec.number("telemetry_outage_start_s", math.inf, non_negative=True)
         if "telemetry_outage_start_s" in sec.data else math.inf,
         outage_s=sec.number("telemetry_outage_s", 0.0, non_negative=True),
+        gnss_hz=sec.number("gnss_hz", 0.0, non_negative=True),
+        gnss_latency_s=sec.number("gnss_latency_s", 0.0, non_negative=True),
     )
     sec.finish()
     return settings
@@ -399,7 +406,8 @@ class TruthWriter:
 
     FLUSH_EVERY_S = 1.0
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, plant: Plant | None = None):
+        self._plant = plant
         self._file: IO[str] = open(path, "w", newline="", encoding="utf-8")
         self._csv = csv.writer(self._file)
         self._csv.writerow(TRUTH_COLUMNS)
@@ -408,7 +416,8 @@ class TruthWriter:
 
     def row(self, t_s: float, x: PlantState, tau: Vec3) -> None:
         # csv writes floats with repr: full precision
-        self._csv.writerow([time_boot_ms(t_s), t_s, *x, *tau])
+        vc = self._plant.current_at(t_s) if self._plant is not None else (math.nan, math.nan)
+        self._csv.writerow([time_boot_ms(t_s), t_s, *x, *tau, *vc])
         self._dirty = True
         self.flush_if_due()
 
@@ -482,7 +491,7 @@ class _Endpoint:
         scenario = config.scenario
         self.conn, self.config, self.settings = conn, config, settings
         self.truth, self.log, self.stop = truth, log, stop
-        self.plant = Plant(scenario.model, scenario.current_ned)
+        self.plant = scenario.plant
         self.x: PlantState = tuple(scenario.initial_plant_state)
         self.tau: Vec3 = (0.0, 0.0, 0.0)
         # Independent streams, so e.g. enabling loss does not change the sensor noise.
@@ -503,6 +512,10 @@ class _Endpoint:
         self.timed_out = False
         self.t_s = 0.0
         self.steps = 0
+        self._fixes: list[tuple[float, SensorReading]] = []  # GNSS fixes not yet available
+        self._fix_due = 0.0
+        self._fix_sent: dict[int, float] = {}  # position stream → stamp of its last fix
+        self._latest_fix: tuple[float, SensorReading] | None = None
 
     # -- receiving ----------------------------------------------------------------------
 
@@ -658,10 +671,25 @@ class _Endpoint:
         if due and self.settings.in_outage(t_s):  # injected outage: nothing leaves
             self.counters.telemetry_withheld += len(due)
             due = []
+        gnss = self.settings.gnss_hz > 0.0
+        fix_now = gnss and t_s >= self._fix_due - TIME_EPS_S
         state_due = any(m in STATE_STREAMS for m in due)
-        reading = self.sensors.read(self.x) if state_due else None
+        reading = self.sensors.read(self.x, t_s) if state_due or fix_now else None
+        if fix_now:
+            self._fixes.append((t_s, reading))
+            self._fix_due = StreamSchedule._first_multiple_after(t_s, 1.0 / self.settings.gnss_hz)
+        fix = None
+        while self._fixes and self._fixes[0][0] + self.settings.gnss_latency_s <= t_s + TIME_EPS_S:
+            fix = self._fixes.pop(0)  # the newest fix available by now
         for m in due:
-            msg = telemetry_message(m, t_s, reading, self.config.origin or DEFAULT_ORIGIN)
+            stamp, rd = t_s, reading
+            if gnss and m in (LOCAL_POSITION_NED, GLOBAL_POSITION_INT):
+                latest = fix if fix is not None else self._latest_fix
+                if latest is None or self._fix_sent.get(m) == latest[0]:
+                    continue  # no new fix for this stream
+                stamp, rd = latest
+                self._fix_sent[m] = stamp
+            msg = telemetry_message(m, stamp, rd, self.config.origin or DEFAULT_ORIGIN)
             self.counters.telemetry_sent += 1
             delivered = self.telemetry_link.send((m, t_s, msg), t_s)
             if not delivered:
@@ -670,6 +698,8 @@ class _Endpoint:
                 group = self._in_flight.setdefault(t_s, [0, 0, False])
                 group[0] += 1
                 group[2] |= not delivered
+        if fix is not None:
+            self._latest_fix = fix
         stamps: set[int] = set()
         for _, _, (m, sent_s, msg) in self.telemetry_link.arrived(t_s):
             self.conn.mav.send(msg)
@@ -713,8 +743,8 @@ class _Endpoint:
             self.steps += 1
             if k == n_steps:
                 return
-            for _ in range(n_sub):
-                self.x = self.plant.rk4_step(self.x, self.tau, dt_p)
+            for i in range(n_sub):
+                self.x = self.plant.rk4_step(self.x, self.tau, dt_p, t + i * dt_p)
 
     def run_realtime(self, duration_s: float, speedup: float) -> None:
         """Per plant step: receive, apply, publish, integrate; paced by the wall clock."""
@@ -734,7 +764,7 @@ class _Endpoint:
             self.steps += 1
             if j == n_steps:
                 return
-            self.x = self.plant.rk4_step(self.x, self.tau, dt_p)
+            self.x = self.plant.rk4_step(self.x, self.tau, dt_p, t)
             tick = wall0 + (j + 1) * dt_p / speedup  # against the start: no drift
             lag = time.monotonic() - tick
             self.counters.max_lag_s = max(self.counters.max_lag_s, lag)
@@ -784,7 +814,7 @@ def run_plant(*, config: Config, listen: str, time_mode: str = TimeMode.LOCKSTEP
         return 2
     stop = stop if stop is not None else threading.Event()
     try:
-        truth = TruthWriter(truth_csv) if truth_csv else None
+        truth = TruthWriter(truth_csv, config.scenario.plant) if truth_csv else None
     except OSError as exc:
         log(f"plant: cannot write {truth_csv}: {exc.strerror or exc}")
         return 1
