@@ -71,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pymavlink connection string, e.g. udpout:127.0.0.1:14550, "
                         "udpin:0.0.0.0:14551, tcp:host:5760, /dev/ttyUSB0")
     _bridge_options(b)
+    _vehicle_options(b)
     b.add_argument("--log", metavar="TLOG", help="append every packet in and out to this tlog")
     b.add_argument("--state-csv", metavar="CSV",
                    help="write the controller state of every step (full precision)")
@@ -172,10 +173,12 @@ ENCODERS = ("manual_control", "rc_override", "actuator_control_target")
 def _bridge_settings(cfg, args):
     """[bridge] of the config with the command line's --encoder/--*-source on top."""
     from .daemon import bridge_settings
-
+    from .vehicle import SupervisorSettings
+    vehicle = (SupervisorSettings(arm=args.arm, mode=args.mode)
+               if getattr(args, "arm", False) or getattr(args, "mode", None) else None)
     try:
         return bridge_settings(cfg, encoder=args.encoder, velocity_source=args.velocity_source,
-                               position_source=args.position_source)
+                               position_source=args.position_source, vehicle=vehicle)
     except config_mod.ConfigError as exc:
         raise UsageError(str(exc)) from None
 
@@ -209,6 +212,16 @@ def _bridge_options(b) -> None:
                    help="default: [bridge] velocity_source or water")
     b.add_argument("--position-source", choices=("local", "global"),
                    help="LOCAL_POSITION_NED or GLOBAL_POSITION_INT (default: local)")
+
+
+def _vehicle_options(b) -> None:
+    from .vehicle import MODE_NAMES
+    b.add_argument("--arm", action="store_true",
+                   help="ArduPilot: arm the vehicle once at the start (for SITL and tests; by "
+                        "default the bridge never arms and waits for the operator)")
+    b.add_argument("--mode", choices=sorted(MODE_NAMES), metavar="NAME",
+                   help="ArduPilot: select this mode once at the start, and command only while "
+                        "in it (default: wait for the operator to select MANUAL)")
 
 
 def _set_option(p) -> None:

@@ -42,6 +42,7 @@ from .codecs import (
     WaterVelocity,
 )
 from .mav import mavlink
+from .vehicle import SupervisorSettings, VehicleSupervisor
 
 Vec3 = tuple[float, float, float]
 
@@ -80,12 +81,17 @@ class BridgeSettings:
     #                                            for GLOBAL_POSITION_INT; None: first fix
     limits: Limits = field(default_factory=Limits)
     rc: RcMapping = field(default_factory=RcMapping)
+    vehicle: SupervisorSettings = field(default_factory=SupervisorSettings)  # bridge/vehicle.py
 
     def __post_init__(self) -> None:  # accept the enums' string values too
         object.__setattr__(self, "encoder", Encoder(self.encoder))
         object.__setattr__(self, "velocity_source", VelocitySource(self.velocity_source))
         object.__setattr__(self, "position_source", PositionSource(self.position_source))
 
+
+#: vehicle messages the supervisor (bridge/vehicle.py) sees
+SUPERVISED = frozenset({"HEARTBEAT", "AUTOPILOT_VERSION", "COMMAND_ACK", "PARAM_VALUE",
+                        "SERVO_OUTPUT_RAW", "STATUSTEXT"})
 
 STREAMS = {  # message id → name, for SET_MESSAGE_INTERVAL
     mavlink.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
@@ -248,6 +254,12 @@ class BridgeCore:
         #: extra figures of the link for the status line (the daemon's: packets lost)
         self.link_status: Callable[[], str] | None = None
         self._last_time_usec = 0
+        self._hold = False  # the operator had control: hold the controller state, not integrate
+        self.vehicle = VehicleSupervisor(
+            settings.vehicle, vehicle_system_id=settings.vehicle_system_id,
+            vehicle_component_id=settings.vehicle_component_id, system_id=settings.system_id,
+            streams=[(m, STREAMS[m], control_rate_hz) for m in self._wanted_streams()],
+            received=self.counters.received, heartbeat=self.heartbeat, log=log)
 
     # ---- messages in ------------------------------------------------------------------
     def handle(self, msg, now: float) -> list:
@@ -261,7 +273,7 @@ class BridgeCore:
             self.counters.foreign += 1
             return []
         self.counters.received[typ] += 1
-        out: list = []
+        out: list = self._supervise(msg, now) if typ in SUPERVISED else []
         if typ == "HEARTBEAT":
             if not self.vehicle_seen:
                 self.vehicle_seen = True
@@ -304,7 +316,7 @@ class BridgeCore:
         if not self.vehicle_seen:
             return out
         state = self.assembler.complete()
-        if state is None:
+        if state is None or not self.vehicle.may_command:
             return out
         t_us = state[0]
         if self._t_last is not None and t_us < self._t_last + self._period_us - 1000:
@@ -315,7 +327,7 @@ class BridgeCore:
     def _control_step(self, parts, now: float) -> list:
         t_us, att, pos, water = parts
         out: list = []
-        recovering = self.stale
+        recovering, self._hold = self.stale or self._hold, False
         if self.stale:
             self.stale = False
             gap = now - (self._last_fresh_wall if self._last_fresh_wall is not None else now)
@@ -358,8 +370,9 @@ class BridgeCore:
         for i in range(3):
             self.counters.saturated[i] += clipped[i]
         time_usec = t_us
+        self.vehicle.note_command(tau_norm := codecs.normalise(tau, self.tau_max))
         sp = codecs.encode_setpoint(
-            self.s.encoder, codecs.normalise(tau, self.tau_max),
+            self.s.encoder, tau_norm,
             target_system=self.s.vehicle_system_id,
             target_component=self.s.vehicle_component_id, time_usec=time_usec, rc=self.s.rc)
         out.append(sp)
@@ -402,6 +415,16 @@ class BridgeCore:
             self.s.encoder, (0.0, 0.0, 0.0), target_system=self.s.vehicle_system_id,
             target_component=self.s.vehicle_component_id, time_usec=t, rc=self.s.rc)
 
+    def _supervise(self, msg, now: float) -> list:
+        """The vehicle supervisor's view of the message; one zero setpoint when it takes
+        the permission to command away (operator disarm or mode change)."""
+        was = self.vehicle.may_command
+        out = self.vehicle.handle(msg, now)
+        if was and not self.vehicle.may_command:
+            out.append(self._zero(now))
+            self._hold, self._last_fresh_wall, self.stale = True, None, False
+        return out
+
     # ---- the clock ----------------------------------------------------------------------
     def _wanted_streams(self) -> list[int]:
         ids = [mavlink.MAVLINK_MSG_ID_ATTITUDE]
@@ -433,6 +456,7 @@ class BridgeCore:
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + self.s.heartbeat_s
             out.append(self.heartbeat())
+        out += self.vehicle.tick(now) if self.vehicle_seen else []
         if not self.vehicle_seen:
             if now >= self._next_wait_line:
                 self._next_wait_line = now + 5.0
@@ -447,7 +471,7 @@ class BridgeCore:
             missing = self.assembler.missing()
             what = ", ".join(missing) if missing else "parts of one state within max_skew_s"
             self.log(f"waiting for telemetry: {what}")
-        if self._last_fresh_wall is not None:
+        if self._last_fresh_wall is not None and self.vehicle.may_command:
             if not self.stale and now - self._last_fresh_wall > self.s.telemetry_timeout_s:
                 self.stale = True
                 self.counters.stale_events += 1
@@ -488,8 +512,10 @@ class BridgeCore:
                 + (f" ({detail})" if detail else "")
                 + f"; foreign {c.foreign}; saturated {sum(c.saturated)}"
                 + (f"; {self.link_status()}" if self.link_status else "")
-                + ("; STALE" if self.stale else ""))
+                + ("; STALE" if self.stale else "")
+                + (f"; {self.vehicle.status()}" if self.vehicle.gated else ""))
 
     def shutdown(self, now: float) -> list:
-        """Zero thrust, a few times over (UDP may drop one)."""
-        return [self._zero(now) for _ in range(3)]
+        """Zero thrust, a few times over (UDP may drop one); nothing while the operator
+        has the vehicle (a zero MANUAL_CONTROL would override the operator's own input)."""
+        return [self._zero(now) for _ in range(3)] if self.vehicle.may_command else []
