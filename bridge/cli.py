@@ -118,6 +118,15 @@ def build_parser() -> argparse.ArgumentParser:
     _signing_option(st)
     st.add_argument("--work-dir", metavar="DIR",
                     help="keep the processes' logs and CSVs here (default: a temporary dir)")
+    st.add_argument("--autopilot", choices=("ardusub", "ardurover"),
+                    help="fly real ArduPilot SITL firmware instead of the bundled plant "
+                         "(--speedup then sets the firmware's speedup, default 10)")
+    st.add_argument("--ardupilot-dir", metavar="DIR",
+                    help="folder with bin/ardusub, bin/ardurover and params/ (default: "
+                         "$VESSELGUIDE_ARDUPILOT_DIR or ../shared/ardupilot-sitl)")
+    st.add_argument("--physics", choices=("builtin", "bundled"), default="builtin",
+                    help="with --autopilot: the firmware's own vehicle model (builtin) or the "
+                         "bundled plant as its JSON physics (bundled, not implemented yet)")
     _set_option(st)
     st.set_defaults(func=_cmd_sitl)
 
@@ -306,7 +315,8 @@ def _cmd_sitl(args) -> int:
     cfg = _load(args.config, args.set)
     _signing_key(args)  # fail early, with exit status 2, on a bad key file
     try:
-        res = run_sitl(config=cfg, config_path=args.config, duration_s=args.duration,
+        res = _firmware_sitl(cfg, args) if args.autopilot else run_sitl(
+                       config=cfg, config_path=args.config, duration_s=args.duration,
                        encoder=args.encoder, velocity_source=args.velocity_source,
                        position_source=args.position_source,
                        time_mode=args.time, speedup=args.speedup, tlog_path=args.log,
@@ -316,6 +326,8 @@ def _cmd_sitl(args) -> int:
         print(f"vesselguide sitl: {exc}", file=sys.stderr)
         return 1
     sc = cfg.scenario
+    if args.autopilot:
+        args.time = f"{args.autopilot}-{args.physics}"
     if not res.rows:
         print("vesselguide sitl: the run produced no rows", file=sys.stderr)
         return 1
@@ -331,6 +343,25 @@ def _cmd_sitl(args) -> int:
     print(f"wrote {args.out} ({len(res.rows)} rows), {args.summary} and {args.log}")
     _maybe_report(args.report, res.rows, res.columns, summary, cfg, "vesselguide sitl")
     return 0
+
+
+def _firmware_sitl(cfg, args):
+    """`sitl --autopilot`: the run of bridge/ardupilot_sitl.py, or a UsageError."""
+    from .ardupilot_sitl import FirmwareError, default_dir, run_firmware_sitl
+    from .sitl import SitlError
+
+    try:
+        return run_firmware_sitl(
+            config=cfg, config_path=args.config, autopilot=args.autopilot,
+            ardupilot_dir=args.ardupilot_dir or default_dir(), physics=args.physics,
+            duration_s=args.duration,
+            speedup=args.speedup if args.speedup != 1.0 else 10.0, tlog_path=args.log,
+            overrides=tuple(args.set), work_dir=args.work_dir,
+            sample_period_s=args.sample_period)
+    except (FirmwareError, config_mod.ConfigError) as exc:
+        raise UsageError(str(exc)) from None
+    except RuntimeError as exc:
+        raise SitlError(str(exc)) from None
 
 
 def _load(path: str, sets=()):

@@ -418,7 +418,7 @@ class BridgeCore:
     def _supervise(self, msg, now: float) -> list:
         """The vehicle supervisor's view of the message; one zero setpoint when it takes
         the permission to command away (operator disarm or mode change)."""
-        was = self.vehicle.may_command
+        was = self.vehicle.may_command and self.vehicle.heartbeat is not None
         out = self.vehicle.handle(msg, now)
         if was and not self.vehicle.may_command:
             out.append(self._zero(now))

@@ -1,0 +1,236 @@
+"""The vehicle supervisor (bridge/vehicle.py), alone and inside BridgeCore, without sockets.
+
+The messages imitate ArduSub's as the firmware sends them (ids, type 12, autopilot 3,
+MANUAL = custom mode 19, base_mode bits), recorded in tests/test_ardupilot.py."""
+
+from collections import Counter
+
+import pytest
+from mavwire import Wire, telemetry
+
+from bridge.core import BridgeCore, BridgeSettings, VelocitySource
+from bridge.mav import mavlink
+from bridge.vehicle import SupervisorSettings, VehicleSupervisor, firmware_version
+
+ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+SETPOINT = {"MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE", "SET_ACTUATOR_CONTROL_TARGET"}
+
+
+def sub_heartbeat(armed=False, mode=19, autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA):
+    base = CUSTOM | (ARMED if armed else 0) | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, autopilot, base, mode,
+                                             mavlink.MAV_STATE_ACTIVE if armed else
+                                             mavlink.MAV_STATE_STANDBY, 3)
+
+
+def _sup(**kw):
+    logs = []
+    sup = VehicleSupervisor(SupervisorSettings(**kw), vehicle_system_id=1,
+                            vehicle_component_id=1, system_id=255, log=logs.append)
+    return sup, logs
+
+
+def _types(msgs):
+    return [m.get_type() for m in msgs]
+
+
+def _arm_commands(msgs):
+    return [m for m in msgs if m.get_type() == "COMMAND_LONG"
+            and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+
+
+def test_ardupilot_is_gated_and_the_bridge_never_arms_by_default():
+    sup, logs = _sup()
+    veh = Wire(1, 1)
+    assert sup.may_command  # nothing known yet: no gate
+    out = sup.handle(veh(sub_heartbeat()), 0.0)
+    assert sup.gated and not sup.may_command
+    assert "PARAM_REQUEST_READ" in _types(out)
+    sent = []
+    for k in range(100):  # 100 s of waiting
+        sent += sup.tick(float(k))
+        sent += sup.handle(veh(sub_heartbeat()), float(k))
+    assert not _arm_commands(sent) and "SET_MODE" not in _types(sent)
+    assert not sup.may_command
+    assert any("waiting for the operator: armed" in line and "never arms" in line
+               for line in logs)
+    sup.handle(veh(sub_heartbeat(armed=True, mode=2)), 101.0)  # armed, ALT_HOLD
+    assert not sup.may_command
+    sup.handle(veh(sub_heartbeat(armed=True, mode=19)), 102.0)
+    assert sup.may_command and sup.engagements == 1
+
+
+def test_arm_and_mode_are_done_once_and_never_against_the_operator():
+    sup, logs = _sup(arm=True, mode="MANUAL")
+    veh = Wire(1, 1)
+    sup.handle(veh(sub_heartbeat(mode=0)), 0.0)  # disarmed, STABILIZE
+    out = sup.tick(0.0)
+    modes = [m for m in out if m.get_type() == "SET_MODE"]
+    assert len(modes) == 1 and modes[0].custom_mode == 19 and not _arm_commands(out)
+    sup.handle(veh(sub_heartbeat(mode=19)), 0.5)
+    out = sup.tick(1.0)
+    assert len(_arm_commands(out)) == 1 and _arm_commands(out)[0].param1 == 1
+    sup.handle(veh(sub_heartbeat(armed=True)), 1.5)
+    assert sup.may_command
+    # the operator disarms: the bridge stops and does not arm again, however long it waits
+    sup.handle(veh(sub_heartbeat(armed=False)), 2.0)
+    assert not sup.may_command and sup.released == 1
+    later = []
+    for k in range(3, 60):
+        later += sup.tick(float(k))
+    assert not _arm_commands(later) and "SET_MODE" not in _types(later)
+    assert any("waiting for the operator" in line for line in logs)
+    sup.handle(veh(sub_heartbeat(armed=True)), 60.0)
+    assert sup.may_command and sup.engagements == 2
+    assert any("control handed back" in line for line in logs)
+
+
+def test_a_generic_autopilot_has_no_gate():
+    sup, _ = _sup()
+    out = sup.handle(Wire(1, 1)(sub_heartbeat(autopilot=mavlink.MAV_AUTOPILOT_GENERIC)), 0.0)
+    assert not sup.gated and sup.may_command and out == [] and sup.tick(1.0) == []
+
+
+def test_identification_from_autopilot_version_and_the_gcs_id():
+    sup, logs = _sup()
+    veh = Wire(1, 1)
+    sup.handle(veh(sub_heartbeat()), 0.0)
+    out = sup.tick(0.0)
+    req = [m for m in out if m.get_type() == "COMMAND_LONG"]
+    assert req[0].command == mavlink.MAV_CMD_REQUEST_MESSAGE
+    assert req[0].param1 == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+    ver = mavlink.MAVLink_autopilot_version_message(
+        63975, 67567616, 0, 0, 0, list(b"2598e9d4"), [0] * 8, [0] * 8, 0, 0, 0, [0] * 18)
+    sup.handle(veh(ver), 0.1)
+    assert sup.version == "4.7.0-dev" and any("2598e9d4" in line for line in logs)
+    sup.handle(veh(mavlink.MAVLink_param_value_message(b"MAV_GCS_SYSID", 200.0, 4, 1, 0)), 0.2)
+    assert sup.gcs_sysid == 200
+    assert any("only from system 200" in line and "system_id = 200" in line for line in logs)
+
+
+@pytest.mark.parametrize("sw, text", [(0x04070000, "4.7.0-dev"), (0x040600FF, "4.6.0"),
+                                      (0x04050380, "4.5.3-beta")])
+def test_firmware_version_decoding(sw, text):
+    assert firmware_version(sw) == text
+
+
+def _servo(t_s, pwm):
+    return mavlink.MAVLink_servo_output_raw_message(round(t_s * 1e6), 0, *([pwm] * 8))
+
+
+def test_unmoved_outputs_under_a_real_command_are_reported_once():
+    sup, logs = _sup()
+    veh = Wire(1, 1)
+    sup.handle(veh(sub_heartbeat(armed=True)), 0.0)
+    sup.note_command((0.5, 0.0, 0.0))
+    for k in range(25):  # 5 Hz, 5 s of vehicle time, outputs at neutral
+        sup.handle(veh(_servo(k * 0.2, 1500)), 0.0)
+    assert sup.ignored
+    assert sum("ignores our setpoints" in line for line in logs) == 1
+    assert any("system 255" in line for line in logs)
+
+
+def test_moving_outputs_or_a_small_command_are_not_reported():
+    sup, logs = _sup()
+    veh = Wire(1, 1)
+    sup.handle(veh(sub_heartbeat(armed=True)), 0.0)
+    sup.note_command((0.05, 0.0, 0.0))  # too small to be sure it moves anything
+    for k in range(25):
+        sup.handle(veh(_servo(k * 0.2, 1500)), 0.0)
+    assert not sup.ignored
+    sup.note_command((0.5, 0.0, 0.0))
+    sup.handle(veh(_servo(5.2, 1600)), 0.0)
+    assert sup.followed and not sup.ignored
+
+
+def test_a_stream_below_half_its_rate_falls_back_to_request_data_stream():
+    received = Counter()
+    logs = []
+    sup = VehicleSupervisor(SupervisorSettings(), vehicle_system_id=1, vehicle_component_id=1,
+                            system_id=255, received=received, log=logs.append,
+                            streams=[(mavlink.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", 10.0),
+                                     (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                                      "LOCAL_POSITION_NED", 10.0)])
+    veh = Wire(1, 1)
+    out = []
+    for k in range(12):  # one heartbeat per vehicle second
+        received["ATTITUDE"] += 10
+        received["LOCAL_POSITION_NED"] += 2 if k > 0 else 0
+        out += sup.handle(veh(sub_heartbeat()), float(k))
+    rds = [m for m in out if m.get_type() == "REQUEST_DATA_STREAM"]
+    assert [m.req_stream_id for m in rds] == [mavlink.MAV_DATA_STREAM_POSITION]
+    assert rds[0].req_message_rate == 10 and rds[0].start_stop == 1
+    assert sup.fallbacks == ["LOCAL_POSITION_NED"]
+    assert any("ATTITUDE: 10.0 Hz received" in line for line in logs)
+
+
+# ---- inside BridgeCore ----------------------------------------------------------------------
+
+def _core(scn, **vehicle):
+    logs = []
+    s = BridgeSettings(velocity_source=VelocitySource.GROUND, system_id=255,
+                       vehicle=SupervisorSettings(**vehicle))
+    return BridgeCore(scn.controller, scn.initial_controller_state, s, scn.model.tau_max,
+                      scn.control_rate_hz, log=logs.append), logs
+
+
+def _run(core, veh, xp, t0, t1, hb, dt=0.05):
+    """Telemetry every dt and a heartbeat hb(t) each second; every message the core sends."""
+    out = []
+    k0, k1 = round(t0 / dt), round(t1 / dt)
+    for k in range(k0, k1):
+        t = k * dt
+        if k % round(1 / dt) == 0:
+            out += [(t, m) for m in core.handle(veh(hb(t)), t)]
+        for m in telemetry(xp, t)[:2]:
+            out += [(t, m) for m in core.handle(veh(m), t)]
+        out += [(t, m) for m in core.tick(t)]
+    return out
+
+
+def test_core_commands_only_while_engaged_zeroes_once_and_holds_its_state(paper):
+    core, logs = _core(paper)
+    veh = Wire(1, 1)
+    xp = paper.initial_plant_state
+
+    def hb(armed):
+        return lambda t: sub_heartbeat(armed=armed)
+
+    sent = _run(core, veh, xp, 0.0, 5.0, hb(False))
+    assert not [m for _, m in sent if m.get_type() in SETPOINT]
+    assert core.counters.steps == 0 and core.counters.stale_events == 0
+    sent = _run(core, veh, xp, 5.0, 10.0, hb(True))
+    sps = [m for _, m in sent if m.get_type() in SETPOINT]
+    assert len(sps) >= 0.9 * 5 * paper.control_rate_hz
+    assert any(m.x != 0 or m.y != 0 or m.r != 0 for m in sps)
+    records = []
+    core.on_step = records.append
+    before = core.last_record
+    steps = core.counters.steps
+    sent = _run(core, veh, xp, 10.0, 20.0, hb(False))  # the operator disarms
+    sps = [m for _, m in sent if m.get_type() in SETPOINT]
+    assert len(sps) == 1 and (sps[0].x, sps[0].y, sps[0].r) == (0, 0, 0)  # once, then silence
+    assert core.counters.steps == steps and core.counters.stale_events == 0 and not records
+    assert core.shutdown(20.0) == []  # no zeros over the operator's own input
+    sent = _run(core, veh, xp, 20.0, 22.0, hb(True))  # handed back
+    assert any(m.get_type() in SETPOINT for _, m in sent)
+    # the first step after the hand-back starts from the state held at the release
+    first = records[0]
+    assert first.t_us > before.t_us + 9_000_000
+    assert first.state == before.state and not first.adapted
+    assert records[1].adapted
+    assert any("commands stopped" in line for line in logs)
+    assert any("control handed back" in line for line in logs)
+
+
+def test_core_with_the_bundled_plant_heartbeat_is_not_gated(paper):
+    core, _ = _core(paper)
+    veh = Wire(1, 1)
+    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SURFACE_BOAT,
+                                           mavlink.MAV_AUTOPILOT_GENERIC, 0, 0,
+                                           mavlink.MAV_STATE_ACTIVE, 3)
+    sent = _run(core, veh, paper.initial_plant_state, 0.0, 2.0, lambda t: hb)
+    assert any(m.get_type() in SETPOINT for _, m in sent)
+    assert not [m for _, m in sent if m.get_type() in ("PARAM_REQUEST_READ", "SET_MODE")]
+    assert len(core.shutdown(2.0)) == 3
