@@ -245,7 +245,8 @@ class TruthRecorder:
         self.home = home
         self.current = current_ned
         self.rate_hz = rate_hz
-        self.rows: list[tuple] = []   # (t_ms, x, y, psi, u_r, v_r, r)
+        self.rows: list[tuple] = []   # (t_ms, lat, lon, psi, u_r, v_r, r); see truth()
+        self.origin: tuple[float, float] | None = None  # the EKF's, as LOCAL_POSITION_NED's
         self.t_ms = 0
         self.armed_since_ms: int | None = None
         self.position_seen = False
@@ -275,7 +276,13 @@ class TruthRecorder:
                     if self._sim is not None:
                         self.rows.append(self._truth(self.t_ms, self._sim))
                 elif typ == "LOCAL_POSITION_NED":
+                    if not self.position_seen:  # the EKF has set its origin by now
+                        self.conn.mav.command_long_send(
+                            1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                            float(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN), 0, 0, 0, 0, 0, 0)
                     self.position_seen = True
+                elif typ == "GPS_GLOBAL_ORIGIN":
+                    self.origin = (msg.latitude / 1e7, msg.longitude / 1e7)
                 elif typ == "HEARTBEAT" and msg.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
                     armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
                     if armed and self.armed_since_ms is None and self.position_seen:
@@ -283,11 +290,18 @@ class TruthRecorder:
             msg = self.conn.recv_match(blocking=False)
 
     def _truth(self, t_ms: int, s) -> tuple:
-        x, y = ned_from_geodetic(s.lat_int / 1e7, s.lon_int / 1e7, *self.home)
         psi = s.yaw
         dn, de = s.vn - self.current[0], s.ve - self.current[1]
         c, sn = math.cos(psi), math.sin(psi)
-        return (t_ms, x, y, psi, c * dn + sn * de, -sn * dn + c * de, s.zgyro)
+        return (t_ms, s.lat_int / 1e7, s.lon_int / 1e7, psi, c * dn + sn * de,
+                -sn * dn + c * de, s.zgyro)
+
+    def truth(self) -> list[tuple]:
+        """(t_ms, x, y, psi, u_r, v_r, r): positions about the EKF origin, the frame of the
+        vehicle's LOCAL_POSITION_NED (the vehicle may drift with the current before its GPS
+        fix sets that origin; --home is where it started, not the origin)."""
+        o = self.origin or self.home
+        return [(t, *ned_from_geodetic(lat, lon, *o), *rest) for t, lat, lon, *rest in self.rows]
 
     def close(self) -> None:
         with contextlib.suppress(OSError):
@@ -429,7 +443,9 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
     if not state_csv.exists():
         raise RuntimeError("the bridge left no state log")
     states = _read_states(state_csv)
-    rows = rows_from_truth(config, recorder.rows, states, recorder.armed_since_ms,
+    if recorder.origin is None:
+        log("sitl: the firmware sent no GPS_GLOBAL_ORIGIN: truth about --home instead")
+    rows = rows_from_truth(config, recorder.truth(), states, recorder.armed_since_ms,
                            sample_period_s or sc.sample_period_s, T)
     if not work_dir:
         shutil.rmtree(tmp, ignore_errors=True)
