@@ -88,25 +88,33 @@ def _vehicle(msgs, typ):
 
 # ---- without the firmware -------------------------------------------------------------------
 
-def test_sitl_with_missing_or_unusable_firmware_exits_2_with_one_line(tmp_path):
+def _one_line(r, text):
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert text in r.stderr and "Traceback" not in r.stderr
+
+
+def test_sitl_without_the_firmware_exits_2_with_one_line(tmp_path):
     r = run_cli("sitl", CONFIG, "--autopilot", "ardusub", "--ardupilot-dir", tmp_path / "none")
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
-    assert "no ardusub SITL binary" in r.stderr and "Traceback" not in r.stderr
+    _one_line(r, "no ardusub SITL binary")
+
+
+def test_sitl_with_a_firmware_that_is_not_executable_exits_2(tmp_path):
     (tmp_path / "bin").mkdir()
     fake = tmp_path / "bin" / "ardusub"
     fake.write_text("#!/bin/sh\n")
     fake.chmod(stat.S_IRUSR | stat.S_IWUSR)
-    r = run_cli("sitl", CONFIG, "--autopilot", "ardusub", "--ardupilot-dir", tmp_path)
-    assert r.returncode == 2 and "not executable" in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1
+    _one_line(run_cli("sitl", CONFIG, "--autopilot", "ardusub", "--ardupilot-dir", tmp_path),
+              "not executable")
 
 
-def test_sitl_refuses_ardurover_and_the_unbuilt_bundled_physics(tmp_path):
-    r = run_cli("sitl", CONFIG, "--autopilot", "ardurover", "--ardupilot-dir", tmp_path)
-    assert r.returncode == 2 and "not fully actuated" in r.stderr
-    r = run_cli("sitl", CONFIG, "--autopilot", "ardusub", "--physics", "bundled",
-                "--ardupilot-dir", tmp_path)
-    assert r.returncode == 2 and "not implemented" in r.stderr
+def test_sitl_refuses_ardurover_boats(tmp_path):
+    _one_line(run_cli("sitl", CONFIG, "--autopilot", "ardurover", "--ardupilot-dir", tmp_path),
+              "not fully actuated")
+
+
+def test_sitl_refuses_the_unbuilt_bundled_physics(tmp_path):
+    _one_line(run_cli("sitl", CONFIG, "--autopilot", "ardusub", "--physics", "bundled",
+                      "--ardupilot-dir", tmp_path), "not implemented")
 
 
 def test_bridge_rejects_an_unknown_mode_name():
