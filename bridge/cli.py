@@ -107,7 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
         "sitl", help="plant and bridge as separate processes over loopback UDP",
         description="Start the bundled plant and the bridge on loopback (free ports), run for "
                     "the simulated duration, stop both, and write the same CSV and summary as "
-                    "`sim` (from the plant's truth), plus the tlog.",
+                    "`sim` (from the plant's truth), plus the tlog. With --autopilot ardusub: "
+                    "real ArduSub SITL firmware and its own vehicle model instead of the "
+                    "plant, the bridge arming it in MANUAL, the truth from the simulator's "
+                    "SIM_STATE.",
     )
     st.add_argument("config", help="scenario file (TOML)")
     _sim_duration_option(st)
@@ -120,7 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="keep the processes' logs and CSVs here (default: a temporary dir)")
     st.add_argument("--autopilot", choices=("ardusub", "ardurover"),
                     help="fly real ArduPilot SITL firmware instead of the bundled plant "
-                         "(--speedup then sets the firmware's speedup, default 10)")
+                         "(--speedup is then the firmware's: simulated seconds per wall "
+                         "second, default 1; 5 keeps the bridge's latency small)")
     st.add_argument("--ardupilot-dir", metavar="DIR",
                     help="folder with bin/ardusub, bin/ardurover and params/ (default: "
                          "$VESSELGUIDE_ARDUPILOT_DIR or ../shared/ardupilot-sitl)")
@@ -355,9 +359,14 @@ def _firmware_sitl(cfg, args):
             config=cfg, config_path=args.config, autopilot=args.autopilot,
             ardupilot_dir=args.ardupilot_dir or default_dir(), physics=args.physics,
             duration_s=args.duration,
-            speedup=args.speedup if args.speedup != 1.0 else 10.0, tlog_path=args.log,
+            speedup=args.speedup, tlog_path=args.log,
             overrides=tuple(args.set), work_dir=args.work_dir,
-            sample_period_s=args.sample_period)
+            sample_period_s=args.sample_period,
+            extra_bridge_args=(*(["--encoder", args.encoder] if args.encoder else []),
+                               *(["--velocity-source", args.velocity_source]
+                                 if args.velocity_source else []),
+                               *(["--position-source", args.position_source]
+                                 if args.position_source else [])))
     except (FirmwareError, config_mod.ConfigError) as exc:
         raise UsageError(str(exc)) from None
     except RuntimeError as exc:
