@@ -9,6 +9,7 @@ on stderr and what it sent and received from its tlog.
 """
 
 import csv
+import json
 import os
 import signal
 import stat
@@ -255,3 +256,34 @@ def test_operator_disarm_stops_the_commands_and_the_hand_back_resumes(tmp_path, 
     assert rows[gap]["adapted"] == "0"
     for k in ("gamma", "gamma_dot", "vc_hat_n", "vc_hat_e", "phi_hat_X_|u|u"):
         assert rows[gap][k] == rows[gap - 1][k], k
+
+
+@pytest.mark.slow
+def test_sitl_with_the_firmware_writes_rows_summary_and_tlog_from_the_simulator_truth(
+        tmp_path):
+    d = _firmware_dir()
+    out, summ, tlog = tmp_path / "run.csv", tmp_path / "summary.json", tmp_path / "run.tlog"
+    r = run_cli("sitl", CONFIG, "--autopilot", "ardusub", "--ardupilot-dir", d,
+                "--speedup", SPEEDUP, "--duration", 30, "--out", out, "--summary", summ,
+                "--log", tlog, "--work-dir", tmp_path / "work", timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    with open(out) as fh:
+        rows = list(csv.DictReader(fh))
+    assert [float(x["t"]) for x in rows] == [float(k) for k in range(31)]
+    assert all(abs(float(x["pos_err"])) < 20 for x in rows)
+    s = json.loads(summ.read_text())
+    assert s["mode"] == "sitl-ardusub-builtin" and s["duration_s"] == 30.0
+    msgs = _tlog(tlog)
+    assert _vehicle(msgs, "HEARTBEAT") and len(_ours(msgs, "MANUAL_CONTROL")) > 200
+    # the simulator's truth (SIM_STATE about the EKF origin) against the firmware's own
+    # estimate (LOCAL_POSITION_NED), at the same vehicle time: two independent sources
+    with open(tmp_path / "work" / "states.csv") as fh:
+        t0 = int(next(csv.DictReader(fh))["t_ms"])
+    pos = _vehicle(msgs, "LOCAL_POSITION_NED")
+    worst = 0.0
+    for x in rows[5:]:
+        t_ms = t0 + 1000 * float(x["t"])
+        p = min(pos, key=lambda m: abs(m.time_boot_ms - t_ms))
+        worst = max(worst, ((p.x - float(x["x"])) ** 2 + (p.y - float(x["y"])) ** 2) ** 0.5)
+    assert worst < 1.0
+    assert (tmp_path / "work" / "firmware" / "eeprom.bin").exists()  # its own working dir
