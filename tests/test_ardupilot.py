@@ -287,3 +287,28 @@ def test_sitl_with_the_firmware_writes_rows_summary_and_tlog_from_the_simulator_
         worst = max(worst, ((p.x - float(x["x"])) ** 2 + (p.y - float(x["y"])) ** 2) ** 0.5)
     assert worst < 1.0
     assert (tmp_path / "work" / "firmware" / "eeprom.bin").exists()  # its own working dir
+
+
+@pytest.mark.slow
+def test_the_gate_and_opt_ins_work_with_ardurover_too(tmp_path):
+    """The motorboat is not the paper's vessel (no sway), but identification, Rover's mode
+    table (MANUAL = 0, from INITIALISING) and arming are the same code."""
+    d = _firmware_dir()
+    exe = d / "bin" / "ardurover"
+    if not os.access(exe, os.X_OK):
+        pytest.skip(f"no ArduRover SITL firmware at {exe}")
+    fw = Firmware(exe, model="motorboat", work_dir=tmp_path / "firmware", speedup=SPEEDUP,
+                  defaults=[d / "params" / "rover.parm", d / "params" / "motorboat.parm"])
+    with fw:
+        br = _bridge(tmp_path, fw, "--encoder", "rc_override", "--arm", "--mode", "MANUAL")
+        try:
+            _wait_line(br, "type MAV_TYPE_SURFACE_BOAT")
+            _wait_line(br, "vehicle armed in MANUAL: commanding")
+            _wait_line(br, "SERVO_OUTPUT_RAW follows our setpoints")
+            _stop(br)
+        finally:
+            br.close()
+    msgs = _tlog(tmp_path / "bridge.tlog")
+    modes = _ours(msgs, "SET_MODE")
+    assert modes and all(m.custom_mode == 0 for m in modes)
+    assert _ours(msgs, "RC_CHANNELS_OVERRIDE")
