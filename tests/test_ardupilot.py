@@ -287,6 +287,10 @@ def test_sitl_with_the_firmware_writes_rows_summary_and_tlog_from_the_simulator_
         worst = max(worst, ((p.x - float(x["x"])) ** 2 + (p.y - float(x["y"])) ** 2) ** 0.5)
     assert worst < 1.0
     assert (tmp_path / "work" / "firmware" / "eeprom.bin").exists()  # its own working dir
+    # the firmware's log replays like our own: every recorded setpoint reproduced exactly
+    r = run_cli("replay", tlog, "--config", CONFIG, "--check", "--out", tmp_path / "rp.csv",
+                "--summary", tmp_path / "rp.json")
+    assert r.returncode == 0 and "reproduced exactly" in r.stdout, r.stderr[-2000:]
 
 
 @pytest.mark.slow
