@@ -316,6 +316,7 @@ class FirmwareSitlResult:
     steps: int
     bridge_stderr: str
     instance: int
+    t0_ms: int          # vehicle time (time_boot_ms) of the rows' t = 0
 
 
 def _read_states(path: Path) -> list[dict]:
@@ -450,7 +451,7 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
     if not work_dir:
         shutil.rmtree(tmp, ignore_errors=True)
     return FirmwareSitlResult(rows, columns(sc.model.unknown_names), wall, len(states), b_err,
-                              fw.instance)
+                              fw.instance, recorder.armed_since_ms)
 
 
 def _last_line(fh) -> str:

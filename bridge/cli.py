@@ -332,6 +332,9 @@ def _cmd_sitl(args) -> int:
     sc = cfg.scenario
     if args.autopilot:
         args.time = f"{args.autopilot}-{args.physics}"
+        extra = {"vehicle_t0_ms": res.t0_ms, "speedup": args.speedup}
+    else:
+        extra = {}
     if not res.rows:
         print("vesselguide sitl: the run produced no rows", file=sys.stderr)
         return 1
@@ -340,7 +343,7 @@ def _cmd_sitl(args) -> int:
     summary.update(mode=f"sitl-{args.time}", wall_s=res.wall_s, steps=res.steps,
                    encoder=args.encoder or "config", velocity_source=args.velocity_source
                    or "config", control_rate_hz=sc.control_rate_hz, config=args.config,
-                   tlog=args.log)
+                   tlog=args.log, **extra)
     write_csv(args.out, res.columns, res.rows)
     write_json(args.summary, summary)
     print(human_summary(summary))

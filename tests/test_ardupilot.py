@@ -277,15 +277,14 @@ def test_sitl_with_the_firmware_writes_rows_summary_and_tlog_from_the_simulator_
     assert _vehicle(msgs, "HEARTBEAT") and len(_ours(msgs, "MANUAL_CONTROL")) > 200
     # the simulator's truth (SIM_STATE about the EKF origin) against the firmware's own
     # estimate (LOCAL_POSITION_NED), at the same vehicle time: two independent sources
-    with open(tmp_path / "work" / "states.csv") as fh:
-        t0 = int(next(csv.DictReader(fh))["t_ms"])
+    t0 = s["vehicle_t0_ms"]  # the rows' t = 0 on the vehicle clock
     pos = _vehicle(msgs, "LOCAL_POSITION_NED")
     worst = 0.0
     for x in rows[5:]:
         t_ms = t0 + 1000 * float(x["t"])
         p = min(pos, key=lambda m: abs(m.time_boot_ms - t_ms))
         worst = max(worst, ((p.x - float(x["x"])) ** 2 + (p.y - float(x["y"])) ** 2) ** 0.5)
-    assert worst < 1.0
+    assert worst < 0.5  # measured: 0.16 m at most, 0.10 m on average
     assert (tmp_path / "work" / "firmware" / "eeprom.bin").exists()  # its own working dir
     # the firmware's log replays like our own: every recorded setpoint reproduced exactly
     r = run_cli("replay", tlog, "--config", CONFIG, "--check", "--out", tmp_path / "rp.csv",
