@@ -258,6 +258,7 @@ class BridgeCore:
         self.vehicle = VehicleSupervisor(
             settings.vehicle, vehicle_system_id=settings.vehicle_system_id,
             vehicle_component_id=settings.vehicle_component_id, system_id=settings.system_id,
+            component_id=settings.component_id,
             streams=[(m, STREAMS[m], control_rate_hz) for m in self._wanted_streams()],
             received=self.counters.received, heartbeat=self.heartbeat, log=log)
 

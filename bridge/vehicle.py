@@ -102,13 +102,13 @@ class SupervisorSettings:
 
 class VehicleSupervisor:
     def __init__(self, settings: SupervisorSettings, *, vehicle_system_id: int,
-                 vehicle_component_id: int, system_id: int,
+                 vehicle_component_id: int, system_id: int, component_id: int = 0,
                  streams: list[tuple[int, str, float]] = (),
                  received: Counter | None = None, heartbeat: Callable[[], object] | None = None,
                  log: Callable[[str], None] = lambda line: None):
         self.s = settings
         self.sysid, self.compid = vehicle_system_id, vehicle_component_id
-        self.our_sysid = system_id
+        self.our_sysid, self.our_compid = system_id, component_id
         self.log = log
         self._our_heartbeat = heartbeat
         self.streams = list(streams)          # (msgid, name, requested Hz) the core asked for
@@ -181,6 +181,9 @@ class VehicleSupervisor:
                              f"[bridge] system_id = {self.gcs_sysid}")
             return []
         if typ == "COMMAND_ACK":
+            if (getattr(msg, "target_system", 0), getattr(msg, "target_component", 0)) not in \
+                    ((0, 0), (self.our_sysid, self.our_compid)):
+                return []  # an answer to another client (the operator's ground station)
             if msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and self.s.arm:
                 if msg.result != mavlink.MAV_RESULT_ACCEPTED:
                     self.log("arming refused: "

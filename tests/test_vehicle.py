@@ -234,3 +234,18 @@ def test_core_with_the_bundled_plant_heartbeat_is_not_gated(paper):
     assert any(m.get_type() in SETPOINT for _, m in sent)
     assert not [m for _, m in sent if m.get_type() in ("PARAM_REQUEST_READ", "SET_MODE")]
     assert len(core.shutdown(2.0)) == 3
+
+
+def test_answers_to_another_client_are_not_taken_for_ours():
+    logs = []
+    sup = VehicleSupervisor(SupervisorSettings(arm=True), vehicle_system_id=1,
+                            vehicle_component_id=1, system_id=255, component_id=191,
+                            log=logs.append)
+    veh = Wire(1, 1)
+    sup.handle(veh(sub_heartbeat()), 0.0)
+    refused = mavlink.MAV_RESULT_FAILED
+    ack = mavlink.MAVLink_command_ack_message
+    sup.handle(veh(ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, refused, 0, 0, 255, 190)), 0.1)
+    assert not any("arming refused" in line for line in logs)  # the operator's (190)
+    sup.handle(veh(ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, refused, 0, 0, 255, 191)), 0.2)
+    assert any("arming refused: MAV_RESULT_FAILED" in line for line in logs)
