@@ -384,8 +384,13 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
     T = sc.duration_s if duration_s is None else duration_s
     tmp = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="vesselguide-fw-"))
     tmp.mkdir(parents=True, exist_ok=True)
-    fw = firmware_for(config, autopilot=autopilot, ardupilot_dir=ardupilot_dir,
-                      work_dir=tmp / "firmware", speedup=speedup)
+    try:
+        fw = firmware_for(config, autopilot=autopilot, ardupilot_dir=ardupilot_dir,
+                          work_dir=tmp / "firmware", speedup=speedup)
+    except (FirmwareError, ConfigError):
+        if not work_dir:
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise
     state_csv = tmp / "states.csv"
     tlog = tlog_path or str(tmp / "run.tlog")
     Path(tlog).unlink(missing_ok=True)
@@ -430,6 +435,8 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
                                    f"{'yes' if t0 is not None else 'no'})")
         bridge.send_signal(signal.SIGTERM)
         bridge.wait(timeout=15.0)
+    except RuntimeError as exc:
+        raise RuntimeError(f"{exc} (logs kept in {tmp})") from None
     finally:
         if recorder is not None:
             recorder.close()
