@@ -78,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pymavlink connection string: udpout:127.0.0.1:14550, "
                         "udpin:0.0.0.0:14551 (or udp:), tcp:host:5760, /dev/ttyUSB0[,BAUD]")
     _bridge_options(b)
+    _vehicle_options(b)
     b.add_argument("--log", metavar="TLOG",
                    help="append to this tlog every packet sent and every received packet "
                         "that passed the id, CRC and signature checks (the rest is counted)")
@@ -115,7 +116,10 @@ def build_parser() -> argparse.ArgumentParser:
         "sitl", help="plant and bridge as separate processes over loopback UDP",
         description="Start the bundled plant and the bridge on loopback (free ports), run for "
                     "the simulated duration, stop both, and write the same CSV and summary as "
-                    "`sim` (from the plant's truth), plus the tlog.",
+                    "`sim` (from the plant's truth), plus the tlog. With --autopilot ardusub: "
+                    "real ArduSub SITL firmware and its own vehicle model instead of the "
+                    "plant, the bridge arming it in MANUAL, the truth from the simulator's "
+                    "SIM_STATE.",
     )
     st.add_argument("config", help="scenario file (TOML)")
     _sim_duration_option(st)
@@ -126,6 +130,16 @@ def build_parser() -> argparse.ArgumentParser:
     _signing_option(st)
     st.add_argument("--work-dir", metavar="DIR",
                     help="keep the processes' logs and CSVs here (default: a temporary dir)")
+    st.add_argument("--autopilot", choices=("ardusub", "ardurover"),
+                    help="fly real ArduPilot SITL firmware instead of the bundled plant "
+                         "(--speedup is then the firmware's: simulated seconds per wall "
+                         "second, default 1; 5 keeps the bridge's latency small)")
+    st.add_argument("--ardupilot-dir", metavar="DIR",
+                    help="folder with bin/ardusub, bin/ardurover and params/ (default: "
+                         "$VESSELGUIDE_ARDUPILOT_DIR or ../shared/ardupilot-sitl)")
+    st.add_argument("--physics", choices=("builtin", "bundled"), default="builtin",
+                    help="with --autopilot: the firmware's own vehicle model (builtin) or the "
+                         "bundled plant as its JSON physics (bundled, not implemented yet)")
     _set_option(st)
     st.set_defaults(func=_cmd_sitl)
 
@@ -184,10 +198,12 @@ ENCODERS = ("manual_control", "rc_override", "actuator_control_target")
 def _bridge_settings(cfg, args):
     """[bridge] of the config with the command line's --encoder/--*-source on top."""
     from .daemon import bridge_settings
-
+    from .vehicle import SupervisorSettings
+    vehicle = (SupervisorSettings(arm=args.arm, mode=args.mode)
+               if getattr(args, "arm", False) or getattr(args, "mode", None) else None)
     try:
         return bridge_settings(cfg, encoder=args.encoder, velocity_source=args.velocity_source,
-                               position_source=args.position_source)
+                               position_source=args.position_source, vehicle=vehicle)
     except config_mod.ConfigError as exc:
         raise UsageError(str(exc)) from None
 
@@ -224,6 +240,16 @@ def _bridge_options(b) -> None:
                         "switching to observer when no VEL_WATER arrives")
     b.add_argument("--position-source", choices=("local", "global"),
                    help="LOCAL_POSITION_NED or GLOBAL_POSITION_INT (default: local)")
+
+
+def _vehicle_options(b) -> None:
+    from .vehicle import MODE_NAMES
+    b.add_argument("--arm", action="store_true",
+                   help="ArduPilot: arm the vehicle once at the start (for SITL and tests; by "
+                        "default the bridge never arms and waits for the operator)")
+    b.add_argument("--mode", choices=sorted(MODE_NAMES), metavar="NAME",
+                   help="ArduPilot: select this mode once at the start, and command only while "
+                        "in it (default: wait for the operator to select MANUAL)")
 
 
 def _set_option(p) -> None:
@@ -308,7 +334,8 @@ def _cmd_sitl(args) -> int:
     cfg = _load(args.config, args.set)
     _signing_key(args)  # fail early, with exit status 2, on a bad key file
     try:
-        res = run_sitl(config=cfg, config_path=args.config, duration_s=args.duration,
+        res = _firmware_sitl(cfg, args) if args.autopilot else run_sitl(
+                       config=cfg, config_path=args.config, duration_s=args.duration,
                        encoder=args.encoder, velocity_source=args.velocity_source,
                        position_source=args.position_source,
                        time_mode=args.time, speedup=args.speedup, tlog_path=args.log,
@@ -318,6 +345,11 @@ def _cmd_sitl(args) -> int:
         print(f"vesselguide sitl: {exc}", file=sys.stderr)
         return 1
     sc = cfg.scenario
+    if args.autopilot:
+        args.time = f"{args.autopilot}-{args.physics}"
+        extra = {"vehicle_t0_ms": res.t0_ms, "speedup": args.speedup}
+    else:
+        extra = {}
     if not res.rows:
         print("vesselguide sitl: the run produced no rows", file=sys.stderr)
         return 1
@@ -326,13 +358,37 @@ def _cmd_sitl(args) -> int:
     summary.update(mode=f"sitl-{args.time}", wall_s=res.wall_s, steps=res.steps,
                    encoder=args.encoder or "config", velocity_source=args.velocity_source
                    or "config", control_rate_hz=sc.control_rate_hz, config=args.config,
-                   tlog=args.log)
+                   tlog=args.log, **extra)
     write_csv(args.out, res.columns, res.rows)
     write_json(args.summary, summary)
     print(human_summary(summary))
     print(f"wrote {args.out} ({len(res.rows)} rows), {args.summary} and {args.log}")
     _maybe_report(args.report, res.rows, res.columns, summary, cfg, "vesselguide sitl")
     return 0
+
+
+def _firmware_sitl(cfg, args):
+    """`sitl --autopilot`: the run of bridge/ardupilot_sitl.py, or a UsageError."""
+    from .ardupilot_sitl import FirmwareError, default_dir, run_firmware_sitl
+    from .sitl import SitlError
+
+    try:
+        return run_firmware_sitl(
+            config=cfg, config_path=args.config, autopilot=args.autopilot,
+            ardupilot_dir=args.ardupilot_dir or default_dir(), physics=args.physics,
+            duration_s=args.duration,
+            speedup=args.speedup, tlog_path=args.log,
+            overrides=tuple(args.set), work_dir=args.work_dir,
+            sample_period_s=args.sample_period,
+            extra_bridge_args=(*(["--encoder", args.encoder] if args.encoder else []),
+                               *(["--velocity-source", args.velocity_source]
+                                 if args.velocity_source else []),
+                               *(["--position-source", args.position_source]
+                                 if args.position_source else [])))
+    except (FirmwareError, config_mod.ConfigError) as exc:
+        raise UsageError(str(exc)) from None
+    except RuntimeError as exc:
+        raise SitlError(str(exc)) from None
 
 
 def _load(path: str, sets=()):

@@ -46,6 +46,7 @@ from .estimation import EstimatorSettings, VelocityEstimator
 from .gate import GateSettings, PlausibilityGate
 from .mav import mavlink
 from .streams import StreamWatch
+from .vehicle import SupervisorSettings, VehicleSupervisor
 
 Vec3 = tuple[float, float, float]
 FLOAT32_MAX = 3.4028234663852886e38
@@ -94,12 +95,17 @@ class BridgeSettings:
     limits: Limits = field(default_factory=Limits)
     observer: EstimatorSettings = field(default_factory=EstimatorSettings)  # [observer]
     rc: RcMapping = field(default_factory=RcMapping)
+    vehicle: SupervisorSettings = field(default_factory=SupervisorSettings)  # bridge/vehicle.py
 
     def __post_init__(self) -> None:  # accept the enums' string values too
         object.__setattr__(self, "encoder", Encoder(self.encoder))
         object.__setattr__(self, "velocity_source", VelocitySource(self.velocity_source))
         object.__setattr__(self, "position_source", PositionSource(self.position_source))
 
+
+#: vehicle messages the supervisor (bridge/vehicle.py) sees
+SUPERVISED = frozenset({"HEARTBEAT", "AUTOPILOT_VERSION", "COMMAND_ACK", "PARAM_VALUE",
+                        "SERVO_OUTPUT_RAW", "STATUSTEXT"})
 
 STREAMS = {  # message id → name, for SET_MESSAGE_INTERVAL
     mavlink.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
@@ -321,6 +327,13 @@ class BridgeCore:
         self._snapshots: deque = deque([(-(1 << 62), initial_state.vc_hat,
                                          initial_state.phi_hat)], maxlen=4)
         self._diverged_episode = False  # far off the path since the last recovery
+        self._hold = False  # the operator had control: hold the controller state, not integrate
+        self.vehicle = VehicleSupervisor(
+            settings.vehicle, vehicle_system_id=settings.vehicle_system_id,
+            vehicle_component_id=settings.vehicle_component_id, system_id=settings.system_id,
+            component_id=settings.component_id,
+            streams=[(m, STREAMS[m], control_rate_hz) for m in self._wanted_streams()],
+            received=self.counters.received, heartbeat=self.heartbeat, log=log)
 
     # ---- guarded entry points ---------------------------------------------------------
     def handle(self, msg, now: float) -> list:
@@ -364,7 +377,7 @@ class BridgeCore:
             return []
         self.counters.received[typ] += 1
         self._streams.seen(getattr(msg, "id", -1))
-        out: list = []
+        out: list = self._supervise(msg, now) if typ in SUPERVISED else []
         if typ == "HEARTBEAT":
             if not self.vehicle_seen:
                 self.vehicle_seen = True
@@ -431,7 +444,7 @@ class BridgeCore:
             state = (state.t_us, state, None, None) if self.estimator.add(sample) else None
         else:
             state = self.assembler.complete()
-        if state is None:
+        if state is None or not self.vehicle.may_command:
             return out
         t_us = state[0]
         if self._t_last is not None and t_us < self._t_last + self._period_us - 1000:
@@ -442,7 +455,7 @@ class BridgeCore:
     def _control_step(self, parts, now: float) -> list:
         t_us, att, pos, water = parts
         out: list = []
-        recovering = self.stale
+        recovering, self._hold = self.stale or self._hold, False
         if self.stale:
             self.stale = False
             gap = now - (self._last_fresh_wall if self._last_fresh_wall is not None else now)
@@ -515,8 +528,9 @@ class BridgeCore:
         for i in range(3):
             self.counters.saturated[i] += clipped[i]
         time_usec = t_us
+        self.vehicle.note_command(tau_norm := codecs.normalise(tau, self.tau_max))
         sp = codecs.encode_setpoint(
-            self.s.encoder, codecs.normalise(tau, self.tau_max),
+            self.s.encoder, tau_norm,
             target_system=self.s.vehicle_system_id,
             target_component=self.s.vehicle_component_id, time_usec=time_usec, rc=self.s.rc)
         out.append(sp)
@@ -632,6 +646,16 @@ class BridgeCore:
             self.s.encoder, (0.0, 0.0, 0.0), target_system=self.s.vehicle_system_id,
             target_component=self.s.vehicle_component_id, time_usec=t, rc=self.s.rc)
 
+    def _supervise(self, msg, now: float) -> list:
+        """The vehicle supervisor's view of the message; one zero setpoint when it takes
+        the permission to command away (operator disarm or mode change)."""
+        was = self.vehicle.may_command and self.vehicle.heartbeat is not None
+        out = self.vehicle.handle(msg, now)
+        if was and not self.vehicle.may_command:
+            out.append(self._zero(now))
+            self._hold, self._last_fresh_wall, self.stale = True, None, False
+        return out
+
     # ---- the clock ----------------------------------------------------------------------
     def _wanted_streams(self) -> list[int]:
         ids = [mavlink.MAVLINK_MSG_ID_ATTITUDE]
@@ -665,6 +689,7 @@ class BridgeCore:
             out.append(self.heartbeat())
         if self._started is None:
             self._started = now
+        out += self.vehicle.tick(now) if self.vehicle_seen else []
         if not self.vehicle_seen:
             if now >= self._next_wait_line:
                 self._next_wait_line = now + 5.0
@@ -694,7 +719,7 @@ class BridgeCore:
             missing = self.assembler.missing()
             what = ", ".join(missing) if missing else "parts of one state within max_skew_s"
             self.log(f"waiting for telemetry: {what}")
-        if self._last_fresh_wall is not None:
+        if self._last_fresh_wall is not None and self.vehicle.may_command:
             if not self.stale and now - self._last_fresh_wall > self.s.telemetry_timeout_s:
                 self.stale = True
                 self.counters.stale_events += 1
@@ -753,8 +778,10 @@ class BridgeCore:
                 + (f" ({detail})" if detail else "")
                 + f"; foreign {c.foreign}; saturated {sum(c.saturated)}"
                 + (f"; {self.link_status()}" if self.link_status else "")
-                + ("; STALE" if self.stale else ""))
+                + ("; STALE" if self.stale else "")
+                + (f"; {self.vehicle.status()}" if self.vehicle.gated else ""))
 
     def shutdown(self, now: float) -> list:
-        """Zero thrust, a few times over (UDP may drop one)."""
-        return [self._zero(now) for _ in range(3)]
+        """Zero thrust, a few times over (UDP may drop one); nothing while the operator
+        has the vehicle (a zero MANUAL_CONTROL would override the operator's own input)."""
+        return [self._zero(now) for _ in range(3)] if self.vehicle.may_command else []

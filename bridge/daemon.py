@@ -40,7 +40,10 @@ POLL_S = 0.01       # … and the time it may take before the core ticks again
 #: the vehicle's messages the core reads; the link decodes (and the tlog keeps) only these
 WANTED = {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
           mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-          mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_DEBUG_VECT}
+          mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_DEBUG_VECT,
+          # the vehicle supervisor's (bridge/vehicle.py): identity, GCS id, outputs, warnings
+          mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
+          mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_STATUSTEXT}
 
 
 def bridge_settings(config: Config, **overrides) -> BridgeSettings:
