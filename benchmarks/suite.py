@@ -1,6 +1,6 @@
 """The benchmark suite: speed figures with targets, and control quality against baselines.
 
-``python -m benchmarks [--quick] [--out benchmarks/results.json]`` runs everything in
+``python -m benchmarks [--quick] [--out JSON]`` runs everything in
 sequence (never two measurements at once: the machine has two cores), prints the
 tables (Markdown) and writes the JSON. :func:`run` is the keyword-only entry point,
 :func:`main` the thin command line.
@@ -28,7 +28,8 @@ from .stats import Figure, Target, machine, now_iso, percentile, source_revision
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "configs" / "paper.toml"
 CIRCLE = ROOT / "configs" / "circle.toml"
-DEFAULT_OUT = ROOT / "benchmarks" / "results.json"
+DEFAULT_OUT = ROOT / "benchmarks" / "results.json"  # a full run: the figures of the README
+QUICK_OUT = Path("out") / "bench-quick.json"  # a quick run: a check, never the tracked file
 
 #: Every figure the suite produces, in the order printed.
 FIGURES = (
@@ -313,9 +314,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true",
                     help="small sizes (short runs, few repeats): well under a minute")
-    ap.add_argument("--out", default=str(DEFAULT_OUT), metavar="JSON",
-                    help=f"results file (default: {DEFAULT_OUT.relative_to(ROOT)})")
+    ap.add_argument("--out", metavar="JSON",
+                    help=f"results file (default: {DEFAULT_OUT.relative_to(ROOT)} for a full "
+                         f"run, {QUICK_OUT} under the current folder with --quick)")
     args = ap.parse_args(argv)
+    if args.out is None:
+        args.out = str(QUICK_OUT if args.quick else DEFAULT_OUT)
     results = run(quick=args.quick, out=args.out)
     print(report(results))
     print(f"\nwrote {args.out}")

@@ -68,14 +68,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("config", help="scenario file (TOML): vessel, path, gains, [bridge] settings")
     b.add_argument("--connect", required=True, metavar="URL",
-                   help="pymavlink connection string, e.g. udpout:127.0.0.1:14550, "
-                        "udpin:0.0.0.0:14551, tcp:host:5760, /dev/ttyUSB0")
+                   help="the vehicle's endpoint: udpout:HOST:PORT (e.g. udpout:127.0.0.1:14550)"
+                        ", udpin:HOST:PORT, udp:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, "
+                        "or a serial device DEVICE[,BAUD] (e.g. /dev/ttyUSB0,57600; default "
+                        "115200 baud; needs the serial extra, pyserial)")
     _bridge_options(b)
     b.add_argument("--log", metavar="TLOG", help="append every packet in and out to this tlog")
     b.add_argument("--state-csv", metavar="CSV",
                    help="write the controller state of every step (full precision)")
     b.add_argument("--duration", type=_positive_float, metavar="S",
-                   help="stop after S seconds of wall time (default: run until signalled)")
+                   help="stop after S seconds of WALL-CLOCK time (unlike sim, sitl and plant, "
+                        "whose --duration is simulated time; default: run until signalled)")
     b.add_argument("--checkpoint", metavar="JSON",
                    help="save the controller state (gamma, current and damping estimates) "
                         "here every --checkpoint-period s, atomically, and resume from it "
@@ -154,7 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "control quality against baselines; prints tables and writes a JSON file.",
     )
     be.add_argument("--quick", action="store_true", help="small sizes, well under a minute")
-    be.add_argument("--out", metavar="JSON", help="default: benchmarks/results.json")
+    be.add_argument("--out", metavar="JSON",
+                    help="default: benchmarks/results.json (the README's figures) for a full "
+                         "run, out/bench-quick.json with --quick")
     be.set_defaults(func=_cmd_bench)
     return p
 
@@ -182,15 +187,17 @@ def _bridge_settings(cfg, args):
 
 def _sim_duration_option(p) -> None:
     p.add_argument("--duration", type=_positive_float, metavar="S",
-                   help="simulated seconds (default: simulation.duration_s of the config)")
+                   help="SIMULATED seconds (vehicle time, not wall-clock time; default: "
+                        "simulation.duration_s of the config)")
 
 
 def _time_options(p) -> None:
     p.add_argument("--time", choices=("lockstep", "realtime"), default="lockstep",
-                   help="lockstep: the plant waits for each setpoint (deterministic, as fast "
-                        "as the machine allows); realtime: paced by the wall clock")
-    p.add_argument("--speedup", type=_positive_float, default=1.0,
-                   help="realtime mode: simulated seconds per wall second (default 1)")
+                   help="lockstep (default): the plant waits for each setpoint (deterministic, "
+                        "as fast as the machine allows); realtime: paced by the wall clock")
+    p.add_argument("--speedup", type=_positive_float, default=None, metavar="F",
+                   help="with --time realtime only: simulated seconds per wall second "
+                        "(default 1)")
 
 
 def _run_output_options(p, csv_default: str, json_default: str) -> None:
@@ -242,6 +249,7 @@ def _stop_on_signals():
     stop = threading.Event()
 
     def handler(signum, frame):
+        stop.signum = signum  # which one, for the exit status (128 + signum)
         stop.set()
 
     signal.signal(signal.SIGINT, handler)
@@ -249,9 +257,20 @@ def _stop_on_signals():
     return stop
 
 
+def _check_url(text: str, option: str) -> None:
+    """A connection URL in one of the accepted forms, before any link opens (exit 2)."""
+    from .urls import UrlError, parse
+
+    try:
+        parse(text, option)
+    except UrlError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def _cmd_bridge(args) -> int:
     from .daemon import run_bridge
 
+    _check_url(args.connect, "--connect")
     cfg = _load(args.config, args.set)
     settings = _bridge_settings(cfg, args)
     key = _signing_key(args)
@@ -269,6 +288,8 @@ def _cmd_bridge(args) -> int:
 def _cmd_plant(args) -> int:
     from sim.mavlink_plant import plant_settings, run_plant
 
+    _check_speedup(args)
+    _check_url(args.listen, "--listen")
     cfg = _load(args.config, args.set)
     try:
         plant_settings(cfg)
@@ -290,34 +311,65 @@ def _cmd_sitl(args) -> int:
 
     from .sitl import SitlError, run_sitl
 
+    _check_speedup(args)
     cfg = _load(args.config, args.set)
+    settings = _bridge_settings(cfg, args)  # the encoder and sources actually used
     _signing_key(args)  # fail early, with exit status 2, on a bad key file
+    stop = _stop_on_signals()
     try:
         res = run_sitl(config=cfg, config_path=args.config, duration_s=args.duration,
                        encoder=args.encoder, velocity_source=args.velocity_source,
                        position_source=args.position_source,
                        time_mode=args.time, speedup=args.speedup, tlog_path=args.log,
                        signing_key=args.signing_key, overrides=tuple(args.set),
-                       work_dir=args.work_dir, sample_period_s=args.sample_period)
+                       work_dir=args.work_dir, sample_period_s=args.sample_period, stop=stop)
     except SitlError as exc:
         print(f"vesselguide sitl: {exc}", file=sys.stderr)
-        return 1
+        return _interrupt_status(stop) if stop.is_set() else 1
     sc = cfg.scenario
     if not res.rows:
-        print("vesselguide sitl: the run produced no rows", file=sys.stderr)
-        return 1
+        print("vesselguide sitl: " + ("interrupted before the first sample: nothing written"
+                                      if res.interrupted else "the run produced no rows"),
+              file=sys.stderr)
+        return _interrupt_status(stop) if res.interrupted else 1
     summary = summarize(res.rows, sc.model.unknown_names, current_ned=sc.current_ned,
                         phi_u_true=sc.phi_u_true)
     summary.update(mode=f"sitl-{args.time}", wall_s=res.wall_s, steps=res.steps,
-                   encoder=args.encoder or "config", velocity_source=args.velocity_source
-                   or "config", control_rate_hz=sc.control_rate_hz, config=args.config,
-                   tlog=args.log)
+                   encoder=settings.encoder, velocity_source=settings.velocity_source,
+                   position_source=settings.position_source,
+                   control_rate_hz=sc.control_rate_hz, config=args.config,
+                   overrides=list(args.set), tlog=args.log, interrupted=res.interrupted)
     write_csv(args.out, res.columns, res.rows)
     write_json(args.summary, summary)
     print(human_summary(summary))
     print(f"wrote {args.out} ({len(res.rows)} rows), {args.summary} and {args.log}")
     _maybe_report(args.report, res.rows, res.columns, summary, cfg, "vesselguide sitl")
+    if res.interrupted:
+        import signal
+
+        name = signal.Signals(getattr(stop, "signum", signal.SIGINT)).name
+        T = sc.duration_s if args.duration is None else args.duration
+        print(f"vesselguide sitl: interrupted by {name} at t = {summary['duration_s']:.0f} of "
+              f"{T:g} s: the outputs hold the partial run (\"interrupted\": true)",
+              file=sys.stderr)
+        return _interrupt_status(stop)
     return 0
+
+
+def _interrupt_status(stop) -> int:
+    """128 + the signal's number: 130 for SIGINT, 143 for SIGTERM (the shell's convention)."""
+    import signal
+
+    return 128 + int(getattr(stop, "signum", signal.SIGINT))
+
+
+def _check_speedup(args) -> None:
+    """--speedup paces a realtime run; without --time realtime it would be ignored."""
+    if args.speedup is not None and args.time != "realtime":
+        raise UsageError(f"--speedup {args.speedup:g} needs --time realtime (lockstep runs "
+                         "as fast as the machine allows)")
+    if args.speedup is None:
+        args.speedup = 1.0
 
 
 def _load(path: str, sets=()):

@@ -7,6 +7,7 @@ key, e.g. ``configs/x.toml: controller.K2: must be three positive numbers``.
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from collections.abc import Sequence
@@ -43,8 +44,10 @@ _MISSING = object()
 class _Section:
     """A view of one TOML table that knows its dotted name, for error messages."""
 
-    def __init__(self, source: str, data: dict, prefix: str):
+    def __init__(self, source: str, data: dict, prefix: str,
+                 set_keys: frozenset[str] = frozenset()):
         self.source, self.data, self.prefix = source, data, prefix
+        self.set_keys = set_keys  # dotted keys given with --set, to name them in errors
         self.used: set[str] = set()
 
     def key(self, k: str) -> str:
@@ -119,13 +122,25 @@ class _Section:
         v = self.get(k, default)
         if not isinstance(v, dict):
             raise self.fail(k, "must be a table")
-        return _Section(self.source, v, self.key(k))
+        return _Section(self.source, v, self.key(k), self.set_keys)
 
     def finish(self) -> None:
-        """Reject keys nobody read: a typo must not silently fall back to a default."""
+        """Reject keys nobody read: a typo must not silently fall back to a default.
+
+        The message suggests the closest key this section knows (the reader asked for
+        every key it accepts, defaulted or not), and says when the key came from --set.
+        """
         extra = sorted(set(self.data) - self.used)
-        if extra:
-            raise self.fail(extra[0], "unknown key")
+        if not extra:
+            return
+        k = extra[0]
+        close = difflib.get_close_matches(k, sorted(self.used), n=1, cutoff=0.6)
+        hint = f"; did you mean {self.key(close[0])}?" if close else ""
+        dotted = self.key(k)
+        given = [s for s in sorted(self.set_keys) if s == dotted or s.startswith(dotted + ".")]
+        if given:
+            raise ConfigError(f"--set {given[0]}: {dotted}: unknown key{hint}")
+        raise self.fail(k, "unknown key" + hint)
 
 
 PATH_TYPES = ("lemniscate_bernoulli", "lemniscate_gerono", "circle", "line")
@@ -149,10 +164,11 @@ class Config:
     origin: tuple[float, float] | None = None
     rc: RcMapping = RcMapping()
     sections: dict[str, dict] = field(default_factory=dict)
+    set_keys: frozenset[str] = frozenset()  # the dotted keys given with --set
 
     def section(self, name: str) -> _Section:
         """A validating view of a raw section (empty if absent); call ``finish()`` after."""
-        return _Section(self.source, self.sections.get(name, {}), name)
+        return _Section(self.source, self.sections.get(name, {}), name, self.set_keys)
 
 
 def load(path: str | FsPath, overrides: Sequence[str] = ()) -> Config:
@@ -171,8 +187,9 @@ def load(path: str | FsPath, overrides: Sequence[str] = ()) -> Config:
     return loads(text, source=src, overrides=overrides)
 
 
-def apply_overrides(data: dict, overrides: Sequence[str], source: str) -> None:
-    """Set dotted keys in parsed TOML data, in place (see :func:`load`)."""
+def apply_overrides(data: dict, overrides: Sequence[str], source: str) -> frozenset[str]:
+    """Set dotted keys in parsed TOML data, in place (see :func:`load`); return the keys."""
+    keys = []
     for item in overrides:
         key, sep, raw = item.partition("=")
         key = key.strip()
@@ -192,6 +209,8 @@ def apply_overrides(data: dict, overrides: Sequence[str], source: str) -> None:
                 raise ConfigError(f"{source}: --set {key}: {p} is not a table")
             node = nxt
         node[parts[-1]] = value
+        keys.append(".".join(parts))
+    return frozenset(keys)
 
 
 def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) -> Config:
@@ -199,8 +218,8 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    apply_overrides(data, overrides, source)
-    top = _Section(source, data, "")
+    set_keys = apply_overrides(data, overrides, source)
+    top = _Section(source, data, "", set_keys)
     model = _vessel(top.table("vessel"))
     current = top.table("current")
     current_ned = (current.number("north_m_s"), current.number("east_m_s"))
@@ -291,7 +310,8 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
         if name in data:
             others[name] = top.table(name).data
     top.finish()
-    return Config(source=source, scenario=scenario, origin=origin, rc=rc, sections=others)
+    return Config(source=source, scenario=scenario, origin=origin, rc=rc, sections=others,
+                  set_keys=set_keys)
 
 
 
@@ -319,7 +339,7 @@ def _vessel(sec: _Section) -> VesselModel:
     for i, raw in enumerate(raw_terms):
         if not isinstance(raw, dict):
             raise sec.fail(f"damping[{i}]", "must be a table")
-        t = _Section(sec.source, raw, f"{sec.prefix}.damping[{i}]")
+        t = _Section(sec.source, raw, f"{sec.prefix}.damping[{i}]", sec.set_keys)
         name = t.string("name")
         try:
             parse_term_name(name)

@@ -98,10 +98,17 @@ def state_row(rec: StepRecord, unknown_names) -> dict:
 
 def open_link(connect: str, settings: BridgeSettings):
     """A pymavlink connection; raises ConfigError-like ValueError with one line on failure."""
+    from .urls import UrlError, parse
+
     try:
-        return mavutil.mavlink_connection(connect, source_system=settings.system_id,
+        url = parse(connect)  # DEVICE,BAUD is ours: pymavlink takes the baud apart
+    except UrlError as exc:
+        raise ValueError(str(exc)) from None
+    try:
+        return mavutil.mavlink_connection(url.device, source_system=settings.system_id,
                                           source_component=settings.component_id,
-                                          autoreconnect=True, retries=0)
+                                          autoreconnect=True, retries=0,
+                                          **({"baud": url.baud} if url.baud else {}))
     # mavutil raises OSError, ValueError, serial.SerialException, … depending on the
     # kind of link: all mean the same thing to the user.
     except Exception as exc:

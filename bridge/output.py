@@ -83,7 +83,7 @@ def human_summary(s: dict) -> str:
         f"{math.degrees(s['final_heading_err_rad']):+.3f} deg",
         "converged (<0.1 m)  " + ("never" if s["t_converge_s"] is None
                                    else f"from t = {s['t_converge_s']:.0f} s"),
-        f"RMS error last 100s {s['rms_pos_err_last_100s_m']:.4f} m",
+        _rms_line(s),
         f"current estimate    ({s['vc_hat'][0]:+.4f}, {s['vc_hat'][1]:+.4f}) m/s N,E"
         + ("" if s.get("vc_err_m_s") is None else f", error {s['vc_err_m_s']:.4f} m/s"),
     ]
@@ -91,12 +91,29 @@ def human_summary(s: dict) -> str:
         lines.append("parameter error     " + ", ".join(
             f"{k} {num(v, '+.1f')} %" for k, v in s["phi_rel_err_pct"].items()))
     if s.get("V4_max_increase") is not None:
-        lines.append(f"V4 largest change  {s['V4_max_increase']:+.3g} between samples "
-                     "(negative: it always decreased)")
+        lines.append(_v4_line(s["V4_max_increase"], s.get("mode")))
     tm = s["max_abs_tau"]
     lines.append(f"max |tau|           {tm[0]:.1f} N, {tm[1]:.1f} N, {tm[2]:.2f} N m; "
                  f"saturated {100 * s['saturated_fraction']:.1f} % of samples")
     return "\n".join(lines)
+
+
+def _rms_line(s: dict) -> str:
+    """The RMS error over the summary's window: "last 100 s", or the whole run if shorter."""
+    rms = s["rms_pos_err_last_100s_m"]
+    window = s.get("rms_window_s")
+    if window is None or window >= 100.0 - 1e-9:
+        return f"RMS error last 100 s {rms:.4f} m"
+    return f"RMS error, whole run ({window:.4g} s) {rms:.4f} m"
+
+
+def _v4_line(increase: float, mode: str | None) -> str:
+    """V4's largest increase between samples, or that it never increased."""
+    if increase <= 0.0:
+        return (f"V4 (22)             never increased between samples "
+                f"(smallest decrease {-increase:.3g})")
+    why = "" if mode == "continuous" else " (zero-order hold of the sampled loop)"
+    return f"V4 (22)             largest increase between samples {increase:+.3g}{why}"
 
 
 class CsvStream:

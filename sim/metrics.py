@@ -6,6 +6,7 @@ import math
 from collections.abc import Sequence
 
 CONVERGED_POS_ERR_M = 0.1
+RMS_WINDOW_S = 100.0  # the "last 100 s" of the summary (the whole run if it is shorter)
 
 
 def time_to_converge(t: Sequence[float], err: Sequence[float],
@@ -42,9 +43,11 @@ def summarize(rows: Sequence[dict], unknown_names: Sequence[str], *,
         "final_pos_err_m": last["pos_err"],
         "final_heading_err_rad": last["heading_err"],
         "t_converge_s": time_to_converge(t, pos),
-        "rms_pos_err_last_100s_m": rms_last(t, pos, 100.0),
+        "rms_pos_err_last_100s_m": rms_last(t, pos, RMS_WINDOW_S),
         "max_pos_err_last_100s_m": max(e for ti, e in zip(t, pos, strict=True)
-                                       if ti >= t[-1] - 100.0 - 1e-9),
+                                       if ti >= t[-1] - RMS_WINDOW_S - 1e-9),
+        # the window those two figures cover: 100 s, or the whole run if shorter
+        "rms_window_s": min(RMS_WINDOW_S, t[-1] - t[0]),
         "vc_hat": vc_hat,
         "vc_err_m_s": None,
         "phi_hat": phi_hat,

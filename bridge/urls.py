@@ -1,0 +1,70 @@
+"""Connection URLs of ``bridge --connect`` and ``plant --listen``, checked before a link opens.
+
+pymavlink's ``mavlink_connection`` takes almost any string and fails late, with a
+traceback (``udpout:127.0.0.1:99999``) or an unrelated message (``foo:bar``: "invalid
+literal for int()"). :func:`parse` accepts the forms the project documents and says,
+in one line, which forms exist when a string is none of them.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+from dataclasses import dataclass
+
+#: The accepted forms, as shown in every error message.
+FORMS = ("udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT (= udpin), tcp:HOST:PORT, "
+         "tcpin:HOST:PORT, or a serial device DEVICE[,BAUD] such as /dev/ttyUSB0,57600 "
+         "(serial needs pyserial: pip install 'vesselguide[serial]')")
+
+#: Forms that listen: port 0 asks the OS for a free port.
+LISTENING = ("udpin", "udp", "tcpin")
+NETWORK = ("udpin", "udpout", "udp", "tcp", "tcpin")
+DEFAULT_BAUD = 115200
+_SERIAL = re.compile(r"^(/dev/\S+|COM\d+)$", re.IGNORECASE)
+
+
+class UrlError(ValueError):
+    """A connection URL that is none of the accepted forms (one line for the user)."""
+
+
+@dataclass(frozen=True)
+class LinkUrl:
+    kind: str                 # udpin, udpout, udp, tcp, tcpin or serial
+    device: str               # what pymavlink opens: "udpout:HOST:PORT" or the device path
+    host: str | None = None
+    port: int | None = None
+    baud: int | None = None   # serial only
+
+
+def parse(text: str, option: str = "--connect") -> LinkUrl:
+    """Check ``text`` against the accepted forms; raise :class:`UrlError` if it is none."""
+    def bad(why: str) -> UrlError:
+        return UrlError(f"{option} {text!r}: {why}; accepted: {FORMS}")
+
+    text = text.strip()
+    kind, sep, rest = text.partition(":")
+    if sep and kind.lower() in NETWORK:
+        kind = kind.lower()
+        host, sep2, port_text = rest.rpartition(":")
+        if not sep2 or not host:
+            raise bad(f"{kind} needs HOST:PORT")
+        if not port_text.isdigit():
+            raise bad(f"port {port_text!r} is not a number")
+        port = int(port_text)
+        lowest = 0 if kind in LISTENING else 1
+        if not lowest <= port <= 65535:
+            raise bad(f"port {port} is outside {lowest}..65535")
+        return LinkUrl(kind, f"{kind}:{host}:{port}", host, port)
+    device, comma, baud_text = text.partition(",")
+    if _SERIAL.match(device):
+        baud = DEFAULT_BAUD
+        if comma:
+            if not baud_text.isdigit() or int(baud_text) <= 0:
+                raise bad(f"baud rate {baud_text!r} is not a positive whole number")
+            baud = int(baud_text)
+        if importlib.util.find_spec("serial") is None:
+            raise UrlError(f"{option} {text!r}: a serial device needs pyserial, which is not "
+                           "installed: pip install 'vesselguide[serial]'")
+        return LinkUrl("serial", device, baud=baud)
+    raise bad("not a connection URL")
