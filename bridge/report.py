@@ -67,43 +67,58 @@ def _phi_names(columns: Sequence[str]) -> list[str]:
 # ---- the figures, one function per figure, drawing onto given axes ------------------------
 
 def plot_trajectory(ax, rows: Sequence[dict], config=None) -> dict:
-    """Fig. 2: the vessel's track and the desired path, east horizontal, north vertical."""
+    """Fig. 2: the vessel's track and the desired path, east horizontal, north vertical.
+
+    The vessel's track is drawn wide and pale, the path thin and dark on top of it, so
+    the path stays visible where the vessel follows it to within a line's width.
+    """
     art = {}
+    (art["vessel"],) = ax.plot(_series(rows, "y"), _series(rows, "x"),
+                               color="tab:blue", lw=3.0, alpha=0.45, zorder=1, label="vessel")
+    (art["desired"],) = ax.plot(_series(rows, "y_d"), _series(rows, "x_d"), "--",
+                                color="tab:orange", lw=1.0, zorder=2,
+                                label="desired point p_d(γ) at the samples")
     if config is not None:
         path = config.scenario.controller.path
         rng = path_gamma_range(path, rows)
         if rng is not None:
             north, east = path_curve(path, rng)
-            (art["path"],) = ax.plot(east, north, color="0.6", lw=1.0, label="path")
-    (art["desired"],) = ax.plot(_series(rows, "y_d"), _series(rows, "x_d"), "--",
-                                color="tab:orange", lw=1.0, label="desired point p_d(γ)")
-    (art["vessel"],) = ax.plot(_series(rows, "y"), _series(rows, "x"),
-                               color="tab:blue", lw=1.5, label="vessel")
+            (art["path"],) = ax.plot(east, north, color="k", lw=0.7, zorder=3, label="path")
     first = rows[0]
     (art["start"],) = ax.plot([first.get("y")], [first.get("x")], "o", color="tab:blue",
-                              label="vessel start")
+                              zorder=4, label="vessel start")
     ax.set_xlabel("east [m]")
     ax.set_ylabel("north [m]")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    ax.legend(loc="upper left", fontsize="small")  # the paper's figure-eight leaves it free
     ax.set_title("Trajectory and desired path (cf. paper Fig. 2)")
     return art
 
 
 def plot_errors(axes, rows: Sequence[dict]) -> dict:
-    """Fig. 3: ‖p − p_d‖ [m] and ψ − ψ_d [deg] vs time, on two axes."""
+    """Fig. 3: ‖p − p_d‖ [m] on a log axis with the 0.1 m convergence line, and
+    ψ − ψ_d [deg], vs time, on two axes."""
+    from sim.metrics import CONVERGED_POS_ERR_M
+
     ax_p, ax_h = axes
     t = _series(rows, "t")
-    (pos,) = ax_p.plot(t, _series(rows, "pos_err"), color="tab:blue")
-    ax_p.set_ylabel("pos_err [m]")
+    pos_err = _series(rows, "pos_err")
+    # a log axis shows convergence below 0.1 m; exact zeros (none in practice) are gaps
+    (pos,) = ax_p.plot(t, [e if e > 0.0 else math.nan for e in pos_err], color="tab:blue")
+    threshold = ax_p.axhline(CONVERGED_POS_ERR_M, ls="--", color="0.4", lw=1.0,
+                             label=f"{CONVERGED_POS_ERR_M:g} m (converged below)")
+    ax_p.set_yscale("log")
+    ax_p.set_ylabel("‖p − p_d‖ [m], log")
+    ax_p.legend(loc="upper right", fontsize="small")
     ax_p.set_title("Path-following errors (cf. paper Fig. 3)")
     (head,) = ax_h.plot(t, _series(rows, "heading_err", math.degrees(1.0)), color="tab:red")
-    ax_h.set_ylabel("heading_err [deg]")
+    ax_h.axhline(0.0, color="0.5", lw=0.8)
+    ax_h.set_ylabel("ψ − ψ_d [deg]")
     ax_h.set_xlabel("t [s]")
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-    return {"pos_err": pos, "heading_err": head}
+    ax_p.grid(True, which="both", alpha=0.3)
+    ax_h.grid(True, alpha=0.3)
+    return {"pos_err": pos, "heading_err": head, "threshold": threshold}
 
 
 def plot_current(ax, rows: Sequence[dict], config=None, *, error_ax=None) -> dict:
@@ -133,12 +148,33 @@ def plot_current(ax, rows: Sequence[dict], config=None, *, error_ax=None) -> dic
     return art
 
 
-def plot_parameters(ax, rows: Sequence[dict], names: Sequence[str], config=None) -> dict:
-    """Fig. 5: 100·(φ_u − φ̂)/φ_u [%] per estimated term vs time.
+#: SI unit of a damping coefficient, by equation row (force or moment) and regressor
+_FORCE_UNITS = {"u": "kg/s", "v": "kg/s", "|u|u": "kg/m", "|v|v": "kg/m", "v*v": "kg/m",
+                "|r|v": "kg/rad", "r": "kg·m/(s·rad)", "|r|r": "kg·m/rad²"}
+_MOMENT_UNITS = {"u": "kg·m/s", "v": "kg·m/s", "|u|u": "kg", "|v|v": "kg", "v*v": "kg",
+                 "|r|v": "kg·m/rad", "r": "kg·m²/(s·rad)", "|r|r": "kg·m²/rad²"}
 
-    Needs the truth from the config; without it the raw φ̂ are drawn and the title says
-    so. Terms whose true coefficient is zero have no relative error and are left out.
+
+def coefficient_unit(name: str) -> str:
+    """The SI unit of a damping coefficient such as ``Y_|r|v`` (N = coefficient·regressor)."""
+    row, _, regressor = name.partition("_")
+    table = _MOMENT_UNITS if row == "N" else _FORCE_UNITS
+    return table.get(regressor, "SI")
+
+
+def plot_parameters(axes, rows: Sequence[dict], names: Sequence[str], config=None) -> dict:
+    """Fig. 5: 100·(φ_u − φ̂)/φ_u [%] vs time, one panel per estimated term.
+
+    Each term has its own linear axis, so a small coefficient whose relative error swings
+    through thousands of % early on (X_|u|u) does not flatten the others. Needs the truth
+    from the config; without it each panel shows the raw φ̂ in its own unit and the first
+    title says so. A term whose true coefficient is zero has no relative error: its panel
+    shows φ̂. ``axes`` holds one axes per name (a single axes is accepted for one name).
     """
+    axes = list(axes) if isinstance(axes, (list, tuple)) or hasattr(axes, "__len__") \
+        else [axes]
+    if len(axes) != max(1, len(names)):
+        raise ValueError(f"plot_parameters: {len(axes)} axes for {len(names)} terms")
     t = _series(rows, "t")
     art = {}
     truth = ({term.name: term.coefficient for term in config.scenario.model.unknown_terms}
@@ -147,29 +183,33 @@ def plot_parameters(ax, rows: Sequence[dict], names: Sequence[str], config=None)
         missing = [n for n in names if n not in truth]
         if missing:
             raise ValueError(f"the config has no uncertain term {', '.join(missing)}")
-    for n in names:
+    for ax, n in zip(axes, names, strict=False):
         phi_hat = _series(rows, PHI_PREFIX + n)
-        if truth is None:
-            (art[n],) = ax.plot(t, phi_hat, label=n)
-        elif truth[n] != 0.0:
+        if truth is not None and truth[n] != 0.0:
             true = truth[n]
-            (art[n],) = ax.plot(t, [100.0 * (true - p) / true for p in phi_hat], label=n)
+            (art[n],) = ax.plot(t, [100.0 * (true - p) / true for p in phi_hat],
+                                color="tab:blue")
+            ax.axhline(0.0, color="0.5", lw=0.8)
+            ax.set_ylabel("[%]")
+            ax.set_title(f"{n}: 100·(φ_u − φ̂)/φ_u, φ_u = {true:g} {coefficient_unit(n)}",
+                         fontsize="small", loc="left")
+        else:
+            (art[n],) = ax.plot(t, phi_hat, color="tab:green")
+            ax.set_ylabel(f"[{coefficient_unit(n)}]")
+            ax.set_title(f"{n}: φ̂ [{coefficient_unit(n)}]", fontsize="small", loc="left")
+        ax.grid(True, alpha=0.3)
+        ax.locator_params(axis="y", nbins=4)
+    first = axes[0]
     if truth is None:
-        ax.set_ylabel("φ̂ [SI]")
-        ax.set_title("Parameter estimates φ̂, raw: no config, so no truth for Fig. 5")
+        first.set_title("Parameter estimates φ̂, raw: no config, so no truth for Fig. 5\n"
+                        + first.get_title(loc="left"), fontsize="small", loc="left")
     else:
-        ax.axhline(0.0, color="0.5", lw=0.8)
-        ax.set_ylabel("100·(φ_u − φ̂)/φ_u [%], symlog")
-        ax.set_title("Relative parameter errors (cf. paper Fig. 5)")
-        # transients of thousands of % (X_|u|u early on) would flatten the ±30 % that the
-        # figure is about: linear within ±50 %, logarithmic beyond
-        ax.set_yscale("symlog", linthresh=50.0)
+        first.set_title("Relative parameter errors (cf. paper Fig. 5)\n"
+                        + first.get_title(loc="left"), fontsize="small", loc="left")
     if not names:
-        ax.text(0.5, 0.5, "no estimated parameters", transform=ax.transAxes, ha="center")
-    ax.set_xlabel("t [s]")
-    ax.grid(True, alpha=0.3)
-    if art:
-        ax.legend(loc="best", fontsize="small")
+        first.text(0.5, 0.5, "no estimated parameters", transform=first.transAxes,
+                   ha="center")
+    axes[-1].set_xlabel("t [s]")
     return art
 
 
@@ -207,14 +247,16 @@ def plot_lyapunov(ax, rows: Sequence[dict]) -> dict:
 CAPTIONS = {
     "trajectory": "Vessel trajectory and desired path in the horizontal plane "
                   "(the paper's Fig. 2).",
-    "errors": "Position error ‖p − p_d‖ and heading error ψ − ψ_d vs time "
-              "(the paper's Fig. 3).",
+    "errors": "Position error ‖p − p_d‖ (log scale, 0.1 m dashed) and heading error "
+              "ψ − ψ_d vs time (the paper's Fig. 3).",
     "current": "Current estimate v̂_c vs time, true current dashed, and the estimation "
                "error (the paper's Fig. 4).",
     "parameters": "Relative errors of the estimated damping coefficients, "
-                  "100·(φ_u − φ̂)/φ_u, vs time (the paper's Fig. 5).",
-    "parameters_raw": "Raw parameter estimates φ̂ vs time; without the truth these are "
-                      "not the relative errors of the paper's Fig. 5.",
+                  "100·(φ_u − φ̂)/φ_u, vs time, one panel per coefficient "
+                  "(the paper's Fig. 5).",
+    "parameters_raw": "Raw parameter estimates φ̂ vs time, one panel per coefficient in "
+                      "its own unit; without the truth these are not the relative errors "
+                      "of the paper's Fig. 5.",
     "forces": "Control forces τ_u, τ_v and torque τ_r vs time, actuator limits dashed "
               "(no figure in the paper).",
     "lyapunov": "Lyapunov function V4 (22) vs time, log scale (no figure in the paper; "
@@ -253,12 +295,16 @@ def _cell(text: str) -> str:
     return text.replace("|", "\\|")
 
 
-def render_markdown(title: str, figures: dict[str, str], summary: dict | None) -> str:
+def render_markdown(title: str, figures: dict[str, str], summary: dict | None,
+                    skipped: dict[str, str] | None = None) -> str:
     """The report page: heading, summary table, then each figure with its caption.
 
-    ``figures`` maps a figure name to its caption key in :data:`CAPTIONS`, in order.
+    ``figures`` maps a figure name to its caption key in :data:`CAPTIONS`, in order;
+    ``skipped`` a figure left out to the reason, said on the page.
     """
     lines = [f"# {title}", ""]
+    for name, why in (skipped or {}).items():
+        lines += [f"*{name}.png not drawn: {why}.*", ""]
     if summary:
         lines += ["| quantity | value |", "|---|---|"]
         lines += [f"| `{_cell(k)}` | {_cell(format_value(v))} |" for k, v in summary.items()]
@@ -282,14 +328,22 @@ def _pyplot():
     return plt
 
 
+#: Why the Lyapunov figure cannot be drawn from rows without V4.
+NO_V4 = ("the input has no V4 (22), which needs the true current and parameters: a run "
+         "CSV of sim or sitl has it, a replayed log does not")
+
+
 def write_report(*, rows: list[dict], columns: Sequence[str], out_dir: str | Path,
                  summary: dict | None = None, config=None,
-                 title: str = "vesselguide run") -> dict[str, Path]:
+                 title: str = "vesselguide run",
+                 skipped: dict[str, str] | None = None) -> dict[str, Path]:
     """Draw the figures into ``out_dir`` and write ``report.md`` there.
 
     Returns {name: path}: trajectory, errors, current, parameters, forces, lyapunov
-    (only if the V4 column has values) and report (the markdown page).
+    (only if the V4 column has values) and report (the markdown page). A figure left
+    out is added to ``skipped`` (if given) with the reason, which the page also says.
     """
+    skipped = {} if skipped is None else skipped
     plt = _pyplot()
     if not rows:
         raise ValueError("no rows to report on")
@@ -318,15 +372,19 @@ def write_report(*, rows: list[dict], columns: Sequence[str], out_dir: str | Pat
                lambda axes: plot_current(axes[0], rows, config, error_ax=axes[1]))
     else:
         figure("current", 1, 4.0, lambda ax: plot_current(ax, rows))
-    figure("parameters", 1, 4.5,
-           lambda ax: plot_parameters(ax, rows, _phi_names(columns), config),
+    names = _phi_names(columns)
+    figure("parameters", max(1, len(names)), 1.2 + 1.5 * max(1, len(names)),
+           lambda axes: plot_parameters(axes if len(names) > 1 else [axes], rows, names,
+                                        config),
            "parameters" if config is not None else "parameters_raw")
     figure("forces", 3, 7.0, lambda axes: plot_forces(axes, rows, config))
     if _has_data(rows, "V4"):
         figure("lyapunov", 1, 4.0, lambda ax: plot_lyapunov(ax, rows))
+    else:
+        skipped["lyapunov"] = NO_V4
 
     paths["report"] = out / "report.md"
-    text = render_markdown(title, captions, summary)
+    text = render_markdown(title, captions, summary, skipped)
     atomic_write(paths["report"], lambda fh: fh.write(text))
     return paths
 

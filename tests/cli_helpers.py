@@ -22,3 +22,14 @@ def run_cli(*args, timeout=120, cwd=None, env=None) -> subprocess.CompletedProce
         e.update(env)
     return subprocess.run([*vesselguide_cmd(), *map(str, args)], capture_output=True,
                           text=True, timeout=timeout, cwd=cwd, env=e, stdin=subprocess.DEVNULL)
+
+
+def stderr_tail(text: str, lines: int = 20) -> str:
+    """The last lines of a child's stderr, for an assertion message."""
+    tail = "\n".join((text or "").rstrip().splitlines()[-lines:]) or "(empty)"
+    return f"child's stderr, last {lines} lines:\n{tail}"
+
+
+def explain(r: subprocess.CompletedProcess) -> str:
+    """Why a CLI run failed: its exit status and the tail of its stderr."""
+    return f"exit status {r.returncode}; {stderr_tail(r.stderr)}"
