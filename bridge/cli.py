@@ -547,10 +547,11 @@ def _cmd_report(args) -> int:
             summary_path, guessed = str(beside), True
     summary = _read_summary(summary_path) if summary_path else None
     if args.input.endswith(".tlog"):
+        if args.config is None and not (summary and summary.get("config")):
+            raise UsageError("a tlog input needs --config (or a --summary naming one) to be "
+                             "replayed")
         if not Path(args.input).is_file():
             raise UsageError(f"{args.input}: no such log file")
-        if args.config is None and not (summary and summary.get("config")):
-            raise UsageError("a tlog input needs --config to be replayed")
         cfg = _report_config(args, summary, summary_path)
         if cfg is None:
             raise UsageError("a tlog input needs --config to be replayed")

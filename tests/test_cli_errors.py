@@ -1,7 +1,7 @@
 """Every command's bad arguments: one clear line on stderr and exit status 2, no traceback."""
 
 import pytest
-from cli_helpers import ROOT, run_cli
+from cli_helpers import ROOT, explain, run_cli
 
 PAPER = str(ROOT / "configs" / "paper.toml")
 
@@ -13,10 +13,36 @@ CASES = {
     "replay_encoder": (["replay", "x.tlog", "--config", PAPER, "--encoder", "bogus"],
                        "invalid choice: 'bogus'"),
     # unparsable or unusable connection strings
-    "bridge_link": (["bridge", PAPER, "--connect", "nonsense:::"], "cannot open link"),
+    "bridge_link": (["bridge", PAPER, "--connect", "nonsense:::"],
+                    "not a connection URL; accepted: udpin:HOST:PORT, udpout:HOST:PORT"),
+    "bridge_port_range": (["bridge", PAPER, "--connect", "udpout:127.0.0.1:99999"],
+                          "port 99999 is outside 1..65535; accepted: udpin:HOST:PORT"),
+    "bridge_port_zero_out": (["bridge", PAPER, "--connect", "udpout:127.0.0.1:0"],
+                             "port 0 is outside 1..65535"),
+    "bridge_port_not_number": (["bridge", PAPER, "--connect", "foo:bar"],
+                               "'foo:bar': not a connection URL"),
+    "bridge_no_port": (["bridge", PAPER, "--connect", "udpout:127.0.0.1"],
+                       "udpout needs HOST:PORT"),
+    "bridge_bad_baud": (["bridge", PAPER, "--connect", "/dev/ttyUSB0,fast"],
+                        "baud rate 'fast' is not a positive whole number"),
     "bridge_tcp_refused": (["bridge", PAPER, "--connect", "tcp:127.0.0.1:1"],
                            "cannot open link"),
-    "plant_link": (["plant", PAPER, "--listen", "udpin:host:notaport"], "cannot open link"),
+    "plant_link": (["plant", PAPER, "--listen", "udpin:host:notaport"],
+                   "--listen 'udpin:host:notaport': port 'notaport' is not a number"),
+    "sitl_speedup_lockstep": (["sitl", PAPER, "--speedup", "10"],
+                              "--speedup 10 needs --time realtime"),
+    "plant_speedup_lockstep": (["plant", PAPER, "--listen", "udpin:127.0.0.1:0", "--speedup",
+                                "3"], "--speedup 3 needs --time realtime"),
+    "report_not_csv": (["report", str(ROOT / "README.md"), "--out", "rep"],
+                       "README.md: not a run CSV of sim, sitl or replay"),
+    "set_typo_top": (["sim", PAPER, "--set", "controler.K2=[1,1,1]"],
+                     "--set controler.K2: controler: unknown key; did you mean controller?"),
+    "set_typo_nested": (["sim", PAPER, "--set", "controller.beat=0.1"],
+                        "--set controller.beat: controller.beat: unknown key; did you mean "
+                        "controller.beta?"),
+    "set_typo_bridge": (["bridge", PAPER, "--connect", "udpout:127.0.0.1:9", "--set",
+                         "bridge.encodr=x"], "--set bridge.encodr: bridge.encodr: unknown key; "
+                                             "did you mean bridge.encoder?"),
     "bridge_no_link": (["bridge", PAPER], "required: --connect"),
     # missing files
     "sim_config": (["sim", "missing.toml"], "missing.toml: cannot read"),
@@ -45,10 +71,10 @@ CASES = {
 def test_bad_arguments_give_one_line_and_status_2(tmp_path, case):
     args, expected = CASES[case]
     p = run_cli(*args, cwd=tmp_path, timeout=30)
-    assert p.returncode == 2, (p.stdout, p.stderr)
+    assert p.returncode == 2, explain(p)
     lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1, p.stderr
-    assert expected in lines[0]
+    assert len(lines) == 1, explain(p)
+    assert expected in lines[0], lines[0]
     assert "Traceback" not in p.stderr
 
 
@@ -58,7 +84,7 @@ def test_an_unusable_checkpoint_is_reported_and_the_bridge_starts_fresh(tmp_path
                   ' "vc_hat": [0, 0], "phi_hat": [0]}')
     p = run_cli("bridge", PAPER, "--connect", "udpout:127.0.0.1:9", "--checkpoint", ck,
                 "--duration", "0.5", cwd=tmp_path, timeout=30)
-    assert p.returncode == 0
+    assert p.returncode == 0, explain(p)
     assert "the config estimates" in p.stderr and "starting fresh" in p.stderr
     assert "Traceback" not in p.stderr
 
@@ -68,3 +94,46 @@ def test_a_summary_that_is_not_an_object_is_a_usage_error(tmp_path):
     bad.write_text("[1, 2]")
     p = run_cli("report", bad, "--out", tmp_path / "rep", "--summary", bad, cwd=tmp_path)
     assert p.returncode == 2 and "not a summary" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_a_typo_in_the_file_suggests_the_closest_key(tmp_path):
+    text = (ROOT / "configs" / "paper.toml").read_text().replace("lambda = 0.05", "lambda = 0.05\nbetta = 1", 1)
+    cfg = tmp_path / "typo.toml"
+    cfg.write_text(text)
+    p = run_cli("sim", cfg, "--duration", "1", cwd=tmp_path, timeout=30)
+    assert p.returncode == 2, explain(p)
+    line = p.stderr.strip()
+    assert line == f"vesselguide: {cfg}: controller.betta: unknown key; did you mean " \
+                   "controller.beta?"
+
+
+def test_listening_urls_may_ask_for_any_free_port_and_serial_needs_pyserial(monkeypatch):
+    import importlib.util
+
+    from bridge import urls
+
+    assert urls.parse("udpin:127.0.0.1:0").port == 0
+    assert urls.parse("tcp:localhost:5760").device == "tcp:localhost:5760"
+    for bad in ("udpout:127.0.0.1:0", "tcp:h:65536", "udp::14550", "bogus"):
+        with pytest.raises(urls.UrlError, match="accepted: udpin:HOST:PORT"):
+            urls.parse(bad)
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "serial" else real(name, *a))
+    with pytest.raises(urls.UrlError, match=r"needs pyserial.*vesselguide\[serial\]"):
+        urls.parse("/dev/ttyUSB0,57600")
+    monkeypatch.setattr(importlib.util, "find_spec", real)
+    if real("serial") is not None:
+        u = urls.parse("/dev/ttyUSB0,57600")
+        assert (u.kind, u.device, u.baud) == ("serial", "/dev/ttyUSB0", 57600)
+        assert urls.parse("/dev/ttyACM0").baud == urls.DEFAULT_BAUD
+
+
+def test_help_texts_say_which_duration_is_which_and_the_time_default():
+    sitl = run_cli("sitl", "--help", timeout=30).stdout
+    assert "lockstep (default)" in sitl and "SIMULATED seconds" in sitl
+    assert "with --time realtime only" in sitl
+    bridge = run_cli("bridge", "--help", timeout=30).stdout
+    assert "WALL-CLOCK" in bridge and "pyserial" in bridge
+    for cmd in ("sim", "plant"):
+        assert "SIMULATED seconds" in run_cli(cmd, "--help", timeout=30).stdout

@@ -3,7 +3,7 @@
 import json
 import math
 
-from cli_helpers import ROOT, run_cli
+from cli_helpers import ROOT, explain, run_cli
 
 from bridge.output import read_csv
 
@@ -17,7 +17,7 @@ REQUIRED_SUMMARY = ("duration_s final_pos_err_m final_heading_err_rad t_converge
 def test_sim_of_the_paper_writes_csv_and_summary(tmp_path):
     p = run_cli("sim", ROOT / "configs" / "paper.toml", "--out", tmp_path / "run.csv",
                 "--summary", tmp_path / "s.json", cwd=tmp_path)
-    assert p.returncode == 0, p.stderr
+    assert p.returncode == 0, explain(p)
     assert "final path error" in p.stdout
     cols, rows = read_csv(tmp_path / "run.csv")
     for c in REQUIRED_COLUMNS:
@@ -42,7 +42,7 @@ def test_sim_of_the_paper_writes_csv_and_summary(tmp_path):
 def test_sim_continuous_mode_with_a_sample_period(tmp_path):
     p = run_cli("sim", ROOT / "configs" / "paper.toml", "--mode", "continuous",
                 "--duration", "20", "--sample-period", "0.5", cwd=tmp_path)
-    assert p.returncode == 0, p.stderr
+    assert p.returncode == 0, explain(p)
     cols, rows = read_csv(tmp_path / "run.csv")
     assert [r["t"] for r in rows][:3] == [0.0, 0.5, 1.0] and len(rows) == 41
     s = json.loads((tmp_path / "summary.json").read_text())

@@ -1,7 +1,7 @@
 """Broken scenario files: one clear line naming the file and the key, exit status 2."""
 
 import pytest
-from cli_helpers import ROOT, run_cli
+from cli_helpers import ROOT, explain, run_cli
 
 from bridge.config import ConfigError, load, loads
 
@@ -59,7 +59,7 @@ def test_command_line_reports_config_errors_with_status_2(tmp_path, case):
     cfg = tmp_path / f"{case}.toml"
     cfg.write_text(text)
     p = run_cli("sim", cfg, "--duration", "1", cwd=tmp_path)
-    assert p.returncode == 2, p.stderr
+    assert p.returncode == 2, explain(p)
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1, p.stderr
     assert str(cfg) in lines[0] and expected in lines[0]

@@ -78,7 +78,8 @@ def test_lyapunov_figure_is_left_out_when_V4_is_unknown(tmp_path, short_run):
     paths = write_report(rows=rows, columns=list(short_run.columns), out_dir=tmp_path)
     assert "lyapunov" not in paths
     assert not (tmp_path / "lyapunov.png").exists()
-    assert "lyapunov.png" not in paths["report"].read_text(encoding="utf-8")
+    md = paths["report"].read_text(encoding="utf-8")
+    assert "](lyapunov.png)" not in md and "lyapunov.png not drawn: the input has no V4" in md
 
 
 def test_trajectory_plots_the_run_east_right_north_up_and_the_whole_path(short_run,
@@ -108,8 +109,13 @@ def test_relative_parameter_errors_start_at_30_percent_and_end_at_the_summary(
         short_run, short_summary, paper_config, paper):
     pytest.importorskip("matplotlib")
     names = paper.model.unknown_names
-    art = plot_parameters(_axes(), short_run.rows, names, paper_config)
+    axes = _axes(len(names))
+    art = plot_parameters(axes, short_run.rows, names, paper_config)
     assert list(art) == list(names)
+    # one panel per coefficient, each on its own linear axis
+    for ax, name in zip(axes, names, strict=True):
+        assert ax.get_lines()[0] is art[name] and ax.get_yscale() == "linear"
+        assert name in ax.get_title(loc="left")
     for name, line in art.items():
         assert line.get_xdata()[0] == 0.0
         assert line.get_ydata()[0] == pytest.approx(30.0, abs=1e-9), name
@@ -118,11 +124,15 @@ def test_relative_parameter_errors_start_at_30_percent_and_end_at_the_summary(
 
 def test_without_config_the_raw_estimates_are_plotted_and_the_title_says_so(short_run, paper):
     pytest.importorskip("matplotlib")
-    ax = _axes()
-    art = plot_parameters(ax, short_run.rows, paper.model.unknown_names)
-    for name, line in art.items():
+    names = paper.model.unknown_names
+    axes = _axes(len(names))
+    art = plot_parameters(axes, short_run.rows, names)
+    for ax, (name, line) in zip(axes, art.items(), strict=True):
         assert list(line.get_ydata()) == _column(short_run.rows, f"phi_hat_{name}")
-    assert "raw" in ax.get_title() and "no config" in ax.get_title()
+        assert ax.get_lines() == [line]  # mixed units never share an axis
+    assert "raw" in axes[0].get_title(loc="left") and "no config" in axes[0].get_title(loc="left")
+    # each panel is labelled with its coefficient's SI unit
+    assert axes[0].get_ylabel() == "[kg/m]" and axes[3].get_ylabel() == "[kg·m²/rad²]"
 
 
 def test_current_figure_shows_truth_and_error_norm(short_run, paper_config):
@@ -192,18 +202,22 @@ def test_importing_the_module_does_not_need_matplotlib():
 
 def test_report_command_line_from_a_csv_and_from_a_tlog(tmp_path):
     pytest.importorskip("matplotlib")
-    from cli_helpers import ROOT, run_cli
+    from cli_helpers import ROOT, explain, run_cli
     paper = ROOT / "configs" / "paper.toml"
     p = run_cli("sim", paper, "--duration", "30", "--report", tmp_path / "a", cwd=tmp_path)
-    assert p.returncode == 0, p.stderr
+    assert p.returncode == 0, explain(p)
     assert (tmp_path / "a" / "report.md").exists() and (tmp_path / "a" / "trajectory.png").exists()
     p = run_cli("sitl", paper, "--duration", "10", "--log", tmp_path / "r.tlog", cwd=tmp_path)
-    assert p.returncode == 0, p.stderr
+    assert p.returncode == 0, explain(p)
     p = run_cli("report", tmp_path / "r.tlog", "--out", tmp_path / "b", "--config", paper,
                 cwd=tmp_path)
-    assert p.returncode == 0, p.stderr
+    assert p.returncode == 0, explain(p)
     md = (tmp_path / "b" / "report.md").read_text()
     assert "](errors.png)" in md and (tmp_path / "b" / "errors.png").stat().st_size > 5000
+    # a replayed log has no V4: the sixth figure is not drawn, and both outputs say why
+    assert not (tmp_path / "b" / "lyapunov.png").exists()
+    assert "lyapunov.png not drawn" in p.stderr and "lyapunov.png not drawn" in md
+    assert "wrote 5 figures" in p.stdout
 
 
 def test_replay_progress_bar_only_on_a_terminal():
@@ -222,3 +236,75 @@ def test_replay_progress_bar_only_on_a_terminal():
     show(1.0)
     text = out.getvalue()
     assert "\rreplay [" in text and " 50.0 %" in text and text.endswith("100.0 %\n")
+
+
+def test_errors_figure_is_logarithmic_with_the_convergence_line(short_run):
+    pytest.importorskip("matplotlib")
+    from bridge.report import plot_errors
+    ax_p, ax_h = _axes(2)
+    art = plot_errors((ax_p, ax_h), short_run.rows)
+    assert ax_p.get_yscale() == "log"
+    assert list(art["threshold"].get_ydata()) == [0.1, 0.1]
+    assert list(art["pos_err"].get_ydata()) == _column(short_run.rows, "pos_err")
+
+
+def test_the_path_is_drawn_thin_on_top_of_the_vessel(short_run, paper_config):
+    pytest.importorskip("matplotlib")
+    art = plot_trajectory(_axes(), short_run.rows, paper_config)
+    assert art["path"].get_zorder() > art["vessel"].get_zorder()
+    assert art["path"].get_linewidth() < art["vessel"].get_linewidth()
+
+
+def test_coefficient_units_follow_from_the_regressor():
+    from bridge.report import coefficient_unit
+    assert coefficient_unit("X_|u|u") == "kg/m"  # N = kg/m · (m/s)²
+    assert coefficient_unit("X_u") == "kg/s"
+    assert coefficient_unit("N_r") == "kg·m²/(s·rad)"
+    assert coefficient_unit("N_|u|u") == "kg"
+
+
+def _sim_with_summary(tmp_path, *extra):
+    from cli_helpers import ROOT, explain, run_cli
+    p = run_cli("sim", ROOT / "configs" / "paper.toml", "--duration", "20", "--out",
+                tmp_path / "run.csv", "--summary", tmp_path / "summary.json", *extra,
+                cwd=ROOT)
+    assert p.returncode == 0, explain(p)
+
+
+def test_report_takes_the_config_from_the_summary_beside_the_csv(tmp_path):
+    pytest.importorskip("matplotlib")
+    from cli_helpers import ROOT, explain, run_cli
+    _sim_with_summary(tmp_path, "--set", "current.north_m_s=0.5")
+    p = run_cli("report", tmp_path / "run.csv", "--out", tmp_path / "rep", cwd=ROOT)
+    assert p.returncode == 0, explain(p)
+    assert "configs/paper.toml (recorded in" in p.stderr and "current.north_m_s=0.5" in p.stderr
+    assert "wrote 6 figures" in p.stdout
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "| `duration_s` | 20 |" in md  # the summary found beside the CSV is tabulated
+    assert "Fig. 5" in md and "Raw parameter estimates" not in md
+
+
+def test_report_says_plainly_when_it_has_no_config(tmp_path):
+    pytest.importorskip("matplotlib")
+    import json
+
+    from cli_helpers import ROOT, explain, run_cli
+    _sim_with_summary(tmp_path)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    s["config"] = "gone/missing.toml"
+    (tmp_path / "summary.json").write_text(json.dumps(s))
+    p = run_cli("report", tmp_path / "run.csv", "--out", tmp_path / "rep", cwd=ROOT)
+    assert p.returncode == 0, explain(p)
+    assert "names the config gone/missing.toml, which is not there" in p.stderr
+    assert "Raw parameter estimates" in (tmp_path / "rep" / "report.md").read_text()
+
+
+def test_report_of_a_file_that_is_not_a_run_csv_is_one_line(tmp_path):
+    from cli_helpers import run_cli
+    for name, text in (("README.md", "# a title\n\nsome, text\n"),
+                       ("other.csv", "a,b\n1,2\n")):
+        (tmp_path / name).write_text(text)
+        p = run_cli("report", tmp_path / name, "--out", tmp_path / "rep", cwd=tmp_path)
+        assert p.returncode == 2
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and "not a run CSV" in lines[0] and "Traceback" not in p.stderr
