@@ -1,4 +1,4 @@
-"""Pure codecs between MAVLink messages and SI quantities (``shared/design/mavlink-interface.md``).
+"""Pure codecs between MAVLink messages and SI quantities (``docs/mavlink-interface.md``).
 
 * telemetry in: ``ATTITUDE``, ``LOCAL_POSITION_NED``, ``GLOBAL_POSITION_INT`` and the
   water-relative velocity ``DEBUG_VECT "VEL_WATER"`` → small frozen samples on the

@@ -1,6 +1,6 @@
 """The adaptive path-following controller of Almeida, Silvestre & Pascoal (IFAC 2007), Sec. 4.
 
-Implemented from ``shared/design/controller-math.md`` (the OCR-corrected statement);
+Implemented from ``docs/controller-math.md`` (the OCR-corrected statement);
 equation numbers are the paper's. No clock, no I/O: the caller passes measurements
 and time steps in SI units and gets numbers back.
 

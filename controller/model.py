@@ -1,7 +1,7 @@
 """Vessel model of the paper: mass matrix, Coriolis term and linear-in-parameters damping.
 
 Equation numbers refer to Almeida, Silvestre & Pascoal (IFAC 2007) as corrected in
-``shared/design/controller-math.md``::
+``docs/controller-math.md``::
 
     M ν̇_r = τ − C(ν_r) ν_r + Φ(ν_r) φ                                   (6)
           = τ − C(ν_r) ν_r + Φ_k(ν_r) φ_k + Φ_u(ν_r) φ_u                  (7), (8b)

@@ -1,6 +1,6 @@
 """The plant's MAVLink face: the vessel of ``sim.plant`` as a vehicle on a MAVLink link (SITL).
 
-It publishes what an autopilot would (``shared/design/mavlink-interface.md``): HEARTBEAT,
+It publishes what an autopilot would (``docs/mavlink-interface.md``): HEARTBEAT,
 ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT and the water-relative velocity as
 DEBUG_VECT "VEL_WATER", each at its own rate in simulated time, honours
 MAV_CMD_SET_MESSAGE_INTERVAL, and takes the bridge's setpoints (MANUAL_CONTROL,
