@@ -1,19 +1,37 @@
 # Quick start: `make run` (the main job) and `make test` (the suite).
 # Each creates .venv, installs the project into it, and runs.
+# Needs from the system: Python >= 3.11 with its venv module (Debian/Ubuntu: python3-venv)
+# and make. Afterwards the CLI is .venv/bin/vesselguide (or `source .venv/bin/activate`).
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-fast sim lint bench clean
+.PHONY: run report test test-fast sim lint bench clean
 
 $(STAMP): pyproject.toml
-	$(PYTHON) -m venv $(VENV)
+	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null || { \
+	  echo "vesselguide needs Python >= 3.11 as '$(PYTHON)' (or: make PYTHON=python3.11 ...)"; \
+	  exit 1; }
+	@echo "creating $(VENV) ($$($(PYTHON) --version))"
+	@$(PYTHON) -m venv $(VENV) || { rm -rf $(VENV); \
+	  echo "'$(PYTHON) -m venv' failed: on Debian/Ubuntu install python3-venv"; exit 1; }
+	@echo "installing vesselguide and its dependencies into $(VENV) with pip"
+	@echo "(pymavlink, numpy, scipy, matplotlib, pytest...): about a minute on a first run"
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev,plot]'
-	touch $(STAMP)
+	@touch $(STAMP)
+	@echo "installed: the CLI is $(BIN)/vesselguide (or 'source $(BIN)/activate', then vesselguide)"
 
+# The paper's scenario as SITL: 600 s of simulated time, about 10 s of wall time in lockstep.
 run: $(STAMP)
-	$(BIN)/vesselguide sitl configs/paper.toml --log out/run.tlog --out out/run.csv --summary out/summary.json
+	$(BIN)/vesselguide sitl configs/paper.toml --log out/run.tlog --out out/run.csv \
+	  --summary out/summary.json --report out/report
+	@echo "figures: out/report/*.png, with the page out/report/report.md"
+	@echo "more: $(BIN)/vesselguide --help (or 'source $(BIN)/activate', then vesselguide)"
+
+# The figures again from out/run.csv; the config is taken from out/summary.json.
+report: $(STAMP)
+	$(BIN)/vesselguide report out/run.csv --out out/report
 
 sim: $(STAMP)
 	$(BIN)/vesselguide sim configs/paper.toml --out out/sim.csv --summary out/sim_summary.json
@@ -21,6 +39,7 @@ sim: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# Skips the tests marked slow (realtime runs, long simulations): under a minute.
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m 'not slow'
 
