@@ -310,6 +310,11 @@ def report(results: dict) -> str:
                         quality_table(results, "circle")])
 
 
+def default_out(quick: bool) -> Path:
+    """Where results go without --out: the tracked file for a full run only."""
+    return QUICK_OUT if quick else DEFAULT_OUT
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true",
@@ -319,7 +324,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          f"run, {QUICK_OUT} under the current folder with --quick)")
     args = ap.parse_args(argv)
     if args.out is None:
-        args.out = str(QUICK_OUT if args.quick else DEFAULT_OUT)
+        args.out = str(default_out(args.quick))
     results = run(quick=args.quick, out=args.out)
     print(report(results))
     print(f"\nwrote {args.out}")

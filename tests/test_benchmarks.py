@@ -127,3 +127,10 @@ def test_peak_rss_is_the_commands_own_not_this_processs(tmp_path):
     assert p.returncode == 0
     mb = read_rss_mb(out)
     assert 40.0 <= mb < 60.0, mb
+
+
+def test_a_quick_run_never_overwrites_the_tracked_results():
+    from benchmarks.suite import DEFAULT_OUT, ROOT, default_out
+    assert default_out(quick=False) == DEFAULT_OUT == ROOT / "benchmarks" / "results.json"
+    quick = default_out(quick=True)
+    assert not quick.is_absolute() and quick.parts[0] == "out"
