@@ -28,6 +28,7 @@ def quick(tmp_path_factory):
     return results, out
 
 
+@pytest.mark.slow
 def test_every_figure_is_produced_finite_positive_and_ordered(quick):
     results, _ = quick
     figs = results["figures"]
@@ -42,6 +43,7 @@ def test_every_figure_is_produced_finite_positive_and_ordered(quick):
         assert f["unit"] and f["label"], key
 
 
+@pytest.mark.slow
 def test_a_target_is_judged_on_the_median(quick):
     results, _ = quick
     judged = [f for f in results["figures"].values() if "target" in f]
@@ -55,6 +57,7 @@ def test_a_target_is_judged_on_the_median(quick):
         assert f["met"] is expect
 
 
+@pytest.mark.slow
 def test_results_json_has_the_machine_versions_and_date(quick):
     results, out = quick
     data = json.loads(out.read_text(encoding="utf-8"))
@@ -70,6 +73,7 @@ def test_results_json_has_the_machine_versions_and_date(quick):
     assert set(data["source"]) == {"commit", "modified"}
 
 
+@pytest.mark.slow
 def test_latency_samples_were_all_answered(quick):
     f = quick[0]["figures"]["latency_p99_ms"]
     assert f["samples"] == f["samples_per_session"] * f["sessions"] > 0
@@ -77,6 +81,7 @@ def test_latency_samples_were_all_answered(quick):
     assert f["pooled_p50"] <= f["pooled_p99"] <= f["pooled_max"]
 
 
+@pytest.mark.slow
 def test_quality_tables_cover_both_scenarios_and_the_four_controllers(quick):
     results, _ = quick
     text = report(results)
@@ -92,6 +97,7 @@ def test_quality_tables_cover_both_scenarios_and_the_four_controllers(quick):
     assert "| controller step (median) |" in text
 
 
+@pytest.mark.slow
 def test_the_oracle_starts_from_the_truth_and_the_fixed_one_from_the_config(quick, paper):
     """(b) and (c) differ only in their initial estimates: same first τ would mean the
     oracle was not given the truth."""

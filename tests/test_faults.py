@@ -40,6 +40,7 @@ LOSSY = ("plant.telemetry_loss=0.2", "plant.setpoint_loss=0.2", "plant.telemetry
          "plant.setpoint_latency_s=0.1", "plant.latency_jitter_s=0.02")
 
 
+@pytest.mark.slow
 def test_twenty_percent_loss_and_100ms_latency_with_jitter_still_converge(paper_config,
                                                                           tmp_path):
     """Realtime at 20×, 600 s: 20 % of packets lost each way, 100 ms + U(0, 20 ms) each way."""
@@ -56,6 +57,7 @@ def test_twenty_percent_loss_and_100ms_latency_with_jitter_still_converge(paper_
     _assert_sane_setpoints(tmp_path / "lossy.tlog")
 
 
+@pytest.mark.slow
 def test_a_five_second_outage_gives_the_safe_behaviour_then_control_resumes(paper_config,
                                                                             tmp_path):
     wd = tmp_path / "wd"
@@ -79,6 +81,7 @@ def test_a_five_second_outage_gives_the_safe_behaviour_then_control_resumes(pape
     _assert_sane_setpoints(wd / "run.tlog")
 
 
+@pytest.mark.slow
 def test_a_killed_bridge_resumes_from_its_checkpoint(tmp_path):
     ck = tmp_path / "ck.json"
     p = plant(tmp_path, "truth", "--time", "realtime", "--speedup", "10", "--duration", "90")
@@ -110,6 +113,7 @@ def test_a_killed_bridge_resumes_from_its_checkpoint(tmp_path):
         p.close()
 
 
+@pytest.mark.slow
 def test_a_rebooted_vehicle_is_noticed_and_control_recovers(tmp_path):
     first = plant(tmp_path, "before", "--time", "realtime", "--speedup", "10", "--duration", "1000")
     b = None
@@ -141,6 +145,7 @@ def test_a_rebooted_vehicle_is_noticed_and_control_recovers(tmp_path):
             b.close()
 
 
+@pytest.mark.slow
 def test_too_weak_actuators_saturate_without_winding_up_the_estimates(paper_config, paper):
     """tau_max sway 100 N cannot hold the hull against a 1.4 m/s current: the bridge
     saturates and counts it; the compensation filter keeps V4 (in the compensated errors)

@@ -27,6 +27,7 @@ def float_sitl(paper_config, tmp_path_factory):
     return res, d / "run.tlog"
 
 
+@pytest.mark.slow
 def test_lockstep_sitl_matches_the_in_process_sampled_run(float_sitl, paper, sampled_run):
     """600 s, float encoder, no noise: the same trajectory to 1e-6 m; and bit-identical to
     the in-process loop that sees the wire's float32 fields (any difference is plumbing)."""
@@ -42,6 +43,7 @@ def test_lockstep_sitl_matches_the_in_process_sampled_run(float_sitl, paper, sam
                                   [r["vc_hat_n"] for r in wire.rows])
 
 
+@pytest.mark.slow
 def test_sitl_tlog_holds_telemetry_and_setpoints_in_order(float_sitl):
     _, tlog = float_sitl
     log = mavutil.mavlink_connection(str(tlog))
@@ -58,6 +60,7 @@ def test_sitl_tlog_holds_telemetry_and_setpoints_in_order(float_sitl):
     assert seq.count(("HEARTBEAT", 1)) >= 600 and ("HEARTBEAT", 191) in seq
 
 
+@pytest.mark.slow
 def test_quantised_manual_control_sitl_still_converges(paper_config, tmp_path):
     res = run_sitl(config=paper_config, config_path=PAPER, encoder="manual_control",
                    log=lambda line: None)
@@ -68,6 +71,7 @@ def test_quantised_manual_control_sitl_still_converges(paper_config, tmp_path):
     assert abs(vc["vc_hat_n"] - 1.0) < 0.01 and abs(vc["vc_hat_e"] + 1.0) < 0.01
 
 
+@pytest.mark.slow
 def test_ground_velocity_source_measured_behaviour(paper_config):
     """ν_r ≈ Jᵀ(v_ground − v̂_c) is outside the paper's proof. Measured (README): the
     kinematics then hold exactly with the estimate, so z1 carries no information on the
@@ -87,6 +91,7 @@ def test_ground_velocity_source_measured_behaviour(paper_config):
     assert np.max(err[t >= 100]) < 3.0  # still follows the path, metres not tens
 
 
+@pytest.mark.slow
 def test_realtime_sitl_at_20x_keeps_the_loop_closed(paper_config, sampled_run):
     res = run_sitl(config=paper_config, config_path=PAPER, time_mode="realtime", speedup=20.0,
                    duration_s=60.0, encoder="actuator_control_target", log=lambda line: None)
@@ -103,6 +108,7 @@ def test_realtime_sitl_at_20x_keeps_the_loop_closed(paper_config, sampled_run):
     assert timeouts <= 2
 
 
+@pytest.mark.slow
 def test_sitl_command_line_writes_csv_summary_and_tlog(tmp_path):
     p = run_cli("sitl", PAPER, "--duration", "20", "--log", tmp_path / "r.tlog", "--out",
                 tmp_path / "r.csv", "--summary", tmp_path / "s.json", cwd=tmp_path)
@@ -122,6 +128,7 @@ def _sim_columns(tmp_path):
     return read_csv(tmp_path / "sim.csv")[0]
 
 
+@pytest.mark.slow
 def test_global_position_source_follows_the_local_one(paper_config, float_sitl):
     """GLOBAL_POSITION_INT (1e-7 deg ≈ 1 cm) about the configured origin instead of
     LOCAL_POSITION_NED: the same loop to within its quantisation."""
