@@ -40,7 +40,7 @@ class LinkUrl:
 def parse(text: str, option: str = "--connect") -> LinkUrl:
     """Check ``text`` against the accepted forms; raise :class:`UrlError` if it is none."""
     def bad(why: str) -> UrlError:
-        return UrlError(f"{option} {text!r}: {why}; accepted: {FORMS}")
+        return UrlError(f"{option} {text!r}: cannot open link: {why}; accepted: {FORMS}")
 
     text = text.strip()
     kind, sep, rest = text.partition(":")

@@ -20,7 +20,7 @@ CASES = {
     "bridge_port_zero_out": (["bridge", PAPER, "--connect", "udpout:127.0.0.1:0"],
                              "port 0 is outside 1..65535"),
     "bridge_port_not_number": (["bridge", PAPER, "--connect", "foo:bar"],
-                               "'foo:bar': not a connection URL"),
+                               "'foo:bar': cannot open link: not a connection URL"),
     "bridge_no_port": (["bridge", PAPER, "--connect", "udpout:127.0.0.1"],
                        "udpout needs HOST:PORT"),
     "bridge_bad_baud": (["bridge", PAPER, "--connect", "/dev/ttyUSB0,fast"],
@@ -28,7 +28,8 @@ CASES = {
     "bridge_tcp_refused": (["bridge", PAPER, "--connect", "tcp:127.0.0.1:1"],
                            "cannot open link"),
     "plant_link": (["plant", PAPER, "--listen", "udpin:host:notaport"],
-                   "--listen 'udpin:host:notaport': port 'notaport' is not a number"),
+                   "--listen 'udpin:host:notaport': cannot open link: port 'notaport' is not a "
+                   "number"),
     "sitl_speedup_lockstep": (["sitl", PAPER, "--speedup", "10"],
                               "--speedup 10 needs --time realtime"),
     "plant_speedup_lockstep": (["plant", PAPER, "--listen", "udpin:127.0.0.1:0", "--speedup",
@@ -97,7 +98,8 @@ def test_a_summary_that_is_not_an_object_is_a_usage_error(tmp_path):
 
 
 def test_a_typo_in_the_file_suggests_the_closest_key(tmp_path):
-    text = (ROOT / "configs" / "paper.toml").read_text().replace("lambda = 0.05", "lambda = 0.05\nbetta = 1", 1)
+    text = (ROOT / "configs" / "paper.toml").read_text()
+    text = text.replace("lambda = 0.05", "lambda = 0.05\nbetta = 1", 1)
     cfg = tmp_path / "typo.toml"
     cfg.write_text(text)
     p = run_cli("sim", cfg, "--duration", "1", cwd=tmp_path, timeout=30)
