@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from controller.adaptive import FILTER_STATES, Diagnostics, Measurement, dissipation
 from controller.model import saturate as model_saturate
@@ -203,6 +202,10 @@ def closed_loop_rhs(scenario: Scenario, ctrl) -> Callable:
 
 
 def _run_continuous(scenario, ctrl, T, Ts, rtol, atol, truth_known) -> RunResult:
+    # scipy takes ~0.5 s to import: only the continuous reference needs it, so every
+    # command (and the SITL processes) starts without it
+    from scipy.integrate import solve_ivp
+
     tau_max = scenario.model.tau_max
     n_c = 4 + FILTER_STATES + len(scenario.model.unknown_names)
     rhs = closed_loop_rhs(scenario, ctrl)

@@ -136,6 +136,7 @@ def test_without_adaptation_and_exact_estimates_it_is_plain_backstepping(paper):
     assert V3[0] - V3[-1] == pytest.approx(sol.y[-1, -1], rel=1e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rate_hz", [10.0, 20.0, 50.0])
 def test_heun_step_matches_a_fine_integration_with_the_measurement_held(paper, rate_hz):
     unlimited = replace(paper.model, tau_max=(math.inf,) * 3)  # the smooth laws (24), (21)

@@ -136,6 +136,7 @@ def test_gains_must_be_positive_and_finite():
         PIDGains((1.0, math.nan, 1.0), (0, 0, 0), (0, 0, 0))
 
 
+@pytest.mark.slow
 def test_on_the_paper_scenario_the_pid_converges_to_a_bounded_nonzero_error(paper_run):
     rows = paper_run.rows
     t = np.array([r["t"] for r in rows])
@@ -149,6 +150,7 @@ def test_on_the_paper_scenario_the_pid_converges_to_a_bounded_nonzero_error(pape
     assert q["rms_heading_err_last_deg"] < 0.5   # measured 0.019°
 
 
+@pytest.mark.slow
 def test_with_no_current_and_a_start_on_the_path_the_error_stays_small(paper, pid):
     p = pid.path.evaluate(0.0)
     nu = _reference_velocity(pid, 0.0, p.psi)

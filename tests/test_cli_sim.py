@@ -3,6 +3,7 @@
 import json
 import math
 
+import pytest
 from cli_helpers import ROOT, explain, run_cli
 
 from bridge.output import read_csv
@@ -14,6 +15,7 @@ REQUIRED_SUMMARY = ("duration_s final_pos_err_m final_heading_err_rad t_converge
                     "V4_max_increase max_abs_tau wall_s").split()
 
 
+@pytest.mark.slow
 def test_sim_of_the_paper_writes_csv_and_summary(tmp_path):
     p = run_cli("sim", ROOT / "configs" / "paper.toml", "--out", tmp_path / "run.csv",
                 "--summary", tmp_path / "s.json", cwd=tmp_path)

@@ -89,6 +89,7 @@ def test_without_current_adaptation_a_30pct_wrong_current_leaves_a_large_error(p
     assert np.min(stuck) > 50 * np.max(adaptive)
 
 
+@pytest.mark.slow
 def test_sampled_loop_approaches_the_continuous_one_as_the_rate_rises(paper, continuous_run):
     """Zero-order hold costs O(dt): the deviation from the reference halves with dt."""
     ref = np.c_[_col(continuous_run, "x"), _col(continuous_run, "y")]

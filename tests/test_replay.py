@@ -24,6 +24,7 @@ def sitl_log(request, paper_config, tmp_path_factory):
     return request.param, d / "run.tlog"
 
 
+@pytest.mark.slow
 def test_a_sitl_log_replays_to_identical_setpoints(sitl_log, tmp_path):
     encoder, tlog = sitl_log
     p = run_cli("replay", tlog, "--config", PAPER, "--check", "--out", tmp_path / "r.csv",
@@ -37,6 +38,7 @@ def test_a_sitl_log_replays_to_identical_setpoints(sitl_log, tmp_path):
     assert s["velocity_source"] == "water"
 
 
+@pytest.mark.slow
 def test_check_fails_naming_the_first_differing_sample(sitl_log, tmp_path):
     _, tlog = sitl_log
     p = run_cli("replay", tlog, "--config", PAPER, "--check", "--set",
@@ -45,6 +47,7 @@ def test_check_fails_naming_the_first_differing_sample(sitl_log, tmp_path):
     assert "--check failed: first at t = 0.000 s" in p.stderr
 
 
+@pytest.mark.slow
 def test_what_if_replay_reports_how_much_the_setpoints_differ(paper_config, sitl_log):
     _, tlog = sitl_log
     from bridge.config import load
@@ -93,6 +96,7 @@ def _damaged_log(tlog, out):
     return n_vel
 
 
+@pytest.mark.slow
 def test_a_damaged_foreign_style_log_replays_to_a_summary(paper_config, sitl_log, tmp_path):
     _, tlog = sitl_log
     bad = tmp_path / "damaged.tlog"

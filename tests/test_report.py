@@ -200,6 +200,7 @@ def test_importing_the_module_does_not_need_matplotlib():
                    cwd=Path(__file__).resolve().parent.parent)
 
 
+@pytest.mark.slow
 def test_report_command_line_from_a_csv_and_from_a_tlog(tmp_path):
     pytest.importorskip("matplotlib")
     from cli_helpers import ROOT, explain, run_cli
@@ -284,6 +285,7 @@ def test_report_takes_the_config_from_the_summary_beside_the_csv(tmp_path):
     assert "Fig. 5" in md and "Raw parameter estimates" not in md
 
 
+@pytest.mark.slow
 def test_report_says_plainly_when_it_has_no_config(tmp_path):
     pytest.importorskip("matplotlib")
     import json

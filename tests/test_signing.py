@@ -202,6 +202,7 @@ def _lockstep_run(tmp_path, name, *key_args, forger=False):
         return list(csv.reader(fh)), p.stderr
 
 
+@pytest.mark.slow
 def test_a_forger_cannot_move_a_signed_vessel(tmp_path):
     key = _key_file(tmp_path)
     plain, _ = _lockstep_run(tmp_path, "unsigned")
@@ -212,6 +213,7 @@ def test_a_forger_cannot_move_a_signed_vessel(tmp_path):
     assert rejected > 100
 
 
+@pytest.mark.slow
 def test_without_signing_the_same_forger_does_move_the_vessel(tmp_path):
     """The contrast that shows the signed test above can fail."""
     plain, _ = _lockstep_run(tmp_path, "unsigned")
