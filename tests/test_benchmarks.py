@@ -120,7 +120,9 @@ def test_the_benchmark_loop_reproduces_the_runner_for_the_adaptive_controller(pa
 def test_the_command_line_has_help():
     p = subprocess.run([sys.executable, "-m", "benchmarks", "--help"], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
-    assert p.returncode == 0 and "--quick" in p.stdout
+    from cli_helpers import explain
+    assert p.returncode == 0, explain(p)
+    assert "--quick" in p.stdout and "quick.json" in p.stdout
 
 
 def test_peak_rss_is_the_commands_own_not_this_processs(tmp_path):
