@@ -1,5 +1,8 @@
 """Every command's bad arguments: one clear line on stderr and exit status 2, no traceback."""
 
+import signal
+import subprocess
+
 import pytest
 from cli_helpers import ROOT, explain, run_cli
 
@@ -68,10 +71,33 @@ CASES = {
 }
 
 
+#: Run as a user would, in a subprocess of the installed command; the other cases call
+#: bridge.cli.main in this process (the same code, without 0.5 s of start-up each).
+SUBPROCESS = {"bridge_link", "bridge_port_range", "plant_link", "sim_config", "no_command",
+              "set_typo_top", "report_not_csv", "sitl_speedup_lockstep", "replay_log"}
+
+
+def _main_in_process(args, cwd, capsys, monkeypatch) -> subprocess.CompletedProcess:
+    from bridge.cli import main
+
+    monkeypatch.chdir(cwd)
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        status = main([str(a) for a in args])
+    finally:  # a command that got as far as installing its stop handlers
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(args, status, out, err)
+
+
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_bad_arguments_give_one_line_and_status_2(tmp_path, case):
+def test_bad_arguments_give_one_line_and_status_2(tmp_path, case, capsys, monkeypatch):
     args, expected = CASES[case]
-    p = run_cli(*args, cwd=tmp_path, timeout=30)
+    if case in SUBPROCESS:
+        p = run_cli(*args, cwd=tmp_path, timeout=30)
+    else:
+        p = _main_in_process(args, tmp_path, capsys, monkeypatch)
     assert p.returncode == 2, explain(p)
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1, explain(p)

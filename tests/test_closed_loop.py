@@ -77,6 +77,7 @@ def test_paper_example_converges(mode, continuous_run, sampled_run, paper):
     assert np.max(vc_err) <= np.sqrt(2.0 * max(g.Sigma1) * V0 * 1.05)
 
 
+@pytest.mark.slow
 def test_without_current_adaptation_a_30pct_wrong_current_leaves_a_large_error(paper,
                                                                                sampled_run):
     ctrl = replace(paper.controller, gains=replace(paper.controller.gains, Sigma1=(0.0, 0.0)))

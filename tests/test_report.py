@@ -72,6 +72,7 @@ def test_every_figure_is_a_png_linked_from_the_report(tmp_path, short_run, short
     assert float(cell) == pytest.approx(short_summary["final_pos_err_m"], rel=1e-4)
 
 
+@pytest.mark.slow
 def test_lyapunov_figure_is_left_out_when_V4_is_unknown(tmp_path, short_run):
     pytest.importorskip("matplotlib")
     rows = [{**r, "V4": None} for r in short_run.rows]
@@ -156,6 +157,7 @@ def test_force_limits_are_the_vessels_tau_max(short_run, paper_config):
         assert art[f"{key}_min"].get_ydata()[0] == -lim
 
 
+@pytest.mark.slow
 def test_report_from_csv_reads_the_run_back(tmp_path, short_run, paper_config):
     pytest.importorskip("matplotlib")
     csv_path = tmp_path / "run.csv"
