@@ -33,3 +33,25 @@ def stderr_tail(text: str, lines: int = 20) -> str:
 def explain(r: subprocess.CompletedProcess) -> str:
     """Why a CLI run failed: its exit status and the tail of its stderr."""
     return f"exit status {r.returncode}; {stderr_tail(r.stderr)}"
+
+
+def main_in_process(args, capsys, monkeypatch, cwd=None) -> subprocess.CompletedProcess:
+    """``bridge.cli.main(args)`` in this process, as a CompletedProcess (the same code as the
+    command, without its 0.5 s of start-up); signal handlers are restored afterwards."""
+    import signal
+
+    from bridge.cli import main
+
+    if cwd is not None:
+        monkeypatch.chdir(cwd)
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        try:
+            status = main([str(a) for a in args])
+        except SystemExit as exc:  # --help
+            status = exc.code or 0
+    finally:  # a command that got as far as installing its stop handlers
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(list(args), status, out, err)

@@ -1,10 +1,7 @@
 """Every command's bad arguments: one clear line on stderr and exit status 2, no traceback."""
 
-import signal
-import subprocess
-
 import pytest
-from cli_helpers import ROOT, explain, run_cli
+from cli_helpers import ROOT, explain, main_in_process, run_cli
 
 PAPER = str(ROOT / "configs" / "paper.toml")
 
@@ -77,27 +74,13 @@ SUBPROCESS = {"bridge_link", "bridge_port_range", "plant_link", "sim_config", "n
               "set_typo_top", "report_not_csv", "sitl_speedup_lockstep", "replay_log"}
 
 
-def _main_in_process(args, cwd, capsys, monkeypatch) -> subprocess.CompletedProcess:
-    from bridge.cli import main
-
-    monkeypatch.chdir(cwd)
-    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        status = main([str(a) for a in args])
-    finally:  # a command that got as far as installing its stop handlers
-        for sig, h in handlers.items():
-            signal.signal(sig, h)
-    out, err = capsys.readouterr()
-    return subprocess.CompletedProcess(args, status, out, err)
-
-
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_bad_arguments_give_one_line_and_status_2(tmp_path, case, capsys, monkeypatch):
     args, expected = CASES[case]
     if case in SUBPROCESS:
         p = run_cli(*args, cwd=tmp_path, timeout=30)
     else:
-        p = _main_in_process(args, tmp_path, capsys, monkeypatch)
+        p = main_in_process(args, capsys, monkeypatch, cwd=tmp_path)
     assert p.returncode == 2, explain(p)
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1, explain(p)
@@ -157,11 +140,16 @@ def test_listening_urls_may_ask_for_any_free_port_and_serial_needs_pyserial(monk
         assert urls.parse("/dev/ttyACM0").baud == urls.DEFAULT_BAUD
 
 
-def test_help_texts_say_which_duration_is_which_and_the_time_default():
-    sitl = run_cli("sitl", "--help", timeout=30).stdout
+def test_help_texts_say_which_duration_is_which_and_the_time_default(capsys, monkeypatch):
+    def help_of(cmd):
+        p = main_in_process([cmd, "--help"], capsys, monkeypatch)
+        assert p.returncode == 0, p.stderr
+        return " ".join(p.stdout.split())  # argparse wraps lines
+
+    sitl = help_of("sitl")
     assert "lockstep (default)" in sitl and "SIMULATED seconds" in sitl
     assert "with --time realtime only" in sitl
-    bridge = run_cli("bridge", "--help", timeout=30).stdout
+    bridge = help_of("bridge")
     assert "WALL-CLOCK" in bridge and "pyserial" in bridge
     for cmd in ("sim", "plant"):
-        assert "SIMULATED seconds" in run_cli(cmd, "--help", timeout=30).stdout
+        assert "SIMULATED seconds" in help_of(cmd)

@@ -266,19 +266,21 @@ def test_coefficient_units_follow_from_the_regressor():
     assert coefficient_unit("N_|u|u") == "kg"
 
 
-def _sim_with_summary(tmp_path, *extra):
-    from cli_helpers import ROOT, explain, run_cli
-    p = run_cli("sim", ROOT / "configs" / "paper.toml", "--duration", "20", "--out",
-                tmp_path / "run.csv", "--summary", tmp_path / "summary.json", *extra,
-                cwd=ROOT)
+def _sim_with_summary(tmp_path, capsys, monkeypatch, *extra):
+    from cli_helpers import ROOT, explain, main_in_process
+    p = main_in_process(["sim", "configs/paper.toml", "--duration", "20", "--out",
+                         tmp_path / "run.csv", "--summary", tmp_path / "summary.json", *extra],
+                        capsys, monkeypatch, cwd=ROOT)
     assert p.returncode == 0, explain(p)
 
 
-def test_report_takes_the_config_from_the_summary_beside_the_csv(tmp_path):
+def test_report_takes_the_config_from_the_summary_beside_the_csv(tmp_path, capsys,
+                                                                  monkeypatch):
     pytest.importorskip("matplotlib")
-    from cli_helpers import ROOT, explain, run_cli
-    _sim_with_summary(tmp_path, "--set", "current.north_m_s=0.5")
-    p = run_cli("report", tmp_path / "run.csv", "--out", tmp_path / "rep", cwd=ROOT)
+    from cli_helpers import ROOT, explain, main_in_process
+    _sim_with_summary(tmp_path, capsys, monkeypatch, "--set", "current.north_m_s=0.5")
+    p = main_in_process(["report", tmp_path / "run.csv", "--out", tmp_path / "rep"],
+                        capsys, monkeypatch, cwd=ROOT)
     assert p.returncode == 0, explain(p)
     assert "configs/paper.toml (recorded in" in p.stderr and "current.north_m_s=0.5" in p.stderr
     assert "wrote 6 figures" in p.stdout
@@ -288,12 +290,12 @@ def test_report_takes_the_config_from_the_summary_beside_the_csv(tmp_path):
 
 
 @pytest.mark.slow
-def test_report_says_plainly_when_it_has_no_config(tmp_path):
+def test_report_says_plainly_when_it_has_no_config(tmp_path, capsys, monkeypatch):
     pytest.importorskip("matplotlib")
     import json
 
     from cli_helpers import ROOT, explain, run_cli
-    _sim_with_summary(tmp_path)
+    _sim_with_summary(tmp_path, capsys, monkeypatch)
     s = json.loads((tmp_path / "summary.json").read_text())
     s["config"] = "gone/missing.toml"
     (tmp_path / "summary.json").write_text(json.dumps(s))
@@ -303,12 +305,13 @@ def test_report_says_plainly_when_it_has_no_config(tmp_path):
     assert "Raw parameter estimates" in (tmp_path / "rep" / "report.md").read_text()
 
 
-def test_report_of_a_file_that_is_not_a_run_csv_is_one_line(tmp_path):
-    from cli_helpers import run_cli
+def test_report_of_a_file_that_is_not_a_run_csv_is_one_line(tmp_path, capsys, monkeypatch):
+    from cli_helpers import main_in_process  # the README.md case also runs as a subprocess
     for name, text in (("README.md", "# a title\n\nsome, text\n"),
                        ("other.csv", "a,b\n1,2\n")):
         (tmp_path / name).write_text(text)
-        p = run_cli("report", tmp_path / name, "--out", tmp_path / "rep", cwd=tmp_path)
+        p = main_in_process(["report", tmp_path / name, "--out", tmp_path / "rep"], capsys,
+                            monkeypatch, cwd=tmp_path)
         assert p.returncode == 2
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and "not a run CSV" in lines[0] and "Traceback" not in p.stderr
