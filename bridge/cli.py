@@ -75,8 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("config", help="scenario file (TOML): vessel, path, gains, [bridge] settings")
     b.add_argument("--connect", required=True, metavar="URL",
-                   help="pymavlink connection string: udpout:127.0.0.1:14550, "
-                        "udpin:0.0.0.0:14551 (or udp:), tcp:host:5760, /dev/ttyUSB0[,BAUD]")
+                   help="the vehicle's endpoint: udpout:HOST:PORT (e.g. udpout:127.0.0.1:14550)"
+                        ", udpin:HOST:PORT, udp:HOST:PORT, tcp:HOST:PORT, "
+                        "or a serial device DEVICE[,BAUD] (e.g. /dev/ttyUSB0,57600; default "
+                        "115200 baud; needs the serial extra, pyserial)")
     _bridge_options(b)
     _vehicle_options(b)
     b.add_argument("--log", metavar="TLOG",
@@ -85,7 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--state-csv", metavar="CSV",
                    help="write the controller state of every step (full precision)")
     b.add_argument("--duration", type=_positive_float, metavar="S",
-                   help="stop after S seconds of wall time (default: run until signalled)")
+                   help="stop after S seconds of WALL-CLOCK time (unlike sim, sitl and plant, "
+                        "whose --duration is simulated time; default: run until signalled)")
     b.add_argument("--checkpoint", metavar="JSON",
                    help="save the controller state (gamma, current and damping estimates) "
                         "here every --checkpoint-period s, atomically, and resume from it "
@@ -170,8 +173,11 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("input", metavar="INPUT", help="run.csv or LOG.tlog")
     rp.add_argument("--out", required=True, metavar="DIR")
     rp.add_argument("--config", help="scenario file: draws the whole path, the true current "
-                                     "and parameters, the actuator limits")
-    rp.add_argument("--summary", metavar="JSON", help="summary.json to tabulate")
+                                     "and parameters, the actuator limits (default: the "
+                                     "config the summary records, with its --set overrides)")
+    rp.add_argument("--summary", metavar="JSON",
+                    help="summary.json to tabulate (default: summary.json beside a run CSV, "
+                         "if there is one)")
     rp.set_defaults(func=_cmd_report)
 
     be = sub.add_parser(
@@ -180,7 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "control quality against baselines; prints tables and writes a JSON file.",
     )
     be.add_argument("--quick", action="store_true", help="small sizes, well under a minute")
-    be.add_argument("--out", metavar="JSON", help="default: benchmarks/results.json")
+    be.add_argument("--out", metavar="JSON",
+                    help="default: benchmarks/results.json (the README's figures) for a full "
+                         "run, out/bench-quick.json with --quick")
     be.set_defaults(func=_cmd_bench)
     return p
 
@@ -210,15 +218,17 @@ def _bridge_settings(cfg, args):
 
 def _sim_duration_option(p) -> None:
     p.add_argument("--duration", type=_positive_float, metavar="S",
-                   help="simulated seconds (default: simulation.duration_s of the config)")
+                   help="SIMULATED seconds (vehicle time, not wall-clock time; default: "
+                        "simulation.duration_s of the config)")
 
 
 def _time_options(p) -> None:
     p.add_argument("--time", choices=("lockstep", "realtime"), default="lockstep",
-                   help="lockstep: the plant waits for each setpoint (deterministic, as fast "
-                        "as the machine allows); realtime: paced by the wall clock")
-    p.add_argument("--speedup", type=_positive_float, default=1.0,
-                   help="realtime mode: simulated seconds per wall second (default 1)")
+                   help="lockstep (default): the plant waits for each setpoint (deterministic, "
+                        "as fast as the machine allows); realtime: paced by the wall clock")
+    p.add_argument("--speedup", type=_positive_float, default=None, metavar="F",
+                   help="with --time realtime only: simulated seconds per wall second "
+                        "(default 1)")
 
 
 def _run_output_options(p, csv_default: str, json_default: str) -> None:
@@ -283,6 +293,7 @@ def _stop_on_signals():
     stop = threading.Event()
 
     def handler(signum, frame):
+        stop.signum = signum  # which one, for the exit status (128 + signum)
         stop.set()
 
     signal.signal(signal.SIGINT, handler)
@@ -290,9 +301,20 @@ def _stop_on_signals():
     return stop
 
 
+def _check_url(text: str, option: str) -> None:
+    """A connection URL in one of the accepted forms, before any link opens (exit 2)."""
+    from .urls import UrlError, parse
+
+    try:
+        parse(text, option)
+    except UrlError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def _cmd_bridge(args) -> int:
     from .daemon import run_bridge
 
+    _check_url(args.connect, "--connect")
     cfg = _load(args.config, args.set)
     settings = _bridge_settings(cfg, args)
     key = _signing_key(args)
@@ -310,6 +332,8 @@ def _cmd_bridge(args) -> int:
 def _cmd_plant(args) -> int:
     from sim.mavlink_plant import plant_settings, run_plant
 
+    _check_speedup(args)
+    _check_url(args.listen, "--listen")
     cfg = _load(args.config, args.set)
     try:
         plant_settings(cfg)
@@ -331,8 +355,11 @@ def _cmd_sitl(args) -> int:
 
     from .sitl import SitlError, run_sitl
 
+    _check_speedup(args)
     cfg = _load(args.config, args.set)
+    settings = _bridge_settings(cfg, args)  # the encoder and sources actually used
     _signing_key(args)  # fail early, with exit status 2, on a bad key file
+    stop = _stop_on_signals()
     try:
         res = _firmware_sitl(cfg, args) if args.autopilot else run_sitl(
                        config=cfg, config_path=args.config, duration_s=args.duration,
@@ -340,10 +367,10 @@ def _cmd_sitl(args) -> int:
                        position_source=args.position_source,
                        time_mode=args.time, speedup=args.speedup, tlog_path=args.log,
                        signing_key=args.signing_key, overrides=tuple(args.set),
-                       work_dir=args.work_dir, sample_period_s=args.sample_period)
+                       work_dir=args.work_dir, sample_period_s=args.sample_period, stop=stop)
     except SitlError as exc:
         print(f"vesselguide sitl: {exc}", file=sys.stderr)
-        return 1
+        return _interrupt_status(stop) if stop.is_set() else 1
     sc = cfg.scenario
     if args.autopilot:
         args.time = f"{args.autopilot}-{args.physics}"
@@ -351,19 +378,32 @@ def _cmd_sitl(args) -> int:
     else:
         extra = {}
     if not res.rows:
-        print("vesselguide sitl: the run produced no rows", file=sys.stderr)
-        return 1
+        print("vesselguide sitl: " + ("interrupted before the first sample: nothing written"
+                                      if res.interrupted else "the run produced no rows"),
+              file=sys.stderr)
+        return _interrupt_status(stop) if res.interrupted else 1
     summary = summarize(res.rows, sc.model.unknown_names, current_ned=sc.current_ned,
                         phi_u_true=sc.phi_u_true)
     summary.update(mode=f"sitl-{args.time}", wall_s=res.wall_s, steps=res.steps,
-                   encoder=args.encoder or "config", velocity_source=args.velocity_source
-                   or "config", control_rate_hz=sc.control_rate_hz, config=args.config,
-                   tlog=args.log, **extra)
+                   encoder=settings.encoder, velocity_source=settings.velocity_source,
+                   position_source=settings.position_source,
+                   control_rate_hz=sc.control_rate_hz, config=args.config,
+                   overrides=list(args.set), tlog=args.log, interrupted=res.interrupted,
+                   **extra)
     write_csv(args.out, res.columns, res.rows)
     write_json(args.summary, summary)
     print(human_summary(summary))
     print(f"wrote {args.out} ({len(res.rows)} rows), {args.summary} and {args.log}")
     _maybe_report(args.report, res.rows, res.columns, summary, cfg, "vesselguide sitl")
+    if res.interrupted:
+        import signal
+
+        name = signal.Signals(getattr(stop, "signum", signal.SIGINT)).name
+        T = sc.duration_s if args.duration is None else args.duration
+        print(f"vesselguide sitl: interrupted by {name} at t = {summary['duration_s']:.0f} of "
+              f"{T:g} s: the outputs hold the partial run (\"interrupted\": true)",
+              file=sys.stderr)
+        return _interrupt_status(stop)
     return 0
 
 
@@ -389,6 +429,23 @@ def _firmware_sitl(cfg, args):
         raise UsageError(str(exc)) from None
     except RuntimeError as exc:
         raise SitlError(str(exc)) from None
+
+
+def _interrupt_status(stop) -> int:
+    """128 + the signal's number: 130 for SIGINT, 143 for SIGTERM (the shell's convention)."""
+    import signal
+
+    return 128 + int(getattr(stop, "signum", signal.SIGINT))
+
+
+def _check_speedup(args) -> None:
+    """--speedup paces a realtime run; without --time realtime it would be ignored."""
+    if args.speedup is not None and args.time != "realtime" and not getattr(
+            args, "autopilot", None):  # the firmware's own --speedup
+        raise UsageError(f"--speedup {args.speedup:g} needs --time realtime (lockstep runs "
+                         "as fast as the machine allows)")
+    if args.speedup is None:
+        args.speedup = 1.0
 
 
 def _load(path: str, sets=()):
@@ -421,7 +478,8 @@ def run_sim(*, config_path: str, mode: str = "sampled", duration_s: float | None
     summary = summarize(res.rows, sc.model.unknown_names, current_ned=vc_true,
                         phi_u_true=sc.phi_u_true)
     summary.update(mode=mode, wall_s=res.wall_s, control_rate_hz=sc.control_rate_hz,
-                   plant_rate_hz=sc.plant_rate_hz, config=config_path)
+                   plant_rate_hz=sc.plant_rate_hz, config=config_path,
+                   overrides=list(overrides))
     est = getattr(res, "estimator", None)
     if velocity_source is not None:
         summary["velocity_source"] = velocity_source
@@ -481,12 +539,13 @@ def _maybe_report(out_dir, rows, cols, summary, cfg, title) -> None:
         return
     from .report import PlotExtraMissing, write_report
 
+    skipped: dict[str, str] = {}
     try:
         paths = write_report(rows=rows, columns=list(cols), out_dir=out_dir, summary=summary,
-                             config=cfg, title=title)
+                             config=cfg, title=title, skipped=skipped)
     except PlotExtraMissing as exc:
         raise UsageError(str(exc)) from None
-    print(f"wrote {len(paths) - 1} figures and {paths['report']}")
+    _say_report(paths, skipped, "vesselguide")
 
 
 def _cmd_replay(args) -> int:
@@ -525,7 +584,8 @@ def _cmd_replay(args) -> int:
         log=args.log, messages=res.messages, log_span_s=res.log_span_s, wall_s=wall,
         messages_per_s=res.messages / wall if wall > 0 else None,
         steps=res.counters.steps, skipped=dict(res.skipped), notes=res.notes,
-        velocity_source=res.velocity_source, overrides=args.set, comparison=cmp)
+        velocity_source=res.velocity_source, config=args.config, overrides=args.set,
+        comparison=cmp)
     csv_out.close()
     write_json(args.summary, summary)
     skipped = ", ".join(f"{k} {v}" for k, v in sorted(res.skipped.items())) or "none"
@@ -557,22 +617,68 @@ def _cmd_replay(args) -> int:
     return 0
 
 
+RUN_COLUMNS = ("t", "x", "y", "pos_err")  # what every run CSV has and a report needs
+
+
+def _read_summary(path: str) -> dict:
+    import json
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            summary = json.load(fh)
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"{path}: cannot read the summary: {exc}") from None
+    if not isinstance(summary, dict):
+        raise UsageError(f"{path}: not a summary (a JSON object of figures)")
+    return summary
+
+
+def _report_config(args, summary: dict | None, summary_path: str | None):
+    """--config, else the config the summary records (said on stderr), else None (said)."""
+    from pathlib import Path
+
+    if args.config:
+        return _load(args.config)
+    named = summary.get("config") if summary else None
+    if isinstance(named, str) and named:
+        sets = [x for x in summary.get("overrides") or [] if isinstance(x, str)]
+        candidates = [Path(named)]
+        if not Path(named).is_absolute() and summary_path:
+            candidates.append(Path(summary_path).resolve().parent / named)
+        for cand in candidates:
+            if cand.is_file():
+                print(f"vesselguide report: config {cand} (recorded in {summary_path})"
+                      + (f" with --set {' '.join(sets)}" if sets else ""), file=sys.stderr)
+                return _load(str(cand), sets)
+        print(f"vesselguide report: {summary_path} names the config {named}, which is not "
+              "there: the figures lack the whole path, the true current and the relative "
+              "parameter errors (give --config)", file=sys.stderr)
+        return None
+    print("vesselguide report: no --config (and no summary naming one): the figures lack the "
+          "whole path, the true current and the relative parameter errors", file=sys.stderr)
+    return None
+
+
 def _cmd_report(args) -> int:
+    from pathlib import Path
+
     from .output import read_csv
     from .report import PlotExtraMissing, write_report
 
-    cfg = _load(args.config) if args.config else None
-    summary = None
-    if args.summary:
-        import json
-        try:
-            with open(args.summary, encoding="utf-8") as fh:
-                summary = json.load(fh)
-        except (OSError, ValueError) as exc:
-            raise UsageError(f"{args.summary}: cannot read the summary: {exc}") from None
-        if not isinstance(summary, dict):
-            raise UsageError(f"{args.summary}: not a summary (a JSON object of figures)")
+    summary_path = args.summary
+    guessed = False
+    if summary_path is None:  # sim and sitl write summary.json beside run.csv
+        beside = Path(args.input).with_name("summary.json")
+        if beside.is_file() and not args.input.endswith(".tlog"):
+            summary_path, guessed = str(beside), True
+    summary = _read_summary(summary_path) if summary_path else None
     if args.input.endswith(".tlog"):
+        if args.config is None and not (summary and summary.get("config")):
+            raise UsageError("a tlog input needs --config (or a --summary naming one) to be "
+                             "replayed")
+        if not Path(args.input).is_file():
+            raise UsageError(f"{args.input}: no such log file")
+        cfg = _report_config(args, summary, summary_path)
         if cfg is None:
             raise UsageError("a tlog input needs --config to be replayed")
         from .daemon import bridge_settings
@@ -587,17 +693,47 @@ def _cmd_report(args) -> int:
     else:
         try:
             cols, rows = read_csv(args.input)
-        except (OSError, ValueError, StopIteration) as exc:
-            raise UsageError(f"{args.input}: cannot read a run CSV: {exc}") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise UsageError(f"{args.input}: cannot read a run CSV: "
+                             f"{getattr(exc, 'strerror', None) or exc}") from None
+        except (ValueError, StopIteration):
+            raise UsageError(f"{args.input}: not a run CSV of sim, sitl or replay (rows that "
+                             "do not match the header, or text that is not numbers)") from None
+        missing = [c for c in RUN_COLUMNS if c not in cols]
+        if missing:
+            raise UsageError(f"{args.input}: not a run CSV of sim, sitl or replay (no "
+                             f"{', '.join(missing)} column)")
+        if guessed and rows and not _same_run(summary, rows):
+            print(f"vesselguide report: {summary_path} is not this run's summary (another "
+                  "duration): not used", file=sys.stderr)
+            summary = summary_path = None
+        cfg = _report_config(args, summary, summary_path)
     if not rows:
         raise UsageError(f"{args.input}: no rows to plot")
+    skipped: dict[str, str] = {}
     try:
         paths = write_report(rows=rows, columns=cols, out_dir=args.out, summary=summary,
-                             config=cfg, title=f"vesselguide report of {args.input}")
+                             config=cfg, title=f"vesselguide report of {args.input}",
+                             skipped=skipped)
     except PlotExtraMissing as exc:
         raise UsageError(str(exc)) from None
-    print(f"wrote {len(paths) - 1} figures and {paths['report']}")
+    _say_report(paths, skipped, "vesselguide report")
     return 0
+
+
+def _same_run(summary: dict, rows: list[dict]) -> bool:
+    """Whether a summary found beside a CSV describes it (same duration)."""
+    d = summary.get("duration_s")
+    t0, t1 = rows[0].get("t"), rows[-1].get("t")
+    return (isinstance(d, (int, float)) and t0 is not None and t1 is not None
+            and abs(d - (t1 - t0)) < 1e-6)
+
+
+def _say_report(paths, skipped, who: str) -> None:
+    for name, why in skipped.items():
+        print(f"{who}: {name}.png not drawn: {why}", file=sys.stderr)
+    print(f"wrote {len(paths) - 1} figures ({paths['report'].parent}/*.png) and "
+          f"{paths['report']}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

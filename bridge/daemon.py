@@ -122,6 +122,12 @@ def state_row(rec: StepRecord, unknown_names) -> dict:
 
 def open_link(connect: str, settings: BridgeSettings) -> Link:
     """The bridge's link (:mod:`bridge.link`); raises ValueError with one line on failure."""
+    from .urls import UrlError, parse
+
+    try:
+        parse(connect)  # the accepted forms, checked before anything is opened
+    except UrlError as exc:
+        raise ValueError(str(exc)) from None
     try:
         return Link(connect, source_system=settings.system_id,
                     source_component=settings.component_id,

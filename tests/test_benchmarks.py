@@ -28,6 +28,7 @@ def quick(tmp_path_factory):
     return results, out
 
 
+@pytest.mark.slow
 def test_every_figure_is_produced_finite_positive_and_ordered(quick):
     results, _ = quick
     figs = results["figures"]
@@ -42,6 +43,7 @@ def test_every_figure_is_produced_finite_positive_and_ordered(quick):
         assert f["unit"] and f["label"], key
 
 
+@pytest.mark.slow
 def test_a_target_is_judged_on_the_median(quick):
     results, _ = quick
     judged = [f for f in results["figures"].values() if "target" in f]
@@ -55,6 +57,7 @@ def test_a_target_is_judged_on_the_median(quick):
         assert f["met"] is expect
 
 
+@pytest.mark.slow
 def test_results_json_has_the_machine_versions_and_date(quick):
     results, out = quick
     data = json.loads(out.read_text(encoding="utf-8"))
@@ -70,6 +73,7 @@ def test_results_json_has_the_machine_versions_and_date(quick):
     assert set(data["source"]) == {"commit", "modified"}
 
 
+@pytest.mark.slow
 def test_latency_samples_were_all_answered(quick):
     f = quick[0]["figures"]["latency_p99_ms"]
     assert f["samples"] == f["samples_per_session"] * f["sessions"] > 0
@@ -77,6 +81,7 @@ def test_latency_samples_were_all_answered(quick):
     assert f["pooled_p50"] <= f["pooled_p99"] <= f["pooled_max"]
 
 
+@pytest.mark.slow
 def test_quality_tables_cover_both_scenarios_and_the_four_controllers(quick):
     results, _ = quick
     text = report(results)
@@ -92,6 +97,7 @@ def test_quality_tables_cover_both_scenarios_and_the_four_controllers(quick):
     assert "| controller step (median) |" in text
 
 
+@pytest.mark.slow
 def test_the_oracle_starts_from_the_truth_and_the_fixed_one_from_the_config(quick, paper):
     """(b) and (c) differ only in their initial estimates: same first τ would mean the
     oracle was not given the truth."""
@@ -114,7 +120,9 @@ def test_the_benchmark_loop_reproduces_the_runner_for_the_adaptive_controller(pa
 def test_the_command_line_has_help():
     p = subprocess.run([sys.executable, "-m", "benchmarks", "--help"], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
-    assert p.returncode == 0 and "--quick" in p.stdout
+    from cli_helpers import explain
+    assert p.returncode == 0, explain(p)
+    assert "--quick" in p.stdout and "quick.json" in p.stdout
 
 
 def test_peak_rss_is_the_commands_own_not_this_processs(tmp_path):
@@ -127,3 +135,10 @@ def test_peak_rss_is_the_commands_own_not_this_processs(tmp_path):
     assert p.returncode == 0
     mb = read_rss_mb(out)
     assert 40.0 <= mb < 60.0, mb
+
+
+def test_a_quick_run_never_overwrites_the_tracked_results():
+    from benchmarks.suite import DEFAULT_OUT, ROOT, default_out
+    assert default_out(quick=False) == DEFAULT_OUT == ROOT / "benchmarks" / "results.json"
+    quick = default_out(quick=True)
+    assert not quick.is_absolute() and quick.parts[0] == "out"
