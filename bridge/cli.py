@@ -56,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continuous: plant+controller by solve_ivp (reference); sampled: "
                         "plant RK4 at plant_rate_hz, controller at rate_hz with zero-order "
                         "hold (default)")
+    s.add_argument("--controller", choices=("adaptive", "pid"), default="adaptive",
+                   help="adaptive: the config's controller (default); pid: the baseline of "
+                        "controller/baselines.py, tuned gains (sampled mode; campaigns print "
+                        "this for their pid runs)")
     _run_output_options(s, "run.csv", "summary.json")
     _set_option(s)
     s.set_defaults(func=_cmd_sim)
@@ -156,7 +160,29 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--quick", action="store_true", help="small sizes, well under a minute")
     be.add_argument("--out", metavar="JSON", help="default: benchmarks/results.json")
     be.set_defaults(func=_cmd_bench)
+
+    from .campaign import add_parser as add_campaign_parser
+    add_campaign_parser(sub, _positive_int).set_defaults(func=_cmd_campaign)
     return p
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1: {text!r}")
+    return v
+
+
+def _cmd_campaign(args) -> int:
+    from .campaign import SpecError, command
+
+    try:
+        return command(args)
+    except SpecError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _cmd_bench(args) -> int:
@@ -328,14 +354,23 @@ def _load(path: str, sets=()):
 
 
 def run_sim(*, config_path: str, mode: str = "sampled", duration_s: float | None = None,
-            sample_period_s: float | None = None,
-            overrides=()) -> tuple[list[str], list[dict], dict]:
+            sample_period_s: float | None = None, overrides=(),
+            controller: str = "adaptive") -> tuple[list[str], list[dict], dict]:
     """Run a scenario in process; return (columns, rows, summary)."""
     from sim.metrics import summarize
     from sim.runner import Mode, run
 
     cfg = _load(config_path, overrides)
     sc = cfg.scenario
+    if controller == "pid":
+        if mode != "sampled" or sample_period_s is not None:
+            raise UsageError("--controller pid runs in sampled mode at the config's "
+                             "sample period only")
+        from .campaign import pid_summary
+        rows, summary = pid_summary(sc, duration_s)
+        summary.update(mode=mode, control_rate_hz=sc.control_rate_hz,
+                       plant_rate_hz=sc.plant_rate_hz, config=config_path)
+        return list(rows[0]), rows, summary
     try:
         res = run(sc, mode=Mode(mode), duration_s=duration_s, sample_period_s=sample_period_s)
     except ValueError as exc:
@@ -350,11 +385,13 @@ def run_sim(*, config_path: str, mode: str = "sampled", duration_s: float | None
 def _cmd_sim(args) -> int:
     cols, rows, summary = run_sim(config_path=args.config, mode=args.mode,
                                   duration_s=args.duration, sample_period_s=args.sample_period,
-                                  overrides=args.set)
+                                  overrides=args.set, controller=args.controller)
     write_csv(args.out, cols, rows)
     write_json(args.summary, summary)
     print(human_summary(summary))
     print(f"wrote {args.out} ({len(rows)} rows) and {args.summary}")
+    if args.report and args.controller != "adaptive":
+        raise UsageError("--report draws the adaptive controller's runs only")
     _maybe_report(args.report, rows, cols, summary, _load(args.config, args.set),
                   "vesselguide sim")
     return 0

@@ -84,9 +84,11 @@ def human_summary(s: dict) -> str:
         "converged (<0.1 m)  " + ("never" if s["t_converge_s"] is None
                                    else f"from t = {s['t_converge_s']:.0f} s"),
         f"RMS error last 100s {s['rms_pos_err_last_100s_m']:.4f} m",
-        f"current estimate    ({s['vc_hat'][0]:+.4f}, {s['vc_hat'][1]:+.4f}) m/s N,E"
-        + ("" if s.get("vc_err_m_s") is None else f", error {s['vc_err_m_s']:.4f} m/s"),
     ]
+    if s.get("vc_hat") is not None:  # a baseline without estimates has none
+        lines.append(
+            f"current estimate    ({s['vc_hat'][0]:+.4f}, {s['vc_hat'][1]:+.4f}) m/s N,E"
+            + ("" if s.get("vc_err_m_s") is None else f", error {s['vc_err_m_s']:.4f} m/s"))
     if s.get("phi_rel_err_pct"):
         lines.append("parameter error     " + ", ".join(
             f"{k} {num(v, '+.1f')} %" for k, v in s["phi_rel_err_pct"].items()))

@@ -345,7 +345,7 @@ class Batch:
         wa, wb, wc = c * w0 + s * w1, -s * w0 + c * w1, w2
         al_a, al_b, al_c = -wa - K1a * z1a, -wb - K1b * z1b, -wc - K1c * z1c
         z2a, z2b, z2c = u - al_a, v - al_b, r - al_c
-        z1ba, z1bb, z1bc = z1a - xi_a, z1b - xi_b, z1c - xi_c
+        z1ba, z1bb = z1a - xi_a, z1b - xi_b
         zba, zbb, zbc = z2a - chi_a, z2b - chi_b, z2c - chi_c
         Mzb0, Mzb1, Mzb2 = self._mv(M, zba, zbb, zbc)
         qa, qb = z1ba + K1a * Mzb0, z1bb + K1b * Mzb1
