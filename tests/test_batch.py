@@ -6,13 +6,12 @@ import math
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 from bridge.config import loads
 from sim.batch import Batch, run_batch, structure_key, supported
 from sim.metrics import summarize
 from sim.runner import Mode, run
-
-from conftest import ROOT
 
 PAPER_TEXT = (ROOT / "configs" / "paper.toml").read_text()
 CIRCLE_TEXT = (ROOT / "configs" / "circle.toml").read_text()

@@ -1,0 +1,222 @@
+"""vesselguide campaign: spec errors, identical results locally / in processes / on Dask,
+re-run commands that reproduce a run, resume after a lost chunk, failed runs recorded,
+the CSV fallback without pyarrow."""
+
+import json
+import shlex
+import sys
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+
+import pytest
+from conftest import ROOT
+
+from bridge import campaign as cp
+from bridge.cli import main
+
+PAPER = ROOT / "configs" / "paper.toml"
+
+SPEC = f"""
+[campaign]
+base = "{PAPER}"
+seed = 11
+controllers = ["adaptive", "oracle", "pid"]
+duration_s = 6.0
+chunk_size = 4
+
+[grid]
+current_speed_m_s = [0.0, 1.5]
+current_direction_deg = {{start = 0.0, stop = 360.0, num = 2, endpoint = false}}
+estimate_error_pct = [30.0]
+
+[random]
+"initial.x_m" = {{uniform = [25.0, 35.0]}}
+"damping_scale.Y_|v|v" = {{normal = [1.0, 0.1]}}
+"""
+
+
+def _spec(tmp_path, text=SPEC, name="spec.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def _metrics(records):
+    skip = {"command"}
+    return [{k: v for k, v in r.items() if k not in skip} for r in records]
+
+
+@pytest.fixture(scope="module")
+def inline(tmp_path_factory):
+    """The small campaign run in this process (workers=1): the reference."""
+    tmp = tmp_path_factory.mktemp("inline")
+    spec = cp.load_spec(_spec(tmp))
+    res = cp.run_campaign(spec, tmp / "out", workers=1, progress=False)
+    return spec, res
+
+
+def test_the_plan_records_every_draw_and_seed(inline):
+    spec, res = inline
+    assert len(res.records) == 12 and res.table is not None and res.table.exists()
+    assert all(r["status"] == "ok" for r in res.records)
+    # paired: the three controllers of a case share its draws and seed
+    for case in range(4):
+        rows = [r for r in res.records if r["case"] == case]
+        assert {r["controller"] for r in rows} == {"adaptive", "oracle", "pid"}
+        assert len({(r["seed"], r["draw.initial.x_m"], r["draw.damping_scale.Y_|v|v"])
+                    for r in rows}) == 1
+    assert len({r["seed"] for r in res.records}) == 4
+    speeds = sorted({round(r["current_speed_m_s"], 12) for r in res.records})
+    assert speeds == [0.0, 1.5]
+    engines = {(r["controller"], r["engine"]) for r in res.records}
+    assert engines == {("adaptive", "batch"), ("oracle", "batch"), ("pid", "scalar")}
+    oracle = [r for r in res.records if r["controller"] == "oracle"]
+    assert all(r["vc_err_m_s"] == 0.0 for r in oracle)  # given the truth, not adapting
+
+
+@pytest.mark.parametrize("pick", ["adaptive", "pid"])
+def test_the_printed_command_reproduces_a_run(inline, tmp_path, pick, capsys):
+    _, res = inline
+    rec = next(r for r in res.records if r["controller"] == pick and r["case"] == 3)
+    argv = shlex.split(rec["command"])
+    assert argv[:2] == ["vesselguide", "sim"]
+    out = tmp_path / "s.json"
+    assert main(argv[1:] + ["--out", str(tmp_path / "r.csv"), "--summary", str(out)]) == 0
+    s = cp.flat_summary(json.loads(out.read_text()))
+    for k, v in s.items():
+        if k == "duration_s":
+            continue
+        if v is None:
+            assert rec[k] is None, k
+        else:
+            assert rec[k] == pytest.approx(v, rel=1e-9, abs=1e-12), k
+
+
+def test_process_pool_gives_identical_records(inline, tmp_path):
+    spec, res = inline
+    spec2 = cp.load_spec(_spec(tmp_path))
+    res2 = cp.run_campaign(spec2, tmp_path / "out", workers=2, progress=False)
+    assert _metrics(res2.records) == _metrics(res.records)
+
+
+@pytest.mark.slow
+def test_a_dask_local_cluster_gives_identical_records(inline, tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    spec, res = inline
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        res2 = cp.run_campaign(cp.load_spec(_spec(tmp_path)), tmp_path / "out",
+                               client=client, progress=False)
+    assert res2.table is not None
+    assert _metrics(res2.records) == _metrics(res.records)
+
+
+class _LosesChunk(ThreadPoolExecutor):
+    """A pool whose worker dies on one chunk (as a killed process would)."""
+
+    def __init__(self, lose):
+        super().__init__(max_workers=2)
+        self.lose, self.submitted = lose, []
+
+    def submit(self, fn, task):
+        self.submitted.append(task["index"])
+        if task["index"] == self.lose:
+            f = Future()
+            f.set_exception(BrokenProcessPool("a worker died"))
+            return f
+        return super().submit(fn, task)
+
+
+def test_a_lost_chunk_is_reported_and_the_rerun_resumes_from_the_written_ones(inline,
+                                                                              tmp_path):
+    spec, res = inline
+    first = _LosesChunk(lose=1)
+    out = tmp_path / "out"
+    r1 = cp.run_campaign(cp.load_spec(_spec(tmp_path)), out, progress=False,
+                         executor_factory=lambda: first)
+    assert r1.table is None and len(r1.errors) == 1 and "worker lost" in r1.errors[0]
+    assert sorted(p.name for p in (out / "chunks").iterdir()) == \
+        ["chunk-000000.json", "chunk-000002.json"]
+    assert [r["status"] for r in r1.records[4:8]] == ["pending"] * 4
+    second = _LosesChunk(lose=-1)
+    r2 = cp.run_campaign(cp.load_spec(_spec(tmp_path)), out, progress=False,
+                         executor_factory=lambda: second)
+    assert second.submitted == [1] and r2.chunks_skipped == 2
+    assert _metrics(r2.records) == _metrics(res.records)
+
+
+def test_another_spec_into_the_same_directory_is_refused(inline, tmp_path):
+    out = tmp_path / "out"
+    cp.run_campaign(cp.load_spec(_spec(tmp_path)), out, workers=1, progress=False)
+    other = cp.load_spec(_spec(tmp_path, SPEC.replace("seed = 11", "seed = 12"), "o.toml"))
+    with pytest.raises(cp.SpecError, match="another campaign"):
+        cp.run_campaign(other, out, workers=1, progress=False)
+
+
+def test_a_failing_run_is_recorded_and_the_others_run(tmp_path):
+    text = f"""
+[campaign]
+base = "{PAPER}"
+duration_s = 3.0
+[grid]
+"controller.lambda" = [0.05, -1.0, 0.1]
+"""
+    res = cp.run_campaign(cp.load_spec(_spec(tmp_path, text)), tmp_path / "out", workers=1,
+                          progress=False)
+    status = [r["status"] for r in res.records]
+    assert status == ["ok", "failed", "ok"]
+    assert "controller.lambda" in res.records[1]["error"]
+    assert res.records[2]["final_pos_err_m"] is not None
+
+
+def test_without_pyarrow_the_table_is_csv_with_the_same_numbers(inline, tmp_path,
+                                                                monkeypatch):
+    _, res = inline
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # `import pyarrow` raises ImportError
+    monkeypatch.setitem(sys.modules, "pyarrow.parquet", None)
+    path = cp.write_table(res.records, tmp_path)
+    assert path.name == "runs.csv"
+    back = cp.read_table(path)
+    assert len(back) == len(res.records)
+    for a, b in zip(back, res.records, strict=True):
+        for k, v in b.items():
+            if isinstance(v, float):
+                assert a[k] == v, k
+            elif v is None:
+                assert a[k] is None, k
+
+
+def test_the_parquet_table_reads_back(inline):
+    _, res = inline
+    back = cp.read_table(res.table)
+    assert [r["run_id"] for r in back] == list(range(12))
+    assert back[5]["rms_pos_err_last_100s_m"] == res.records[5]["rms_pos_err_last_100s_m"]
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ("seed = 11", "seed = -1", "campaign.seed"),
+    ("seed = 11", "seed = 11\ncolour = 1", "campaign.colour"),
+    ('controllers = ["adaptive", "oracle", "pid"]', 'controllers = ["adaptive", "lqr"]',
+     "campaign.controllers"),
+    ("current_speed_m_s = [0.0, 1.5]", "current_speed_m_s = []", "grid.current_speed_m_s"),
+    ("current_speed_m_s = [0.0, 1.5]", '"plant.position_std_m" = [0.1]',
+     "grid.plant.position_std_m"),
+    ("current_speed_m_s = [0.0, 1.5]", '"initial.z_m" = [0.1]', "grid.initial.z_m"),
+    ('"initial.x_m" = {uniform', '"initial.x_m" = {triangular', "random.initial.x_m"),
+    ('"damping_scale.Y_|v|v"', '"damping_scale.Y_|v|w"', "random.damping_scale.Y_|v|w"),
+])
+def test_a_bad_spec_is_one_line_naming_the_key_and_exit_2(tmp_path, capsys, old, new, key):
+    assert old in SPEC
+    p = _spec(tmp_path, SPEC.replace(old, new))
+    assert main(["campaign", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and key in err, err
+
+
+def test_a_base_value_out_of_range_is_a_spec_error(tmp_path, capsys):
+    p = _spec(tmp_path, SPEC.replace('current_speed_m_s = [0.0, 1.5]',
+                                     'current_speed_m_s = [0.0, 1.5]\n"controller.beta" = [-1.0]'))
+    assert main(["campaign", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "controller.beta" in err
