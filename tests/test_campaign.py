@@ -220,3 +220,14 @@ def test_a_base_value_out_of_range_is_a_spec_error(tmp_path, capsys):
     assert main(["campaign", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "controller.beta" in err
+
+
+def test_the_benchmark_runs_at_a_tiny_size(tmp_path, capsys):
+    from benchmarks.campaign import main as bench
+
+    out = tmp_path / "b.json"
+    assert bench(["--runs", "4", "--workers", "1", "--chunk-size", "2", "--duration", "2",
+                  "--scalar-runs", "1", "--json", str(out)]) == 0
+    fig = json.loads(out.read_text())
+    assert fig["ok_runs"] == 4 and fig["engines"] == ["batch"] and fig["runs_per_s"] > 0
+    assert "speed-up" in capsys.readouterr().out
