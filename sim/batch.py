@@ -57,8 +57,11 @@ def supported(scenario: Scenario) -> str | None:
         return f"path {type(ctrl.path).__name__}"
     if type(ctrl.speed) not in SPEEDS:
         return f"speed assignment {type(ctrl.speed).__name__}"
+    if getattr(scenario, "current_model", None) is not None:
+        return "time-varying current"
     plant = scenario.plant
-    if type(plant) is not Plant or len(tuple(plant.current_ned)) != 2:
+    if type(plant) is not Plant or len(tuple(plant.current_ned)) != 2 \
+            or getattr(plant, "current", None) is not None:
         return "plant other than a constant current"
     if ctrl.model is not scenario.model and ctrl.model != scenario.model:
         return "controller model differs from the plant's"
@@ -249,6 +252,9 @@ class Batch:
         self.Sigma1 = [_col([x.Sigma1[i] for x in g]) for i in range(2)]
         self.Gamma = [_col([x.Gamma[j] for x in g]) for j in range(self.n_u)]
         self.vc_max = per(lambda sc: sc.controller.vc_hat_max_m_s)
+        # |γ̇| bound of the controller's projection, where the controller has one
+        self.gd_max = per(lambda sc: getattr(sc.controller, "gamma_dot_max", math.inf))
+        self.gd_bounded = bool(np.any(np.isfinite(self.gd_max)))
         self.lo = [per(lambda sc, j=j: sc.controller.phi_hat_bounds[j][0])
                    for j in range(self.n_u)]
         self.hi = [per(lambda sc, j=j: sc.controller.phi_hat_bounds[j][1])
@@ -399,6 +405,10 @@ class Batch:
         mu = (-(x_g * (e0 - jx0) + y_g * (e1 - jx1) + psi_g * (e2 - xi_c))
               - (ag_a * Mzb0 + ag_b * Mzb1 + ag_c * Mzb2))
         gamma_ddot = -self.lam * zeta - self.lam_beta * mu + vdg * gamma_dot
+        if self.gd_bounded:
+            gm = self.gd_max
+            gamma_ddot = np.where(((gamma_dot >= gm) & (gamma_ddot > 0.0))
+                                  | ((gamma_dot <= -gm) & (gamma_ddot < 0.0)), 0.0, gamma_ddot)
         zb = (zba, zbb, zbc)
         rates = [gamma_dot, gamma_ddot, dvcn, dvce]
         for j in range(n_u):
@@ -423,6 +433,8 @@ class Batch:
         _, f1, _ = self._ctrl(x1, meas, False, pre)
         h = 0.5 * dt
         xn = [a + h * (b + d) for a, b, d in zip(x0, f0, f1, strict=True)]
+        if self.gd_bounded:
+            xn[1] = np.minimum(self.gd_max, np.maximum(-self.gd_max, xn[1]))
         b = self.vc_max
         xn[2] = np.minimum(b, np.maximum(-b, xn[2]))
         xn[3] = np.minimum(b, np.maximum(-b, xn[3]))

@@ -231,3 +231,37 @@ def test_the_benchmark_runs_at_a_tiny_size(tmp_path, capsys):
     fig = json.loads(out.read_text())
     assert fig["ok_runs"] == 4 and fig["engines"] == ["batch"] and fig["runs_per_s"] > 0
     assert "speed-up" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_ctrl_c_keeps_the_written_chunks_and_the_same_command_resumes(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import time
+
+    text = SPEC.replace("chunk_size = 4", "chunk_size = 1").replace("duration_s = 6.0",
+                                                                    "duration_s = 20.0")
+    spec = _spec(tmp_path, text)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "bridge.cli", "campaign", str(spec), "--out", str(out),
+           "--workers", "1", "--quiet", "--no-report"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    first = out / "chunks" / "chunk-000000.json"
+    deadline = time.monotonic() + 120
+    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert first.exists()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    if proc.returncode == 0:  # finished before the signal landed: nothing to resume
+        pytest.skip("the campaign ended before SIGINT")
+    assert proc.returncode == 130 and "resume" in err
+    written = {p.name for p in (out / "chunks").glob("chunk-*.json")}
+    assert "chunk-000000.json" in written and len(written) < 12
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert f"({len(written)} already done" in done.stdout
+    assert len(cp.read_table(out / "runs.parquet")) == 12
