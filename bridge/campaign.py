@@ -424,14 +424,18 @@ def pid_summary(scenario, duration_s: float | None = None) -> tuple[list[dict], 
 
 def _scalar_metrics(scenario, controller: str, duration_s) -> dict:
     if controller == "pid":
-        return flat_summary(pid_summary(scenario, duration_s)[1])
-    from sim.metrics import summarize
-    from sim.runner import Mode, run
+        rows, summary = pid_summary(scenario, duration_s)
+        out = flat_summary(summary)
+    else:
+        from sim.metrics import summarize
+        from sim.runner import Mode, run
 
-    res = run(scenario, mode=Mode.SAMPLED, duration_s=duration_s, truth_known=False)
-    return flat_summary(summarize(res.rows, scenario.model.unknown_names,
-                                  current_ned=scenario.current_ned,
-                                  phi_u_true=scenario.phi_u_true))
+        rows = run(scenario, mode=Mode.SAMPLED, duration_s=duration_s, truth_known=False).rows
+        out = flat_summary(summarize(rows, scenario.model.unknown_names,
+                                     current_ned=scenario.current_ned,
+                                     phi_u_true=scenario.phi_u_true))
+    out["max_pos_err_m"] = max(r["pos_err"] for r in rows)
+    return out
 
 
 def _finite_or_none(v):
@@ -498,10 +502,8 @@ def _run_scalar(rec, sc, controller, dur, div) -> None:
         rec.update(status="failed", error=f"{type(exc).__name__}: {exc}")
         return
     rec.update({k: _finite_or_none(v) for k, v in m.items()})
-    e = m.get("max_pos_err_last_100s_m")
-    rec["diverged"] = not (m["final_pos_err_m"] is not None
-                           and math.isfinite(m["final_pos_err_m"])
-                           and e is not None and e <= div)
+    e = m["max_pos_err_m"]  # over the whole run, as the batch engine checks it
+    rec["diverged"] = not (math.isfinite(m["final_pos_err_m"]) and e <= div)
 
 
 # ---- execution, resume, output -----------------------------------------------------------

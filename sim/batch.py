@@ -460,6 +460,7 @@ class Batch:
         ss_win = np.zeros(N)
         n_win = 0
         max_win = np.full(N, -np.inf)
+        max_all = np.full(N, -np.inf)
         effort = [np.zeros(N), np.zeros(N), np.zeros(N)]
         max_tau = [np.zeros(N), np.zeros(N), np.zeros(N)]
         sat_rows = np.zeros(N)
@@ -493,6 +494,7 @@ class Batch:
                     prev_tau = [np.abs(a) for a in tau]
                     prev_t = t
                     sat_rows = sat_rows + sat
+                    max_all = np.maximum(max_all, pos_err)
                     diverged |= ~np.isfinite(pos_err) | (pos_err > diverged_pos_err_m)
                     if record:
                         for i in range(6):
@@ -517,6 +519,7 @@ class Batch:
             "t_converge_s": t_conv,
             "rms_pos_err_last_100s_m": np.sqrt(ss_win / n_win),
             "max_pos_err_last_100s_m": max_win,
+            "max_pos_err_m": max_all,
             "vc_hat_n_m_s": vcn,
             "vc_hat_e_m_s": vce,
             "vc_err_m_s": np.hypot(self.current[0] - vcn, self.current[1] - vce),
