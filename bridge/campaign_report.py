@@ -63,8 +63,12 @@ def _polar_map(plt, records, key, label, path, log):
     ctrls = list(dict.fromkeys(r["controller"] for r in records))
     ok = [r for r in records if r.get("status") == "ok" and r.get("current_speed_m_s")
           is not None]
-    sp = np.round(_vals(ok, "current_speed_m_s"), 9)
-    dr = np.round(_vals(ok, "current_direction_deg"), 6) % 360.0
+    # the drawn values where the spec varied them (a zero current keeps its direction)
+    sk = "draw.current_speed_m_s" if "draw.current_speed_m_s" in ok[0] else "current_speed_m_s"
+    dk = ("draw.current_direction_deg" if "draw.current_direction_deg" in ok[0]
+          else "current_direction_deg")
+    sp = np.round(_vals(ok, sk), 9)
+    dr = np.round(_vals(ok, dk), 6) % 360.0
     speeds, dirs = np.unique(sp), np.unique(dr)
     if len(speeds) > 40 or len(dirs) > 72:  # random draws: bin them
         speeds = np.linspace(sp.min(), sp.max(), 11)
@@ -91,7 +95,8 @@ def _polar_map(plt, records, key, label, path, log):
     norm = LogNorm(max(lo, 1e-4), max(hi, 1e-4 * 10)) if log and hi > 0 else \
         Normalize(lo, hi if hi > lo else lo + 1)
     fig, axes = plt.subplots(1, len(ctrls), subplot_kw={"projection": "polar"},
-                             figsize=(3.6 * len(ctrls) + 1.2, 4.0), squeeze=False)
+                             figsize=(2.9 * len(ctrls) + 1.0, 3.4), squeeze=False,
+                             layout="constrained")
     for ax, c, g in zip(axes[0], ctrls, grids, strict=True):
         ax.set_theta_zero_location("N")
         ax.set_theta_direction(-1)  # clockwise, as a compass
@@ -101,8 +106,12 @@ def _polar_map(plt, records, key, label, path, log):
                            norm=norm, cmap="viridis", shading="flat")
         ax.set_title(c, pad=12)
         ax.set_ylim(0, s_edges[-1])
-        ax.tick_params(labelsize=7)
-    fig.colorbar(pm, ax=axes[0].tolist(), shrink=0.8, label=label)
+        ticks = np.linspace(0.0, speeds[-1], 5)[1:] if speeds[-1] > 0 else [s_edges[-1]]
+        ax.set_rticks(ticks)
+        ax.set_yticklabels([f"{t:g}" for t in ticks], fontsize=6)
+        ax.set_xticks(np.radians(np.arange(0, 360, 90)))
+        ax.set_xticklabels(["N", "E", "S", "W"], fontsize=7)
+    fig.colorbar(pm, ax=axes[0].tolist(), shrink=0.75, label=label)
     fig.suptitle(f"{label}: current speed [m/s] (radius) × direction (towards, from N)",
                  fontsize=9)
     fig.savefig(path, dpi=80)
