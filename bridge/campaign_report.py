@@ -9,7 +9,7 @@ matplotlib (the plot extra); without it, report.md alone.
   one panel per controller, one colour scale;
 * ``map_converge.png``: the same for the convergence time (grey: never converged);
 * ``hist.png``: histograms of the final RMS error and of the convergence time;
-* ``worst.png``: the worst runs' trajectories (re-run alone, scalar).
+* ``worst.png``: each controller's worst run, its trajectory (re-run alone, scalar).
 """
 
 from __future__ import annotations
@@ -161,13 +161,21 @@ def worst_runs(records, n=4):
                                       if not r.get("diverged") else math.inf))[:n]
 
 
+def worst_per_controller(records):
+    """The worst run (largest final RMS error, diverged first) of each controller."""
+    out = []
+    for c in dict.fromkeys(r["controller"] for r in records):
+        out += worst_runs([r for r in records if r["controller"] == c], 1)
+    return out
+
+
 def _trajectories(plt, records, spec, path, n=4):
     from sim.runner import Mode, run
 
     from . import config as config_mod
     from .campaign import pid_summary
 
-    worst = worst_runs(records, n)
+    worst = worst_per_controller(records)[:n]
     if not worst:
         return None
     fig, axes = plt.subplots(1, len(worst), figsize=(3.3 * len(worst), 3.5), squeeze=False)
