@@ -265,3 +265,26 @@ def test_ctrl_c_keeps_the_written_chunks_and_the_same_command_resumes(tmp_path):
     assert done.returncode == 0, done.stderr
     assert f"({len(written)} already done" in done.stdout
     assert len(cp.read_table(out / "runs.parquet")) == 12
+
+
+def test_the_report_has_the_success_table_and_figures(inline, tmp_path, monkeypatch):
+    from bridge.campaign_report import summary_table, write_report
+
+    spec, res = inline
+    table = {s["controller"]: s for s in summary_table(res.records)}
+    assert set(table) == {"adaptive", "oracle", "pid"}
+    for c, s in table.items():
+        mine = [r for r in res.records if r["controller"] == c]
+        assert s["runs"] == len(mine) == 4
+        assert s["success"] == sum(r["t_converge_s"] is not None for r in mine)
+    paths = write_report(res.records, tmp_path, spec, worst=2)
+    text = paths["report"].read_text()
+    assert "| adaptive | 4 | 0 | 0 |" in text and "vesselguide sim" in text
+    for name in ("map_rms.png", "hist.png", "worst.png"):
+        assert paths[name].stat().st_size > 1000
+    # a map of convergence times only when some run converged (none does in 6 s)
+    assert ("map_converge.png" in paths) == any(r["converged"] for r in res.records)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    (tmp_path / "bare").mkdir()
+    bare = write_report(res.records, tmp_path / "bare", spec)
+    assert list(bare) == ["report"] and "need matplotlib" in bare["report"].read_text()
