@@ -148,7 +148,8 @@ def _hist(plt, records, path):
         if np.isfinite(v).any():
             a2.hist(v[np.isfinite(v)], bins=30, histtype="step", label=c)
     a2.set_xlabel("time to converge below 0.1 m [s] (runs that converged)")
-    a2.legend(fontsize=8)
+    if a2.get_legend_handles_labels()[0]:
+        a2.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)
