@@ -45,6 +45,12 @@ current_direction_deg = {{uniform = [0.0, 360.0]}}
 """
 
 
+def _cpu_s() -> float:
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), \
+        resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def _rss_mb(who) -> float:
     return resource.getrusage(who).ru_maxrss / 1024.0  # Linux: kB
 
@@ -83,8 +89,13 @@ def main(argv=None) -> int:
         spec = load_spec(spec_path)
         out["plan_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
+        cpu0 = _cpu_s()
         res = run_campaign(spec, Path(tmp) / "local", workers=a.workers, progress=True)
         wall = time.perf_counter() - t0
+        # CPU seconds of this process and its (reaped) workers: less sensitive to a shared
+        # machine than wall time; cpu_s / workers is the wall time on idle cores
+        out["cpu_s"] = _cpu_s() - cpu0
+        out["cpu_s_per_run"] = out["cpu_s"] / a.runs
         ok = sum(r.get("status") == "ok" for r in res.records)
         out.update(wall_s=wall, runs_per_s=a.runs / wall, ok_runs=ok,
                    engines=sorted({r.get("engine") or "-" for r in res.records}),
@@ -104,9 +115,11 @@ def main(argv=None) -> int:
             def strip(rs):
                 return [{k: v for k, v in r.items() if k != "command"} for r in rs]
             out["dask_identical"] = strip(res2.records) == strip(res.records)
-    t0 = time.perf_counter()
+    c0 = time.process_time()
     out["scalar_runs_per_s"] = scalar_rate(a.duration, a.scalar_runs)
+    out["scalar_cpu_s_per_run"] = (time.process_time() - c0) / a.scalar_runs
     out["speedup_vs_scalar"] = out["runs_per_s"] / out["scalar_runs_per_s"]
+    out["cpu_speedup_per_run"] = out["scalar_cpu_s_per_run"] / out["cpu_s_per_run"]
     out["load_after"] = os.getloadavg()
     print(f"campaign: {a.runs} runs of {a.duration:g} s (sampled, 100 Hz plant, 20 Hz "
           f"control), {a.workers} workers, chunks of {a.chunk_size}")
@@ -115,6 +128,10 @@ def main(argv=None) -> int:
           f"{10000 / out['runs_per_s'] / 60:.1f} min")
     print(f"  scalar loop: {out['scalar_runs_per_s']:.3f} runs/s (one process) -> "
           f"speed-up {out['speedup_vs_scalar']:.0f}x")
+    print(f"  CPU per run: campaign {out['cpu_s_per_run'] * 1e3:.1f} ms, scalar "
+          f"{out['scalar_cpu_s_per_run'] * 1e3:.0f} ms ({out['cpu_speedup_per_run']:.0f}x); "
+          f"10 000 runs on {a.workers} idle cores: "
+          f"{10000 * out['cpu_s_per_run'] / a.workers / 60:.1f} min")
     print(f"  peak RSS: main {out['peak_rss_main_mb']:.0f} MB, largest worker "
           f"{out['peak_rss_worker_mb']:.0f} MB")
     if a.dask:
