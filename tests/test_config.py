@@ -82,5 +82,10 @@ def test_bad_arguments_give_one_line_and_status_2(tmp_path):
 
 
 def test_the_shipped_configs_load():
+    from bridge.campaign import load_spec
+
     for path in sorted((ROOT / "configs").glob("*.toml")):
-        assert load(path).scenario.duration_s > 0
+        if path.name.startswith("campaign-"):  # campaign specs (bridge/campaign.py)
+            assert len(load_spec(path).runs) > 0
+        else:
+            assert load(path).scenario.duration_s > 0
