@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml constraints.txt
 	  echo "'$(PYTHON) -m venv' failed: on Debian/Ubuntu install python3-venv"; exit 1; }
 	@echo "installing vesselguide and its dependencies into $(VENV) with pip"
 	@echo "(pymavlink, numpy, scipy, matplotlib, pytest...): about a minute on a first run"
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[dev,plot]'
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[dev,plot,campaign]'
 	@touch $(STAMP)
 	@echo "installed: the CLI is $(BIN)/vesselguide (or 'source $(BIN)/activate', then vesselguide)"
 

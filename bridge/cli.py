@@ -63,6 +63,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "[bridge] position_source = global), the controller's nu_r from "
                         "this source as in the bridge; without it the controller sees the "
                         "plant's exact state")
+    s.add_argument("--controller", choices=("adaptive", "pid"), default="adaptive",
+                   help="adaptive: the config's controller (default); pid: the baseline of "
+                        "controller/baselines.py, tuned gains (sampled mode; campaigns print "
+                        "this for their pid runs)")
     _run_output_options(s, "run.csv", "summary.json")
     _set_option(s)
     s.set_defaults(func=_cmd_sim)
@@ -190,7 +194,29 @@ def build_parser() -> argparse.ArgumentParser:
                     help="default: benchmarks/results.json (the README's figures) for a full "
                          "run, out/bench-quick.json with --quick")
     be.set_defaults(func=_cmd_bench)
+
+    from .campaign import add_parser as add_campaign_parser
+    add_campaign_parser(sub, _positive_int).set_defaults(func=_cmd_campaign)
     return p
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1: {text!r}")
+    return v
+
+
+def _cmd_campaign(args) -> int:
+    from .campaign import SpecError, command
+
+    try:
+        return command(args)
+    except SpecError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _cmd_bench(args) -> int:
@@ -457,13 +483,22 @@ def _load(path: str, sets=()):
 
 def run_sim(*, config_path: str, mode: str = "sampled", duration_s: float | None = None,
             sample_period_s: float | None = None, velocity_source: str | None = None,
-            overrides=()) -> tuple[list[str], list[dict], dict]:
+            overrides=(), controller: str = "adaptive") -> tuple[list[str], list[dict], dict]:
     """Run a scenario in process; return (columns, rows, summary)."""
     from sim.metrics import summarize
     from sim.runner import Mode, run
 
     cfg = _load(config_path, overrides)
     sc = cfg.scenario
+    if controller == "pid":
+        if mode != "sampled" or sample_period_s is not None:
+            raise UsageError("--controller pid runs in sampled mode at the config's "
+                             "sample period only")
+        from .campaign import pid_summary
+        rows, summary = pid_summary(sc, duration_s)
+        summary.update(mode=mode, control_rate_hz=sc.control_rate_hz,
+                       plant_rate_hz=sc.plant_rate_hz, config=config_path)
+        return list(rows[0]), rows, summary
     try:
         if velocity_source is None:
             res = run(sc, mode=Mode(mode), duration_s=duration_s,
@@ -524,11 +559,14 @@ def _bridge_settings_of(cfg):
 def _cmd_sim(args) -> int:
     cols, rows, summary = run_sim(config_path=args.config, mode=args.mode,
                                   duration_s=args.duration, sample_period_s=args.sample_period,
-                                  velocity_source=args.velocity_source, overrides=args.set)
+                                  velocity_source=args.velocity_source, overrides=args.set,
+                                  controller=args.controller)
     write_csv(args.out, cols, rows)
     write_json(args.summary, summary)
     print(human_summary(summary))
     print(f"wrote {args.out} ({len(rows)} rows) and {args.summary}")
+    if args.report and args.controller != "adaptive":
+        raise UsageError("--report draws the adaptive controller's runs only")
     _maybe_report(args.report, rows, cols, summary, _load(args.config, args.set),
                   "vesselguide sim")
     return 0
