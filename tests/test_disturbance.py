@@ -52,6 +52,6 @@ def test_V4_never_increases_while_the_sign_projection_acts(continuous_run):
     rows = continuous_run.rows
     at_bound = [r["t"] for r in rows if r["phi_hat_X_|u|u"] >= 0.0]
     assert len(at_bound) > 50  # seconds with the projection active
-    assert all(r["phi_hat_X_|u|u"] <= 0.0 for r in rows)
+    assert all(r["phi_hat_X_|u|u"] <= 1e-6 for r in rows)  # solve_ivp may step just past 0
     V4 = [r["V4"] for r in rows]
     assert max(b - a for a, b in zip(V4, V4[1:], strict=False)) <= 1e-9 * V4[0]
