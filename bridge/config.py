@@ -128,7 +128,7 @@ class _Section:
             raise self.fail(extra[0], "unknown key")
 
 
-PATH_TYPES = ("lemniscate_bernoulli", "lemniscate_gerono", "circle", "line")
+PATH_TYPES = ("lemniscate_bernoulli", "lemniscate_gerono", "circle", "line", "waypoints")
 SPEED_TYPES = ("constant", "sinusoid")
 
 
@@ -149,6 +149,7 @@ class Config:
     origin: tuple[float, float] | None = None
     rc: RcMapping = RcMapping()
     sections: dict[str, dict] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()  # e.g. mission items skipped
 
     def section(self, name: str) -> _Section:
         """A validating view of a raw section (empty if absent); call ``finish()`` after."""
@@ -205,8 +206,15 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
     current = top.table("current")
     current_ned = (current.number("north_m_s"), current.number("east_m_s"))
     current.finish()
-    path = _path(top.table("path"))
+    psec = top.table("path")
     speed = _speed(top.table("speed"))
+    path_notes: list[str] = []
+    if psec.data.get("type") == "waypoints":  # a mission file (issue 13): bridge/mission.py
+        from .mission import config_path
+        path, speed, path_notes = config_path(psec, data.get("origin"), source,
+                                              getattr(speed, "v0_m_s", 0.5))
+    else:
+        path = _path(psec)
     csec = top.table("controller")
     unknown = model.unknown_names
     gains = _gains(csec, unknown)
@@ -287,11 +295,12 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
     # Sections read by other layers (bridge daemon, plant endpoint) are kept raw and
     # validated by their readers; anything else is a typo.
     others = {}
-    for name in ("bridge", "plant"):
+    for name in ("bridge", "plant", "mission"):
         if name in data:
             others[name] = top.table(name).data
     top.finish()
-    return Config(source=source, scenario=scenario, origin=origin, rc=rc, sections=others)
+    return Config(source=source, scenario=scenario, origin=origin, rc=rc, sections=others,
+                  notes=tuple(path_notes))
 
 
 
@@ -355,6 +364,8 @@ def _path(sec: _Section):
 def _gamma_range(path) -> tuple[float, float]:
     """One lap of a closed path (or ±1 km of a line), to search for the nearest point."""
     lap = period(path)
+    if lap is None and hasattr(path, "waypoint_gamma"):  # an open waypoint path
+        return (0.0, path.length)
     return (0.0, lap) if lap is not None else (-1000.0, 1000.0)
 
 

@@ -218,6 +218,8 @@ def period(path) -> float | None:
         return 2.0 * math.pi * path.a_m
     if isinstance(path, Circle):
         return 2.0 * math.pi * path.radius_m
+    if getattr(path, "closed", False):  # controller.spline.WaypointPath, a loop
+        return path.length
     return None
 
 
