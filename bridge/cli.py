@@ -58,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "hold (default)")
     _run_output_options(s, "run.csv", "summary.json")
     _set_option(s)
+    _path_from_option(s, mission=False)
     s.set_defaults(func=_cmd_sim)
 
     b = sub.add_parser(
@@ -84,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="default: 1 s")
     _signing_option(b)
     _set_option(b)
+    _path_from_option(b)
     b.set_defaults(func=_cmd_bridge)
 
     pl = sub.add_parser(
@@ -118,6 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--work-dir", metavar="DIR",
                     help="keep the processes' logs and CSVs here (default: a temporary dir)")
     _set_option(st)
+    _path_from_option(st)
     st.set_defaults(func=_cmd_sitl)
 
     r = sub.add_parser(
@@ -134,6 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="exit 1 unless every recorded setpoint is reproduced exactly")
     _set_option(r)
     _bridge_options(r)
+    _path_from_option(r, mission=False)
     r.set_defaults(func=_cmd_replay)
 
     rp = sub.add_parser(
@@ -215,6 +219,33 @@ def _set_option(p) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value (TOML syntax), e.g. "
                         "--set controller.K2=[150,150,150]; repeatable")
+
+
+def _path_from_option(p, mission: bool = True) -> None:
+    p.add_argument("--path-from", metavar="mission|FILE" if mission else "FILE",
+                   help="follow a mission instead of [path]: a QGroundControl .plan, a QGC WPL "
+                        "110 .waypoints file or a lat,lon[,speed] .csv, converted about "
+                        "[origin]" + ("; 'mission': download the vehicle's mission" if mission
+                                      else ""))
+
+
+def _apply_path_from(args) -> None:
+    """--path-from FILE is the override path = {type = "waypoints", file = FILE}."""
+    import json
+    import os
+
+    src = getattr(args, "path_from", None)
+    if not src:
+        return
+    if src == "mission":
+        if args.command in ("sim", "replay"):
+            raise UsageError(f"{args.command}: --path-from mission needs a vehicle to download "
+                             "the mission from (give a mission FILE)")
+        return
+    if not os.path.isfile(src):
+        raise UsageError(f"--path-from {src}: no such mission file")
+    file = json.dumps(os.path.abspath(src))
+    args.set = [*args.set, f"path={{type = \"waypoints\", file = {file}}}"]
 
 
 def _signing_option(p) -> None:
@@ -478,6 +509,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        _apply_path_from(args)
         return int(args.func(args) or 0)
     except UsageError as exc:
         print(f"vesselguide: {exc}" if not str(exc).startswith("vesselguide") else str(exc),
