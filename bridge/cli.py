@@ -86,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     _signing_option(b)
     _set_option(b)
     _path_from_option(b)
+    _params_file_option(b)
     b.set_defaults(func=_cmd_bridge)
 
     pl = sub.add_parser(
@@ -121,6 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="keep the processes' logs and CSVs here (default: a temporary dir)")
     _set_option(st)
     _path_from_option(st)
+    _params_file_option(st)
     st.set_defaults(func=_cmd_sitl)
 
     r = sub.add_parser(
@@ -229,11 +231,21 @@ def _path_from_option(p, mission: bool = True) -> None:
                                       else ""))
 
 
+def _params_file_option(p) -> None:
+    p.add_argument("--params-file", metavar="FILE",
+                   help="the bridge's parameters (VG_*): read on start if present, written "
+                        "on every change accepted from the ground station")
+
+
 def _apply_path_from(args) -> None:
-    """--path-from FILE is the override path = {type = "waypoints", file = FILE}."""
+    """--path-from FILE is the override path = {type = "waypoints", file = FILE};
+    --path-from mission is gcs.path_from = "mission"; --params-file F gcs.params_file."""
     import json
     import os
 
+    if getattr(args, "params_file", None):
+        pf = json.dumps(os.path.abspath(args.params_file))
+        args.set = [*args.set, f"gcs.params_file={pf}"]
     src = getattr(args, "path_from", None)
     if not src:
         return
@@ -241,6 +253,7 @@ def _apply_path_from(args) -> None:
         if args.command in ("sim", "replay"):
             raise UsageError(f"{args.command}: --path-from mission needs a vehicle to download "
                              "the mission from (give a mission FILE)")
+        args.set = [*args.set, 'gcs.path_from="mission"']
         return
     if not os.path.isfile(src):
         raise UsageError(f"--path-from {src}: no such mission file")

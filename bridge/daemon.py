@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 
-from . import checkpoint, signing
+from . import checkpoint, gcs, signing
 from .codecs import Limits
 from .config import Config, ConfigError
 from .core import BridgeCore, BridgeSettings, StepRecord
@@ -152,6 +152,7 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
             log(f"{exc}: starting fresh")
     core = BridgeCore(sc.controller, initial, settings,
                       sc.model.tau_max, sc.control_rate_hz, log=log, on_step=on_step)
+    core = gcs.wrap(core, config, log)  # parameters, commands, missions (issue 13)
     # packets lost, as pymavlink infers from gaps in each sender's sequence numbers
     core.link_status = lambda: f"dropped {conn.mav_loss} of {conn.mav_count + conn.mav_loss}"
     log(f"connected to {connect}; encoder {settings.encoder}, velocity source "

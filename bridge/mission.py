@@ -304,11 +304,155 @@ def config_path(sec, origin_data, source: str, speed_default_m_s: float):
     origin = (float(origin_data["lat_deg"]), float(origin_data["lon_deg"]))
     try:
         mission = read_mission_file(file)
-        return mission_path(mission, origin, opts)
+        path, speed, notes = mission_path(mission, origin, opts)
     except MissionError as exc:
         raise sec.fail("file", str(exc)) from None
+    path.mission_file = str(file)  # the plant holds it as its mission (sim/mission_server.py)
+    return path, speed, notes
 
 
 def items_summary(items: Sequence[MissionItem]) -> str:
     wp = sum(1 for it in items if it.command == CMD_NAV_WAYPOINT)
     return f"{len(items)} items, {wp} waypoints"
+
+
+# ---- the mission protocol, client side ---------------------------------------------------
+
+MISSION_TYPE_MISSION = 0
+RESULT_ACCEPTED = 0
+RESULT_CANCELLED = 15  # MAV_MISSION_OPERATION_CANCELLED
+
+
+def item_from_msg(msg) -> MissionItem:
+    """MISSION_ITEM_INT (x, y in 1e-7 deg for global frames) or MISSION_ITEM (floats)."""
+    x, y = float(msg.x), float(msg.y)
+    if msg.get_type() == "MISSION_ITEM_INT" and msg.frame in GLOBAL_FRAMES:
+        x, y = x * 1e-7, y * 1e-7
+    return MissionItem(int(msg.seq), int(msg.command), int(msg.frame),
+                       (float(msg.param1), float(msg.param2), float(msg.param3),
+                        float(msg.param4)), x, y, float(msg.z), int(msg.autocontinue))
+
+
+def item_to_msg(it: MissionItem, target_system: int, target_component: int,
+                current: int = 0, as_int: bool = True):
+    from .mav import mavlink
+
+    if as_int:
+        x, y = it.x, it.y
+        if it.frame in GLOBAL_FRAMES:
+            x, y = round(x * 1e7), round(y * 1e7)
+        else:
+            x, y = round(x * 1e4), round(y * 1e4)  # MISSION_ITEM_INT local frames: m × 1e4
+        return mavlink.MAVLink_mission_item_int_message(
+            target_system, target_component, it.seq, it.frame, it.command, current,
+            it.autocontinue, *it.params, x, y, it.z, MISSION_TYPE_MISSION)
+    return mavlink.MAVLink_mission_item_message(
+        target_system, target_component, it.seq, it.frame, it.command, current,
+        it.autocontinue, *it.params, it.x, it.y, it.z, MISSION_TYPE_MISSION)
+
+
+class MissionDownload:
+    """Download the vehicle's mission: MISSION_REQUEST_LIST → MISSION_COUNT, then for each
+    item MISSION_REQUEST_INT → MISSION_ITEM_INT, then MISSION_ACK (accepted).
+
+    Driven like the core: :meth:`start`, :meth:`handle` (each message from the vehicle)
+    and :meth:`tick` return the messages to send. A request unanswered for ``timeout_s``
+    (wall clock) is sent again, up to ``retries`` times (QGroundControl's defaults are of
+    this order: 1.5 s, 5 retries); then the transfer fails and is cancelled with
+    MISSION_ACK(MAV_MISSION_OPERATION_CANCELLED), as a GCS does. An item with another
+    sequence number than the one requested is ignored (a late duplicate) and the wanted
+    one requested again. ``state``: "idle", "count", "items", "done", "failed";
+    ``mission`` holds the result once "done", ``error`` the reason once "failed".
+    MISSION_ITEM (float) answers are accepted too (older autopilots).
+    """
+
+    def __init__(self, target_system: int, target_component: int, timeout_s: float = 1.5,
+                 retries: int = 5, home_item: bool = False):
+        self.ts, self.tc = target_system, target_component
+        self.timeout_s, self.retries = timeout_s, retries
+        self.home_item = home_item
+        self.state = "idle"
+        self.items: list[MissionItem] = []
+        self.count = 0
+        self.mission: Mission | None = None
+        self.error = ""
+        self.requests_sent = 0
+        self.retries_used = 0
+        self._deadline = math.inf
+        self._tries = 0
+        self._last = None
+
+    @property
+    def active(self) -> bool:
+        return self.state in ("count", "items")
+
+    def _send(self, msg, now: float, retry: bool = False) -> list:
+        self._last = msg
+        self._deadline = now + self.timeout_s
+        self.requests_sent += 1
+        if not retry:
+            self._tries = 0
+        return [msg]
+
+    def start(self, now: float) -> list:
+        from .mav import mavlink
+
+        self.state, self.items, self.count = "count", [], 0
+        self.mission, self.error = None, ""
+        return self._send(mavlink.MAVLink_mission_request_list_message(
+            self.ts, self.tc, MISSION_TYPE_MISSION), now)
+
+    def _request(self, seq: int, now: float) -> list:
+        from .mav import mavlink
+
+        return self._send(mavlink.MAVLink_mission_request_int_message(
+            self.ts, self.tc, seq, MISSION_TYPE_MISSION), now)
+
+    def _ack(self, result: int):
+        from .mav import mavlink
+
+        return mavlink.MAVLink_mission_ack_message(self.ts, self.tc, result,
+                                                   MISSION_TYPE_MISSION)
+
+    def handle(self, msg, now: float) -> list:
+        typ = msg.get_type()
+        if not self.active or getattr(msg, "mission_type", 0) != MISSION_TYPE_MISSION:
+            return []
+        if typ == "MISSION_COUNT" and self.state == "count":
+            self.count = int(msg.count)
+            if self.count == 0:
+                self.state, self.error = "failed", "the vehicle holds no mission"
+                return [self._ack(RESULT_ACCEPTED)]
+            self.state = "items"
+            return self._request(0, now)
+        if typ in ("MISSION_ITEM_INT", "MISSION_ITEM") and self.state == "items":
+            want = len(self.items)
+            if msg.seq != want:
+                return self._request(want, now) if msg.seq > want else []
+            self.items.append(item_from_msg(msg))
+            if len(self.items) < self.count:
+                return self._request(len(self.items), now)
+            self.state = "done"
+            self._deadline = math.inf
+            self.mission = Mission(self.items, home_item=self.home_item, source="mission")
+            return [self._ack(RESULT_ACCEPTED)]
+        if typ == "MISSION_ACK" and msg.type != RESULT_ACCEPTED:
+            self.state, self.error = "failed", f"the vehicle refused (MISSION_ACK {msg.type})"
+            self._deadline = math.inf
+        return []
+
+    def tick(self, now: float) -> list:
+        if not self.active or now < self._deadline:
+            return []
+        if self._tries >= self.retries:
+            self.state = "failed"
+            what = "MISSION_COUNT" if self.count == 0 else f"item {len(self.items)}"
+            self.error = (f"no {what} after {self.retries + 1} requests "
+                          f"{self.timeout_s:g} s apart")
+            self._deadline = math.inf
+            return [self._ack(RESULT_CANCELLED)]
+        self._tries += 1
+        self.retries_used += 1
+        msg = self._last
+        out = self._send(msg, now, retry=True)
+        return out

@@ -503,6 +503,7 @@ class _Endpoint:
         self.timed_out = False
         self.t_s = 0.0
         self.steps = 0
+        self.missions = _mission_server(config, settings, log)  # issue 13
 
     # -- receiving ----------------------------------------------------------------------
 
@@ -545,6 +546,10 @@ class _Endpoint:
             return None
         if typ == "COMMAND_LONG":
             self._command(msg)
+            return None
+        if typ.startswith("MISSION_"):  # the mission store: sim/mission_server.py
+            for m in self.missions.handle(msg, time.monotonic()):
+                self.conn.mav.send(m)
             return None
         try:
             sp = decode_setpoint(msg, system_id=self.settings.system_id,
@@ -654,6 +659,8 @@ class _Endpoint:
         answered, so lockstep waits for an answer only then. Stamps are ``time_usec``
         and ``time_boot_ms`` × 1000, so an answer stamped from either field matches.
         """
+        for m in self.missions.tick(time.monotonic()):  # MISSION_CURRENT, upload retries
+            self.conn.mav.send(m)
         due = self.schedule.due(t_s)
         if due and self.settings.in_outage(t_s):  # injected outage: nothing leaves
             self.counters.telemetry_withheld += len(due)
@@ -741,6 +748,19 @@ class _Endpoint:
             while (wait := tick - time.monotonic()) > 0.0 and not self.stop.is_set():
                 self.stop.wait(min(wait, POLL_S))
                 self._idle()
+
+
+def _mission_server(config: Config, settings: PlantSettings, log):
+    """The vehicle's mission store, holding the scenario's mission file if it has one."""
+    from bridge.mission import read_mission_file
+
+    from .mission_server import MissionServer
+
+    server = MissionServer(settings.system_id, settings.component_id, log)
+    file = getattr(config.scenario.controller.path, "mission_file", None)
+    if file:
+        server.preload(read_mission_file(file), config.origin or DEFAULT_ORIGIN)
+    return server
 
 
 # ---- the entry point --------------------------------------------------------------------
