@@ -150,8 +150,16 @@ class GcsFrontEnd:
 
     # ---- state ------------------------------------------------------------------------
     def _say(self, text: str, severity=mavlink.MAV_SEVERITY_INFO) -> None:
+        """Log and STATUSTEXT; over 50 characters in chunks (MAVLink 2 id, chunk_seq)."""
         self.log(text)
-        self.pending_out.append(codecs.statustext(f"vesselguide: {text}"[:50], severity))
+        full = f"vesselguide: {text}"
+        if len(full) <= 50:
+            self.pending_out.append(codecs.statustext(full, severity))
+            return
+        self.__dict__["text_id"] = self.__dict__.get("text_id", 0) % 65535 + 1
+        for k in range(0, len(full), 50):
+            self.pending_out.append(mavlink.MAVLink_statustext_message(
+                severity, full[k:k + 50].encode(), self.text_id, k // 50))
 
     def _set_mode(self, mode: int, why: str = "") -> None:
         if mode == self.mode:
@@ -164,6 +172,9 @@ class GcsFrontEnd:
         elif mode == RUNNING:
             self.hold_gamma = None
         self._rebuild()
+        if mode == RUNNING:  # γ̇ = v_d(γ), as at the start (math page §4)
+            st = self.core.state
+            self.core.state = st._replace(gamma_dot=self.core.ctrl.speed.evaluate(st.gamma)[0])
         extra = f" at gamma {self.hold_gamma:.1f} m" if mode == HOLDING else ""
         self._say(f"{STATE_NAMES[mode]}{extra}" + (f" ({why})" if why else ""))
 
