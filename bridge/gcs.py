@@ -325,7 +325,8 @@ class GcsFrontEnd:
             self.log(n)
         self.notes.extend(notes)
         first = self.mission_total is None
-        self.mission_total = len(mission.items)
+        # as MISSION_CURRENT.total counts them: without a home stored as item 0
+        self.mission_total = len(mission.items) - (1 if mission.home_item else 0)
         from .mission import mission_waypoints
 
         wps, _ = mission_waypoints(mission, origin)

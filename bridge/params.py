@@ -113,7 +113,7 @@ class ParamServer:
         self.refused = 0
         if file and FsPath(file).exists():
             for name, v in load_file(file).items():
-                if self.values[name] != v:
+                if _f32(self.values[name]) != v:
                     self.values[name] = v
                     self.pending[name] = v
             self.log(f"parameters read from {file}")
@@ -162,7 +162,7 @@ class ParamServer:
                     statustext(f"vesselguide: {name} {v:g} refused: {why}"[:50],
                                mavlink.MAV_SEVERITY_WARNING)]
         v = _f32(v)
-        if v != self.values[name]:
+        if v != _f32(self.values[name]):  # a GCS echoing the value shown: no change
             self.values[name] = v
             self.pending[name] = v
             self.log(f"PARAM_SET {name} = {v:g} accepted (applied before the next step)")

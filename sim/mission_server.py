@@ -10,7 +10,8 @@ It holds one mission (mission_type 0) as an autopilot does, for a ground station
 * download: MISSION_REQUEST_LIST → MISSION_COUNT; MISSION_REQUEST_INT → MISSION_ITEM_INT,
   MISSION_REQUEST → MISSION_ITEM; the client's MISSION_ACK ends it;
 * MISSION_CLEAR_ALL → empty mission, MISSION_ACK; MISSION_SET_CURRENT → MISSION_CURRENT;
-* MISSION_CURRENT (seq, total) once per ``current_period_s`` from :meth:`tick`.
+* MISSION_CURRENT (seq, total: the items after home) once per ``current_period_s`` from
+  :meth:`tick`, while it holds a mission.
 
 Item 0 is stored like any other (ArduPilot keeps home there and MAVProxy's QGC WPL files
 start with it; the bridge's ``[gcs] home_item`` says how to read it). Fence and rally
@@ -123,7 +124,9 @@ class MissionServer:
         return mavlink.MAVLink_mission_request_int_message(*up["src"], seq, MISSION)
 
     def _current_msg(self):
-        return mavlink.MAVLink_mission_current_message(self.current, len(self.items), 0, 0)
+        # total excludes a home stored as item 0 (common.xml), as ArduPilot reports it
+        return mavlink.MAVLink_mission_current_message(self.current,
+                                                       max(len(self.items) - 1, 0), 0, 0)
 
     def tick(self, now: float) -> list:
         """MISSION_CURRENT once per period; re-requests and timeouts of an upload."""

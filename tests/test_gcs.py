@@ -163,6 +163,16 @@ def test_bad_param_values_are_refused_and_the_old_value_sent_back(paper, name, v
     assert any("refused" in line for line in logs)
 
 
+def test_setting_the_value_shown_changes_nothing(paper):
+    """A GCS writing back the float32 it was shown (λ = 0.05 is not a float32) leaves the
+    configured float64 gain alone."""
+    front, logs = _front(paper)
+    shown = BRIDGE(front.params.value_msg("VG_LAMBDA")).param_value
+    front.handle(GCS(_set("VG_LAMBDA", shown)), 0.0)
+    assert front.core.ctrl.gains.lam == 0.05
+    assert not any("applied" in line for line in logs)
+
+
 def test_param_set_of_an_unknown_name_or_another_component_is_ignored(paper):
     front, _ = _front(paper)
     assert front.handle(GCS(_set("VG_NOPE", 1.0)), 0.0) == []
@@ -357,6 +367,8 @@ def test_bridge_downloads_follows_and_replans(paper):
     assert front.mode == RUNNING and front.path.closed
     assert len(front.path.waypoint_gamma) == 6
     assert any("mission: 6 wp loop" in t for t in loop.texts())
+    # MISSION_CURRENT every second with the same total (home excluded): no new download
+    assert len(loop.of_type("MISSION_REQUEST_LIST")) == 1
     st = front.core.state
     # a new upload: a smaller hexagon; the bridge downloads again and re-seats γ
     from bridge import geodesy
