@@ -136,6 +136,8 @@ class GcsFrontEnd:
         d["notes"] = []
         d["next_download"] = -1.0    # wall time of the next download attempt
         self._apply_params(self.params.take_changes() or {}, initial=True)
+        if self.params.values["VG_ENABLE"] == 0.0 and self.mode == RUNNING:
+            d["mode"] = STOPPED  # VG_ENABLE = 0 saved in the parameter file
         self._rebuild()
 
     # delegation: anything not ours is the core's

@@ -187,6 +187,9 @@ def test_params_file_saved_and_read_back(paper, tmp_path):
     assert "VG_K1_R = " in f.read_text()
     front2, _ = _front(paper, params_file=str(f))
     assert front2.core.ctrl.gains.K1[2] == pytest.approx(0.05)
+    f.write_text("VG_ENABLE = 0\n")
+    front3, _ = _front(paper, params_file=str(f))
+    assert front3.mode == STOPPED
     f.write_text("VG_K2_U = -3\n")
     with pytest.raises(P.ParamError, match="line 1: VG_K2_U = -3: must be within"):
         _front(paper, params_file=str(f))
