@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 
-from . import checkpoint, signing
+from . import checkpoint, gcs, signing
 from .codecs import Limits
 from .config import Config, ConfigError
 from .core import BridgeCore, BridgeSettings, StepRecord
@@ -43,7 +43,17 @@ WANTED = {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
           mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_DEBUG_VECT,
           # the vehicle supervisor's (bridge/vehicle.py): identity, GCS id, outputs, warnings
           mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
-          mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_STATUSTEXT}
+          mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
+          # the vehicle's side of the mission protocol (bridge/gcs.py, bridge/mission.py)
+          mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+          mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
+          mavlink.MAVLINK_MSG_ID_MISSION_CURRENT}
+#: what a ground station sends the bridge's own component (bridge/gcs.py, bridge/params.py):
+#: decoded from any sender, rate-limited per sender, signature-checked when signing is on
+FROM_GCS = frozenset({
+    mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+    mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
+    mavlink.MAVLINK_MSG_ID_COMMAND_INT})
 
 
 def bridge_settings(config: Config, **overrides) -> BridgeSettings:
@@ -132,7 +142,8 @@ def open_link(connect: str, settings: BridgeSettings) -> Link:
         return Link(connect, source_system=settings.system_id,
                     source_component=settings.component_id,
                     vehicle=(settings.vehicle_system_id, settings.vehicle_component_id),
-                    wanted=WANTED, debug_names={settings.water_velocity_name.encode()})
+                    wanted=WANTED, debug_names={settings.water_velocity_name.encode()},
+                    from_anyone=FROM_GCS)
     # OSError, ValueError, serial.SerialException, … depending on the kind of link: all
     # mean the same thing to the user.
     except Exception as exc:
@@ -205,6 +216,7 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
                       on_step=writer.step if states is not None else None)
     if observer_snap is not None and core.estimator is not None:
         core.estimator.restore(observer_snap)
+    core = gcs.wrap(core, config, log)  # parameters, commands, missions (issue 13)
     core.link_status = lambda: link_status(link) + (
         f"; log queue dropped {writer.dropped}" if writer.dropped else "")
     core.wait_hint = link.hint

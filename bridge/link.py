@@ -150,8 +150,11 @@ class Receiver:
 
     def __init__(self, mav, vehicle: tuple[int, int] = (1, 1), *, rate_per_s: float = 2000.0,
                  burst: float | None = None, max_keys: int = 64,
-                 wanted: set[int] | None = None, debug_names: set[bytes] | None = None):
+                 wanted: set[int] | None = None, debug_names: set[bytes] | None = None,
+                 from_anyone: frozenset[int] = frozenset()):
         self.mav = mav
+        #: message ids decoded from any sender (a ground station talking to the bridge)
+        self.from_anyone = from_anyone
         self.vehicle = vehicle
         #: the message ids decoded (None: all); the vehicle's others are counted "unused"
         self.wanted = wanted
@@ -207,31 +210,37 @@ class Receiver:
         if data[j + 1] > full:
             out.append(BadFrame("bad_data"))  # longer than the message can be
             return False
-        if (system, component) != self.vehicle:
+        own = (system, component) == self.vehicle
+        if not own:
             if check_foreign and not crc_ok(data, j, size, msgid):
                 out.append(BadFrame("bad_data"))  # in a stream: resynchronise after it
                 return False
-            self.foreign_count += 1
-            self.foreign.add((system, component))
-            return True
-        primary = self.primary is None or addr == self.primary
-        if primary:  # the vehicle's sequence numbers, from the address the link talks to
-            seq = data[j + 4] if data[j] == 0xFD else data[j + 2]
-            if self._last_seq is not None:
-                lost = (seq - self._last_seq - 1) % 256
-                if lost < 128:  # larger: a duplicate or reordering, not a loss
-                    self.vehicle_lost += lost
-            self._last_seq = seq
-            self.vehicle_received += 1
-        if self.wanted is not None and msgid not in self.wanted:
-            self.dropped.add("unused")  # nothing the bridge reads: not decoded
-            return True
-        if msgid == _DEBUG_VECT and self.debug_names is not None:
-            h = 10 if data[j] == 0xFD else 6
-            name = bytes(data[j + h + 20:min(j + h + 30, j + h + data[j + 1])]).rstrip(b"\0")
-            if name not in self.debug_names:
-                self.dropped.add("unused")
+            if msgid not in self.from_anyone:
+                self.foreign_count += 1
+                self.foreign.add((system, component))
                 return True
+            # a ground station's request to the bridge (parameters, commands): decoded
+            # below, rate-limited per sender and signature-checked like the vehicle's
+        else:
+            primary = self.primary is None or addr == self.primary
+            if primary:  # the vehicle's sequence numbers, from the address the link talks to
+                seq = data[j + 4] if data[j] == 0xFD else data[j + 2]
+                if self._last_seq is not None:
+                    lost = (seq - self._last_seq - 1) % 256
+                    if lost < 128:  # larger: a duplicate or reordering, not a loss
+                        self.vehicle_lost += lost
+                self._last_seq = seq
+                self.vehicle_received += 1
+            if self.wanted is not None and msgid not in self.wanted:
+                self.dropped.add("unused")  # nothing the bridge reads: not decoded
+                return True
+            if msgid == _DEBUG_VECT and self.debug_names is not None:
+                h = 10 if data[j] == 0xFD else 6
+                name = bytes(data[j + h + 20:min(j + h + 30, j + h + data[j + 1])]).rstrip(
+                    b"\0")
+                if name not in self.debug_names:
+                    self.dropped.add("unused")
+                    return True
         if not self._allow((addr, system, component), now):
             self.dropped.add("rate_limited")
             return True
@@ -244,7 +253,7 @@ class Receiver:
         if isinstance(msg, mavlink.MAVLink_unknown):
             self.dropped.add("unknown_id")
             return True
-        if addr is not None:
+        if addr is not None and own:
             self.vehicle_addr = addr
         out.append(msg)
         return True
@@ -320,12 +329,14 @@ class Link:
     def __init__(self, url: str, *, source_system: int, source_component: int,
                  vehicle: tuple[int, int] = (1, 1), rate_per_s: float = 2000.0,
                  burst: float | None = None, max_keys: int = 64,
-                 wanted: set[int] | None = None, debug_names: set[bytes] | None = None):
+                 wanted: set[int] | None = None, debug_names: set[bytes] | None = None,
+                 from_anyone: frozenset[int] = frozenset()):
         self.url = url
         self.mav = mavlink.MAVLink(self, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
         self.rx = Receiver(self.mav, vehicle, rate_per_s=rate_per_s, burst=burst,
-                           max_keys=max_keys, wanted=wanted, debug_names=debug_names)
+                           max_keys=max_keys, wanted=wanted, debug_names=debug_names,
+                           from_anyone=from_anyone)
         self.datagrams = 0
         self.bytes = 0
         self.send_errors = BoundedCounter(8)
