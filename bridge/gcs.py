@@ -388,7 +388,9 @@ class GcsFrontEnd:
         out = []
         if typ == "BAD_DATA":  # a frame that failed its checks: the core counts it
             return self._flush(self._filter(core.handle(msg, now)))
-        if typ.startswith("PARAM_"):
+        if typ in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            # a ground station asking the bridge; the vehicle's PARAM_VALUE (e.g. its
+            # MAV_GCS_SYSID, asked by bridge/vehicle.py) goes on to the core
             out = self.params.handle(msg)
             ch = self.params.take_changes()
             if ch:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 #: The accepted forms, as shown in every error message.
 FORMS = ("udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT (= udpin), tcp:HOST:PORT, "
          "tcpin:HOST:PORT, or a serial device DEVICE[,BAUD] such as /dev/ttyUSB0,57600 "
-         "(serial needs pyserial: pip install 'vesselguide[serial]')")
+         "(serial needs pyserial, a dependency of vesselguide)")
 
 #: Forms that listen: port 0 asks the OS for a free port.
 LISTENING = ("udpin", "udp", "tcpin")
@@ -65,6 +65,6 @@ def parse(text: str, option: str = "--connect") -> LinkUrl:
             baud = int(baud_text)
         if importlib.util.find_spec("serial") is None:
             raise UrlError(f"{option} {text!r}: a serial device needs pyserial, which is not "
-                           "installed: pip install 'vesselguide[serial]'")
+                           "installed (pip install pyserial)")
         return LinkUrl("serial", device, baud=baud)
     raise bad("not a connection URL")

@@ -131,7 +131,7 @@ def test_listening_urls_may_ask_for_any_free_port_and_serial_needs_pyserial(monk
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec",
                         lambda name, *a: None if name == "serial" else real(name, *a))
-    with pytest.raises(urls.UrlError, match=r"needs pyserial.*vesselguide\[serial\]"):
+    with pytest.raises(urls.UrlError, match=r"needs pyserial.*pip install pyserial"):
         urls.parse("/dev/ttyUSB0,57600")
     monkeypatch.setattr(importlib.util, "find_spec", real)
     if real("serial") is not None:
