@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the vehicle's endpoint: udpout:HOST:PORT (e.g. udpout:127.0.0.1:14550)"
                         ", udpin:HOST:PORT, udp:HOST:PORT, tcp:HOST:PORT, "
                         "or a serial device DEVICE[,BAUD] (e.g. /dev/ttyUSB0,57600; default "
-                        "115200 baud)")
+                        "115200 baud; pyserial, a dependency, opens it)")
     _bridge_options(b)
     _vehicle_options(b)
     b.add_argument("--log", metavar="TLOG",
