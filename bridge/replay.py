@@ -402,6 +402,7 @@ class RunningSummary:
             "t_converge_s": None if conv is None else float(conv),
             "rms_pos_err_last_100s_m": math.sqrt(sum(e * e for e in sel) / len(sel)),
             "max_pos_err_last_100s_m": max(sel),
+            "rms_window_s": min(self.WINDOW_S, t1 - t0),  # as sim.metrics.summarize
             "vc_hat": [last["vc_hat_n"], last["vc_hat_e"]],
             "vc_err_m_s": None,
             "phi_hat": {n: last[f"phi_hat_{n}"] for n in names},
