@@ -447,25 +447,27 @@ def _cmd_sitl(args) -> int:
         extra = {"vehicle_t0_ms": res.t0_ms, "speedup": args.speedup}
     else:
         extra = {}
+    # a firmware run (bridge/ardupilot_sitl.py) is not interruptible this way yet
+    interrupted = getattr(res, "interrupted", False)
     if not res.rows:
         print("vesselguide sitl: " + ("interrupted before the first sample: nothing written"
-                                      if res.interrupted else "the run produced no rows"),
+                                      if interrupted else "the run produced no rows"),
               file=sys.stderr)
-        return _interrupt_status(stop) if res.interrupted else 1
+        return _interrupt_status(stop) if interrupted else 1
     summary = summarize(res.rows, sc.model.unknown_names, current_ned=sc.current_ned,
                         phi_u_true=sc.phi_u_true)
     summary.update(mode=f"sitl-{args.time}", wall_s=res.wall_s, steps=res.steps,
                    encoder=settings.encoder, velocity_source=settings.velocity_source,
                    position_source=settings.position_source,
                    control_rate_hz=sc.control_rate_hz, config=args.config,
-                   overrides=list(args.set), tlog=args.log, interrupted=res.interrupted,
+                   overrides=list(args.set), tlog=args.log, interrupted=interrupted,
                    **extra)
     write_csv(args.out, res.columns, res.rows)
     write_json(args.summary, summary)
     print(human_summary(summary))
     print(f"wrote {args.out} ({len(res.rows)} rows), {args.summary} and {args.log}")
     _maybe_report(args.report, res.rows, res.columns, summary, cfg, "vesselguide sitl")
-    if res.interrupted:
+    if interrupted:
         import signal
 
         name = signal.Signals(getattr(stop, "signum", signal.SIGINT)).name

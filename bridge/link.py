@@ -19,7 +19,10 @@ Here:
 - frames from senders other than the vehicle are counted from their header and never
   decoded (in a stream, where a bogus header would swallow what follows, their CRC is
   checked first); each sender (source address, system id, component id) has a token bucket of
-  ``rate_per_s`` frames, beyond which its frames are dropped undecoded;
+  ``rate_per_s`` frames, beyond which its frames are dropped undecoded — except the
+  address the link talks to (udpout's destination) and stream links (TCP, serial: one
+  peer, bounded by the buffer), whose rate is the vehicle's own (a lockstep SITL plant
+  sends far more than 2000 frames/s, and dropping them would change the run);
 - every counter table (by reason, by sender) is a :class:`BoundedCounter`: at most
   ``max_keys`` distinct keys, the rest lumped into ``"other"``.
 
@@ -241,7 +244,8 @@ class Receiver:
                 if name not in self.debug_names:
                     self.dropped.add("unused")
                     return True
-        if not self._allow((addr, system, component), now):
+        if (addr is not None and addr != self.primary
+                and not self._allow((addr, system, component), now)):
             self.dropped.add("rate_limited")
             return True
         try:

@@ -206,8 +206,10 @@ def test_a_wrong_system_id_is_reported_as_ignored_setpoints(tmp_path, firmware):
         br.close()
     msgs = _tlog(tmp_path / "bridge.tlog")
     servos = _vehicle(msgs, "SERVO_OUTPUT_RAW")
-    assert servos and all(abs(getattr(s, f"servo{i}_raw") - 1500) <= 8
-                          for s in servos for i in range(1, 7))
+    # 0 µs: no output yet (the firmware's first frames, before its outputs are enabled)
+    moved = [(i, pwm, s.time_usec) for s in servos for i in range(1, 7)
+             if (pwm := getattr(s, f"servo{i}_raw")) != 0 and abs(pwm - 1500) > 8]
+    assert servos and not moved, moved[:20]
     ours = [m for m in msgs if m.get_type() == "MANUAL_CONTROL" and m.get_srcSystem() == 200]
     assert any(max(abs(m.x), abs(m.y), abs(m.r)) >= 100 for m in ours)
 
