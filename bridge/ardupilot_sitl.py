@@ -97,7 +97,7 @@ def current_parameters(current_ned: tuple[float, float]) -> dict[str, float]:
 
 @dataclass(frozen=True)
 class AutopilotSection:
-    """``[autopilot]`` of a scenario: ``model``, ``home_alt_m``, and ``[autopilot.parameters]``
+    """``[autopilot]`` of a scenario: ``model`` and ``[autopilot.parameters]``
     (firmware parameter name → value, applied through a defaults file after the stock one)."""
 
     model: str | None = None

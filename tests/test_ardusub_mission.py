@@ -1,6 +1,6 @@
 """Real ArduSub SITL holds a mission uploaded by a GCS; the bridge's client downloads it.
 
-Finds the firmware through ``ARDUPILOT_SITL_DIR`` (default ``<repo>/../shared/
+Finds the firmware through ``VESSELGUIDE_ARDUPILOT_DIR`` (default ``<repo>/../shared/
 ardupilot-sitl``); skips without it. No EKF, arming or motion is needed: only the
 mission protocol, over the firmware's SERIAL0 (TCP 5760 + 10·instance).
 """
@@ -19,10 +19,10 @@ from cli_helpers import ROOT
 from bridge.mav import mavlink, mavutil
 from bridge.mission import MissionDownload, item_to_msg, mission_path, read_mission_file
 
-SITL = Path(os.environ.get("ARDUPILOT_SITL_DIR", ROOT.parent / "shared" / "ardupilot-sitl"))
+SITL = Path(os.environ.get("VESSELGUIDE_ARDUPILOT_DIR", ROOT.parent / "shared" / "ardupilot-sitl"))
 ARDUSUB = SITL / "bin" / "ardusub"
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(
-    not ARDUSUB.exists(), reason=f"no ArduPilot SITL at {SITL} (set ARDUPILOT_SITL_DIR)")]
+    not ARDUSUB.exists(), reason=f"no ArduPilot SITL at {SITL} (set VESSELGUIDE_ARDUPILOT_DIR)")]
 ORIGIN = (38.7369, -9.1427)
 
 
