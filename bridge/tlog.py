@@ -16,14 +16,17 @@ _STAMP = struct.Struct(">Q")
 
 
 class TlogWriter:
-    def __init__(self, path: str | os.PathLike, flush_period_s: float = 1.0):
+    def __init__(self, path: str | os.PathLike, flush_period_s: float = 1.0,
+                 clock=time.monotonic):
+        """``clock``: what the flush period is measured on (tests inject one)."""
+        self._clock = clock
         self.path = os.fspath(path)
         parent = os.path.dirname(self.path)
         if parent:
             os.makedirs(parent, exist_ok=True)
         self._fh = open(self.path, "ab", buffering=1 << 16)  # noqa: SIM115 (closed in close())
         self.flush_period_s = flush_period_s
-        self._next_flush = time.monotonic() + flush_period_s
+        self._next_flush = clock() + flush_period_s
         self.packets = 0
 
     def write(self, packet: bytes | bytearray, wall_s: float | None = None) -> None:
@@ -35,7 +38,7 @@ class TlogWriter:
         self.maybe_flush()
 
     def maybe_flush(self) -> None:
-        now = time.monotonic()
+        now = self._clock()
         if now >= self._next_flush:
             self.flush()
             self._next_flush = now + self.flush_period_s

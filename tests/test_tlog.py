@@ -1,6 +1,5 @@
 """tlog writing and the fast reader against pymavlink's own."""
 
-import time
 
 from mavwire import Wire, heartbeat, telemetry
 
@@ -49,11 +48,13 @@ def test_damage_is_reported_and_reading_resynchronises(tmp_path, paper):
 
 def test_the_writer_flushes_within_a_second_without_close(tmp_path, paper):
     path = tmp_path / "live.tlog"
-    w = TlogWriter(path, flush_period_s=0.2)
+    clock = [100.0]  # the writer's flush clock, advanced by hand: no sleep
+    w = TlogWriter(path, flush_period_s=0.2, clock=lambda: clock[0])
     veh = Wire(1, 1)
     for m in telemetry(paper.initial_plant_state, 0.0):
         w.write(veh.bytes(m))
-    time.sleep(0.25)
+    assert list(read_tlog(path)) == []  # buffered: the period has not passed
+    clock[0] += 0.25
     w.write(veh.bytes(heartbeat()))  # a write after the period flushes everything
     # read while the writer is still open, as after a crash
     assert [m.get_type() for m in read_tlog(path)] == [
