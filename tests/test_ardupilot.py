@@ -99,6 +99,7 @@ def test_sitl_without_the_firmware_exits_2_with_one_line(tmp_path):
     _one_line(r, "no ardusub SITL binary")
 
 
+@pytest.mark.slow
 def test_sitl_with_a_firmware_that_is_not_executable_exits_2(tmp_path):
     (tmp_path / "bin").mkdir()
     fake = tmp_path / "bin" / "ardusub"
@@ -113,6 +114,7 @@ def test_sitl_refuses_ardurover_boats(tmp_path):
               "not fully actuated")
 
 
+@pytest.mark.slow
 def test_sitl_refuses_the_unbuilt_bundled_physics(tmp_path):
     _one_line(run_cli("sitl", CONFIG, "--autopilot", "ardusub", "--physics", "bundled",
                       "--ardupilot-dir", tmp_path), "not implemented")

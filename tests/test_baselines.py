@@ -160,6 +160,7 @@ def test_with_no_current_and_a_start_on_the_path_the_error_stays_small(paper, pi
     assert max(abs(r["heading_err"]) for r in res.rows) < math.radians(1.0)  # 0.25°
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("anti_windup", [True, False])
 def test_anti_windup_keeps_the_integrals_bounded_under_saturation(paper, anti_windup):
     """With 20 N, 20 N, 5 N·m the vessel cannot follow; clamping bounds |K_i ∫e| by

@@ -81,6 +81,7 @@ def _compare(text, draws, T):
     return scenarios, res
 
 
+@pytest.mark.slow
 def test_batch_equals_the_scalar_loop_on_random_draws_with_saturation_and_projection():
     rng = np.random.default_rng(2026)
     draws = [_draw(rng, i) for i in range(8)]
@@ -96,6 +97,7 @@ def test_batch_equals_the_scalar_loop_on_random_draws_with_saturation_and_projec
     assert all(on_bound)
 
 
+@pytest.mark.slow
 def test_batch_equals_the_scalar_loop_on_a_circle_with_fossen_coriolis_and_a_full_M():
     rng = np.random.default_rng(7)
     extra = ('vessel.coriolis="fossen"', "path.heading_offset_deg=10.0", "path.radius_m=35.0")

@@ -117,6 +117,7 @@ def test_the_benchmark_loop_reproduces_the_runner_for_the_adaptive_controller(pa
             assert a[k] == b[k], k
 
 
+@pytest.mark.slow
 def test_the_command_line_has_help():
     p = subprocess.run([sys.executable, "-m", "benchmarks", "--help"], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)

@@ -71,6 +71,7 @@ def test_heartbeat_stream_requests_and_a_setpoint_per_state(peer, paper_config, 
     assert all(m.target == 1 and m.z == 500 for m in sps)
 
 
+@pytest.mark.slow
 def test_stale_telemetry_gives_zero_thrust_and_a_statustext_then_recovers(peer, paper_config,
                                                                            paper, tmp_path):
     b = _start(peer, paper_config, tmp_path)
@@ -123,6 +124,7 @@ def test_garbage_bytes_are_counted_and_do_not_stop_control(peer, paper_config, p
     assert "bad_data" in b.logs[-1]
 
 
+@pytest.mark.slow
 def test_a_vehicle_reboot_is_detected_and_handled(peer, paper_config, paper, tmp_path):
     b = _start(peer, paper_config, tmp_path)
     _drive(peer, paper, 20.0, 10)
@@ -137,6 +139,7 @@ def test_a_vehicle_reboot_is_detected_and_handled(peer, paper_config, paper, tmp
     assert after and all(abs(m.x) <= 1000 for m in after)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_stop_signal_sends_zero_thrust_closes_the_log_and_exits_0(peer, paper, tmp_path, sig):
     tlog = tmp_path / "run.tlog"
@@ -175,6 +178,7 @@ def test_bad_connection_string_is_one_line_and_status_2(tmp_path):
     assert "cannot open link" in p.stderr and "Traceback" not in p.stderr
 
 
+@pytest.mark.slow
 def test_the_status_line_counts_packets_lost_on_the_link(peer, paper_config, paper, tmp_path):
     b = _start(peer, paper_config, tmp_path)
     _drive(peer, paper, 0.0, 5)

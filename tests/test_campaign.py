@@ -55,6 +55,7 @@ def inline(tmp_path_factory):
     return spec, res
 
 
+@pytest.mark.slow
 def test_the_plan_records_every_draw_and_seed(inline):
     spec, res = inline
     assert len(res.records) == 12 and res.table is not None and res.table.exists()
@@ -128,6 +129,7 @@ class _LosesChunk(ThreadPoolExecutor):
         return super().submit(fn, task)
 
 
+@pytest.mark.slow
 def test_a_lost_chunk_is_reported_and_the_rerun_resumes_from_the_written_ones(inline,
                                                                               tmp_path):
     spec, res = inline
@@ -146,6 +148,7 @@ def test_a_lost_chunk_is_reported_and_the_rerun_resumes_from_the_written_ones(in
     assert _metrics(r2.records) == _metrics(res.records)
 
 
+@pytest.mark.slow
 def test_another_spec_into_the_same_directory_is_refused(inline, tmp_path):
     out = tmp_path / "out"
     cp.run_campaign(cp.load_spec(_spec(tmp_path)), out, workers=1, progress=False)
@@ -267,6 +270,7 @@ def test_ctrl_c_keeps_the_written_chunks_and_the_same_command_resumes(tmp_path):
     assert len(cp.read_table(out / "runs.parquet")) == 12
 
 
+@pytest.mark.slow
 def test_the_report_has_the_success_table_and_figures(inline, tmp_path, monkeypatch):
     from bridge.campaign_report import summary_table, write_report
 

@@ -88,6 +88,7 @@ def test_bad_arguments_give_one_line_and_status_2(tmp_path, case, capsys, monkey
     assert "Traceback" not in p.stderr
 
 
+@pytest.mark.slow
 def test_an_unusable_checkpoint_is_reported_and_the_bridge_starts_fresh(tmp_path):
     ck = tmp_path / "ck.json"
     ck.write_text('{"version": 1, "unknown_names": ["X_u"], "gamma": 0, "gamma_dot": 0,'

@@ -41,6 +41,7 @@ def test_sim_of_the_paper_writes_csv_and_summary(tmp_path):
     assert math.isfinite(s["wall_s"]) and s["wall_s"] > 0
 
 
+@pytest.mark.slow
 def test_sim_continuous_mode_with_a_sample_period(tmp_path):
     p = run_cli("sim", ROOT / "configs" / "paper.toml", "--mode", "continuous",
                 "--duration", "20", "--sample-period", "0.5", cwd=tmp_path)

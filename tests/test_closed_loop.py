@@ -13,6 +13,7 @@ def _col(res, name):
     return np.array([r[name] for r in res.rows])
 
 
+@pytest.mark.slow
 def test_V4_never_increases_along_the_continuous_closed_loop(continuous_run):
     V4 = _col(continuous_run, "V4")
     assert len(V4) == 601  # every second over 600 s
@@ -53,6 +54,7 @@ def test_the_V4_check_catches_a_sign_slip(paper, law, flip):
     assert np.max(np.diff(_col(res, "V4"))) > 1.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["continuous", "sampled"])
 def test_paper_example_converges(mode, continuous_run, sampled_run, paper):
     """Theorem 1: path error → 0, v̂_c → v_c, φ̂ bounded (not necessarily → φ_u)."""

@@ -73,6 +73,7 @@ def test_missing_file_is_a_usage_error(tmp_path):
     assert "nope.toml: cannot read" in p.stderr and "Traceback" not in p.stderr
 
 
+@pytest.mark.slow
 def test_bad_arguments_give_one_line_and_status_2(tmp_path):
     p = run_cli("sim", ROOT / "configs" / "paper.toml", "--mode", "fast", cwd=tmp_path)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1

@@ -8,6 +8,7 @@ after the garbage is controlled normally.
 
 import math
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mavwire import heartbeat, telemetry
@@ -134,6 +135,7 @@ def _check_setpoint(m, tau_max):
 
 @settings(max_examples=EXAMPLES, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@pytest.mark.slow
 @given(evs=events, encoder=st.sampled_from(["manual_control", "actuator_control_target"]))
 def test_receive_loop_survives_any_stream_and_recovers(paper, evs, encoder):
     core = BridgeCore(paper.controller, paper.initial_controller_state,

@@ -360,6 +360,7 @@ def test_server_refuses_fence_and_unknown_sequence():
     assert VEH(out[0]).type == mavlink.MAV_MISSION_INVALID_SEQUENCE
 
 
+@pytest.mark.slow
 def test_bridge_downloads_follows_and_replans(paper):
     server = MissionServer(1, 1)
     server.preload(_mission(), ORIGIN)

@@ -70,6 +70,7 @@ def test_a_flood_does_not_starve_the_failsafe_heartbeat_or_keepalive(tmp_path):
         assert fresh_step_after(peer, time.monotonic(), 10.0) is not None
 
 
+@pytest.mark.slow
 def test_a_two_byte_datagram_each_cycle_does_not_swallow_telemetry(tmp_path):
     """Defect 4: ``FD FF`` announces a 255-byte frame; pymavlink's UDP reader joined the
     next datagrams (the next cycle's telemetry) into it and dropped them on its CRC."""
@@ -113,6 +114,7 @@ def test_heavy_garbage_keeps_telemetry_fresh_and_the_failsafe_on_schedule(tmp_pa
             f.kill()
 
 
+@pytest.mark.slow
 def test_tlog_holds_only_what_passed_the_checks_and_drops_count_the_vehicle(tmp_path):
     """Minor: junk went into the tlog; "dropped N of M" counted every sender's sequence."""
     with bridge_against(tmp_path, name="checks") as (peer, proc):
@@ -141,6 +143,7 @@ def test_tlog_holds_only_what_passed_the_checks_and_drops_count_the_vehicle(tmp_
     assert "stream_refused" not in stopped  # the denied ack was for another GCS
 
 
+@pytest.mark.slow
 def test_control_of_a_clean_stream_resumes_after_every_hostile_phase(tmp_path):
     """After a phase of each kind ends, the next clean state is controlled."""
     with bridge_against(tmp_path, name="phases") as (peer, proc):
@@ -153,6 +156,7 @@ def test_control_of_a_clean_stream_resumes_after_every_hostile_phase(tmp_path):
         assert len(tau_reports(peer)) > 0
 
 
+@pytest.mark.slow
 def test_a_stream_rate_lowered_by_another_gcs_is_asserted_again(tmp_path):
     """Minor: a stream another ground station lowered (the bridge then ran at 20 Hz on
     10 Hz attitude) was never requested again."""

@@ -32,6 +32,7 @@ def _controlled_share_after(peer, inject, cycles=30, timeout=30.0):
 
 @pytest.mark.parametrize("what,ahead_ms", [("ATTITUDE", 1_000_000), ("ATTITUDE", 2**32 - 1),
                                            ("LOCAL_POSITION_NED", 3_000)])
+@pytest.mark.slow
 def test_one_future_stamped_message_does_not_stop_control(tmp_path, what, ahead_ms):
     """Defect 1: one in-range message stamped ahead locked out every genuine one after it
     (for good at 1000 s or 2³²−1 ms; 3 s for a LOCAL_POSITION_NED 3 s ahead)."""
@@ -51,6 +52,7 @@ def _reports(peer, name, since=0.0):
     return [(t, m) for t, m in peer.messages("DEBUG_VECT", since) if m.name == name]
 
 
+@pytest.mark.slow
 def test_a_ten_km_position_jump_is_not_adapted_on(tmp_path):
     """Defect 6: one LOCAL_POSITION_NED 10 km away (inside the 100 km range limit) gave a
     saturated step and moved v̂_c by 1.2 m/s."""

@@ -110,6 +110,7 @@ def test_the_vehicle_sequence_alone_counts_as_lost(paper):
     assert (rx.vehicle_lost, rx.vehicle_received) == (3, 10)
 
 
+@pytest.mark.slow
 def test_udpin_answers_the_vehicle_not_the_last_sender(paper):
     link = Link("udpin:127.0.0.1:0", source_system=1, source_component=191)
     port = link._sock.getsockname()[1]
@@ -152,6 +153,7 @@ def test_bad_connection_strings_are_one_line_errors(bad):
     assert "\n" not in str(exc.value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signing", [False, True])
 def test_fuzzed_datagrams_never_escape_the_receive_path(signing):
     res = fuzz_receive.run(3000, seed=7, signing=signing)

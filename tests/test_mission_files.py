@@ -164,6 +164,7 @@ def test_config_needs_an_origin(tmp_path):
         load(f)
 
 
+@pytest.mark.slow
 def test_sim_path_from_file_follows_the_mission(tmp_path):
     out = tmp_path / "run.csv"
     r = run_cli("sim", PAPER, "--path-from", MISSIONS / "loop6.csv", "--duration", "20",

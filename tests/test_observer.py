@@ -53,6 +53,7 @@ def _open_loop(paper, obs, seconds, *, gnss_every=4, late_steps=0, outliers=(), 
     return truth
 
 
+@pytest.mark.slow
 def test_open_loop_error_converges_from_a_wrong_current(paper):
     """Known τ, true damping: ν_r and v_c converge from v̂_c = 0 (1.4 m/s off)."""
     obs = VelocityObserver(paper.model, replace(ObserverTuning(), estimate_damping=False))
@@ -66,6 +67,7 @@ def test_open_loop_error_converges_from_a_wrong_current(paper):
     assert abs(e.current[0] - TRUE_VC[0]) < 5 * sd[6] + 1e-4
 
 
+@pytest.mark.slow
 def test_open_loop_joint_damping_estimate_converges_from_30_percent_off(paper):
     phi0 = tuple(0.7 * p for p in paper.model.phi_u)
     obs = VelocityObserver(paper.model, ObserverTuning(), phi_u=phi0)
@@ -76,6 +78,7 @@ def test_open_loop_joint_damping_estimate_converges_from_30_percent_off(paper):
     assert math.hypot(e.nu_r[0] - x[3], e.nu_r[1] - x[4]) < 0.02
 
 
+@pytest.mark.slow
 def test_wrong_fixed_damping_biases_the_current(paper):
     """The consequence of a wrong model, measured: a 30 % damping error held fixed biases
     v̂_c by centimetres per second or more (why the default estimates φ_u jointly)."""
@@ -87,6 +90,7 @@ def test_wrong_fixed_damping_biases_the_current(paper):
     assert math.hypot(e.current[0] - TRUE_VC[0], e.current[1] - TRUE_VC[1]) > 0.01
 
 
+@pytest.mark.slow
 def test_a_position_jump_is_rejected_not_followed(paper):
     tn = replace(ObserverTuning(), estimate_damping=False)
     clean = VelocityObserver(paper.model, tn)
@@ -114,6 +118,7 @@ def test_a_persistent_offset_is_reacquired_after_the_gate_count(paper):
     assert obs.rejected["position"] >= 4
 
 
+@pytest.mark.slow
 def test_late_fixes_are_refiltered_as_if_on_time(paper):
     """GNSS 0.2 s late, after the attitude of later instants: rolling back and
     re-filtering gives the filter that saw everything in time order."""
@@ -212,6 +217,7 @@ def _drive(paper, core, seconds, with_water=True):
     return xp
 
 
+@pytest.mark.slow
 def test_bridge_switches_to_the_observer_when_no_water_velocity_arrives(paper):
     logs = []
     core = BridgeCore(paper.controller, paper.initial_controller_state,
@@ -225,6 +231,7 @@ def test_bridge_switches_to_the_observer_when_no_water_velocity_arrives(paper):
     assert math.hypot(e.current[0] - 1.0, e.current[1] + 1.0) < 0.1
 
 
+@pytest.mark.slow
 def test_bridge_observer_is_not_the_ground_formula(paper):
     """A test that fails if the observer silently fell back to ν_r = Jᵀ(v_g − v̂_c):
     the controller's ν_r must differ from that formula by the current-estimate error."""
@@ -247,6 +254,7 @@ def test_bridge_observer_is_not_the_ground_formula(paper):
 # ---- closed loop ------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_closed_loop_observer_learns_the_current_quickly(paper):
     """100 s, no noise: the observer's current is already within 5 cm/s of the truth,
     which the ground formula cannot give (its v̂_c stalls 0.32 m/s off)."""
@@ -289,6 +297,7 @@ def test_current_models_start_at_the_configured_current_and_vary_as_stated():
     assert gm.at(10.0) == pytest.approx(gm.at(10.0 + 1e-6), abs=1e-6)  # continuous in t
 
 
+@pytest.mark.slow
 def test_invariant_an_exact_observer_on_the_exact_model_is_the_water_loop(paper):
     """Started at the truth, with the true damping and the plant's step, the observer's
     innovations are zero, so it stays exact and the closed loop through it is the loop

@@ -436,6 +436,7 @@ def test_lockstep_runs_are_deterministic(paper_config, tmp_path):
     assert len({row.split(",")[8] for row in texts[0].splitlines()[2:]}) > 30  # τ varies
 
 
+@pytest.mark.slow
 def test_silent_peer_times_out_to_zero_thrust(paper_config, tmp_path):
     config = with_plant(paper_config, setpoint_timeout_s=0.5, answer_timeout_s=0.02)
 

@@ -164,6 +164,7 @@ def test_replay_of_a_log_without_telemetry_or_position_says_so(tmp_path, types, 
     assert p.returncode == 2 and says in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_the_running_summary_is_summarize_of_the_rows(paper_config, tmp_path):
     """Streaming changes nothing: the summary made row by row equals sim.metrics'
     summarize of all rows, and the CSV rows are the rows."""
@@ -183,6 +184,7 @@ def test_the_running_summary_is_summarize_of_the_rows(paper_config, tmp_path):
     assert cmp["steps_differing"] > 0 and cmp["first_difference"]["t_s"] == 0.0
 
 
+@pytest.mark.slow
 def test_reading_a_tlog_in_chunks_changes_nothing(sitl_log, monkeypatch):
     """The same records with a tiny chunk (every record straddles a refill) as with the
     default; and the damaged-log reasons are unchanged (tested above at default size)."""

@@ -48,6 +48,7 @@ def _column(rows, key):
     return [r[key] for r in rows]
 
 
+@pytest.mark.slow
 def test_every_figure_is_a_png_linked_from_the_report(tmp_path, short_run, short_summary,
                                                       paper_config):
     pytest.importorskip("matplotlib")
@@ -274,6 +275,7 @@ def _sim_with_summary(tmp_path, capsys, monkeypatch, *extra):
     assert p.returncode == 0, explain(p)
 
 
+@pytest.mark.slow
 def test_report_takes_the_config_from_the_summary_beside_the_csv(tmp_path, capsys,
                                                                   monkeypatch):
     pytest.importorskip("matplotlib")

@@ -128,6 +128,7 @@ def test_a_forged_future_timestamp_does_not_lock_out_the_genuine_stream():
     assert rx.parse_char(genuine).get_type() == "ATTITUDE"
 
 
+@pytest.mark.slow
 def test_a_signed_bridge_ignores_unsigned_and_wrong_key_telemetry(paper_config, paper,
                                                                   tmp_path):
     peer = Peer()

@@ -110,6 +110,7 @@ def test_stopping_sitl_stops_children_writes_partial_outputs_and_cleans_up(tmp_p
     assert (tmp_path / "run.tlog").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_a_finished_run_is_not_marked_interrupted(tmp_path):
     from cli_helpers import run_cli
 

@@ -9,6 +9,7 @@ import signal
 import threading
 import time
 
+import pytest
 from hostile_peer import is_zero_setpoint
 from hostile_run import bridge_against, wait_steps
 
@@ -54,6 +55,7 @@ def test_close_writes_everything_queued(tmp_path):
     assert len([m for m in read_tlog(tmp_path / "a.tlog")]) == 500
 
 
+@pytest.mark.slow
 def test_sigterm_loses_nothing_the_bridge_recorded(tmp_path):
     csv_path, ckpt = tmp_path / "s.csv", tmp_path / "c.json"
     with bridge_against(tmp_path, "--state-csv", csv_path, "--checkpoint", ckpt,
