@@ -15,10 +15,12 @@ import argparse
 import json
 import math
 
-from bridge.codecs import WATER_VELOCITY_NAME, Encoder
+from bridge.codecs import Encoder
 from bridge.core import BridgeCore, BridgeSettings
 from bridge.mav import mavlink
 from sim.metrics import rms_last, time_to_converge
+
+from .latency import telemetry  # the bundled plant's own encoder
 
 
 class _Wire:
@@ -30,19 +32,6 @@ class _Wire:
 
     def __call__(self, msg):
         return self.rx.parse_char(bytes(msg.pack(self.tx)))
-
-
-def _telemetry(xp, t_s, current):
-    x, y, psi, u, v, r = xp
-    c, s = math.cos(psi), math.sin(psi)
-    vn, ve = c * u - s * v + current[0], s * u + c * v + current[1]
-    t_ms, t_us = round(t_s * 1e3), round(t_s * 1e6)
-    yaw = (psi + math.pi) % (2 * math.pi) - math.pi
-    return [
-        mavlink.MAVLink_attitude_message(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, r),
-        mavlink.MAVLink_local_position_ned_message(t_ms, x, y, 0.0, vn, ve, 0.0),
-        mavlink.MAVLink_debug_vect_message(WATER_VELOCITY_NAME.encode(), t_us, u, v, r),
-    ]
 
 
 def run_through_core(scenario, duration_s: float, disturbance_s: float = 0.0,
@@ -67,7 +56,7 @@ def run_through_core(scenario, duration_s: float, disturbance_s: float = 0.0,
     for k in range(round(duration_s / dt) + 1):
         t = k * dt
         out = []
-        for m in _telemetry(xp, t, scenario.current_ned):
+        for m in telemetry(xp, round(t * 1e6), scenario.current_ned):
             out += core.handle(veh(m), t)
         for m in out:
             if m.get_type() == "SET_ACTUATOR_CONTROL_TARGET":

@@ -36,6 +36,7 @@ from controller.paths import (
     LemniscateGerono,
     SinusoidalSpeed,
     StraightLine,
+    _quotient_derivatives,  # elementwise: the same arithmetic on (N,) arrays
 )
 from sim.metrics import CONVERGED_POS_ERR_M
 from sim.plant import Plant
@@ -102,15 +103,6 @@ def _heading_point(x, y, x1, y1, x2, y2, x3, y3, offset, has_offset):
     return x, y, psi, x1, y1, psi_g, x2, y2, psi_gg
 
 
-def _quotient(N, Dd):
-    D, D1, D2, D3 = Dd
-    q0 = N[0] / D
-    q1 = (N[1] - q0 * D1) / D
-    q2 = (N[2] - 2.0 * q1 * D1 - q0 * D2) / D
-    q3 = (N[3] - 3.0 * q2 * D1 - 3.0 * q1 * D2 - q0 * D3) / D
-    return q0, q1, q2, q3
-
-
 class _BatchPath:
     def __init__(self, paths):
         kind = type(paths[0])
@@ -146,8 +138,8 @@ class _BatchPath:
             Dd = (D, s2, 2.0 * c2, -4.0 * s2)
             Nx = (a * c, -a * s, -a * c, a * s)
             Ny = (0.5 * a * s2, a * c2, -2.0 * a * s2, -4.0 * a * c2)
-            x0, x1, x2, x3 = _quotient(Nx, Dd)
-            y0, y1, y2, y3 = _quotient(Ny, Dd)
+            x0, x1, x2, x3 = _quotient_derivatives(Nx, Dd)
+            y0, y1, y2, y3 = _quotient_derivatives(Ny, Dd)
             k1, k2, k3 = self.k1, self.k2, self.k3
             return _heading_point(x0 + self.cn, y0 + self.ce, x1 * k1, y1 * k1, x2 * k2,
                                   y2 * k2, x3 * k3, y3 * k3, off, ho)
