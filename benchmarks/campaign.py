@@ -56,7 +56,7 @@ def _rss_mb(who) -> float:
 
 
 def scalar_rate(duration_s: float, runs: int) -> float:
-    from bridge.config import load
+    from sim.config import load
     from sim.runner import Mode, run
 
     sc = load(PAPER).scenario

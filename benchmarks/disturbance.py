@@ -15,10 +15,10 @@ import argparse
 import json
 import math
 
-from bridge.codecs import Encoder
 from bridge.core import BridgeCore, BridgeSettings
-from bridge.mav import mavlink
 from sim.metrics import rms_last, time_to_converge
+from sim.wire.codecs import Encoder
+from sim.wire.mav import mavlink
 
 from .latency import telemetry  # the bundled plant's own encoder
 
@@ -108,7 +108,7 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=700.0)
     ap.add_argument("--disturbance", type=float, default=40.0)
     a = ap.parse_args(argv)
-    from bridge.config import load
+    from sim.config import load
     sc = load(a.config).scenario
     print(json.dumps(figures(sc, a.duration, a.disturbance), indent=2, default=float))
     return 0

@@ -23,10 +23,10 @@ import time
 import traceback
 from pathlib import Path
 
-from bridge.codecs import WATER_VELOCITY_NAME
 from bridge.core import BridgeCore, BridgeSettings
 from bridge.link import Receiver
-from bridge.mav import mavlink
+from sim.wire.codecs import WATER_VELOCITY_NAME
+from sim.wire.mav import mavlink
 
 KEY = bytes(range(32))
 
@@ -138,8 +138,8 @@ class Generator:
 
 def run(examples: int, seed: int = 1, signing: bool = False, progress=None) -> dict:
     """Fuzz the receive path; returns counts (examples, escapes, table sizes)."""
-    from bridge.config import load
-    from bridge.signing import _check_signature_first
+    from sim.config import load
+    from sim.wire.signing import _check_signature_first
 
     sc = load(Path(__file__).resolve().parent.parent / "configs" / "paper.toml").scenario
     settings = BridgeSettings(telemetry_timeout_s=0.2)

@@ -26,7 +26,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bridge.mav import mavlink, mavutil
 from controller.paths import wrap_angle
 from sim.mavlink_plant import (
     ATTITUDE,
@@ -36,6 +35,7 @@ from sim.mavlink_plant import (
     telemetry_message,
 )
 from sim.sensors import SensorReading
+from sim.wire.mav import mavlink, mavutil
 
 from .rss_wrapper import read_rss_mb, wrapped
 
@@ -201,7 +201,7 @@ def main(argv=None) -> int:
     """``python -m benchmarks.latency [--samples N] [--with-files]``: p50/p99/max."""
     import argparse
 
-    from bridge.config import load
+    from sim.config import load
 
     from .inprocess import trajectory_pairs
     from .stats import percentile

@@ -18,10 +18,10 @@ import sys
 import time
 from pathlib import Path
 
-from bridge.config import Config
 from bridge.daemon import bridge_settings
 from bridge.replay import replay
 from bridge.sitl import run_sitl
+from sim.config import Config
 
 from .rss_wrapper import read_rss_mb, wrapped
 

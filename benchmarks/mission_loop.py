@@ -31,8 +31,8 @@ def last_lap(work: Path, length_m: float) -> tuple[float, float, int]:
 
 
 def main(argv=None) -> int:
-    from bridge.config import load
     from bridge.sitl import run_sitl
+    from sim.config import load
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--from-vehicle", action="store_true")

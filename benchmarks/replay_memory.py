@@ -20,9 +20,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from bridge.codecs import TAU_REPORT_NAME, WATER_VELOCITY_NAME
-from bridge.mav import mavlink
 from controller.paths import LemniscateBernoulli
+from sim.wire.codecs import TAU_REPORT_NAME, WATER_VELOCITY_NAME
+from sim.wire.mav import mavlink
 
 from .rss_wrapper import read_rss_mb, wrapped
 

@@ -18,8 +18,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from bridge.config import load
 from controller.baselines import TUNED, PIDPathTracker, tuned_gains
+from sim.config import load
 
 from . import inprocess, latency, mavlink_runs
 from .closedloop import quality, run_loop

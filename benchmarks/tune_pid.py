@@ -18,8 +18,8 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from bridge.config import load
 from controller.baselines import Bandwidth, PIDPathTracker, tuned_gains
+from sim.config import load
 
 from .closedloop import quality, run_loop
 

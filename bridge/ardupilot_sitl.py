@@ -30,10 +30,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from sim.config import Config, ConfigError
 from sim.runner import columns, make_row
-
-from .config import Config, ConfigError
-from .geodesy import ned_from_geodetic
+from sim.wire.geodesy import ned_from_geodetic
 
 ENV_VAR = "VESSELGUIDE_ARDUPILOT_DIR"
 AUTOPILOTS = ("ardusub", "ardurover")
@@ -239,7 +238,7 @@ class TruthRecorder:
     asks for SIM_STATE and ATTITUDE and turns them into truth rows on the vehicle clock."""
 
     def __init__(self, url: str, home: tuple[float, float], current_ned, rate_hz: float):
-        from .mav import mavutil
+        from sim.wire.mav import mavutil
         self.conn = mavutil.mavlink_connection(url, source_system=254, source_component=190,
                                                autoreconnect=False)
         self.home = home
@@ -254,7 +253,7 @@ class TruthRecorder:
         self._requested = -math.inf
 
     def request(self, now: float) -> None:
-        from .mav import mavlink
+        from sim.wire.mav import mavlink
         if now - self._requested < 1.0:
             return
         self._requested = now
@@ -264,7 +263,7 @@ class TruthRecorder:
                                             float(mid), 1e6 / self.rate_hz, 0, 0, 0, 0, 0)
 
     def pump(self, timeout_s: float = 0.05) -> None:
-        from .mav import mavlink
+        from sim.wire.mav import mavlink
         msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
         while msg is not None:
             typ = msg.get_type()

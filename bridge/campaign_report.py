@@ -171,10 +171,8 @@ def worst_per_controller(records):
 
 
 def _trajectories(plt, records, spec, path, n=4):
-    from sim.runner import Mode, run
-
-    from . import config as config_mod
-    from .campaign import pid_summary
+    from sim import config as config_mod
+    from sim.runner import Mode, pid_summary, run
 
     worst = worst_per_controller(records)[:n]
     if not worst:

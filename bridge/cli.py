@@ -11,7 +11,8 @@ import math
 import sys
 from collections.abc import Sequence
 
-from . import config as config_mod
+from sim import config as config_mod
+
 from .output import human_summary, write_csv, write_json
 
 EXIT_USAGE = 2
@@ -226,10 +227,12 @@ def _cmd_campaign(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from benchmarks.suite import main as bench_main
+    # A child process, not an import: benchmarks sit on top of bridge and sim and import
+    # them, so nothing in the package imports benchmarks (tests/test_layers.py).
+    import subprocess
 
-    return bench_main((["--quick"] if args.quick else []) + (["--out", args.out] if args.out
-                                                             else []))
+    argv = (["--quick"] if args.quick else []) + (["--out", args.out] if args.out else [])
+    return subprocess.call([sys.executable, "-m", "benchmarks", *argv])
 
 
 ENCODERS = ("manual_control", "rc_override", "actuator_control_target")
@@ -348,7 +351,7 @@ def _signing_option(p) -> None:
 def _signing_key(args) -> bytes | None:
     if not getattr(args, "signing_key", None):
         return None
-    from .signing import KeyError_, load_key
+    from sim.wire.signing import KeyError_, load_key
     try:
         return load_key(args.signing_key)
     except KeyError_ as exc:
@@ -540,7 +543,7 @@ def run_sim(*, config_path: str, mode: str = "sampled", duration_s: float | None
         if mode != "sampled" or sample_period_s is not None:
             raise UsageError("--controller pid runs in sampled mode at the config's "
                              "sample period only")
-        from .campaign import pid_summary
+        from sim.runner import pid_summary
         rows, summary = pid_summary(sc, duration_s)
         summary.update(mode=mode, control_rate_hz=sc.control_rate_hz,
                        plant_rate_hz=sc.plant_rate_hz, config=config_path)
@@ -574,11 +577,11 @@ def run_sim(*, config_path: str, mode: str = "sampled", duration_s: float | None
 
 
 def _run_through_sensors(cfg, source: str, duration_s, sample_period_s):
-    """sim.observed with the config's [plant] sensors and GNSS, [observer] and [bridge]."""
+    """bridge.observed with the config's [plant] sensors and GNSS, [observer] and [bridge]."""
+    from bridge.observed import GnssModel, run_observed
+    from sim.config import DEFAULT_ORIGIN
     from sim.mavlink_plant import plant_settings
-    from sim.observed import GnssModel, run_observed
 
-    from .config import DEFAULT_ORIGIN
     from .core import PositionSource
     from .estimation import estimator_settings
 

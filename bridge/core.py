@@ -7,10 +7,10 @@ seconds: it is used only for heartbeats, retries, keep-alives and the staleness
 failsafe. The controller itself integrates with the differences of the *vehicle's*
 timestamps (``time_boot_ms``/``time_usec``), never with ``now``.
 
-Data path (architecture page): message → :func:`bridge.codecs.decode_telemetry` →
+Data path (architecture page): message → :func:`sim.wire.codecs.decode_telemetry` →
 :class:`TelemetryAssembler` (latest attitude, position and velocity on the vehicle
 clock; complete, fresh states) → :meth:`AdaptivePathFollower.evaluate` → saturate →
-:func:`bridge.codecs.encode_setpoint`.
+:func:`sim.wire.codecs.encode_setpoint`.
 
 The sampled controller is advanced lazily: at the state of time t_k the core first
 integrates the controller from t_{k−1} to t_k with the measurement of t_{k−1} held
@@ -30,9 +30,8 @@ from typing import NamedTuple
 from controller.adaptive import AdaptivePathFollower, ControllerState, Measurement
 from controller.model import saturate
 from controller.recovery import diverged, reseat
-
-from . import codecs
-from .codecs import (
+from sim.wire import codecs
+from sim.wire.codecs import (
     Attitude,
     Encoder,
     GlobalPosition,
@@ -42,9 +41,10 @@ from .codecs import (
     Rejected,
     WaterVelocity,
 )
+from sim.wire.mav import mavlink
+
 from .estimation import EstimatorSettings, VelocityEstimator
 from .gate import GateSettings, PlausibilityGate
-from .mav import mavlink
 from .streams import StreamWatch
 from .vehicle import SupervisorSettings, VehicleSupervisor
 

@@ -22,16 +22,18 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 
-from . import checkpoint, gcs, signing
-from .codecs import Limits
-from .config import Config, ConfigError
+from sim.config import Config, ConfigError
+from sim.wire import signing
+from sim.wire.codecs import Limits
+from sim.wire.mav import mavlink
+from sim.wire.tlog import TlogWriter
+
+from . import checkpoint, gcs
 from .core import BridgeCore, BridgeSettings, StepRecord
 from .estimation import estimator_settings
-from .gate import robustness_settings
+from .gate import gate_settings
 from .link import Link
-from .mav import mavlink
 from .output import CsvStream
-from .tlog import TlogWriter
 from .writer import BackgroundWriter
 
 TICK_S = 0.02       # the longest wait between two ticks of the core
@@ -44,7 +46,7 @@ WANTED = {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
           # the vehicle supervisor's (bridge/vehicle.py): identity, GCS id, outputs, warnings
           mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
           mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
-          # the vehicle's side of the mission protocol (bridge/gcs.py, bridge/mission.py)
+          # the vehicle's side of the mission protocol (bridge/gcs.py, sim/wire/mission.py)
           mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
           mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
           mavlink.MAVLINK_MSG_ID_MISSION_CURRENT}
@@ -55,6 +57,19 @@ FROM_GCS = frozenset({
     mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
     mavlink.MAVLINK_MSG_ID_COMMAND_INT})
 
+
+def robustness_settings(sec) -> dict:
+    """The BridgeSettings keywords read from ``[bridge]`` for the plausibility gate, the
+    timeline-jump bound and divergence detection (units in the key names)."""
+    d = BridgeSettings()
+    return dict(
+        gate=gate_settings(sec),
+        future_jump_s=sec.number("future_jump_s", d.future_jump_s, positive=True),
+        divergence_path_error_m=sec.number("divergence_path_error_m",
+                                           d.divergence_path_error_m, positive=True),
+        divergence_at_bound_s=sec.number("divergence_at_bound_s", d.divergence_at_bound_s,
+                                         positive=True),
+    )
 
 def bridge_settings(config: Config, **overrides) -> BridgeSettings:
     """[bridge] of the scenario file, validated; keyword overrides (from the command

@@ -8,7 +8,7 @@ then gets the observer's (η̂, ν̂_r) predicted to that instant. After the ste
 reports the wrench it sent (saturated), which drives the observer's model from then on.
 
 Used by the bridge, replay (the same :class:`BridgeCore`) and the in-process sampled
-simulation (``sim.observed``), so all three run the same code.
+simulation (``bridge.observed``), so all three run the same code.
 """
 
 from __future__ import annotations
@@ -20,8 +20,7 @@ from enum import StrEnum
 from controller.adaptive import ControllerState, Measurement
 from controller.model import VesselModel
 from controller.observer import Estimate, ObserverSnapshot, ObserverTuning, VelocityObserver
-
-from .codecs import Attitude, Position
+from sim.wire.codecs import Attitude, Position
 
 
 class ObserverDamping(StrEnum):

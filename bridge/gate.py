@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .codecs import Attitude, Position, WaterVelocity
+from sim.wire.codecs import Attitude, Position, WaterVelocity
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ class GateSettings:
 
 
 def gate_settings(sec) -> GateSettings:
-    """The gate's keys of a validated ``[bridge]`` section (bridge.config._Section)."""
+    """The gate's keys of a validated ``[bridge]`` section (sim.config._Section)."""
     d = GateSettings()
     return GateSettings(
         max_speed_m_s=sec.number("gate_max_speed_m_s", d.max_speed_m_s, positive=True),
@@ -132,18 +132,3 @@ class PlausibilityGate:
             return "reanchor"
         self._chain[kind] = (sample, n)
         return why
-
-
-def robustness_settings(sec) -> dict:
-    """The BridgeSettings keywords read from ``[bridge]`` for the plausibility gate, the
-    timeline-jump bound and divergence detection (units in the key names)."""
-    from .core import BridgeSettings  # noqa: PLC0415  (core imports this module)
-    d = BridgeSettings()
-    return dict(
-        gate=gate_settings(sec),
-        future_jump_s=sec.number("future_jump_s", d.future_jump_s, positive=True),
-        divergence_path_error_m=sec.number("divergence_path_error_m",
-                                           d.divergence_path_error_m, positive=True),
-        divergence_at_bound_s=sec.number("divergence_at_bound_s", d.divergence_at_bound_s,
-                                         positive=True),
-    )

@@ -23,7 +23,7 @@ the daemon needs one line to use it. Between two control steps it
   anything else addressed to the bridge: MAV_RESULT_UNSUPPORTED; a command not allowed in
   the present state (start without a usable path): MAV_RESULT_DENIED;
 * with ``[gcs] path_from = "mission"`` (``--path-from mission``), downloads the vehicle's
-  mission after its first heartbeat (:class:`bridge.mission.MissionDownload`), turns it
+  mission after its first heartbeat (:class:`sim.wire.mission.MissionDownload`), turns it
   into a path, and follows it; a bad mission is refused with a STATUSTEXT and no motion.
   It downloads again when the vehicle's MISSION_CURRENT reports another item count, or
   after a MISSION_ACK(accepted) from the vehicle to someone else (an upload finished);
@@ -43,10 +43,10 @@ from dataclasses import dataclass, replace
 
 from controller.adaptive import AdaptivePathFollower
 from controller.paths import ConstantSpeed, nearest_gamma, period
+from sim.wire import codecs
+from sim.wire.mav import mavlink
+from sim.wire.mission import MissionDownload, MissionError, MissionPathOptions, mission_path
 
-from . import codecs
-from .mav import mavlink
-from .mission import MissionDownload, MissionError, MissionPathOptions, mission_path
 from .params import ParamError, ParamServer
 
 WAITING, STOPPED, RUNNING, HOLDING = 0, 1, 2, 3
@@ -329,7 +329,7 @@ class GcsFrontEnd:
         first = self.mission_total is None
         # as MISSION_CURRENT.total counts them: without a home stored as item 0
         self.mission_total = len(mission.items) - (1 if mission.home_item else 0)
-        from .mission import mission_waypoints
+        from sim.wire.mission import mission_waypoints
 
         wps, _ = mission_waypoints(mission, origin)
         self.waypoint_seq = {int(w.label.split()[-1]): g
@@ -464,7 +464,7 @@ class GcsFrontEnd:
 
 def wrap(core, config, log=lambda line: None):
     """The daemon's hook: the core behind a GCS front end configured by [gcs] and [path]."""
-    from .config import ConfigError
+    from sim.config import ConfigError
 
     try:
         settings = gcs_settings(config)

@@ -42,7 +42,7 @@ import socket
 import time
 from collections import Counter
 
-from .mav import mavlink
+from sim.wire.mav import mavlink
 
 MAX_FRAMES = 64          # frames taken from one datagram
 MAX_BAD = 4              # bad frames in one datagram before the rest of it is dropped

@@ -33,7 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path as FsPath
 
-from .mav import mavlink
+from sim.wire.mav import mavlink
 
 PREFIX = "VG_"
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
@@ -150,7 +150,7 @@ class ParamServer:
 
     def set(self, name: str, v: float) -> list:
         """Validate and queue a change; returns PARAM_VALUE (+ STATUSTEXT if refused)."""
-        from .codecs import statustext
+        from sim.wire.codecs import statustext
 
         why = BY_NAME[name].check(v)
         if why is None:

@@ -1,7 +1,7 @@
 """Replay: the bridge's own decode-and-control path, fed from a recorded tlog.
 
 The log's packets are decoded by pymavlink exactly as on a live link (see
-:func:`bridge.tlog.read_tlog`; ``mavutil.mavlink_connection`` opens the same files, three
+:func:`sim.wire.tlog.read_tlog`; ``mavutil.mavlink_connection`` opens the same files, three
 times slower), and every message goes through the same :class:`bridge.core.BridgeCore`
 as in flight, in recorded order, with the log's timestamps as the wall clock and the
 vehicle's timestamps for the controller's dt. What the core sends is collected instead
@@ -23,13 +23,13 @@ from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+from sim.config import Config
 from sim.runner import columns, make_row
+from sim.wire import codecs
+from sim.wire.mav import mavlink
+from sim.wire.tlog import read_tlog
 
-from . import codecs
-from .config import Config
 from .core import BridgeCore, BridgeSettings, StepRecord, VelocitySource
-from .mav import mavlink
-from .tlog import read_tlog
 
 
 @dataclass

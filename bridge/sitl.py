@@ -32,9 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from controller.adaptive import ControllerState
+from sim.config import Config
 from sim.runner import columns, make_row, measurement_of
-
-from .config import Config
 
 
 class SitlError(Exception):

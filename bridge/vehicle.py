@@ -34,7 +34,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from .mav import mavlink
+from sim.wire.mav import mavlink
 
 #: ArduPilot's custom_mode numbers, by vehicle (ArduSub/mode.h, Rover/mode.h).
 SUB_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4,

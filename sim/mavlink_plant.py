@@ -7,7 +7,7 @@ MAV_CMD_SET_MESSAGE_INTERVAL, and takes the bridge's setpoints (MANUAL_CONTROL,
 RC_CHANNELS_OVERRIDE, SET_ACTUATOR_CONTROL_TARGET) as a normalised wrench scaled by the
 vessel's ``tau_max``. Between the two ends sits a link model (loss, latency, jitter) and
 a sensor model (``sim.sensors``), all seeded, so a run is reproducible. With a MAVLink 2
-signing key it signs what it sends and rejects unsigned setpoints (``bridge.signing``).
+signing key it signs what it sends and rejects unsigned setpoints (``sim.wire.signing``).
 
 Two time modes:
 
@@ -20,7 +20,7 @@ Two time modes:
 
 Simulated time starts at 0 when the first message from a peer arrives; every stamp on
 the wire (``time_boot_ms``, ``time_usec``) is that clock. The setpoint decoders here are
-the inverse of ``bridge.codecs.encode_setpoint`` and are pure functions, tested without
+the inverse of ``sim.wire.codecs.encode_setpoint`` and are pure functions, tested without
 sockets.
 """
 
@@ -43,16 +43,16 @@ from typing import IO, Generic, TypeVar
 
 import numpy as np
 
-from bridge import signing
-from bridge.codecs import (
+from sim.config import DEFAULT_ORIGIN, Config, ConfigError
+from sim.wire import signing
+from sim.wire.codecs import (
     MANUAL_CONTROL_SCALE,
     WATER_VELOCITY_NAME,
     RcMapping,
     Rejected,
 )
-from bridge.config import DEFAULT_ORIGIN, Config, ConfigError
-from bridge.geodesy import geodetic_from_ned
-from bridge.mav import UINT16_MAX, mavlink, mavutil
+from sim.wire.geodesy import geodetic_from_ned
+from sim.wire.mav import UINT16_MAX, mavlink, mavutil
 
 from .plant import Plant, PlantState
 from .sensors import SensorNoise, SensorReading, Sensors
@@ -234,7 +234,7 @@ def decode_setpoint(msg: Message, *, system_id: int, component_id: int,
                     rc: RcMapping) -> Setpoint | None:
     """A setpoint message → :class:`Setpoint`; None for any other message type.
 
-    The inverse of ``bridge.codecs.encode_setpoint``: MANUAL_CONTROL ``x, y, r`` / 1000
+    The inverse of ``sim.wire.codecs.encode_setpoint``: MANUAL_CONTROL ``x, y, r`` / 1000
     (``z`` ignored; INT16_MAX marks an invalid axis, read as 0); RC_CHANNELS_OVERRIDE
     ``(pwm − trim) / range`` on ``rc``'s channels (see :data:`RC_NO_COMMAND`);
     SET_ACTUATOR_CONTROL_TARGET group 0 ``controls[3], [4], [2]``. Axes are clipped to
@@ -782,7 +782,7 @@ class _Endpoint:
 
 def _mission_server(config: Config, settings: PlantSettings, log):
     """The vehicle's mission store, holding the scenario's mission file if it has one."""
-    from bridge.mission import read_mission_file
+    from sim.wire.mission import read_mission_file
 
     from .mission_server import MissionServer
 
@@ -815,7 +815,7 @@ def run_plant(*, config: Config, listen: str, time_mode: str = TimeMode.LOCKSTEP
     the port); once open, ``ready("READY host:port")`` tells the caller where. Returns 0
     at the end or when ``stop`` is set, 1 if no peer speaks within connect_timeout_s or
     the link or truth CSV cannot be opened, 2 for bad settings (each reported as one
-    ``log`` line). With ``signing_key`` (32 bytes, see ``bridge.signing``) everything
+    ``log`` line). With ``signing_key`` (32 bytes, see ``sim.wire.signing``) everything
     sent is signed and unsigned or badly signed packets are rejected (``bad_signature``).
     """
     try:

@@ -24,8 +24,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from bridge.mav import mavlink
-from bridge.mission import Mission, MissionItem, item_from_msg, item_to_msg
+from sim.wire.mav import mavlink
+from sim.wire.mission import Mission, MissionItem, item_from_msg, item_to_msg
 
 MISSION = 0
 

@@ -229,3 +229,38 @@ def _run_continuous(scenario, ctrl, T, Ts, rtol, atol, truth_known) -> RunResult
                              _V4(scenario, ctrl, xc, meas, truth_known)))
         diss.append(float(y[-1]))
     return RunResult(Mode.CONTINUOUS, rows, cols, 0.0, sat_count, len(rows), diss)
+
+
+def pid_summary(scenario, duration_s: float | None = None) -> tuple[list[dict], dict]:
+    """Rows and summary of the PID baseline on a scenario (sampled loop of sim.runner)."""
+    from controller.baselines import PIDPathTracker, tuned_gains
+    from sim.metrics import control_effort, rms_last, time_to_converge
+
+    c = scenario.controller
+    pid = PIDPathTracker(scenario.model, c.path, c.speed, tuned_gains(scenario.model))
+    T = scenario.duration_s if duration_s is None else float(duration_s)
+    per = samples_per_row(scenario, scenario.sample_period_s)
+    rows = []
+    state0 = pid.initial_state(scenario.initial_controller_state.gamma)
+    for k, t, xp, state, _meas, tau, sat, diag in sampled_steps(scenario, pid, state0, T):
+        if k % per == 0:
+            rows.append({"t": t, "x": xp[0], "y": xp[1], "x_d": diag.path.x,
+                         "y_d": diag.path.y, "pos_err": diag.pos_err_m,
+                         "heading_err": diag.heading_err_rad, "gamma": state.gamma,
+                         "tau_u": tau[0], "tau_v": tau[1], "tau_r": tau[2],
+                         "saturated": float(sat)})
+    t = [r["t"] for r in rows]
+    pos = [r["pos_err"] for r in rows]
+    summary = {
+        "duration_s": t[-1] - t[0], "final_pos_err_m": pos[-1],
+        "final_heading_err_rad": rows[-1]["heading_err"],
+        "t_converge_s": time_to_converge(t, pos),
+        "rms_pos_err_last_100s_m": rms_last(t, pos, 100.0),
+        "max_pos_err_last_100s_m": max(e for ti, e in zip(t, pos, strict=True)
+                                       if ti >= t[-1] - 100.0 - 1e-9),
+        "vc_hat": None, "vc_err_m_s": None, "phi_hat": None, "phi_rel_err_pct": None,
+        "max_abs_tau": [max(abs(r[k]) for r in rows) for k in ("tau_u", "tau_v", "tau_r")],
+        "saturated_fraction": sum(r["saturated"] for r in rows) / len(rows),
+        "control_effort": control_effort(rows), "controller": "pid",
+    }
+    return rows, summary

@@ -14,7 +14,7 @@ from .plant import Plant, PlantState
 
 @dataclass(frozen=True)
 class Scenario:
-    """Everything a closed-loop run needs, validated when built (see bridge.config).
+    """Everything a closed-loop run needs, validated when built (see sim.config).
 
     ``model`` is the truth: the plant uses all its damping coefficients; the
     controller uses the same model but only the *known* coefficients, estimating

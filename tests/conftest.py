@@ -10,7 +10,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # for tests/reference.
 
 @pytest.fixture(scope="session")
 def paper_config():
-    from bridge.config import load
+    from sim.config import load
     return load(PAPER)
 
 

@@ -2,8 +2,8 @@
 
 import math
 
-from bridge.codecs import WATER_VELOCITY_NAME
-from bridge.mav import mavlink
+from sim.wire.codecs import WATER_VELOCITY_NAME
+from sim.wire.mav import mavlink
 
 
 class Wire:

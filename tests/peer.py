@@ -4,7 +4,7 @@ import select
 import threading
 import time
 
-from bridge.mav import mavlink, mavutil
+from sim.wire.mav import mavlink, mavutil
 
 
 class Peer:

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 from cli_helpers import ROOT
 
-from bridge.mav import mavlink, mavutil
-from bridge.mission import MissionDownload, item_to_msg, mission_path, read_mission_file
+from sim.wire.mav import mavlink, mavutil
+from sim.wire.mission import MissionDownload, item_to_msg, mission_path, read_mission_file
 
 SITL = Path(os.environ.get("VESSELGUIDE_ARDUPILOT_DIR", ROOT.parent / "shared" / "ardupilot-sitl"))
 ARDUSUB = SITL / "bin" / "ardusub"

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from bridge.config import loads
 from sim.batch import Batch, run_batch, structure_key, supported
+from sim.config import loads
 from sim.metrics import summarize
 from sim.runner import Mode, run
 

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from mavwire import Wire, f32, heartbeat, telemetry
 
-from bridge.codecs import Encoder, normalise
 from bridge.core import BridgeCore, BridgeSettings, VelocitySource
-from bridge.mav import mavlink
 from controller.adaptive import Measurement
 from controller.model import saturate
 from sim.runner import Mode, run
+from sim.wire.codecs import Encoder, normalise
+from sim.wire.mav import mavlink
 
 SETPOINT = {"SET_ACTUATOR_CONTROL_TARGET", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"}
 

@@ -5,11 +5,11 @@ import math
 import pytest
 from mavwire import Wire, heartbeat, telemetry
 
-from bridge.config import ConfigError, loads
 from bridge.core import BridgeCore, BridgeSettings, PositionSource, VelocitySource
 from bridge.daemon import bridge_settings
-from bridge.mav import mavlink
 from controller.adaptive import ControllerState, sign_bounds
+from sim.config import ConfigError, loads
+from sim.wire.mav import mavlink
 
 SETPOINT = {"SET_ACTUATOR_CONTROL_TARGET", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"}
 XP = (30.0, 0.0, math.pi / 2, 0.4, 0.1, 0.0)
@@ -296,7 +296,7 @@ def test_position_source_global_still_gates(paper):
     core, _ = _core(paper, position_source=PositionSource.GLOBAL, origin=(38.7369, -9.1427),
                     velocity_source=VelocitySource.GROUND)
     veh = Wire(1, 1)
-    from bridge.geodesy import geodetic_from_ned
+    from sim.wire.geodesy import geodetic_from_ned
     for k in range(10):
         t = 0.05 * k
         north = 30.0 if k != 5 else 9000.0

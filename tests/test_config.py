@@ -3,7 +3,7 @@
 import pytest
 from cli_helpers import ROOT, explain, run_cli
 
-from bridge.config import ConfigError, load, loads
+from sim.config import ConfigError, load, loads
 
 PAPER_TEXT = (ROOT / "configs" / "paper.toml").read_text()
 

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from procs import PAPER, bridge, plant
 
-from bridge.mav import mavutil
 from bridge.sitl import run_sitl
 from sim.runner import Mode, run
+from sim.wire.mav import mavutil
 
 
 def _tlog_setpoints(path):
@@ -156,7 +156,7 @@ def test_too_weak_actuators_saturate_without_winding_up_the_estimates(paper_conf
     assert "saturated 0;" not in res.bridge_stderr
     sat = np.array([r["saturated"] for r in res.rows])
     assert sat.mean() > 0.3
-    from bridge.config import load
+    from sim.config import load
     cfg = load(PAPER, overrides=weak)
     V0 = res.rows[0]["V4"]
     g = cfg.scenario.controller.gains

@@ -13,7 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mavwire import heartbeat, telemetry
 
-from bridge.codecs import (
+from bridge.core import BridgeCore, BridgeSettings
+from sim.wire.codecs import (
     Attitude,
     GlobalPosition,
     Position,
@@ -21,8 +22,7 @@ from bridge.codecs import (
     WaterVelocity,
     decode_telemetry,
 )
-from bridge.core import BridgeCore, BridgeSettings
-from bridge.mav import mavlink
+from sim.wire.mav import mavlink
 
 EXAMPLES = 300  # per property; the README's reliability table quotes this budget
 

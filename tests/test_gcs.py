@@ -8,15 +8,15 @@ from mavwire import Wire, heartbeat, telemetry
 from bridge import params as P
 from bridge.core import BridgeCore, BridgeSettings
 from bridge.gcs import HOLDING, RUNNING, STOPPED, WAITING, GcsFrontEnd, GcsSettings
-from bridge.mav import mavlink
-from bridge.mission import (
+from controller.adaptive import Measurement
+from sim.mission_server import MissionServer
+from sim.wire.mav import mavlink
+from sim.wire.mission import (
     Mission,
     MissionDownload,
     item_to_msg,
     read_mission_file,
 )
-from controller.adaptive import Measurement
-from sim.mission_server import MissionServer
 
 SETPOINT = {"SET_ACTUATOR_CONTROL_TARGET", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"}
 VEH, GCS = Wire(1, 1), Wire(255, 190)
@@ -375,8 +375,8 @@ def test_bridge_downloads_follows_and_replans(paper):
     assert len(loop.of_type("MISSION_REQUEST_LIST")) == 1
     st = front.core.state
     # a new upload: a smaller hexagon; the bridge downloads again and re-seats γ
-    from bridge import geodesy
-    from bridge.mission import MissionItem
+    from sim.wire import geodesy
+    from sim.wire.mission import MissionItem
     pts = [(30, 0), (15, 26), (-15, 26), (-30, 0), (-15, -26), (15, -26), (30, 0)]
     items = [MissionItem(0, 16, 0, x=ORIGIN[0], y=ORIGIN[1])] + [
         MissionItem(k + 1, 16, 3, (0, 0, 0, 0), *geodesy.geodetic_from_ned(n, e, *ORIGIN))
@@ -410,7 +410,7 @@ def test_bridge_downloads_follows_and_replans(paper):
 
 def test_a_bad_mission_is_refused_and_nothing_moves(paper):
     server = MissionServer(1, 1)
-    from bridge.mission import MissionItem
+    from sim.wire.mission import MissionItem
     server.preload(Mission([MissionItem(0, 16, 3, x=ORIGIN[0], y=ORIGIN[1] + 1e-4)]), ORIGIN)
     front, _ = _front(paper, path_from="mission")
     loop = Loop(paper, front, server)

@@ -1,11 +1,11 @@
-"""bridge.geodesy against pymap3d (an independent implementation) at altitude 0."""
+"""sim.wire.geodesy against pymap3d (an independent implementation) at altitude 0."""
 
 import math
 
 import pymap3d
 import pytest
 
-from bridge.geodesy import geodetic_from_ned, ned_from_geodetic
+from sim.wire.geodesy import geodetic_from_ned, ned_from_geodetic
 
 ORIGINS = [(38.7369, -9.1427), (0.0, 0.0), (-45.5, 170.2), (70.0, 179.99), (89.0, -30.0)]
 OFFSETS = [(0.0, 0.0), (1.0, -2.0), (1000.0, 0.0), (0.0, 5000.0), (-14142.0, 14142.0),

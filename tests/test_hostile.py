@@ -21,7 +21,7 @@ from hostile_peer import (
 )
 from hostile_run import Flooder, bridge_against, bridge_port, fresh_step_after, rss_mb, wait_steps
 
-from bridge.tlog import read_tlog
+from sim.wire.tlog import read_tlog
 
 
 def _heartbeats(peer, since, until):

@@ -11,7 +11,7 @@ from mavwire import heartbeat, telemetry
 
 from benchmarks import fuzz_receive
 from bridge.link import STREAM_BUFFER, BoundedCounter, Link, Receiver, split_frames
-from bridge.mav import mavlink
+from sim.wire.mav import mavlink
 
 
 def _bytes(msg, system=1, component=1) -> bytes:

@@ -1,4 +1,4 @@
-"""bridge/mission.py readers, mission → path, [path] type = "waypoints" and --path-from."""
+"""sim/wire/mission.py readers, mission → path, [path] type = "waypoints" and --path-from."""
 
 import csv
 import json
@@ -7,9 +7,9 @@ import math
 import pytest
 from cli_helpers import ROOT, run_cli
 
-from bridge import geodesy
-from bridge.config import ConfigError, load
-from bridge.mission import (
+from sim.config import ConfigError, load
+from sim.wire import geodesy
+from sim.wire.mission import (
     CMD_DO_CHANGE_SPEED,
     CMD_NAV_WAYPOINT,
     Mission,

@@ -1,5 +1,5 @@
 """The velocity/current observer (controller/observer.py) on its own, in the bridge and in
-closed loop (sim/observed.py)."""
+closed loop (bridge/observed.py)."""
 
 import math
 from dataclasses import replace
@@ -9,12 +9,12 @@ import pytest
 from mavwire import Wire, heartbeat, telemetry
 
 from bridge import checkpoint
-from bridge.codecs import Attitude, Position
 from bridge.core import BridgeCore, BridgeSettings, VelocitySource
 from bridge.estimation import EstimatorSettings, VelocityEstimator
+from bridge.observed import run_observed
 from controller.observer import ObserverSnapshot, ObserverTuning, VelocityObserver
 from sim.current import DriftingCurrent, TidalCurrent
-from sim.observed import run_observed
+from sim.wire.codecs import Attitude, Position
 
 TRUE_VC = (1.0, -1.0)
 

@@ -19,16 +19,16 @@ from dataclasses import replace
 
 import pytest
 
-from bridge import signing
-from bridge.codecs import Encoder, encode_setpoint
-from bridge.config import DEFAULT_ORIGIN, ConfigError
-from bridge.geodesy import ned_from_geodetic
-from bridge.mav import mavlink, mavutil
 from controller.paths import wrap_angle
+from sim.config import DEFAULT_ORIGIN, ConfigError
 from sim.mavlink_plant import PlantSettings, plant_settings, run_plant
 from sim.plant import Plant
 from sim.runner import Mode
 from sim.runner import run as run_in_process
+from sim.wire import signing
+from sim.wire.codecs import Encoder, encode_setpoint
+from sim.wire.geodesy import ned_from_geodetic
+from sim.wire.mav import mavlink, mavutil
 
 PEER_SYSID, PEER_COMPID = 1, 191
 WALL_LIMIT_S = 20.0  # a safety stop for a hung plant, not a timing assertion

@@ -9,9 +9,9 @@ from mavwire import Wire, heartbeat
 from tlogtools import header, packets, write
 
 from bridge.daemon import bridge_settings
-from bridge.mav import mavlink
 from bridge.replay import replay
 from bridge.sitl import run_sitl
+from sim.wire.mav import mavlink
 
 PAPER = str(ROOT / "configs" / "paper.toml")
 
@@ -50,7 +50,7 @@ def test_check_fails_naming_the_first_differing_sample(sitl_log, tmp_path):
 @pytest.mark.slow
 def test_what_if_replay_reports_how_much_the_setpoints_differ(paper_config, sitl_log):
     _, tlog = sitl_log
-    from bridge.config import load
+    from sim.config import load
     base = replay(config=paper_config, path=str(tlog), settings=bridge_settings(paper_config))
     assert base.comparison()["steps_differing"] == 0
     cfg = load(PAPER, overrides=["controller.K2=[150.0, 150.0, 150.0]"])
@@ -188,7 +188,7 @@ def test_the_running_summary_is_summarize_of_the_rows(paper_config, tmp_path):
 def test_reading_a_tlog_in_chunks_changes_nothing(sitl_log, monkeypatch):
     """The same records with a tiny chunk (every record straddles a refill) as with the
     default; and the damaged-log reasons are unchanged (tested above at default size)."""
-    from bridge import tlog as tl
+    from sim.wire import tlog as tl
     _, log = sitl_log
     ref = [(m.get_type(), getattr(m, "_timestamp", None)) for m in tl.read_tlog(log)]
     monkeypatch.setattr(tl, "_CHUNK", 700)
@@ -204,7 +204,7 @@ def test_replay_memory_does_not_grow_with_the_log(paper_config, tmp_path, monkey
     import tracemalloc
 
     from benchmarks.replay_memory import write_synthetic_log
-    from bridge import tlog as tl
+    from sim.wire import tlog as tl
     monkeypatch.setattr(tl, "_CHUNK", 1 << 15)  # both logs several chunks long
     settings = bridge_settings(paper_config)
     peaks = []

@@ -2,7 +2,7 @@
 
 Each message is packed by one MAVLink instance and parsed by a fresh one, so the test
 covers the wire format (MAVLink 2 payload truncation, float32, int16) as well as the
-mappings of ``bridge.codecs.encode_setpoint`` and ``sim.mavlink_plant.decode_setpoint``.
+mappings of ``sim.wire.codecs.encode_setpoint`` and ``sim.mavlink_plant.decode_setpoint``.
 """
 
 import math
@@ -11,12 +11,12 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bridge.codecs import Encoder, RcMapping, Rejected, encode_setpoint
-from bridge.mav import UINT16_MAX, mavlink
 from sim.mavlink_plant import (
     decode_setpoint,
     wrench_from_normalised,
 )
+from sim.wire.codecs import Encoder, RcMapping, Rejected, encode_setpoint
+from sim.wire.mav import UINT16_MAX, mavlink
 
 SYSID, COMPID = 1, 1
 DEFAULT_RC = RcMapping()

@@ -14,9 +14,9 @@ from mavwire import heartbeat, telemetry
 from peer import BridgeThread, Peer
 from procs import bridge, plant
 
-from bridge import signing
 from bridge.core import BridgeSettings
-from bridge.mav import mavlink, mavutil
+from sim.wire import signing
+from sim.wire.mav import mavlink, mavutil
 
 KEY = bytes(range(32))
 

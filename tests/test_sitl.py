@@ -7,10 +7,10 @@ import pytest
 from cli_helpers import ROOT, run_cli
 from test_bridge_core import _wire_hooks
 
-from bridge.mav import mavutil
 from bridge.output import read_csv
 from bridge.sitl import run_sitl
 from sim.runner import Mode, run
+from sim.wire.mav import mavutil
 
 PAPER = str(ROOT / "configs" / "paper.toml")
 

@@ -3,8 +3,8 @@
 
 from mavwire import Wire, heartbeat, telemetry
 
-from bridge.mav import mavutil
-from bridge.tlog import TlogWriter, read_tlog
+from sim.wire.mav import mavutil
+from sim.wire.tlog import TlogWriter, read_tlog
 
 
 def _log(tmp_path, paper, n=50):

@@ -9,8 +9,8 @@ import pytest
 from mavwire import Wire, telemetry
 
 from bridge.core import BridgeCore, BridgeSettings, VelocitySource
-from bridge.mav import mavlink
 from bridge.vehicle import SupervisorSettings, VehicleSupervisor, firmware_version
+from sim.wire.mav import mavlink
 
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED

@@ -13,8 +13,8 @@ import pytest
 from hostile_peer import is_zero_setpoint
 from hostile_run import bridge_against, wait_steps
 
-from bridge.tlog import TlogWriter, read_tlog
 from bridge.writer import BackgroundWriter
+from sim.wire.tlog import TlogWriter, read_tlog
 
 
 class _SlowCsv:
@@ -46,7 +46,7 @@ def test_a_stalled_disk_drops_and_counts_instead_of_blocking(tmp_path):
 def test_close_writes_everything_queued(tmp_path):
     tlog = TlogWriter(tmp_path / "a.tlog")
     w = BackgroundWriter(tlog=tlog)
-    from bridge.mav import mavlink
+    from sim.wire.mav import mavlink
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
     for k in range(500):
         w.packet(mavlink.MAVLink_heartbeat_message(18, 8, 0, k % 256, 4, 3).pack(mav))

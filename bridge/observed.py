@@ -9,7 +9,7 @@ the controller's measurement the way the bridge does, from one of three sources:
   (this instant's, without latency: the bridge steps when VEL_WATER completes a state);
 * ``ground`` — ν_r ≈ Jᵀ(v_ground − v̂_c) (the bridge's ground source);
 * ``observer`` — ``bridge.estimation.VelocityEstimator``, the bridge's own observer code,
-  fed with the same decoded samples (``bridge.codecs.Attitude``/``Position``) in the
+  fed with the same decoded samples (``sim.wire.codecs.Attitude``/``Position``) in the
   order the plant publishes them: at each control instant the attitude first (which
   triggers the control step), then any GNSS fix delivered by then.
 
@@ -24,15 +24,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bridge.codecs import Attitude, Position
 from bridge.estimation import EstimatorSettings, VelocityEstimator
-from bridge.geodesy import geodetic_from_ned, ned_from_geodetic
 from controller.adaptive import AdaptivePathFollower, Measurement
 from controller.paths import wrap_angle
-
-from .runner import Mode, RunResult, columns, make_row, measurement_of, saturate
-from .scenario import Scenario
-from .sensors import SensorNoise, Sensors
+from sim.runner import Mode, RunResult, columns, make_row, measurement_of, saturate
+from sim.scenario import Scenario
+from sim.sensors import SensorNoise, Sensors
+from sim.wire.codecs import Attitude, Position
+from sim.wire.geodesy import geodetic_from_ned, ned_from_geodetic
 
 SOURCES = ("water", "ground", "observer")
 EXTRA_COLUMNS = ("vc_n", "vc_e", "obs_vc_n", "obs_vc_e", "obs_nu_err", "obs_pos_err")

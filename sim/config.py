@@ -29,7 +29,7 @@ from controller.paths import (
 )
 from sim.scenario import Scenario
 
-from .codecs import RcMapping
+from .wire.codecs import RcMapping
 
 DEFAULT_ORIGIN = (38.7369, -9.1427)  # Lisbon (Instituto Superior Técnico), a harmless default
 
@@ -226,8 +226,8 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
     psec = top.table("path")
     speed = _speed(top.table("speed"))
     path_notes: list[str] = []
-    if psec.data.get("type") == "waypoints":  # a mission file (issue 13): bridge/mission.py
-        from .mission import config_path
+    if psec.data.get("type") == "waypoints":  # a mission file (issue 13): sim/wire/mission.py
+        from .wire.mission import config_path
         path, speed, path_notes = config_path(psec, data.get("origin"), source,
                                               getattr(speed, "v0_m_s", 0.5))
     else:

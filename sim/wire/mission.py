@@ -5,7 +5,7 @@ A mission is a list of :class:`MissionItem` (the fields of MISSION_ITEM_INT, wit
 latitude/longitude in degrees). :func:`mission_path` keeps the items the path needs —
 ``MAV_CMD_NAV_WAYPOINT`` (position) and ``MAV_CMD_DO_CHANGE_SPEED`` (speed from the next
 waypoint on) — converts global positions to local NED about the origin with
-:mod:`bridge.geodesy`, lists every other item as skipped, and builds the spline
+:mod:`sim.wire.geodesy`, lists every other item as skipped, and builds the spline
 (:mod:`controller.spline`), which refuses bad geometry with one clear line.
 """
 
