@@ -7,19 +7,16 @@ line on stderr, never a traceback).
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections.abc import Sequence
 
 from sim import config as config_mod
 
 from .output import human_summary, write_csv, write_json
+from .runs import UsageError, load_config, run_sim  # noqa: F401  (run_sim: the API)
+from .verdict import check_verdict
 
 EXIT_USAGE = 2
-
-
-class UsageError(Exception):
-    """Bad arguments or inputs, reported as one line with exit status 2."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -64,10 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "[bridge] position_source = global), the controller's nu_r from "
                         "this source as in the bridge; without it the controller sees the "
                         "plant's exact state")
-    s.add_argument("--controller", choices=("adaptive", "pid"), default="adaptive",
-                   help="adaptive: the config's controller (default); pid: the baseline of "
-                        "controller/baselines.py, tuned gains (sampled mode; campaigns print "
-                        "this for their pid runs)")
+    _controller_option(s)
     _run_output_options(s, "run.csv", "summary.json")
     _set_option(s)
     _path_from_option(s, mission=False)
@@ -105,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     _set_option(b)
     _path_from_option(b)
     _params_file_option(b)
+    _controller_option(b)
     b.set_defaults(func=_cmd_bridge)
 
     pl = sub.add_parser(
@@ -154,6 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     _set_option(st)
     _path_from_option(st)
     _params_file_option(st)
+    _controller_option(st)
     st.set_defaults(func=_cmd_sitl)
 
     r = sub.add_parser(
@@ -170,7 +166,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--config", required=True, help="scenario file (TOML)")
     _run_output_options(r, "replay.csv", "replay_summary.json")
     r.add_argument("--check", action="store_true",
-                   help="exit 1 unless every recorded setpoint is reproduced exactly")
+                   help="exit 1 unless every recorded setpoint is reproduced exactly (with "
+                        "the controller that recorded them: another controller's setpoints "
+                        "differ, and the verdict says so)")
+    _controller_option(r)
     _set_option(r)
     _bridge_options(r)
     _path_from_option(r, mission=False)
@@ -249,6 +248,16 @@ def _bridge_settings(cfg, args):
                                position_source=args.position_source, vehicle=vehicle)
     except config_mod.ConfigError as exc:
         raise UsageError(str(exc)) from None
+
+
+def _controller_option(p) -> None:
+    from controller.registry import DEFAULT, names
+    p.add_argument("--controller", choices=names(), metavar="NAME",
+                   help=f"the controller ({', '.join(names())}; controller/registry.py): "
+                        "adaptive is the paper's law, oracle the same backstepping given the "
+                        "true current and damping, pid the tuned baseline of "
+                        "controller/baselines.py; overrides [controller] type (default "
+                        f"{DEFAULT})")
 
 
 def _sim_duration_option(p) -> None:
@@ -388,7 +397,7 @@ def _cmd_bridge(args) -> int:
     from .daemon import run_bridge
 
     _check_url(args.connect, "--connect")
-    cfg = _load(args.config, args.set)
+    cfg = load_config(args.config, args.set, args.controller)
     settings = _bridge_settings(cfg, args)
     key = _signing_key(args)
     stop = _stop_on_signals()
@@ -407,7 +416,7 @@ def _cmd_plant(args) -> int:
 
     _check_speedup(args)
     _check_url(args.listen, "--listen")
-    cfg = _load(args.config, args.set)
+    cfg = load_config(args.config, args.set)
     try:
         plant_settings(cfg)
     except config_mod.ConfigError as exc:
@@ -429,7 +438,7 @@ def _cmd_sitl(args) -> int:
     from .sitl import SitlError, run_sitl
 
     _check_speedup(args)
-    cfg = _load(args.config, args.set)
+    cfg = load_config(args.config, args.set, args.controller)
     settings = _bridge_settings(cfg, args)  # the encoder and sources actually used
     _signing_key(args)  # fail early, with exit status 2, on a bad key file
     stop = _stop_on_signals()
@@ -523,88 +532,6 @@ def _check_speedup(args) -> None:
         args.speedup = 1.0
 
 
-def _load(path: str, sets=()):
-    try:
-        return config_mod.load(path, overrides=sets)
-    except config_mod.ConfigError as exc:
-        raise UsageError(str(exc)) from None
-
-
-def run_sim(*, config_path: str, mode: str = "sampled", duration_s: float | None = None,
-            sample_period_s: float | None = None, velocity_source: str | None = None,
-            overrides=(), controller: str = "adaptive") -> tuple[list[str], list[dict], dict]:
-    """Run a scenario in process; return (columns, rows, summary)."""
-    from sim.metrics import summarize
-    from sim.runner import Mode, run
-
-    cfg = _load(config_path, overrides)
-    sc = cfg.scenario
-    if controller == "pid":
-        if mode != "sampled" or sample_period_s is not None:
-            raise UsageError("--controller pid runs in sampled mode at the config's "
-                             "sample period only")
-        from sim.runner import pid_summary
-        rows, summary = pid_summary(sc, duration_s)
-        summary.update(mode=mode, control_rate_hz=sc.control_rate_hz,
-                       plant_rate_hz=sc.plant_rate_hz, config=config_path)
-        return list(rows[0]), rows, summary
-    try:
-        if velocity_source is None:
-            res = run(sc, mode=Mode(mode), duration_s=duration_s,
-                      sample_period_s=sample_period_s)
-        else:
-            if mode != "sampled":
-                raise UsageError("--velocity-source needs --mode sampled")
-            res = _run_through_sensors(cfg, velocity_source, duration_s, sample_period_s)
-    except ValueError as exc:
-        raise UsageError(f"{config_path}: {exc}") from None
-    vc_true = sc.plant.current_at(res.rows[-1]["t"]) if res.rows else sc.current_ned
-    summary = summarize(res.rows, sc.model.unknown_names, current_ned=vc_true,
-                        phi_u_true=sc.phi_u_true)
-    summary.update(mode=mode, wall_s=res.wall_s, control_rate_hz=sc.control_rate_hz,
-                   plant_rate_hz=sc.plant_rate_hz, config=config_path,
-                   overrides=list(overrides))
-    est = getattr(res, "estimator", None)
-    if velocity_source is not None:
-        summary["velocity_source"] = velocity_source
-    if est is not None:
-        summary["observer"] = est.counters()
-        last = res.rows[-1]
-        if last.get("obs_vc_n") is not None:
-            summary["observer"]["vc_err_m_s"] = math.hypot(last["obs_vc_n"] - vc_true[0],
-                                                           last["obs_vc_e"] - vc_true[1])
-    return list(res.columns), res.rows, summary
-
-
-def _run_through_sensors(cfg, source: str, duration_s, sample_period_s):
-    """bridge.observed with the config's [plant] sensors and GNSS, [observer] and [bridge]."""
-    from bridge.observed import GnssModel, run_observed
-    from sim.config import DEFAULT_ORIGIN
-    from sim.mavlink_plant import plant_settings
-
-    from .core import PositionSource
-    from .estimation import estimator_settings
-
-    try:
-        ps = plant_settings(cfg)
-        bs = _bridge_settings_of(cfg)
-        est = estimator_settings(cfg)
-    except config_mod.ConfigError as exc:
-        raise UsageError(str(exc)) from None
-    sc = cfg.scenario
-    gnss = GnssModel(rate_hz=ps.gnss_hz or sc.control_rate_hz, latency_s=ps.gnss_latency_s,
-                     quantised=bs.position_source is PositionSource.GLOBAL,
-                     origin=cfg.origin or DEFAULT_ORIGIN)
-    return run_observed(sc, source=source, noise=ps.noise, gnss=gnss, estimator=est,
-                        seed=ps.seed, duration_s=duration_s, sample_period_s=sample_period_s)
-
-
-def _bridge_settings_of(cfg):
-    from .daemon import bridge_settings
-
-    return bridge_settings(cfg)
-
-
 def _cmd_sim(args) -> int:
     cols, rows, summary = run_sim(config_path=args.config, mode=args.mode,
                                   duration_s=args.duration, sample_period_s=args.sample_period,
@@ -614,9 +541,8 @@ def _cmd_sim(args) -> int:
     write_json(args.summary, summary)
     print(human_summary(summary))
     print(f"wrote {args.out} ({len(rows)} rows) and {args.summary}")
-    if args.report and args.controller != "adaptive":
-        raise UsageError("--report draws the adaptive controller's runs only")
-    _maybe_report(args.report, rows, cols, summary, _load(args.config, args.set),
+    _maybe_report(args.report, rows, cols, summary,
+                  load_config(args.config, args.set, args.controller),
                   "vesselguide sim")
     return 0
 
@@ -643,7 +569,7 @@ def _cmd_replay(args) -> int:
     from .output import CsvRowStream
     from .replay import ReplayInputError, replay, tty_progress
 
-    cfg = _load(args.config, args.set)
+    cfg = load_config(args.config, args.set, args.controller)
     settings = _bridge_settings(cfg, args)
     t0 = time.perf_counter()
     # streamed: rows go to the CSV as they are made (written atomically at the end)
@@ -689,18 +615,13 @@ def _cmd_replay(args) -> int:
     print(f"wrote {args.out} ({res.n_rows} rows) and {args.summary}")
     _maybe_report(args.report, res.rows, res.columns, summary, cfg, f"replay of {args.log}")
     if args.check:
-        if not cmp["steps_recorded"]:
-            print("vesselguide replay: --check: no recorded setpoints in the log", file=sys.stderr)
-            return 1
-        if cmp["steps_differing"] or cmp["steps_compared"] < cmp["steps_recorded"]:
-            first = cmp["first_difference"]
-            where = (f"first at t = {first['t_s']:.3f} s: computed {first['computed']}, "
-                     f"recorded {first['recorded']}" if first else
-                     f"{cmp['steps_recorded'] - cmp['steps_compared']} recorded steps were "
-                     "not reproduced")
-            print(f"vesselguide replay: --check failed: {where}", file=sys.stderr)
-            return 1
-        print(f"check: all {cmp['steps_compared']} recorded setpoints reproduced exactly")
+        rc, out, err = check_verdict(cmp, cfg.scenario.controller_type,
+                                     load_config(args.config, args.set).scenario.controller_type)
+        for line in out:
+            print(line)
+        for line in err:
+            print(line, file=sys.stderr)
+        return rc
     return 0
 
 
@@ -725,7 +646,7 @@ def _report_config(args, summary: dict | None, summary_path: str | None):
     from pathlib import Path
 
     if args.config:
-        return _load(args.config)
+        return load_config(args.config)
     named = summary.get("config") if summary else None
     if isinstance(named, str) and named:
         sets = [x for x in summary.get("overrides") or [] if isinstance(x, str)]
@@ -736,7 +657,7 @@ def _report_config(args, summary: dict | None, summary_path: str | None):
             if cand.is_file():
                 print(f"vesselguide report: config {cand} (recorded in {summary_path})"
                       + (f" with --set {' '.join(sets)}" if sets else ""), file=sys.stderr)
-                return _load(str(cand), sets)
+                return load_config(str(cand), sets)
         print(f"vesselguide report: {summary_path} names the config {named}, which is not "
               "there: the figures lack the whole path, the true current and the relative "
               "parameter errors (give --config)", file=sys.stderr)

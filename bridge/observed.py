@@ -25,9 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from bridge.estimation import EstimatorSettings, VelocityEstimator
-from controller.adaptive import AdaptivePathFollower, Measurement
+from controller.adaptive import Measurement
+from controller.interface import Estimates, named
 from controller.paths import wrap_angle
-from sim.runner import Mode, RunResult, columns, make_row, measurement_of, saturate
+from sim.runner import Mode, RunResult, columns, make_row, measurement_of, resolve, saturate
 from sim.scenario import Scenario
 from sim.sensors import SensorNoise, Sensors
 from sim.wire.codecs import Attitude, Position
@@ -66,7 +67,7 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
                  noise: SensorNoise | None = None, gnss: GnssModel | None = None,
                  estimator: EstimatorSettings | None = None, seed: int = 1,
                  duration_s: float | None = None, sample_period_s: float | None = None,
-                 controller_override=None, state0=None) -> RunResult:
+                 controller_override=None, state0=None, controller=None) -> RunResult:
     """Run the closed loop through sensors; rows as ``sim.runner`` plus EXTRA_COLUMNS
     (the true current, the observer's current, |ν̂_r − ν_r| and |η̂ − η| in position).
 
@@ -84,8 +85,8 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
 
     t_wall = _time.perf_counter()
     sc = scenario
-    ctrl = controller_override or sc.controller
-    state = state0 if state0 is not None else sc.initial_controller_state
+    ctrl = resolve(sc, controller, controller_override)  # a controller.interface.Controller
+    state = state0 if state0 is not None else ctrl.initial_state()
     T = sc.duration_s if duration_s is None else float(duration_s)
     Ts = sc.sample_period_s if sample_period_s is None else float(sample_period_s)
     rate = sc.control_rate_hz
@@ -96,10 +97,11 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
     delay_steps = math.ceil(gnss.latency_s * rate - 1e-9)
     plant = sc.plant
     sensors = Sensors(plant, noise, np.random.default_rng(seed))
-    adaptive = isinstance(ctrl, AdaptivePathFollower)
+    adaptive = ctrl.estimates(state) is not None  # a controller with v̂_c and φ̂
     # the observer starts from the scenario's initial estimates (v̂_c, φ̂) whatever the
     # controller (the PID baseline has none of its own)
-    est_state = state if adaptive_state(state) else sc.initial_controller_state
+    x0 = sc.initial_controller_state
+    est_state = ctrl.estimates(state) if adaptive else Estimates(x0.vc_hat, x0.phi_hat)
     est = (VelocityEstimator(sc.model, estimator, est_state) if source == "observer"
            else None)
     n_sub = sc.plant_steps_per_control
@@ -130,7 +132,7 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
         meas = None
         if est is not None:
             if est.add(att):
-                meas = est.measurement(t_us, state if adaptive else est_state)
+                meas = est.measurement(t_us, ctrl.estimates(state) if adaptive else est_state)
         else:  # the bridge steps once VEL_WATER, published last, completes the state
             if arrived:
                 last_fix = arrived[-1]
@@ -138,7 +140,7 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
                 if source == "water":
                     nu = (rd.u_r_m_s, rd.v_r_m_s, rd.yaw_rate_rad_s)
                 else:
-                    vc = state.vc_hat if adaptive else (0.0, 0.0)
+                    vc = ctrl.estimates(state).vc_hat if adaptive else (0.0, 0.0)
                     c, s = math.cos(att.yaw_rad), math.sin(att.yaw_rad)
                     dn, de = last_fix.v_north_m_s - vc[0], last_fix.v_east_m_s - vc[1]
                     nu = (c * dn + s * de, -s * dn + c * de, att.yaw_rate_rad_s)
@@ -175,9 +177,8 @@ def adaptive_state(state) -> bool:
 def _row(sc, ctrl, adaptive, t, xp, state, tau, sat, est, plant) -> dict:
     true_meas = measurement_of(xp)
     if adaptive:
-        xc = state.as_tuple()
-        diag = ctrl.evaluate(xc, true_meas).diagnostics
-        row = make_row(sc, t, xp, xc, tau, diag, sat, None)
+        diag = ctrl.evaluate(state, true_meas).diagnostics
+        row = make_row(sc, t, xp, named(ctrl, state), tau, diag, sat, None)
     else:  # another controller: the truth's errors about its γ
         p = ctrl.path.evaluate(state.gamma)
         row = {c: math.nan for c in columns(sc.model.unknown_names)}

@@ -27,6 +27,8 @@ from controller.paths import (
     nearest_gamma,
     period,
 )
+from controller.registry import DEFAULT as DEFAULT_CONTROLLER
+from controller.registry import names as controller_names
 from sim.scenario import Scenario
 
 from .wire.codecs import RcMapping
@@ -284,6 +286,7 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
     else:
         raise csec.fail("gamma0_m", f"must be a number or \"nearest\", got {g0!r}")
     rate = csec.number("rate_hz", 20.0, positive=True)
+    ctype = csec.string("type", DEFAULT_CONTROLLER, controller_names())
     csec.finish()
 
     sim = top.table("simulation", {})
@@ -295,7 +298,7 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
             plant_rate_hz=sim.number("plant_rate_hz", 100.0, positive=True),
             duration_s=sim.number("duration_s", 600.0, positive=True),
             sample_period_s=sim.number("sample_period_s", 1.0, positive=True),
-            current_model=current_model,
+            current_model=current_model, controller_type=ctype,
         )
         scenario.plant_steps_per_control  # noqa: B018  (validates the rate ratio)
     except ValueError as exc:

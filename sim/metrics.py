@@ -36,8 +36,12 @@ def summarize(rows: Sequence[dict], unknown_names: Sequence[str], *,
     t = [r["t"] for r in rows]
     pos = [r["pos_err"] for r in rows]
     last = rows[-1]
-    vc_hat = [last["vc_hat_n"], last["vc_hat_e"]]
-    phi_hat = {n: last[f"phi_hat_{n}"] for n in unknown_names}
+    # a controller without estimates (a PID) has None in these columns: None here too
+    vc_hat = ([last["vc_hat_n"], last["vc_hat_e"]] if last.get("vc_hat_n") is not None
+              else None)
+    phi_hat = ({n: last[f"phi_hat_{n}"] for n in unknown_names}
+               if all(last.get(f"phi_hat_{n}") is not None for n in unknown_names)
+               and vc_hat is not None else None)
     out: dict = {
         "duration_s": t[-1] - t[0],
         "final_pos_err_m": last["pos_err"],
@@ -57,9 +61,9 @@ def summarize(rows: Sequence[dict], unknown_names: Sequence[str], *,
         "saturated_fraction": sum(r.get("saturated") or 0.0 for r in rows) / len(rows),
         "control_effort": control_effort(rows),
     }
-    if current_ned is not None:
+    if current_ned is not None and vc_hat is not None:
         out["vc_err_m_s"] = math.hypot(current_ned[0] - vc_hat[0], current_ned[1] - vc_hat[1])
-    if phi_u_true is not None:
+    if phi_u_true is not None and phi_hat is not None:
         out["phi_rel_err_pct"] = {
             n: 100.0 * (true - phi_hat[n]) / true if true != 0.0 else None
             for n, true in zip(unknown_names, phi_u_true, strict=True)

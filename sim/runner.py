@@ -20,9 +20,11 @@ from enum import StrEnum
 
 import numpy as np
 
-from controller.adaptive import FILTER_STATES, Diagnostics, Measurement, dissipation
+from controller.adaptive import Measurement
+from controller.interface import Controller, named
 from controller.model import saturate as model_saturate
 from controller.paths import wrap_angle
+from controller.registry import adaptive_fields, as_controller, build
 
 from .scenario import Scenario
 
@@ -52,23 +54,30 @@ def saturate(tau: Vec3, tau_max: Vec3) -> tuple[Vec3, bool]:
     return out, any(clipped)
 
 
-def make_row(scenario: Scenario, t: float, xp: Sequence[float], xc: Sequence[float],
-             tau: Vec3, diag: Diagnostics, saturated: bool,
-             V4: float | None) -> dict[str, float | None]:
-    """One output row from the plant truth ``xp``, controller state ``xc`` and τ applied."""
+def make_row(scenario: Scenario, t: float, xp: Sequence[float], xc, tau: Vec3, diag,
+             saturated: bool, V4: float | None) -> dict[str, float | None]:
+    """One output row from the plant truth ``xp``, the controller's state and τ applied.
+
+    ``xc`` is the state as named fields (:func:`controller.interface.named`), or the
+    adaptive controller's flat layout (``ControllerState.as_tuple``). A column the
+    controller has no field for (v̂_c and φ̂ of a PID) is None, as is ``V4`` without one.
+    """
+    if not isinstance(xc, dict):
+        xc = dict(zip((f.name for f in adaptive_fields(scenario.model.unknown_names)), xc,
+                      strict=True))
     p = diag.path
     row: dict[str, float | None] = {
         "t": t, "x": xp[0], "y": xp[1], "psi": wrap_angle(xp[2]),
         "u_r": xp[3], "v_r": xp[4], "r": xp[5],
-        "gamma": xc[0], "gamma_dot": xc[1], "x_d": p.x, "y_d": p.y, "psi_d": p.psi,
+        "gamma": xc["gamma"], "gamma_dot": xc["gamma_dot"], "x_d": p.x, "y_d": p.y,
+        "psi_d": p.psi,
         "pos_err": diag.pos_err_m, "heading_err": diag.heading_err_rad, "zeta": diag.zeta,
-        "vc_hat_n": xc[2], "vc_hat_e": xc[3],
+        "vc_hat_n": xc.get("vc_hat_n"), "vc_hat_e": xc.get("vc_hat_e"),
         "tau_u": tau[0], "tau_v": tau[1], "tau_r": tau[2],
         "V4": V4, "saturated": float(saturated),
     }
-    names = scenario.model.unknown_names
-    for name, val in zip(names, xc[4:4 + len(names)], strict=True):
-        row[f"phi_hat_{name}"] = val
+    for name in scenario.model.unknown_names:
+        row[f"phi_hat_{name}"] = xc.get(f"phi_hat_{name}")
     return {k: (None if v is None else float(v)) for k, v in row.items()}
 
 
@@ -86,17 +95,23 @@ class RunResult:
     saturated_steps: int = 0
     control_steps: int = 0
     dissipation: list[float] = field(default_factory=list)  # ∫ −V̇4 dt at each row (continuous)
+    controller: str = "adaptive"  # the registry name (controller.registry) of the run's
 
 
 def run(scenario: Scenario, *, mode: Mode = Mode.SAMPLED, duration_s: float | None = None,
         sample_period_s: float | None = None, rtol: float = 1e-10, atol: float = 1e-10,
         controller_override=None, truth_known: bool = True,
         tau_hook: Callable[[float, Vec3], Vec3] | None = None,
-        sensor_hook: Callable[[Measurement], Measurement] | None = None) -> RunResult:
+        sensor_hook: Callable[[Measurement], Measurement] | None = None,
+        controller: str | Controller | None = None) -> RunResult:
     """Run the closed loop and return one row per output sample.
 
-    ``controller_override`` replaces the scenario's controller (same state layout), e.g.
-    ``scenario.controller.without_adaptation()``. ``truth_known`` fills the V4 column.
+    ``controller``: a registry name (``controller.registry``) or a
+    :class:`~controller.interface.Controller`; default the scenario's ``controller_type``.
+    ``controller_override`` replaces the scenario's controller, started from the
+    scenario's initial state, e.g. ``scenario.controller.without_adaptation()``.
+    ``truth_known`` fills the V4 column (controllers with a Lyapunov function only).
+    The continuous mode needs a controller with a continuous-time derivative.
     Sampled mode only: ``sensor_hook`` maps the true measurement to what the controller
     sees, ``tau_hook(t, τ)`` the commanded wrench to what the actuators get (both e.g. to
     model the float32 and integer fields of MAVLink).
@@ -105,20 +120,32 @@ def run(scenario: Scenario, *, mode: Mode = Mode.SAMPLED, duration_s: float | No
     Ts = scenario.sample_period_s if sample_period_s is None else float(sample_period_s)
     if not (T > 0 and Ts > 0):
         raise ValueError("duration and sample period must be positive")
-    ctrl = controller_override or scenario.controller
+    ctrl = resolve(scenario, controller, controller_override)
     t0 = time.perf_counter()
     if Mode(mode) is Mode.CONTINUOUS:
         res = _run_continuous(scenario, ctrl, T, Ts, rtol, atol, truth_known)
     else:
         res = _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook, sensor_hook)
     res.wall_s = time.perf_counter() - t0
+    res.controller = ctrl.name
     return res
+
+
+def resolve(scenario: Scenario, controller=None, controller_override=None) -> Controller:
+    """The :class:`Controller` a run uses (see :func:`run`)."""
+    if controller_override is not None:
+        return as_controller(controller_override, scenario)
+    if controller is None:
+        controller = getattr(scenario, "controller_type", "adaptive")
+    if isinstance(controller, str):
+        return build(controller, scenario)
+    return as_controller(controller, scenario)
 
 
 def _V4(scenario, ctrl, xc, meas, truth_known):
     if not truth_known:
         return None
-    return ctrl.lyapunov_V4(xc, meas, scenario.current_ned, scenario.phi_u_true)
+    return ctrl.lyapunov(xc, meas, scenario.current_ned, scenario.phi_u_true)
 
 
 def samples_per_row(scenario: Scenario, sample_period_s: float) -> int:
@@ -132,7 +159,8 @@ def samples_per_row(scenario: Scenario, sample_period_s: float) -> int:
 def sampled_steps(scenario: Scenario, ctrl, state0, duration_s: float, *,
                   tau_hook: Callable[[float, Vec3], Vec3] | None = None,
                   sensor_hook: Callable[[Measurement], Measurement] | None = None):
-    """The sampled loop, for any controller with ``step(state, meas, dt)``.
+    """The sampled loop, for any controller with ``step(state, meas, dt)`` (a
+    :class:`~controller.interface.Controller`, or a bare law such as PIDPathTracker).
 
     Plant RK4 at the scenario's plant rate, the controller at its own rate, zero-order
     hold on τ, saturation at ``tau_max``. Yields ``(k, t, xp, state, meas, tau, saturated,
@@ -170,13 +198,13 @@ def _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook, sensor_hook) -> R
     rows = []
     sat_count = 0
     for k, t, xp, state, meas, tau, sat, diag in sampled_steps(
-            scenario, ctrl, scenario.initial_controller_state, T, tau_hook=tau_hook,
+            scenario, ctrl, ctrl.initial_state(), T, tau_hook=tau_hook,
             sensor_hook=sensor_hook):
         if k % per_sample == 0:
-            xc = state.as_tuple()
+            xc = ctrl.flatten(state)
             if sensor_hook is not None:  # rows report errors of the truth, not of the sensors
-                diag = ctrl.evaluate(xc, meas).diagnostics
-            rows.append(make_row(scenario, t, xp, xc, tau, diag, sat,
+                diag = ctrl.evaluate(state, meas).diagnostics
+            rows.append(make_row(scenario, t, xp, named(ctrl, state), tau, diag, sat,
                                  _V4(scenario, ctrl, xc, meas, truth_known)))
         if k < n_steps:
             sat_count += sat
@@ -185,18 +213,22 @@ def _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook, sensor_hook) -> R
 
 
 def closed_loop_rhs(scenario: Scenario, ctrl) -> Callable:
-    """f(t, y) of the continuous closed loop, y = (plant 6, controller 4+n_u, ∫ −V̇4 dt)."""
+    """f(t, y) of the continuous closed loop, y = (plant 6, controller state, ∫ −V̇4 dt)."""
+    ctrl = as_controller(ctrl, scenario)
+    if not ctrl.has_derivative:
+        raise ValueError(f"controller {ctrl.name} has no continuous-time form: "
+                         "use the sampled mode")
     plant = scenario.plant
     tau_max = scenario.model.tau_max
-    n_c = 4 + FILTER_STATES + len(scenario.model.unknown_names)  # ControllerState.as_tuple
+    n_c = len(ctrl.state_fields)
 
     def rhs(_t, y):
         xp = y[:6]
         xc = y[6:6 + n_c]
-        ev = ctrl.evaluate(xc, measurement_of(xp))
+        ev = ctrl.derivative(xc, measurement_of(xp))
         tau, _ = saturate(ev.tau, tau_max)
         dp = plant.derivative(xp, tau)
-        return [*dp, *ev.state_dot, dissipation(ctrl.gains, ev.diagnostics)]
+        return [*dp, *ev.state_dot, ctrl.dissipation(ev.diagnostics)]
 
     return rhs
 
@@ -207,9 +239,10 @@ def _run_continuous(scenario, ctrl, T, Ts, rtol, atol, truth_known) -> RunResult
     from scipy.integrate import solve_ivp
 
     tau_max = scenario.model.tau_max
-    n_c = 4 + FILTER_STATES + len(scenario.model.unknown_names)
     rhs = closed_loop_rhs(scenario, ctrl)
-    y0 = [*scenario.initial_plant_state, *scenario.initial_controller_state.as_tuple(), 0.0]
+    n_c = len(ctrl.state_fields)
+    names = tuple(f.name for f in ctrl.state_fields)
+    y0 = [*scenario.initial_plant_state, *ctrl.flatten(ctrl.initial_state()), 0.0]
     n = int(math.floor(T / Ts + 1e-9))
     t_eval = np.arange(n + 1) * Ts
     sol = solve_ivp(rhs, (0.0, t_eval[-1]), y0, method="DOP853", t_eval=t_eval,
@@ -222,45 +255,29 @@ def _run_continuous(scenario, ctrl, T, Ts, rtol, atol, truth_known) -> RunResult
         y = sol.y[:, i]
         xp, xc = tuple(y[:6]), tuple(y[6:6 + n_c])
         meas = measurement_of(xp)
-        ev = ctrl.evaluate(xc, meas)
+        ev = ctrl.derivative(xc, meas)
         tau, sat = saturate(ev.tau, tau_max)
         sat_count += sat
-        rows.append(make_row(scenario, float(t), xp, xc, tau, ev.diagnostics, sat,
-                             _V4(scenario, ctrl, xc, meas, truth_known)))
+        rows.append(make_row(scenario, float(t), xp, dict(zip(names, xc, strict=True)), tau,
+                             ev.diagnostics, sat, _V4(scenario, ctrl, xc, meas, truth_known)))
         diss.append(float(y[-1]))
     return RunResult(Mode.CONTINUOUS, rows, cols, 0.0, sat_count, len(rows), diss)
 
 
 def pid_summary(scenario, duration_s: float | None = None) -> tuple[list[dict], dict]:
-    """Rows and summary of the PID baseline on a scenario (sampled loop of sim.runner)."""
-    from controller.baselines import PIDPathTracker, tuned_gains
-    from sim.metrics import control_effort, rms_last, time_to_converge
+    """Rows and summary of the PID baseline on a scenario (sampled loop, registry ``pid``)."""
+    return controller_summary(scenario, "pid", duration_s)
 
-    c = scenario.controller
-    pid = PIDPathTracker(scenario.model, c.path, c.speed, tuned_gains(scenario.model))
-    T = scenario.duration_s if duration_s is None else float(duration_s)
-    per = samples_per_row(scenario, scenario.sample_period_s)
-    rows = []
-    state0 = pid.initial_state(scenario.initial_controller_state.gamma)
-    for k, t, xp, state, _meas, tau, sat, diag in sampled_steps(scenario, pid, state0, T):
-        if k % per == 0:
-            rows.append({"t": t, "x": xp[0], "y": xp[1], "x_d": diag.path.x,
-                         "y_d": diag.path.y, "pos_err": diag.pos_err_m,
-                         "heading_err": diag.heading_err_rad, "gamma": state.gamma,
-                         "tau_u": tau[0], "tau_v": tau[1], "tau_r": tau[2],
-                         "saturated": float(sat)})
-    t = [r["t"] for r in rows]
-    pos = [r["pos_err"] for r in rows]
-    summary = {
-        "duration_s": t[-1] - t[0], "final_pos_err_m": pos[-1],
-        "final_heading_err_rad": rows[-1]["heading_err"],
-        "t_converge_s": time_to_converge(t, pos),
-        "rms_pos_err_last_100s_m": rms_last(t, pos, 100.0),
-        "max_pos_err_last_100s_m": max(e for ti, e in zip(t, pos, strict=True)
-                                       if ti >= t[-1] - 100.0 - 1e-9),
-        "vc_hat": None, "vc_err_m_s": None, "phi_hat": None, "phi_rel_err_pct": None,
-        "max_abs_tau": [max(abs(r[k]) for r in rows) for k in ("tau_u", "tau_v", "tau_r")],
-        "saturated_fraction": sum(r["saturated"] for r in rows) / len(rows),
-        "control_effort": control_effort(rows), "controller": "pid",
-    }
-    return rows, summary
+
+def controller_summary(scenario, controller: str, duration_s: float | None = None
+                       ) -> tuple[list[dict], dict]:
+    """Rows and summary (sim.metrics.summarize, V4 not computed) of a sampled run of the
+    registry's ``controller`` on a scenario; the summary names the controller."""
+    from sim.metrics import summarize
+
+    res = run(scenario, mode=Mode.SAMPLED, duration_s=duration_s, truth_known=False,
+              controller=controller)
+    summary = summarize(res.rows, scenario.model.unknown_names,
+                        current_ned=scenario.current_ned, phi_u_true=scenario.phi_u_true)
+    summary["controller"] = res.controller
+    return res.rows, summary

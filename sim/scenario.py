@@ -33,6 +33,10 @@ class Scenario:
     #: a time-varying current (sim.current); None: the constant ``current_ned``, which
     #: is then v_c(0)
     current_model: CurrentModel | None = None
+    #: which controller drives the vessel (a name of controller.registry; ``controller``
+    #: above is the configured adaptive law, which also carries the path, speed and gains
+    #: every controller follows)
+    controller_type: str = "adaptive"
 
     def __post_init__(self) -> None:
         for name in ("control_rate_hz", "plant_rate_hz", "duration_s", "sample_period_s"):

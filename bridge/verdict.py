@@ -1,0 +1,35 @@
+"""The ``replay --check`` verdict: did the replay reproduce the recorded setpoints?
+
+Pure: the replay's comparison (:meth:`bridge.replay.ReplayResult.comparison`) in, an
+exit status and the lines to print out. A log holds no record of which controller flew
+it; a replay with another controller is compared all the same, and a difference is
+reported as what it then is: a different controller, not a broken decode path.
+"""
+
+from __future__ import annotations
+
+
+def check_verdict(cmp: dict, controller: str | None = None,
+                  config_controller: str | None = None) -> tuple[int, list[str], list[str]]:
+    """(exit status, lines for stdout, lines for stderr) of ``replay --check``.
+
+    ``controller`` is the controller the replay ran; ``config_controller`` the config's
+    ``[controller] type`` (the one a bridge started from that config flies)."""
+    if not cmp["steps_recorded"]:
+        return 1, [], ["vesselguide replay: --check: no recorded setpoints in the log"]
+    other = controller is not None and config_controller is not None and (
+        controller != config_controller)
+    if cmp["steps_differing"] or cmp["steps_compared"] < cmp["steps_recorded"]:
+        first = cmp["first_difference"]
+        where = (f"first at t = {first['t_s']:.3f} s: computed {first['computed']}, "
+                 f"recorded {first['recorded']}" if first else
+                 f"{cmp['steps_recorded'] - cmp['steps_compared']} recorded steps were "
+                 "not reproduced")
+        err = [f"vesselguide replay: --check failed: {where}"]
+        if other:
+            err.append(f"vesselguide replay: --check compares with the recording, but this "
+                       f"replay ran controller {controller} (--controller) and the config's "
+                       f"is {config_controller}: setpoints of another controller differ by "
+                       "design; --check applies to a replay with the recording's controller")
+        return 1, [], err
+    return 0, [f"check: all {cmp['steps_compared']} recorded setpoints reproduced exactly"], []

@@ -1,0 +1,361 @@
+"""The controllers by name, and the adapters that give each the :class:`Controller` face.
+
+Pure maths. :data:`REGISTRY` maps a name to a builder taking a scenario (duck-typed:
+``controller`` — the configured :class:`~controller.adaptive.AdaptivePathFollower`, which
+carries the path, speed and gains —, ``initial_controller_state``, ``model``,
+``current_ned``): the one place where a name becomes a controller. The command line's
+``--controller`` choices and ``[controller] type`` are derived from it.
+
+* ``adaptive`` — the paper's law (15, 21, 24) as configured;
+* ``oracle`` — the same backstepping without adaptation (Σ = 0, Γ = 0), its estimates
+  set to the true current and damping: what the adaptive law converges to;
+* ``pid`` — :class:`controller.baselines.PIDPathTracker` with its tuned gains.
+
+:class:`AdaptiveController` calls :class:`~controller.adaptive.AdaptivePathFollower`'s
+own methods, so runs through it are bit-identical to runs through the law itself.
+:class:`TrackerController` wraps any tracker with PIDPathTracker's duck-typed API
+(``initial_state(gamma0)``, ``evaluate(state, meas) -> (tau, diag)``,
+``step(state, meas, dt) -> (tau, next_state, diag)``, a state with ``gamma``,
+``gamma_dot`` and ``as_tuple()``), so a new one is a builder and one registry entry.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from .adaptive import AdaptivePathFollower, ControllerState, Measurement, dissipation
+from .interface import Controller, Estimates, Evaluated, Needs, StateField
+from .paths import nearest_gamma
+from .recovery import diverged as adaptive_diverged
+from .recovery import gamma_window
+from .recovery import reseat as adaptive_reseat
+
+Vec3 = tuple[float, float, float]
+_AXES = ("u", "v", "r")
+
+
+def adaptive_fields(unknown_names: Sequence[str]) -> tuple[StateField, ...]:
+    """The layout of :meth:`ControllerState.as_tuple`, named (the CSV column names)."""
+    return (StateField("gamma", "m"), StateField("gamma_dot", "m/s"),
+            StateField("vc_hat_n", "m/s"), StateField("vc_hat_e", "m/s"),
+            *(StateField(f"phi_hat_{n}", "SI (coefficient)") for n in unknown_names),
+            StateField("xi_u", "m"), StateField("xi_v", "m"), StateField("xi_r", "rad"),
+            StateField("chi_u", "m/s"), StateField("chi_v", "m/s"),
+            StateField("chi_r", "rad/s"))
+
+
+@dataclass(frozen=True)
+class AdaptiveController:
+    """:class:`AdaptivePathFollower` (``law``) as a :class:`Controller`."""
+
+    law: AdaptivePathFollower
+    initial: ControllerState
+    name: str = "adaptive"
+    needs: Needs = Needs()
+    has_derivative: bool = True
+    state_fields: tuple[StateField, ...] = field(init=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "state_fields", adaptive_fields(self.law.model.unknown_names))
+
+    @property
+    def model(self):
+        return self.law.model
+
+    @property
+    def path(self):
+        return self.law.path
+
+    @property
+    def speed(self):
+        return self.law.speed
+
+    @property
+    def gains(self):
+        return self.law.gains
+
+    def initial_state(self) -> ControllerState:
+        return self.initial
+
+    def evaluate(self, state: ControllerState, meas: Measurement,
+                 adapt: bool = True) -> Evaluated:
+        ev = self.law.evaluate(state.as_tuple(), meas, adapt)
+        return Evaluated(ev.tau, ev.diagnostics, ev.state_dot)
+
+    def advance(self, state, meas, dt, adapt=True, aux=None) -> ControllerState:
+        return self.law.advance(state, meas, dt, adapt, aux)
+
+    def step(self, state, meas, dt, adapt=True):
+        return self.law.step(state, meas, dt, adapt)
+
+    def derivative(self, x, meas):
+        """The law's :meth:`~AdaptivePathFollower.evaluate` on the flat state: τ, the
+        state derivative and the diagnostics."""
+        return self.law.evaluate(x, meas)
+
+    def dissipation(self, diag) -> float | None:
+        return dissipation(self.law.gains, diag)
+
+    def flatten(self, state: ControllerState) -> tuple[float, ...]:
+        return state.as_tuple()
+
+    def unflatten(self, x: Sequence[float]) -> ControllerState:
+        return ControllerState.from_sequence(x)
+
+    def estimates(self, state: ControllerState) -> Estimates:
+        return Estimates(state.vc_hat, state.phi_hat)
+
+    def with_estimates(self, state: ControllerState, est: Estimates) -> ControllerState:
+        return state._replace(vc_hat=tuple(est.vc_hat), phi_hat=tuple(est.phi_hat))
+
+    def boxes(self) -> tuple[tuple[int, float, float], ...]:
+        b = self.law.vc_hat_max_m_s
+        return ((2, -b, b), (3, -b, b),
+                *((4 + j, lo, hi) for j, (lo, hi) in enumerate(self.law.phi_hat_bounds)))
+
+    def diverged(self, state) -> str | None:
+        return adaptive_diverged(self.law, state.as_tuple())
+
+    def reseat(self, state, north_m, east_m, fallback) -> ControllerState:
+        return adaptive_reseat(self.law, state, north_m, east_m, fallback)
+
+    def at_path_point(self, state, gamma: float, gamma_dot: float) -> ControllerState:
+        return state._replace(gamma=gamma, gamma_dot=gamma_dot)
+
+    def lyapunov(self, x, meas, vc_true, phi_u_true) -> float | None:
+        """V4 (22) on the flat state ``x``."""
+        return self.law.lyapunov_V4(x, meas, vc_true, phi_u_true)
+
+    def retuned(self, **changes) -> AdaptiveController:
+        """The same controller with fields of the law replaced (path, speed, gains,
+        vc_hat_max_m_s): a ground station's live parameters."""
+        return replace(self, law=replace(self.law, **changes))
+
+
+def _scalar(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def tracker_fields(state) -> tuple[StateField, ...]:
+    """Names of a tracker state's numbers from its fields (a dataclass or NamedTuple):
+    a number keeps its name, a tuple of three becomes ``name_u``, ``name_v``, ``name_r``,
+    another tuple ``name_0`` …; units SI (γ [m], γ̇ [m/s])."""
+    if dataclasses.is_dataclass(state):
+        items = [(f.name, getattr(state, f.name)) for f in dataclasses.fields(state)]
+    else:
+        items = list(state._asdict().items())
+    units = {"gamma": "m", "gamma_dot": "m/s"}
+    out = []
+    for name, v in items:
+        if _scalar(v):
+            out.append(StateField(name, units.get(name, "SI")))
+        else:
+            sub = _AXES if len(v) == 3 else tuple(str(i) for i in range(len(v)))
+            out += [StateField(f"{name}_{s}", "SI") for s in sub]
+    if tuple(f.name for f in out[:2]) != ("gamma", "gamma_dot"):
+        raise ValueError("a tracker state starts with gamma and gamma_dot")
+    return tuple(out)
+
+
+def _rebuild_like(template, x: Sequence[float]):
+    """A state of ``template``'s type from the flat numbers (inverse of as_tuple for
+    states whose fields are numbers and tuples of numbers, in order)."""
+    if dataclasses.is_dataclass(template):
+        names = [f.name for f in dataclasses.fields(template)]
+    else:
+        names = list(template._fields)
+    vals, i = {}, 0
+    for n in names:
+        v = getattr(template, n)
+        if _scalar(v):
+            vals[n] = float(x[i])
+            i += 1
+        else:
+            vals[n] = tuple(float(a) for a in x[i:i + len(v)])
+            i += len(v)
+    if i != len(x):
+        raise ValueError(f"a state of {type(template).__name__} has {i} numbers, got {len(x)}")
+    return type(template)(**vals)
+
+
+@dataclass(frozen=True)
+class TrackerController:
+    """A tracker with PIDPathTracker's duck-typed API as a :class:`Controller`.
+
+    No estimates, no continuous derivative, no Lyapunov function; ``adapt`` is ignored
+    (a tracker's integrator is part of its control law, not an estimate). ``reference``
+    is the configured adaptive law: only the ground station's VG_* gain parameters read
+    it (they do not act on this controller)."""
+
+    law: Any
+    initial: Any
+    name: str
+    reference: AdaptivePathFollower | None = None
+    needs: Needs = Needs()
+    has_derivative: bool = False
+    state_fields: tuple[StateField, ...] = field(init=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "state_fields", tracker_fields(self.initial))
+
+    @property
+    def model(self):
+        return self.law.model
+
+    @property
+    def path(self):
+        return self.law.path
+
+    @property
+    def speed(self):
+        return self.law.speed
+
+    def initial_state(self):
+        return self.initial
+
+    def evaluate(self, state, meas, adapt=True) -> Evaluated:
+        tau, diag = self.law.evaluate(state, meas)
+        return Evaluated(tau, diag, None)
+
+    def advance(self, state, meas, dt, adapt=True, aux=None):
+        return self.law.step(state, meas, dt)[1]
+
+    def step(self, state, meas, dt, adapt=True):
+        return self.law.step(state, meas, dt)
+
+    def derivative(self, x, meas):
+        return None
+
+    def dissipation(self, diag) -> float | None:
+        return None
+
+    def flatten(self, state) -> tuple[float, ...]:
+        return tuple(state.as_tuple())
+
+    def unflatten(self, x):
+        return _rebuild_like(self.initial, x)
+
+    def estimates(self, state) -> Estimates | None:
+        return None
+
+    def with_estimates(self, state, est):
+        return state
+
+    def boxes(self):
+        return ()
+
+    def diverged(self, state, max_abs: float = 1e6) -> str | None:
+        x = self.flatten(state)
+        if not all(math.isfinite(v) for v in x):
+            return "non_finite"
+        if abs(x[0]) > 1e3 * max_abs or any(abs(v) > max_abs for v in x[1:]):
+            return "absurd"
+        return None
+
+    def reseat(self, state, north_m, east_m, fallback):
+        """γ at the nearest path point, γ̇ = v_d(γ); the other numbers kept if finite,
+        else taken from ``fallback``."""
+        g = nearest_gamma(self.path, north_m, east_m,
+                          *gamma_window(self.law, state.gamma, north_m, east_m))
+        x = [v if math.isfinite(v) else f
+             for v, f in zip(self.flatten(state), self.flatten(fallback), strict=True)]
+        x[0], x[1] = g, self.speed.evaluate(g)[0]
+        return self.unflatten(x)
+
+    def at_path_point(self, state, gamma: float, gamma_dot: float):
+        x = list(self.flatten(state))
+        x[0], x[1] = gamma, gamma_dot
+        return self.unflatten(x)
+
+    def lyapunov(self, x, meas, vc_true, phi_u_true) -> float | None:
+        return None
+
+    def retuned(self, **changes) -> TrackerController:
+        """Path and speed replaced (the gain parameters of a ground station do not
+        apply to a tracker)."""
+        keep = {k: v for k, v in changes.items() if k in ("path", "speed")}
+        return replace(self, law=replace(self.law, **keep))
+
+
+# ---- the builders ------------------------------------------------------------------------
+
+def build_adaptive(sc) -> AdaptiveController:
+    return AdaptiveController(sc.controller, sc.initial_controller_state)
+
+
+def build_oracle(sc) -> AdaptiveController:
+    law, x0 = sc.controller, sc.initial_controller_state
+    return AdaptiveController(law.without_adaptation(),
+                              law.initial_state(sc.current_ned, sc.model.phi_u, x0.gamma),
+                              name="oracle", needs=Needs(oracle=True))
+
+
+def build_pid(sc) -> TrackerController:
+    from .baselines import PIDPathTracker, tuned_gains
+
+    law = sc.controller
+    pid = PIDPathTracker(sc.model, law.path, law.speed, tuned_gains(sc.model))
+    return TrackerController(pid, pid.initial_state(sc.initial_controller_state.gamma),
+                             "pid", reference=law)
+
+
+def tracker_builder(name: str, make: Callable[[Any], Any]) -> Callable[[Any], TrackerController]:
+    """A builder for any tracker with PIDPathTracker's API: ``make(scenario)`` returns
+    the tracker (e.g. ``LosPathFollower(sc.model, sc.controller.path,
+    sc.controller.speed, …)``)."""
+    def build(sc) -> TrackerController:
+        t = make(sc)
+        return TrackerController(t, t.initial_state(sc.initial_controller_state.gamma),
+                                 name, reference=sc.controller)
+    return build
+
+
+#: name → builder from a scenario. The command line and ``[controller] type`` list these.
+REGISTRY: dict[str, Callable[[Any], Controller]] = {
+    "adaptive": build_adaptive,
+    "oracle": build_oracle,
+    "pid": build_pid,
+    # TODO(los): the ILOS/ALOS baseline of controller/los.py registers here, one line:
+    # "los": tracker_builder("los", lambda sc: LosPathFollower.for_scenario(sc)),
+}
+
+DEFAULT = "adaptive"
+
+
+def names() -> tuple[str, ...]:
+    return tuple(REGISTRY)
+
+
+class UnknownController(ValueError):
+    pass
+
+
+def build(name: str, scenario) -> Controller:
+    """The controller called ``name`` for ``scenario``; UnknownController (one line,
+    listing the names) for another name."""
+    try:
+        builder = REGISTRY[name]
+    except (KeyError, TypeError):
+        raise UnknownController(f"unknown controller {name!r}; one of "
+                                f"{', '.join(REGISTRY)}") from None
+    return builder(scenario)
+
+
+def as_controller(obj, scenario, initial=None) -> Controller:
+    """``obj`` as a :class:`Controller`: itself if it is one, an
+    :class:`AdaptivePathFollower` (e.g. ``without_adaptation()``) or a tracker with
+    PIDPathTracker's API wrapped (``initial`` defaults to the scenario's, or the
+    tracker's own at the scenario's γ₀)."""
+    if isinstance(obj, (AdaptiveController, TrackerController)):
+        return obj
+    if isinstance(obj, AdaptivePathFollower):
+        return AdaptiveController(obj, initial if initial is not None
+                                  else scenario.initial_controller_state,
+                                  name="adaptive" if obj is scenario.controller else "custom")
+    g0 = scenario.initial_controller_state.gamma
+    return TrackerController(obj, initial if initial is not None else obj.initial_state(g0),
+                             type(obj).__name__, reference=scenario.controller)
