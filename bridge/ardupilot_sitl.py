@@ -327,12 +327,12 @@ def rows_from_truth(config: Config, truth: list[tuple], states: list[dict], t0_m
                     sample_period_s: float, duration_s: float) -> list[dict]:
     """Rows every sample period from ``t0_ms`` (t = 0 there): the newest truth and
     controller state at or before each sample time, path errors and V4 from the truth."""
-    from controller.adaptive import ControllerState
+    from controller.interface import named
+    from controller.registry import build as build_controller
     from sim.runner import measurement_of
 
     sc = config.scenario
-    names = sc.model.unknown_names
-    ctrl = sc.controller
+    ctrl = build_controller(sc.controller_type, sc)  # the controller the bridge ran
     out = []
     i = j = 0
     step_ms = round(sample_period_s * 1000)
@@ -351,17 +351,16 @@ def rows_from_truth(config: Config, truth: list[tuple], states: list[dict], t0_m
         if t_ms - truth[i][0] > 1000 or truth[-1][0] < t_ms:
             break  # the truth ended (or has a hole): stop the table there
         st = states[j]
-        xc = ControllerState(st["gamma"], st["gamma_dot"], (st["vc_hat_n"], st["vc_hat_e"]),
-                             tuple(st[f"phi_hat_{n}"] for n in names),
-                             (st["xi_u"], st["xi_v"], st["xi_r"]),
-                             (st["chi_u"], st["chi_v"], st["chi_r"])).as_tuple()
+        state = ctrl.unflatten([st[f.name] for f in ctrl.state_fields])
+        xc = ctrl.flatten(state)
         xp = truth[i][1:]
         meas = measurement_of(xp)
-        ev = ctrl.evaluate(xc, meas)
+        ev = ctrl.evaluate(state, meas)
         tau = (st["tau_u"], st["tau_v"], st["tau_r"])
         sat = bool(st.get("sat_u") or st.get("sat_v") or st.get("sat_r"))
-        V4 = ctrl.lyapunov_V4(xc, meas, sc.current_ned, sc.phi_u_true)
-        out.append(make_row(sc, (t_ms - t0_ms) / 1000.0, xp, xc, tau, ev.diagnostics, sat, V4))
+        V4 = ctrl.lyapunov(xc, meas, sc.current_ned, sc.phi_u_true)
+        out.append(make_row(sc, (t_ms - t0_ms) / 1000.0, xp, named(ctrl, state), tau,
+                            ev.diagnostics, sat, V4))
     return out
 
 
@@ -405,7 +404,8 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
         fw.start()
         cmd = [sys.executable, "-m", "bridge.cli", "bridge", config_path,
                "--connect", fw.url(0), "--arm", "--mode", "MANUAL", "--log", tlog,
-               "--state-csv", str(state_csv), *extra_bridge_args]
+               "--state-csv", str(state_csv), "--controller",
+               config.scenario.controller_type, *extra_bridge_args]
         for item in overrides:
             cmd += ["--set", item]
         bridge = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=bridge_err, env=env,

@@ -9,8 +9,10 @@ timestamps (``time_boot_ms``/``time_usec``), never with ``now``.
 
 Data path (architecture page): message → :func:`sim.wire.codecs.decode_telemetry` →
 :class:`TelemetryAssembler` (latest attitude, position and velocity on the vehicle
-clock; complete, fresh states) → :meth:`AdaptivePathFollower.evaluate` → saturate →
-:func:`sim.wire.codecs.encode_setpoint`.
+clock; complete, fresh states) → the controller (any
+:class:`controller.interface.Controller`, :mod:`bridge.control_step`) → saturate →
+:func:`sim.wire.codecs.encode_setpoint`. Link supervision (heartbeat, stream requests,
+keep-alive, stale failsafe, status line) is :mod:`bridge.link_supervision`.
 
 The sampled controller is advanced lazily: at the state of time t_k the core first
 integrates the controller from t_{k−1} to t_k with the measurement of t_{k−1} held
@@ -24,12 +26,9 @@ import math
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from enum import StrEnum
-from typing import NamedTuple
 
-from controller.adaptive import AdaptivePathFollower, ControllerState, Measurement
-from controller.model import saturate
-from controller.recovery import diverged, reseat
+from controller.interface import Estimates
+from controller.registry import wrap
 from sim.wire import codecs
 from sim.wire.codecs import (
     Attitude,
@@ -43,24 +42,15 @@ from sim.wire.codecs import (
 )
 from sim.wire.mav import mavlink
 
+from .control_step import FLOAT32_MAX, ControlStep, StepRecord  # noqa: F401  (re-exported)
 from .estimation import EstimatorSettings, VelocityEstimator
 from .gate import GateSettings, PlausibilityGate
+from .link_supervision import STREAMS, LinkSupervision
+from .sources import PositionSource, VelocitySource
 from .streams import StreamWatch
 from .vehicle import SupervisorSettings, VehicleSupervisor
 
 Vec3 = tuple[float, float, float]
-FLOAT32_MAX = 3.4028234663852886e38
-
-
-class VelocitySource(StrEnum):
-    WATER = "water"    # ν_r measured (DEBUG_VECT VEL_WATER): the paper's assumption
-    GROUND = "ground"  # ν_r ≈ Jᵀ (v_ground − v̂_c), certainty equivalence
-    OBSERVER = "observer"  # ν̂_r, v̂_c of an observer on GNSS + heading + τ (estimation.py)
-
-
-class PositionSource(StrEnum):
-    LOCAL = "local"    # LOCAL_POSITION_NED
-    GLOBAL = "global"  # GLOBAL_POSITION_INT about an origin
 
 
 @dataclass(frozen=True)
@@ -107,12 +97,6 @@ class BridgeSettings:
 SUPERVISED = frozenset({"HEARTBEAT", "AUTOPILOT_VERSION", "COMMAND_ACK", "PARAM_VALUE",
                         "SERVO_OUTPUT_RAW", "STATUSTEXT"})
 
-STREAMS = {  # message id → name, for SET_MESSAGE_INTERVAL
-    mavlink.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT",
-    mavlink.MAVLINK_MSG_ID_DEBUG_VECT: "DEBUG_VECT",
-}
 
 
 @dataclass
@@ -133,26 +117,6 @@ class Counters:
     recoveries: Counter = field(default_factory=Counter)   # controller re-seated, by reason
     step_errors: Counter = field(default_factory=Counter)  # exceptions caught, by type
     reports_skipped: int = 0  # GCS reports not sent: a non-finite or float32-overflowing field
-
-
-class StepRecord(NamedTuple):
-    """One control step, in full precision (the bridge's --state-csv row)."""
-
-    t_us: int                    # the state's time on the vehicle clock
-    measurement: Measurement     # what the controller was given
-    state: ControllerState       # the controller state at t (before τ is applied)
-    tau: Vec3                    # commanded after saturation [N, N, N·m]
-    tau_unsaturated: Vec3
-    saturated: tuple[bool, bool, bool]
-    pos_err_m: float
-    heading_err_rad: float
-    zeta: float
-    adapted: bool                # whether the step into this state adapted v̂_c, φ̂
-
-    @property
-    def t_ms(self) -> int:
-        return self.t_us // 1000
-
 
 class TelemetryAssembler:
     """The latest attitude, position and velocity, each on the vehicle's clock.
@@ -273,15 +237,26 @@ class TelemetryAssembler:
         return t_lo, att, pos, water
 
 
-class BridgeCore:
-    """Heartbeat, stream requests, telemetry → controller → setpoints, failsafes."""
+class BridgeCore(ControlStep, LinkSupervision):
+    """Heartbeat, stream requests, telemetry → controller → setpoints, failsafes.
 
-    def __init__(self, controller: AdaptivePathFollower, initial_state: ControllerState,
+    ``controller`` is a :class:`controller.interface.Controller` (or a bare
+    :class:`~controller.adaptive.AdaptivePathFollower`, wrapped); ``initial_state`` its
+    state to start from. ``prior``: the current and damping estimates the observer
+    velocity source starts from when the controller has none of its own (a PID).
+    ``core.controller`` is the Controller, ``core.ctrl`` its law (what a ground station
+    retunes: assigning it replaces the law inside the Controller)."""
+
+    def __init__(self, controller, initial_state,
                  settings: BridgeSettings, tau_max: Vec3, control_rate_hz: float,
                  log: Callable[[str], None] = lambda line: None,
-                 on_step: Callable[[StepRecord], None] | None = None):
-        self.ctrl = controller
+                 on_step: Callable[[StepRecord], None] | None = None,
+                 prior: Estimates | None = None):
+        self.controller = wrap(controller, initial_state)
         self.state = initial_state
+        est0 = self.controller.estimates(initial_state)
+        #: the estimates the observer starts from (the controller's, else ``prior``)
+        self.prior = est0 if est0 is not None else prior
         self.s = settings
         self.tau_max = tau_max
         self.period_s = 1.0 / control_rate_hz
@@ -291,7 +266,8 @@ class BridgeCore:
         self.counters = Counters()
         self.assembler = TelemetryAssembler(settings)
         #: the observer velocity source (None for water and ground)
-        self.estimator = (VelocityEstimator(controller.model, settings.observer, initial_state)
+        self.estimator = (VelocityEstimator(self.controller.model, settings.observer,
+                                            self._estimates())
                           if settings.velocity_source is VelocitySource.OBSERVER else None)
         self.vehicle_seen = False
         self.streams_ok = False
@@ -324,8 +300,7 @@ class BridgeCore:
         self._last_recovery_log: dict[str, int] = {}
         # estimates learnt while near the path, one every 10 s of vehicle time: what a
         # path-error recovery goes back to (the newest at least 10 s old)
-        self._snapshots: deque = deque([(-(1 << 62), initial_state.vc_hat,
-                                         initial_state.phi_hat)], maxlen=4)
+        self._snapshots: deque = deque([(-(1 << 62), *(est0 or ((), ())))], maxlen=4)
         self._diverged_episode = False  # far off the path since the last recovery
         self._hold = False  # the operator had control: hold the controller state, not integrate
         self.vehicle = VehicleSupervisor(
@@ -334,6 +309,20 @@ class BridgeCore:
             component_id=settings.component_id,
             streams=[(m, STREAMS[m], control_rate_hz) for m in self._wanted_streams()],
             received=self.counters.received, heartbeat=self.heartbeat, log=log)
+
+    @property
+    def ctrl(self):
+        """The controller's law (an AdaptivePathFollower for adaptive and oracle)."""
+        return self.controller.law
+
+    @ctrl.setter
+    def ctrl(self, law) -> None:
+        self.controller = replace(self.controller, law=law)
+
+    def _estimates(self) -> Estimates | None:
+        """The controller's current estimates, else the prior (for the observer)."""
+        est = self.controller.estimates(self.state)
+        return est if est is not None else self.prior
 
     # ---- guarded entry points ---------------------------------------------------------
     def handle(self, msg, now: float) -> list:
@@ -416,7 +405,7 @@ class BridgeCore:
             self._snapshots = deque([(-(1 << 62), *self._snapshots[-1][1:])], maxlen=4)
             self._at_bound_since.clear()
             if self.estimator is not None:
-                self.estimator.reset(self.state)
+                self.estimator.reset(self._estimates())
             self.streams_ok = False
             self._acks = 0
             self._next_stream_request = -math.inf
@@ -451,337 +440,3 @@ class BridgeCore:
             return out  # not yet time for the next step at the configured rate (1 ms slack)
         return out + self._control_step(state, now)
 
-    # ---- the control step -------------------------------------------------------------
-    def _control_step(self, parts, now: float) -> list:
-        t_us, att, pos, water = parts
-        out: list = []
-        recovering, self._hold = self.stale or self._hold, False
-        if self.stale:
-            self.stale = False
-            gap = now - (self._last_fresh_wall if self._last_fresh_wall is not None else now)
-            self.log(f"telemetry fresh again after {gap:.1f} s: control resumed")
-            out.append(codecs.statustext("vesselguide: telemetry back, control resumed",
-                                         mavlink.MAV_SEVERITY_INFO))
-        self._last_fresh_wall = now
-        adapted = True
-        if self._t_last is not None and self._prev is not None:
-            dt = (t_us - self._t_last) / 1e6  # exact for whole microseconds
-            # Across a stale period the thrust was zero, not the τ the controller computed:
-            # hold its state (no adaptation, no path progress) rather than integrate it.
-            if recovering or dt > self.s.max_gap_s:
-                self.counters.gaps += 1
-                adapted = False
-                self.log(f"telemetry gap of {dt:.2f} s on the vehicle clock: controller state "
-                         "held, not integrated across it")
-            else:
-                prev_meas, prev_dot = self._prev
-                if self._diverged_episode:  # far off the path: learn nothing (see _recover)
-                    adapted = False
-                    self.state = self.ctrl.advance(self.state, prev_meas, dt, False)
-                else:
-                    self.state = self.ctrl.advance(self.state, prev_meas, dt, True, prev_dot)
-        psi = att.yaw_rad
-        if self.estimator is not None:
-            meas = self.estimator.measurement(t_us, self.state)
-        elif water is not None:
-            nu = (water.u_m_s, water.v_m_s, water.r_rad_s)
-        else:  # ν_r ≈ Jᵀ (v_ground − v̂_c), with the current estimate of this instant
-            c, s = math.cos(psi), math.sin(psi)
-            dn = pos.v_north_m_s - self.state.vc_hat[0]
-            de = pos.v_east_m_s - self.state.vc_hat[1]
-            nu = (c * dn + s * de, -s * dn + c * de, att.yaw_rate_rad_s)
-        if self.estimator is None:
-            meas = Measurement((pos.north_m, pos.east_m, psi), nu)
-        here = meas.eta[:2]  # where the vessel is (measured, or the observer's estimate)
-        why = self._needs_reseat or diverged(self.ctrl, self.state.as_tuple())
-        if why:
-            out += self._recover(why, here, t_us)
-        elif self._long_at_bound(t_us):
-            out += self._recover("at_bound", here, t_us)
-        ev = self.ctrl.evaluate(self.state.as_tuple(), meas, not self._diverged_episode)
-        err = ev.diagnostics.pos_err_m
-        if not all(math.isfinite(v) for v in ev.tau):
-            out += self._recover("controller_non_finite", here, t_us)
-            ev = self.ctrl.evaluate(self.state.as_tuple(), meas, not self._diverged_episode)
-        elif not self._diverged_episode and err > self.s.divergence_path_error_m:
-            out += self._recover("path_error", here, t_us)
-            ev = self.ctrl.evaluate(self.state.as_tuple(), meas, False)
-        elif self._diverged_episode and err < 0.5 * self.s.divergence_path_error_m:
-            self._diverged_episode = False
-            ev = self.ctrl.evaluate(self.state.as_tuple(), meas)
-            self.log(f"path error back to {err:.1f} m: adaptation resumed")
-            out.append(codecs.statustext("vesselguide: back near the path, adapting again",
-                                         mavlink.MAV_SEVERITY_INFO))
-        if not self._diverged_episode and t_us - self._snapshots[-1][0] >= 10_000_000:
-            self._snapshots.append((t_us, self.state.vc_hat, self.state.phi_hat))
-        self._t_last = t_us
-        self._prev = (meas, ev.state_dot)
-        self.counters.steps += 1
-        self._status_steps += 1
-        if not all(math.isfinite(v) for v in ev.tau):
-            self.counters.rejected["controller_non_finite"] += 1
-            self.log("controller produced a non-finite wrench: zero thrust sent")
-            return out + [self._zero(now, t_us)]
-        tau, clipped = saturate(ev.tau, self.tau_max)
-        if self.estimator is not None:
-            self.estimator.applied(t_us, tau)
-        for i in range(3):
-            self.counters.saturated[i] += clipped[i]
-        time_usec = t_us
-        self.vehicle.note_command(tau_norm := codecs.normalise(tau, self.tau_max))
-        sp = codecs.encode_setpoint(
-            self.s.encoder, tau_norm,
-            target_system=self.s.vehicle_system_id,
-            target_component=self.s.vehicle_component_id, time_usec=time_usec, rc=self.s.rc)
-        out.append(sp)
-        out += self._checked([codecs.TAU_REPORT_NAME, time_usec, *tau])
-        self._last_setpoint = sp
-        self._last_send_wall = now
-        self.counters.setpoints_sent += 1
-        d = ev.diagnostics
-        rec = StepRecord(t_us, meas, self.state, tau, ev.tau, clipped, d.pos_err_m,
-                         d.heading_err_rad, d.zeta, adapted)
-        self.last_record = rec
-        self._last_time_usec = time_usec
-        if self.on_step is not None:
-            self.on_step(rec)
-        if t_us >= self._next_report_t:
-            self._next_report_t = t_us + 1e6 / self.s.report_hz
-            out += self._reports(rec, time_usec)
-        return out
-
-    def _reports(self, rec: StepRecord, time_usec: int) -> list:
-        """Controller state for a ground station: path error, current estimate, φ̂."""
-        st = rec.state
-        t_ms = rec.t_ms
-        msgs = (self._checked([codecs.ERROR_REPORT_NAME, time_usec, rec.pos_err_m,
-                               rec.heading_err_rad, rec.zeta])
-                + self._checked([codecs.CURRENT_REPORT_NAME, time_usec, st.vc_hat[0],
-                                 st.vc_hat[1], st.gamma])
-                + self._checked(["VG_PATHERR", t_ms, rec.pos_err_m]))
-        for i, v in enumerate(st.phi_hat):
-            msgs += self._checked([f"VG_PHI{i}", t_ms, v])
-        return msgs
-
-    def _checked(self, fields: list) -> list:
-        """[name, time, x, y, z] → a DEBUG_VECT, [name, time, v] → a NAMED_VALUE_FLOAT,
-        or nothing (counted) if a value is not a finite float32 or the time is not a
-        valid field: a diverged state must never stop the daemon in ``pack``."""
-        name, t, *vals = fields
-        if not (all(math.isfinite(v) and abs(v) <= FLOAT32_MAX for v in vals)
-                and 0 <= t < (1 << 63)):
-            self.counters.reports_skipped += 1
-            return []
-        if len(vals) == 3:
-            return [codecs.debug_vect(name, t, *vals)]
-        return [codecs.named_value_float(name, min(t, 0xFFFFFFFF), vals[0])]
-
-    # ---- divergence ---------------------------------------------------------------------
-    def _long_at_bound(self, t_us: int) -> str | None:
-        """"at_bound" if an estimate has sat at its bound for divergence_at_bound_s of
-        vehicle time (the at-bound estimates are then reset to their initial values)."""
-        x = self.state.as_tuple()
-        ctrl = self.ctrl
-        boxes = [(2, -ctrl.vc_hat_max_m_s, ctrl.vc_hat_max_m_s),
-                 (3, -ctrl.vc_hat_max_m_s, ctrl.vc_hat_max_m_s)]
-        boxes += [(4 + j, lo, hi) for j, (lo, hi) in enumerate(ctrl.phi_hat_bounds)]
-        long_ = False
-        for i, lo, hi in boxes:
-            if x[i] <= lo or x[i] >= hi:
-                since = self._at_bound_since.setdefault(i, t_us)
-                long_ |= t_us - since > self.s.divergence_at_bound_s * 1e6
-            else:
-                self._at_bound_since.pop(i, None)
-        return "at_bound" if long_ else None
-
-    def _recover(self, why: str, here: tuple[float, float], t_us: int) -> list:
-        """Put the controller back on its feet.
-
-        * "at_bound": the estimates that sat at a bound for divergence_at_bound_s are
-          reset to their initial values (nothing else changes);
-        * "path_error" (the vessel more than divergence_path_error_m off the path: a
-          disturbance the model does not know, e.g. thrust from another sender): the
-          estimates go back to those learnt at least 10 s before (what was learnt while
-          the disturbance built up is discarded), γ is re-seated at the nearest path
-          point, the anti-windup filter zeroed, and adaptation is frozen until the error
-          is below half the bound again;
-        * anything else (non-finite or absurd state, an internal error, a confirmed jump
-          of the vehicle): γ re-seated, filter zeroed, non-finite estimates replaced by
-          the initial ones.
-        """
-        self._needs_reseat = None
-        self.counters.recoveries[why] += 1
-        st = self.state
-        if why == "at_bound":
-            x, x0 = list(st.as_tuple()), self._initial_state.as_tuple()
-            for i in self._at_bound_since:
-                x[i] = x0[i]
-            self.state = ControllerState.from_sequence(x)
-            self._at_bound_since.clear()
-            what = "estimates long at a bound reset to their initial values"
-        else:
-            if why == "path_error":
-                self._diverged_episode = True
-                old = [sn for sn in self._snapshots if sn[0] <= t_us - 10_000_000]
-                _, vc, phi = old[-1] if old else self._snapshots[0]
-                st = st._replace(vc_hat=vc, phi_hat=phi)
-            self.state = reseat(self.ctrl, st, here[0], here[1], self._initial_state)
-            what = (f"γ re-seated at {self.state.gamma:.2f} m, the nearest path point to "
-                    f"({here[0]:.1f}, {here[1]:.1f}) m; anti-windup filter reset"
-                    + ("; estimates of 10 s before restored, adaptation frozen until back"
-                       if why == "path_error" else ""))
-        if t_us - self._last_recovery_log.get(why, -(1 << 62)) < 5_000_000:
-            return []  # logged and announced at most once per 5 s (vehicle time) per reason
-        self._last_recovery_log[why] = t_us
-        self.log(f"controller recovery ({why}): {what}")
-        return [codecs.statustext(f"vesselguide: recovery ({why})")]
-
-    def _zero(self, now: float, t_us: int | None = None):
-        t = self._last_time_usec if t_us is None else t_us
-        if self.estimator is not None:  # zero thrust from this step on, or just after the last
-            self.estimator.applied(t if t_us is not None else t + 1, (0.0, 0.0, 0.0))
-        self.counters.zero_setpoints += 1
-        self._last_send_wall = now
-        return codecs.encode_setpoint(
-            self.s.encoder, (0.0, 0.0, 0.0), target_system=self.s.vehicle_system_id,
-            target_component=self.s.vehicle_component_id, time_usec=t, rc=self.s.rc)
-
-    def _supervise(self, msg, now: float) -> list:
-        """The vehicle supervisor's view of the message; one zero setpoint when it takes
-        the permission to command away (operator disarm or mode change)."""
-        was = self.vehicle.may_command and self.vehicle.heartbeat is not None
-        out = self.vehicle.handle(msg, now)
-        if was and not self.vehicle.may_command:
-            out.append(self._zero(now))
-            self._hold, self._last_fresh_wall, self.stale = True, None, False
-        return out
-
-    # ---- the clock ----------------------------------------------------------------------
-    def _wanted_streams(self) -> list[int]:
-        ids = [mavlink.MAVLINK_MSG_ID_ATTITUDE]
-        if self.s.position_source is PositionSource.GLOBAL:
-            ids.append(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
-        if self.s.position_source is PositionSource.LOCAL:  # global carries ground velocity
-            ids.append(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
-        if self.s.velocity_source is VelocitySource.WATER:
-            ids.append(mavlink.MAVLINK_MSG_ID_DEBUG_VECT)
-        return ids
-
-    def _stream_requests(self, now: float) -> list:
-        if now < self._next_stream_request:
-            return []
-        self._next_stream_request = now + self.s.stream_retry_s
-        interval_us = round(self.period_s * 1e6)
-        return [mavlink.MAVLink_command_long_message(
-            self.s.vehicle_system_id, self.s.vehicle_component_id,
-            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(mid), float(interval_us),
-            0, 0, 0, 0, 0) for mid in self._wanted_streams()]
-
-    def heartbeat(self):
-        return mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-            mavlink.MAV_STATE_ACTIVE, 3)
-
-    def _tick(self, now: float) -> list:
-        out: list = []
-        if now >= self._next_heartbeat:
-            self._next_heartbeat = now + self.s.heartbeat_s
-            out.append(self.heartbeat())
-        if self._started is None:
-            self._started = now
-        out += self.vehicle.tick(now) if self.vehicle_seen else []
-        if not self.vehicle_seen:
-            if now >= self._next_wait_line:
-                self._next_wait_line = now + 5.0
-                waited = now - self._started
-                hint = (self.wait_hint() if self.wait_hint else "") or (
-                    "check the connection URL and port, and the vehicle's system and "
-                    "component ids ([bridge] vehicle_system_id, vehicle_component_id)")
-                self.log(f"waiting for the vehicle's heartbeat (system {self.s.vehicle_system_id}"
-                         f", component {self.s.vehicle_component_id})"
-                         + (f" for {waited:.0f} s: {hint}" if waited >= 1.0 else ""))
-            return out
-        self._maybe_switch_to_observer(now)
-        complete = self.assembler.complete() is not None
-        if not self.streams_ok and not (complete and self.counters.steps > 0):
-            out += self._stream_requests(now)
-        elif self.counters.steps > 0 and not self.stale:
-            # another GCS may have lowered a stream: ask again for those received too slowly
-            slow = self._streams.slow(self._wanted_streams(), now)
-            if slow:
-                interval_us = round(self.period_s * 1e6)
-                out += [mavlink.MAVLink_command_long_message(
-                    self.s.vehicle_system_id, self.s.vehicle_component_id,
-                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(mid), float(interval_us),
-                    0, 0, 0, 0, 0) for mid in slow]
-        if self.counters.steps == 0 and now >= self._next_wait_line:
-            self._next_wait_line = now + 5.0
-            missing = self.assembler.missing()
-            what = ", ".join(missing) if missing else "parts of one state within max_skew_s"
-            self.log(f"waiting for telemetry: {what}")
-        if self._last_fresh_wall is not None and self.vehicle.may_command:
-            if not self.stale and now - self._last_fresh_wall > self.s.telemetry_timeout_s:
-                self.stale = True
-                self.counters.stale_events += 1
-                self.log(f"no fresh telemetry for {now - self._last_fresh_wall:.1f} s: "
-                         "zero thrust, adaptation frozen")
-                out.append(codecs.statustext("vesselguide: telemetry stale, thrust zeroed"))
-                out.append(self._zero(now))
-            elif self.stale and now - self._last_send_wall >= self.s.keepalive_s:
-                out.append(self._zero(now))
-            elif (not self.stale and self._last_setpoint is not None
-                  and now - self._last_send_wall >= self.s.keepalive_s):
-                self.counters.keepalives += 1
-                self._last_send_wall = now
-                out.append(self._last_setpoint)
-        if self._next_status is None:
-            self._next_status = now + self.s.status_period_s
-            self._status_t0 = now
-        elif now >= self._next_status:
-            self.log(self.status_line(now))
-            self._next_status = now + self.s.status_period_s
-        return out
-
-    def _maybe_switch_to_observer(self, now: float) -> None:
-        """Water velocity configured but none arrives while attitude and position do (for
-        water_wait_s of wall time, before any step): switch to the observer, once, saying so."""
-        if (self.s.velocity_source is not VelocitySource.WATER or self.counters.steps
-                or "water" in self.assembler.latest
-                or not {"attitude", "position"} <= set(self.assembler.latest)):
-            self._no_water_since = None
-            return
-        if self._no_water_since is None:
-            self._no_water_since = now
-        elif now - self._no_water_since >= self.s.water_wait_s:
-            self.log(f"no DEBUG_VECT {self.s.water_velocity_name} for "
-                     f"{now - self._no_water_since:.1f} s while attitude and position arrive: "
-                     "switching to the observer velocity source (GNSS + heading + model)")
-            self.s = replace(self.s, velocity_source=VelocitySource.OBSERVER)
-            self.assembler.need.discard("water")
-            self.estimator = VelocityEstimator(self.ctrl.model, self.s.observer, self.state)
-
-    def status_line(self, now: float) -> str:
-        c = self.counters
-        span = max(now - (self._status_t0 or now), 1e-9)
-        rate = self._status_steps / span
-        self._status_steps, self._status_t0 = 0, now
-        rec = self.last_record
-        if rec is None:
-            head = "no control step yet"
-        else:
-            head = (f"t={rec.t_ms / 1000:.1f} s path error {rec.pos_err_m:.3f} m heading "
-                    f"{math.degrees(rec.heading_err_rad):+.2f} deg, current "
-                    f"({rec.state.vc_hat[0]:+.3f}, {rec.state.vc_hat[1]:+.3f}) m/s")
-        rej = sum(c.rejected.values())
-        detail = ", ".join(f"{k} {v}" for k, v in sorted(c.rejected.items()))
-        return (f"{head}; {rate:.1f} steps/s; rejected {rej}"
-                + (f" ({detail})" if detail else "")
-                + f"; foreign {c.foreign}; saturated {sum(c.saturated)}"
-                + (f"; {self.link_status()}" if self.link_status else "")
-                + ("; STALE" if self.stale else "")
-                + (f"; {self.vehicle.status()}" if self.vehicle.gated else ""))
-
-    def shutdown(self, now: float) -> list:
-        """Zero thrust, a few times over (UDP may drop one); nothing while the operator
-        has the vehicle (a zero MANUAL_CONTROL would override the operator's own input)."""
-        return [self._zero(now) for _ in range(3)] if self.vehicle.may_command else []

@@ -22,6 +22,9 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 
+from controller.interface import Estimates
+from controller.registry import adaptive_fields
+from controller.registry import build as build_controller
 from sim.config import Config, ConfigError
 from sim.wire import signing
 from sim.wire.codecs import Limits
@@ -120,28 +123,29 @@ def _choice(sec, key, default):
     return enum(sec.string(key, default.value, tuple(e.value for e in enum)))
 
 
-def state_columns(unknown_names) -> tuple[str, ...]:
-    return ("t_ms", "gamma", "gamma_dot", "vc_hat_n", "vc_hat_e",
-            *(f"phi_hat_{n}" for n in unknown_names), "xi_u", "xi_v", "xi_r",
-            "chi_u", "chi_v", "chi_r",
+def state_columns(unknown_names, controller=None) -> tuple[str, ...]:
+    """The --state-csv columns: t_ms, the controller's named state fields (the adaptive
+    controller's when ``controller`` is None), then τ, saturation and errors."""
+    fields = (adaptive_fields(unknown_names) if controller is None
+              else controller.state_fields)
+    return ("t_ms", *(f.name for f in fields),
             "tau_u", "tau_v", "tau_r", "tau_u_unsat", "tau_v_unsat", "tau_r_unsat",
             "sat_u", "sat_v", "sat_r", "pos_err", "heading_err", "zeta", "adapted")
 
 
-def state_row(rec: StepRecord, unknown_names) -> dict:
+def state_row(rec: StepRecord, unknown_names, controller=None) -> dict:
     st = rec.state
-    row = {"t_ms": rec.t_ms, "gamma": st.gamma, "gamma_dot": st.gamma_dot,
-           "vc_hat_n": st.vc_hat[0], "vc_hat_e": st.vc_hat[1],
+    if controller is None:
+        fields, vals = adaptive_fields(unknown_names), st.as_tuple()
+    else:
+        fields, vals = controller.state_fields, controller.flatten(st)
+    row = {"t_ms": rec.t_ms, **dict(zip((f.name for f in fields), vals, strict=True)),
            "tau_u": rec.tau[0], "tau_v": rec.tau[1], "tau_r": rec.tau[2],
            "tau_u_unsat": rec.tau_unsaturated[0], "tau_v_unsat": rec.tau_unsaturated[1],
            "tau_r_unsat": rec.tau_unsaturated[2],
            "sat_u": int(rec.saturated[0]), "sat_v": int(rec.saturated[1]),
            "sat_r": int(rec.saturated[2]), "pos_err": rec.pos_err_m,
            "heading_err": rec.heading_err_rad, "zeta": rec.zeta, "adapted": int(rec.adapted)}
-    for n, v in zip(unknown_names, st.phi_hat, strict=True):
-        row[f"phi_hat_{n}"] = v
-    row["xi_u"], row["xi_v"], row["xi_r"] = st.xi
-    row["chi_u"], row["chi_v"], row["chi_r"] = st.chi
     return row
 
 
@@ -196,39 +200,44 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
          checkpoint_period_s, duration_s, stop, log, resources) -> int:
     sc = config.scenario
     names = sc.model.unknown_names
+    ctrl = build_controller(sc.controller_type, sc)  # controller/registry.py
     link = open_link(connect, settings)
     resources.callback(link.close)
     if signing_key is not None:
         signing.enable(link, signing_key)
     tlog = TlogWriter(tlog_path) if tlog_path else None
-    states = CsvStream(state_csv, state_columns(names)) if state_csv else None
+    states = CsvStream(state_csv, state_columns(names, ctrl)) if state_csv else None
 
     def write_checkpoint(payload):
         rec, observer = payload
         try:
-            checkpoint.save(checkpoint_path, rec.state, names, rec.t_us, observer=observer)
+            checkpoint.save(checkpoint_path, rec.state, names, rec.t_us, observer=observer,
+                            controller=ctrl)
         except OSError as exc:
             log(f"could not write checkpoint {checkpoint_path}: {exc}")
 
-    writer = BackgroundWriter(tlog=tlog, states=states, row=lambda rec: state_row(rec, names),
+    writer = BackgroundWriter(tlog=tlog, states=states, row=lambda rec: state_row(rec, names, ctrl),
                               save_checkpoint=write_checkpoint if checkpoint_path else None,
                               log=log)
     resources.callback(writer.close)  # drains the queue, then closes tlog and CSV
-    initial = sc.initial_controller_state
+    initial = ctrl.initial_state()
     observer_snap = None
     if checkpoint_path:
         try:
-            initial, age, observer_snap = checkpoint.load_all(checkpoint_path, names)
+            initial, age, observer_snap = checkpoint.load_all(checkpoint_path, names, ctrl)
+            est = ctrl.estimates(initial)
             log(f"resumed from checkpoint {checkpoint_path} ({age:.1f} s old): gamma "
-                f"{initial.gamma:.3f}, current ({initial.vc_hat[0]:+.3f}, "
-                f"{initial.vc_hat[1]:+.3f}) m/s")
+                f"{initial.gamma:.3f}" + (f", current ({est.vc_hat[0]:+.3f}, "
+                                          f"{est.vc_hat[1]:+.3f}) m/s" if est else ""))
         except FileNotFoundError:
             log(f"no checkpoint at {checkpoint_path}: starting fresh")
         except checkpoint.CheckpointError as exc:
             log(f"{exc}: starting fresh")
-    core = BridgeCore(sc.controller, initial, settings,
+    x0 = sc.initial_controller_state
+    core = BridgeCore(ctrl, initial, settings,
                       sc.model.tau_max, sc.control_rate_hz, log=log,
-                      on_step=writer.step if states is not None else None)
+                      on_step=writer.step if states is not None else None,
+                      prior=Estimates(x0.vc_hat, x0.phi_hat))
     if observer_snap is not None and core.estimator is not None:
         core.estimator.restore(observer_snap)
     core = gcs.wrap(core, config, log)  # parameters, commands, missions (issue 13)

@@ -120,9 +120,12 @@ class GcsFrontEnd:
         d["log"] = log
         d["mission_opts"] = mission_opts or MissionPathOptions()
         d["base_ctrl"] = core.ctrl        # the configured controller (path, speed, gains)
+        # the adaptive law whose gains the VG_* parameters are (another controller's
+        # registry entry keeps it as its reference; the gains then do not act on it)
+        d["gain_law"] = getattr(core.controller, "reference", None) or core.ctrl
         d["path"], d["speed"] = core.ctrl.path, core.ctrl.speed
         d["params"] = ParamServer(
-            initial_values(core.ctrl, core.s.telemetry_timeout_s, mission_timeout_s),
+            initial_values(self.gain_law, core.s.telemetry_timeout_s, mission_timeout_s),
             core.s.system_id, core.s.component_id, log=log, file=settings.params_file)
         d["mode"] = WAITING if settings.path_from == "mission" else (
             RUNNING if settings.autostart else STOPPED)
@@ -170,13 +173,14 @@ class GcsFrontEnd:
         if mode == HOLDING:
             st = self.core.state
             self.hold_gamma = st.gamma
-            self.core.state = st._replace(gamma_dot=0.0)
+            self.core.state = self.core.controller.at_path_point(st, st.gamma, 0.0)
         elif mode == RUNNING:
             self.hold_gamma = None
         self._rebuild()
         if mode == RUNNING:  # γ̇ = v_d(γ), as at the start (math page §4)
             st = self.core.state
-            self.core.state = st._replace(gamma_dot=self.core.ctrl.speed.evaluate(st.gamma)[0])
+            self.core.state = self.core.controller.at_path_point(
+                st, st.gamma, self.core.ctrl.speed.evaluate(st.gamma)[0])
         extra = f" at gamma {self.hold_gamma:.1f} m" if mode == HOLDING else ""
         self._say(f"{STATE_NAMES[mode]}{extra}" + (f" ({why})" if why else ""))
 
@@ -184,7 +188,7 @@ class GcsFrontEnd:
         """The controller in force: the followed path, gains from the parameters, speed
         scaled (or zero when not running), adaptation off unless running or holding."""
         p = self.params.values
-        g = self.base_ctrl.gains
+        g = self.gain_law.gains
         gains = replace(g, K1=tuple(p[f"VG_K1_{a}"] for a in "UVR"),
                         K2=tuple(p[f"VG_K2_{a}"] for a in "UVR"),
                         lam=p["VG_LAMBDA"], beta=p["VG_BETA"],
@@ -196,8 +200,11 @@ class GcsFrontEnd:
                 self.speed, p["VG_SPEED_SCL"])
         else:
             speed = _ZERO_SPEED
-        self.core.ctrl = replace(self.base_ctrl, path=self.path, speed=speed, gains=gains,
-                                 vc_hat_max_m_s=p["VG_VC_MAX"])
+        if isinstance(self.base_ctrl, AdaptivePathFollower):
+            self.core.ctrl = replace(self.base_ctrl, path=self.path, speed=speed, gains=gains,
+                                     vc_hat_max_m_s=p["VG_VC_MAX"])
+        else:  # another controller (controller/registry.py): its path and speed only
+            self.core.ctrl = replace(self.base_ctrl, path=self.path, speed=speed)
 
     def _apply_params(self, changes: dict[str, float], initial: bool = False) -> None:
         if not changes:
@@ -241,7 +248,7 @@ class GcsFrontEnd:
             gamma = nearest_gamma(self.path, pos[0], pos[1], *self._gamma_range(self.path))
         st = self.core.state
         v = self.core.ctrl.speed.evaluate(gamma)[0]
-        self.core.state = st._replace(gamma=gamma, gamma_dot=v)
+        self.core.state = self.core.controller.at_path_point(st, gamma, v)
 
     def _start(self, why: str) -> int:
         if self.mode == WAITING:
@@ -410,7 +417,7 @@ class GcsFrontEnd:
                 return self._flush(out)
         out += self._filter(core.handle(msg, now))
         if self.mode == HOLDING and self.hold_gamma is not None:
-            core.state = core.state._replace(gamma=self.hold_gamma, gamma_dot=0.0)
+            core.state = core.controller.at_path_point(core.state, self.hold_gamma, 0.0)
         return self._flush(out)
 
     def _flush(self, out: list) -> list:

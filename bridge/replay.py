@@ -23,6 +23,8 @@ from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+from controller.interface import Estimates, named
+from controller.registry import build as build_controller
 from sim.config import Config
 from sim.runner import columns, make_row
 from sim.wire import codecs
@@ -255,9 +257,12 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
         if on_row is not None:
             on_row(r)
 
-    rower = _Rower(config, sample_period_s or sc.sample_period_s, row)
-    core = BridgeCore(sc.controller, sc.initial_controller_state, settings, sc.model.tau_max,
-                      sc.control_rate_hz, log=lambda line: None)
+    ctrl = build_controller(sc.controller_type, sc)  # [controller] type or --controller
+    rower = _Rower(config, sample_period_s or sc.sample_period_s, row, ctrl)
+    x0 = sc.initial_controller_state
+    core = BridgeCore(ctrl, ctrl.initial_state(), settings, sc.model.tau_max,
+                      sc.control_rate_hz, log=lambda line: None,
+                      prior=Estimates(x0.vc_hat, x0.phi_hat))
     core.vehicle_seen = True  # no handshake in a log: telemetry counts from the start
     bridge_ids = (settings.system_id, settings.component_id)
     vehicle_ids = (settings.vehicle_system_id, settings.vehicle_component_id)
@@ -318,8 +323,9 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
 class _Rower:
     """One row per sample period of the replayed steps (measured state, no truth)."""
 
-    def __init__(self, config: Config, sample_period_s: float, sink):
+    def __init__(self, config: Config, sample_period_s: float, sink, controller):
         self.sc, self.period, self.sink = config.scenario, sample_period_s, sink
+        self.ctrl = controller
         self.next_t = -math.inf
 
     def step(self, rec: StepRecord) -> None:
@@ -328,11 +334,10 @@ class _Rower:
             return
         self.next_t = t + self.period
         meas = rec.measurement
-        xc = rec.state.as_tuple()
-        ev = self.sc.controller.evaluate(xc, meas)
+        ev = self.ctrl.evaluate(rec.state, meas)
         xp = (*meas.eta, *meas.nu_r)
-        self.sink(make_row(self.sc, t, xp, xc, rec.tau, ev.diagnostics, any(rec.saturated),
-                           None))
+        self.sink(make_row(self.sc, t, xp, named(self.ctrl, rec.state), rec.tau,
+                           ev.diagnostics, any(rec.saturated), None))
 
 
 class RunningSummary:
@@ -403,9 +408,11 @@ class RunningSummary:
             "rms_pos_err_last_100s_m": math.sqrt(sum(e * e for e in sel) / len(sel)),
             "max_pos_err_last_100s_m": max(sel),
             "rms_window_s": min(self.WINDOW_S, t1 - t0),  # as sim.metrics.summarize
-            "vc_hat": [last["vc_hat_n"], last["vc_hat_e"]],
+            "vc_hat": ([last["vc_hat_n"], last["vc_hat_e"]]
+                       if last.get("vc_hat_n") is not None else None),  # None: a PID
             "vc_err_m_s": None,
-            "phi_hat": {n: last[f"phi_hat_{n}"] for n in names},
+            "phi_hat": ({n: last[f"phi_hat_{n}"] for n in names}
+                        if last.get("vc_hat_n") is not None else None),
             "phi_rel_err_pct": None,
             "V4_max_increase": (self._v4_max_inc if self._v4_all and self.n > 1 else None),
             "max_abs_tau": list(self._max_tau),

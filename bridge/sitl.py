@@ -31,7 +31,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from controller.adaptive import ControllerState
+from controller.interface import named
+from controller.registry import build as build_controller
 from sim.config import Config
 from sim.runner import columns, make_row, measurement_of
 
@@ -175,7 +176,7 @@ def _run(config, config_path, T, encoder, velocity_source, position_source, time
                   *(["--encoder", encoder] if encoder else []),
                   *(["--velocity-source", velocity_source] if velocity_source else []),
                   *(["--position-source", position_source] if position_source else []),
-                  *extra_bridge_args]
+                  "--controller", sc.controller_type, *extra_bridge_args]
     if signing_key:
         plant_cmd += ["--signing-key", signing_key]
         bridge_cmd += ["--signing-key", signing_key]
@@ -283,8 +284,7 @@ def merge_rows(config: Config, truth: list[dict], states: list[dict],
     from the truth, as in ``vesselguide sim``.
     """
     sc = config.scenario
-    names = sc.model.unknown_names
-    ctrl = sc.controller
+    ctrl = build_controller(sc.controller_type, sc)  # the controller the bridge ran
     by_t = {round(r["t_ms"]): r for r in states}
     times = sorted(by_t)
     step_ms = round(sample_period_s * 1000)
@@ -299,15 +299,14 @@ def merge_rows(config: Config, truth: list[dict], states: list[dict],
         if not times or times[j] > t_ms:
             continue
         st = by_t[times[j]]
-        xc = ControllerState(st["gamma"], st["gamma_dot"], (st["vc_hat_n"], st["vc_hat_e"]),
-                             tuple(st[f"phi_hat_{n}"] for n in names),
-                             (st["xi_u"], st["xi_v"], st["xi_r"]),
-                             (st["chi_u"], st["chi_v"], st["chi_r"])).as_tuple()
+        state = ctrl.unflatten([st[f.name] for f in ctrl.state_fields])
+        xc = ctrl.flatten(state)
         xp = (tr["x"], tr["y"], tr["psi"], tr["u_r"], tr["v_r"], tr["r"])
         meas = measurement_of(xp)
-        ev = ctrl.evaluate(xc, meas)
+        ev = ctrl.evaluate(state, meas)
         tau = (tr["tau_u"], tr["tau_v"], tr["tau_r"])
         sat = bool(st.get("sat_u") or st.get("sat_v") or st.get("sat_r"))
-        V4 = ctrl.lyapunov_V4(xc, meas, sc.current_ned, sc.phi_u_true)
-        out.append(make_row(sc, t_ms / 1000.0, xp, xc, tau, ev.diagnostics, sat, V4))
+        V4 = ctrl.lyapunov(xc, meas, sc.current_ned, sc.phi_u_true)
+        out.append(make_row(sc, t_ms / 1000.0, xp, named(ctrl, state), tau, ev.diagnostics,
+                            sat, V4))
     return out, len(states)

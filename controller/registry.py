@@ -24,7 +24,8 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import Any
 
 from .adaptive import AdaptivePathFollower, ControllerState, Measurement, dissipation
@@ -57,10 +58,10 @@ class AdaptiveController:
     name: str = "adaptive"
     needs: Needs = Needs()
     has_derivative: bool = True
-    state_fields: tuple[StateField, ...] = field(init=False, compare=False)
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "state_fields", adaptive_fields(self.law.model.unknown_names))
+    @cached_property
+    def state_fields(self) -> tuple[StateField, ...]:
+        return adaptive_fields(self.law.model.unknown_names)
 
     @property
     def model(self):
@@ -197,10 +198,10 @@ class TrackerController:
     reference: AdaptivePathFollower | None = None
     needs: Needs = Needs()
     has_derivative: bool = False
-    state_fields: tuple[StateField, ...] = field(init=False, compare=False)
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "state_fields", tracker_fields(self.initial))
+    @cached_property
+    def state_fields(self) -> tuple[StateField, ...]:
+        return tracker_fields(self.initial)
 
     @property
     def model(self):
@@ -343,6 +344,16 @@ def build(name: str, scenario) -> Controller:
         raise UnknownController(f"unknown controller {name!r}; one of "
                                 f"{', '.join(REGISTRY)}") from None
     return builder(scenario)
+
+
+def wrap(obj, initial) -> Controller:
+    """``obj`` as a :class:`Controller` started at ``initial``: itself if it is one, a
+    bare AdaptivePathFollower or tracker wrapped."""
+    if isinstance(obj, (AdaptiveController, TrackerController)):
+        return obj
+    if isinstance(obj, AdaptivePathFollower):
+        return AdaptiveController(obj, initial)
+    return TrackerController(obj, initial, type(obj).__name__)
 
 
 def as_controller(obj, scenario, initial=None) -> Controller:
