@@ -1,4 +1,6 @@
-"""One sampled closed loop for any controller with ``step(state, meas, dt)``, and its figures.
+"""One sampled closed loop for any controller with ``step(state, meas, dt)`` (a
+:class:`controller.interface.Controller` from ``controller.registry``, or a bare law),
+and its figures.
 
 The loop is :func:`sim.runner.sampled_steps`, the runner's own, with rows that do not
 depend on the adaptive controller's state layout (v̂_c, φ̂): one per sample period. For

@@ -75,8 +75,8 @@ def cases(quick: bool, varying_s: float | None = None) -> list[dict]:
 def run_case(c: dict) -> dict:
     from bridge.estimation import EstimatorSettings
     from bridge.observed import GnssModel, run_observed
-    from controller.baselines import PIDPathTracker, tuned_gains
     from controller.observer import ObserverTuning
+    from controller.registry import build
     from sim.config import load
     from sim.current import DriftingCurrent, TidalCurrent
     from sim.runner import run
@@ -90,18 +90,11 @@ def run_case(c: dict) -> dict:
                                                        duration_s=c["duration_s"]))
     elif c["current"] == "tidal":  # 90 deg per 30 min: one rotation per 2 h
         sc = replace(sc, current_model=TidalCurrent(vc0[0], vc0[1], period_s=7200.0))
-    ctrl, state0 = sc.controller, sc.initial_controller_state
-    if c["controller"] == "oracle":
-        ctrl = ctrl.without_adaptation()
-        state0 = ctrl.initial_state(vc0, sc.model.phi_u, state0.gamma)
-    elif c["controller"] == "pid":
-        ctrl = PIDPathTracker(sc.model, sc.controller.path, sc.controller.speed,
-                              tuned_gains(sc.model))
-        state0 = ctrl.initial_state(sc.initial_controller_state.gamma)
+    ctrl = build(c["controller"], sc)  # controller/registry.py
     n = NOISE[c["noise"]]
     t0 = time.perf_counter()
     if c["source"] == "exact":
-        res = run(sc, duration_s=c["duration_s"])
+        res = run(sc, duration_s=c["duration_s"], controller=ctrl)
         est = None
     else:
         noise = SensorNoise(position_std_m=n["position_std_m"],
@@ -123,8 +116,7 @@ def run_case(c: dict) -> dict:
                            gnss=GnssModel(rate_hz=gnss_hz, latency_s=c["latency_s"],
                                           quantised=True),
                            estimator=EstimatorSettings(tuning=tuning),
-                           duration_s=c["duration_s"], controller_override=ctrl,
-                           state0=state0)
+                           duration_s=c["duration_s"], controller=ctrl)
         est = getattr(res, "estimator", None)
     wall = time.perf_counter() - t0
     rows = res.rows

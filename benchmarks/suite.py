@@ -18,7 +18,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from controller.baselines import TUNED, PIDPathTracker, tuned_gains
+from controller.baselines import TUNED
+from controller.registry import as_controller, build, names
 from sim.config import load
 
 from . import inprocess, latency, mavlink_runs
@@ -92,20 +93,16 @@ def quality_tables(duration_s: float, log: Callable[[str], None]) -> dict:
     out = {}
     for name, path in (("paper", PAPER), ("circle", CIRCLE)):
         sc = load(path).scenario
-        ctrl = sc.controller
-        x0 = sc.initial_controller_state
-        fixed = ctrl.without_adaptation()
-        pid = PIDPathTracker(sc.model, ctrl.path, ctrl.speed, tuned_gains(sc.model))
-        runs = {
-            "adaptive": (ctrl, x0),
-            "oracle": (fixed, ctrl.initial_state(sc.current_ned, sc.model.phi_u, x0.gamma)),
-            "wrong_fixed": (fixed, x0),
-            "pid": (pid, pid.initial_state(x0.gamma)),
-        }
+        # the registry's controllers (controller/registry.py), and the adaptive law with
+        # adaptation off from the config's 30 %-wrong estimates
+        runs = {name: build(name, sc) for name in names()}
+        runs["wrong_fixed"] = as_controller(sc.controller.without_adaptation(), sc)
+        order = [k for k in CONTROLLER_LABELS if k in runs]  # the table's order, then
+        runs = {k: runs[k] for k in order + sorted(set(runs) - set(order))}  # the rest
         table = {}
-        for key, (c, s0) in runs.items():
-            res = run_loop(sc, c, s0, duration_s=duration_s)
-            table[key] = {"label": CONTROLLER_LABELS[key], **quality(res.rows, window)}
+        for key, c in runs.items():
+            res = run_loop(sc, c, c.initial_state(), duration_s=duration_s)
+            table[key] = {"label": CONTROLLER_LABELS.get(key, key), **quality(res.rows, window)}
         out[name] = {"config": str(path.relative_to(ROOT)), "duration_s": duration_s,
                      "window_s": window, "controllers": table}
         log(f"quality: {name} done")
@@ -132,7 +129,9 @@ def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
     log(f"collecting {z.pairs} states from a {z.pairs_duration_s:g} s sampled run")
     cpairs, ppairs, traj = inprocess.trajectory_pairs(sc, duration_s=z.pairs_duration_s,
                                                       n_pairs=z.pairs)
-    med, p99 = inprocess.time_controller_step(sc.controller, cpairs, dt_c, z.step_repeats)
+    # the step as the runner calls it: the registry's Controller (controller/registry.py)
+    med, p99 = inprocess.time_controller_step(build("adaptive", sc), cpairs, dt_c,
+                                              z.step_repeats)
     figs.append(Figure("controller_step_median_us", "controller step (median)", "µs", med,
                        Target("<=", 30.0, "≤ 30 µs"), {"pairs": len(cpairs)}))
     figs.append(Figure("controller_step_p99_us", "controller step (p99)", "µs", p99,

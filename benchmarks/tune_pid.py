@@ -16,9 +16,11 @@ import json
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
-from controller.baselines import Bandwidth, PIDPathTracker, tuned_gains
+from controller.baselines import Bandwidth, tuned_gains
+from controller.registry import build
 from sim.config import load
 
 from .closedloop import quality, run_loop
@@ -41,10 +43,9 @@ def robust(d: Bandwidth) -> bool:
 def score(design: Bandwidth, config: str = "configs/paper.toml",
           duration_s: float = 600.0) -> dict:
     sc = load(ROOT / config).scenario
-    c = sc.controller
-    pid = PIDPathTracker(sc.model, c.path, c.speed, tuned_gains(sc.model, design))
-    res = run_loop(sc, pid, pid.initial_state(sc.initial_controller_state.gamma),
-                   duration_s=duration_s)
+    base = build("pid", sc)  # the registry's PID (controller/registry.py), re-tuned
+    pid = replace(base, law=replace(base.law, gains=tuned_gains(sc.model, design)))
+    res = run_loop(sc, pid, pid.initial_state(), duration_s=duration_s)
     q = quality(res.rows)
     t_end = res.rows[-1]["t"]
     q["saturated_last"] = sum(r["saturated"] for r in res.rows if r["t"] >= t_end - 100.0)

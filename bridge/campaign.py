@@ -59,15 +59,16 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.registry import names as registry_names
 from sim import config as config_mod
 
-#: Controllers a campaign can compare; engine "batch" runs through sim.batch.
-CONTROLLERS = {
-    "adaptive": "batch",
-    "oracle": "batch",
-    "fixed": "batch",
-    "pid": "scalar",
-}
+#: Controllers a campaign can compare; engine "batch" runs through sim.batch (the
+#: adaptive law, with adaptation off and the estimates set by --set overrides for oracle
+#: and fixed), "scalar" through sim.runner with the registry's controller of that name
+#: (controller/registry.py: pid, and any controller registered there).
+BATCH_CONTROLLERS = ("adaptive", "oracle", "fixed")
+CONTROLLERS = {**{c: "batch" for c in BATCH_CONTROLLERS},
+               **{c: "scalar" for c in registry_names() if c not in BATCH_CONTROLLERS}}
 DEFAULT_CHUNK = 200
 DIVERGED_POS_ERR_M = 1000.0  # a run whose path error ever exceeds this has diverged
 
@@ -387,10 +388,10 @@ def flat_summary(summary: dict) -> dict:
 
 
 def _scalar_metrics(scenario, controller: str, duration_s) -> dict:
-    if controller == "pid":
-        from sim.runner import pid_summary
+    if CONTROLLERS.get(controller) == "scalar":
+        from sim.runner import controller_summary
 
-        rows, summary = pid_summary(scenario, duration_s)
+        rows, summary = controller_summary(scenario, controller, duration_s)
         out = flat_summary(summary)
     else:
         from sim.metrics import summarize

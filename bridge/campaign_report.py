@@ -172,7 +172,9 @@ def worst_per_controller(records):
 
 def _trajectories(plt, records, spec, path, n=4):
     from sim import config as config_mod
-    from sim.runner import Mode, pid_summary, run
+    from sim.runner import Mode, controller_summary, run
+
+    BATCH = ("adaptive", "oracle", "fixed")  # bridge.campaign.BATCH_CONTROLLERS (no cycle)
 
     worst = worst_per_controller(records)[:n]
     if not worst:
@@ -182,8 +184,8 @@ def _trajectories(plt, records, spec, path, n=4):
         plan = spec.runs[rec["run_id"]]
         sc = config_mod.loads(spec.base_text, source=spec.base_path,
                               overrides=plan.overrides).scenario
-        if plan.controller == "pid":
-            rows = pid_summary(sc, spec.duration_s)[0]
+        if plan.controller not in BATCH:  # pid (and any tracker of controller/registry.py)
+            rows = controller_summary(sc, plan.controller, spec.duration_s)[0]
         else:
             rows = run(sc, mode=Mode.SAMPLED, duration_s=spec.duration_s,
                        truth_known=False).rows

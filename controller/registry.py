@@ -63,6 +63,11 @@ class AdaptiveController:
     def state_fields(self) -> tuple[StateField, ...]:
         return adaptive_fields(self.law.model.unknown_names)
 
+    def __post_init__(self) -> None:
+        # the sampled loop's hot call goes straight to the law (same signature, no extra
+        # Python frame per step): the instance attribute shadows the method below
+        object.__setattr__(self, "step", self.law.step)
+
     @property
     def model(self):
         return self.law.model
