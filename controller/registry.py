@@ -66,7 +66,10 @@ class AdaptiveController:
     def __post_init__(self) -> None:
         # the sampled loop's hot call goes straight to the law (same signature, no extra
         # Python frame per step): the instance attribute shadows the method below
-        object.__setattr__(self, "step", self.law.step)
+        try:
+            object.__setattr__(self, "step", self.law.step)
+        except Exception:  # noqa: BLE001  a law without step: the method below says so
+            pass
 
     @property
     def model(self):
