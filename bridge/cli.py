@@ -46,8 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser(
         "sim", help="run a scenario in process (no MAVLink) and write its CSV and summary",
         description="Run the closed loop of a scenario file in process: plant (8) and the "
-                    "adaptive controller (15, 21, 24). Prints a summary; writes run.csv "
-                    "(one row per --sample-period) and summary.json.",
+                    "adaptive controller (15, 21, 24), or another of --controller. Prints a "
+                    "summary; writes run.csv (one row per --sample-period) and summary.json "
+                    "(the same columns and keys for every controller).",
     )
     s.add_argument("config", help="scenario file (TOML), e.g. configs/paper.toml")
     _sim_duration_option(s)
@@ -69,8 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser(
         "bridge", help="run the bridge daemon against a vehicle's MAVLink endpoint",
-        description="Read telemetry from the vehicle, run the adaptive controller on each fresh "
-                    "state, send force/torque setpoints. Stops on SIGINT/SIGTERM (zero thrust "
+        description="Read telemetry from the vehicle, run the controller (adaptive unless "
+                    "--controller or [controller] type say otherwise) on each fresh state, "
+                    "send force/torque setpoints. Stops on SIGINT/SIGTERM (zero thrust "
                     "sent, logs closed, exit 0).",
     )
     b.add_argument("config", help="scenario file (TOML): vessel, path, gains, [bridge] settings")
@@ -473,7 +475,7 @@ def _cmd_sitl(args) -> int:
                    position_source=settings.position_source,
                    control_rate_hz=sc.control_rate_hz, config=args.config,
                    overrides=list(args.set), tlog=args.log, interrupted=interrupted,
-                   **extra)
+                   controller=sc.controller_type, **extra)
     write_csv(args.out, res.columns, res.rows)
     write_json(args.summary, summary)
     print(human_summary(summary))

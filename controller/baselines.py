@@ -144,7 +144,8 @@ class PIDState:
 
     def as_tuple(self) -> tuple[float, ...]:
         """``(γ, γ̇, ∫e_u, ∫e_v, ∫e_ψ)``. Not the adaptive controller's layout (no v̂_c,
-        no φ̂): ``sim.runner.make_row`` refuses it rather than mislabel the integrals."""
+        no φ̂): rows name its numbers through ``controller.registry.TrackerController``
+        (``integral_u`` …), and its v̂_c and φ̂ columns are empty."""
         return (self.gamma, self.gamma_dot, *self.integral)
 
 
