@@ -222,3 +222,51 @@ def test_the_check_verdict_says_when_another_controller_replayed_the_log():
     assert check_verdict(same, "adaptive", "adaptive") == (
         0, ["check: all 10 recorded setpoints reproduced exactly"], [])
     assert check_verdict(dict(same, steps_recorded=0), "pid", "adaptive")[0] == 1
+
+
+@pytest.mark.slow
+def test_a_ground_station_holds_and_resumes_the_pid_as_the_adaptive_controller(paper):
+    """The GCS front end (hold: γ frozen, γ̇ = 0; resume) through the protocol's
+    at_path_point, with a controller whose state is not the adaptive one's."""
+    from test_gcs import GCS, ORIGIN, Loop, _ack, _cmd
+
+    from bridge.core import BridgeCore, BridgeSettings
+    from bridge.gcs import HOLDING, RUNNING, GcsFrontEnd, GcsSettings
+    from sim.wire.mav import mavlink
+
+    pid = build("pid", paper)
+    core = BridgeCore(pid, pid.initial_state(),
+                      BridgeSettings(encoder="actuator_control_target", origin=ORIGIN),
+                      paper.model.tau_max, paper.control_rate_hz)
+    front = GcsFrontEnd(core, GcsSettings())
+    loop = Loop(paper, front)
+    loop.run(10.0)
+    assert type(front.core.state).__name__ == "PIDState"
+    ack = _ack(loop.deliver(_cmd(mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0.0), GCS))
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED and front.mode == HOLDING
+    g = front.core.state.gamma
+    loop.run(5.0)
+    assert front.core.state.gamma == g and front.core.state.gamma_dot == 0.0
+    ack = _ack(loop.deliver(_cmd(mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 1.0), GCS))
+    assert front.mode == RUNNING
+    loop.run(5.0)
+    assert front.core.state.gamma > g + 1.0
+    assert front.core.controller.name == "pid" and front.core.counters.steps > 300
+    assert not front.core.counters.step_errors
+
+
+def test_the_state_csv_columns_of_the_adaptive_controller_are_unchanged(paper):
+    from bridge.daemon import state_columns
+
+    names_u = paper.model.unknown_names
+    legacy = ("t_ms", "gamma", "gamma_dot", "vc_hat_n", "vc_hat_e",
+              *(f"phi_hat_{n}" for n in names_u), "xi_u", "xi_v", "xi_r",
+              "chi_u", "chi_v", "chi_r",
+              "tau_u", "tau_v", "tau_r", "tau_u_unsat", "tau_v_unsat", "tau_r_unsat",
+              "sat_u", "sat_v", "sat_r", "pos_err", "heading_err", "zeta", "adapted")
+    assert state_columns(names_u) == legacy
+    assert state_columns(names_u, build("adaptive", paper)) == legacy
+    pid_cols = state_columns(names_u, build("pid", paper))
+    assert pid_cols[:6] == ("t_ms", "gamma", "gamma_dot", "integral_u", "integral_v",
+                            "integral_r")
+    assert pid_cols[6:] == legacy[-13:]
