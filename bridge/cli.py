@@ -12,6 +12,7 @@ import sys
 from collections.abc import Sequence
 
 from sim import config as config_mod
+from sim.wire import codecs as codecs_mod
 
 from .output import human_summary, write_csv, write_json
 
@@ -235,12 +236,13 @@ def _cmd_bench(args) -> int:
     return subprocess.call([sys.executable, "-m", "benchmarks", *argv])
 
 
-ENCODERS = ("manual_control", "rc_override", "actuator_control_target")
+#: the --encoder choices: the names of sim.wire.codecs.SETPOINT_CODECS
+ENCODERS = codecs_mod.ENCODER_NAMES
 
 
 def _bridge_settings(cfg, args):
     """[bridge] of the config with the command line's --encoder/--*-source on top."""
-    from .daemon import bridge_settings
+    from .settings import bridge_settings
     from .vehicle import SupervisorSettings
     vehicle = (SupervisorSettings(arm=args.arm, mode=args.mode)
                if getattr(args, "arm", False) or getattr(args, "mode", None) else None)
@@ -403,7 +405,8 @@ def _cmd_bridge(args) -> int:
 
 
 def _cmd_plant(args) -> int:
-    from sim.mavlink_plant import plant_settings, run_plant
+    from sim.plant_config import plant_settings
+    from sim.vehicle.run import run_plant
 
     _check_speedup(args)
     _check_url(args.listen, "--listen")
@@ -580,7 +583,7 @@ def _run_through_sensors(cfg, source: str, duration_s, sample_period_s):
     """bridge.observed with the config's [plant] sensors and GNSS, [observer] and [bridge]."""
     from bridge.observed import GnssModel, run_observed
     from sim.config import DEFAULT_ORIGIN
-    from sim.mavlink_plant import plant_settings
+    from sim.plant_config import plant_settings
 
     from .core import PositionSource
     from .estimation import estimator_settings
@@ -600,7 +603,7 @@ def _run_through_sensors(cfg, source: str, duration_s, sample_period_s):
 
 
 def _bridge_settings_of(cfg):
-    from .daemon import bridge_settings
+    from .settings import bridge_settings
 
     return bridge_settings(cfg)
 
@@ -768,8 +771,8 @@ def _cmd_report(args) -> int:
         cfg = _report_config(args, summary, summary_path)
         if cfg is None:
             raise UsageError("a tlog input needs --config to be replayed")
-        from .daemon import bridge_settings
         from .replay import ReplayInputError, replay
+        from .settings import bridge_settings
         try:
             res = replay(config=cfg, path=args.input, settings=bridge_settings(cfg))
         except FileNotFoundError:

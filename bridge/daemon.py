@@ -14,26 +14,22 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import math
 import select
 import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import replace
 
 from sim.config import Config, ConfigError
 from sim.wire import signing
-from sim.wire.codecs import Limits
 from sim.wire.mav import mavlink
 from sim.wire.tlog import TlogWriter
 
 from . import checkpoint, gcs
 from .core import BridgeCore, BridgeSettings, StepRecord
-from .estimation import estimator_settings
-from .gate import gate_settings
 from .link import Link
 from .output import CsvStream
+from .settings import bridge_settings, robustness_settings  # noqa: F401  (their old home)
 from .writer import BackgroundWriter
 
 TICK_S = 0.02       # the longest wait between two ticks of the core
@@ -56,68 +52,6 @@ FROM_GCS = frozenset({
     mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
     mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
     mavlink.MAVLINK_MSG_ID_COMMAND_INT})
-
-
-def robustness_settings(sec) -> dict:
-    """The BridgeSettings keywords read from ``[bridge]`` for the plausibility gate, the
-    timeline-jump bound and divergence detection (units in the key names)."""
-    d = BridgeSettings()
-    return dict(
-        gate=gate_settings(sec),
-        future_jump_s=sec.number("future_jump_s", d.future_jump_s, positive=True),
-        divergence_path_error_m=sec.number("divergence_path_error_m",
-                                           d.divergence_path_error_m, positive=True),
-        divergence_at_bound_s=sec.number("divergence_at_bound_s", d.divergence_at_bound_s,
-                                         positive=True),
-    )
-
-def bridge_settings(config: Config, **overrides) -> BridgeSettings:
-    """[bridge] of the scenario file, validated; keyword overrides (from the command
-    line) win over the file. Raises ConfigError."""
-    sec = config.section("bridge")
-    d = BridgeSettings()
-    try:
-        s = BridgeSettings(
-            encoder=_choice(sec, "encoder", d.encoder),
-            velocity_source=_choice(sec, "velocity_source", d.velocity_source),
-            position_source=_choice(sec, "position_source", d.position_source),
-            vehicle_system_id=sec.integer("vehicle_system_id", 1, minimum=1, maximum=255),
-            vehicle_component_id=sec.integer("vehicle_component_id", 1, minimum=0, maximum=255),
-            system_id=sec.integer("system_id", 1, minimum=1, maximum=255),
-            component_id=sec.integer("component_id", d.component_id, minimum=1, maximum=255),
-            telemetry_timeout_s=sec.number("telemetry_timeout_s", d.telemetry_timeout_s,
-                                           positive=True),
-            max_skew_s=sec.number("max_skew_s", d.max_skew_s, non_negative=True),
-            max_gap_s=sec.number("max_gap_s", d.max_gap_s, positive=True),
-            keepalive_s=sec.number("keepalive_s", d.keepalive_s, positive=True),
-            status_period_s=sec.number("status_period_s", d.status_period_s, positive=True),
-            report_hz=sec.number("report_hz", d.report_hz, positive=True),
-            water_velocity_name=sec.string("water_velocity_name", d.water_velocity_name),
-            water_wait_s=sec.number("water_wait_s", d.water_wait_s, positive=True),
-            origin=config.origin,
-            limits=Limits(
-                max_speed_m_s=sec.number("max_speed_m_s", Limits.max_speed_m_s, positive=True),
-                max_position_m=sec.number("max_position_m", Limits.max_position_m,
-                                          positive=True),
-                max_yaw_rate_rad_s=math.radians(sec.number(
-                    "max_yaw_rate_deg_s", math.degrees(Limits.max_yaw_rate_rad_s),
-                    positive=True))),
-            rc=config.rc,
-            **robustness_settings(sec),
-            observer=estimator_settings(config),
-        )
-    except ValueError as exc:
-        raise sec.fail(None, str(exc)) from None
-    sec.finish()
-    if len(s.water_velocity_name.encode()) > 10:
-        raise sec.fail("water_velocity_name", "DEBUG_VECT names have at most 10 characters")
-    overrides = {k: v for k, v in overrides.items() if v is not None}
-    return replace(s, **overrides)
-
-
-def _choice(sec, key, default):
-    enum = type(default)
-    return enum(sec.string(key, default.value, tuple(e.value for e in enum)))
 
 
 def state_columns(unknown_names) -> tuple[str, ...]:

@@ -21,7 +21,8 @@ a glitch or a forger) clears the chain, so interleaved junk never re-anchors.
 
 The ``[bridge]`` keys are ``gate_max_speed_m_s``, ``gate_max_accel_m_s2``,
 ``gate_max_yaw_rate_deg_s``, ``gate_position_noise_m``, ``gate_velocity_noise_m_s``,
-``gate_heading_noise_deg`` and ``gate_reanchor_samples`` (:func:`gate_settings`).
+``gate_heading_noise_deg`` and ``gate_reanchor_samples``, read by
+:func:`bridge.settings.gate_settings`.
 """
 
 from __future__ import annotations
@@ -53,25 +54,6 @@ class GateSettings:
                 raise ValueError(f"gate {k} must be finite and not negative")
         if not self.reanchor_samples >= 1:
             raise ValueError("gate reanchor_samples must be at least 1")
-
-
-def gate_settings(sec) -> GateSettings:
-    """The gate's keys of a validated ``[bridge]`` section (sim.config._Section)."""
-    d = GateSettings()
-    return GateSettings(
-        max_speed_m_s=sec.number("gate_max_speed_m_s", d.max_speed_m_s, positive=True),
-        max_accel_m_s2=sec.number("gate_max_accel_m_s2", d.max_accel_m_s2, positive=True),
-        max_yaw_rate_rad_s=math.radians(sec.number(
-            "gate_max_yaw_rate_deg_s", math.degrees(d.max_yaw_rate_rad_s), positive=True)),
-        position_noise_m=sec.number("gate_position_noise_m", d.position_noise_m,
-                                    non_negative=True),
-        velocity_noise_m_s=sec.number("gate_velocity_noise_m_s", d.velocity_noise_m_s,
-                                      non_negative=True),
-        heading_noise_rad=math.radians(sec.number(
-            "gate_heading_noise_deg", math.degrees(d.heading_noise_rad), non_negative=True)),
-        reanchor_samples=sec.integer("gate_reanchor_samples", d.reanchor_samples, minimum=1,
-                                     maximum=10_000),
-    )
 
 
 def _wrap(a: float) -> float:

@@ -52,7 +52,7 @@ from .params import ParamError, ParamServer
 WAITING, STOPPED, RUNNING, HOLDING = 0, 1, 2, 3
 STATE_NAMES = {WAITING: "waiting for a mission", STOPPED: "stopped", RUNNING: "running",
                HOLDING: "holding"}
-SETPOINT_TYPES = ("MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE", "SET_ACTUATOR_CONTROL_TARGET")
+SETPOINT_TYPES = codecs.SETPOINT_TYPES  # every encoder of sim.wire.codecs.SETPOINT_CODECS
 _ZERO_SPEED = ConstantSpeed(0.0)
 
 

@@ -201,13 +201,10 @@ WANTED_IDS = frozenset({
     mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_ATTITUDE,
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
     mavlink.MAVLINK_MSG_ID_DEBUG_VECT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
-    mavlink.MAVLINK_MSG_ID_MANUAL_CONTROL, mavlink.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE,
-    mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET,
-})
+}) | codecs.SETPOINT_IDS  # the bridge's setpoints, every encoder of the table
 
-ENCODER_OF = {"MANUAL_CONTROL": codecs.Encoder.MANUAL_CONTROL,
-              "RC_CHANNELS_OVERRIDE": codecs.Encoder.RC_OVERRIDE,
-              "SET_ACTUATOR_CONTROL_TARGET": codecs.Encoder.ACTUATOR_CONTROL_TARGET}
+#: setpoint message type → the encoder that sends it (sim.wire.codecs.SETPOINT_CODECS)
+ENCODER_OF = {c.message_type: codecs.Encoder(c.name) for c in codecs.SETPOINT_CODECS}
 
 
 def replay(*, config: Config, path: str, settings: BridgeSettings,

@@ -30,7 +30,7 @@ from sim.wire.codecs import Encoder, encode_setpoint
 from sim.wire.geodesy import ned_from_geodetic
 from sim.wire.mav import mavlink, mavutil
 
-PEER_SYSID, PEER_COMPID = 1, 191
+PEER_SYSID, PEER_COMPID = 255, 191  # the plant takes setpoints from its GCS id only
 WALL_LIMIT_S = 20.0  # a safety stop for a hung plant, not a timing assertion
 TAU_MAX = (600.0, 600.0, 100.0)  # configs/paper.toml
 

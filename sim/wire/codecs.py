@@ -3,8 +3,10 @@
 * telemetry in: ``ATTITUDE``, ``LOCAL_POSITION_NED``, ``GLOBAL_POSITION_INT`` and the
   water-relative velocity ``DEBUG_VECT "VEL_WATER"`` → small frozen samples on the
   vehicle's clock, or :class:`Rejected` with a reason that the caller counts;
-* setpoints out: τ (already saturated) → ``MANUAL_CONTROL``, ``RC_CHANNELS_OVERRIDE``
-  or ``SET_ACTUATOR_CONTROL_TARGET``, normalised by ``tau_max``;
+* setpoints: the table :data:`SETPOINT_CODECS`, one entry per encoder (``MANUAL_CONTROL``,
+  ``RC_CHANNELS_OVERRIDE``, ``SET_ACTUATOR_CONTROL_TARGET``): τ (already saturated,
+  normalised by ``tau_max``) → message for the bridge, message → τ / tau_max for the
+  vehicle (the plant);
 * the bridge's own state for a ground station: ``DEBUG_VECT``/``NAMED_VALUE_FLOAT``.
 
 No sockets, no clocks: messages are built with the dialect's message classes and
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -32,18 +35,7 @@ MANUAL_CONTROL_SCALE = 1000
 MANUAL_CONTROL_Z_NEUTRAL = 500  # ArduSub's legacy 0..1000 throttle: 500 is neutral
 
 
-class Encoder(StrEnum):
-    MANUAL_CONTROL = "manual_control"
-    RC_OVERRIDE = "rc_override"
-    ACTUATOR_CONTROL_TARGET = "actuator_control_target"
-
-
 # ---- telemetry in ---------------------------------------------------------------------
-
-
-#: the messages that carry a setpoint, one per encoder
-SETPOINT_TYPES = frozenset({"MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE",
-                            "SET_ACTUATOR_CONTROL_TARGET"})
 
 
 class Rejected(Exception):
@@ -186,43 +178,189 @@ def normalise(tau: Vec3, tau_max: Vec3) -> Vec3:
             max(-1.0, min(1.0, tau[2] / tau_max[2])))
 
 
-def encode_setpoint(encoder: Encoder, tau_norm: Vec3, *, target_system: int,
+#: RC channel values that carry no command: UINT16_MAX and 0 ("ignore" per the spec on
+#: channels 1-8 / 9-18) and UINT16_MAX − 1 ("release to RC" on 9-18). Read as a PWM they
+#: would be full thrust, so they count as zero on that axis.
+RC_NO_COMMAND = frozenset({0, UINT16_MAX, UINT16_MAX - 1})
+INT16_MAX = 32767
+_F32X8 = struct.Struct("<8f")
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """A decoded setpoint: each axis (surge, sway, yaw) normalised to [−1, 1].
+
+    ``time_usec`` is the stamp SET_ACTUATOR_CONTROL_TARGET carries (None for the others);
+    ``clipped`` says whether any axis was beyond ±1 before clipping.
+    """
+
+    message_type: str
+    tau_norm: Vec3
+    time_usec: int | None = None
+    clipped: bool = False
+
+
+@dataclass(frozen=True)
+class SetpointCodec:
+    """One way of carrying the wrench to the vehicle: an entry of :data:`SETPOINT_CODECS`.
+
+    * ``name`` — the ``--encoder`` / ``[bridge] encoder`` value;
+    * ``message_type``, ``message_id`` — the MAVLink message;
+    * ``encode(tau_norm, target_system, target_component, time_usec, rc)`` → the message
+      (the bridge's side; ``tau_norm`` = τ / tau_max per axis, in [−1, 1]);
+    * ``decode(msg, system_id, component_id, rc)`` → (axes before clipping, stamp or None)
+      (the vehicle's side, the plant's); raises :class:`Rejected` (``wrong_target``, …);
+    * ``fields(msg)`` → the fields carrying the command at wire precision (replay compares
+      them exactly);
+    * ``resolution(rc)`` → the quantum of one normalised axis on the wire (0 for floats:
+      their float32 rounding is below 1e-7 of full scale).
+    """
+
+    name: str
+    message_type: str
+    message_id: int
+    encode: Callable[..., object]
+    decode: Callable[..., tuple[Vec3, int | None]]
+    fields: Callable[[object], tuple]
+    resolution: Callable[[RcMapping], float]
+
+
+def _check_target(msg, system_id: int, component_id: int) -> None:
+    if msg.target_system != system_id or msg.target_component not in (component_id, 0):
+        raise Rejected(
+            "wrong_target", f"{msg.get_type()} for {msg.target_system}/{msg.target_component}")
+
+
+# -- MANUAL_CONTROL: x, y, r = 1000 × axis, z at ArduSub's neutral 500 ------------------
+def _manual_encode(n: Vec3, target_system, target_component, time_usec, rc):
+    s = MANUAL_CONTROL_SCALE
+    return mavlink.MAVLink_manual_control_message(
+        target_system, round(s * n[0]), round(s * n[1]), MANUAL_CONTROL_Z_NEUTRAL,
+        round(s * n[2]), 0)
+
+
+def _manual_decode(msg, system_id, component_id, rc):
+    if msg.target != system_id:
+        raise Rejected("wrong_target", f"MANUAL_CONTROL for {msg.target}")
+    # INT16_MAX marks an invalid axis: read as 0; z (throttle) is ignored
+    return tuple(0.0 if a == INT16_MAX else a / MANUAL_CONTROL_SCALE
+                 for a in (msg.x, msg.y, msg.r)), None
+
+
+# -- RC_CHANNELS_OVERRIDE: trim + range × axis on the mapping's channels -----------------
+def _rc_encode(n: Vec3, target_system, target_component, time_usec, rc):
+    chans = [UINT16_MAX] * 8 + [0] * 10  # ignore: UINT16_MAX on 1-8, 0 on 9-18
+    for ch, val in ((rc.surge_channel, n[0]), (rc.sway_channel, n[1]), (rc.yaw_channel, n[2])):
+        chans[ch - 1] = round(rc.trim_us + rc.range_us * val)
+    return mavlink.MAVLink_rc_channels_override_message(target_system, target_component,
+                                                        *chans)
+
+
+def _rc_axis(pwm: int, rc: RcMapping) -> float:
+    return 0.0 if pwm in RC_NO_COMMAND else (pwm - rc.trim_us) / rc.range_us
+
+
+def _rc_decode(msg, system_id, component_id, rc):
+    _check_target(msg, system_id, component_id)
+    return tuple(_rc_axis(getattr(msg, f"chan{ch}_raw"), rc)
+                 for ch in (rc.surge_channel, rc.sway_channel, rc.yaw_channel)), None
+
+
+# -- SET_ACTUATOR_CONTROL_TARGET: group 0, controls[3], [4], [2] (old PX4 UUV) -----------
+def _actuator_encode(n: Vec3, target_system, target_component, time_usec, rc):
+    controls = [0.0] * 8
+    controls[2], controls[3], controls[4] = n[2], n[0], n[1]  # yaw, surge, sway
+    return mavlink.MAVLink_set_actuator_control_target_message(
+        time_usec, 0, target_system, target_component, controls)
+
+
+def _actuator_decode(msg, system_id, component_id, rc):
+    _check_target(msg, system_id, component_id)
+    if msg.group_mlx != 0:
+        raise Rejected("wrong_group", f"control group {msg.group_mlx}, not 0")
+    controls = msg.controls
+    if not all(math.isfinite(c) for c in controls):
+        raise Rejected("non_finite", "SET_ACTUATOR_CONTROL_TARGET has NaN/inf")
+    return (controls[3], controls[4], controls[2]), msg.time_usec
+
+
+#: Every setpoint encoder, in ``--encoder`` order (the first is the default). A new
+#: encoder is one entry here (and its test is tests/test_setpoint_codecs.py, which runs
+#: every entry): the bridge, the plant, replay, the ground-station front and the command
+#: line read this table.
+SETPOINT_CODECS: tuple[SetpointCodec, ...] = (
+    SetpointCodec(
+        "manual_control", "MANUAL_CONTROL", mavlink.MAVLINK_MSG_ID_MANUAL_CONTROL,
+        _manual_encode, _manual_decode,
+        lambda m: (m.x, m.y, m.z, m.r, m.buttons),
+        lambda rc: 1.0 / MANUAL_CONTROL_SCALE),
+    SetpointCodec(
+        "rc_override", "RC_CHANNELS_OVERRIDE", mavlink.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE,
+        _rc_encode, _rc_decode,
+        lambda m: tuple(getattr(m, f"chan{i}_raw") for i in range(1, 19)),
+        lambda rc: 1.0 / rc.range_us),
+    SetpointCodec(
+        "actuator_control_target", "SET_ACTUATOR_CONTROL_TARGET",
+        mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET,
+        _actuator_encode, _actuator_decode,
+        lambda m: (m.group_mlx, *_F32X8.unpack(_F32X8.pack(*m.controls))),
+        lambda rc: 0.0),
+)
+
+#: name → entry, message type → entry
+CODECS = {c.name: c for c in SETPOINT_CODECS}
+CODEC_OF_TYPE = {c.message_type: c for c in SETPOINT_CODECS}
+#: the ``--encoder`` choices
+ENCODER_NAMES = tuple(c.name for c in SETPOINT_CODECS)
+#: the messages that carry a setpoint, one per encoder (names and ids)
+SETPOINT_TYPES = frozenset(CODEC_OF_TYPE)
+SETPOINT_IDS = frozenset(c.message_id for c in SETPOINT_CODECS)
+
+#: The encoders as an enum (``Encoder.MANUAL_CONTROL == "manual_control"``), derived from
+#: the table: settings and tests may name a member, the table stays the one list.
+Encoder = StrEnum("Encoder", [(c.name.upper(), c.name) for c in SETPOINT_CODECS],
+                  module=__name__)
+Encoder.__doc__ = "The setpoint encoders of :data:`SETPOINT_CODECS`, by name."
+
+
+def encode_setpoint(encoder: str, tau_norm: Vec3, *, target_system: int,
                     target_component: int, time_usec: int, rc: RcMapping = RcMapping()):
     """A normalised wrench (each axis in [−1, 1]) → the encoder's MAVLink message."""
-    nu, nv, nr = tau_norm
-    if encoder is Encoder.MANUAL_CONTROL:
-        s = MANUAL_CONTROL_SCALE
-        return mavlink.MAVLink_manual_control_message(
-            target_system, round(s * nu), round(s * nv), MANUAL_CONTROL_Z_NEUTRAL,
-            round(s * nr), 0)
-    if encoder is Encoder.RC_OVERRIDE:
-        chans = [UINT16_MAX] * 8 + [0] * 10  # ignore: UINT16_MAX on 1-8, 0 on 9-18
-        for ch, val in ((rc.surge_channel, nu), (rc.sway_channel, nv), (rc.yaw_channel, nr)):
-            chans[ch - 1] = round(rc.trim_us + rc.range_us * val)
-        return mavlink.MAVLink_rc_channels_override_message(
-            target_system, target_component, *chans)
-    if encoder is Encoder.ACTUATOR_CONTROL_TARGET:
-        controls = [0.0] * 8
-        controls[2], controls[3], controls[4] = nr, nu, nv  # yaw, surge, sway (PX4 UUV)
-        return mavlink.MAVLink_set_actuator_control_target_message(
-            time_usec, 0, target_system, target_component, controls)
-    raise ValueError(f"unknown encoder {encoder!r}")
+    codec = CODECS.get(str(encoder))
+    if codec is None:
+        raise ValueError(f"unknown encoder {encoder!r}")
+    return codec.encode(tau_norm, target_system, target_component, time_usec, rc)
 
 
-_F32X8 = struct.Struct("<8f")
+def decode_setpoint(msg, *, system_id: int, component_id: int,
+                    rc: RcMapping) -> Setpoint | None:
+    """A setpoint message → :class:`Setpoint`, as the vehicle reads it; None for any other
+    message type.
+
+    The inverse of :func:`encode_setpoint` (see each entry of :data:`SETPOINT_CODECS`).
+    Axes are clipped to [−1, 1]. Raises Rejected for a message addressed elsewhere, a
+    control group other than 0, or non-finite controls.
+    """
+    codec = CODEC_OF_TYPE.get(msg.get_type())
+    if codec is None:
+        return None
+    n, stamp = codec.decode(msg, system_id, component_id, rc)
+    clipped = tuple(max(-1.0, min(1.0, float(a))) for a in n)
+    return Setpoint(codec.message_type, clipped, stamp, clipped != n)
+
+
+def wrench_from_normalised(tau_norm: Vec3, tau_max: Vec3) -> Vec3:
+    """τ = n × tau_max per axis [N, N, N·m]."""
+    return (tau_norm[0] * tau_max[0], tau_norm[1] * tau_max[1], tau_norm[2] * tau_max[2])
 
 
 def setpoint_fields(msg) -> tuple:
     """The fields of a setpoint message that carry the command, at wire precision
     (float32 for the actuator controls), for exact comparison."""
-    typ = msg.get_type()
-    if typ == "MANUAL_CONTROL":
-        return (msg.x, msg.y, msg.z, msg.r, msg.buttons)
-    if typ == "RC_CHANNELS_OVERRIDE":
-        return tuple(getattr(msg, f"chan{i}_raw") for i in range(1, 19))
-    if typ == "SET_ACTUATOR_CONTROL_TARGET":
-        return (msg.group_mlx, *_F32X8.unpack(_F32X8.pack(*msg.controls)))
-    raise ValueError(f"not a setpoint message: {typ}")
+    codec = CODEC_OF_TYPE.get(msg.get_type())
+    if codec is None:
+        raise ValueError(f"not a setpoint message: {msg.get_type()}")
+    return codec.fields(msg)
 
 
 # ---- the bridge's own reports -----------------------------------------------------------

@@ -1,0 +1,104 @@
+"""The ``[bridge]`` section of a scenario file, read in one place.
+
+:func:`bridge_settings` builds :class:`bridge.core.BridgeSettings` from it (command-line
+options on top), with the plausibility gate's keys (:func:`gate_settings`) and the
+robustness keys (:func:`robustness_settings`); the ``[observer]`` section comes from
+``bridge.estimation``. The other scenario sections are read in ``sim`` (``sim.config``,
+``sim.plant_config``). Every problem is one ``ConfigError`` line naming file and key.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+from sim.config import Config
+from sim.wire.codecs import Limits
+
+from .core import BridgeSettings
+from .estimation import estimator_settings
+from .gate import GateSettings
+
+
+def gate_settings(sec) -> GateSettings:
+    """The gate's keys of a validated ``[bridge]`` section (sim.config._Section)."""
+    d = GateSettings()
+    return GateSettings(
+        max_speed_m_s=sec.number("gate_max_speed_m_s", d.max_speed_m_s, positive=True),
+        max_accel_m_s2=sec.number("gate_max_accel_m_s2", d.max_accel_m_s2, positive=True),
+        max_yaw_rate_rad_s=math.radians(sec.number(
+            "gate_max_yaw_rate_deg_s", math.degrees(d.max_yaw_rate_rad_s), positive=True)),
+        position_noise_m=sec.number("gate_position_noise_m", d.position_noise_m,
+                                    non_negative=True),
+        velocity_noise_m_s=sec.number("gate_velocity_noise_m_s", d.velocity_noise_m_s,
+                                      non_negative=True),
+        heading_noise_rad=math.radians(sec.number(
+            "gate_heading_noise_deg", math.degrees(d.heading_noise_rad), non_negative=True)),
+        reanchor_samples=sec.integer("gate_reanchor_samples", d.reanchor_samples, minimum=1,
+                                     maximum=10_000),
+    )
+
+
+def robustness_settings(sec) -> dict:
+    """The BridgeSettings keywords read from ``[bridge]`` for the plausibility gate, the
+    timeline-jump bound and divergence detection (units in the key names)."""
+    d = BridgeSettings()
+    return dict(
+        gate=gate_settings(sec),
+        future_jump_s=sec.number("future_jump_s", d.future_jump_s, positive=True),
+        divergence_path_error_m=sec.number("divergence_path_error_m",
+                                           d.divergence_path_error_m, positive=True),
+        divergence_at_bound_s=sec.number("divergence_at_bound_s", d.divergence_at_bound_s,
+                                         positive=True),
+    )
+
+
+def bridge_settings(config: Config, **overrides) -> BridgeSettings:
+    """[bridge] of the scenario file, validated; keyword overrides (from the command
+    line) win over the file. Raises ConfigError."""
+    sec = config.section("bridge")
+    d = BridgeSettings()
+    try:
+        s = BridgeSettings(
+            encoder=_choice(sec, "encoder", d.encoder),
+            velocity_source=_choice(sec, "velocity_source", d.velocity_source),
+            position_source=_choice(sec, "position_source", d.position_source),
+            vehicle_system_id=sec.integer("vehicle_system_id", 1, minimum=1, maximum=255),
+            vehicle_component_id=sec.integer("vehicle_component_id", 1, minimum=0, maximum=255),
+            system_id=sec.integer("system_id", 1, minimum=1, maximum=255),
+            component_id=sec.integer("component_id", d.component_id, minimum=1, maximum=255),
+            telemetry_timeout_s=sec.number("telemetry_timeout_s", d.telemetry_timeout_s,
+                                           positive=True),
+            max_skew_s=sec.number("max_skew_s", d.max_skew_s, non_negative=True),
+            max_gap_s=sec.number("max_gap_s", d.max_gap_s, positive=True),
+            keepalive_s=sec.number("keepalive_s", d.keepalive_s, positive=True),
+            status_period_s=sec.number("status_period_s", d.status_period_s, positive=True),
+            report_hz=sec.number("report_hz", d.report_hz, positive=True),
+            water_velocity_name=sec.string("water_velocity_name", d.water_velocity_name),
+            water_wait_s=sec.number("water_wait_s", d.water_wait_s, positive=True),
+            origin=config.origin,
+            limits=Limits(
+                max_speed_m_s=sec.number("max_speed_m_s", Limits.max_speed_m_s, positive=True),
+                max_position_m=sec.number("max_position_m", Limits.max_position_m,
+                                          positive=True),
+                max_yaw_rate_rad_s=math.radians(sec.number(
+                    "max_yaw_rate_deg_s", math.degrees(Limits.max_yaw_rate_rad_s),
+                    positive=True))),
+            rc=config.rc,
+            **robustness_settings(sec),
+            observer=estimator_settings(config),
+        )
+    except ValueError as exc:
+        raise sec.fail(None, str(exc)) from None
+    sec.finish()
+    if len(s.water_velocity_name.encode()) > 10:
+        raise sec.fail("water_velocity_name", "DEBUG_VECT names have at most 10 characters")
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    return replace(s, **overrides)
+
+
+def _choice(sec, key, default):
+    enum = type(default)
+    return enum(sec.string(key, default.value, tuple(e.value for e in enum)))
+
+
