@@ -70,7 +70,7 @@ class BridgeSettings:
     position_source: PositionSource = PositionSource.LOCAL
     vehicle_system_id: int = 1
     vehicle_component_id: int = 1
-    system_id: int = 1
+    system_id: int = 255  # ArduPilot's (and the bundled plant's) GCS id: setpoints count
     component_id: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
     telemetry_timeout_s: float = 1.0   # wall clock: no fresh state for this long → failsafe
     max_skew_s: float = 0.1            # vehicle time between the parts of one state

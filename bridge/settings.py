@@ -65,7 +65,7 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
             position_source=_choice(sec, "position_source", d.position_source),
             vehicle_system_id=sec.integer("vehicle_system_id", 1, minimum=1, maximum=255),
             vehicle_component_id=sec.integer("vehicle_component_id", 1, minimum=0, maximum=255),
-            system_id=sec.integer("system_id", 1, minimum=1, maximum=255),
+            system_id=sec.integer("system_id", d.system_id, minimum=1, maximum=255),
             component_id=sec.integer("component_id", d.component_id, minimum=1, maximum=255),
             telemetry_timeout_s=sec.number("telemetry_timeout_s", d.telemetry_timeout_s,
                                            positive=True),

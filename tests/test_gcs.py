@@ -27,7 +27,8 @@ ORIGIN = (38.7369, -9.1427)
 def _front(paper, **gs):
     logs = []
     core = BridgeCore(paper.controller, paper.initial_controller_state,
-                      BridgeSettings(encoder="actuator_control_target", origin=ORIGIN),
+                      BridgeSettings(encoder="actuator_control_target", origin=ORIGIN,
+                                     system_id=1),  # BRIDGE below: 1/191
                       paper.model.tau_max, paper.control_rate_hz, log=logs.append)
     return GcsFrontEnd(core, GcsSettings(**gs), log=logs.append), logs
 

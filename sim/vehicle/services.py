@@ -4,8 +4,14 @@
   for AUTOPILOT_VERSION and MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, each acknowledged with
   COMMAND_ACK (MAV_RESULT_UNSUPPORTED for any other command);
 * PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET on a small parameter set: the ids
-  (``SYSID_THISMAV``, ``MAV_GCS_SYSID`` — ArduPilot 4.7's name of ``SYSID_MYGCS``, both
-  answered) and the stream rates (``VG_*_HZ``, settable as with SET_MESSAGE_INTERVAL).
+  under ArduPilot 4.7's names (``MAV_SYSID``, formerly ``SYSID_THISMAV``; ``MAV_GCS_SYSID``,
+  formerly ``SYSID_MYGCS``; int16, read-only here) and the stream rates (``VG_*_HZ``,
+  settable, as with SET_MESSAGE_INTERVAL).
+
+As ArduSub 4.7 answers (checked against its SITL): the COMMAND_ACK comes before the
+message asked for; REQUEST_MESSAGE for a message it does not send is MAV_RESULT_FAILED,
+an unknown command MAV_RESULT_UNSUPPORTED; a parameter read by name is answered with
+param_index 65535, an unknown name or index is not answered at all.
 
 :class:`VehicleServices` holds no socket: ``command(msg)`` and ``param(msg)`` return the
 messages to send; the endpoint (``sim.vehicle.endpoint``) sends them.
@@ -51,8 +57,11 @@ RATE_PARAMS = {
     "VG_GLOBAL_POS_HZ": GLOBAL_POSITION_INT,
     "VG_VEL_WATER_HZ": DEBUG_VECT,
 }
-#: read-only id parameters (int16 like ArduPilot's); MAV_GCS_SYSID is 4.7's SYSID_MYGCS
-ID_PARAMS = ("SYSID_THISMAV", "MAV_GCS_SYSID", "SYSID_MYGCS")
+#: read-only id parameters, int16 as ArduPilot's, under 4.7's names (SYSID_THISMAV and
+#: SYSID_MYGCS before)
+ID_PARAMS = ("MAV_SYSID", "MAV_GCS_SYSID")
+#: PARAM_VALUE.param_index of an answer to a read by name (ArduPilot's)
+BY_NAME_INDEX = 65535
 
 
 def _name(raw) -> str:
@@ -89,7 +98,7 @@ class VehicleServices:
             if msg.param1 == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 result, extra = mavlink.MAV_RESULT_ACCEPTED, [self.autopilot_version()]
             else:
-                result = mavlink.MAV_RESULT_DENIED
+                result = mavlink.MAV_RESULT_FAILED
         elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             if msg.param1 == 1:
                 result, extra = mavlink.MAV_RESULT_ACCEPTED, [self.autopilot_version()]
@@ -135,18 +144,19 @@ class VehicleServices:
 
     # ---- parameters -------------------------------------------------------------------
     def value(self, name: str) -> float:
-        if name == "SYSID_THISMAV":
+        if name == "MAV_SYSID":
             return float(self.system_id)
-        if name in ("MAV_GCS_SYSID", "SYSID_MYGCS"):
+        if name == "MAV_GCS_SYSID":
             return float(self.gcs_system_id)
         interval = self.schedule.interval_s(RATE_PARAMS[name])
         return 0.0 if interval is None else 1.0 / interval
 
-    def param_value(self, name: str) -> Message:
+    def param_value(self, name: str, by_name: bool = False) -> Message:
         kind = (mavlink.MAV_PARAM_TYPE_INT16 if name in ID_PARAMS
                 else mavlink.MAV_PARAM_TYPE_REAL32)
+        index = BY_NAME_INDEX if by_name else self.names.index(name)
         return mavlink.MAVLink_param_value_message(
-            name.encode(), self.value(name), kind, len(self.names), self.names.index(name))
+            name.encode(), self.value(name), kind, len(self.names), index)
 
     def param(self, msg: Message) -> list[Message]:
         """PARAM_REQUEST_LIST → every parameter; PARAM_REQUEST_READ → one, by name
@@ -162,7 +172,7 @@ class VehicleServices:
                     return []
                 return [self.param_value(self.names[msg.param_index])]
             name = _name(msg.param_id)
-            return [self.param_value(name)] if name in self.names else []
+            return [self.param_value(name, by_name=True)] if name in self.names else []
         if typ == "PARAM_SET":
             name = _name(msg.param_id)
             if name not in self.names:
@@ -172,5 +182,5 @@ class VehicleServices:
                 if math.isfinite(hz) and hz >= 0.0:
                     self.schedule.set_interval(RATE_PARAMS[name], 1.0 / hz if hz > 0 else None)
                     self._log_interval(RATE_PARAMS[name])
-            return [self.param_value(name)]
+            return [self.param_value(name, by_name=True)]
         return []
