@@ -647,3 +647,177 @@ def test_gnss_fixes_come_at_their_rate_late_and_stamped_with_the_fix_time(paper_
         assert m.x == pytest.approx(truth[m.time_boot_ms]["x"], abs=1e-5)
     # and the truth CSV has the true current
     assert truth[1000]["vc_n"] == 1.0 and truth[1000]["vc_e"] == -1.0
+
+
+# ---- held to the firmware's behaviour (issue 12, point 5) --------------------------------
+
+
+def test_setpoints_from_another_system_than_the_gcs_are_ignored_and_said_once(paper_config,
+                                                                            tmp_path):
+    """As ArduSub: only the GCS system id (255 by default) commands the vehicle."""
+    with PlantRun(paper_config, tmp_path, duration_s=1.0) as run:
+        other = mavutil.mavlink_connection(run.peer_address, source_system=1,
+                                           source_component=PEER_COMPID)
+        try:
+            for msg in run.messages():
+                if is_step_end(msg):
+                    other.mav.send(manual((0.0, 1.0, 0.0)))  # system 1: full sway, ignored
+                    run.send(manual((0.5, 0.0, 0.0)))        # system 255: half surge
+        finally:
+            other.close()
+    truth = run.truth()
+    assert len(truth) == 21 and all((r["tau_u"], r["tau_v"]) == (300.0, 0.0) for r in truth)
+    assert run.count("not_from_gcs") >= 20 and run.count("MANUAL_CONTROL") == 21
+    said = [line for line in run.log if "ignoring MANUAL_CONTROL from system 1" in line]
+    assert len(said) == 1 and "system 255" in said[0], run.log
+
+
+def test_gcs_system_id_is_configurable(paper_config, tmp_path):
+    config = with_plant(paper_config, gcs_system_id=PEER_SYSID - 5)
+    with PlantRun(config, tmp_path, duration_s=0.5) as run:
+        run.serve(constant((0.5, 0.0, 0.0)))
+    assert all(r["tau_u"] == 0.0 for r in run.truth())
+    assert run.count("MANUAL_CONTROL") == 0 and run.count("not_from_gcs") >= 10
+    with pytest.raises(ConfigError, match="plant.gcs_system_id: must be within 1..255"):
+        plant_settings(with_plant(paper_config, gcs_system_id=256))
+
+
+def _answers(run, request, types):
+    """Send ``request`` at the first step end (answering every step with zero thrust); the
+    messages of ``types`` that follow it."""
+    sent = []
+    for msg in run.messages():
+        if is_step_end(msg):
+            if not sent:
+                run.send(request)
+                sent.append(True)
+            run.send(manual((0.0, 0.0, 0.0)))
+        elif sent and msg.get_type() in types:
+            sent.append(msg)
+    return sent[1:]
+
+
+@pytest.mark.parametrize("request_msg", [
+    command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
+    command_long(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1.0),
+], ids=["request_message", "request_autopilot_capabilities"])
+def test_autopilot_version_is_answered_after_its_ack(paper_config, tmp_path, request_msg):
+    with PlantRun(paper_config, tmp_path, duration_s=0.5) as run:
+        got = _answers(run, request_msg, ("COMMAND_ACK", "AUTOPILOT_VERSION"))
+    assert [m.get_type() for m in got] == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
+    ack, version = got
+    assert ack.command == request_msg.command and ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert (ack.target_system, ack.target_component) == (PEER_SYSID, PEER_COMPID)
+    for cap in ("MAVLINK2", "PARAM_FLOAT", "MISSION_INT"):
+        assert version.capabilities & getattr(mavlink, f"MAV_PROTOCOL_CAPABILITY_{cap}")
+    assert not version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_FTP  # not spoken
+    assert version.flight_sw_version >> 24 == 0 and version.flight_sw_version & 0xFF == 255
+
+
+def test_request_message_for_a_message_it_does_not_send_fails(paper_config, tmp_path):
+    with PlantRun(paper_config, tmp_path, duration_s=0.3) as run:
+        got = _answers(run, command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, 9999.0),
+                       ("COMMAND_ACK", "AUTOPILOT_VERSION"))
+    assert [(m.get_type(), m.result) for m in got] == [("COMMAND_ACK",
+                                                        mavlink.MAV_RESULT_FAILED)]
+
+
+def test_param_list_and_read_report_the_ids_and_stream_rates(paper_config, tmp_path):
+    config = with_plant(paper_config, global_position_hz=2.0)
+    with PlantRun(config, tmp_path, duration_s=0.5) as run:
+        listed = _answers(run, mavlink.MAVLink_param_request_list_message(1, 1),
+                          ("PARAM_VALUE",))
+    values = {m.param_id: m.param_value for m in listed}
+    assert values == {"MAV_SYSID": 1.0, "MAV_GCS_SYSID": 255.0, "VG_HEARTBEAT_HZ": 1.0,
+                      "VG_ATTITUDE_HZ": 20.0, "VG_LOCAL_POS_HZ": 20.0,
+                      "VG_GLOBAL_POS_HZ": 2.0, "VG_VEL_WATER_HZ": 20.0}
+    assert sorted(m.param_index for m in listed) == list(range(len(listed)))
+    assert all(m.param_count == len(listed) for m in listed)
+    assert {m.param_type for m in listed if m.param_id.startswith("MAV_")} == {
+        mavlink.MAV_PARAM_TYPE_INT16}
+    with PlantRun(paper_config, tmp_path, name="read", duration_s=0.5) as run:
+        one = _answers(run, mavlink.MAVLink_param_request_read_message(1, 1, b"MAV_GCS_SYSID",
+                                                                       -1), ("PARAM_VALUE",))
+    assert [(m.param_id, m.param_value) for m in one] == [("MAV_GCS_SYSID", 255.0)]
+    with PlantRun(paper_config, tmp_path, name="unknown", duration_s=0.5) as run:
+        none = _answers(run, mavlink.MAVLink_param_request_read_message(1, 1, b"SYSID_MYGCS",
+                                                                        -1), ("PARAM_VALUE",))
+    assert none == []  # the pre-4.7 name: not a parameter of ArduSub 4.7 either
+
+
+def test_param_set_of_a_stream_rate_changes_the_stream(paper_config, tmp_path):
+    request = mavlink.MAVLink_param_set_message(1, 1, b"VG_ATTITUDE_HZ", 5.0,
+                                                mavlink.MAV_PARAM_TYPE_REAL32)
+    with PlantRun(paper_config, tmp_path, duration_s=2.0) as run:
+        got = _answers(run, request, ("PARAM_VALUE", "ATTITUDE"))
+    assert [(m.param_id, m.param_value) for m in got if m.get_type() == "PARAM_VALUE"] == [
+        ("VG_ATTITUDE_HZ", 5.0)]
+    stamps = [m.time_boot_ms for m in got if m.get_type() == "ATTITUDE"]
+    assert stamps and all(t % 200 == 0 for t in stamps), stamps  # every 0.2 s from now on
+    assert 8 <= len(stamps) <= 10
+
+
+def test_with_udpout_the_plant_speaks_first_and_names_its_real_address(paper_config):
+    """A vehicle pointed at a listening ground station: heartbeats before any packet from
+    it, and READY names the address its packets come from."""
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=PEER_SYSID,
+                                     source_component=PEER_COMPID)
+    port = gcs.port.getsockname()[1]
+    ready: queue.Queue[str] = queue.Queue()
+    stop = threading.Event()
+    log: list[str] = []
+    config = with_plant(paper_config, connect_timeout_s=10.0, answer_timeout_s=0.02)
+    plant = threading.Thread(target=run_plant, kwargs=dict(
+        config=config, listen=f"udpout:127.0.0.1:{port}", duration_s=0.5, ready=ready.put,
+        log=log.append, stop=stop), daemon=True)
+    plant.start()
+    try:
+        line = ready.get(timeout=10)
+        beats = []
+        deadline = time.monotonic() + 5.0
+        while len(beats) < 2 and time.monotonic() < deadline:  # two: 1 Hz while waiting
+            m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if m is not None:
+                beats.append(m)
+        assert len(beats) == 2, log
+        (host, port_seen), = gcs.clients  # where the heartbeats came from
+        assert line == f"READY {host}:{port_seen}" and host == "127.0.0.1", (line, gcs.clients)
+        assert not any("first message" in entry for entry in log)  # it spoke first
+        gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        plant.join(10)
+        assert not plant.is_alive() and any("first message from 255/191" in e for e in log)
+    finally:
+        stop.set()
+        plant.join(10)
+        gcs.close()
+
+
+def test_a_signing_key_mismatch_is_named_with_the_count_of_bad_packets(paper_config):
+    ready: queue.Queue[str] = queue.Queue()
+    log: list[str] = []
+    status: list[int] = []
+    config = with_plant(paper_config, connect_timeout_s=1.5)
+    plant = threading.Thread(target=lambda: status.append(run_plant(
+        config=config, listen="udpin:127.0.0.1:0", duration_s=0.5, ready=ready.put,
+        log=log.append, signing_key=bytes(range(32)))), daemon=True)
+    plant.start()
+    port = re.fullmatch(r"READY 127\.0\.0\.1:(\d+)", ready.get(timeout=10))[1]
+    peer = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=PEER_SYSID,
+                                      source_component=PEER_COMPID)
+    signing.enable(peer, bytes(range(1, 33)))  # another key
+    try:
+        sent = 0
+        while plant.is_alive() and sent < 400:
+            peer.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                    0, 0, 0)
+            sent += 1
+            plant.join(0.02)
+        plant.join(10)
+    finally:
+        peer.close()
+    assert status == [1]
+    last = log[-1]
+    match = re.search(r"no valid message on \S+ within 1.5 s: (\d+) packets with a bad "
+                      r"signature", last)
+    assert match and 1 <= int(match[1]) <= sent, log
+    assert sum("bad signature" in line for line in log) == 2  # said once, then counted
