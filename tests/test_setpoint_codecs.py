@@ -15,6 +15,7 @@ from sim.mavlink_plant import (
     decode_setpoint,
     wrench_from_normalised,
 )
+from sim.wire import codecs
 from sim.wire.codecs import Encoder, RcMapping, Rejected, encode_setpoint
 from sim.wire.mav import UINT16_MAX, mavlink
 
@@ -168,3 +169,81 @@ def test_other_messages_are_not_setpoints():
     hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                                            mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
     assert decode(hb) is None
+
+
+# ---- the encoder table (sim.wire.codecs.SETPOINT_CODECS) ---------------------------------
+
+TAU_MAX = (600.0, 400.0, 100.0)
+wrench_si = st.tuples(*(st.floats(-m, m, allow_nan=False) for m in TAU_MAX))
+
+
+@pytest.mark.parametrize("codec", codecs.SETPOINT_CODECS, ids=lambda c: c.name)
+@pytest.mark.parametrize("rc", [DEFAULT_RC, OTHER_RC], ids=["default_rc", "other_rc"])
+@given(tau=wrench_si)
+def test_every_registered_encoder_round_trips_the_wrench_within_its_resolution(codec, rc,
+                                                                              tau):
+    """τ → encode (bridge) → wire → decode (plant) → τ', |τ' − τ| within half the
+    field's quantum (the entry's resolution) of full scale, plus float32 round-off."""
+    msg = codec.encode(codecs.normalise(tau, TAU_MAX), SYSID, COMPID, 123_456, rc)
+    assert msg.get_type() == codec.message_type and msg.id == codec.message_id
+    sp = decode(msg, rc=rc)
+    assert sp.message_type == codec.message_type
+    back = wrench_from_normalised(sp.tau_norm, TAU_MAX)
+    for got, want, m in zip(back, tau, TAU_MAX, strict=True):
+        assert abs(got - want) <= (0.5 * codec.resolution(rc) + 1e-7) * m
+
+
+@pytest.mark.parametrize("codec", codecs.SETPOINT_CODECS, ids=lambda c: c.name)
+def test_registered_resolution_is_the_smallest_step_the_wire_carries(codec):
+    """The resolution is not too generous: a step of two quanta changes the decoded axis,
+    and half a quantum below the half-way point does not (integer fields only)."""
+    res = codec.resolution(DEFAULT_RC)
+    if res == 0.0:  # a float field: exact to float32
+        sp = decode(codec.encode((1e-6, 0.0, 0.0), SYSID, COMPID, 1, DEFAULT_RC))
+        assert sp.tau_norm[0] == pytest.approx(1e-6, rel=1e-6)
+        return
+    assert decode(codec.encode((2 * res, 0.0, 0.0), SYSID, COMPID, 1,
+                               DEFAULT_RC)).tau_norm[0] == pytest.approx(2 * res)
+    assert decode(codec.encode((0.4 * res, 0.0, 0.0), SYSID, COMPID, 1,
+                               DEFAULT_RC)).tau_norm[0] == 0.0
+
+
+def test_the_table_has_one_entry_per_name_type_and_id_and_the_enum_follows_it():
+    names = [c.name for c in codecs.SETPOINT_CODECS]
+    assert len(set(names)) == len(names) == len(codecs.SETPOINT_TYPES) \
+        == len(codecs.SETPOINT_IDS)
+    assert [e.value for e in Encoder] == names == list(codecs.ENCODER_NAMES)
+    for c in codecs.SETPOINT_CODECS:
+        assert mavlink.mavlink_map[c.message_id].msgname == c.message_type
+
+
+def test_cli_encoder_choices_are_the_registry_names():
+    from bridge.cli import ENCODERS, build_parser
+
+    assert tuple(ENCODERS) == codecs.ENCODER_NAMES
+    parser = build_parser()
+    choices = {a.dest: a.choices for sub in parser._subparsers._group_actions
+               for p in sub.choices.values() for a in p._actions if a.dest == "encoder"}
+    assert tuple(choices["encoder"]) == codecs.ENCODER_NAMES
+
+
+def test_replay_reads_the_registry_ids_and_encoders():
+    from bridge import replay
+
+    assert codecs.SETPOINT_IDS <= replay.WANTED_IDS
+    assert {t: e.value for t, e in replay.ENCODER_OF.items()} == {
+        c.message_type: c.name for c in codecs.SETPOINT_CODECS}
+
+
+def test_bridge_config_encoder_choices_are_the_registry_names(paper_config):
+    from dataclasses import replace
+
+    from bridge.settings import bridge_settings
+    from sim.config import ConfigError
+
+    for name in codecs.ENCODER_NAMES:
+        cfg = replace(paper_config, sections={"bridge": {"encoder": name}})
+        assert bridge_settings(cfg).encoder == name
+    cfg = replace(paper_config, sections={"bridge": {"encoder": "pwm"}})
+    with pytest.raises(ConfigError, match="must be one of " + ", ".join(codecs.ENCODER_NAMES)):
+        bridge_settings(cfg)
