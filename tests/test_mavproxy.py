@@ -4,7 +4,10 @@
   ``--path-from mission``, downloads the mission, follows it and converges;
 * ``param fetch``/``param show``/``param set`` on the bridge's own component: a gain is
   changed (and applied) and a bad value refused, the old value kept;
-* ``long MISSION_START``/``long DO_PAUSE_CONTINUE 0`` get a COMMAND_ACK.
+* ``long MISSION_START``/``long DO_PAUSE_CONTINUE 0`` get a COMMAND_ACK;
+* the plant pointed at a listening MAVProxy (``--listen udpout:``) is detected without
+  MAVProxy sending first, answers ``param fetch`` and AUTOPILOT_VERSION, and takes
+  MAVProxy's RC override (system 255, the plant's GCS id).
 
 MAVProxy runs without a terminal: ``--nowait`` and no ``--non-interactive`` (which would
 stop it reading stdin), its output read line by line; each step waits on a line it prints,
@@ -140,7 +143,8 @@ def test_param_show_and_set_on_the_bridge_component(tmp_path):
                   "--target-component", "191")
     pfile = tmp_path / "vg.params"
     br = Proc(["bridge", PAPER, "--connect", f"udpout:127.0.0.1:{port}", "--duration", "120",
-               "--params-file", pfile], tmp_path / "bridge.stderr")
+               "--params-file", pfile, "--set", "bridge.system_id=1"],  # not MAVProxy's 255
+              tmp_path / "bridge.stderr")
     try:
         mp.wait_for(r"Detected vehicle 1:191")
         mp.send("param fetch")
@@ -169,3 +173,42 @@ def test_param_show_and_set_on_the_bridge_component(tmp_path):
     assert "PARAM_SET VG_K2_V = -5 refused" in err
     assert "VG_K2_U = 150.0" in pfile.read_text()
     assert "VG_K2_V = 200.0" in pfile.read_text()
+
+
+def test_the_plant_pointed_at_a_listening_mavproxy_is_detected_and_answers(tmp_path):
+    port = _free_udp_port()
+    mp = MavProxy(f"udpin:127.0.0.1:{port}", tmp_path)
+    plant = Proc(["plant", PAPER, "--listen", f"udpout:127.0.0.1:{port}", "--time", "realtime",
+                  "--duration", "60", "--truth", tmp_path / "truth.csv"],
+                 tmp_path / "plant.stderr")
+    try:
+        addr = plant.ready()
+        assert re.fullmatch(r"127\.0\.0\.1:\d+", addr) and not addr.endswith(":0"), addr
+        mp.wait_for(r"Detected vehicle 1:1")  # from the plant's heartbeat: it spoke first
+        mp.send("param fetch")
+        mp.wait_for(r"Received 7 parameters", timeout=30)
+        mp.send("param show MAV_GCS_SYSID")
+        mp.wait_for(r"^(MAV> )*MAV_GCS_SYSID\s+255")
+        mp.send("param set VG_ATTITUDE_HZ 4")
+        mp.poll("param show VG_ATTITUDE_HZ", r"^(MAV> )*VG_ATTITUDE_HZ\s+4\.0")
+        mp.send("long REQUEST_MESSAGE 148")
+        mp.wait_for(r"Got COMMAND_ACK: REQUEST_MESSAGE: ACCEPTED")
+        mp.send("rc 3 1750")  # RC override on the surge channel: half surge
+        plant_out = tmp_path / "truth.csv"
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            with open(plant_out) as f:
+                surge = [r["tau_u"] for r in csv.DictReader(f)]
+            if any(v and v[0].isdigit() and float(v) > 0.0 for v in surge[:-1]):  # whole rows
+                break
+            time.sleep(0.2)
+        else:
+            raise AssertionError("MAVProxy's RC override never moved the plant")
+    finally:
+        mp.close()
+        plant.signal()
+        plant.wait(timeout=30)
+        plant.close()
+    err = plant.stderr
+    assert "first message from 255/" in err
+    assert "ATTITUDE every 0.25 s" in err

@@ -733,8 +733,8 @@ def test_param_list_and_read_report_the_ids_and_stream_rates(paper_config, tmp_p
                       "VG_GLOBAL_POS_HZ": 2.0, "VG_VEL_WATER_HZ": 20.0}
     assert sorted(m.param_index for m in listed) == list(range(len(listed)))
     assert all(m.param_count == len(listed) for m in listed)
-    assert {m.param_type for m in listed if m.param_id.startswith("MAV_")} == {
-        mavlink.MAV_PARAM_TYPE_INT16}
+    # floats, so a client reads the same number whatever it assumes of integer encoding
+    assert {m.param_type for m in listed} == {mavlink.MAV_PARAM_TYPE_REAL32}
     with PlantRun(paper_config, tmp_path, name="read", duration_s=0.5) as run:
         one = _answers(run, mavlink.MAVLink_param_request_read_message(1, 1, b"MAV_GCS_SYSID",
                                                                        -1), ("PARAM_VALUE",))

@@ -5,7 +5,7 @@
   COMMAND_ACK (MAV_RESULT_UNSUPPORTED for any other command);
 * PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET on a small parameter set: the ids
   under ArduPilot 4.7's names (``MAV_SYSID``, formerly ``SYSID_THISMAV``; ``MAV_GCS_SYSID``,
-  formerly ``SYSID_MYGCS``; int16, read-only here) and the stream rates (``VG_*_HZ``,
+  formerly ``SYSID_MYGCS``; read-only here) and the stream rates (``VG_*_HZ``,
   settable, as with SET_MESSAGE_INTERVAL).
 
 As ArduSub 4.7 answers (checked against its SITL): the COMMAND_ACK comes before the
@@ -39,7 +39,7 @@ Message = mavlink.MAVLink_message
 #: AUTOPILOT_VERSION.capabilities: what the plant speaks, the subset of ArduSub 4.7's
 #: (0xF9E7) it implements: float parameters, MAVLink 2, the mission protocol with
 #: MISSION_ITEM and MISSION_ITEM_INT (sim/mission_server.py); no COMMAND_INT (ArduSub
-#: does not claim it either), no FTP, fences, rally points or position targets
+#: does not claim it either), no FTP, fences, rally points or position targets.
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
@@ -57,8 +57,11 @@ RATE_PARAMS = {
     "VG_GLOBAL_POS_HZ": GLOBAL_POSITION_INT,
     "VG_VEL_WATER_HZ": DEBUG_VECT,
 }
-#: read-only id parameters, int16 as ArduPilot's, under 4.7's names (SYSID_THISMAV and
-#: SYSID_MYGCS before)
+#: read-only id parameters under ArduPilot 4.7's names (SYSID_THISMAV and SYSID_MYGCS
+#: before). ArduPilot types them INT16 and sends the value cast to float, which clients
+#: know of ArduPilot from its HEARTBEAT; of a MAV_AUTOPILOT_GENERIC vehicle MAVSDK
+#: expects integers byte-wise (and read MAV_GCS_SYSID = 255 as 0), MAVProxy shows the
+#: float. So every parameter of the plant is REAL32: the same number for every client.
 ID_PARAMS = ("MAV_SYSID", "MAV_GCS_SYSID")
 #: PARAM_VALUE.param_index of an answer to a read by name (ArduPilot's)
 BY_NAME_INDEX = 65535
@@ -114,7 +117,7 @@ class VehicleServices:
     def autopilot_version(self) -> Message:
         uid2 = bytes(18)
         return mavlink.MAVLink_autopilot_version_message(
-            CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, b"vgplant\0", bytes(8), bytes(8),
+            CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, bytes(8), bytes(8), bytes(8),
             VENDOR_ID, PRODUCT_ID, self.system_id, uid2)
 
     def set_message_interval(self, param1: float, param2: float) -> int:
@@ -152,8 +155,7 @@ class VehicleServices:
         return 0.0 if interval is None else 1.0 / interval
 
     def param_value(self, name: str, by_name: bool = False) -> Message:
-        kind = (mavlink.MAV_PARAM_TYPE_INT16 if name in ID_PARAMS
-                else mavlink.MAV_PARAM_TYPE_REAL32)
+        kind = mavlink.MAV_PARAM_TYPE_REAL32  # see ID_PARAMS
         index = BY_NAME_INDEX if by_name else self.names.index(name)
         return mavlink.MAVLink_param_value_message(
             name.encode(), self.value(name), kind, len(self.names), index)
