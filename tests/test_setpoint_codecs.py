@@ -23,12 +23,14 @@ SYSID, COMPID = 1, 1
 DEFAULT_RC = RcMapping()
 OTHER_RC = RcMapping(surge_channel=5, sway_channel=6, yaw_channel=7, trim_us=1400,
                      range_us=400)
-#: Largest decoding error per encoder: half its quantum, plus float round-off.
-TOLERANCE = {
-    Encoder.MANUAL_CONTROL: 0.5 / 1000 + 1e-12,
-    Encoder.RC_OVERRIDE: None,  # 0.5 / range_us of the mapping in use
-    Encoder.ACTUATOR_CONTROL_TARGET: 1e-7,  # float32 of a number in [-1, 1]
-}
+
+
+def tolerance(encoder, rc):
+    """Largest decoding error of an encoder: half its quantum (0.5 / 1000 for
+    MANUAL_CONTROL, 0.5 / range_us for RC_CHANNELS_OVERRIDE), plus float round-off; 1e-7
+    for a float32 field (SET_ACTUATOR_CONTROL_TARGET) of a number in [-1, 1]."""
+    res = codecs.CODECS[encoder].resolution(rc)
+    return 0.5 * res + 1e-12 if res else 1e-7
 
 axis = st.floats(min_value=-1.0, max_value=1.0, allow_nan=False)
 wrenches = st.tuples(axis, axis, axis)
@@ -59,7 +61,7 @@ def encode(encoder, tau_norm, rc=DEFAULT_RC, target_system=SYSID, target_compone
 def test_decoding_an_encoded_setpoint_recovers_the_wrench_within_quantisation(
         encoder, rc, tau_norm):
     sp = decode(encode(encoder, tau_norm, rc=rc), rc=rc)
-    tol = TOLERANCE[encoder] or 0.5 / rc.range_us + 1e-12
+    tol = tolerance(encoder, rc)
     assert sp is not None
     assert sp.message_type == encoder_message_type(encoder)
     for got, want in zip(sp.tau_norm, tau_norm, strict=True):
@@ -68,8 +70,7 @@ def test_decoding_an_encoded_setpoint_recovers_the_wrench_within_quantisation(
 
 
 def encoder_message_type(encoder):
-    return {Encoder.MANUAL_CONTROL: "MANUAL_CONTROL", Encoder.RC_OVERRIDE: "RC_CHANNELS_OVERRIDE",
-            Encoder.ACTUATOR_CONTROL_TARGET: "SET_ACTUATOR_CONTROL_TARGET"}[encoder]
+    return codecs.CODECS[encoder].message_type
 
 
 def test_actuator_control_target_keeps_its_stamp():
