@@ -116,7 +116,10 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("config", help="scenario file (TOML)")
     pl.add_argument("--listen", required=True, metavar="URL",
                     help="pymavlink connection string, e.g. udpin:127.0.0.1:0 (port 0: any "
-                         "free port; the bound address is printed as READY host:port)")
+                         "free port; the bound address is printed as READY host:port), or "
+                         "udpout:HOST:PORT to point the vehicle at a listening ground station "
+                         "(it sends its heartbeat at once). Setpoints count only from the "
+                         "GCS system id, [plant] gcs_system_id (255)")
     _time_options(pl)
     _sim_duration_option(pl)
     pl.add_argument("--truth", metavar="CSV", help="write the true state every control step")
