@@ -11,6 +11,7 @@ import sys
 from collections.abc import Sequence
 
 from sim import config as config_mod
+from sim.wire import codecs as codecs_mod
 
 from .output import human_summary, write_csv, write_json
 from .runs import UsageError, load_config, run_sim  # noqa: F401  (run_sim: the API)
@@ -112,7 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("config", help="scenario file (TOML)")
     pl.add_argument("--listen", required=True, metavar="URL",
                     help="pymavlink connection string, e.g. udpin:127.0.0.1:0 (port 0: any "
-                         "free port; the bound address is printed as READY host:port)")
+                         "free port; the bound address is printed as READY host:port), or "
+                         "udpout:HOST:PORT to point the vehicle at a listening ground station "
+                         "(it sends its heartbeat at once). Setpoints count only from the "
+                         "GCS system id, [plant] gcs_system_id (255)")
     _time_options(pl)
     _sim_duration_option(pl)
     pl.add_argument("--truth", metavar="CSV", help="write the true state every control step")
@@ -236,12 +240,13 @@ def _cmd_bench(args) -> int:
     return subprocess.call([sys.executable, "-m", "benchmarks", *argv])
 
 
-ENCODERS = ("manual_control", "rc_override", "actuator_control_target")
+#: the --encoder choices: the names of sim.wire.codecs.SETPOINT_CODECS
+ENCODERS = codecs_mod.ENCODER_NAMES
 
 
 def _bridge_settings(cfg, args):
     """[bridge] of the config with the command line's --encoder/--*-source on top."""
-    from .daemon import bridge_settings
+    from .settings import bridge_settings
     from .vehicle import SupervisorSettings
     vehicle = (SupervisorSettings(arm=args.arm, mode=args.mode)
                if getattr(args, "arm", False) or getattr(args, "mode", None) else None)
@@ -414,7 +419,8 @@ def _cmd_bridge(args) -> int:
 
 
 def _cmd_plant(args) -> int:
-    from sim.mavlink_plant import plant_settings, run_plant
+    from sim.plant_config import plant_settings
+    from sim.vehicle.run import run_plant
 
     _check_speedup(args)
     _check_url(args.listen, "--listen")
@@ -691,8 +697,8 @@ def _cmd_report(args) -> int:
         cfg = _report_config(args, summary, summary_path)
         if cfg is None:
             raise UsageError("a tlog input needs --config to be replayed")
-        from .daemon import bridge_settings
         from .replay import ReplayInputError, replay
+        from .settings import bridge_settings
         try:
             res = replay(config=cfg, path=args.input, settings=bridge_settings(cfg))
         except FileNotFoundError:

@@ -81,7 +81,7 @@ def _run_through_sensors(cfg, source: str, duration_s, sample_period_s):
     """bridge.observed with the config's [plant] sensors and GNSS, [observer] and [bridge]."""
     from bridge.observed import GnssModel, run_observed
     from sim.config import DEFAULT_ORIGIN
-    from sim.mavlink_plant import plant_settings
+    from sim.plant_config import plant_settings
 
     from .core import PositionSource
     from .estimation import estimator_settings
@@ -102,7 +102,7 @@ def _run_through_sensors(cfg, source: str, duration_s, sample_period_s):
 
 
 def _bridge_settings_of(cfg):
-    from .daemon import bridge_settings
+    from .settings import bridge_settings
 
     return bridge_settings(cfg)
 
