@@ -173,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="exit 1 unless every recorded setpoint is reproduced exactly")
     _set_option(r)
     _bridge_options(r)
-    _path_from_option(r, mission=False)
+    _path_from_option(r, replay=True)
     r.set_defaults(func=_cmd_replay)
 
     rp = sub.add_parser(
@@ -303,12 +303,14 @@ def _set_option(p) -> None:
                         "--set controller.K2=[150,150,150]; repeatable")
 
 
-def _path_from_option(p, mission: bool = True) -> None:
-    p.add_argument("--path-from", metavar="mission|FILE" if mission else "FILE",
+def _path_from_option(p, mission: bool = True, replay: bool = False) -> None:
+    what = ("; 'mission': the mission as the recorded bridge downloaded it (read from the "
+            "log, applied at the step it was)" if replay else
+            "; 'mission': download the vehicle's mission" if mission else "")
+    p.add_argument("--path-from", metavar="mission|FILE" if mission or replay else "FILE",
                    help="follow a mission instead of [path]: a QGroundControl .plan, a QGC WPL "
                         "110 .waypoints file or a lat,lon[,speed] .csv, converted about "
-                        "[origin]" + ("; 'mission': download the vehicle's mission" if mission
-                                      else ""))
+                        "[origin]" + what)
 
 
 def _params_file_option(p) -> None:
@@ -330,7 +332,7 @@ def _apply_path_from(args) -> None:
     if not src:
         return
     if src == "mission":
-        if args.command in ("sim", "replay"):
+        if args.command == "sim":
             raise UsageError(f"{args.command}: --path-from mission needs a vehicle to download "
                              "the mission from (give a mission FILE)")
         args.set = [*args.set, 'gcs.path_from="mission"']

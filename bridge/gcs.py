@@ -39,6 +39,7 @@ replaced by zero setpoints and the controller runs with adaptation off and v_d =
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 from controller.adaptive import AdaptivePathFollower
@@ -48,6 +49,8 @@ from sim.wire.mav import mavlink
 from sim.wire.mission import MissionDownload, MissionError, MissionPathOptions, mission_path
 
 from .params import ParamError, ParamServer
+from .params import _f32 as param_f32
+from .params import _name as param_name
 
 WAITING, STOPPED, RUNNING, HOLDING = 0, 1, 2, 3
 STATE_NAMES = {WAITING: "waiting for a mission", STOPPED: "stopped", RUNNING: "running",
@@ -113,8 +116,15 @@ class GcsFrontEnd:
 
     def __init__(self, core, settings: GcsSettings, *, log=lambda line: None,
                  mission_opts: MissionPathOptions | None = None,
-                 mission_timeout_s: float = 1.5):
+                 mission_timeout_s: float = 1.5, passive: bool = False):
         d = self.__dict__
+        # passive (replay, bridge/replay.py): what it would send is dropped and tick() is
+        # not called, so a mission is read as the log recorded it, from the vehicle's
+        # MISSION_COUNT to this component on, and a download ends as the recorded bridge's
+        # did (see recorded_output)
+        d["passive"] = passive
+        d["replay_notes"] = []         # passive: what replay took from the log, or noted
+        d["last_set"] = None           # passive: the parameter of the last PARAM_SET
         d["core"] = core
         d["gs"] = settings
         d["log"] = log
@@ -348,6 +358,9 @@ class GcsFrontEnd:
     def _mission_message(self, msg, now: float) -> list:
         typ = msg.get_type()
         out = []
+        if (self.passive and self.download is None and typ == "MISSION_COUNT"
+                and self.gs.path_from == "mission" and self._to_me(msg)):
+            self._start_download(now, "as the log recorded it")
         if self.download is not None:
             out += self.download.handle(msg, now)
             if self.download.state in ("done", "failed"):
@@ -374,6 +387,46 @@ class GcsFrontEnd:
             return self._start_download(now, "an upload to the vehicle finished")
         return out
 
+    def _to_me(self, msg) -> bool:
+        return (getattr(msg, "target_system", None), getattr(msg, "target_component", None)) \
+            == (self.core.s.system_id, self.core.s.component_id)
+
+    def recorded_output(self, msg) -> None:
+        """Replay (passive): a message the recorded bridge sent.
+
+        A MISSION_ACK other than accepted to the vehicle ends the download being read as
+        failed, as the live bridge's retries ran out (its timeouts ran on a clock replay
+        does not have). A PARAM_VALUE answering a PARAM_SET is authoritative: the value
+        the live bridge took is taken (replay validated the same PARAM_SET with the same
+        code, so they agree unless the code or the starting values differ, e.g. a
+        parameter file replay does not read); other PARAM_VALUEs that differ from the
+        replay's value are noted, not taken (a ``--set`` what-if keeps its values).
+        """
+        if msg.get_type() == "PARAM_VALUE":
+            name = param_name(msg.param_id)
+            values = self.params.values
+            if name not in values:
+                return
+            mine = param_f32(values[name])
+            v = float(msg.param_value)
+            if mine == v or (math.isnan(v) and math.isnan(mine)):
+                return
+            if name == self.__dict__.get("last_set"):
+                values[name] = v
+                self._apply_params({name: v})
+                self.replay_notes.append(f"{name} = {v:g} taken from the recorded PARAM_VALUE "
+                                         f"(replay had {mine:g})")
+            elif name not in self.__dict__.setdefault("noted", set()):
+                self.noted.add(name)
+                self.replay_notes.append(f"the recorded bridge reported {name} = {v:g}, "
+                                         f"replay has {mine:g} (not taken)")
+            return
+        dl = self.download
+        if (msg.get_type() == "MISSION_ACK" and dl is not None and dl.active
+                and msg.type != mavlink.MAV_MISSION_ACCEPTED):
+            dl.state, dl.error = "failed", f"cancelled (MISSION_ACK {msg.type}), as recorded"
+            self._download_finished()
+
     # ---- the interface ------------------------------------------------------------------
     def handle(self, msg, now: float) -> list:
         """As BridgeCore.handle, and like it never raises (no input may end the daemon)."""
@@ -392,6 +445,8 @@ class GcsFrontEnd:
             # a ground station asking the bridge; the vehicle's PARAM_VALUE (e.g. its
             # MAV_GCS_SYSID, asked by bridge/vehicle.py) goes on to the core
             out = self.params.handle(msg)
+            if self.passive and typ == "PARAM_SET" and out:
+                self.last_set = param_name(msg.param_id)
             ch = self.params.take_changes()
             if ch:
                 self._apply_params(ch)
@@ -462,12 +517,17 @@ class GcsFrontEnd:
         return self.core.shutdown(now)
 
 
-def wrap(core, config, log=lambda line: None):
-    """The daemon's hook: the core behind a GCS front end configured by [gcs] and [path]."""
+def wrap(core, config, log=lambda line: None, passive: bool = False):
+    """The daemon's hook: the core behind a GCS front end configured by [gcs] and [path].
+    ``passive`` (replay): no parameter file is read or written, missions are read from the
+    vehicle's recorded messages, parameter changes and commands from the recorded ground
+    station's."""
     from sim.config import ConfigError
 
     try:
         settings = gcs_settings(config)
+        if passive:
+            settings = replace(settings, params_file=None)
         timeout = config.section("gcs").number("mission_timeout_s", 1.5, positive=True)
     except ConfigError as exc:
         raise ValueError(str(exc)) from None
@@ -475,7 +535,7 @@ def wrap(core, config, log=lambda line: None):
     opts = MissionPathOptions(default_speed_m_s=v0 if v0 > 0 else 0.5)
     try:
         return GcsFrontEnd(core, settings, log=log, mission_opts=opts,
-                           mission_timeout_s=timeout)
+                           mission_timeout_s=timeout, passive=passive)
     except ParamError as exc:
         raise ValueError(str(exc)) from None
 

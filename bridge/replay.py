@@ -29,6 +29,7 @@ from sim.wire import codecs
 from sim.wire.mav import mavlink
 from sim.wire.tlog import read_tlog
 
+from . import gcs
 from .core import BridgeCore, BridgeSettings, StepRecord, VelocitySource
 
 
@@ -146,10 +147,12 @@ class Prescan:
     packets: int = 0                # MAVLink packets found
     attitude: bool = False          # the vehicle's ATTITUDE
     position: bool = False          # the vehicle's position, of the configured source
+    mission: bool = False           # a mission item from the vehicle to the bridge
 
 
-def prescan(path: str, settings: BridgeSettings) -> Prescan:
-    """What the log holds for replay; stops reading as soon as everything is known."""
+def prescan(path: str, settings: BridgeSettings, mission: bool = False) -> Prescan:
+    """What the log holds for replay; stops reading as soon as everything is known
+    (with ``mission``, also whether the bridge downloaded a mission)."""
     from .core import PositionSource
 
     vehicle = (settings.vehicle_system_id, settings.vehicle_component_id)
@@ -172,9 +175,12 @@ def prescan(path: str, settings: BridgeSettings) -> Prescan:
                 p.attitude = True
             elif typ == pos_type:
                 p.position = True
+            elif typ in ("MISSION_ITEM_INT", "MISSION_ITEM") and (
+                    m.target_system, m.target_component) == bridge:
+                p.mission = True
         elif src == bridge and p.setpoint is None and typ in codecs.SETPOINT_TYPES:
             p.setpoint = typ
-        if p.water and p.setpoint and p.attitude and p.position:
+        if p.water and p.setpoint and p.attitude and p.position and (p.mission or not mission):
             break
     return p
 
@@ -196,6 +202,14 @@ def check_usable(path: str, p: Prescan, settings: BridgeSettings) -> None:
         raise ReplayInputError(f"no usable telemetry: no ATTITUDE from the vehicle ({ids})")
 
 
+#: what a ground station sends the bridge's component (from any sender, as the daemon
+#: takes them), replayed through bridge/gcs.py
+GCS_TYPES = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
+                       "COMMAND_LONG", "COMMAND_INT"})
+#: the vehicle's side of the mission protocol, replayed through bridge/gcs.py
+MISSION_TYPES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
+                           "MISSION_ACK", "MISSION_CURRENT"})
+
 #: the messages replay decodes; the others are counted from their header and skipped
 WANTED_IDS = frozenset({
     mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_ATTITUDE,
@@ -203,6 +217,14 @@ WANTED_IDS = frozenset({
     mavlink.MAVLINK_MSG_ID_DEBUG_VECT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
     mavlink.MAVLINK_MSG_ID_MANUAL_CONTROL, mavlink.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE,
     mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET,
+    # missions from the vehicle, parameters and commands from a ground station, and the
+    # bridge's answers (PARAM_VALUE, MISSION_ACK) to them (bridge/gcs.py)
+    mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+    mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
+    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
+    mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+    mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
+    mavlink.MAVLINK_MSG_ID_COMMAND_INT,
 })
 
 ENCODER_OF = {"MANUAL_CONTROL": codecs.Encoder.MANUAL_CONTROL,
@@ -232,8 +254,21 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
     notes: list[str] = []
     if not os.path.isfile(path):
         raise FileNotFoundError(path)
-    pre = prescan(path, settings)
+    try:
+        path_from = gcs.gcs_settings(config).path_from
+    except Exception as exc:  # noqa: BLE001 — a ConfigError, one line
+        raise ReplayInputError(str(exc)) from None
+    pre = prescan(path, settings, mission=True)
     check_usable(path, pre, settings)
+    if path_from == "mission" and not pre.mission:
+        raise ReplayInputError(
+            "--path-from mission: the log holds no mission downloaded by the bridge (no "
+            f"MISSION_ITEM_INT from the vehicle to {settings.system_id}/"
+            f"{settings.component_id}); give the mission FILE")
+    if path_from != "mission" and pre.mission:
+        notes.append("the recorded bridge downloaded the vehicle's mission: replaying "
+                     "with the configured path (--path-from mission replays the mission "
+                     "as downloaded)")
     water, recorded_type = pre.water, pre.setpoint
     if settings.velocity_source is VelocitySource.WATER and not water:
         settings = replace(settings, velocity_source=VelocitySource.OBSERVER)
@@ -259,6 +294,12 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
     core = BridgeCore(sc.controller, sc.initial_controller_state, settings, sc.model.tau_max,
                       sc.control_rate_hz, log=lambda line: None)
     core.vehicle_seen = True  # no handshake in a log: telemetry counts from the start
+    # as in flight (bridge/daemon.py): missions, parameters and commands through the GCS
+    # front end, passive: each applied at the message, so the step, the live bridge did
+    try:
+        front = gcs.wrap(core, config, passive=True)
+    except ValueError as exc:
+        raise ReplayInputError(str(exc)) from None
     bridge_ids = (settings.system_id, settings.component_id)
     vehicle_ids = (settings.vehicle_system_id, settings.vehicle_component_id)
     last_bridge_setpoint = None
@@ -288,13 +329,18 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
                     msg.time_usec, codecs.setpoint_fields(last_bridge_setpoint),
                     (msg.x, msg.y, msg.z)))
                 last_bridge_setpoint = None
+            elif typ in ("MISSION_ACK", "PARAM_VALUE"):
+                front.recorded_output(msg)
             skipped["bridge_output"] += 1
             continue
-        if src != vehicle_ids:
+        if src != vehicle_ids and typ not in GCS_TYPES:
             skipped["other_component"] += 1
             continue
+        if typ == "PARAM_VALUE":  # the vehicle's: not fed to the core (as before issue 13)
+            skipped["unused_type"] += 1
+            continue
         before = core.counters.steps
-        out = core.handle(msg, now)
+        out = front.handle(msg, now)
         if core.counters.steps != before and core.last_record is not None:
             rec = core.last_record
             sp = next((m for m in out if m.get_type() in codecs.SETPOINT_TYPES), None)
@@ -302,10 +348,12 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
                 compare.computed(rec.t_us, codecs.setpoint_fields(sp), rec.tau)
             rower.step(rec)
         elif typ not in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
-                         "DEBUG_VECT", "HEARTBEAT", "COMMAND_ACK"):
+                         "DEBUG_VECT", "HEARTBEAT", "COMMAND_ACK") and not (
+                typ in GCS_TYPES or typ in MISSION_TYPES):
             skipped["unused_type"] += 1
     if progress is not None:
         progress(1.0)
+    notes += front.replay_notes
     for reason, k in core.counters.rejected.items():
         skipped[f"rejected_{reason}"] += k
     if core.counters.foreign:

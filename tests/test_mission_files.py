@@ -180,7 +180,6 @@ def test_sim_path_from_file_follows_the_mission(tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["sim", PAPER, "--path-from", "missing.plan"], "no such mission file"),
     (["sim", PAPER, "--path-from", "mission"], "needs a vehicle"),
-    (["replay", "x.tlog", "--config", PAPER, "--path-from", "mission"], "needs a vehicle"),
 ])
 def test_path_from_errors_exit_2(args, message, tmp_path):
     r = run_cli(*args, cwd=tmp_path)
