@@ -674,7 +674,7 @@ def _cmd_replay(args) -> int:
         messages_per_s=res.messages / wall if wall > 0 else None,
         steps=res.counters.steps, skipped=dict(res.skipped), notes=res.notes,
         velocity_source=res.velocity_source, config=args.config, overrides=args.set,
-        comparison=cmp)
+        comparison=cmp, gcs_events=res.gcs_events)
     csv_out.close()
     write_json(args.summary, summary)
     skipped = ", ".join(f"{k} {v}" for k, v in sorted(res.skipped.items())) or "none"

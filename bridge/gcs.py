@@ -394,13 +394,17 @@ class GcsFrontEnd:
     def recorded_output(self, msg) -> None:
         """Replay (passive): a message the recorded bridge sent.
 
-        A MISSION_ACK other than accepted to the vehicle ends the download being read as
-        failed, as the live bridge's retries ran out (its timeouts ran on a clock replay
-        does not have). A PARAM_VALUE answering a PARAM_SET is authoritative: the value
-        the live bridge took is taken (replay validated the same PARAM_SET with the same
-        code, so they agree unless the code or the starting values differ, e.g. a
-        parameter file replay does not read); other PARAM_VALUEs that differ from the
-        replay's value are noted, not taken (a ``--set`` what-if keeps its values).
+        A MISSION_REQUEST_LIST to the vehicle starts reading a download where the live
+        bridge started one (from its tick, or on a mission change), unless one is being
+        read and waits for its count (a retry); a MISSION_ACK other than accepted to the
+        vehicle ends the download being read as failed, as the live bridge's retries ran
+        out (its timeouts ran on a clock replay does not have).
+
+        A PARAM_VALUE answering a PARAM_SET is authoritative: the value the live bridge
+        took is taken (replay validated the same PARAM_SET with the same code, so they
+        agree unless the code or the starting values differ, e.g. a parameter file replay
+        does not read); other PARAM_VALUEs that differ from the replay's value are noted,
+        not taken (a ``--set`` what-if keeps its values).
         """
         if msg.get_type() == "PARAM_VALUE":
             name = param_name(msg.param_id)
@@ -422,6 +426,13 @@ class GcsFrontEnd:
                                          f"replay has {mine:g} (not taken)")
             return
         dl = self.download
+        s = self.core.s
+        if (msg.get_type() == "MISSION_REQUEST_LIST" and self.gs.path_from == "mission"
+                and (msg.target_system, msg.target_component) == (s.vehicle_system_id,
+                                                                  s.vehicle_component_id)
+                and (dl is None or dl.state != "count")):
+            self._start_download(0.0, "as the log recorded it")
+            return
         if (msg.get_type() == "MISSION_ACK" and dl is not None and dl.active
                 and msg.type != mavlink.MAV_MISSION_ACCEPTED):
             dl.state, dl.error = "failed", f"cancelled (MISSION_ACK {msg.type}), as recorded"

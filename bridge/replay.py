@@ -117,6 +117,9 @@ class ReplayResult:
     notes: list[str] = field(default_factory=list)
     counters: object = None
     log_span_s: float = 0.0
+    #: the ground-station side replayed (bridge/gcs.py's log lines: missions, parameter
+    #: changes, commands, state changes), each with the vehicle time [s] of its step
+    gcs_events: list[dict] = field(default_factory=list)
 
     @property
     def n_rows(self) -> int:
@@ -210,6 +213,8 @@ GCS_TYPES = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
 MISSION_TYPES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
                            "MISSION_ACK", "MISSION_CURRENT"})
 
+MAX_GCS_EVENTS = 1000  # kept in ReplayResult.gcs_events (memory bounded); the rest counted
+
 #: the messages replay decodes; the others are counted from their header and skipped
 WANTED_IDS = frozenset({
     mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_ATTITUDE,
@@ -221,7 +226,8 @@ WANTED_IDS = frozenset({
     # bridge's answers (PARAM_VALUE, MISSION_ACK) to them (bridge/gcs.py)
     mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
     mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
-    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
+    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
+    mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
     mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
     mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
     mavlink.MAVLINK_MSG_ID_COMMAND_INT,
@@ -296,14 +302,23 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
     core.vehicle_seen = True  # no handshake in a log: telemetry counts from the start
     # as in flight (bridge/daemon.py): missions, parameters and commands through the GCS
     # front end, passive: each applied at the message, so the step, the live bridge did
+    events: list[dict] = []
+
+    def gcs_event(line: str) -> None:  # what the front end did, at the vehicle time of it
+        if len(events) < MAX_GCS_EVENTS:
+            rec = core.last_record
+            events.append({"t_s": rec.t_us / 1e6 if rec is not None else None, "event": line})
+        else:
+            skipped["gcs_events_not_kept"] += 1
+
+    skipped: Counter = Counter()
     try:
-        front = gcs.wrap(core, config, passive=True)
+        front = gcs.wrap(core, config, log=gcs_event, passive=True)
     except ValueError as exc:
         raise ReplayInputError(str(exc)) from None
     bridge_ids = (settings.system_id, settings.component_id)
     vehicle_ids = (settings.vehicle_system_id, settings.vehicle_component_id)
     last_bridge_setpoint = None
-    skipped: Counter = Counter()
     n = 0
     t_first = t_last = None
     for msg in read_tlog(path, progress=progress, wanted=WANTED_IDS):
@@ -329,7 +344,7 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
                     msg.time_usec, codecs.setpoint_fields(last_bridge_setpoint),
                     (msg.x, msg.y, msg.z)))
                 last_bridge_setpoint = None
-            elif typ in ("MISSION_ACK", "PARAM_VALUE"):
+            elif typ in ("MISSION_ACK", "MISSION_REQUEST_LIST", "PARAM_VALUE"):
                 front.recorded_output(msg)
             skipped["bridge_output"] += 1
             continue
@@ -360,7 +375,7 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
         skipped["foreign"] += core.counters.foreign
     return ReplayResult(rows, columns(names), compare, running, n, skipped,
                         settings.velocity_source.value, notes, core.counters,
-                        (t_last - t_first) if t_first is not None else 0.0)
+                        (t_last - t_first) if t_first is not None else 0.0, events)
 
 
 class _Rower:

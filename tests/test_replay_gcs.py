@@ -1,0 +1,207 @@
+"""Replay of the ground-station side of a run (issue 13): the mission the bridge downloaded
+(``replay --path-from mission``), a mission FILE, and the parameter changes and commands
+a ground station sent mid-run, each applied at the control step the live bridge applied
+it, so that ``--check`` reproduces every recorded setpoint."""
+
+import json
+import re
+import socket
+import threading
+
+import pytest
+from cli_helpers import ROOT, explain, run_cli
+from procs import Proc
+from tlogtools import header, packets, write
+
+from bridge import params as P
+from sim.wire.mav import mavlink
+
+PAPER = str(ROOT / "configs" / "paper.toml")
+LOOP6 = str(ROOT / "configs" / "loop6.toml")
+PLAN = ROOT / "configs" / "missions" / "loop6.plan"
+CHECKED = re.compile(r"check: all (\d+) recorded setpoints reproduced exactly")
+FAILED = re.compile(r"--check failed: first at t = ([0-9.]+) s")
+
+
+def _replay(tmp, log, config, *args):
+    return run_cli("replay", log, "--config", config, "--check", "--out", tmp / "r.csv",
+                   "--summary", tmp / "r.json", *args, cwd=tmp)
+
+
+def _passes(r, steps):
+    m = CHECKED.search(r.stdout)
+    assert r.returncode == 0 and m and int(m.group(1)) == steps, explain(r) + r.stdout
+
+
+def _fails_from(r) -> float:
+    m = FAILED.search(r.stderr)
+    assert r.returncode == 1 and m, explain(r) + r.stdout
+    return float(m.group(1))
+
+
+def test_path_from_mission_on_a_log_without_a_mission_is_one_line_exit_2(tmp_path):
+    from benchmarks.replay_memory import write_synthetic_log
+
+    log = tmp_path / "plain.tlog"
+    write_synthetic_log(log, 5.0)
+    r = run_cli("replay", log, "--config", PAPER, "--path-from", "mission", "--out",
+                tmp_path / "r.csv", "--summary", tmp_path / "s.json", cwd=tmp_path)
+    assert r.returncode == 2, explain(r)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "holds no mission downloaded by the bridge" in lines[0], r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "r.csv").exists()
+
+
+def _shift_item(pkts, seq: int, dx: int):
+    """The log with mission item ``seq`` (vehicle → bridge) moved by dx × 1e-7° north,
+    re-packed (CRC) under its own header fields."""
+    out, done = [], False
+    for ts, pkt in pkts:
+        if header(pkt)[2] == mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT and not done:
+            m = mavlink.MAVLink(None).parse_char(pkt)
+            if m.seq == seq:
+                m.x += dx
+                mav = mavlink.MAVLink(None, srcSystem=pkt[5], srcComponent=pkt[6])
+                mav.seq = pkt[4]
+                pkt = m.pack(mav)
+                done = True
+        out.append((ts, pkt))
+    assert done
+    return out
+
+
+@pytest.mark.slow
+def test_a_mission_run_replays_exactly_and_a_changed_mission_does_not(tmp_path):
+    """sitl loop6 --path-from mission (60 s, lockstep): replay takes the mission from the
+    log as the bridge downloaded it; with one waypoint moved 0.1 m in the log, or with
+    the path from the mission file instead, --check fails."""
+    log = tmp_path / "mission.tlog"
+    r = run_cli("sitl", LOOP6, "--path-from", "mission", "--duration", "60", "--log", log,
+                "--out", tmp_path / "run.csv", "--summary", tmp_path / "run.json",
+                cwd=tmp_path, timeout=300)
+    assert r.returncode == 0, explain(r)
+    _passes(_replay(tmp_path, log, LOOP6, "--path-from", "mission"), 1201)
+    s = json.loads((tmp_path / "r.json").read_text())
+    assert s["comparison"]["max_abs_dtau"] == [0.0, 0.0, 0.0]
+    # the bridge sent zero thrust until the mission arrived: the configured path is wrong
+    plain = _replay(tmp_path, log, LOOP6)
+    assert _fails_from(plain) == 0.0
+    assert "--path-from mission replays the mission as downloaded" in plain.stderr
+    # waypoint 3 (item 3 of 10, home at 0) moved 1e-6° (0.11 m) in the log
+    moved = tmp_path / "moved.tlog"
+    write(moved, _shift_item(packets(log), 3, 10))
+    assert _fails_from(_replay(tmp_path, moved, LOOP6, "--path-from", "mission")) < 60.0
+
+
+@pytest.mark.slow
+def test_a_mission_file_run_replays_exactly_only_with_the_same_file(tmp_path):
+    log = tmp_path / "plan.tlog"
+    r = run_cli("sitl", PAPER, "--path-from", PLAN, "--duration", "30", "--log", log,
+                "--out", tmp_path / "run.csv", "--summary", tmp_path / "run.json",
+                cwd=tmp_path, timeout=300)
+    assert r.returncode == 0, explain(r)
+    _passes(_replay(tmp_path, log, PAPER, "--path-from", PLAN), 601)
+    plan = json.loads(PLAN.read_text())
+    item = next(i for i in plan["mission"]["items"] if i.get("command") == 16)
+    item["params"][4] += 2e-6  # one waypoint 0.2 m north
+    other = tmp_path / "other.plan"
+    other.write_text(json.dumps(plan))
+    assert _fails_from(_replay(tmp_path, log, PAPER, "--path-from", other)) < 30.0
+
+
+class Gcs(threading.Thread):
+    """A UDP relay between bridge and plant that is also a ground station (255/190): it
+    forwards every datagram both ways and, when the plant's clock passes each
+    ``(t_s, message)`` of ``script``, sends that message to the bridge."""
+
+    def __init__(self, plant_addr: str, script):
+        super().__init__(daemon=True)
+        host, port = plant_addr.rsplit(":", 1)
+        self.plant = (host, int(port))
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.addr = f"127.0.0.1:{self.sock.getsockname()[1]}"
+        self.script = sorted(script, key=lambda e: e[0])
+        self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.bridge = None
+        self.sent_at: list[float] = []
+        self.stop = threading.Event()
+
+    def run(self):
+        while not self.stop.is_set():
+            try:
+                data, src = self.sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if src != self.plant:
+                self.bridge = src
+                self.sock.sendto(data, self.plant)
+                continue
+            if self.bridge is None:
+                continue
+            self.sock.sendto(data, self.bridge)
+            for m in self.parser.parse_buffer(data) or []:
+                if m.get_type() == "ATTITUDE":
+                    t = m.time_boot_ms / 1e3
+                    while self.script and t >= self.script[0][0]:
+                        self.sent_at.append(t)
+                        msg = self.script.pop(0)[1]
+                        self.sock.sendto(msg.pack(self.mav), self.bridge)
+
+    def close(self):
+        self.stop.set()
+        self.join(5)
+        self.sock.close()
+
+
+def _strip_gcs(pkts):
+    """The log without what the ground station (255/190) sent."""
+    return [(ts, p) for ts, p in pkts if header(p)[:2] != (255, 190)]
+
+
+@pytest.mark.slow
+def test_a_run_with_a_gain_change_hold_and_resume_replays_exactly(tmp_path):
+    """A ground station sets VG_K2_U 150 at 15 s (accepted), VG_K2_V −5 at 20 s
+    (refused), holds at 25 s and resumes at 30 s: replay applies each at the recorded
+    step (--check passes); without the ground station's messages it diverges from the
+    first change on."""
+    cmd = mavlink.MAVLink_command_long_message
+    script = [
+        (15.0, mavlink.MAVLink_param_set_message(1, 191, b"VG_K2_U", 150.0, P.REAL32)),
+        (20.0, mavlink.MAVLink_param_set_message(1, 191, b"VG_K2_V", -5.0, P.REAL32)),
+        (25.0, cmd(1, 191, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0, 0, 0, 0, 0, 0, 0, 0)),
+        (30.0, cmd(1, 191, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0, 1, 0, 0, 0, 0, 0, 0)),
+    ]
+    plant = Proc(["plant", PAPER, "--listen", "udpin:127.0.0.1:0", "--duration", "40"],
+                 tmp_path / "plant.stderr")
+    gcs = br = None
+    log = tmp_path / "bridge.tlog"
+    try:
+        gcs = Gcs(plant.ready(), script)
+        gcs.start()
+        br = Proc(["bridge", PAPER, "--connect", f"udpout:{gcs.addr}", "--log", log,
+                   "--duration", "300"], tmp_path / "bridge.stderr")
+        assert plant.wait(timeout=300) == 0, plant.stderr
+        br.signal()
+        assert br.wait(timeout=30) == 0, br.stderr
+    finally:
+        for p in (gcs, br, plant):
+            if p is not None:
+                p.close()
+    err = br.stderr
+    assert len(gcs.sent_at) == 4, gcs.sent_at
+    assert "parameters applied between steps: VG_K2_U = 150" in err, err
+    assert "PARAM_SET VG_K2_V = -5 refused" in err and "holding" in err, err
+    assert "command 193 (param1 1) from 255/190: result 0" in err, err
+    r = _replay(tmp_path, log, PAPER)
+    m = CHECKED.search(r.stdout)
+    assert r.returncode == 0 and m and int(m.group(1)) > 700, explain(r) + r.stdout
+    stripped = tmp_path / "no_gcs.tlog"
+    write(stripped, _strip_gcs(packets(log)))
+    first = _fails_from(_replay(tmp_path, stripped, PAPER))
+    assert gcs.sent_at[0] <= first < gcs.sent_at[0] + 1.0
