@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 import pytest
-from cli_helpers import ROOT
+from cli_helpers import ROOT, explain, run_cli
 from procs import Proc
 
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
@@ -116,7 +116,8 @@ def test_wp_load_into_the_plant_then_the_bridge_follows_it(tmp_path):
         mp.close()
         mp = None
         br = Proc(["bridge", PAPER, "--connect", f"udpout:{addr}", "--path-from", "mission",
-                   "--state-csv", tmp_path / "states.csv", "--duration", "300"],
+                   "--state-csv", tmp_path / "states.csv", "--duration", "300",
+                   "--log", tmp_path / "bridge.tlog"],
                   tmp_path / "bridge.stderr")
         assert plant.wait(timeout=300) == 0, plant.stderr
         br.signal()
@@ -131,6 +132,15 @@ def test_wp_load_into_the_plant_then_the_bridge_follows_it(tmp_path):
     assert float(rows[-1]["t_ms"]) > 600e3
     tail = [float(r["pos_err"]) for r in rows[-2000:]]  # the last 100 s
     assert max(tail) < 0.1, max(tail)
+    # replay takes the mission from the log as the bridge downloaded it (MAVProxy's
+    # upload, through the plant) and reproduces every setpoint, the zero ones before the
+    # mission arrived included
+    rep = run_cli("replay", tmp_path / "bridge.tlog", "--config", PAPER, "--path-from",
+                  "mission", "--check", "--out", tmp_path / "replay.csv", "--summary",
+                  tmp_path / "replay.json", cwd=tmp_path)
+    assert rep.returncode == 0, explain(rep) + rep.stdout
+    m = re.search(r"check: all (\d+) recorded setpoints reproduced exactly", rep.stdout)
+    assert m and int(m.group(1)) > 13000, explain(rep)  # 700 s at 20 Hz
 
 
 def test_param_show_and_set_on_the_bridge_component(tmp_path):

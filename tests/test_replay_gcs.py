@@ -10,11 +10,16 @@ import threading
 
 import pytest
 from cli_helpers import ROOT, explain, run_cli
+from mavwire import Wire
 from procs import Proc
 from tlogtools import header, packets, write
 
 from bridge import params as P
+from bridge.core import BridgeCore, BridgeSettings
+from bridge.gcs import WAITING, GcsFrontEnd, GcsSettings
+from sim.wire import geodesy
 from sim.wire.mav import mavlink
+from sim.wire.mission import Mission, MissionItem, item_to_msg
 
 PAPER = str(ROOT / "configs" / "paper.toml")
 LOOP6 = str(ROOT / "configs" / "loop6.toml")
@@ -52,14 +57,16 @@ def test_path_from_mission_on_a_log_without_a_mission_is_one_line_exit_2(tmp_pat
     assert "Traceback" not in r.stderr and not (tmp_path / "r.csv").exists()
 
 
-def _shift_item(pkts, seq: int, dx: int):
-    """The log with mission item ``seq`` (vehicle → bridge) moved by dx × 1e-7° north,
-    re-packed (CRC) under its own header fields."""
-    out, done = [], False
+def _shift_item(pkts, seq: int, dx: int, occurrence: int = 1):
+    """The log with mission item ``seq`` (vehicle → bridge; of the ``occurrence``-th
+    download) moved by dx × 1e-7° north, re-packed (CRC) under its own header fields."""
+    out, done, seen = [], False, 0
     for ts, pkt in pkts:
-        if header(pkt)[2] == mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT and not done:
+        if (header(pkt)[2] == mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT and not done
+                and header(pkt)[:2] == (1, 1)):
             m = mavlink.MAVLink(None).parse_char(pkt)
-            if m.seq == seq:
+            seen += m.seq == seq
+            if m.seq == seq and seen == occurrence:
                 m.x += dx
                 mav = mavlink.MAVLink(None, srcSystem=pkt[5], srcComponent=pkt[6])
                 mav.seq = pkt[4]
@@ -128,7 +135,23 @@ class Gcs(threading.Thread):
         self.parser.robust_parsing = True
         self.bridge = None
         self.sent_at: list[float] = []
+        self.upload = None                 # the items being uploaded to the plant
+        self.upload_acks: list[int] = []   # the plant's MISSION_ACK types to us
         self.stop = threading.Event()
+
+    def _send(self, msg, to):
+        if isinstance(msg, Mission):  # an upload to the vehicle, as a GCS does it
+            self.upload = msg.items
+            msg = mavlink.MAVLink_mission_count_message(1, 1, len(msg.items), 0)
+        self.sock.sendto(msg.pack(self.mav), to)
+
+    def _from_plant(self, m):
+        if getattr(m, "target_system", None) != 255 or m.target_component != 190:
+            return
+        if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and self.upload:
+            self._send(item_to_msg(self.upload[m.seq], 1, 1), self.plant)
+        elif m.get_type() == "MISSION_ACK":
+            self.upload_acks.append(m.type)
 
     def run(self):
         while not self.stop.is_set():
@@ -151,7 +174,10 @@ class Gcs(threading.Thread):
                     while self.script and t >= self.script[0][0]:
                         self.sent_at.append(t)
                         msg = self.script.pop(0)[1]
-                        self.sock.sendto(msg.pack(self.mav), self.bridge)
+                        self._send(msg, self.plant if isinstance(msg, Mission)
+                                   else self.bridge)
+                else:
+                    self._from_plant(m)
 
     def close(self):
         self.stop.set()
@@ -205,3 +231,113 @@ def test_a_run_with_a_gain_change_hold_and_resume_replays_exactly(tmp_path):
     write(stripped, _strip_gcs(packets(log)))
     first = _fails_from(_replay(tmp_path, stripped, PAPER))
     assert gcs.sent_at[0] <= first < gcs.sent_at[0] + 1.0
+
+
+def _run_with_gcs(tmp, config, script, sim_s, *bridge_args):
+    """Plant (lockstep, ``sim_s`` of vehicle time) ↔ relaying GCS ↔ bridge (tlog kept)."""
+    plant = Proc(["plant", config, "--listen", "udpin:127.0.0.1:0", "--duration", str(sim_s)],
+                 tmp / "plant.stderr")
+    gcs = br = None
+    log = tmp / "bridge.tlog"
+    try:
+        gcs = Gcs(plant.ready(), script)
+        gcs.start()
+        br = Proc(["bridge", config, "--connect", f"udpout:{gcs.addr}", "--log", log,
+                   "--duration", "300", *bridge_args], tmp / "bridge.stderr")
+        assert plant.wait(timeout=300) == 0, plant.stderr
+        br.signal()
+        assert br.wait(timeout=30) == 0, br.stderr
+    finally:
+        for p in (gcs, br, plant):
+            if p is not None:
+                p.close()
+    return gcs, br.stderr, log
+
+
+LOOP6_ORIGIN = (38.7369, -9.1427)
+
+
+@pytest.mark.slow
+def test_a_mission_uploaded_mid_run_is_replanned_at_the_recorded_step(tmp_path):
+    """loop6 with --path-from mission; at 20 s a GCS uploads a smaller hexagon to the
+    plant, the bridge downloads it and re-plans (γ re-seated, estimates kept). Replay
+    re-plans at the same step (--check passes); with the second download's waypoint
+    moved in the log it diverges, from the re-plan on, not before."""
+    pts = [(30, 0), (15, 26), (-15, 26), (-30, 0), (-15, -26), (15, -26), (30, 0)]
+    items = [MissionItem(0, 16, 0, x=LOOP6_ORIGIN[0], y=LOOP6_ORIGIN[1])] + [
+        MissionItem(k + 1, 16, 3, (0, 0, 0, 0), *geodesy.geodetic_from_ned(n, e, *LOOP6_ORIGIN))
+        for k, (n, e) in enumerate(pts)]
+    gcs, err, log = _run_with_gcs(tmp_path, LOOP6, [(20.0, Mission(items, home_item=True))],
+                                  40, "--path-from", "mission")
+    assert gcs.upload_acks == [mavlink.MAV_MISSION_ACCEPTED], gcs.upload_acks
+    assert "new mission: 6 wp loop 189 m" in err, err
+    r = _replay(tmp_path, log, LOOP6, "--path-from", "mission")
+    m = CHECKED.search(r.stdout)
+    assert r.returncode == 0 and m and int(m.group(1)) > 700, explain(r) + r.stdout
+    events = json.loads((tmp_path / "r.json").read_text())["gcs_events"]
+    replan = [e["t_s"] for e in events if e["event"].startswith("new mission: 6 wp loop 189 m")]
+    assert len(replan) == 1 and 20.0 <= replan[0] < 25.0, events
+    moved = tmp_path / "moved.tlog"
+    # the 10 items of the first download, then the new mission's: its waypoint 2
+    pk = packets(log)
+    n_items = sum(header(p)[2] == mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT
+                  and header(p)[:2] == (1, 1) for _, p in pk)
+    assert n_items == 10 + 8, n_items
+    write(moved, _shift_item(pk, 2, 10, occurrence=2))
+    first = _fails_from(_replay(tmp_path, moved, LOOP6, "--path-from", "mission"))
+    assert replan[0] <= first < replan[0] + 1.0
+
+
+# ---- the passive front end (fast) ---------------------------------------------------------
+
+VEH, GCS, BRIDGE = Wire(1, 1), Wire(255, 190), Wire(1, 191)
+
+
+def _passive(paper, **gs):
+    core = BridgeCore(paper.controller, paper.initial_controller_state,
+                      BridgeSettings(origin=LOOP6_ORIGIN), paper.model.tau_max,
+                      paper.control_rate_hz)
+    return GcsFrontEnd(core, GcsSettings(**gs), passive=True)
+
+
+def _value(name, v):
+    return BRIDGE(mavlink.MAVLink_param_value_message(name.encode(), v, P.REAL32, 15, 0))
+
+
+def test_the_recorded_param_value_answering_a_param_set_is_authoritative(paper):
+    front = _passive(paper)
+    front.handle(GCS(mavlink.MAVLink_param_set_message(1, 191, b"VG_K2_U", 150.0, P.REAL32)),
+                 0.0)
+    assert front.core.ctrl.gains.K2[0] == 150.0
+    front.recorded_output(_value("VG_K2_U", 150.0))  # as replayed: nothing to take
+    assert front.replay_notes == []
+    # the live bridge took another value (other code, another starting value): taken
+    front.recorded_output(_value("VG_K2_U", 170.0))
+    assert front.core.ctrl.gains.K2 == (170.0, 200.0, 200.0)
+    assert front.params.values["VG_K2_U"] == 170.0
+    assert "VG_K2_U = 170 taken from the recorded PARAM_VALUE" in front.replay_notes[0]
+    # a PARAM_VALUE that answers no PARAM_SET (a list, a read): noted once, not taken
+    for _ in range(2):
+        front.recorded_output(_value("VG_K2_V", 180.0))
+    assert front.core.ctrl.gains.K2[1] == 200.0
+    assert len(front.replay_notes) == 2 and "VG_K2_V = 180" in front.replay_notes[1]
+
+
+def test_a_passive_download_starts_at_the_recorded_request_and_ends_at_its_cancel(paper):
+    front = _passive(paper, path_from="mission")
+    assert front.mode == WAITING and front.download is None
+    front.recorded_output(BRIDGE(mavlink.MAVLink_mission_request_list_message(1, 1, 0)))
+    dl = front.download
+    assert dl is not None and dl.state == "count"
+    # a retry of the request while the count is awaited: the same download goes on
+    front.recorded_output(BRIDGE(mavlink.MAVLink_mission_request_list_message(1, 1, 0)))
+    assert front.download is dl
+    front.handle(VEH(mavlink.MAVLink_mission_count_message(1, 191, 10, 0)), 0.0)
+    assert dl.state == "items"
+    # the live bridge gave up (its retries ran out on its own clock): so does replay
+    front.recorded_output(BRIDGE(mavlink.MAVLink_mission_ack_message(
+        1, 1, mavlink.MAV_MISSION_OPERATION_CANCELLED, 0)))
+    assert front.download is None and front.mode == WAITING
+    # nothing is ever sent by a passive front end's tick: it is not called in replay, and
+    # a download is not started on its own
+    assert front.mission_total is None
