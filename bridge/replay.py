@@ -151,6 +151,7 @@ class Prescan:
     attitude: bool = False          # the vehicle's ATTITUDE
     position: bool = False          # the vehicle's position, of the configured source
     mission: bool = False           # a mission item from the vehicle to the bridge
+    heartbeat: bool = False         # the vehicle's HEARTBEAT
 
 
 def prescan(path: str, settings: BridgeSettings, mission: bool = False) -> Prescan:
@@ -178,12 +179,15 @@ def prescan(path: str, settings: BridgeSettings, mission: bool = False) -> Presc
                 p.attitude = True
             elif typ == pos_type:
                 p.position = True
+            elif typ == "HEARTBEAT":
+                p.heartbeat = True
             elif typ in ("MISSION_ITEM_INT", "MISSION_ITEM") and (
                     m.target_system, m.target_component) == bridge:
                 p.mission = True
         elif src == bridge and p.setpoint is None and typ in codecs.SETPOINT_TYPES:
             p.setpoint = typ
-        if p.water and p.setpoint and p.attitude and p.position and (p.mission or not mission):
+        if (p.water and p.setpoint and p.attitude and p.position and p.heartbeat
+                and (p.mission or not mission)):
             break
     return p
 
@@ -299,7 +303,12 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
     rower = _Rower(config, sample_period_s or sc.sample_period_s, row)
     core = BridgeCore(sc.controller, sc.initial_controller_state, settings, sc.model.tau_max,
                       sc.control_rate_hz, log=lambda line: None)
-    core.vehicle_seen = True  # no handshake in a log: telemetry counts from the start
+    # As live, control starts at the vehicle's first heartbeat: telemetry before it only
+    # fills the assembler (a bridge started after the vehicle sees its streams first;
+    # steps the live bridge did not make would change the controller's state, unseen
+    # while a mission is awaited and its setpoints are zero). A log without the
+    # vehicle's heartbeat is controlled from its start.
+    core.vehicle_seen = not pre.heartbeat
     # as in flight (bridge/daemon.py): missions, parameters and commands through the GCS
     # front end, passive: each applied at the message, so the step, the live bridge did
     events: list[dict] = []

@@ -341,3 +341,97 @@ def test_a_passive_download_starts_at_the_recorded_request_and_ends_at_its_cance
     # nothing is ever sent by a passive front end's tick: it is not called in replay, and
     # a download is not started on its own
     assert front.mission_total is None
+
+
+def _recorded_run(path, cfg, seconds, heartbeat_from_s, script=(), server=None):
+    """A live bridge as bridge/daemon.py builds it (core behind gcs.wrap), driven in this
+    process by the scenario's plant at the control rate, every message in and out written
+    to a tlog in the daemon's order (a message received, then what it caused). The
+    vehicle's heartbeat starts at ``heartbeat_from_s`` (its streams before: a bridge
+    started after the vehicle); ``script``: (t_s, message) a GCS sends the bridge."""
+    from mavwire import heartbeat, telemetry
+
+    from bridge import gcs
+    from bridge.daemon import bridge_settings
+    from sim.wire.tlog import TlogWriter
+
+    sc = cfg.scenario
+    core = BridgeCore(sc.controller, sc.initial_controller_state, bridge_settings(cfg),
+                      sc.model.tau_max, sc.control_rate_hz)
+    front = gcs.wrap(core, cfg)
+    tlog = TlogWriter(path)
+    clock = [1.7e9]
+    script = sorted(script, key=lambda e: e[0])
+
+    def send(out, now):
+        for m in out:
+            tlog.write(BRIDGE.bytes(m), clock[0])
+            if server is not None and m.get_type().startswith("MISSION_"):
+                for r in server.handle(BRIDGE(m), now):
+                    receive(VEH, r, now)
+
+    def receive(wire, msg, now):
+        tlog.write(wire.bytes(msg), clock[0])
+        send(front.handle(wire(msg), now), now)
+
+    dt = 1.0 / sc.control_rate_hz
+    xp = sc.initial_plant_state
+    for k in range(round(seconds / dt)):
+        t = k * dt
+        clock[0] = 1.7e9 + t
+        send(front.tick(t), t)
+        if t >= heartbeat_from_s and k % round(1.0 / dt) == 0:
+            receive(VEH, heartbeat(), t)
+        while script and t >= script[0][0]:
+            receive(GCS, script.pop(0)[1], t)
+        before = core.counters.steps
+        for m in telemetry(xp, t, sc.current_ned):
+            receive(VEH, m, t)
+        running = core.counters.steps != before and front.mode in (2, 3)  # RUNNING, HOLDING
+        tau = core.last_record.tau if running else (0.0, 0.0, 0.0)
+        for _ in range(sc.plant_steps_per_control):
+            xp = sc.plant.rk4_step(xp, tau, dt / sc.plant_steps_per_control)
+    tlog.close()
+    return front
+
+
+def test_an_in_process_mission_run_with_gcs_changes_replays_exactly(tmp_path):
+    """Fast: the vehicle's streams 1 s before its heartbeat (the live bridge steps from
+    the heartbeat on; replay must too, else the unseen steps while the mission is
+    awaited shift the controller's state), the mission downloaded, a gain change, a
+    hold and a resume; replay --path-from mission reproduces every step, and diverges at
+    the gain change once the GCS's messages are taken out of the log."""
+    from bridge.daemon import bridge_settings
+    from bridge.replay import replay
+    from sim.config import load
+    from sim.mission_server import MissionServer
+    from sim.wire.mission import read_mission_file
+
+    cfg = load(LOOP6, ['gcs.path_from="mission"'])
+    server = MissionServer(1, 1)
+    server.preload(read_mission_file(PLAN), LOOP6_ORIGIN)
+    cmd = mavlink.MAVLink_command_long_message
+    script = [
+        (6.0, mavlink.MAVLink_param_set_message(1, 191, b"VG_K2_U", 150.0, P.REAL32)),
+        (8.0, cmd(1, 191, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0, 0, 0, 0, 0, 0, 0, 0)),
+        (9.0, cmd(1, 191, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0, 1, 0, 0, 0, 0, 0, 0)),
+    ]
+    log = tmp_path / "run.tlog"
+    live = _recorded_run(log, cfg, 12.0, 1.0, script, server)
+    assert live.mode == 2 and live.core.ctrl.gains.K2[0] == 150.0
+    steps = live.core.counters.steps
+    assert 200 < steps < 12 * 20 - 15  # none before the heartbeat
+    res = replay(config=cfg, path=str(log), settings=bridge_settings(cfg), keep_rows=False)
+    c = res.comparison()
+    assert c["steps_recorded"] == c["steps_compared"] == steps, c
+    assert c["steps_differing"] == 0 and c["max_abs_dtau"] == [0.0, 0.0, 0.0], c
+    events = [e["event"] for e in res.gcs_events]
+    assert any(e.startswith("mission: 6 wp loop 253 m") for e in events), events
+    assert "parameters applied between steps: VG_K2_U = 150" in events, events
+    assert any(e.startswith("holding at gamma") for e in events), events
+    stripped = tmp_path / "no_gcs.tlog"
+    write(stripped, _strip_gcs(packets(log)))
+    res = replay(config=cfg, path=str(stripped), settings=bridge_settings(cfg),
+                 keep_rows=False)
+    first = res.comparison()["first_difference"]
+    assert first is not None and 6.0 <= first["t_s"] < 6.2, first
