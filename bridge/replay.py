@@ -231,7 +231,7 @@ WANTED_IDS = frozenset({
     mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
     mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
     mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
-    mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
+    mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
     mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
     mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
     mavlink.MAVLINK_MSG_ID_COMMAND_INT,
@@ -355,12 +355,14 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
                 last_bridge_setpoint = None
             elif typ in ("MISSION_ACK", "MISSION_REQUEST_LIST", "PARAM_VALUE"):
                 front.recorded_output(msg)
+            elif typ == "STATUSTEXT":
+                _recorded_failsafe(core, msg, now)
             skipped["bridge_output"] += 1
             continue
         if src != vehicle_ids and typ not in GCS_TYPES:
             skipped["other_component"] += 1
             continue
-        if typ == "PARAM_VALUE":  # the vehicle's: not fed to the core (as before issue 13)
+        if typ in ("PARAM_VALUE", "STATUSTEXT"):  # the vehicle's: not fed to the core
             skipped["unused_type"] += 1
             continue
         before = core.counters.steps
@@ -385,6 +387,24 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
     return ReplayResult(rows, columns(names), compare, running, n, skipped,
                         settings.velocity_source.value, notes, core.counters,
                         (t_last - t_first) if t_first is not None else 0.0, events)
+
+
+#: the live core's staleness failsafe (BridgeCore.tick): recorded, as it ran on the wall
+#: clock between messages, which replay does not have
+STALE_TEXT = b"vesselguide: telemetry stale"
+
+
+def _recorded_failsafe(core: BridgeCore, msg, now: float) -> None:
+    """The recorded bridge went stale here (no fresh telemetry for telemetry_timeout_s of
+    its wall clock, e.g. while it built a spline on a loaded machine): so does replay's
+    core, as BridgeCore.tick does it (zero thrust applied; the next step holds the
+    controller's state across the gap instead of integrating it)."""
+    text = msg.text if isinstance(msg.text, bytes) else msg.text.encode()
+    if core.stale or not text.startswith(STALE_TEXT) or core._last_fresh_wall is None:
+        return
+    core.stale = True
+    core.counters.stale_events += 1
+    core._zero(now)  # what it does to the counters and the observer; the message is not sent
 
 
 class _Rower:

@@ -343,12 +343,15 @@ def test_a_passive_download_starts_at_the_recorded_request_and_ends_at_its_cance
     assert front.mission_total is None
 
 
-def _recorded_run(path, cfg, seconds, heartbeat_from_s, script=(), server=None):
+def _recorded_run(path, cfg, seconds, heartbeat_from_s, script=(), server=None,
+                  stall_at_s=None):
     """A live bridge as bridge/daemon.py builds it (core behind gcs.wrap), driven in this
     process by the scenario's plant at the control rate, every message in and out written
     to a tlog in the daemon's order (a message received, then what it caused). The
     vehicle's heartbeat starts at ``heartbeat_from_s`` (its streams before: a bridge
-    started after the vehicle); ``script``: (t_s, message) a GCS sends the bridge."""
+    started after the vehicle); ``script``: (t_s, message) a GCS sends the bridge; at
+    ``stall_at_s`` the bridge's wall clock jumps 1.5 s between two steps (a loaded machine),
+    so that its staleness failsafe runs."""
     from mavwire import heartbeat, telemetry
 
     from bridge import gcs
@@ -376,17 +379,22 @@ def _recorded_run(path, cfg, seconds, heartbeat_from_s, script=(), server=None):
 
     dt = 1.0 / sc.control_rate_hz
     xp = sc.initial_plant_state
+    wall = 0.0  # the bridge's clock minus the vehicle's
     for k in range(round(seconds / dt)):
         t = k * dt
-        clock[0] = 1.7e9 + t
-        send(front.tick(t), t)
+        if stall_at_s is not None and t >= stall_at_s and wall == 0.0:
+            wall = 1.5
+            clock[0] = 1.7e9 + t + wall
+            send(front.tick(t + wall), t + wall)
+        clock[0] = 1.7e9 + t + wall
+        send(front.tick(t + wall), t + wall)
         if t >= heartbeat_from_s and k % round(1.0 / dt) == 0:
-            receive(VEH, heartbeat(), t)
+            receive(VEH, heartbeat(), t + wall)
         while script and t >= script[0][0]:
-            receive(GCS, script.pop(0)[1], t)
+            receive(GCS, script.pop(0)[1], t + wall)
         before = core.counters.steps
         for m in telemetry(xp, t, sc.current_ned):
-            receive(VEH, m, t)
+            receive(VEH, m, t + wall)
         running = core.counters.steps != before and front.mode in (2, 3)  # RUNNING, HOLDING
         tau = core.last_record.tau if running else (0.0, 0.0, 0.0)
         for _ in range(sc.plant_steps_per_control):
@@ -398,9 +406,10 @@ def _recorded_run(path, cfg, seconds, heartbeat_from_s, script=(), server=None):
 def test_an_in_process_mission_run_with_gcs_changes_replays_exactly(tmp_path):
     """Fast: the vehicle's streams 1 s before its heartbeat (the live bridge steps from
     the heartbeat on; replay must too, else the unseen steps while the mission is
-    awaited shift the controller's state), the mission downloaded, a gain change, a
-    hold and a resume; replay --path-from mission reproduces every step, and diverges at
-    the gain change once the GCS's messages are taken out of the log."""
+    awaited shift the controller's state), the mission downloaded, the bridge stalled
+    1.5 s at 3 s (its failsafe, recorded, replayed), a gain change, a hold and a
+    resume; replay --path-from mission reproduces every step, and diverges at the gain
+    change once the GCS's messages are taken out of the log."""
     from bridge.daemon import bridge_settings
     from bridge.replay import replay
     from sim.config import load
@@ -417,12 +426,14 @@ def test_an_in_process_mission_run_with_gcs_changes_replays_exactly(tmp_path):
         (9.0, cmd(1, 191, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0, 1, 0, 0, 0, 0, 0, 0)),
     ]
     log = tmp_path / "run.tlog"
-    live = _recorded_run(log, cfg, 12.0, 1.0, script, server)
+    live = _recorded_run(log, cfg, 12.0, 1.0, script, server, stall_at_s=3.0)
     assert live.mode == 2 and live.core.ctrl.gains.K2[0] == 150.0
+    assert live.core.counters.stale_events == 1 and live.core.counters.gaps == 1
     steps = live.core.counters.steps
     assert 200 < steps < 12 * 20 - 15  # none before the heartbeat
     res = replay(config=cfg, path=str(log), settings=bridge_settings(cfg), keep_rows=False)
     c = res.comparison()
+    assert res.counters.stale_events == 1 and res.counters.gaps == 1
     assert c["steps_recorded"] == c["steps_compared"] == steps, c
     assert c["steps_differing"] == 0 and c["max_abs_dtau"] == [0.0, 0.0, 0.0], c
     events = [e["event"] for e in res.gcs_events]
