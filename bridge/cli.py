@@ -162,6 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "own decoding and control path to a fresh controller built from CONFIG. "
                     "--check compares with the setpoints the bridge recorded; --set re-runs "
                     "with other settings (open loop) and says how the setpoints differ. "
+                    "A ground station's parameter changes and commands, and with --path-from "
+                    "mission the mission the bridge downloaded, are applied at the step the "
+                    "live bridge applied them. "
                     "The log is streamed (memory does not grow with its length); an empty "
                     "file, a file that is not a tlog, or a log with no telemetry or no "
                     "position to control from exits 2 saying which.",
