@@ -186,8 +186,9 @@ def prescan(path: str, settings: BridgeSettings, mission: bool = False) -> Presc
                 p.mission = True
         elif src == bridge and p.setpoint is None and typ in codecs.SETPOINT_TYPES:
             p.setpoint = typ
-        if (p.water and p.setpoint and p.attitude and p.position and p.heartbeat
-                and (p.mission or not mission)):
+        # a bridge steps only once it has seen the vehicle's heartbeat, so that is known
+        # by the bridge's first setpoint
+        if p.water and p.setpoint and p.attitude and p.position and (p.mission or not mission):
             break
     return p
 
@@ -268,17 +269,14 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
         path_from = gcs.gcs_settings(config).path_from
     except Exception as exc:  # noqa: BLE001 — a ConfigError, one line
         raise ReplayInputError(str(exc)) from None
-    pre = prescan(path, settings, mission=True)
+    pre = prescan(path, settings, mission=path_from == "mission")
     check_usable(path, pre, settings)
     if path_from == "mission" and not pre.mission:
         raise ReplayInputError(
             "--path-from mission: the log holds no mission downloaded by the bridge (no "
             f"MISSION_ITEM_INT from the vehicle to {settings.system_id}/"
             f"{settings.component_id}); give the mission FILE")
-    if path_from != "mission" and pre.mission:
-        notes.append("the recorded bridge downloaded the vehicle's mission: replaying "
-                     "with the configured path (--path-from mission replays the mission "
-                     "as downloaded)")
+    mission_unused = False  # the log has a mission the bridge downloaded, not followed here
     water, recorded_type = pre.water, pre.setpoint
     if settings.velocity_source is VelocitySource.WATER and not water:
         settings = replace(settings, velocity_source=VelocitySource.OBSERVER)
@@ -365,6 +363,9 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
         if typ in ("PARAM_VALUE", "STATUSTEXT"):  # the vehicle's: not fed to the core
             skipped["unused_type"] += 1
             continue
+        if (typ in ("MISSION_ITEM_INT", "MISSION_ITEM") and path_from != "mission"
+                and (msg.target_system, msg.target_component) == bridge_ids):
+            mission_unused = True
         before = core.counters.steps
         out = front.handle(msg, now)
         if core.counters.steps != before and core.last_record is not None:
@@ -379,6 +380,10 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
             skipped["unused_type"] += 1
     if progress is not None:
         progress(1.0)
+    if mission_unused:
+        notes.append("the recorded bridge downloaded the vehicle's mission: replayed with "
+                     "the configured path (--path-from mission replays the mission as "
+                     "downloaded)")
     notes += front.replay_notes
     for reason, k in core.counters.rejected.items():
         skipped[f"rejected_{reason}"] += k
