@@ -164,6 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "own decoding and control path to a fresh controller built from CONFIG. "
                     "--check compares with the setpoints the bridge recorded; --set re-runs "
                     "with other settings (open loop) and says how the setpoints differ. "
+                    "A ground station's parameter changes and commands, and with --path-from "
+                    "mission the mission the bridge downloaded, are applied at the step the "
+                    "live bridge applied them. "
                     "The log is streamed (memory does not grow with its length); an empty "
                     "file, a file that is not a tlog, or a log with no telemetry or no "
                     "position to control from exits 2 saying which.",
@@ -178,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     _controller_option(r)
     _set_option(r)
     _bridge_options(r)
-    _path_from_option(r, mission=False)
+    _path_from_option(r, replay=True)
     r.set_defaults(func=_cmd_replay)
 
     rp = sub.add_parser(
@@ -319,12 +322,14 @@ def _set_option(p) -> None:
                         "--set controller.K2=[150,150,150]; repeatable")
 
 
-def _path_from_option(p, mission: bool = True) -> None:
-    p.add_argument("--path-from", metavar="mission|FILE" if mission else "FILE",
+def _path_from_option(p, mission: bool = True, replay: bool = False) -> None:
+    what = ("; 'mission': the mission as the recorded bridge downloaded it (read from the "
+            "log, applied at the step it was)" if replay else
+            "; 'mission': download the vehicle's mission" if mission else "")
+    p.add_argument("--path-from", metavar="mission|FILE" if mission or replay else "FILE",
                    help="follow a mission instead of [path]: a QGroundControl .plan, a QGC WPL "
                         "110 .waypoints file or a lat,lon[,speed] .csv, converted about "
-                        "[origin]" + ("; 'mission': download the vehicle's mission" if mission
-                                      else ""))
+                        "[origin]" + what)
 
 
 def _params_file_option(p) -> None:
@@ -346,7 +351,7 @@ def _apply_path_from(args) -> None:
     if not src:
         return
     if src == "mission":
-        if args.command in ("sim", "replay"):
+        if args.command == "sim":
             raise UsageError(f"{args.command}: --path-from mission needs a vehicle to download "
                              "the mission from (give a mission FILE)")
         args.set = [*args.set, 'gcs.path_from="mission"']
@@ -606,7 +611,7 @@ def _cmd_replay(args) -> int:
         messages_per_s=res.messages / wall if wall > 0 else None,
         steps=res.counters.steps, skipped=dict(res.skipped), notes=res.notes,
         velocity_source=res.velocity_source, config=args.config, overrides=args.set,
-        comparison=cmp, controller=cfg.scenario.controller_type)
+        comparison=cmp, controller=cfg.scenario.controller_type, gcs_events=res.gcs_events)
     csv_out.close()
     write_json(args.summary, summary)
     skipped = ", ".join(f"{k} {v}" for k, v in sorted(res.skipped.items())) or "none"

@@ -31,6 +31,7 @@ from sim.wire import codecs
 from sim.wire.mav import mavlink
 from sim.wire.tlog import read_tlog
 
+from . import gcs
 from .core import BridgeCore, BridgeSettings, StepRecord, VelocitySource
 
 
@@ -118,6 +119,9 @@ class ReplayResult:
     notes: list[str] = field(default_factory=list)
     counters: object = None
     log_span_s: float = 0.0
+    #: the ground-station side replayed (bridge/gcs.py's log lines: missions, parameter
+    #: changes, commands, state changes), each with the vehicle time [s] of its step
+    gcs_events: list[dict] = field(default_factory=list)
 
     @property
     def n_rows(self) -> int:
@@ -148,10 +152,13 @@ class Prescan:
     packets: int = 0                # MAVLink packets found
     attitude: bool = False          # the vehicle's ATTITUDE
     position: bool = False          # the vehicle's position, of the configured source
+    mission: bool = False           # a mission item from the vehicle to the bridge
+    heartbeat: bool = False         # the vehicle's HEARTBEAT
 
 
-def prescan(path: str, settings: BridgeSettings) -> Prescan:
-    """What the log holds for replay; stops reading as soon as everything is known."""
+def prescan(path: str, settings: BridgeSettings, mission: bool = False) -> Prescan:
+    """What the log holds for replay; stops reading as soon as everything is known
+    (with ``mission``, also whether the bridge downloaded a mission)."""
     from .core import PositionSource
 
     vehicle = (settings.vehicle_system_id, settings.vehicle_component_id)
@@ -174,9 +181,16 @@ def prescan(path: str, settings: BridgeSettings) -> Prescan:
                 p.attitude = True
             elif typ == pos_type:
                 p.position = True
+            elif typ == "HEARTBEAT":
+                p.heartbeat = True
+            elif typ in ("MISSION_ITEM_INT", "MISSION_ITEM") and (
+                    m.target_system, m.target_component) == bridge:
+                p.mission = True
         elif src == bridge and p.setpoint is None and typ in codecs.SETPOINT_TYPES:
             p.setpoint = typ
-        if p.water and p.setpoint and p.attitude and p.position:
+        # a bridge steps only once it has seen the vehicle's heartbeat, so that is known
+        # by the bridge's first setpoint
+        if p.water and p.setpoint and p.attitude and p.position and (p.mission or not mission):
             break
     return p
 
@@ -198,11 +212,30 @@ def check_usable(path: str, p: Prescan, settings: BridgeSettings) -> None:
         raise ReplayInputError(f"no usable telemetry: no ATTITUDE from the vehicle ({ids})")
 
 
+#: what a ground station sends the bridge's component (from any sender, as the daemon
+#: takes them), replayed through bridge/gcs.py
+GCS_TYPES = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
+                       "COMMAND_LONG", "COMMAND_INT"})
+#: the vehicle's side of the mission protocol, replayed through bridge/gcs.py
+MISSION_TYPES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
+                           "MISSION_ACK", "MISSION_CURRENT"})
+
+MAX_GCS_EVENTS = 1000  # kept in ReplayResult.gcs_events (memory bounded); the rest counted
+
 #: the messages replay decodes; the others are counted from their header and skipped
 WANTED_IDS = frozenset({
     mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_ATTITUDE,
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
     mavlink.MAVLINK_MSG_ID_DEBUG_VECT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
+    # missions from the vehicle, parameters and commands from a ground station, and the
+    # bridge's answers (PARAM_VALUE, MISSION_ACK) to them (bridge/gcs.py)
+    mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+    mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
+    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
+    mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
+    mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+    mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
+    mavlink.MAVLINK_MSG_ID_COMMAND_INT,
 }) | codecs.SETPOINT_IDS  # the bridge's setpoints, every encoder of the table
 
 #: setpoint message type → the encoder that sends it (sim.wire.codecs.SETPOINT_CODECS)
@@ -231,8 +264,18 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
     notes: list[str] = []
     if not os.path.isfile(path):
         raise FileNotFoundError(path)
-    pre = prescan(path, settings)
+    try:
+        path_from = gcs.gcs_settings(config).path_from
+    except Exception as exc:  # noqa: BLE001 — a ConfigError, one line
+        raise ReplayInputError(str(exc)) from None
+    pre = prescan(path, settings, mission=path_from == "mission")
     check_usable(path, pre, settings)
+    if path_from == "mission" and not pre.mission:
+        raise ReplayInputError(
+            "--path-from mission: the log holds no mission downloaded by the bridge (no "
+            f"MISSION_ITEM_INT from the vehicle to {settings.system_id}/"
+            f"{settings.component_id}); give the mission FILE")
+    mission_unused = False  # the log has a mission the bridge downloaded, not followed here
     water, recorded_type = pre.water, pre.setpoint
     if settings.velocity_source is VelocitySource.WATER and not water:
         settings = replace(settings, velocity_source=VelocitySource.OBSERVER)
@@ -260,11 +303,31 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
     core = BridgeCore(ctrl, ctrl.initial_state(), settings, sc.model.tau_max,
                       sc.control_rate_hz, log=lambda line: None,
                       prior=Estimates(x0.vc_hat, x0.phi_hat))
-    core.vehicle_seen = True  # no handshake in a log: telemetry counts from the start
+    # As live, control starts at the vehicle's first heartbeat: telemetry before it only
+    # fills the assembler (a bridge started after the vehicle sees its streams first;
+    # steps the live bridge did not make would change the controller's state, unseen
+    # while a mission is awaited and its setpoints are zero). A log without the
+    # vehicle's heartbeat is controlled from its start.
+    core.vehicle_seen = not pre.heartbeat
+    # as in flight (bridge/daemon.py): missions, parameters and commands through the GCS
+    # front end, passive: each applied at the message, so the step, the live bridge did
+    events: list[dict] = []
+
+    def gcs_event(line: str) -> None:  # what the front end did, at the vehicle time of it
+        if len(events) < MAX_GCS_EVENTS:
+            rec = core.last_record
+            events.append({"t_s": rec.t_us / 1e6 if rec is not None else None, "event": line})
+        else:
+            skipped["gcs_events_not_kept"] += 1
+
+    skipped: Counter = Counter()
+    try:
+        front = gcs.wrap(core, config, log=gcs_event, passive=True)
+    except ValueError as exc:
+        raise ReplayInputError(str(exc)) from None
     bridge_ids = (settings.system_id, settings.component_id)
     vehicle_ids = (settings.vehicle_system_id, settings.vehicle_component_id)
     last_bridge_setpoint = None
-    skipped: Counter = Counter()
     n = 0
     t_first = t_last = None
     for msg in read_tlog(path, progress=progress, wanted=WANTED_IDS):
@@ -290,13 +353,23 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
                     msg.time_usec, codecs.setpoint_fields(last_bridge_setpoint),
                     (msg.x, msg.y, msg.z)))
                 last_bridge_setpoint = None
+            elif typ in ("MISSION_ACK", "MISSION_REQUEST_LIST", "PARAM_VALUE"):
+                front.recorded_output(msg)
+            elif typ == "STATUSTEXT":
+                _recorded_failsafe(core, msg, now)
             skipped["bridge_output"] += 1
             continue
-        if src != vehicle_ids:
+        if src != vehicle_ids and typ not in GCS_TYPES:
             skipped["other_component"] += 1
             continue
+        if typ in ("PARAM_VALUE", "STATUSTEXT"):  # the vehicle's: not fed to the core
+            skipped["unused_type"] += 1
+            continue
+        if (typ in ("MISSION_ITEM_INT", "MISSION_ITEM") and path_from != "mission"
+                and (msg.target_system, msg.target_component) == bridge_ids):
+            mission_unused = True
         before = core.counters.steps
-        out = core.handle(msg, now)
+        out = front.handle(msg, now)
         if core.counters.steps != before and core.last_record is not None:
             rec = core.last_record
             sp = next((m for m in out if m.get_type() in codecs.SETPOINT_TYPES), None)
@@ -304,17 +377,41 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
                 compare.computed(rec.t_us, codecs.setpoint_fields(sp), rec.tau)
             rower.step(rec)
         elif typ not in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
-                         "DEBUG_VECT", "HEARTBEAT", "COMMAND_ACK"):
+                         "DEBUG_VECT", "HEARTBEAT", "COMMAND_ACK") and not (
+                typ in GCS_TYPES or typ in MISSION_TYPES):
             skipped["unused_type"] += 1
     if progress is not None:
         progress(1.0)
+    if mission_unused:
+        notes.append("the recorded bridge downloaded the vehicle's mission: replayed with "
+                     "the configured path (--path-from mission replays the mission as "
+                     "downloaded)")
+    notes += front.replay_notes
     for reason, k in core.counters.rejected.items():
         skipped[f"rejected_{reason}"] += k
     if core.counters.foreign:
         skipped["foreign"] += core.counters.foreign
     return ReplayResult(rows, columns(names), compare, running, n, skipped,
                         settings.velocity_source.value, notes, core.counters,
-                        (t_last - t_first) if t_first is not None else 0.0)
+                        (t_last - t_first) if t_first is not None else 0.0, events)
+
+
+#: the live core's staleness failsafe (BridgeCore.tick): recorded, as it ran on the wall
+#: clock between messages, which replay does not have
+STALE_TEXT = b"vesselguide: telemetry stale"
+
+
+def _recorded_failsafe(core: BridgeCore, msg, now: float) -> None:
+    """The recorded bridge went stale here (no fresh telemetry for telemetry_timeout_s of
+    its wall clock, e.g. while it built a spline on a loaded machine): so does replay's
+    core, as BridgeCore.tick does it (zero thrust applied; the next step holds the
+    controller's state across the gap instead of integrating it)."""
+    text = msg.text if isinstance(msg.text, bytes) else msg.text.encode()
+    if core.stale or not text.startswith(STALE_TEXT) or core._last_fresh_wall is None:
+        return
+    core.stale = True
+    core.counters.stale_events += 1
+    core._zero(now)  # what it does to the counters and the observer; the message is not sent
 
 
 class _Rower:
