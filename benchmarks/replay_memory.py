@@ -34,7 +34,7 @@ def write_synthetic_log(path, duration_s: float, *, rate_hz: float = 20.0,
     """A vessel going round the paper's lemniscate (a = 40 m) at about 0.5 m/s; returns
     the number of packets written. Fast: one pack per message, written in blocks."""
     veh = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    br = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    br = mavlink.MAVLink(None, srcSystem=255, srcComponent=191)  # the bridge's default ids
     stamp = struct.Struct(">Q").pack
     n = 0
     dt = 1.0 / rate_hz
