@@ -198,10 +198,10 @@ def test_a_run_with_a_gain_change_hold_and_resume_replays_exactly(tmp_path):
     first change on."""
     cmd = mavlink.MAVLink_command_long_message
     script = [
-        (15.0, mavlink.MAVLink_param_set_message(1, 191, b"VG_K2_U", 150.0, P.REAL32)),
-        (20.0, mavlink.MAVLink_param_set_message(1, 191, b"VG_K2_V", -5.0, P.REAL32)),
-        (25.0, cmd(1, 191, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0, 0, 0, 0, 0, 0, 0, 0)),
-        (30.0, cmd(1, 191, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0, 1, 0, 0, 0, 0, 0, 0)),
+        (15.0, mavlink.MAVLink_param_set_message(255, 191, b"VG_K2_U", 150.0, P.REAL32)),
+        (20.0, mavlink.MAVLink_param_set_message(255, 191, b"VG_K2_V", -5.0, P.REAL32)),
+        (25.0, cmd(255, 191, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0, 0, 0, 0, 0, 0, 0, 0)),
+        (30.0, cmd(255, 191, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0, 1, 0, 0, 0, 0, 0, 0)),
     ]
     plant = Proc(["plant", PAPER, "--listen", "udpin:127.0.0.1:0", "--duration", "40"],
                  tmp_path / "plant.stderr")
@@ -290,7 +290,7 @@ def test_a_mission_uploaded_mid_run_is_replanned_at_the_recorded_step(tmp_path):
 
 # ---- the passive front end (fast) ---------------------------------------------------------
 
-VEH, GCS, BRIDGE = Wire(1, 1), Wire(255, 190), Wire(1, 191)
+VEH, GCS, BRIDGE = Wire(1, 1), Wire(255, 190), Wire(255, 191)
 
 
 def _passive(paper, **gs):
@@ -306,7 +306,7 @@ def _value(name, v):
 
 def test_the_recorded_param_value_answering_a_param_set_is_authoritative(paper):
     front = _passive(paper)
-    front.handle(GCS(mavlink.MAVLink_param_set_message(1, 191, b"VG_K2_U", 150.0, P.REAL32)),
+    front.handle(GCS(mavlink.MAVLink_param_set_message(255, 191, b"VG_K2_U", 150.0, P.REAL32)),
                  0.0)
     assert front.core.ctrl.gains.K2[0] == 150.0
     front.recorded_output(_value("VG_K2_U", 150.0))  # as replayed: nothing to take
@@ -332,7 +332,7 @@ def test_a_passive_download_starts_at_the_recorded_request_and_ends_at_its_cance
     # a retry of the request while the count is awaited: the same download goes on
     front.recorded_output(BRIDGE(mavlink.MAVLink_mission_request_list_message(1, 1, 0)))
     assert front.download is dl
-    front.handle(VEH(mavlink.MAVLink_mission_count_message(1, 191, 10, 0)), 0.0)
+    front.handle(VEH(mavlink.MAVLink_mission_count_message(255, 191, 10, 0)), 0.0)
     assert dl.state == "items"
     # the live bridge gave up (its retries ran out on its own clock): so does replay
     front.recorded_output(BRIDGE(mavlink.MAVLink_mission_ack_message(
@@ -421,9 +421,9 @@ def test_an_in_process_mission_run_with_gcs_changes_replays_exactly(tmp_path):
     server.preload(read_mission_file(PLAN), LOOP6_ORIGIN)
     cmd = mavlink.MAVLink_command_long_message
     script = [
-        (6.0, mavlink.MAVLink_param_set_message(1, 191, b"VG_K2_U", 150.0, P.REAL32)),
-        (8.0, cmd(1, 191, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0, 0, 0, 0, 0, 0, 0, 0)),
-        (9.0, cmd(1, 191, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0, 1, 0, 0, 0, 0, 0, 0)),
+        (6.0, mavlink.MAVLink_param_set_message(255, 191, b"VG_K2_U", 150.0, P.REAL32)),
+        (8.0, cmd(255, 191, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0, 0, 0, 0, 0, 0, 0, 0)),
+        (9.0, cmd(255, 191, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0, 1, 0, 0, 0, 0, 0, 0)),
     ]
     log = tmp_path / "run.tlog"
     live = _recorded_run(log, cfg, 12.0, 1.0, script, server, stall_at_s=3.0)
