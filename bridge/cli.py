@@ -204,6 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from .campaign import add_parser as add_campaign_parser
     add_campaign_parser(sub, _positive_int).set_defaults(func=_cmd_campaign)
+    from .calibrate import add_parser as add_calibrate_parser
+    add_calibrate_parser(sub).set_defaults(func=_cmd_calibrate)
     return p
 
 
@@ -223,6 +225,15 @@ def _cmd_campaign(args) -> int:
     try:
         return command(args)
     except SpecError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _cmd_calibrate(args) -> int:
+    from .calibrate import CalibrationError, command
+
+    try:
+        return command(args)
+    except (CalibrationError, config_mod.ConfigError) as exc:
         raise UsageError(str(exc)) from None
 
 

@@ -31,6 +31,7 @@ from controller.adaptive import AdaptivePathFollower, ControllerState, Measureme
 from controller.model import saturate
 from controller.recovery import diverged, reseat
 from sim.wire import codecs
+from sim.wire.calibration import Calibration
 from sim.wire.codecs import (
     Attitude,
     Encoder,
@@ -96,6 +97,7 @@ class BridgeSettings:
     observer: EstimatorSettings = field(default_factory=EstimatorSettings)  # [observer]
     rc: RcMapping = field(default_factory=RcMapping)
     vehicle: SupervisorSettings = field(default_factory=SupervisorSettings)  # bridge/vehicle.py
+    calibration: Calibration | None = None  # [bridge.calibration]: τ → command; None: τ/tau_max
 
     def __post_init__(self) -> None:  # accept the enums' string values too
         object.__setattr__(self, "encoder", Encoder(self.encoder))
@@ -523,12 +525,14 @@ class BridgeCore:
             self.log("controller produced a non-finite wrench: zero thrust sent")
             return out + [self._zero(now, t_us)]
         tau, clipped = saturate(ev.tau, self.tau_max)
+        cal = self.s.calibration  # sim/wire/calibration.py: the vehicle's force of a command
+        tau_norm = codecs.normalise(tau, self.tau_max) if cal is None else cal.command(tau)
         if self.estimator is not None:
-            self.estimator.applied(t_us, tau)
+            self.estimator.applied(t_us, tau if cal is None else cal.force(tau_norm))
         for i in range(3):
             self.counters.saturated[i] += clipped[i]
         time_usec = t_us
-        self.vehicle.note_command(tau_norm := codecs.normalise(tau, self.tau_max))
+        self.vehicle.note_command(tau_norm)
         sp = codecs.encode_setpoint(
             self.s.encoder, tau_norm,
             target_system=self.s.vehicle_system_id,

@@ -23,7 +23,7 @@ from collections.abc import Callable
 from dataclasses import replace
 
 from sim.config import Config, ConfigError
-from sim.wire import signing
+from sim.wire import calibration, signing
 from sim.wire.codecs import Limits
 from sim.wire.mav import mavlink
 from sim.wire.tlog import TlogWriter
@@ -105,6 +105,8 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
             rc=config.rc,
             **robustness_settings(sec),
             observer=estimator_settings(config),
+            calibration=calibration.read(sec.table("calibration", {}),
+                                         config.scenario.model.tau_max),
         )
     except ValueError as exc:
         raise sec.fail(None, str(exc)) from None

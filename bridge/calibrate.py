@@ -1,0 +1,569 @@
+"""``vesselguide calibrate``: identify the setpoint calibration of a vehicle.
+
+An excitation run sends MANUAL_CONTROL staircases, one axis at a time, to the vehicle
+armed in MANUAL at the surface in still water: each axis steps through levels of
+alternating sign and growing magnitude (:func:`schedule`), each held long enough to
+show both the transient and the plateau. The run's tlog (our setpoints and the
+vehicle's ATTITUDE, LOCAL_POSITION_NED and SERVO_OUTPUT_RAW) is then identified
+(:func:`identify`), exactly as a tlog given with ``--from-log``:
+
+1. the time each level took effect on the vehicle's clock: the first SERVO_OUTPUT_RAW
+   whose outputs changed after the setpoint was sent (so the link's and the speedup's
+   lag do not enter), else the vehicle time at which it was sent;
+2. per axis, the measured motion x(t) (body surge and sway velocity from the NED
+   velocity and the heading; the yaw rate), and with the known inertia m of the axis
+   ([vessel] m_u_kg, m_v_kg, I_r_kg_m2), for every pair of consecutive samples inside
+   one level j, the integral of m ẋ = F_j − d₁ x − d₂ x|x|:
+
+       m (x_{k+1} − x_k) = F_j Δt − d₁ ∫x dt − d₂ ∫x|x| dt,
+
+   linear in the unknown forces F_j of the levels and the drag d₁, d₂, solved by least
+   squares (levels at zero command have F = 0). The transients fix the scale (through
+   m), the plateaus the drag;
+3. the calibration curve (sim/wire/calibration.py) fitted to the (command, force)
+   pairs: levels whose force is below half the curve's are in the deadband, d is the
+   midpoint between the largest such command and the smallest one with a force, and
+   the full scale G and exponent p come from a least-squares fit of log|F| against
+   log|c| over the levels outside it.
+
+Against SITL (``--autopilot ardusub``) the firmware is started as by ``vesselguide sitl
+--autopilot`` with the current switched off (SIM_WIND_SPD 0), armed in MANUAL, excited,
+and stopped. The result is the ``[bridge.calibration]`` section, on stdout or ``--out``.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sim.config import Config, ConfigError
+from sim.wire import calibration
+from sim.wire.calibration import AXES, AxisCalibration, Calibration
+
+Vec3 = tuple[float, float, float]
+
+#: default staircase magnitudes (fraction of full command): dense where deadbands sit
+LEVELS = (0.04, 0.08, 0.11, 0.14, 0.18, 0.25, 0.35, 0.5, 0.7, 1.0)
+HOLD_S = (3.0, 3.0, 1.0)     # vehicle seconds per level: surge, sway, yaw
+REST_S = 3.0                 # zero command before each axis
+SEND_HZ = 50.0               # setpoints per vehicle second during the excitation
+#: telemetry asked for (vehicle time): the yaw rate settles within about 0.1 s, so ATTITUDE
+#: is fast; surge and sway settle in seconds
+#: (SIM_STATE, the simulator's own state, only exists in SITL: there it is the velocity used)
+STREAMS = {30: 100.0, 32: 20.0, 36: 100.0, 108: 50.0}
+#: ATTITUDE, LOCAL_POSITION_NED, SERVO_OUTPUT_RAW, SIM_STATE
+MIN_HOLD_S = 0.3             # shorter constant commands are not levels
+
+
+class CalibrationError(Exception):
+    """A calibration that cannot be done as asked (one line; exit status 2)."""
+
+
+# ---- the excitation ---------------------------------------------------------------------
+
+def schedule(levels=LEVELS, hold_s=HOLD_S, rest_s=REST_S, axes=(0, 1, 2)):
+    """[(duration_s, (c_surge, c_sway, c_yaw)), …]: for each axis a rest, then +a, −a for
+    every magnitude a, then a final rest."""
+    out = []
+    for i in axes:
+        out.append((rest_s, (0.0, 0.0, 0.0)))
+        for a in levels:
+            for s in (1.0, -1.0):
+                c = [0.0, 0.0, 0.0]
+                c[i] = s * a
+                out.append((hold_s[i], tuple(c)))
+    out.append((rest_s, (0.0, 0.0, 0.0)))
+    return out
+
+
+def manual_control(cmd: Vec3, target_system: int = 1):
+    from sim.wire.codecs import Encoder, encode_setpoint
+    return encode_setpoint(Encoder.MANUAL_CONTROL, cmd, target_system=target_system,
+                           target_component=1, time_usec=0)
+
+
+# ---- reading a run ------------------------------------------------------------------------
+
+@dataclass
+class Recording:
+    """What identification needs from a log, on the vehicle's clock [s]."""
+
+    commands: list = field(default_factory=list)   # (t_sent, (cx, cy, cr)), in log order
+    attitude: list = field(default_factory=list)   # (t, yaw, yaw_rate)
+    velocity: list = field(default_factory=list)   # (t, vn, ve) of LOCAL_POSITION_NED
+    sim_velocity: list = field(default_factory=list)  # (t, vn, ve) of SIM_STATE (SITL)
+    servos: list = field(default_factory=list)     # (t, (servo1..8))
+
+
+def read_log(path: str | Path) -> Recording:
+    """Our MANUAL_CONTROL and the vehicle's telemetry from a tlog. A setpoint's time is
+    the vehicle time of the newest vehicle message before it in the log."""
+    from sim.wire.tlog import BadRecord, read_tlog
+
+    rec = Recording()
+    t_vehicle = None
+    target = None
+    try:
+        for m in read_tlog(path):
+            if isinstance(m, BadRecord):
+                continue
+            typ = m.get_type()
+            if typ == "MANUAL_CONTROL":
+                if target is None:
+                    target = m.target
+                if m.target == target and t_vehicle is not None:
+                    rec.commands.append((t_vehicle, (m.x / 1000.0, m.y / 1000.0,
+                                                     m.r / 1000.0)))
+                continue
+            if target is None or m.get_srcSystem() != target:
+                continue
+            if typ == "ATTITUDE":
+                t_vehicle = m.time_boot_ms / 1000.0
+                rec.attitude.append((t_vehicle, m.yaw, m.yawspeed))
+            elif typ == "LOCAL_POSITION_NED":
+                t_vehicle = m.time_boot_ms / 1000.0
+                rec.velocity.append((t_vehicle, m.vx, m.vy))
+            elif typ == "SIM_STATE" and t_vehicle is not None:  # no stamp: the ATTITUDE's
+                rec.sim_velocity.append((t_vehicle, m.vn, m.ve))
+            elif typ == "SERVO_OUTPUT_RAW":
+                rec.servos.append((m.time_usec / 1e6, tuple(
+                    getattr(m, f"servo{i}_raw") for i in range(1, 9))))
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    return rec
+
+
+@dataclass(frozen=True)
+class Level:
+    t0: float     # vehicle time the level took effect [s]
+    t1: float     # … and ended
+    cmd: Vec3
+
+
+def levels_of(rec: Recording, min_hold_s: float = MIN_HOLD_S) -> list[Level]:
+    """Runs of one constant command, with the times they took effect on the vehicle."""
+    runs = []
+    for t, cmd in rec.commands:
+        if runs and runs[-1][1] == cmd:
+            continue
+        runs.append((t, cmd))
+    if not runs:
+        return []
+    servo_t = np.array([s[0] for s in rec.servos]) if rec.servos else np.zeros(0)
+    starts = []
+    for t, _ in runs:
+        starts.append(_effect_time(t, servo_t, rec.servos))
+    end = max([a[0] for a in rec.attitude] + [v[0] for v in rec.velocity] + [runs[-1][0]])
+    out = []
+    for k, (_t, cmd) in enumerate(runs):
+        t0 = starts[k]
+        t1 = starts[k + 1] if k + 1 < len(runs) else end
+        if t1 - t0 >= min_hold_s:
+            out.append(Level(t0, t1, cmd))
+    return out
+
+
+def _effect_time(t_sent: float, servo_t, servos) -> float:
+    """The first SERVO_OUTPUT_RAW within 0.5 s after a setpoint was sent whose outputs
+    changed (the change happened before it), else the time the setpoint was sent."""
+    if len(servo_t) < 2:
+        return t_sent
+    i = int(np.searchsorted(servo_t, t_sent - 0.05))
+    i = max(i, 1)
+    ref = servos[i - 1][1]
+    while i < len(servos) and servos[i][0] <= t_sent + 0.5:
+        if servos[i][1] != ref:
+            return servos[i][0]
+        i += 1
+    return t_sent
+
+
+def axis_signal(rec: Recording, axis: int, velocity: str = "auto"
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(t, x): surge u or sway v [m/s] (NED velocity turned by the heading interpolated at
+    its time), or the yaw rate r [rad/s] as the heading's difference quotient (ATTITUDE's
+    yawspeed is the low-passed gyro, which smears the yaw transient; the heading is
+    integrated from the raw increments). ``velocity``: "sim" (SIM_STATE), "ekf"
+    (LOCAL_POSITION_NED) or "auto" (SIM_STATE when the log has it)."""
+    if len(rec.attitude) < 3:
+        raise CalibrationError("no ATTITUDE in the log: nothing to measure the motion by")
+    att = np.array(rec.attitude)
+    if axis == 2:
+        t, psi = att[:, 0], np.unwrap(att[:, 1])
+        ok = np.diff(t) > 0
+        return (0.5 * (t[1:] + t[:-1]))[ok], (np.diff(psi)[ok] / np.diff(t)[ok])
+    src = rec.sim_velocity if (velocity == "sim" or (velocity == "auto"
+                                                      and rec.sim_velocity)) else rec.velocity
+    if not src:
+        raise CalibrationError("no LOCAL_POSITION_NED (nor SIM_STATE) in the log: no "
+                               "velocity to measure surge and sway by")
+    vel = np.array(src)
+    psi = np.interp(vel[:, 0], att[:, 0], np.unwrap(att[:, 1]))
+    c, s = np.cos(psi), np.sin(psi)
+    x = c * vel[:, 1] + s * vel[:, 2] if axis == 0 else -s * vel[:, 1] + c * vel[:, 2]
+    return vel[:, 0], x
+
+
+# ---- identification --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class AxisFit:
+    axis: str
+    commands: tuple[float, ...]     # the levels' commands
+    forces: tuple[float, ...]       # their identified forces [N or N·m]
+    drag: tuple[float, float]       # d₁ (linear), d₂ (quadratic)
+    calibration: AxisCalibration
+    rms_residual: float             # of the curve fit, relative to the full scale
+
+
+def level_forces(t, x, levels: list[Level], axis: int, inertia: float):
+    """The least squares of the module's docstring: (commands, forces, (d₁, d₂))."""
+    others = [i for i in range(3) if i != axis]
+    used = [lv for lv in levels if all(lv.cmd[i] == 0.0 for i in others)]
+    active = [lv for lv in used if lv.cmd[axis] != 0.0]
+    if not active:
+        raise CalibrationError(f"no excitation of {AXES[axis]} in the log (a MANUAL_CONTROL "
+                               f"held ≥ {MIN_HOLD_S:g} s on that axis alone)")
+    col = {id(lv): j for j, lv in enumerate(active)}
+    rows, rhs = [], []
+    n = len(active)
+    for lv in used:
+        k = np.nonzero((t >= lv.t0) & (t <= lv.t1))[0]
+        for a, b in zip(k[:-1], k[1:], strict=True):
+            dt = t[b] - t[a]
+            if not dt > 0.0:
+                continue
+            row = np.zeros(n + 2)
+            if id(lv) in col:
+                row[col[id(lv)]] = dt
+            row[n] = -0.5 * (x[a] + x[b]) * dt
+            row[n + 1] = -0.5 * (x[a] * abs(x[a]) + x[b] * abs(x[b])) * dt
+            rows.append(row)
+            rhs.append(inertia * (x[b] - x[a]))
+    if len(rows) < n + 2:
+        raise CalibrationError(f"too few {AXES[axis]} samples inside the levels "
+                               f"({len(rows)}) to identify {n} forces and the drag")
+    A, y = np.array(rows), np.array(rhs)
+    sol, *_ = np.linalg.lstsq(A, y, rcond=None)
+    return (tuple(lv.cmd[axis] for lv in active), tuple(float(f) for f in sol[:n]),
+            (float(sol[n]), float(sol[n + 1])))
+
+
+def fit_curve(commands, forces) -> tuple[AxisCalibration, float]:
+    """(c_j, F_j) → the calibration curve (module docstring, step 3) and the rms of
+    (F_j − F(c_j)) / G. Levels of both signs are pooled (the curve is odd). The deadband
+    is chosen among the midpoints between consecutive magnitudes (and zero) as the one
+    whose fit leaves the smallest squared force residual over all levels."""
+    c = np.abs(np.asarray(commands, dtype=float))
+    f = np.asarray(forces, dtype=float) * np.sign(np.asarray(commands, dtype=float))
+    if len(c) == 0 or not np.any(f > 0):
+        raise CalibrationError("no level produced a force in the commanded direction")
+    mags = np.unique(c)
+    candidates = [0.0] + [0.5 * (lo + hi) for lo, hi in zip(mags[:-1], mags[1:], strict=True)]
+    best = None
+    for d in candidates:
+        live = (c > d) & (f > 0)
+        if len(np.unique(c[live])) < 2 or np.any(f[(c > d)] <= 0):
+            continue
+        p, lg = np.polyfit(np.log(c[live]), np.log(f[live]), 1)
+        p = float(min(max(p, 0.2), 5.0))
+        try:
+            cal = AxisCalibration(math.exp(lg), float(d), p)
+        except ValueError:
+            continue
+        sse = float(np.sum((f - np.array([cal.force(v) for v in c])) ** 2))
+        if best is None or sse < best[0]:
+            best = (sse, cal)
+    if best is None:
+        raise CalibrationError("fewer than two levels with a force in the commanded direction "
+                               "outside a deadband: cannot fit the curve")
+    sse, cal = best
+    return cal, math.sqrt(sse / len(c)) / cal.full_scale
+
+
+def identify(rec: Recording, inertia: Vec3, velocity: str = "auto") -> list[AxisFit]:
+    """The three axes' fits from a recording (CalibrationError when one has no
+    excitation)."""
+    levels = levels_of(rec)
+    if not any(any(v != 0.0 for v in lv.cmd) for lv in levels):
+        raise CalibrationError("no excitation in the log: no MANUAL_CONTROL held "
+                               f"≥ {MIN_HOLD_S:g} s away from neutral (record one with "
+                               "`vesselguide calibrate CONFIG --autopilot ardusub`)")
+    fits = []
+    for axis in range(3):
+        t, x = axis_signal(rec, axis, velocity)
+        cmds, forces, drag = level_forces(t, x, levels, axis, inertia[axis])
+        cal, rms = fit_curve(cmds, forces)
+        fits.append(AxisFit(AXES[axis], cmds, forces, drag, cal, rms))
+    return fits
+
+
+def inertia_of(config: Config) -> Vec3:
+    M = config.scenario.model.mass_matrix
+    return (float(M[0][0]), float(M[1][1]), float(M[2][2]))
+
+
+# ---- against the firmware ----------------------------------------------------------------
+
+def run_excitation(config: Config, *, ardupilot_dir, tlog_path: str | Path,
+                   speedup: float = 5.0, plan=None, work_dir: str | Path | None = None,
+                   timeout_s: float | None = None,
+                   log=lambda line: print(line, file=sys.stderr, flush=True)) -> None:
+    """Start the firmware (still water), arm it in MANUAL, play the excitation ``plan``
+    (default :func:`schedule`) in vehicle time, and record both directions in a tlog."""
+    from sim.wire.mav import mavlink, mavutil
+    from sim.wire.tlog import TlogWriter
+
+    from .ardupilot_sitl import firmware_for
+
+    plan = schedule() if plan is None else plan
+    total = sum(d for d, _ in plan)
+    tmp = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="vesselguide-cal-"))
+    fw = firmware_for(config, autopilot="ardusub", ardupilot_dir=ardupilot_dir,
+                      work_dir=tmp / "firmware", speedup=speedup)
+    fw.parameters.update({"SIM_WIND_SPD": 0.0})  # still water: drag on the ground velocity
+    if timeout_s is None:
+        timeout_s = 60.0 + 4.0 * (total + 60.0) / speedup
+    Path(tlog_path).unlink(missing_ok=True)
+    tlog = TlogWriter(tlog_path)
+    conn = None
+    try:
+        fw.start()
+        conn = mavutil.mavlink_connection(fw.url(0), source_system=255, source_component=191,
+                                          autoreconnect=False)
+        mav = conn.mav
+
+        def send(msg):
+            mav.send(msg)
+            tlog.write(msg.get_msgbuf())
+
+        log(f"calibrate: ardusub SITL (instance {fw.instance}, speedup {speedup:g}); "
+            f"excitation of {total:g} s once armed in MANUAL with a position")
+        deadline = time.monotonic() + timeout_s
+        t_vehicle = 0.0
+        next_req = next_hb = -math.inf
+        armed = manual = positioned = False
+        start = None
+        step = 0
+        t_step = None
+        next_send = 0.0
+        while True:
+            if time.monotonic() > deadline:
+                raise CalibrationError(
+                    f"the excitation did not finish within {timeout_s:.0f} s (vehicle time "
+                    f"{t_vehicle:.1f} s, armed {'yes' if armed else 'no'}, position "
+                    f"{'yes' if positioned else 'no'}); firmware: {fw.log_tail()}")
+            if not fw.alive:
+                raise CalibrationError("the firmware exited: " + fw.log_tail())
+            now = time.monotonic()
+            if now >= next_req and start is None:
+                next_req = now + 1.0
+                for mid, hz in STREAMS.items():
+                    send(mavlink.MAVLink_command_long_message(
+                        1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(mid),
+                        1e6 / hz, 0, 0, 0, 0, 0))
+                if positioned and not manual:
+                    send(mavlink.MAVLink_set_mode_message(
+                        1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 19))
+                if positioned and manual and not armed:
+                    send(mavlink.MAVLink_command_long_message(
+                        1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+            msg = conn.recv_match(blocking=True, timeout=0.05)
+            budget = 20  # then send: the setpoints and heartbeats must keep up
+            while msg is not None:
+                tlog.write(msg.get_msgbuf())
+                typ = msg.get_type()
+                if msg.get_srcSystem() == 1:
+                    if typ == "ATTITUDE":
+                        t_vehicle = msg.time_boot_ms / 1000.0
+                    elif typ == "LOCAL_POSITION_NED":
+                        positioned = True
+                    elif typ == "HEARTBEAT" and msg.autopilot == \
+                            mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+                        armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                        manual = msg.custom_mode == 19
+                        if start is not None and not (armed and manual):
+                            raise CalibrationError("the vehicle left MANUAL or disarmed "
+                                                   "during the excitation")
+                    elif typ == "STATUSTEXT" and start is None:
+                        log(f"calibrate: vehicle says: {msg.text}")
+                budget -= 1
+                msg = conn.recv_match(blocking=False) if budget > 0 else None
+            if t_vehicle >= next_hb:  # the GCS failsafe counts vehicle seconds
+                next_hb = t_vehicle + 1.0
+                send(mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+            if start is None and armed and manual and positioned:
+                start = t_step = t_vehicle
+                log(f"calibrate: armed in MANUAL at vehicle time {t_vehicle:.1f} s: exciting")
+            if start is None:
+                continue
+            while step < len(plan) and t_vehicle >= t_step + plan[step][0]:
+                t_step += plan[step][0]
+                step += 1
+            if step >= len(plan):
+                break
+            if t_vehicle >= next_send:
+                next_send = t_vehicle + 1.0 / SEND_HZ
+                send(manual_control(plan[step][1]))
+        send(manual_control((0.0, 0.0, 0.0)))
+        send(mavlink.MAVLink_command_long_message(
+            1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
+    finally:
+        tlog.close()
+        if conn is not None:
+            conn.close()
+        fw.stop()
+        if not work_dir:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+# ---- truth of ArduSub's SITL model ----------------------------------------------------------
+
+#: libraries/SITL/SIM_Submarine.cpp (thrust per thruster 51.48 N·u|u|, u = (pwm − 1500)/400,
+#: no thrust within 1475..1525 µs, 0.25 m lever arm) with ArduSub's MANUAL_CONTROL scaling
+#: (RC = 1500 + 0.4·gain·x µs) and the vectored frame (4 horizontal thrusters, factors ±1)
+SUB_THRUST_N = 51.48
+SUB_ARM_M = 0.25
+SUB_DEADBAND_US = 25.0
+
+
+def ardusub_truth(gain: float = 0.5) -> Calibration:
+    """The calibration that ArduSub SITL's vectored frame has, read from its source."""
+    g2 = gain * gain
+    d = SUB_DEADBAND_US / (400.0 * gain)
+    return Calibration(AxisCalibration(4 * SUB_THRUST_N * g2, d, 2.0),
+                       AxisCalibration(4 * SUB_THRUST_N * g2, d, 2.0),
+                       AxisCalibration(4 * SUB_THRUST_N * SUB_ARM_M * g2, d, 2.0))
+
+
+def report_lines(fits: list[AxisFit], truth: Calibration | None = None) -> list[str]:
+    lines = []
+    for i, f in enumerate(fits):
+        c = f.calibration
+        unit = "N·m" if i == 2 else "N"
+        line = (f"{f.axis}: full scale {c.full_scale:.3g} {unit}, deadband {c.deadband:.3f}, "
+                f"exponent {c.exponent:.3f} (fit rms {100 * f.rms_residual:.1f} % of full "
+                f"scale; drag {f.drag[0]:.3g}·x + {f.drag[1]:.3g}·x|x|; {len(f.forces)} levels)")
+        if truth is not None:
+            t = truth.axes[i]
+            line += (f"; source: {t.full_scale:.4g} {unit}, {t.deadband:.3f}, "
+                     f"{t.exponent:g}: error {100 * (c.full_scale / t.full_scale - 1):+.1f} %")
+        lines.append(line)
+    return lines
+
+
+# ---- the command line ------------------------------------------------------------------------
+
+def add_parser(sub):
+    c = sub.add_parser(
+        "calibrate", help="identify the setpoint calibration (gain, deadband, curve per axis)",
+        description="Identify [bridge.calibration] (per axis: force at full command, deadband, "
+                    "curve exponent) from an excitation run: MANUAL_CONTROL staircases one "
+                    "axis at a time, the vehicle armed in MANUAL at the surface in still "
+                    "water. --autopilot ardusub runs it against ArduSub SITL firmware; "
+                    "--from-log identifies it from the tlog of such a run. The section is "
+                    "written to stdout or --out; the figures to stderr.")
+    c.add_argument("config", help="scenario file (TOML): [vessel] inertia, [autopilot]")
+    src = c.add_mutually_exclusive_group(required=True)
+    src.add_argument("--autopilot", choices=("ardusub",),
+                     help="run the excitation against this SITL firmware")
+    src.add_argument("--from-log", metavar="TLOG", help="identify from the tlog of a run")
+    c.add_argument("--ardupilot-dir", metavar="DIR",
+                   help="folder with bin/ardusub and params/ (default: "
+                        "$VESSELGUIDE_ARDUPILOT_DIR or ../shared/ardupilot-sitl)")
+    c.add_argument("--speedup", type=float, default=5.0,
+                   help="the firmware's speedup (default 5: the telemetry is fast)")
+    c.add_argument("--log", metavar="TLOG", help="keep the excitation run's tlog here")
+    c.add_argument("--levels", metavar="A,B,…",
+                   help="staircase magnitudes, fractions of full command (default "
+                        + ",".join(f"{v:g}" for v in LEVELS) + ")")
+    c.add_argument("--hold", metavar="S,S,S", help="seconds per level for surge, sway, yaw "
+                   "(default " + ",".join(f"{v:g}" for v in HOLD_S) + ")")
+    c.add_argument("--out", metavar="FILE", help="write the section here (default: stdout)")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value (TOML value)")
+    return c
+
+
+def _floats(text: str, what: str, n: int | None = None) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise CalibrationError(f"{what}: expected numbers separated by commas, got "
+                               f"{text!r}") from None
+    if (n is not None and len(vals) != n) or not all(math.isfinite(v) and v > 0 for v in vals):
+        raise CalibrationError(f"{what}: expected {n or 'some'} positive numbers, got {text!r}")
+    return vals
+
+
+def command(args) -> int:
+    """The ``calibrate`` subcommand. CalibrationError and ConfigError become exit 2."""
+    from sim import config as config_mod
+
+    from .ardupilot_sitl import AutopilotSection, FirmwareError, default_dir
+
+    cfg = config_mod.load(args.config, overrides=args.set)
+    inertia = inertia_of(cfg)
+    gain = dict(AutopilotSection.read(cfg).parameters).get("JS_GAIN_DEFAULT", 0.5)
+    if args.from_log:
+        if not Path(args.from_log).is_file():
+            raise CalibrationError(f"{args.from_log}: no such file")
+        rec = read_log(args.from_log)
+        origin = f"from the log {args.from_log}"
+    else:
+        levels = _floats(args.levels, "--levels") if args.levels else LEVELS
+        if any(v > 1.0 for v in levels):
+            raise CalibrationError(f"--levels: magnitudes must be at most 1, got {args.levels}")
+        hold = _floats(args.hold, "--hold", 3) if args.hold else HOLD_S
+        if not (math.isfinite(args.speedup) and args.speedup > 0):
+            raise CalibrationError(f"--speedup must be positive, got {args.speedup:g}")
+        keep = args.log
+        tmp = None if keep else tempfile.mkdtemp(prefix="vesselguide-cal-")
+        path = keep or str(Path(tmp) / "calibrate.tlog")
+        t0 = time.perf_counter()
+        try:
+            run_excitation(cfg, ardupilot_dir=args.ardupilot_dir or default_dir(),
+                           tlog_path=path, speedup=args.speedup,
+                           plan=schedule(levels, hold))
+        except FirmwareError as exc:
+            raise CalibrationError(str(exc)) from None
+        print(f"calibrate: excitation done in {time.perf_counter() - t0:.1f} s of wall time",
+              file=sys.stderr)
+        rec = read_log(path)
+        if tmp:
+            shutil.rmtree(tmp, ignore_errors=True)
+        origin = f"against ArduSub SITL at speedup {args.speedup:g}"
+    fits = identify(rec, inertia)
+    truth = ardusub_truth(gain) if args.autopilot else None
+    for line in report_lines(fits, truth):
+        print(f"calibrate: {line}", file=sys.stderr)
+    cal = Calibration(*(f.calibration for f in fits))
+    text = calibration.to_toml(
+        cal, f"identified by `vesselguide calibrate` {origin}\n"
+             "force at full command [N, N, N m], deadband (fraction of full command), "
+             "curve exponent")
+    tau_max = cfg.scenario.model.tau_max
+    over = [f"{a} {t:g} > {g:.3g}" for a, t, g in zip(AXES, tau_max, cal.full_scale,
+                                                        strict=True) if t > g]
+    if over:
+        print("calibrate: [vessel] tau_max exceeds what the vehicle gives at full command ("
+              + ", ".join(over) + "): lower it before using this section", file=sys.stderr)
+    if args.out:
+        Path(args.out).write_text(text, encoding="utf-8")
+        print(f"calibrate: wrote {args.out}", file=sys.stderr)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+__all__ = ["AxisFit", "CalibrationError", "ConfigError", "Level", "Recording", "add_parser",
+           "ardusub_truth", "command", "fit_curve", "identify", "level_forces", "levels_of",
+           "read_log", "run_excitation", "schedule"]
