@@ -13,10 +13,11 @@ inverse, applied by the bridge between the controller's τ and the encoder, so t
 vehicle produces about the τ the controller asked for:
 
 * zero maps to neutral; |τ| ≥ G saturates at full command;
-* outside the deadband's force gap (|τ| > F(d⁺)) the inverse is exact:
-  ``command(force(c)) == c`` for every |c| > d;
-* a |τ| inside the gap (0, G·d^p] cannot be produced: it rounds to the nearest
-  achievable force, zero below half the gap and just outside the deadband above it;
+* the smallest command used outside the deadband is its edge d + 0.005 (a margin that
+  clears an integer PWM threshold when d is identified to within it); above the edge's
+  force the inverse is exact: ``command(force(c)) == c`` for every |c| ≥ d + 0.005;
+* a smaller |τ| cannot be produced exactly: it rounds to zero below half the deadband's
+  force gap G·d^p, and to the edge above;
 * the map is odd and non-decreasing.
 
 No calibration (the default) is the linear map τ / tau_max of the encoders.
