@@ -201,6 +201,9 @@ def axis_signal(rec: Recording, axis: int, velocity: str = "auto"
         return (0.5 * (t[1:] + t[:-1]))[ok], (np.diff(psi)[ok] / np.diff(t)[ok])
     src = rec.sim_velocity if (velocity == "sim" or (velocity == "auto"
                                                       and rec.sim_velocity)) else rec.velocity
+    if not src and velocity == "sim":
+        raise CalibrationError("no SIM_STATE in the log (only SITL firmware sends it): use "
+                               "--velocity-from local_position")
     if not src:
         raise CalibrationError("no LOCAL_POSITION_NED (nor SIM_STATE) in the log: no "
                                "velocity to measure surge and sway by")
@@ -487,6 +490,11 @@ def add_parser(sub):
                         + ",".join(f"{v:g}" for v in LEVELS) + ")")
     c.add_argument("--hold", metavar="S,S,S", help="seconds per level for surge, sway, yaw "
                    "(default " + ",".join(f"{v:g}" for v in HOLD_S) + ")")
+    c.add_argument("--velocity-from", choices=("auto", "sim_state", "local_position"),
+                   default="auto",
+                   help="surge and sway velocity: the simulator's SIM_STATE (SITL only), the "
+                        "vehicle's estimate LOCAL_POSITION_NED, or auto: SIM_STATE when the "
+                        "log has it")
     c.add_argument("--out", metavar="FILE", help="write the section here (default: stdout)")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value (TOML value)")
@@ -541,8 +549,10 @@ def command(args) -> int:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
         origin = f"against ArduSub SITL at speedup {args.speedup:g}"
-    fits = identify(rec, inertia)
-    truth = ardusub_truth(gain) if args.autopilot else None
+    fits = identify(rec, inertia, {"sim_state": "sim", "local_position": "ekf"}.get(
+        args.velocity_from, "auto"))
+    # a SITL run (its log has the simulator's SIM_STATE): compare with the model's source
+    truth = ardusub_truth(gain) if args.autopilot or rec.sim_velocity else None
     for line in report_lines(fits, truth):
         print(f"calibrate: {line}", file=sys.stderr)
     cal = Calibration(*(f.calibration for f in fits))

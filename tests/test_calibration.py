@@ -339,3 +339,32 @@ def test_schedule_excites_one_axis_at_a_time_with_both_signs():
         assert vals == [-0.5, -0.2, 0.2, 0.5]
     assert plan[0][1] == plan[-1][1] == (0.0, 0.0, 0.0)
     assert np.isclose(sum(d for d, _ in plan), 4 * 3.0 + 4 * (2 + 2 + 1))
+
+
+# ---- against the firmware (skipped without it) ---------------------------------------------
+
+@pytest.mark.slow
+def test_calibrate_against_ardusub_sitl_finds_the_source_gains(tmp_path):
+    """A short excitation (three magnitudes, 26 s of vehicle time at speedup 5): the
+    identified full scales within 5 % (surge, sway) and 10 % (yaw) of SIM_Submarine's
+    thrust through ArduSub's gain and mix; the same section again from the run's log."""
+    from bridge.ardupilot_sitl import ENV_VAR, default_dir
+
+    exe = default_dir() / "bin" / "ardusub"
+    if not (exe.is_file() and exe.stat().st_mode & 0o111):
+        pytest.skip(f"no ArduSub SITL firmware at {exe} (set {ENV_VAR})")
+    out, log = tmp_path / "cal.toml", tmp_path / "cal.tlog"
+    r = run_cli("calibrate", BUILTIN, "--autopilot", "ardusub", "--speedup", "5",
+                "--levels", "0.1,0.25,0.5", "--hold", "1.5,1.5,0.5", "--log", log,
+                "--out", out, timeout=240)
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = bridge_settings(_cfg(out.read_text()))
+    truth = ardusub_truth(0.5)
+    for got, want, tol in zip(s.calibration.axes, truth.axes, (0.05, 0.05, 0.10), strict=True):
+        assert got.full_scale == pytest.approx(want.full_scale, rel=tol)
+        assert got.exponent == pytest.approx(2.0, abs=0.15)
+        assert 0.1 < got.deadband < 0.25   # between the dead 0.1 and the live 0.25
+    again = run_cli("calibrate", BUILTIN, "--from-log", log, timeout=60)
+    assert again.returncode == 0, again.stderr
+    strip = [ln for ln in again.stdout.splitlines() if not ln.startswith("#")]
+    assert strip == [ln for ln in out.read_text().splitlines() if not ln.startswith("#")]
