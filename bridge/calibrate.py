@@ -226,8 +226,11 @@ class AxisFit:
     rms_residual: float             # of the curve fit, relative to the full scale
 
 
-def level_forces(t, x, levels: list[Level], axis: int, inertia: float):
-    """The least squares of the module's docstring: (commands, forces, (d₁, d₂))."""
+def level_forces(t, x, levels: list[Level], axis: int, inertia: float,
+                 margin_s: float = 0.0):
+    """The least squares of the module's docstring: (commands, forces, (d₁, d₂)).
+    Samples within ``margin_s`` of a level's ends are left out (a difference quotient
+    stamped at its midpoint averages half an interval on each side)."""
     others = [i for i in range(3) if i != axis]
     used = [lv for lv in levels if all(lv.cmd[i] == 0.0 for i in others)]
     active = [lv for lv in used if lv.cmd[axis] != 0.0]
@@ -238,7 +241,7 @@ def level_forces(t, x, levels: list[Level], axis: int, inertia: float):
     rows, rhs = [], []
     n = len(active)
     for lv in used:
-        k = np.nonzero((t >= lv.t0) & (t <= lv.t1))[0]
+        k = np.nonzero((t >= lv.t0 + margin_s) & (t <= lv.t1 - margin_s))[0]
         for a, b in zip(k[:-1], k[1:], strict=True):
             dt = t[b] - t[a]
             if not dt > 0.0:
@@ -302,7 +305,8 @@ def identify(rec: Recording, inertia: Vec3, velocity: str = "auto") -> list[Axis
     fits = []
     for axis in range(3):
         t, x = axis_signal(rec, axis, velocity)
-        cmds, forces, drag = level_forces(t, x, levels, axis, inertia[axis])
+        margin = 0.5 * float(np.median(np.diff(t))) if axis == 2 and len(t) > 1 else 0.0
+        cmds, forces, drag = level_forces(t, x, levels, axis, inertia[axis], margin)
         cal, rms = fit_curve(cmds, forces)
         fits.append(AxisFit(AXES[axis], cmds, forces, drag, cal, rms))
     return fits
