@@ -121,12 +121,14 @@ class ControlStep:
             self.log("controller produced a non-finite wrench: zero thrust sent")
             return out + [self._zero(now, t_us)]
         tau, clipped = saturate(ev.tau, self.tau_max)
+        cal = self.s.calibration  # sim/wire/calibration.py: the vehicle's force of a command
+        tau_norm = codecs.normalise(tau, self.tau_max) if cal is None else cal.command(tau)
         if self.estimator is not None:
-            self.estimator.applied(t_us, tau)
+            self.estimator.applied(t_us, tau if cal is None else cal.force(tau_norm))
         for i in range(3):
             self.counters.saturated[i] += clipped[i]
         time_usec = t_us
-        self.vehicle.note_command(tau_norm := codecs.normalise(tau, self.tau_max))
+        self.vehicle.note_command(tau_norm)
         sp = codecs.encode_setpoint(
             self.s.encoder, tau_norm,
             target_system=self.s.vehicle_system_id,

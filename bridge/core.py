@@ -30,6 +30,7 @@ from dataclasses import dataclass, field, replace
 from controller.interface import Estimates
 from controller.registry import wrap
 from sim.wire import codecs
+from sim.wire.calibration import Calibration
 from sim.wire.codecs import (
     Attitude,
     Encoder,
@@ -86,6 +87,7 @@ class BridgeSettings:
     observer: EstimatorSettings = field(default_factory=EstimatorSettings)  # [observer]
     rc: RcMapping = field(default_factory=RcMapping)
     vehicle: SupervisorSettings = field(default_factory=SupervisorSettings)  # bridge/vehicle.py
+    calibration: Calibration | None = None  # [bridge.calibration]: τ → command; None: τ/tau_max
 
     def __post_init__(self) -> None:  # accept the enums' string values too
         object.__setattr__(self, "encoder", Encoder(self.encoder))

@@ -13,6 +13,7 @@ import math
 from dataclasses import replace
 
 from sim.config import Config
+from sim.wire import calibration
 from sim.wire.codecs import Limits
 
 from .core import BridgeSettings
@@ -87,6 +88,8 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
             rc=config.rc,
             **robustness_settings(sec),
             observer=estimator_settings(config),
+            calibration=calibration.read(sec.table("calibration", {}),
+                                         config.scenario.model.tau_max),
         )
     except ValueError as exc:
         raise sec.fail(None, str(exc)) from None
