@@ -29,8 +29,9 @@ from sim.wire.codecs import normalise
 
 BUILTIN = ROOT / "configs" / "ardusub-builtin.toml"
 
-axes = st.builds(AxisCalibration, st.floats(0.5, 200.0), st.floats(0.0, 0.3),
-                 st.floats(0.5, 3.0))
+# a deadband is none or a real one (a subnormal one would make the forces underflow to 0)
+axes = st.builds(AxisCalibration, st.floats(0.5, 200.0),
+                 st.one_of(st.just(0.0), st.floats(1e-4, 0.3)), st.floats(0.5, 3.0))
 
 
 # ---- the mapping -------------------------------------------------------------------------

@@ -236,7 +236,8 @@ def test_a_ground_station_holds_and_resumes_the_pid_as_the_adaptive_controller(p
 
     pid = build("pid", paper)
     core = BridgeCore(pid, pid.initial_state(),
-                      BridgeSettings(encoder="actuator_control_target", origin=ORIGIN),
+                      BridgeSettings(encoder="actuator_control_target", origin=ORIGIN,
+                                     system_id=1),  # test_gcs's BRIDGE: 1/191
                       paper.model.tau_max, paper.control_rate_hz)
     front = GcsFrontEnd(core, GcsSettings())
     loop = Loop(paper, front)
