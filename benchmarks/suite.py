@@ -20,6 +20,8 @@ from pathlib import Path
 
 from bridge.config import load
 from controller.baselines import TUNED, PIDPathTracker, tuned_gains
+from controller.los import TUNED as LOS_TUNED
+from controller.los import LosPathFollower, tuned_los
 
 from . import inprocess, latency, mavlink_runs
 from .closedloop import quality, run_loop
@@ -39,12 +41,15 @@ FIGURES = (
     "latency_p50_ms", "latency_p99_ms", "latency_max_ms", "replay_messages_per_s",
     "sitl_peak_rss_mb", "replay_peak_rss_mb", "bridge_peak_rss_mb",
 )
-CONTROLLERS = ("adaptive", "oracle", "wrong_fixed", "pid")
+CONTROLLERS = ("adaptive", "oracle", "wrong_fixed", "pid", "los")
 CONTROLLER_LABELS = {
     "adaptive": "(a) adaptive (paper)",
     "oracle": "(b) backstepping, true v_c and φ (no adaptation)",
     "wrong_fixed": "(c) backstepping, 30 %-wrong v_c and φ (no adaptation)",
     "pid": "(d) PID tracking of the moving point",
+    "los": ("(e) ILOS path following, surge/sway/heading loops on the prior φ̂"
+            if LOS_TUNED.compensation == "integral" else
+            "(e) ALOS path following, surge/sway/heading loops on the prior φ̂"),
 }
 
 
@@ -85,7 +90,7 @@ def _per_600(base: float, duration_s: float) -> float:
 
 
 def quality_tables(duration_s: float, log: Callable[[str], None]) -> dict:
-    """(a)–(d) on the paper's scenario and on the circle, same loop, same metrics.
+    """(a)–(e) on the paper's scenario and on the circle, same loop, same metrics.
 
     The error window is the last 100 s (the last half of a shorter, quick run)."""
     window = min(100.0, duration_s / 2.0)
@@ -96,11 +101,15 @@ def quality_tables(duration_s: float, log: Callable[[str], None]) -> dict:
         x0 = sc.initial_controller_state
         fixed = ctrl.without_adaptation()
         pid = PIDPathTracker(sc.model, ctrl.path, ctrl.speed, tuned_gains(sc.model))
+        # the LOS inner loop knows the hull as the adaptive law does at t = 0: φ̂(0)
+        los = LosPathFollower(sc.model, ctrl.path, ctrl.speed, tuned_los(sc.model),
+                              phi_u_nominal=x0.phi_hat)
         runs = {
             "adaptive": (ctrl, x0),
             "oracle": (fixed, ctrl.initial_state(sc.current_ned, sc.model.phi_u, x0.gamma)),
             "wrong_fixed": (fixed, x0),
             "pid": (pid, pid.initial_state(x0.gamma)),
+            "los": (los, los.initial_state(x0.gamma)),
         }
         table = {}
         for key, (c, s0) in runs.items():
@@ -110,6 +119,7 @@ def quality_tables(duration_s: float, log: Callable[[str], None]) -> dict:
                      "window_s": window, "controllers": table}
         log(f"quality: {name} done")
     out["pid_design"] = TUNED._asdict()
+    out["los_design"] = LOS_TUNED._asdict()
     return out
 
 

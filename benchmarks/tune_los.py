@@ -31,11 +31,11 @@ from .closedloop import quality, run_loop
 
 ROOT = Path(__file__).resolve().parent.parent
 #: integral gain per compensation: k_i [1/s] for ILOS, k_β [rad/(m·s)] for ALOS
-INTEGRAL_GAINS = {"integral": (0.3, 1.0, 3.0), "adaptive": (1.0, 3.0, 10.0)}
+INTEGRAL_GAINS = {"integral": (1.0, 3.0, 10.0), "adaptive": (3.0, 10.0, 30.0)}
 GRID = {
-    "lookahead_m": (0.5, 1.0, 2.0),
-    "omega_along_rad_s": (0.5, 1.0, 2.0),
-    "omega_v_rad_s": (1.0, 2.0, 4.0, 8.0),
+    "lookahead_m": (0.25, 0.5, 1.0),
+    "omega_along_rad_s": (1.0, 2.0, 4.0),
+    "omega_v_rad_s": (2.0, 4.0, 8.0, 16.0),
     "omega_psi_rad_s": (1.0,),
 }
 

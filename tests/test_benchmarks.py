@@ -82,7 +82,7 @@ def test_latency_samples_were_all_answered(quick):
 
 
 @pytest.mark.slow
-def test_quality_tables_cover_both_scenarios_and_the_four_controllers(quick):
+def test_quality_tables_cover_both_scenarios_and_every_controller(quick):
     results, _ = quick
     text = report(results)
     for scenario in ("paper", "circle"):
