@@ -177,8 +177,8 @@ class LosDesign(NamedTuple):
 
 
 #: The grid-search winner on the paper's scenario (docs/baselines.md).
-TUNED = LosDesign(compensation="integral", lookahead_m=1.0, integral_gain=0.3,
-                  omega_along_rad_s=0.5, omega_v_rad_s=2.0, omega_psi_rad_s=1.0)
+TUNED = LosDesign(compensation="adaptive", lookahead_m=0.25, integral_gain=30.0,
+                  omega_along_rad_s=4.0, omega_v_rad_s=16.0, omega_psi_rad_s=1.0)
 
 
 def tuned_los(model: VesselModel | None = None, design: LosDesign = TUNED) -> LosGains:
