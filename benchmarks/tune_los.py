@@ -11,7 +11,8 @@ off the truth in the paper's configuration): the LOS baseline knows as much of t
 hull as the adaptive law does when it starts. Both compensations (ILOS, ALOS) are in
 the grid; ω_ψ is held at 1 rad/s (the heading error is not scored, and the PID's search
 showed it hardly moves the path error). Tuned on the paper's scenario only; the circle
-gets the same design. Two worker processes (the machine is shared); a few minutes.
+gets the same design. Two worker processes (the machine is shared): about 6 min on two
+idle cores (216 runs of about 1.9 s each).
 """
 
 from __future__ import annotations

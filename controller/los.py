@@ -97,7 +97,9 @@ along-track estimate absorbing the difference). Same duck-typed interface as
 Tuning (:data:`TUNED`): ``python -m benchmarks.tune_los`` on the paper's scenario only,
 the same rule as the PID (600 s sampled runs, RMS path error over the last 100 s, no
 saturation in the last 100 s, the lowest inner-loop bandwidth within 25 % of the best);
-the numbers and what the grid showed are in ``docs/baselines.md``.
+chosen: ALOS, Δ = 0.25 m, k_β = 30 rad/(m·s), ω_x = 4 rad/s (k_s = 8/s, k_t = 16/s²),
+ω_v = 16 rad/s, ω_ψ = 1 rad/s, on the grid's edge where the 20 Hz sampled loop sets the
+limit (ω_v·dt = 0.8). The grids and what they showed are in ``docs/baselines.md``.
 """
 
 from __future__ import annotations
