@@ -48,7 +48,8 @@ axes, so the current c = (c_t, c_n) (path axes, unknown) must be compensated:
       ẏ_int = Δ² y_e / (Δ² + (y_e + k_i y_int)²)                            (L3i)
 
   At rest y_e = 0 and U k_i y_int / Δ = c_n: atan(k_i y_int / Δ) is the crab angle
-  atan(c_n / U) the current needs.
+  atan(c_n / U) the current needs. The ratio (y_e + k_i y_int)/Δ is clipped to
+  ±tan θ_max, as the ALOS angle is.
 
 * ALOS (Fossen's crab-angle estimate β̂ [rad])::
 
