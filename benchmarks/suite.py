@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from controller.baselines import TUNED
+from controller.los import TUNED as LOS_TUNED
 from controller.registry import as_controller, build, names
 from sim.config import load
 
@@ -40,12 +41,15 @@ FIGURES = (
     "latency_p50_ms", "latency_p99_ms", "latency_max_ms", "replay_messages_per_s",
     "sitl_peak_rss_mb", "replay_peak_rss_mb", "bridge_peak_rss_mb",
 )
-CONTROLLERS = ("adaptive", "oracle", "wrong_fixed", "pid")
+CONTROLLERS = ("adaptive", "oracle", "wrong_fixed", "pid", "los")
 CONTROLLER_LABELS = {
     "adaptive": "(a) adaptive (paper)",
     "oracle": "(b) backstepping, true v_c and φ (no adaptation)",
     "wrong_fixed": "(c) backstepping, 30 %-wrong v_c and φ (no adaptation)",
     "pid": "(d) PID tracking of the moving point",
+    "los": ("(e) ILOS path following, surge/sway/heading loops on the prior φ̂"
+            if LOS_TUNED.compensation == "integral" else
+            "(e) ALOS path following, surge/sway/heading loops on the prior φ̂"),
 }
 
 
@@ -86,7 +90,7 @@ def _per_600(base: float, duration_s: float) -> float:
 
 
 def quality_tables(duration_s: float, log: Callable[[str], None]) -> dict:
-    """(a)–(d) on the paper's scenario and on the circle, same loop, same metrics.
+    """(a)–(e) on the paper's scenario and on the circle, same loop, same metrics.
 
     The error window is the last 100 s (the last half of a shorter, quick run)."""
     window = min(100.0, duration_s / 2.0)
@@ -107,6 +111,7 @@ def quality_tables(duration_s: float, log: Callable[[str], None]) -> dict:
                      "window_s": window, "controllers": table}
         log(f"quality: {name} done")
     out["pid_design"] = TUNED._asdict()
+    out["los_design"] = LOS_TUNED._asdict()
     return out
 
 

@@ -323,13 +323,22 @@ def tracker_builder(name: str, make: Callable[[Any], Any]) -> Callable[[Any], Tr
     return build
 
 
+def _los(sc):
+    """The ILOS/ALOS baseline (controller/los.py) with its tuned design; its inner loop
+    knows the hull as the adaptive law does at t = 0, from the prior φ̂(0)."""
+    from .los import LosPathFollower, tuned_los
+
+    law = sc.controller
+    return LosPathFollower(sc.model, law.path, law.speed, tuned_los(sc.model),
+                           phi_u_nominal=sc.initial_controller_state.phi_hat)
+
+
 #: name → builder from a scenario. The command line and ``[controller] type`` list these.
 REGISTRY: dict[str, Callable[[Any], Controller]] = {
     "adaptive": build_adaptive,
     "oracle": build_oracle,
     "pid": build_pid,
-    # TODO(los): the ILOS/ALOS baseline of controller/los.py registers here, one line:
-    # "los": tracker_builder("los", lambda sc: LosPathFollower.for_scenario(sc)),
+    "los": tracker_builder("los", lambda sc: _los(sc)),
 }
 
 DEFAULT = "adaptive"
