@@ -94,7 +94,12 @@ class Controller(Protocol):
     def step(self, state, meas: Measurement, dt: float,
              adapt: bool = True) -> tuple[Vec3, Any, Any]: ...
 
-    def derivative(self, x: Sequence[float], meas: Measurement): ...
+    def derivative(self, x: Sequence[float], meas: Measurement):
+        """τ, the flat state's derivative and the diagnostics (an
+        :class:`~controller.adaptive.Evaluation`), or None without a continuous form."""
+
+    def dissipation(self, diag) -> float | None:
+        """−V̇ of its Lyapunov function from a step's diagnostics (None without one)."""
 
     def flatten(self, state) -> tuple[float, ...]: ...
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
 
@@ -138,11 +138,6 @@ class AdaptiveController:
     def lyapunov(self, x, meas, vc_true, phi_u_true) -> float | None:
         """V4 (22) on the flat state ``x``."""
         return self.law.lyapunov_V4(x, meas, vc_true, phi_u_true)
-
-    def retuned(self, **changes) -> AdaptiveController:
-        """The same controller with fields of the law replaced (path, speed, gains,
-        vc_hat_max_m_s): a ground station's live parameters."""
-        return replace(self, law=replace(self.law, **changes))
 
 
 def _scalar(v) -> bool:
@@ -282,12 +277,6 @@ class TrackerController:
 
     def lyapunov(self, x, meas, vc_true, phi_u_true) -> float | None:
         return None
-
-    def retuned(self, **changes) -> TrackerController:
-        """Path and speed replaced (the gain parameters of a ground station do not
-        apply to a tracker)."""
-        keep = {k: v for k, v in changes.items() if k in ("path", "speed")}
-        return replace(self, law=replace(self.law, **keep))
 
 
 # ---- the builders ------------------------------------------------------------------------
