@@ -134,7 +134,7 @@ def test_tlog_holds_only_what_passed_the_checks_and_drops_count_the_vehicle(tmp_
     srcs = {(m.get_srcSystem(), m.get_srcComponent()) for m in read_tlog(log)
             if m.get_type() not in ("BAD_DATA", "UNUSED")}
     bad = [m for m in read_tlog(log) if m.get_type() == "BAD_DATA"]
-    assert srcs == {(1, 1), (1, 191)} and not bad, srcs
+    assert srcs == {(1, 1), (255, 191)} and not bad, srcs  # the vehicle, the bridge (GCS id)
     stopped = [line for line in proc.stderr.splitlines() if "stopped:" in line][-1]
     # 30 heartbeats of system 42, and the 00 FE run's frames (whose headers name others)
     assert int(stopped.split("foreign ")[1].split(";")[0]) >= 30

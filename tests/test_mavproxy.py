@@ -24,17 +24,21 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
 from cli_helpers import ROOT
 from procs import Proc
 
+from sim.wire.mav import mavlink, mavutil
+
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(not Path(MAVPROXY).exists(),
                                                    reason="MAVProxy not installed")]
 PAPER = ROOT / "configs" / "paper.toml"
 WPL = ROOT / "configs" / "missions" / "loop6.waypoints"
+GET_HOME = mavlink.MAV_CMD_GET_HOME_POSITION
 
 
 class MavProxy:
@@ -179,7 +183,7 @@ def test_the_plant_pointed_at_a_listening_mavproxy_is_detected_and_answers(tmp_p
     port = _free_udp_port()
     mp = MavProxy(f"udpin:127.0.0.1:{port}", tmp_path)
     plant = Proc(["plant", PAPER, "--listen", f"udpout:127.0.0.1:{port}", "--time", "realtime",
-                  "--duration", "60", "--truth", tmp_path / "truth.csv"],
+                  "--duration", "900", "--truth", tmp_path / "truth.csv"],  # stopped below
                  tmp_path / "plant.stderr")
     try:
         addr = plant.ready()
@@ -188,11 +192,10 @@ def test_the_plant_pointed_at_a_listening_mavproxy_is_detected_and_answers(tmp_p
         mp.send("param fetch")
         mp.wait_for(r"Received 7 parameters", timeout=30)
         mp.send("param show MAV_GCS_SYSID")
-        mp.wait_for(r"^(MAV> )*MAV_GCS_SYSID\s+255")
+        mp.wait_for(r"^(\S+> )*MAV_GCS_SYSID\s+255")  # prompt MAV> or MANUAL>
         mp.send("param set VG_ATTITUDE_HZ 4")
-        mp.poll("param show VG_ATTITUDE_HZ", r"^(MAV> )*VG_ATTITUDE_HZ\s+4\.0")
-        mp.send("long REQUEST_MESSAGE 148")
-        mp.wait_for(r"Got COMMAND_ACK: REQUEST_MESSAGE: ACCEPTED")
+        mp.poll("param show VG_ATTITUDE_HZ", r"^(\S+> )*VG_ATTITUDE_HZ\s+4\.0")
+        mp.send("long REQUEST_MESSAGE 148")  # answered in its tlog, checked below
         mp.send("rc 3 1750")  # RC override on the surge channel: half surge
         plant_out = tmp_path / "truth.csv"
         deadline = time.monotonic() + 30
@@ -212,3 +215,11 @@ def test_the_plant_pointed_at_a_listening_mavproxy_is_detected_and_answers(tmp_p
     err = plant.stderr
     assert "first message from 255/" in err
     assert "ATTITUDE every 0.25 s" in err
+    seen = mavutil.mavlink_connection(str(tmp_path / "mav.tlog"))  # what MAVProxy received
+    types, homes = Counter(), 0
+    while (m := seen.recv_match()) is not None:
+        types[m.get_type()] += 1
+        if m.get_type() == "COMMAND_LONG" and m.command == GET_HOME:
+            homes += 1
+    assert types["AUTOPILOT_VERSION"] >= 1 and types["HOME_POSITION"] >= 1, types
+    assert homes <= 3, f"MAVProxy asked for the home position {homes} times"

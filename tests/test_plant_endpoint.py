@@ -821,3 +821,15 @@ def test_a_signing_key_mismatch_is_named_with_the_count_of_bad_packets(paper_con
                       r"signature", last)
     assert match and 1 <= int(match[1]) <= sent, log
     assert sum("bad signature" in line for line in log) == 2  # said once, then counted
+
+
+def test_home_position_is_the_local_origin(paper_config, tmp_path):
+    """MAVProxy asks MAV_CMD_GET_HOME_POSITION every second until it is answered."""
+    with PlantRun(paper_config, tmp_path, duration_s=0.3) as run:
+        got = _answers(run, command_long(mavlink.MAV_CMD_GET_HOME_POSITION),
+                       ("COMMAND_ACK", "HOME_POSITION"))
+    assert [m.get_type() for m in got] == ["COMMAND_ACK", "HOME_POSITION"]
+    home = got[1]
+    origin = paper_config.origin or DEFAULT_ORIGIN
+    assert (home.latitude, home.longitude) == (round(origin[0] * 1e7), round(origin[1] * 1e7))
+    assert (home.x, home.y, home.z, home.altitude) == (0.0, 0.0, 0.0, 0)

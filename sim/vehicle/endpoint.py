@@ -169,7 +169,7 @@ class Endpoint:
         self.services = VehicleServices(
             system_id=settings.system_id, component_id=settings.component_id,
             gcs_system_id=settings.gcs_system_id, schedule=self.schedule, log=log,
-            now=lambda: self.t_s)
+            now=lambda: self.t_s, home=config.origin or DEFAULT_ORIGIN)
 
     def send(self, msgs) -> None:
         for m in msgs:

@@ -1,8 +1,9 @@
 """What a ground station asks a vehicle, answered as ArduPilot does (pure: messages out).
 
 * COMMAND_LONG: MAV_CMD_SET_MESSAGE_INTERVAL (the plant's streams), MAV_CMD_REQUEST_MESSAGE
-  for AUTOPILOT_VERSION and MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, each acknowledged with
-  COMMAND_ACK (MAV_RESULT_UNSUPPORTED for any other command);
+  for AUTOPILOT_VERSION or HOME_POSITION, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES and
+  MAV_CMD_GET_HOME_POSITION (which MAVProxy repeats until answered), each acknowledged
+  with COMMAND_ACK (MAV_RESULT_UNSUPPORTED for any other command);
 * PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET on a small parameter set: the ids
   under ArduPilot 4.7's names (``MAV_SYSID``, formerly ``SYSID_THISMAV``; ``MAV_GCS_SYSID``,
   formerly ``SYSID_MYGCS``; read-only here) and the stream rates (``VG_*_HZ``,
@@ -83,8 +84,10 @@ class VehicleServices:
 
     def __init__(self, *, system_id: int, component_id: int, gcs_system_id: int,
                  schedule: StreamSchedule, log: Callable[[str], None],
-                 now: Callable[[], float] = lambda: 0.0):
+                 now: Callable[[], float] = lambda: 0.0,
+                 home: tuple[float, float] = (0.0, 0.0)):
         self.system_id, self.component_id = system_id, component_id
+        self.home = home  # (lat, lon) [deg] of the local NED origin, where the run starts
         self.gcs_system_id = gcs_system_id
         self.schedule, self.log, self.now = schedule, log, now
         self.names = (*ID_PARAMS, *RATE_PARAMS)
@@ -100,6 +103,8 @@ class VehicleServices:
         elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
             if msg.param1 == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 result, extra = mavlink.MAV_RESULT_ACCEPTED, [self.autopilot_version()]
+            elif msg.param1 == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+                result, extra = mavlink.MAV_RESULT_ACCEPTED, [self.home_position()]
             else:
                 result = mavlink.MAV_RESULT_FAILED
         elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -107,6 +112,8 @@ class VehicleServices:
                 result, extra = mavlink.MAV_RESULT_ACCEPTED, [self.autopilot_version()]
             else:
                 result = mavlink.MAV_RESULT_ACCEPTED  # param1 0: nothing asked
+        elif cmd == mavlink.MAV_CMD_GET_HOME_POSITION:
+            result, extra = mavlink.MAV_RESULT_ACCEPTED, [self.home_position()]
         else:
             result = mavlink.MAV_RESULT_UNSUPPORTED
         ack = mavlink.MAVLink_command_ack_message(
@@ -119,6 +126,12 @@ class VehicleServices:
         return mavlink.MAVLink_autopilot_version_message(
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, bytes(8), bytes(8), bytes(8),
             VENDOR_ID, PRODUCT_ID, self.system_id, uid2)
+
+    def home_position(self) -> Message:
+        """HOME_POSITION: the local NED origin, at the surface (altitude 0)."""
+        return mavlink.MAVLink_home_position_message(
+            round(self.home[0] * 1e7), round(self.home[1] * 1e7), 0, 0.0, 0.0, 0.0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, time_usec=round(self.now() * 1e6))
 
     def set_message_interval(self, param1: float, param2: float) -> int:
         """MAV_CMD_SET_MESSAGE_INTERVAL: param1 message id, param2 µs (>0 set, −1 off, 0
