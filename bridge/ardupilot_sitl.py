@@ -211,9 +211,11 @@ class Firmware:
 
 
 def firmware_for(config: Config, *, autopilot: str, ardupilot_dir: str | Path,
-                 work_dir: str | Path, speedup: float) -> Firmware:
+                 work_dir: str | Path, speedup: float, physics: str = "builtin") -> Firmware:
     """The firmware of a scenario: its binary, model, stock defaults, the [autopilot]
-    parameters and the [current] as SIM_WIND_*. Raises FirmwareError, ConfigError."""
+    parameters and the [current] as SIM_WIND_* (builtin physics). With bundled physics the
+    model is JSON:127.0.0.1 and home the config's [origin] (the plant's frame).
+    Raises FirmwareError, ConfigError."""
     if autopilot == "ardurover":
         raise FirmwareError("ArduRover's boats are not fully actuated (the motorboat has "
                             "throttle and steering, no sway): the paper's controller needs "
@@ -223,10 +225,18 @@ def firmware_for(config: Config, *, autopilot: str, ardupilot_dir: str | Path,
     binary = firmware_binary(ardupilot_dir, autopilot)
     section = AutopilotSection.read(config)
     model, defaults = MODELS[autopilot]
-    params = current_parameters(config.scenario.current_ned)
+    if physics == "bundled":
+        from sim.config import DEFAULT_ORIGIN
+        params, model, home = {}, "JSON:127.0.0.1", config.origin or DEFAULT_ORIGIN
+    else:
+        if (section.model or "").startswith("JSON"):
+            raise FirmwareError(f"{config.source}: autopilot.model {section.model!r} is the "
+                                "bundled plant's: use --physics bundled")
+        params = current_parameters(config.scenario.current_ned)
+        model = section.model or model
+        home = config.origin or DEFAULT_HOME
     params.update(dict(section.parameters))  # the table wins over the derived values
-    home = config.origin or DEFAULT_HOME
-    return Firmware(binary, model=section.model or model,
+    return Firmware(binary, model=model,
                     defaults=[Path(ardupilot_dir) / d for d in defaults],
                     work_dir=work_dir, speedup=speedup, home=home, parameters=params)
 
@@ -251,6 +261,7 @@ class TruthRecorder:
         self.position_seen = False
         self._sim = None
         self._requested = -math.inf
+        self._arm_sent = -math.inf
 
     def request(self, now: float) -> None:
         from sim.wire.mav import mavlink
@@ -261,6 +272,17 @@ class TruthRecorder:
                     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
             self.conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                             float(mid), 1e6 / self.rate_hz, 0, 0, 0, 0, 0)
+
+    def arm_when_positioned(self, now: float) -> None:
+        """Arm (once a second until armed) when the EKF has a position: the operator's part
+        in a bundled-physics run (commands are taken from any system id)."""
+        from sim.wire.mav import mavlink
+        if not self.position_seen or self.armed_since_ms is not None or \
+                now - self._arm_sent < 1.0:
+            return
+        self._arm_sent = now
+        self.conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                        1, 0, 0, 0, 0, 0, 0)
 
     def pump(self, timeout_s: float = 0.05) -> None:
         from sim.wire.mav import mavlink
@@ -376,16 +398,18 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
     """Firmware + bridge (--arm --mode MANUAL) + truth recorder; duration counted from the
     first armed heartbeat with a position estimate. Raises FirmwareError (bad setup) or
     RuntimeError (a run that failed)."""
-    if physics != "builtin":
-        raise FirmwareError("--physics bundled (the bundled plant as the firmware's JSON "
-                            "physics) is not implemented yet: use --physics builtin")
+    if physics not in ("builtin", "bundled"):
+        raise FirmwareError(f"unknown --physics {physics!r} (builtin or bundled)")
     sc = config.scenario
     T = sc.duration_s if duration_s is None else duration_s
     tmp = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="vesselguide-fw-"))
     tmp.mkdir(parents=True, exist_ok=True)
     try:
         fw = firmware_for(config, autopilot=autopilot, ardupilot_dir=ardupilot_dir,
-                          work_dir=tmp / "firmware", speedup=speedup)
+                          work_dir=tmp / "firmware", speedup=speedup, physics=physics)
+        if physics == "bundled":
+            from sim.thrusters import from_config
+            from_config(config)  # a bad [thrusters] is a usage error, before anything runs
     except (FirmwareError, ConfigError):
         if not work_dir:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -399,12 +423,17 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
     if timeout_s is None:
         timeout_s = 120.0 + 3.0 * (T + 60.0) / speedup
     t_start = time.perf_counter()
-    bridge = recorder = None
+    bridge = recorder = plant = None
     bridge_err = open(tmp / "bridge.stderr", "w+")  # noqa: SIM115
     try:
+        if physics == "bundled":
+            plant = _start_json_plant(fw, config_path, overrides, tmp, env)
         fw.start()
+        # bundled: the run arms the vehicle itself (as the operator would) once the EKF has
+        # a position, so the bridge never flies the released plant on a position-less EKF
+        arm = ["--arm"] if physics == "builtin" else []
         cmd = [sys.executable, "-m", "bridge.cli", "bridge", config_path,
-               "--connect", fw.url(0), "--arm", "--mode", "MANUAL", "--log", tlog,
+               "--connect", fw.url(0), *arm, "--mode", "MANUAL", "--log", tlog,
                "--state-csv", str(state_csv), *extra_bridge_args]
         for item in overrides:
             cmd += ["--set", item]
@@ -420,6 +449,8 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
         while True:
             recorder.request(time.monotonic())
             recorder.pump()
+            if physics == "bundled":
+                recorder.arm_when_positioned(time.monotonic())
             t0 = recorder.armed_since_ms
             if t0 is not None and recorder.t_ms >= t0 + T * 1000 + 1000:
                 break
@@ -428,6 +459,8 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
                                    + _last_line(bridge_err))
             if not fw.alive:
                 raise RuntimeError("the firmware exited: " + fw.log_tail())
+            if plant is not None and plant.poll() is not None:
+                raise RuntimeError(f"the JSON plant exited with status {plant.returncode}")
             if time.monotonic() > deadline:
                 raise RuntimeError(f"the run did not finish within {timeout_s:.0f} s (vehicle "
                                    f"time {recorder.t_ms / 1000:.1f} s, armed "
@@ -443,6 +476,8 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
             bridge.kill()
             bridge.wait()
         fw.stop()
+        if plant is not None:
+            _stop_plant(plant)
     wall = time.perf_counter() - t_start
     bridge_err.seek(0)
     b_err = bridge_err.read()
@@ -450,7 +485,9 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
     if not state_csv.exists():
         raise RuntimeError("the bridge left no state log")
     states = _read_states(state_csv)
-    if recorder.origin is None:
+    if physics == "bundled":  # the plant's frame: NED about --home = [origin]
+        recorder.origin = fw.home
+    elif recorder.origin is None:
         log("sitl: the firmware sent no GPS_GLOBAL_ORIGIN: truth about --home instead")
     rows = rows_from_truth(config, recorder.truth(), states, recorder.armed_since_ms,
                            sample_period_s or sc.sample_period_s, T)
@@ -458,6 +495,44 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
         shutil.rmtree(tmp, ignore_errors=True)
     return FirmwareSitlResult(rows, columns(sc.model.unknown_names), wall, len(states), b_err,
                               fw.instance, recorder.armed_since_ms)
+
+
+def _start_json_plant(fw: Firmware, config_path: str, overrides, tmp: Path, env):
+    """`vesselguide plant CONFIG --ardupilot-json 127.0.0.1:9002+10N` for the firmware's
+    instance (chosen here); waits for its READY line. The plant's own truth (every control
+    period of its time) is kept in truth-plant.csv of the work dir."""
+    for attempt in range(3):
+        fw.instance = free_instance(None if attempt == 0 else fw.instance + 1)
+        cmd = [sys.executable, "-m", "bridge.cli", "plant", config_path, "--ardupilot-json",
+               f"127.0.0.1:{9002 + 10 * fw.instance}", "--truth", str(tmp / "truth-plant.csv")]
+        for item in overrides:
+            cmd += ["--set", item]
+        err = open(tmp / "plant.stderr", "w")  # noqa: SIM115
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, env=env,
+                             stdin=subprocess.DEVNULL, text=True)
+        err.close()
+        line = p.stdout.readline()
+        if line.startswith("READY"):
+            return p
+        p.wait()
+    raise RuntimeError("the JSON plant did not start: " + _tail(tmp / "plant.stderr"))
+
+
+def _stop_plant(p) -> None:
+    with contextlib.suppress(ProcessLookupError):
+        p.send_signal(signal.SIGTERM)
+    try:
+        p.wait(timeout=10.0)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+
+
+def _tail(path: Path) -> str:
+    try:
+        return (path.read_text(errors="replace").strip().splitlines() or ["(no output)"])[-1]
+    except OSError:
+        return "(no output)"
 
 
 def _last_line(fh) -> str:

@@ -113,9 +113,14 @@ def build_parser() -> argparse.ArgumentParser:
                     "MAVLink like a vehicle: telemetry out, force/torque setpoints in.",
     )
     pl.add_argument("config", help="scenario file (TOML)")
-    pl.add_argument("--listen", required=True, metavar="URL",
+    pl.add_argument("--listen", metavar="URL",
                     help="pymavlink connection string, e.g. udpin:127.0.0.1:0 (port 0: any "
                          "free port; the bound address is printed as READY host:port)")
+    pl.add_argument("--ardupilot-json", metavar="[HOST:]PORT",
+                    help="instead of --listen: be ArduPilot SITL's JSON physics (the firmware "
+                         "started with --model JSON sends its servo outputs to UDP 9002 + "
+                         "10 N), lockstep; PWM to thrust through [thrusters] (default: four "
+                         "vectored thrusters sized for the paper's example)")
     _time_options(pl)
     _sim_duration_option(pl)
     pl.add_argument("--truth", metavar="CSV", help="write the true state every control step")
@@ -149,8 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="folder with bin/ardusub, bin/ardurover and params/ (default: "
                          "$VESSELGUIDE_ARDUPILOT_DIR or ../shared/ardupilot-sitl)")
     st.add_argument("--physics", choices=("builtin", "bundled"), default="builtin",
-                    help="with --autopilot: the firmware's own vehicle model (builtin) or the "
-                         "bundled plant as its JSON physics (bundled, not implemented yet)")
+                    help="with --autopilot: the firmware's own vehicle model (builtin; truth "
+                         "from its SIM_STATE) or the bundled plant as its JSON physics "
+                         "(bundled: --model JSON, `plant --ardupilot-json`, [thrusters])")
     _set_option(st)
     _path_from_option(st)
     _params_file_option(st)
@@ -405,6 +411,8 @@ def _cmd_bridge(args) -> int:
 def _cmd_plant(args) -> int:
     from sim.mavlink_plant import plant_settings, run_plant
 
+    if args.ardupilot_json or not args.listen:
+        return _cmd_plant_json(args)
     _check_speedup(args)
     _check_url(args.listen, "--listen")
     cfg = _load(args.config, args.set)
@@ -419,6 +427,31 @@ def _cmd_plant(args) -> int:
                          speedup=args.speedup, duration_s=args.duration,
                          truth_csv=args.truth, stop=stop, signing_key=key,
                          ready=lambda line: print(line, flush=True))
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _cmd_plant_json(args) -> int:
+    """`plant --ardupilot-json`: sim/ardupilot_json.py (issue 12)."""
+    from sim.ardupilot_json import parse_address, run_json_plant
+    from sim.thrusters import from_config
+
+    if bool(args.listen) == bool(args.ardupilot_json):
+        raise UsageError("give one of --listen URL or --ardupilot-json [HOST:]PORT")
+    if args.time != "lockstep" or args.speedup is not None or args.signing_key:
+        raise UsageError("--ardupilot-json is lockstep with the firmware: --time, --speedup "
+                         "and --signing-key do not apply (give --speedup to the firmware)")
+    cfg = _load(args.config, args.set)
+    try:
+        parse_address(args.ardupilot_json)
+        from_config(cfg)
+    except (ValueError, config_mod.ConfigError) as exc:
+        raise UsageError(str(exc)) from None
+    stop = _stop_on_signals()
+    try:
+        return run_json_plant(config=cfg, address=args.ardupilot_json,
+                              duration_s=args.duration, truth_csv=args.truth, stop=stop,
+                              ready=lambda line: print(line, flush=True))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 

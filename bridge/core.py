@@ -440,6 +440,8 @@ class BridgeCore:
         if not self.vehicle_seen:
             return out
         if self.estimator is not None:  # a step at each attitude once the observer runs
+            if isinstance(sample, GlobalPosition):  # the observer takes it about the origin
+                sample = self.assembler.latest["position"]
             state = self.assembler.latest.get("attitude")
             state = (state.t_us, state, None, None) if self.estimator.add(sample) else None
         else:

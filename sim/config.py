@@ -324,7 +324,7 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
     # Sections read by other layers (bridge daemon, plant endpoint) are kept raw and
     # validated by their readers; anything else is a typo.
     others = {}
-    for name in ("bridge", "plant", "observer", "autopilot", "gcs"):
+    for name in ("bridge", "plant", "observer", "autopilot", "gcs", "thrusters"):
         if name in data:
             others[name] = top.table(name).data
     top.finish()
