@@ -421,7 +421,9 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
     root = str(Path(__file__).resolve().parent.parent)
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     if timeout_s is None:
-        timeout_s = 120.0 + 3.0 * (T + 60.0) / speedup
+        # bundled: lockstep with a Python plant, about 10x real time on an idle 2-core machine
+        timeout_s = 120.0 + 3.0 * (T + 60.0) / (speedup if physics == "builtin" else
+                                                min(speedup, 3.0))
     t_start = time.perf_counter()
     bridge = recorder = plant = None
     bridge_err = open(tmp / "bridge.stderr", "w+")  # noqa: SIM115

@@ -115,9 +115,10 @@ def test_sitl_refuses_ardurover_boats(tmp_path):
 
 
 @pytest.mark.slow
-def test_sitl_refuses_the_unbuilt_bundled_physics(tmp_path):
-    _one_line(run_cli("sitl", CONFIG, "--autopilot", "ardusub", "--physics", "bundled",
-                      "--ardupilot-dir", tmp_path), "not implemented")
+def test_sitl_bundled_physics_without_the_firmware_exits_2(tmp_path):
+    _one_line(run_cli("sitl", str(ROOT / "configs" / "ardusub-bundled.toml"), "--autopilot",
+                      "ardusub", "--physics", "bundled", "--ardupilot-dir", tmp_path),
+              "no ardusub SITL binary")
 
 
 def test_bridge_rejects_an_unknown_mode_name():
