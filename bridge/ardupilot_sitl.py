@@ -39,6 +39,9 @@ AUTOPILOTS = ("ardusub", "ardurover")
 DEFAULT_HOME = (38.7, -9.1)
 #: the model and defaults file of each firmware (as in the SITL folder's README)
 MODELS = {"ardusub": ("vectored", ("params/sub.parm",))}
+#: bundled physics: the run starts at this firmware time (its EKF has a GPS position from
+#: about 41 s); the plant drifts with the current until then, and the vehicle is armed then
+RELEASE_S = 60.0
 
 
 class FirmwareError(Exception):
@@ -273,12 +276,13 @@ class TruthRecorder:
             self.conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                             float(mid), 1e6 / self.rate_hz, 0, 0, 0, 0, 0)
 
-    def arm_when_positioned(self, now: float) -> None:
-        """Arm (once a second until armed) when the EKF has a position: the operator's part
-        in a bundled-physics run (commands are taken from any system id)."""
+    def arm_when_positioned(self, now: float, after_s: float = 0.0) -> None:
+        """Arm (once a second until armed) when the EKF has a position and the vehicle's
+        clock has passed ``after_s``: the operator's part in a bundled-physics run
+        (commands are taken from any system id)."""
         from sim.wire.mav import mavlink
         if not self.position_seen or self.armed_since_ms is not None or \
-                now - self._arm_sent < 1.0:
+                now - self._arm_sent < 1.0 or self.t_ms < after_s * 1000:
             return
         self._arm_sent = now
         self.conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
@@ -432,7 +436,7 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
             plant = _start_json_plant(fw, config_path, overrides, tmp, env)
         fw.start()
         # bundled: the run arms the vehicle itself (as the operator would) once the EKF has
-        # a position, so the bridge never flies the released plant on a position-less EKF
+        # a position and the plant's run has started (RELEASE_S)
         arm = ["--arm"] if physics == "builtin" else []
         cmd = [sys.executable, "-m", "bridge.cli", "bridge", config_path,
                "--connect", fw.url(0), *arm, "--mode", "MANUAL", "--log", tlog,
@@ -452,7 +456,7 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
             recorder.request(time.monotonic())
             recorder.pump()
             if physics == "bundled":
-                recorder.arm_when_positioned(time.monotonic())
+                recorder.arm_when_positioned(time.monotonic(), RELEASE_S)
             t0 = recorder.armed_since_ms
             if t0 is not None and recorder.t_ms >= t0 + T * 1000 + 1000:
                 break
@@ -506,7 +510,8 @@ def _start_json_plant(fw: Firmware, config_path: str, overrides, tmp: Path, env)
     for attempt in range(3):
         fw.instance = free_instance(None if attempt == 0 else fw.instance + 1)
         cmd = [sys.executable, "-m", "bridge.cli", "plant", config_path, "--ardupilot-json",
-               f"127.0.0.1:{9002 + 10 * fw.instance}", "--truth", str(tmp / "truth-plant.csv")]
+               f"127.0.0.1:{9002 + 10 * fw.instance}", "--truth", str(tmp / "truth-plant.csv"),
+               "--release-at", f"{RELEASE_S:g}"]
         for item in overrides:
             cmd += ["--set", item]
         err = open(tmp / "plant.stderr", "w")  # noqa: SIM115

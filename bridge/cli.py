@@ -121,6 +121,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "started with --model JSON sends its servo outputs to UDP 9002 + "
                          "10 N), lockstep; PWM to thrust through [thrusters] (default: four "
                          "vectored thrusters sized for the paper's example)")
+    pl.add_argument("--release-at", type=float, default=0.0, metavar="S",
+                    help="with --ardupilot-json: the run starts at S s of the firmware's time "
+                         "(default 0); before, the vessel drifts with the current, thrust "
+                         "ignored, reaching the configured initial state at S (the firmware's "
+                         "EKF needs about 40 s for a GPS fix: arm it after S)")
     _time_options(pl)
     _sim_duration_option(pl)
     pl.add_argument("--truth", metavar="CSV", help="write the true state every control step")
@@ -441,6 +446,8 @@ def _cmd_plant_json(args) -> int:
     if args.time != "lockstep" or args.speedup is not None or args.signing_key:
         raise UsageError("--ardupilot-json is lockstep with the firmware: --time, --speedup "
                          "and --signing-key do not apply (give --speedup to the firmware)")
+    if not (args.release_at >= 0.0 and math.isfinite(args.release_at)):
+        raise UsageError(f"--release-at {args.release_at:g}: must be a time >= 0 s")
     cfg = _load(args.config, args.set)
     try:
         parse_address(args.ardupilot_json)
@@ -451,6 +458,7 @@ def _cmd_plant_json(args) -> int:
     try:
         return run_json_plant(config=cfg, address=args.ardupilot_json,
                               duration_s=args.duration, truth_csv=args.truth, stop=stop,
+                              release_s=args.release_at,
                               ready=lambda line: print(line, flush=True))
     except ValueError as exc:
         raise UsageError(str(exc)) from None

@@ -17,11 +17,12 @@ The vessel is the config's (dynamics (8), current) at the surface in 3 DOF: roll
 = 0, z = 0. PWM per servo channel becomes thrust per thruster and τ = B f through
 ``sim.thrusters``. Each new frame advances the plant by 1/frame_rate with τ held; a
 repeated frame_count is answered again without stepping; a smaller one (the firmware
-restarted) resets the plant. Until the first frame with thrust on some thruster (the
-firmware sends 0 µs while disarmed, 1500 µs at neutral) the vessel is held at its
-initial state (moored): the firmware's EKF needs about 40 s of its time for a GPS fix,
-and the current would carry the vessel away meanwhile. The run's time t = 0 is that
-first frame with thrust. A packet that is
+restarted) resets the plant. The run starts at ``release_s`` of the firmware's time (its
+EKF needs about 40 s of it for a GPS fix): before, the vessel drifts with the current at
+ν_r = 0 (the paper's initial condition), thrust ignored, on the line that brings it to the
+configured initial state at ``release_s``; the run's t = 0 is there. So the firmware sees
+one smooth motion, and the run starts from the scenario's initial state however long the
+firmware took to boot (arm it, and command, from ``release_s`` on). A packet that is
 not a servo packet (bad magic, wrong length) is ignored and counted, never answered.
 """
 
@@ -139,11 +140,13 @@ def specific_force_body(plant: Plant, x: PlantState, tau, t_s: float) -> tuple[f
 class JsonPhysics:
     """The plant's side of the interface, without sockets: one answer per servo packet."""
 
-    def __init__(self, config: Config, allocation: Allocation | None = None):
+    def __init__(self, config: Config, allocation: Allocation | None = None,
+                 release_s: float = 0.0):
         sc = config.scenario
         self.plant = sc.plant
         self.alloc = allocation if allocation is not None else thrusters_from_config(config)
         self.x0: PlantState = sc.initial_plant_state
+        self.release_s = release_s
         #: the firmware's home: start it with --home at [origin] (DEFAULT_ORIGIN without)
         self.origin = config.origin or DEFAULT_ORIGIN
         self.counts: Counter[str] = Counter()
@@ -152,14 +155,17 @@ class JsonPhysics:
     def reset(self) -> None:
         self.x = self.x0
         self.t_fw = 0.0            # the firmware's physics time (the timestamp we send)
-        self.t_run: float | None = None   # plant time since release; None while moored
+        self.t_run: float | None = None   # plant time since release; None before
         self.tau = (0.0, 0.0, 0.0)
         self.last_count: int | None = None
         self.last_reply: bytes | None = None
 
-    def moored(self, pwm) -> bool:
-        """No thrust on any thruster (no output, neutral or in the deadband)."""
-        return not any(self.alloc.thrusts(pwm))
+    def drifting(self, t_fw: float) -> PlantState:
+        """Before the release: x0 less the current's drift until ``release_s``."""
+        vc = self.plant.current_at(0.0)
+        back = self.release_s - t_fw
+        x = self.x0
+        return (x[0] - vc[0] * back, x[1] - vc[1] * back, x[2], 0.0, 0.0, 0.0)
 
     def handle(self, data: bytes) -> bytes | None:
         """The answer to one datagram (None: not a servo packet, ignored and counted)."""
@@ -176,21 +182,21 @@ class JsonPhysics:
                 self.reset()
         self.counts["frames"] += 1
         dt = 1.0 / pkt.frame_rate
-        if self.t_run is None and not self.moored(pkt.pwm):
+        if self.t_run is None and self.t_fw + dt >= self.release_s - 1e-9:
             self.t_run = 0.0
-        if self.t_run is None:
-            self.tau = (0.0, 0.0, 0.0)
-        else:
+            self.x = self.x0
+            self.t_fw = self.release_s
+        elif self.t_run is not None:
             self.tau = self.alloc.wrench(pkt.pwm)
             self.x = self.plant.rk4_step(self.x, self.tau, dt, self.t_run)
             self.t_run += dt
-        self.t_fw += dt
-        t = self.t_run or 0.0
-        if self.t_run is None:   # moored: at rest, no current acting
-            acc, vel = (0.0, 0.0, -GRAVITY_M_S2), (0.0, 0.0)
+            self.t_fw += dt
         else:
-            acc = specific_force_body(self.plant, self.x, self.tau, t)
-            vel = self.plant.ground_velocity_ned(self.x, t)
+            self.t_fw += dt
+            self.x = self.drifting(self.t_fw)
+        t = self.t_run or 0.0
+        acc = specific_force_body(self.plant, self.x, self.tau, t)
+        vel = self.plant.ground_velocity_ned(self.x, t)
         self.last_count = pkt.frame_count
         self.last_reply = encode_state(self.t_fw, self.x, acc, vel, self.origin)
         return self.last_reply
@@ -239,14 +245,14 @@ def parse_address(text: str) -> tuple[str, int]:
 
 
 def run_json_plant(*, config: Config, address: str, duration_s: float | None = None,
-                   truth_csv: str | None = None, stop=None,
+                   truth_csv: str | None = None, stop=None, release_s: float = 0.0,
                    ready: Callable[[str], None] = print,
                    log: Callable[[str], None] = lambda s: print(s, file=sys.stderr,
                                                                 flush=True)) -> int:
     """Serve the firmware until ``duration_s`` of run time (after release), ``stop`` is set,
     or forever. Prints ``READY host:port`` once bound. Returns the exit status."""
     host, port = parse_address(address)
-    phys = JsonPhysics(config)
+    phys = JsonPhysics(config, release_s=release_s)
     sc = config.scenario
     truth = _Truth(truth_csv, 1.0 / sc.control_rate_hz) if truth_csv else None
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -260,7 +266,8 @@ def run_json_plant(*, config: Config, address: str, duration_s: float | None = N
     bound = sock.getsockname()
     ready(f"READY {bound[0]}:{bound[1]}")
     log(f"plant: JSON physics on udp {bound[0]}:{bound[1]}, {len(phys.alloc.thrusters)} "
-        "thrusters; moored at the initial state until the first thrust")
+        f"thrusters; drifting with the current until the run starts at {release_s:g} s of "
+        "firmware time")
     released = False
     t_wall = time.monotonic()
     try:
@@ -278,7 +285,7 @@ def run_json_plant(*, config: Config, address: str, duration_s: float | None = N
                 sock.sendto(reply, peer)
             if phys.t_run is not None and not released:
                 released = True
-                log(f"plant: released at firmware time {phys.t_fw:.3f} s (first thrust)")
+                log(f"plant: run started at firmware time {phys.t_fw:.3f} s")
             if truth is not None:
                 truth.maybe(phys)
             if duration_s is not None and phys.t_run is not None and \

@@ -139,9 +139,12 @@ def vectored_mix(forward: float, lateral: float, yaw: float) -> list[int]:
 #: f_max so that full forward (all four at ±f_max) gives 600 N: 600 / (4 cos 45°)
 DEFAULT_MAX_THRUST_N = 600.0 / (4.0 * math.cos(math.radians(45.0)))
 #: (channel, x, y, direction) of ArduSub's vectored motors 1–4, in its mixer's pattern:
-#: motor 1 front right pushing back-right (forward −1, lateral +1), and so on
-DEFAULT_GEOMETRY = ((1, 0.5, 0.5, 135.0), (2, 0.5, -0.5, -135.0),
-                    (3, -0.5, 0.5, 45.0), (4, -0.5, -0.5, -45.0))
+#: motor 1 front right pushing back-right (forward −1, lateral +1), and so on. Close to the
+#: centre (±5 cm): full yaw is 4 f_max (0.05 + 0.05)/√2 = 60 N m, so that one microsecond
+#: on the motors (the firmware's outputs are whole µs) is 0.15 N m, against the paper's
+#: 8.3 N m peak and about 0.3 N m on the path (at ±0.5 m it was 1.5 N m per µs)
+DEFAULT_GEOMETRY = ((1, 0.05, 0.05, 135.0), (2, 0.05, -0.05, -135.0),
+                    (3, -0.05, 0.05, 45.0), (4, -0.05, -0.05, -45.0))
 DEFAULT_LAYOUT = Allocation(tuple(
     Thruster(ch, x, y, d, DEFAULT_MAX_THRUST_N) for ch, x, y, d in DEFAULT_GEOMETRY))
 

@@ -28,6 +28,7 @@ from sim.ardupilot_json import (
 from sim.config import ConfigError, load, loads
 from sim.thrusters import (
     DEFAULT_LAYOUT,
+    VECTORED_FACTORS,
     Thruster,
     from_config,
     pilot_full_scale,
@@ -107,16 +108,23 @@ def _pkt(count, pwm, rate=400):
     return encode_servo_packet(rate, count, pwm)
 
 
-def test_lockstep_at_rest_then_released():
-    phys = JsonPhysics(load(PAPER))
+def test_drifting_until_the_release_then_thrust():
+    phys = JsonPhysics(load(PAPER), release_s=1.0)   # 400 frames of 1/400 s before the run
     x0 = phys.x0
-    for k in range(5):   # disarmed (0 µs) and neutral (1500 µs): moored, no current
-        msg = _answer(phys.handle(_pkt(k, [0] * 16 if k < 3 else [1500] * 16)))
+    prev = None
+    for k in range(399):   # disarmed (0 µs), then full thrust: ignored before the release
+        msg = _answer(phys.handle(_pkt(k, [0] * 16 if k < 200 else vectored_mix(1, 1, 1))))
         assert msg["timestamp"] == pytest.approx((k + 1) / 400)
         assert msg["imu"]["accel_body"] == [0.0, 0.0, -GRAVITY_M_S2]  # specific force
-        assert msg["velocity"] == [0.0, 0.0, 0.0]
-    assert phys.x == x0 and phys.t_run is None
-    msg = _answer(phys.handle(_pkt(5, vectored_mix(0.5, 0.0, 0.0))))  # half forward
+        assert msg["velocity"] == pytest.approx([1.0, -1.0, 0.0])      # with the current
+        if prev is not None:   # one smooth line towards the initial state
+            assert msg["position"][0] - prev[0] == pytest.approx(1.0 / 400, rel=5e-3)
+        prev = msg["position"]
+    assert phys.t_run is None and phys.tau == (0.0, 0.0, 0.0)
+    assert prev[0] == pytest.approx(x0[0] - 1.0 / 400, rel=5e-3)  # (the firmware scaling)
+    msg = _answer(phys.handle(_pkt(399, [1500] * 16)))   # the release: t = 0, initial state
+    assert phys.t_run == 0.0 and phys.x == x0 and msg["timestamp"] == pytest.approx(1.0)
+    msg = _answer(phys.handle(_pkt(400, vectored_mix(0.5, 0.0, 0.0))))  # half forward
     assert phys.t_run == pytest.approx(1 / 400)
     assert phys.tau == pytest.approx((300.0, 0.0, 0.0), abs=1.0)
     # heading 90 deg: forward thrust accelerates east; the current (1, -1) m/s acts
@@ -134,7 +142,7 @@ def test_repeated_frame_is_answered_again_and_a_reset_restarts():
     assert phys.handle(_pkt(11, vectored_mix(-1.0, 0.0, 0.0))) == a  # a resend: no step
     assert phys.x == x and phys.counts["repeated"] == 1
     phys.handle(_pkt(0, [0] * 16))                                     # firmware restarted
-    assert phys.counts["reset"] == 1 and phys.x == phys.x0 and phys.t_run is None
+    assert phys.counts["reset"] == 1 and phys.t_fw == 0.0 and phys.t_run == 0.0
 
 
 def test_firmware_ned_undoes_the_firmwares_spherical_scaling():
@@ -159,7 +167,7 @@ def test_firmware_ned_undoes_the_firmwares_spherical_scaling():
 def test_round_trip_tau_to_f_to_tau():
     rng = np.random.default_rng(3)
     for _ in range(50):
-        tau = rng.uniform([-300, -300, -30], [300, 300, 30])
+        tau = rng.uniform([-150, -150, -15], [150, 150, 15])
         f, sat = DEFAULT_LAYOUT.allocate(tau)
         assert not sat
         assert DEFAULT_LAYOUT.B @ f == pytest.approx(tau, abs=1e-9)
@@ -198,31 +206,32 @@ def test_the_vectored_mixer_drives_each_axis_alone():
             inp = [0.0, 0.0, 0.0]
             inp[axis] = s
             tau = DEFAULT_LAYOUT.wrench(vectored_mix(*inp))
-            assert tau[axis] == pytest.approx(600.0 * s, abs=0.6 * 2)   # whole-µs pulses
+            full = (600.0, 600.0, 60.0)[axis]
+            assert tau[axis] == pytest.approx(full * s, abs=full / 400 * 2)  # whole-µs pulses
             others = [tau[k] for k in range(3) if k != axis]
             assert others == pytest.approx([0.0, 0.0], abs=1.5)
-    assert pilot_full_scale(DEFAULT_LAYOUT, 0.75 / 4.5) == pytest.approx((600, 600, 100))
+    assert pilot_full_scale(DEFAULT_LAYOUT) == pytest.approx((600, 600, 60))
 
 
-def test_the_default_layout_flies_the_papers_peaks():
-    # the in-process run of configs/paper.toml peaks at 266.7 N, 272.8 N, 8.28 N m
-    # (summary.json max_abs_tau); even all three at once fit every thruster
-    peaks = (273.0, 273.0, 8.3)
-    worst = 0.0
-    for su in (-1, 1):
-        for sv in (-1, 1):
-            for sr in (-1, 1):
-                f, sat = DEFAULT_LAYOUT.allocate((su * peaks[0], sv * peaks[1],
-                                                  sr * peaks[2]))
-                assert not sat
-                worst = max(worst, max(abs(f) / DEFAULT_LAYOUT.f_max))
-    assert worst < 0.95
-    # and through the firmware's mixer at the bundled config's full scales (600, 600, 100)
-    pwm = vectored_mix(273 / 600, 273 / 600, 8.3 / 100 * 0.75 / 4.5)
-    assert max(abs(p - 1500) for p in pwm[:4]) < 400
-    # each pulse truncated by < 1 µs: < 0.53 N per thruster, < 1.5 N (N m) per axis
-    got = DEFAULT_LAYOUT.wrench(pwm)
-    assert all(abs(g - p) < 1.5 for g, p in zip(got, peaks, strict=True)), got
+@pytest.mark.slow
+def test_the_default_layout_flies_the_papers_example():
+    # the paper's 600 s run in process (peaks 266.7 N, 272.8 N, 8.28 N m): every control
+    # step's τ, allocated, and through the firmware's mixer at the bundled config's full
+    # scales (600, 600, 60), stays within every thruster's maximum
+    from sim.runner import run
+    sc = load(PAPER).scenario
+    res = run(sc)   # 1 s samples; the peaks are at t = 0
+    taus = np.array([[r["tau_u"], r["tau_v"], r["tau_r"]] for r in res.rows])
+    assert np.max(np.abs(taus), axis=0) == pytest.approx((266.7, 272.8, 8.28), abs=0.5)
+    F = taus @ np.linalg.pinv(DEFAULT_LAYOUT.B).T          # B⁺ τ for every step at once
+    assert np.max(np.abs(F) / DEFAULT_LAYOUT.f_max) < 0.8
+    mixed = np.abs(taus[:, :, None] / np.array([600, 600, 60])[:, None]
+                   * np.array([(ff, fl, fy) for fy, ff, fl in VECTORED_FACTORS]).T).sum(1)
+    assert mixed.max() < 1.0              # a bound on every motor output: none clipped
+    # one step through the mixer: each pulse truncated by < 1 µs, < 0.53 N per thruster
+    got = DEFAULT_LAYOUT.wrench(vectored_mix(*(taus[0] / (600, 600, 60))))
+    assert all(abs(g - p) < tol for g, p, tol in zip(got, taus[0], (1.5, 1.5, 0.15),
+                                                     strict=True)), got
 
 
 def test_bundled_config_thrusters_are_the_default_layout():
@@ -284,6 +293,7 @@ def test_bad_thrusters_is_exit_2_one_line(tmp_path):
     (["--ardupilot-json", "0", "--listen", "udpin:127.0.0.1:0"], "one of --listen"),
     ([], "one of --listen"),
     (["--ardupilot-json", "0", "--time", "realtime"], "lockstep with the firmware"),
+    (["--ardupilot-json", "0", "--release-at", "-1"], "must be a time >= 0 s"),
 ])
 def test_plant_json_bad_arguments(args, text):
     r = run_cli("plant", str(PAPER), *args)
@@ -309,7 +319,7 @@ def test_plant_json_over_udp(tmp_path):
         for k in range(30):
             s.sendto(_pkt(k, vectored_mix(0.2, -0.1, 0.05)), ("127.0.0.1", port))
             msg = _answer(s.recv(2048))   # the garbage got no answer: this is frame k's
-            assert msg["timestamp"] == pytest.approx((k + 1) / 400)
+            assert msg["timestamp"] == pytest.approx(k / 400)   # the run starts at frame 0
         s.close()
     finally:
         p.terminate()
