@@ -137,6 +137,7 @@ class Firmware:
         self.home = home
         self.parameters = dict(parameters or {})
         self.instance = instance
+        self.pin_instance = False   # True: a JSON plant listens on this instance's port
         self.proc: subprocess.Popen | None = None
         self.log_path = self.work_dir / "firmware.log"
 
@@ -154,7 +155,7 @@ class Firmware:
             extra.write_text("".join(f"{k} {v:.9g}\n" for k, v in self.parameters.items()))
             defaults.append(extra)
         for attempt in range(3):  # a port taken between the probe and the bind: next one
-            if self.instance is None or attempt:
+            if self.instance is None or (attempt and not self.pin_instance):
                 self.instance = free_instance(None if attempt == 0 else self.instance + 1)
             cmd = [str(self.binary), "--model", self.model, "--home",
                    f"{self.home[0]:.7f},{self.home[1]:.7f},0,0",
@@ -520,6 +521,7 @@ def _start_json_plant(fw: Firmware, config_path: str, overrides, tmp: Path, env)
         err.close()
         line = p.stdout.readline()
         if line.startswith("READY"):
+            fw.pin_instance = True
             return p
         p.wait()
     raise RuntimeError("the JSON plant did not start: " + _tail(tmp / "plant.stderr"))
