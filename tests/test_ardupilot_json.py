@@ -374,3 +374,21 @@ def test_firmware_flies_the_json_plant_with_the_bridges_setpoints(tmp_path):
             agree += math.copysign(1, plant[k][1][axis]) == math.copysign(1, tau[axis])
         assert total >= 20, (axis, total)
         assert agree >= 0.9 * total, (axis, agree, total)
+
+
+@pytest.mark.slow
+def test_the_observer_steps_on_global_positions(tmp_path):
+    """[bridge] velocity_source observer with position_source global (the bundled config's
+    pair): the observer gets GLOBAL_POSITION_INT about the origin and the bridge steps (it
+    never did when the observer was handed the raw global fix). Lockstep SITL with the
+    bundled MAVLink plant, no firmware."""
+    out = tmp_path / "run.csv"
+    r = run_cli("sitl", str(BUNDLED), "--duration", "5", "--encoder", "manual_control",
+                "--set", "bridge.system_id=1", "--out", out, "--summary",
+                tmp_path / "s.json", "--log", tmp_path / "r.tlog", timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = out.read_text().splitlines()
+    assert len(rows) >= 5
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["steps"] >= 80 and summary["velocity_source"] == "observer"
+    assert summary["position_source"] == "global"
