@@ -7,6 +7,7 @@ line on stderr, never a traceback).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 
