@@ -25,10 +25,10 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from bridge.config import load
-
 from controller.los import LosDesign, LosPathFollower, tuned_los
+from sim.config import load
 
+from . import tune_pid
 from .closedloop import quality, run_loop
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -72,14 +72,9 @@ def score(design: LosDesign, config: str = "configs/paper.toml",
 
 
 def choose(ok: list[dict], within: float = 1.25) -> dict:
-    """The lowest ω_v whose best RMS is within ``within`` × the grid's best (the inner
-    loop's gain grows with ω_v, and with it noise gain and actuator demand), then the
-    best RMS there."""
-    best = min(r["rms_pos_err_last_m"] for r in ok)
-    good = [r for r in ok if r["rms_pos_err_last_m"] <= within * best]
-    w = min(r["design"]["omega_v_rad_s"] for r in good)
-    return min((r for r in good if r["design"]["omega_v_rad_s"] == w),
-               key=lambda r: r["rms_pos_err_last_m"])
+    """The PID's rule (:func:`benchmarks.tune_pid.choose`) on the inner loop's ω_v: its
+    gain grows with ω_v, and with it noise gain and actuator demand."""
+    return tune_pid.choose(ok, within, key="omega_v_rad_s")
 
 
 def main(argv=None) -> int:

@@ -52,13 +52,14 @@ def score(design: Bandwidth, config: str = "configs/paper.toml",
     return {"design": design._asdict(), **q}
 
 
-def choose(ok: list[dict], within: float = 1.25) -> dict:
-    """The lowest ω_xy whose best RMS is within ``within`` × the grid's best (K_p grows
-    as ω², and with it sensor-noise gain and actuator demand), then the best RMS there."""
+def choose(ok: list[dict], within: float = 1.25, key: str = "omega_xy_rad_s") -> dict:
+    """The lowest bandwidth ``key`` whose best RMS is within ``within`` × the grid's best
+    (the gains grow with it, and with them sensor-noise gain and actuator demand; for the
+    PID K_p grows as ω_xy²), then the best RMS there."""
     best = min(r["rms_pos_err_last_m"] for r in ok)
     good = [r for r in ok if r["rms_pos_err_last_m"] <= within * best]
-    w = min(r["design"]["omega_xy_rad_s"] for r in good)
-    return min((r for r in good if r["design"]["omega_xy_rad_s"] == w),
+    w = min(r["design"][key] for r in good)
+    return min((r for r in good if r["design"][key] == w),
                key=lambda r: r["rms_pos_err_last_m"])
 
 

@@ -26,8 +26,10 @@ def module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def imports_of(path: Path) -> set[str]:
-    """Absolute names of every module ``path`` imports (relative imports resolved)."""
+def imports_of(path: Path, *, named_only: bool = False) -> set[str]:
+    """Absolute names of every module ``path`` imports (relative imports resolved);
+    ``named_only``: only the modules named in the statements, not ``from m import x``'s
+    ``m.x`` candidates."""
     name = module_name(path)
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     out: set[str] = set()
@@ -42,8 +44,8 @@ def imports_of(path: Path) -> set[str]:
             else:
                 mod = node.module or ""
             out.add(mod)
-            # `from pkg import sub` imports the submodule pkg.sub when there is one
-            out.update(f"{mod}.{a.name}" for a in node.names)
+            if not named_only:  # `from pkg import sub` imports the submodule pkg.sub if any
+                out.update(f"{mod}.{a.name}" for a in node.names)
     return out
 
 
@@ -124,3 +126,14 @@ def test_controller_is_free_of_io():
             if mod.split(".")[0] in IO_MODULES:
                 bad.append(f"{module_name(path)} imports {mod}")
     assert not bad, "\n".join(bad)
+
+
+def test_every_import_of_the_project_names_a_module_that_exists():
+    # a stale name (a module moved away) fails only when its line runs: catch it here
+    files = [p for layer in LAYERS for p in (ROOT / layer).rglob("*.py")]
+    files += list((ROOT / "tests").glob("*.py"))
+    names = {module_name(p) for layer in LAYERS for p in (ROOT / layer).rglob("*.py")}
+    missing = sorted(f"{p.relative_to(ROOT)} imports {m}" for p in files
+                     for m in imports_of(p, named_only=True)
+                     if m.split(".")[0] in LAYERS and m not in names)
+    assert not missing, "\n".join(missing)
