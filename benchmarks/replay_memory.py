@@ -20,6 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from bridge.core import BridgeSettings
 from controller.paths import LemniscateBernoulli
 from sim.wire.codecs import TAU_REPORT_NAME, WATER_VELOCITY_NAME
 from sim.wire.mav import mavlink
@@ -34,7 +35,8 @@ def write_synthetic_log(path, duration_s: float, *, rate_hz: float = 20.0,
     """A vessel going round the paper's lemniscate (a = 40 m) at about 0.5 m/s; returns
     the number of packets written. Fast: one pack per message, written in blocks."""
     veh = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    br = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    ids = BridgeSettings()  # the bridge's default ids, which replay looks for
+    br = mavlink.MAVLink(None, srcSystem=ids.system_id, srcComponent=ids.component_id)
     stamp = struct.Struct(">Q").pack
     n = 0
     dt = 1.0 / rate_hz

@@ -158,7 +158,7 @@ def test_bridge_identifies_ardusub_and_waits_for_the_operator_without_arming(tmp
         _stop(br)
     finally:
         br.close()
-    msgs = _tlog(tmp_path / "sim.wire.tlog")
+    msgs = _tlog(tmp_path / "bridge.tlog")
     hbs = _vehicle(msgs, "HEARTBEAT")
     assert len(hbs) >= 20 and not any(h.base_mode & ARMED for h in hbs)
     assert not [m for m in _ours(msgs, "COMMAND_LONG") if m.command == ARM]
@@ -177,7 +177,7 @@ def test_arm_and_mode_opt_in_drive_the_vehicle(tmp_path, firmware):
         _stop(br)
     finally:
         br.close()
-    msgs = _tlog(tmp_path / "sim.wire.tlog")
+    msgs = _tlog(tmp_path / "bridge.tlog")
     armed_at = next(i for i, m in enumerate(msgs) if m.get_type() == "HEARTBEAT"
                     and m.get_srcSystem() == 1 and m.base_mode & ARMED)
     assert [m for m in _ours(msgs[:armed_at], "COMMAND_LONG") if m.command == ARM]
@@ -206,7 +206,7 @@ def test_a_wrong_system_id_is_reported_as_ignored_setpoints(tmp_path, firmware):
         _stop(br)
     finally:
         br.close()
-    msgs = _tlog(tmp_path / "sim.wire.tlog")
+    msgs = _tlog(tmp_path / "bridge.tlog")
     servos = _vehicle(msgs, "SERVO_OUTPUT_RAW")
     # 0 µs: no output yet (the firmware's first frames, before its outputs are enabled)
     moved = [(i, pwm, s.time_usec) for s in servos for i in range(1, 7)
@@ -238,7 +238,7 @@ def test_operator_disarm_stops_the_commands_and_the_hand_back_resumes(tmp_path, 
         if op is not None:
             op.close()
         br.close()
-    msgs = _tlog(tmp_path / "sim.wire.tlog")
+    msgs = _tlog(tmp_path / "bridge.tlog")
     hb = [(i, bool(m.base_mode & ARMED)) for i, m in enumerate(msgs)
           if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and m.get_srcComponent() == 1]
     first_armed = next(i for i, a in hb if a)
@@ -315,7 +315,7 @@ def test_the_gate_and_opt_ins_work_with_ardurover_too(tmp_path):
             _stop(br)
         finally:
             br.close()
-    msgs = _tlog(tmp_path / "sim.wire.tlog")
+    msgs = _tlog(tmp_path / "bridge.tlog")
     modes = _ours(msgs, "SET_MODE")
     assert modes and all(m.custom_mode == 0 for m in modes)
     assert _ours(msgs, "RC_CHANNELS_OVERRIDE")
