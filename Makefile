@@ -36,8 +36,11 @@ report: $(STAMP)
 sim: $(STAMP)
 	$(BIN)/vesselguide sim configs/paper.toml --out out/sim.csv --summary out/sim_summary.json
 
+# The whole suite: what does not depend on the wall clock on two workers, then the
+# timing-sensitive tests (marked serial in tests/conftest.py) one at a time.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q --durations=15
+	$(BIN)/python -m pytest -q -n 2 -m 'not serial' --durations=10
+	$(BIN)/python -m pytest -q -m serial --durations=10
 
 # Skips the tests marked slow (realtime runs, long simulations): under a minute.
 test-fast: $(STAMP)

@@ -8,6 +8,26 @@ PAPER = ROOT / "configs" / "paper.toml"
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # for tests/reference.py
 
 
+#: Files whose tests depend on the wall clock: realtime runs, firmware at a speedup (its
+#: physics does not wait for the bridge), ground stations on their own clocks, timing
+#: benchmarks, floods. `make test` runs them after the rest, one at a time
+#: (`-m serial`), so a parallel worker never competes with them for the two cores;
+#: lockstep runs are deterministic and run in parallel (`-n 2 -m "not serial"`).
+SERIAL_FILES = frozenset({
+    "test_faults.py", "test_sitl.py", "test_sitl_interrupts.py", "test_plant_endpoint.py",
+    "test_hostile.py", "test_hostile_core.py", "test_benchmarks.py", "test_signing.py",
+    "test_link.py", "test_bridge_daemon.py", "test_mavproxy.py", "test_mavsdk.py",
+    "test_ardupilot.py", "test_ardusub_mission.py", "test_calibration.py",
+    "test_replay_gcs.py",
+})
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.name in SERIAL_FILES:
+            item.add_marker(pytest.mark.serial)
+
+
 @pytest.fixture(scope="session")
 def paper_config():
     from sim.config import load

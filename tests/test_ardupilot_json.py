@@ -384,7 +384,7 @@ def test_the_observer_steps_on_global_positions(tmp_path):
     bundled MAVLink plant, no firmware."""
     out = tmp_path / "run.csv"
     r = run_cli("sitl", str(BUNDLED), "--duration", "5", "--encoder", "manual_control",
-                "--set", "bridge.system_id=1", "--out", out, "--summary",
+                "--out", out, "--summary",
                 tmp_path / "s.json", "--log", tmp_path / "r.tlog", timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     rows = out.read_text().splitlines()
@@ -392,3 +392,4 @@ def test_the_observer_steps_on_global_positions(tmp_path):
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["steps"] >= 80 and summary["velocity_source"] == "observer"
     assert summary["position_source"] == "global"
+    assert max(summary["max_abs_tau"]) > 1.0  # the plant took the setpoints (GCS id 255)
