@@ -44,7 +44,8 @@ test: $(STAMP)
 
 # Skips the tests marked slow (realtime runs, long simulations): under a minute.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m 'not slow'
+	$(BIN)/python -m pytest -q -n 2 -m 'not slow and not serial'
+	$(BIN)/python -m pytest -q -m 'serial and not slow'
 
 bench: $(STAMP)
 	$(BIN)/vesselguide bench
