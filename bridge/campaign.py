@@ -775,7 +775,7 @@ def add_parser(sub, positive_int):
         "campaign", help="robustness campaign: many runs of a scenario's variations",
         description="Run every variation of a base scenario that SPEC names (grids and "
                     "seeded random draws of current, initial state, estimates, true "
-                    "coefficients, gains; controllers adaptive/oracle/fixed and the registry's others, pid/los), in "
+                    "coefficients, gains; controllers adaptive/oracle/fixed, pid, los), in "
                     "chunks over local processes or a Dask cluster, resumable; writes "
                     "DIR/runs.parquet (runs.csv without pyarrow) and DIR/report.md with "
                     "figures (matplotlib).",
