@@ -14,17 +14,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # for tests/reference.
 #: (`-m serial`), so a parallel worker never competes with them for the two cores;
 #: lockstep runs are deterministic and run in parallel (`-n 2 -m "not serial"`).
 SERIAL_FILES = frozenset({
-    "test_faults.py", "test_sitl.py", "test_sitl_interrupts.py", "test_plant_endpoint.py",
-    "test_hostile.py", "test_hostile_core.py", "test_benchmarks.py", "test_signing.py",
+    "test_faults.py", "test_sitl_interrupts.py", "test_plant_endpoint.py",
+    "test_hostile.py", "test_benchmarks.py", "test_signing.py",
     "test_link.py", "test_bridge_daemon.py", "test_mavproxy.py", "test_mavsdk.py",
     "test_ardupilot.py", "test_ardusub_mission.py", "test_calibration.py",
-    "test_replay_gcs.py",
 })
+#: Files whose lockstep runs go in parallel, but whose realtime tests (named so) do not.
+REALTIME_NAMED = frozenset({"test_sitl.py"})
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.path.name in SERIAL_FILES:
+        name = item.path.name
+        if name in SERIAL_FILES or (name in REALTIME_NAMED and "realtime" in item.name):
             item.add_marker(pytest.mark.serial)
 
 
