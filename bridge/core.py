@@ -431,6 +431,12 @@ class BridgeCore(ControlStep, LinkSupervision):
         if not self.vehicle_seen:
             return out
         if self.estimator is not None:  # a step at each attitude once the observer runs
+            if self._t_last is None and not self.vehicle.may_command:
+                # The observer starts with the first control step, as in process: before
+                # the operator hands control over, ArduPilot's GLOBAL_POSITION_INT has moving
+                # positions with zero velocity until its EKF has an origin, which the
+                # observer would take for a ground velocity (docs/ardupilot.md).
+                return out
             if isinstance(sample, GlobalPosition):  # the observer takes it about the origin
                 sample = self.assembler.latest["position"]
             state = self.assembler.latest.get("attitude")

@@ -249,3 +249,48 @@ def test_answers_to_another_client_are_not_taken_for_ours():
     assert not any("arming refused" in line for line in logs)  # the operator's (190)
     sup.handle(veh(ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, refused, 0, 0, 255, 191)), 0.2)
     assert any("arming refused: MAV_RESULT_FAILED" in line for line in logs)
+
+
+def test_the_observer_starts_with_the_first_step_not_on_the_pre_arm_telemetry(paper):
+    """ArduPilot's GLOBAL_POSITION_INT moves with the vessel but reads zero velocity until
+    its EKF has an origin. Fed to the observer before the operator hands control over, that
+    left ν̂_r 0.54 m/s off at the first step (the firmware run's 6-7 m start). The observer
+    must start with the first step: the first command after arming is the one a bridge
+    that never saw the disarmed period sends."""
+    current = (1.0, -1.0)
+    x0 = paper.initial_plant_state
+
+    def at(t):  # drifting with the current at nu_r = 0 (the plant before its release)
+        return (x0[0] + current[0] * t, x0[1] + current[1] * t, *x0[2:])
+
+    def feed(core, t0, t1, armed, zero_velocity):
+        veh = Wire(1, 1)
+        records = []
+        core.on_step = records.append
+        for k in range(round(t0 / 0.05), round(t1 / 0.05)):
+            t = k * 0.05
+            if k % 20 == 0:
+                core.handle(veh(sub_heartbeat(armed=armed)), t)
+            att, pos = telemetry(at(t), t, current)[:2]
+            if zero_velocity:
+                pos.vx = pos.vy = 0.0
+            core.handle(veh(att), t)
+            core.handle(veh(pos), t)
+            core.tick(t)
+        return records
+
+    def observer_core():
+        s = BridgeSettings(velocity_source=VelocitySource.OBSERVER, system_id=255,
+                           encoder="rc_override", vehicle=SupervisorSettings())
+        return BridgeCore(paper.controller, paper.initial_controller_state, s,
+                          paper.model.tau_max, paper.control_rate_hz)
+
+    core = observer_core()
+    assert feed(core, 0.0, 10.0, armed=False, zero_velocity=True) == []
+    assert not core.estimator.started
+    first = feed(core, 10.0, 11.0, armed=True, zero_velocity=False)
+    fresh = observer_core()
+    fresh.handle(Wire(1, 1)(sub_heartbeat(armed=False)), 9.0)  # known as ArduPilot
+    ref = feed(fresh, 10.0, 11.0, armed=True, zero_velocity=False)
+    assert first and len(first) == len(ref)
+    assert first[0].measurement == ref[0].measurement and first[-1].tau == ref[-1].tau
