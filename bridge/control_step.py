@@ -42,6 +42,24 @@ class StepRecord(NamedTuple):
         return self.t_us // 1000
 
 
+def feedback_quantise(n: Vec3, residual: Vec3, q: float) -> tuple[Vec3, Vec3]:
+    """Error feedback (first-order noise shaping) to the wire's quantum ``q`` per axis: the
+    command sent is ``n`` plus the rounding left over from the last step, rounded to ``q``
+    and kept in [−1, 1]; the new residual is what that rounding (or clipping) left out,
+    bounded by ``q``. The commands then average to ``n`` over a few steps, where plain
+    rounding holds an error of up to ``q/2`` for as long as ``n`` changes slowly (through
+    ArduSub's whole-µs RC inputs, ±0.75 N of surge and sway held for seconds)."""
+    if q <= 0.0:
+        return n, (0.0, 0.0, 0.0)
+    sent, left = [], []
+    for a, r in zip(n, residual, strict=True):
+        want = a + r
+        k = max(-1.0, min(1.0, round(want / q) * q))
+        sent.append(k)
+        left.append(max(-q, min(q, want - k)))
+    return tuple(sent), tuple(left)
+
+
 class ControlStep:
     """Mixin of :class:`bridge.core.BridgeCore` (its attributes are the core's)."""
 
@@ -123,6 +141,9 @@ class ControlStep:
         tau, clipped = saturate(ev.tau, self.tau_max)
         cal = self.s.calibration  # sim/wire/calibration.py: the vehicle's force of a command
         tau_norm = codecs.normalise(tau, self.tau_max) if cal is None else cal.command(tau)
+        if self.s.error_feedback:
+            q = codecs.CODECS[self.s.encoder].resolution(self.s.rc)
+            tau_norm, self._quant_residual = feedback_quantise(tau_norm, self._quant_residual, q)
         if self.estimator is not None:
             self.estimator.applied(t_us, tau if cal is None else cal.force(tau_norm))
         for i in range(3):

@@ -88,6 +88,9 @@ class BridgeSettings:
     rc: RcMapping = field(default_factory=RcMapping)
     vehicle: SupervisorSettings = field(default_factory=SupervisorSettings)  # bridge/vehicle.py
     calibration: Calibration | None = None  # [bridge.calibration]: τ → command; None: τ/tau_max
+    #: carry each axis's rounding to the encoder's quantum into the next step (error
+    #: feedback): the command averages to τ instead of holding a slow rounding error
+    error_feedback: bool = False
 
     def __post_init__(self) -> None:  # accept the enums' string values too
         object.__setattr__(self, "encoder", Encoder(self.encoder))
@@ -278,6 +281,7 @@ class BridgeCore(ControlStep, LinkSupervision):
         self._prev: tuple | None = None           # (measurement, state_dot) of that step
         self._last_fresh_wall: float | None = None
         self._last_setpoint = None
+        self._quant_residual = (0.0, 0.0, 0.0)  # error feedback (control_step.py)
         self._last_send_wall = -math.inf
         self._next_heartbeat = -math.inf
         self._next_stream_request = -math.inf

@@ -86,6 +86,7 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
                     "max_yaw_rate_deg_s", math.degrees(Limits.max_yaw_rate_rad_s),
                     positive=True))),
             rc=config.rc,
+            error_feedback=sec.boolean("error_feedback", d.error_feedback),
             **robustness_settings(sec),
             observer=estimator_settings(config),
             calibration=calibration.read(sec.table("calibration", {}),
