@@ -49,8 +49,24 @@ def adaptive_fields(unknown_names: Sequence[str]) -> tuple[StateField, ...]:
             StateField("chi_r", "rad/s"))
 
 
+class _OfALaw:
+    """What an adapter forwards to its ``law``: the model, path and speed assignment."""
+
+    @property
+    def model(self):
+        return self.law.model
+
+    @property
+    def path(self):
+        return self.law.path
+
+    @property
+    def speed(self):
+        return self.law.speed
+
+
 @dataclass(frozen=True)
-class AdaptiveController:
+class AdaptiveController(_OfALaw):
     """:class:`AdaptivePathFollower` (``law``) as a :class:`Controller`."""
 
     law: AdaptivePathFollower
@@ -70,18 +86,6 @@ class AdaptiveController:
             object.__setattr__(self, "step", self.law.step)
         except Exception:  # noqa: BLE001  a law without step: the method below says so
             pass
-
-    @property
-    def model(self):
-        return self.law.model
-
-    @property
-    def path(self):
-        return self.law.path
-
-    @property
-    def speed(self):
-        return self.law.speed
 
     @property
     def gains(self):
@@ -187,7 +191,7 @@ def _rebuild_like(template, x: Sequence[float]):
 
 
 @dataclass(frozen=True)
-class TrackerController:
+class TrackerController(_OfALaw):
     """A tracker with PIDPathTracker's duck-typed API as a :class:`Controller`.
 
     No estimates, no continuous derivative, no Lyapunov function; ``adapt`` is ignored
@@ -205,18 +209,6 @@ class TrackerController:
     @cached_property
     def state_fields(self) -> tuple[StateField, ...]:
         return tracker_fields(self.initial)
-
-    @property
-    def model(self):
-        return self.law.model
-
-    @property
-    def path(self):
-        return self.law.path
-
-    @property
-    def speed(self):
-        return self.law.speed
 
     def initial_state(self):
         return self.initial
