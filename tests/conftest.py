@@ -14,23 +14,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # for tests/reference.
 #: (`-m serial`), so a parallel worker never competes with them for the two cores;
 #: lockstep runs are deterministic and run in parallel (`-n 2 -m "not serial"`).
 SERIAL_FILES = frozenset({
-    "test_faults.py", "test_sitl_interrupts.py", "test_hostile.py", "test_benchmarks.py",
-    "test_signing.py", "test_link.py", "test_bridge_daemon.py", "test_mavproxy.py",
-    "test_mavsdk.py", "test_ardupilot.py", "test_ardusub_mission.py",
+    "test_faults.py", "test_sitl_interrupts.py", "test_plant_endpoint.py",
+    "test_hostile.py", "test_benchmarks.py", "test_signing.py",
+    "test_link.py", "test_bridge_daemon.py", "test_mavproxy.py", "test_mavsdk.py",
+    "test_ardupilot.py", "test_ardusub_mission.py", "test_calibration.py",
 })
-#: Files whose other tests are deterministic (lockstep runs, pure functions) and go in
-#: parallel, but whose tests named with one of these words are timing-sensitive.
-SERIAL_NAMED = {
-    "test_sitl.py": ("realtime",),
-    "test_plant_endpoint.py": ("realtime",),
-    "test_calibration.py": ("against_ardusub",),  # the firmware at a speedup
-}
+#: Files whose lockstep runs go in parallel, but whose realtime tests (named so) do not.
+REALTIME_NAMED = frozenset({"test_sitl.py"})
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
         name = item.path.name
-        if name in SERIAL_FILES or any(w in item.name for w in SERIAL_NAMED.get(name, ())):
+        if name in SERIAL_FILES or (name in REALTIME_NAMED and "realtime" in item.name):
             item.add_marker(pytest.mark.serial)
 
 
