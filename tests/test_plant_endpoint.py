@@ -672,6 +672,7 @@ def test_setpoints_from_another_system_than_the_gcs_are_ignored_and_said_once(pa
     assert len(said) == 1 and "system 255" in said[0], run.log
 
 
+@pytest.mark.slow
 def test_gcs_system_id_is_configurable(paper_config, tmp_path):
     config = with_plant(paper_config, gcs_system_id=PEER_SYSID - 5)
     with PlantRun(config, tmp_path, duration_s=0.5) as run:
