@@ -54,6 +54,25 @@ from .vehicle import SupervisorSettings, VehicleSupervisor
 Vec3 = tuple[float, float, float]
 
 
+#: the vehicle's messages the core reads; the link decodes (and the tlog keeps) only these
+WANTED = {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
+          mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+          mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_DEBUG_VECT,
+          # the vehicle supervisor's (bridge/vehicle.py): identity, GCS id, outputs, warnings
+          mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
+          mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
+          # the vehicle's side of the mission protocol (bridge/gcs.py, sim/wire/mission.py)
+          mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+          mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
+          mavlink.MAVLINK_MSG_ID_MISSION_CURRENT}
+#: what a ground station sends the bridge's own component (bridge/gcs.py, bridge/params.py):
+#: decoded from any sender, rate-limited per sender, signature-checked when signing is on
+FROM_GCS = frozenset({
+    mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+    mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
+    mavlink.MAVLINK_MSG_ID_COMMAND_INT})
+
+
 @dataclass(frozen=True)
 class BridgeSettings:
     encoder: Encoder = Encoder.MANUAL_CONTROL

@@ -25,11 +25,10 @@ from controller.registry import adaptive_fields
 from controller.registry import build as build_controller
 from sim.config import Config, ConfigError
 from sim.wire import signing
-from sim.wire.mav import mavlink
 from sim.wire.tlog import TlogWriter
 
 from . import checkpoint, gcs
-from .core import BridgeCore, BridgeSettings, StepRecord
+from .core import FROM_GCS, WANTED, BridgeCore, BridgeSettings, StepRecord
 from .link import Link
 from .output import CsvStream
 from .settings import bridge_settings, robustness_settings  # noqa: F401  (their old home)
@@ -38,23 +37,6 @@ from .writer import BackgroundWriter
 TICK_S = 0.02       # the longest wait between two ticks of the core
 POLL_FRAMES = 256   # datagrams (or stream chunks) read in one receive round …
 POLL_S = 0.01       # … and the time it may take before the core ticks again
-#: the vehicle's messages the core reads; the link decodes (and the tlog keeps) only these
-WANTED = {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
-          mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-          mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_DEBUG_VECT,
-          # the vehicle supervisor's (bridge/vehicle.py): identity, GCS id, outputs, warnings
-          mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
-          mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
-          # the vehicle's side of the mission protocol (bridge/gcs.py, sim/wire/mission.py)
-          mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
-          mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
-          mavlink.MAVLINK_MSG_ID_MISSION_CURRENT}
-#: what a ground station sends the bridge's own component (bridge/gcs.py, bridge/params.py):
-#: decoded from any sender, rate-limited per sender, signature-checked when signing is on
-FROM_GCS = frozenset({
-    mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
-    mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
-    mavlink.MAVLINK_MSG_ID_COMMAND_INT})
 
 
 def state_columns(unknown_names, controller=None) -> tuple[str, ...]:

@@ -32,7 +32,7 @@ from sim.wire.mav import mavlink
 from sim.wire.tlog import read_tlog
 
 from . import gcs
-from .core import BridgeCore, BridgeSettings, StepRecord, VelocitySource
+from .core import FROM_GCS, WANTED, BridgeCore, BridgeSettings, StepRecord, VelocitySource
 
 
 @dataclass
@@ -222,21 +222,14 @@ MISSION_TYPES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
 
 MAX_GCS_EVENTS = 1000  # kept in ReplayResult.gcs_events (memory bounded); the rest counted
 
-#: the messages replay decodes; the others are counted from their header and skipped
-WANTED_IDS = frozenset({
-    mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_ATTITUDE,
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    mavlink.MAVLINK_MSG_ID_DEBUG_VECT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
-    # missions from the vehicle, parameters and commands from a ground station, and the
-    # bridge's answers (PARAM_VALUE, MISSION_ACK) to them (bridge/gcs.py)
-    mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
-    mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
-    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
-    mavlink.MAVLINK_MSG_ID_PARAM_VALUE, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
-    mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
-    mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_COMMAND_LONG,
-    mavlink.MAVLINK_MSG_ID_COMMAND_INT,
-}) | codecs.SETPOINT_IDS  # the bridge's setpoints, every encoder of the table
+#: the messages replay decodes; the others are counted from their header and skipped:
+#: the daemon's (bridge/core.py) but the vehicle supervisor's identity and outputs, which
+#: replay does not supervise, plus the bridge's own MISSION_REQUEST_LIST (where a download
+#: starts, bridge/gcs.py) and its setpoints, every encoder of the table
+WANTED_IDS = frozenset((WANTED - {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                   mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW})
+                      | FROM_GCS | {mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST}
+                      | codecs.SETPOINT_IDS)
 
 #: setpoint message type → the encoder that sends it (sim.wire.codecs.SETPOINT_CODECS)
 ENCODER_OF = {c.message_type: codecs.Encoder(c.name) for c in codecs.SETPOINT_CODECS}
