@@ -1,0 +1,132 @@
+"""Fingerprints of the deterministic runs, for refactors that must not change behaviour.
+
+    python -m benchmarks.fingerprint [--out FILE]
+
+Runs, through the command line as a user would: ``sim`` sampled and continuous (120 s),
+``sim --velocity-source observer`` (120 s), lockstep ``sitl`` (60 s) with and without the
+observer, ``replay --check`` of the first SITL run's tlog, and a 20-run campaign of
+every controller (vectorised where it can be). Prints one sha256 per output (CSV rows, the summary without its wall-clock keys,
+the campaign's per-run table); two trees that print the same lines behave the same.
+About a minute.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+#: Summary keys that measure the machine, not the run.
+WALL_KEYS = ("wall", "elapsed", "steps_per_s", "speed", "rate", "version", "path", "file",
+             "started", "host", "pid", "dir", "log", "per_s")
+
+
+CAMPAIGN = """
+[campaign]
+base = "{base}"
+seed = 3
+controllers = ["adaptive", "oracle", "fixed", "pid", "los"]
+duration_s = 60.0
+[grid]
+current_speed_m_s = [0.3, 1.2]
+current_direction_deg = [0.0, 135.0]
+estimate_error_pct = [30.0]
+"""
+
+
+def _clean(obj):
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in sorted(obj.items())
+                if not any(w in k.lower() for w in WALL_KEYS)}
+    if isinstance(obj, list):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def _sha(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()[:16]
+
+
+def _csv_sha(path: Path) -> str:
+    with path.open(newline="") as f:
+        rows = [r for r in csv.reader(f)]
+    return _sha(json.dumps(rows).encode())
+
+
+def _json_sha(path: Path) -> str:
+    return _sha(json.dumps(_clean(json.loads(path.read_text())), sort_keys=True).encode())
+
+
+def _table_sha(cdir: Path) -> str:
+    """The campaign's per-run table (Parquet, or CSV without pyarrow), wall-clock columns
+    dropped, rows in run order."""
+    if (cdir / "runs.parquet").exists():
+        import pyarrow.parquet as pq
+        table = pq.read_table(cdir / "runs.parquet").to_pylist()
+    else:
+        with (cdir / "runs.csv").open(newline="") as f:
+            table = list(csv.DictReader(f))
+    rows = sorted((json.dumps(_clean(r), sort_keys=True, default=str) for r in table))
+    if not rows:
+        raise SystemExit(f"campaign wrote no runs in {cdir}")
+    return _sha("\n".join(rows).encode())
+
+
+def _vg(*args: str, cwd: Path) -> None:
+    cmd = [sys.executable, "-m", "bridge.cli", *args]
+    r = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"{' '.join(args)} failed ({r.returncode}):\n{r.stderr[-2000:]}")
+
+
+def fingerprints(work: Path) -> dict[str, str]:
+    paper = str(ROOT / "configs" / "paper.toml")
+    out: dict[str, str] = {}
+    runs = {
+        "sim-sampled": ["sim", paper, "--duration", "120"],
+        "sim-continuous": ["sim", paper, "--duration", "120", "--mode", "continuous"],
+        "sim-observer": ["sim", paper, "--duration", "120", "--velocity-source", "observer"],
+        "sitl": ["sitl", paper, "--duration", "60", "--log", str(work / "sitl.tlog")],
+        "sitl-observer": ["sitl", paper, "--duration", "60", "--velocity-source", "observer",
+                          "--log", str(work / "sitl-observer.tlog")],
+    }
+    for name, args in runs.items():
+        csv_p, js = work / f"{name}.csv", work / f"{name}.json"
+        _vg(*args, "--out", str(csv_p), "--summary", str(js), cwd=work)
+        out[f"{name} csv"] = _csv_sha(csv_p)
+        out[f"{name} summary"] = _json_sha(js)
+    rcsv, rjs = work / "replay.csv", work / "replay.json"
+    _vg("replay", str(work / "sitl.tlog"), "--config", paper, "--check",
+        "--out", str(rcsv), "--summary", str(rjs), cwd=work)
+    out["replay csv"] = _csv_sha(rcsv)
+    out["replay summary"] = _json_sha(rjs)
+    cdir = work / "campaign"
+    spec = work / "campaign.toml"
+    spec.write_text(CAMPAIGN.format(base=paper))
+    _vg("campaign", str(spec), "--workers", "1", "--no-report", "--quiet", "--out", str(cdir),
+        cwd=work)
+    out["campaign runs"] = _table_sha(cdir)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", help="also write the fingerprints to this JSON file")
+    a = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="vg-fp-") as d:
+        fp = fingerprints(Path(d))
+    for k, v in fp.items():
+        print(f"{k:32s} {v}")
+    if a.out:
+        Path(a.out).write_text(json.dumps(fp, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
