@@ -73,7 +73,7 @@ def ekf_errors(work: Path, tlog: Path, origin, current) -> dict:
 
 
 def one_run(duration_s: float, speedup: float, keep: Path | None) -> dict:
-    from bridge.ardupilot_sitl import default_dir, run_firmware_sitl
+    from bridge.sitl.firmware import default_dir, run_firmware_sitl
     from sim.config import DEFAULT_ORIGIN, load
     from sim.metrics import summarize
 
@@ -108,7 +108,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", metavar="OUT", help="also write the figures here")
     ap.add_argument("--keep", metavar="DIR", help="keep each run's work dir under DIR")
     args = ap.parse_args(argv)
-    from bridge.ardupilot_sitl import default_dir
+    from bridge.sitl.firmware import default_dir
     b = default_dir() / "bin" / "ardusub"
     if not (b.is_file() and os.access(b, os.X_OK)):
         print(f"no ArduSub SITL firmware at {b}: nothing to measure", file=sys.stderr)

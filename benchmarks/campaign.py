@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     ap.add_argument("--dask", action="store_true", help="also on a Dask LocalCluster; compare")
     ap.add_argument("--json", metavar="OUT", help="write the figures here")
     a = ap.parse_args(argv)
-    from bridge.campaign import load_spec, run_campaign
+    from bridge.analysis.campaign import load_spec, run_campaign
 
     load0 = os.getloadavg()
     out: dict = {"runs": a.runs, "workers": a.workers, "chunk_size": a.chunk_size,

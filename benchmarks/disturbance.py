@@ -1,6 +1,6 @@
 """A large disturbance at the start of the paper run, through the bridge's core.
 
-The plant is driven through :class:`bridge.core.BridgeCore` (telemetry built as the
+The plant is driven through :class:`bridge.core.bridge.BridgeCore` (telemetry built as the
 bundled plant sends it, setpoints decoded as it decodes them, no sockets), and for the
 first ``disturbance_s`` seconds the actuators apply full thrust on every axis whatever
 the bridge commands: a second sender with full-thrust setpoints, as in issue 9. The
@@ -15,7 +15,7 @@ import argparse
 import json
 import math
 
-from bridge.core import BridgeCore, BridgeSettings
+from bridge.core.bridge import BridgeCore, BridgeSettings
 from sim.metrics import rms_last, time_to_converge
 from sim.wire.codecs import Encoder
 from sim.wire.mav import mavlink

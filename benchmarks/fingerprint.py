@@ -5,9 +5,9 @@
 Runs, through the command line as a user would: ``sim`` sampled and continuous (120 s),
 ``sim --velocity-source observer`` (120 s), lockstep ``sitl`` (60 s) with and without the
 observer, ``replay --check`` of the first SITL run's tlog, and a 20-run campaign of
-every controller (vectorised where it can be). Prints one sha256 per output (CSV rows, the summary without its wall-clock keys,
-the campaign's per-run table); two trees that print the same lines behave the same.
-About a minute.
+every controller (vectorised where it can be). Prints one sha256 per output (CSV rows,
+the summary without its wall-clock keys, the campaign's per-run table); two trees that
+print the same lines behave the same. About 20 s.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def _table_sha(cdir: Path) -> str:
     else:
         with (cdir / "runs.csv").open(newline="") as f:
             table = list(csv.DictReader(f))
-    rows = sorted((json.dumps(_clean(r), sort_keys=True, default=str) for r in table))
+    rows = sorted(json.dumps(_clean(r), sort_keys=True, default=str) for r in table)
     if not rows:
         raise SystemExit(f"campaign wrote no runs in {cdir}")
     return _sha("\n".join(rows).encode())

@@ -1,4 +1,4 @@
-"""Long fuzz of the daemon's receive path: datagrams → bridge.link.Receiver → BridgeCore.
+"""Long fuzz of the daemon's receive path: datagrams → bridge.daemon.link.Receiver → BridgeCore.
 
 ``python -m benchmarks.fuzz_receive --examples 100000 [--seed S] [--signing]`` feeds
 that many datagrams (random bytes, genuine telemetry mutated by bit flips, truncation,
@@ -23,8 +23,8 @@ import time
 import traceback
 from pathlib import Path
 
-from bridge.core import BridgeCore, BridgeSettings
-from bridge.link import Receiver
+from bridge.core.bridge import BridgeCore, BridgeSettings
+from bridge.daemon.link import Receiver
 from sim.wire.codecs import WATER_VELOCITY_NAME
 from sim.wire.mav import mavlink
 

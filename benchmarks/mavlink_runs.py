@@ -18,9 +18,9 @@ import sys
 import time
 from pathlib import Path
 
-from bridge.daemon import bridge_settings
-from bridge.replay import replay
-from bridge.sitl import run_sitl
+from bridge.daemon.loop import bridge_settings
+from bridge.replay.player import replay
+from bridge.sitl.bundled import run_sitl
 from sim.config import Config
 
 from .rss_wrapper import read_rss_mb, wrapped
@@ -49,7 +49,7 @@ def time_sitl(config: Config, config_path: str | os.PathLike, *, duration_s: flo
 
 
 def time_replay(config: Config, tlog_path: str, *, repeats: int) -> tuple[list[float], int]:
-    """``bridge.replay.replay`` of a log: wall [s] per repeat and the messages read."""
+    """``bridge.replay.player.replay`` of a log: wall [s] per repeat and the messages read."""
     settings = bridge_settings(config)
     walls = []
     n = 0

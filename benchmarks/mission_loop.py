@@ -31,7 +31,7 @@ def last_lap(work: Path, length_m: float) -> tuple[float, float, int]:
 
 
 def main(argv=None) -> int:
-    from bridge.sitl import run_sitl
+    from bridge.sitl.bundled import run_sitl
     from sim.config import load
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -4,7 +4,7 @@ formula, with sensor noise and with currents that vary in time (issue 11's targe
     python -m benchmarks.observer [--quick] [--jobs N] [--out JSON]
 
 Every run is the in-process sampled loop through the simulated sensors
-(``bridge.observed.run_observed``: plant 100 Hz, control 20 Hz, the bridge's own
+(``sim.observed.run_observed``: plant 100 Hz, control 20 Hz, the bridge's own
 estimator code) except the first row of each scenario, the plain sampled loop on exact
 states (``sim.runner``). Prints one table per scenario: RMS and largest path error over
 the last 100 s, the controller's v̂_c error and the observer's at the end (against the
@@ -73,12 +73,12 @@ def cases(quick: bool, varying_s: float | None = None) -> list[dict]:
 
 
 def run_case(c: dict) -> dict:
-    from bridge.estimation import EstimatorSettings
-    from bridge.observed import GnssModel, run_observed
     from controller.observer import ObserverTuning
     from controller.registry import build
     from sim.config import load
     from sim.current import DriftingCurrent, TidalCurrent
+    from sim.estimation import EstimatorSettings
+    from sim.observed import GnssModel, run_observed
     from sim.runner import run
     from sim.sensors import SensorNoise
 

@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bridge.core import BridgeSettings
+from bridge.core.bridge import BridgeSettings
 from controller.paths import LemniscateBernoulli
 from sim.wire.codecs import TAU_REPORT_NAME, WATER_VELOCITY_NAME
 from sim.wire.mav import mavlink

@@ -36,11 +36,11 @@ def explain(r: subprocess.CompletedProcess) -> str:
 
 
 def main_in_process(args, capsys, monkeypatch, cwd=None) -> subprocess.CompletedProcess:
-    """``bridge.cli.main(args)`` in this process, as a CompletedProcess (the same code as the
+    """``bridge.cli.main.main(args)`` in this process, as a CompletedProcess (the same code as the
     command, without its 0.5 s of start-up); signal handlers are restored afterwards."""
     import signal
 
-    from bridge.cli import main
+    from bridge.cli.main import main
 
     if cwd is not None:
         monkeypatch.chdir(cwd)

@@ -62,7 +62,7 @@ class BridgeThread:
     """``run_bridge`` in a background thread, stopped (and joined) by ``stop()``."""
 
     def __init__(self, config, url, settings, **kw):
-        from bridge.daemon import run_bridge
+        from bridge.daemon.loop import run_bridge
         self.logs: list[str] = []
         self.stop_event = threading.Event()
         self.result = None

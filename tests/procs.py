@@ -7,7 +7,7 @@ import sys
 
 from cli_helpers import ROOT
 
-from bridge.sitl import _read_ready
+from bridge.sitl.bundled import _read_ready
 
 PAPER = str(ROOT / "configs" / "paper.toml")
 

@@ -19,7 +19,7 @@ import pytest
 from cli_helpers import ROOT, run_cli
 from procs import Proc
 
-from bridge.ardupilot_sitl import ENV_VAR, Firmware, default_dir, firmware_for
+from bridge.sitl.firmware import ENV_VAR, Firmware, default_dir, firmware_for
 from sim.config import load
 from sim.wire.mav import mavlink, mavutil
 

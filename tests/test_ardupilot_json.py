@@ -340,7 +340,7 @@ def test_firmware_flies_the_json_plant_with_the_bridges_setpoints(tmp_path):
     import csv
     import os
 
-    from bridge.ardupilot_sitl import ENV_VAR, default_dir, run_firmware_sitl
+    from bridge.sitl.firmware import ENV_VAR, default_dir, run_firmware_sitl
 
     d = default_dir()
     b = d / "bin" / "ardusub"

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from mavwire import Wire, f32, heartbeat, telemetry
 
-from bridge.core import BridgeCore, BridgeSettings, VelocitySource
+from bridge.core.bridge import BridgeCore, BridgeSettings, VelocitySource
 from controller.adaptive import Measurement
 from controller.model import saturate
 from sim.runner import Mode, run
@@ -278,7 +278,7 @@ def _gpi(t_s, lat, lon):
 
 
 def test_a_global_fix_far_from_the_origin_is_rejected(paper):
-    from bridge.core import PositionSource
+    from bridge.core.bridge import PositionSource
     core, _ = _core(paper, position_source=PositionSource.GLOBAL, origin=(38.7369, -9.1427),
                     velocity_source=VelocitySource.GROUND)
     veh = Wire(1, 1)
@@ -291,7 +291,7 @@ def test_a_global_fix_far_from_the_origin_is_rejected(paper):
 
 
 def test_without_an_origin_the_first_fix_is_the_origin(paper):
-    from bridge.core import PositionSource
+    from bridge.core.bridge import PositionSource
     core, _ = _core(paper, position_source=PositionSource.GLOBAL, origin=None,
                     velocity_source=VelocitySource.GROUND)
     veh = Wire(1, 1)

@@ -16,7 +16,7 @@ from cli_helpers import ROOT
 from mavwire import heartbeat, telemetry
 from peer import BridgeThread, Peer
 
-from bridge.core import BridgeSettings
+from bridge.core.bridge import BridgeSettings
 from sim.wire.mav import mavlink, mavutil
 
 FAST = dict(telemetry_timeout_s=0.4, keepalive_s=0.1, status_period_s=0.5)

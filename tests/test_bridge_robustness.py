@@ -5,8 +5,8 @@ import math
 import pytest
 from mavwire import Wire, heartbeat, telemetry
 
-from bridge.core import BridgeCore, BridgeSettings, PositionSource, VelocitySource
-from bridge.daemon import bridge_settings
+from bridge.core.bridge import BridgeCore, BridgeSettings, PositionSource, VelocitySource
+from bridge.daemon.loop import bridge_settings
 from controller.adaptive import ControllerState, sign_bounds
 from sim.config import ConfigError, loads
 from sim.wire.mav import mavlink

@@ -1,5 +1,5 @@
 """The setpoint calibration (sim/wire/calibration.py) and its identification
-(bridge/calibrate.py): the mapping's algebra, the fit against synthetic runs with a
+(bridge/sitl/calibrate.py): the mapping's algebra, the fit against synthetic runs with a
 known truth, config and command-line errors, and the bridge's hook."""
 
 import math
@@ -11,7 +11,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from mavwire import Wire, heartbeat, telemetry
 
-from bridge.calibrate import (
+from bridge.core.bridge import BridgeCore, BridgeSettings
+from bridge.daemon.loop import bridge_settings
+from bridge.sitl.calibrate import (
     CalibrationError,
     Recording,
     ardusub_truth,
@@ -20,8 +22,6 @@ from bridge.calibrate import (
     levels_of,
     schedule,
 )
-from bridge.core import BridgeCore, BridgeSettings
-from bridge.daemon import bridge_settings
 from sim.config import ConfigError, loads
 from sim.wire import calibration
 from sim.wire.calibration import EDGE_MARGIN, AxisCalibration, Calibration
@@ -270,7 +270,7 @@ def test_a_constant_velocity_error_cancels_between_the_two_signs():
     rec = synthetic(TRUTH, INERTIA, DRAG, plan=plan, vel_offset=(0.02, 0.0))
     rec.attitude += [(rec.attitude[-1][0] + 0.01 * k, 0.0, 0.0) for k in range(1, 3)]
     lv = levels_of(rec)
-    from bridge.calibrate import axis_signal, level_forces
+    from bridge.sitl.calibrate import axis_signal, level_forces
     cmds, forces, _ = level_forces(*axis_signal(rec, 0), lv, 0, INERTIA[0])
     got, _ = fit_curve(cmds, forces)
     assert got.full_scale == pytest.approx(TRUTH.surge.full_scale, rel=0.05)
@@ -349,7 +349,7 @@ def test_calibrate_against_ardusub_sitl_finds_the_source_gains(tmp_path):
     """A short excitation (three magnitudes, 26 s of vehicle time at speedup 5): the
     identified full scales within 5 % (surge, sway) and 10 % (yaw) of SIM_Submarine's
     thrust through ArduSub's gain and mix; the same section again from the run's log."""
-    from bridge.ardupilot_sitl import ENV_VAR, default_dir
+    from bridge.sitl.firmware import ENV_VAR, default_dir
 
     exe = default_dir() / "bin" / "ardusub"
     if not (exe.is_file() and exe.stat().st_mode & 0o111):

@@ -11,8 +11,8 @@ from concurrent.futures.process import BrokenProcessPool
 import pytest
 from conftest import ROOT
 
-from bridge import campaign as cp
-from bridge.cli import main
+from bridge.analysis import campaign as cp
+from bridge.cli.main import main
 
 PAPER = ROOT / "configs" / "paper.toml"
 
@@ -272,7 +272,7 @@ def test_ctrl_c_keeps_the_written_chunks_and_the_same_command_resumes(tmp_path):
 
 @pytest.mark.slow
 def test_the_report_has_the_success_table_and_figures(inline, tmp_path, monkeypatch):
-    from bridge.campaign_report import summary_table, write_report
+    from bridge.analysis.campaign_report import summary_table, write_report
 
     spec, res = inline
     table = {s["controller"]: s for s in summary_table(res.records)}

@@ -69,7 +69,7 @@ CASES = {
 
 
 #: Run as a user would, in a subprocess of the installed command; the other cases call
-#: bridge.cli.main in this process (the same code, without 0.5 s of start-up each).
+#: bridge.cli.main.main in this process (the same code, without 0.5 s of start-up each).
 SUBPROCESS = {"bridge_link", "bridge_port_range", "plant_link", "sim_config", "no_command",
               "set_typo_top", "report_not_csv", "sitl_speedup_lockstep", "replay_log"}
 
@@ -122,7 +122,7 @@ def test_a_typo_in_the_file_suggests_the_closest_key(tmp_path):
 def test_listening_urls_may_ask_for_any_free_port_and_serial_needs_pyserial(monkeypatch):
     import importlib.util
 
-    from bridge import urls
+    from sim.wire import urls
 
     assert urls.parse("udpin:127.0.0.1:0").port == 0
     assert urls.parse("tcp:localhost:5760").device == "tcp:localhost:5760"

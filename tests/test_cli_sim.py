@@ -6,7 +6,7 @@ import math
 import pytest
 from cli_helpers import ROOT, explain, run_cli
 
-from bridge.output import read_csv
+from sim.output import read_csv
 
 REQUIRED_COLUMNS = ("t, x, y, psi, u_r, v_r, r, gamma, gamma_dot, x_d, y_d, psi_d, pos_err, "
                     "heading_err, zeta, vc_hat_n, vc_hat_e, tau_u, tau_v, tau_r, V4").split(", ")

@@ -83,18 +83,18 @@ def test_bad_arguments_give_one_line_and_status_2(tmp_path):
 
 
 def test_the_shipped_configs_load():
-    from bridge.campaign import load_spec
+    from bridge.analysis.campaign import load_spec
 
     for path in sorted((ROOT / "configs").glob("*.toml")):
-        if path.name.startswith("campaign-"):  # campaign specs (bridge/campaign.py)
+        if path.name.startswith("campaign-"):  # campaign specs (bridge/analysis/campaign.py)
             assert len(load_spec(path).runs) > 0
         else:
             assert load(path).scenario.duration_s > 0
 
 
 def test_current_types_and_observer_section_are_validated(tmp_path):
-    from bridge.daemon import bridge_settings
-    from bridge.estimation import estimator_settings
+    from bridge.daemon.loop import bridge_settings
+    from sim.estimation import estimator_settings
 
     text = (ROOT / "configs" / "paper.toml").read_text()
     cfg = loads(text, overrides=["current.type=tidal", "current.rotation_period_s=7200"])

@@ -53,7 +53,7 @@ def test_rows_through_the_protocol_equal_the_direct_loop_bit_for_bit(paper):
 
 
 def test_the_bridge_core_steps_the_same_with_a_bare_law_or_the_registry_controller(paper):
-    from bridge.core import BridgeCore, BridgeSettings
+    from bridge.core.bridge import BridgeCore, BridgeSettings
     from sim.wire.codecs import Attitude, Position, WaterVelocity
 
     recs = {}
@@ -100,7 +100,7 @@ def _meas(sc):
 
 
 def test_every_controller_gives_the_same_columns_and_summary_keys():
-    from bridge.runs import run_sim
+    from bridge.cli.runs import run_sim
 
     seen = {}
     for name in names():
@@ -144,7 +144,7 @@ def test_each_controller_converges_on_the_circle_within_the_oracle_s_bound(
 
 
 def test_the_cli_choices_are_the_registry_s_names():
-    from bridge.cli import build_parser
+    from bridge.cli.main import build_parser
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     for cmd in ("sim", "sitl", "bridge", "replay"):
@@ -180,7 +180,7 @@ def test_an_unknown_controller_type_in_the_config_is_one_line(tmp_path, capsys, 
 
 
 def test_a_checkpoint_of_another_controller_is_refused(paper, tmp_path):
-    from bridge import checkpoint
+    from bridge.daemon.loop import checkpoint
 
     names_u = paper.model.unknown_names
     pid, ada = build("pid", paper), build("adaptive", paper)
@@ -208,7 +208,7 @@ def test_a_checkpoint_of_another_controller_is_refused(paper, tmp_path):
 
 
 def test_the_check_verdict_says_when_another_controller_replayed_the_log():
-    from bridge.verdict import check_verdict
+    from bridge.replay.verdict import check_verdict
 
     differ = {"steps_recorded": 10, "steps_compared": 10, "steps_differing": 10,
               "first_difference": {"t_s": 0.05, "computed": [1, 2, 3], "recorded": [4, 5, 6]}}
@@ -230,8 +230,8 @@ def test_a_ground_station_holds_and_resumes_the_pid_as_the_adaptive_controller(p
     at_path_point, with a controller whose state is not the adaptive one's."""
     from test_gcs import GCS, ORIGIN, Loop, _ack, _cmd
 
-    from bridge.core import BridgeCore, BridgeSettings
-    from bridge.gcs import HOLDING, RUNNING, GcsFrontEnd, GcsSettings
+    from bridge.core.bridge import BridgeCore, BridgeSettings
+    from bridge.gcs.frontend import HOLDING, RUNNING, GcsFrontEnd, GcsSettings
     from sim.wire.mav import mavlink
 
     pid = build("pid", paper)
@@ -257,7 +257,7 @@ def test_a_ground_station_holds_and_resumes_the_pid_as_the_adaptive_controller(p
 
 
 def test_the_state_csv_columns_of_the_adaptive_controller_are_unchanged(paper):
-    from bridge.daemon import state_columns
+    from bridge.daemon.loop import state_columns
 
     names_u = paper.model.unknown_names
     legacy = ("t_ms", "gamma", "gamma_dot", "vc_hat_n", "vc_hat_e",

@@ -1,4 +1,4 @@
-"""Error feedback of the setpoint's quantisation (bridge/control_step.py feedback_quantise):
+"""Error feedback of the setpoint's quantisation (bridge/core/control.py feedback_quantise):
 the pulses average to the command, where rounding holds an error for as long as the
 command changes slowly; the bridge sends it only when configured."""
 
@@ -10,9 +10,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from mavwire import Wire, heartbeat, telemetry
 
-from bridge.control_step import feedback_quantise
-from bridge.core import BridgeCore, BridgeSettings
-from bridge.settings import bridge_settings
+from bridge.core.bridge import BridgeCore, BridgeSettings
+from bridge.core.control import feedback_quantise
+from bridge.core.settings import bridge_settings
 from sim.config import load
 from sim.wire.codecs import RcMapping
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from procs import PAPER, bridge, plant
 
-from bridge.sitl import run_sitl
+from bridge.sitl.bundled import run_sitl
 from sim.runner import Mode, run
 from sim.wire.mav import mavutil
 

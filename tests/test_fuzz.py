@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mavwire import heartbeat, telemetry
 
-from bridge.core import BridgeCore, BridgeSettings
+from bridge.core.bridge import BridgeCore, BridgeSettings
 from sim.wire.codecs import (
     Attitude,
     GlobalPosition,

@@ -1,13 +1,14 @@
-"""bridge/gcs.py, bridge/params.py, the mission protocol (client and plant store), no sockets."""
+"""bridge/gcs/ (front end, parameters), the mission protocol (client and plant store), no
+sockets."""
 
 import math
 
 import pytest
 from mavwire import Wire, heartbeat, telemetry
 
-from bridge import params as P
-from bridge.core import BridgeCore, BridgeSettings
-from bridge.gcs import HOLDING, RUNNING, STOPPED, WAITING, GcsFrontEnd, GcsSettings
+from bridge.gcs import params as P
+from bridge.core.bridge import BridgeCore, BridgeSettings
+from bridge.gcs.frontend import HOLDING, RUNNING, STOPPED, WAITING, GcsFrontEnd, GcsSettings
 from controller.adaptive import Measurement
 from sim.mission_server import MissionServer
 from sim.wire.mav import mavlink

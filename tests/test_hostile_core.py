@@ -1,5 +1,5 @@
 """The real daemon against a hostile vehicle: defects 1, 6 and 7 of issue 9, whose fixes
-are in bridge/core.py and the controller (a branch of their own: these tests pass once
+are in bridge/core/bridge.py and the controller (a branch of their own: these tests pass once
 both are merged). Assertions are behaviours, waited for on events."""
 
 from __future__ import annotations

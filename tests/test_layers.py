@@ -88,6 +88,18 @@ def layer_of(mod: str) -> int:
     return LAYERS.index(mod.split(".")[0])
 
 
+#: bridge/'s sub-packages, lowest first: each may import those before it (and sim,
+#: controller), never one after it.
+BRIDGE_ORDER = ("core", "gcs", "daemon", "replay", "sitl", "analysis", "cli")
+
+
+def bridge_rank(mod: str) -> int | None:
+    parts = mod.split(".")
+    if parts[0] != "bridge" or len(parts) < 2:
+        return None
+    return BRIDGE_ORDER.index(parts[1]) if parts[1] in BRIDGE_ORDER else -1
+
+
 @pytest.fixture(scope="module")
 def graph():
     return project_graph()
@@ -95,9 +107,9 @@ def graph():
 
 def test_the_graph_sees_the_packages(graph):
     # guards the test itself: an empty or unresolved graph would pass everything below
-    assert {"controller.adaptive", "sim.plant", "sim.wire.codecs", "bridge.core",
-            "bridge.cli"} <= set(graph)
-    assert "sim.wire.codecs" in graph["bridge.core"]
+    assert {"controller.adaptive", "sim.plant", "sim.wire.codecs", "bridge.core.bridge",
+            "bridge.cli.main"} <= set(graph)
+    assert "sim.wire.codecs" in graph["bridge.core.bridge"]
     assert "controller.adaptive" in graph["sim.scenario"]
 
 
@@ -106,6 +118,23 @@ def test_dependencies_point_down_the_layers(graph):
                     if layer_of(b) > layer_of(a))
     assert not upward, "imports against the layering " + " < ".join(LAYERS) + ":\n" + \
         "\n".join(upward)
+
+
+def test_bridge_sub_packages_import_downwards(graph):
+    strays = sorted(m for m in graph if m.startswith("bridge.") and bridge_rank(m) == -1)
+    assert not strays, f"modules of bridge/ outside its sub-packages {BRIDGE_ORDER}: {strays}"
+    upward = sorted(f"{a} imports {b}" for a, deps in graph.items() for b in deps
+                    if (ra := bridge_rank(a)) is not None and (rb := bridge_rank(b)) is not None
+                    and rb > ra)
+    assert not upward, "imports against bridge's order " + " < ".join(BRIDGE_ORDER) + ":\n" + \
+        "\n".join(upward)
+
+
+def test_the_bridge_order_check_fails_on_an_upward_import():
+    # the check above, on a made-up graph: core importing cli must be caught
+    fake = {"bridge.core.x": {"bridge.cli.main"}, "bridge.cli.main": {"bridge.core.x"}}
+    up = [(a, b) for a, deps in fake.items() for b in deps if bridge_rank(b) > bridge_rank(a)]
+    assert up == [("bridge.core.x", "bridge.cli.main")]
 
 
 def test_no_import_cycle(graph):

@@ -1,4 +1,4 @@
-"""bridge.link: a datagram parsed on its own, bounded tables and buffers, per-sender limits,
+"""bridge.daemon.link: a datagram parsed on its own, bounded tables and buffers, per-sender limits,
 and a short run of the receive-path fuzz (the long one: python -m benchmarks.fuzz_receive)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 from mavwire import heartbeat, telemetry
 
 from benchmarks import fuzz_receive
-from bridge.link import STREAM_BUFFER, BoundedCounter, Link, Receiver, split_frames
+from bridge.daemon.link import STREAM_BUFFER, BoundedCounter, Link, Receiver, split_frames
 from sim.wire.mav import mavlink
 
 

@@ -1,5 +1,5 @@
 """The velocity/current observer (controller/observer.py) on its own, in the bridge and in
-closed loop (bridge/observed.py)."""
+closed loop (sim/observed.py)."""
 
 import math
 from dataclasses import replace
@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from mavwire import Wire, heartbeat, telemetry
 
-from bridge import checkpoint
-from bridge.core import BridgeCore, BridgeSettings, VelocitySource
-from bridge.estimation import EstimatorSettings, VelocityEstimator
-from bridge.observed import run_observed
+from bridge.core.bridge import BridgeCore, BridgeSettings, VelocitySource
+from bridge.daemon.loop import checkpoint
 from controller.observer import ObserverSnapshot, ObserverTuning, VelocityObserver
 from sim.current import DriftingCurrent, TidalCurrent
+from sim.estimation import EstimatorSettings, VelocityEstimator
+from sim.observed import run_observed
 from sim.wire.codecs import Attitude, Position
 
 TRUE_VC = (1.0, -1.0)

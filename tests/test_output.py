@@ -1,7 +1,7 @@
 """The terminal summary says what the figures mean, without contradicting itself."""
 
-from bridge.output import human_summary
 from sim.metrics import summarize
+from sim.output import human_summary
 
 
 def _summary(paper, rows, **extra):

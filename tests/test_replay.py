@@ -8,9 +8,9 @@ from cli_helpers import ROOT, run_cli
 from mavwire import Wire, heartbeat
 from tlogtools import header, packets, write
 
-from bridge.daemon import bridge_settings
-from bridge.replay import replay
-from bridge.sitl import run_sitl
+from bridge.daemon.loop import bridge_settings
+from bridge.replay.player import replay
+from bridge.sitl.bundled import run_sitl
 from sim.wire.mav import mavlink
 
 PAPER = str(ROOT / "configs" / "paper.toml")

@@ -14,9 +14,9 @@ from mavwire import Wire
 from procs import Proc
 from tlogtools import header, packets, write
 
-from bridge import params as P
-from bridge.core import BridgeCore, BridgeSettings
-from bridge.gcs import WAITING, GcsFrontEnd, GcsSettings
+from bridge.gcs import params as P
+from bridge.core.bridge import BridgeCore, BridgeSettings
+from bridge.gcs.frontend import WAITING, GcsFrontEnd, GcsSettings
 from sim.wire import geodesy
 from sim.wire.mav import mavlink
 from sim.wire.mission import Mission, MissionItem, item_to_msg
@@ -345,7 +345,7 @@ def test_a_passive_download_starts_at_the_recorded_request_and_ends_at_its_cance
 
 def _recorded_run(path, cfg, seconds, heartbeat_from_s, script=(), server=None,
                   stall_at_s=None):
-    """A live bridge as bridge/daemon.py builds it (core behind gcs.wrap), driven in this
+    """A live bridge as bridge/daemon/loop.py builds it (core behind gcs.wrap), driven in this
     process by the scenario's plant at the control rate, every message in and out written
     to a tlog in the daemon's order (a message received, then what it caused). The
     vehicle's heartbeat starts at ``heartbeat_from_s`` (its streams before: a bridge
@@ -354,8 +354,8 @@ def _recorded_run(path, cfg, seconds, heartbeat_from_s, script=(), server=None,
     so that its staleness failsafe runs."""
     from mavwire import heartbeat, telemetry
 
-    from bridge import gcs
-    from bridge.daemon import bridge_settings
+    from bridge.daemon.loop import bridge_settings
+    from bridge.gcs import frontend as gcs
     from sim.wire.tlog import TlogWriter
 
     sc = cfg.scenario
@@ -410,8 +410,8 @@ def test_an_in_process_mission_run_with_gcs_changes_replays_exactly(tmp_path):
     1.5 s at 3 s (its failsafe, recorded, replayed), a gain change, a hold and a
     resume; replay --path-from mission reproduces every step, and diverges at the gain
     change once the GCS's messages are taken out of the log."""
-    from bridge.daemon import bridge_settings
-    from bridge.replay import replay
+    from bridge.daemon.loop import bridge_settings
+    from bridge.replay.player import replay
     from sim.config import load
     from sim.mission_server import MissionServer
     from sim.wire.mission import read_mission_file

@@ -1,4 +1,5 @@
-"""bridge.report: the figures show the run's data, the page links them, matplotlib is optional."""
+"""bridge.analysis.report: the figures show the run's data, the page links them, matplotlib
+is optional."""
 
 import math
 import re
@@ -8,8 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from bridge.output import write_csv
-from bridge.report import (
+from bridge.analysis.report import (
     PlotExtraMissing,
     plot_current,
     plot_forces,
@@ -20,6 +20,7 @@ from bridge.report import (
     write_report,
 )
 from sim.metrics import summarize
+from sim.output import write_csv
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 FIGURES = ("trajectory", "errors", "current", "parameters", "forces", "lyapunov")
@@ -197,7 +198,7 @@ def test_without_matplotlib_write_report_asks_for_the_plot_extra(monkeypatch, tm
 
 
 def test_importing_the_module_does_not_need_matplotlib():
-    code = ("import sys; sys.modules['matplotlib'] = None; import bridge.report; "
+    code = ("import sys; sys.modules['matplotlib'] = None; import bridge.analysis.report; "
             "assert 'matplotlib.pyplot' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True,
                    cwd=Path(__file__).resolve().parent.parent)
@@ -227,7 +228,7 @@ def test_report_command_line_from_a_csv_and_from_a_tlog(tmp_path):
 def test_replay_progress_bar_only_on_a_terminal():
     import io
 
-    from bridge.replay import tty_progress
+    from bridge.replay.player import tty_progress
 
     class Tty(io.StringIO):
         def isatty(self):
@@ -244,7 +245,7 @@ def test_replay_progress_bar_only_on_a_terminal():
 
 def test_errors_figure_is_logarithmic_with_the_convergence_line(short_run):
     pytest.importorskip("matplotlib")
-    from bridge.report import plot_errors
+    from bridge.analysis.report import plot_errors
     ax_p, ax_h = _axes(2)
     art = plot_errors((ax_p, ax_h), short_run.rows)
     assert ax_p.get_yscale() == "log"
@@ -260,7 +261,7 @@ def test_the_path_is_drawn_thin_on_top_of_the_vessel(short_run, paper_config):
 
 
 def test_coefficient_units_follow_from_the_regressor():
-    from bridge.report import coefficient_unit
+    from bridge.analysis.report import coefficient_unit
     assert coefficient_unit("X_|u|u") == "kg/m"  # N = kg/m · (m/s)²
     assert coefficient_unit("X_u") == "kg/s"
     assert coefficient_unit("N_r") == "kg·m²/(s·rad)"

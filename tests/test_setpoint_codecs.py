@@ -219,7 +219,7 @@ def test_the_table_has_one_entry_per_name_type_and_id_and_the_enum_follows_it():
 
 
 def test_cli_encoder_choices_are_the_registry_names():
-    from bridge.cli import ENCODERS, build_parser
+    from bridge.cli.main import ENCODERS, build_parser
 
     assert tuple(ENCODERS) == codecs.ENCODER_NAMES
     parser = build_parser()
@@ -229,7 +229,7 @@ def test_cli_encoder_choices_are_the_registry_names():
 
 
 def test_replay_reads_the_registry_ids_and_encoders():
-    from bridge import replay
+    from bridge.replay import player as replay
 
     assert codecs.SETPOINT_IDS <= replay.WANTED_IDS
     assert {t: e.value for t, e in replay.ENCODER_OF.items()} == {
@@ -239,7 +239,7 @@ def test_replay_reads_the_registry_ids_and_encoders():
 def test_bridge_config_encoder_choices_are_the_registry_names(paper_config):
     from dataclasses import replace
 
-    from bridge.settings import bridge_settings
+    from bridge.core.settings import bridge_settings
     from sim.config import ConfigError
 
     for name in codecs.ENCODER_NAMES:

@@ -14,7 +14,7 @@ from mavwire import heartbeat, telemetry
 from peer import BridgeThread, Peer
 from procs import bridge, plant
 
-from bridge.core import BridgeSettings
+from bridge.core.bridge import BridgeSettings
 from sim.wire import signing
 from sim.wire.mav import mavlink, mavutil
 

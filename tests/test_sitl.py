@@ -7,8 +7,8 @@ import pytest
 from cli_helpers import ROOT, run_cli
 from test_bridge_core import _wire_hooks
 
-from bridge.output import read_csv
-from bridge.sitl import run_sitl
+from bridge.sitl.bundled import run_sitl
+from sim.output import read_csv
 from sim.runner import Mode, run
 from sim.wire.mav import mavutil
 

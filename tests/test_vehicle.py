@@ -1,4 +1,4 @@
-"""The vehicle supervisor (bridge/vehicle.py), alone and inside BridgeCore, without sockets.
+"""The vehicle supervisor (bridge/core/autopilot.py), alone and inside BridgeCore, without sockets.
 
 The messages imitate ArduSub's as the firmware sends them (ids, type 12, autopilot 3,
 MANUAL = custom mode 19, base_mode bits), recorded in tests/test_ardupilot.py."""
@@ -8,8 +8,8 @@ from collections import Counter
 import pytest
 from mavwire import Wire, telemetry
 
-from bridge.core import BridgeCore, BridgeSettings, VelocitySource
-from bridge.vehicle import SupervisorSettings, VehicleSupervisor, firmware_version
+from bridge.core.autopilot import SupervisorSettings, VehicleSupervisor, firmware_version
+from bridge.core.bridge import BridgeCore, BridgeSettings, VelocitySource
 from sim.wire.mav import mavlink
 
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED

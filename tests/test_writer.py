@@ -1,4 +1,4 @@
-"""bridge.writer: files written off the control path; a full queue drops and counts, close
+"""bridge.daemon.writer: files written off the control path; a full queue drops and counts, close
 drains; the daemon loses nothing it recorded on SIGTERM."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import pytest
 from hostile_peer import is_zero_setpoint
 from hostile_run import bridge_against, wait_steps
 
-from bridge.writer import BackgroundWriter
+from bridge.daemon.writer import BackgroundWriter
 from sim.wire.tlog import TlogWriter, read_tlog
 
 

@@ -21,7 +21,7 @@ vehicle produces about the τ the controller asked for:
 * the map is odd and non-decreasing.
 
 No calibration (the default) is the linear map τ / tau_max of the encoders.
-Pure: no I/O; used by the bridge (``bridge/core.py``) and by ``vesselguide calibrate``.
+Pure: no I/O; used by the bridge (``bridge/core/bridge.py``) and by ``vesselguide calibrate``.
 """
 
 from __future__ import annotations

@@ -77,7 +77,7 @@ _EPOCH_2015 = 1420070400  # MAVLink 2 signing timestamps count 10 µs units from
 
 def enable(conn, key: bytes, link_id: int = 0) -> None:
     """Sign everything sent on ``conn`` (anything with a pymavlink ``MAVLink`` as ``mav``:
-    a ``mavfile`` or a :class:`bridge.link.Link`) and accept only packets signed with
+    a ``mavfile`` or a :class:`bridge.daemon.link.Link`) and accept only packets signed with
     ``key``. Without ``conn.setup_signing`` (a Link), sets what ``mavfile.setup_signing``
     sets, on ``conn.mav`` directly."""
     mav = conn.mav

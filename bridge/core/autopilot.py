@@ -1,7 +1,7 @@
 """The vehicle as a companion computer sees it: who it is, whether we may command it.
 
 :class:`VehicleSupervisor` is a small state machine, free of sockets and clocks like
-:class:`bridge.core.BridgeCore`, which owns one. It is fed the vehicle's HEARTBEAT,
+:class:`bridge.core.bridge.BridgeCore`, which owns one. It is fed the vehicle's HEARTBEAT,
 AUTOPILOT_VERSION, COMMAND_ACK, PARAM_VALUE and SERVO_OUTPUT_RAW messages with the
 caller's wall clock ``now``, returns the messages to send, and keeps one flag,
 :attr:`VehicleSupervisor.may_command`, that the core obeys.

@@ -1,9 +1,9 @@
 """The ``[bridge]`` section of a scenario file, read in one place.
 
-:func:`bridge_settings` builds :class:`bridge.core.BridgeSettings` from it (command-line
+:func:`bridge_settings` builds :class:`bridge.core.bridge.BridgeSettings` from it (command-line
 options on top), with the plausibility gate's keys (:func:`gate_settings`) and the
 robustness keys (:func:`robustness_settings`); the ``[observer]`` section comes from
-``bridge.estimation``. The other scenario sections are read in ``sim`` (``sim.config``,
+``sim.estimation``. The other scenario sections are read in ``sim`` (``sim.config``,
 ``sim.plant_config``). Every problem is one ``ConfigError`` line naming file and key.
 """
 
@@ -12,13 +12,12 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+from bridge.core.bridge import BridgeSettings
+from bridge.core.gate import GateSettings
 from sim.config import Config
+from sim.estimation import estimator_settings
 from sim.wire import calibration
 from sim.wire.codecs import Limits
-
-from .core import BridgeSettings
-from .estimation import estimator_settings
-from .gate import GateSettings
 
 
 def gate_settings(sec) -> GateSettings:

@@ -1,6 +1,6 @@
 """Runs behind the command line: config loading with ``--controller``, and ``sim``.
 
-Kept out of :mod:`bridge.cli` (argument parsing only) so that other tools can call
+Kept out of :mod:`bridge.cli.main` (argument parsing only) so that other tools can call
 :func:`run_sim` and :func:`load_config` without the parser.
 """
 
@@ -78,13 +78,12 @@ def run_sim(*, config_path: str, mode: str = "sampled", duration_s: float | None
 
 
 def _run_through_sensors(cfg, source: str, duration_s, sample_period_s):
-    """bridge.observed with the config's [plant] sensors and GNSS, [observer] and [bridge]."""
-    from bridge.observed import GnssModel, run_observed
+    """sim.observed with the config's [plant] sensors and GNSS, [observer] and [bridge]."""
+    from bridge.core.bridge import PositionSource
     from sim.config import DEFAULT_ORIGIN
+    from sim.estimation import estimator_settings
+    from sim.observed import GnssModel, run_observed
     from sim.plant_config import plant_settings
-
-    from .core import PositionSource
-    from .estimation import estimator_settings
 
     try:
         ps = plant_settings(cfg)
@@ -102,7 +101,7 @@ def _run_through_sensors(cfg, source: str, duration_s, sample_period_s):
 
 
 def _bridge_settings_of(cfg):
-    from .settings import bridge_settings
+    from bridge.core.settings import bridge_settings
 
     return bridge_settings(cfg)
 

@@ -767,7 +767,7 @@ def read_table(path: str | os.PathLike) -> list[dict]:
     return out
 
 
-# ---- the command line (bridge.cli delegates here) --------------------------------------
+# ---- the command line (bridge.cli.main delegates here) --------------------------------------
 
 def add_parser(sub, positive_int):
     """``vesselguide campaign`` on the CLI's subparsers; returns its parser."""
@@ -797,7 +797,7 @@ def add_parser(sub, positive_int):
 
 
 def command(args) -> int:
-    """Run the ``campaign`` subcommand; SpecError becomes exit 2 in bridge.cli."""
+    """Run the ``campaign`` subcommand; SpecError becomes exit 2 in bridge.cli.main."""
     spec = load_spec(args.spec)
     if args.chunk_size:
         spec.chunk_size = args.chunk_size
@@ -821,7 +821,7 @@ def command(args) -> int:
         return 1
     print(f"wrote {res.table}")
     if not args.no_report:
-        from .campaign_report import write_report
+        from bridge.analysis.campaign_report import write_report
         paths = write_report(res.records, res.out_dir, spec)
         print(f"wrote {paths['report']}" + (f" and {len(paths) - 1} figures"
                                             if len(paths) > 1 else ""))

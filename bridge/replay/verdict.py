@@ -1,6 +1,6 @@
 """The ``replay --check`` verdict: did the replay reproduce the recorded setpoints?
 
-Pure: the replay's comparison (:meth:`bridge.replay.ReplayResult.comparison`) in, an
+Pure: the replay's comparison (:meth:`bridge.replay.player.ReplayResult.comparison`) in, an
 exit status and the lines to print out. A log holds no record of which controller flew
 it; a replay with another controller is compared all the same, and a difference is
 reported as what it then is: a different controller, not a broken decode path.

@@ -8,7 +8,7 @@ the controller's measurement the way the bridge does, from one of three sources:
 * ``water`` — ν_r from the (noisy) water-velocity sensor, η from the last fix delivered
   (this instant's, without latency: the bridge steps when VEL_WATER completes a state);
 * ``ground`` — ν_r ≈ Jᵀ(v_ground − v̂_c) (the bridge's ground source);
-* ``observer`` — ``bridge.estimation.VelocityEstimator``, the bridge's own observer code,
+* ``observer`` — ``sim.estimation.VelocityEstimator``, the bridge's own observer code,
   fed with the same decoded samples (``sim.wire.codecs.Attitude``/``Position``) in the
   order the plant publishes them: at each control instant the attitude first (which
   triggers the control step), then any GNSS fix delivered by then.
@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bridge.estimation import EstimatorSettings, VelocityEstimator
 from controller.adaptive import Measurement
 from controller.interface import Estimates, named
 from controller.paths import wrap_angle
+from sim.estimation import EstimatorSettings, VelocityEstimator
 from sim.runner import Mode, RunResult, columns, make_row, measurement_of, resolve, saturate
 from sim.scenario import Scenario
 from sim.sensors import SensorNoise, Sensors

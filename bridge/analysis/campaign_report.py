@@ -1,4 +1,4 @@
-"""report.md and figures of a campaign, from its table (bridge.campaign).
+"""report.md and figures of a campaign, from its table (bridge.analysis.campaign).
 
 Success (per controller): the run finished, did not diverge, and its path error fell
 below 0.1 m and stayed there (the summary's convergence time exists). Figures need
@@ -174,7 +174,7 @@ def _trajectories(plt, records, spec, path, n=4):
     from sim import config as config_mod
     from sim.runner import Mode, controller_summary, run
 
-    BATCH = ("adaptive", "oracle", "fixed")  # bridge.campaign.BATCH_CONTROLLERS (no cycle)
+    BATCH = ("adaptive", "oracle", "fixed")  # bridge.analysis.campaign.BATCH_CONTROLLERS (no cycle)
 
     worst = worst_per_controller(records)[:n]
     if not worst:

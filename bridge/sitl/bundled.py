@@ -167,7 +167,7 @@ def _run(config, config_path, T, encoder, velocity_source, position_source, time
     tlog = tlog_path or str(tmp / "run.tlog")
     Path(tlog).unlink(missing_ok=True)  # a SITL run's log is its own, like its CSV
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parent.parent)
+    root = str(Path(__file__).resolve().parents[2])  # the folder holding bridge/
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     plant_cmd = [*_cli(), "plant", config_path, "--listen", "udpin:127.0.0.1:0",
                  "--time", time_mode, "--speedup", str(speedup), "--duration", str(T),

@@ -325,10 +325,9 @@ def run_excitation(config: Config, *, ardupilot_dir, tlog_path: str | Path,
                    log=lambda line: print(line, file=sys.stderr, flush=True)) -> None:
     """Start the firmware (still water), arm it in MANUAL, play the excitation ``plan``
     (default :func:`schedule`) in vehicle time, and record both directions in a tlog."""
+    from bridge.sitl.firmware import firmware_for
     from sim.wire.mav import mavlink, mavutil
     from sim.wire.tlog import TlogWriter
-
-    from .ardupilot_sitl import firmware_for
 
     plan = schedule() if plan is None else plan
     total = sum(d for d, _ in plan)
@@ -518,9 +517,8 @@ def _floats(text: str, what: str, n: int | None = None) -> tuple[float, ...]:
 
 def command(args) -> int:
     """The ``calibrate`` subcommand. CalibrationError and ConfigError become exit 2."""
+    from bridge.sitl.firmware import AutopilotSection, FirmwareError, default_dir
     from sim import config as config_mod
-
-    from .ardupilot_sitl import AutopilotSection, FirmwareError, default_dir
 
     cfg = config_mod.load(args.config, overrides=args.set)
     inertia = inertia_of(cfg)

@@ -1,11 +1,11 @@
 """The bridge's control step: measurement → controller → saturate → setpoint.
 
-:class:`ControlStep` is the part of :class:`bridge.core.BridgeCore` that runs the
+:class:`ControlStep` is the part of :class:`bridge.core.bridge.BridgeCore` that runs the
 controller (any :class:`controller.interface.Controller`): the lazy advance over the
 vehicle's time step, the measurement of the velocity source, divergence and recovery,
 saturation, the setpoint and the ground-station reports. Link supervision (heartbeat,
 streams, keep-alive, the stale failsafe, the status line) is in
-:mod:`bridge.link_supervision`; message intake in :mod:`bridge.core`.
+:mod:`bridge.core.supervision`; message intake in :mod:`bridge.core.bridge`.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ def feedback_quantise(n: Vec3, residual: Vec3, q: float) -> tuple[Vec3, Vec3]:
 
 
 class ControlStep:
-    """Mixin of :class:`bridge.core.BridgeCore` (its attributes are the core's)."""
+    """Mixin of :class:`bridge.core.bridge.BridgeCore` (its attributes are the core's)."""
 
     # ---- the control step -------------------------------------------------------------
     def _control_step(self, parts, now: float) -> list:

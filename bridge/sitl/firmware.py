@@ -53,7 +53,10 @@ def default_dir() -> Path:
     env = os.environ.get(ENV_VAR)
     if env:
         return Path(env)
-    return Path(__file__).resolve().parent.parent.parent / "shared" / "ardupilot-sitl"
+    beside_checkout = Path(__file__).resolve().parents[3] / "shared" / "ardupilot-sitl"
+    if beside_checkout.is_dir():  # a checkout: ../shared beside the project
+        return beside_checkout
+    return Path("..", "shared", "ardupilot-sitl").resolve()  # an installed package: from cwd
 
 
 def firmware_binary(ardupilot_dir: str | Path, autopilot: str) -> Path:
@@ -422,7 +425,7 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
     tlog = tlog_path or str(tmp / "run.tlog")
     Path(tlog).unlink(missing_ok=True)
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parent.parent)
+    root = str(Path(__file__).resolve().parents[2])  # the folder holding bridge/
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     if timeout_s is None:
         # bundled: lockstep with a Python plant, about 10x real time on an idle 2-core machine

@@ -2,7 +2,7 @@
 
 The log's packets are decoded by pymavlink exactly as on a live link (see
 :func:`sim.wire.tlog.read_tlog`; ``mavutil.mavlink_connection`` opens the same files, three
-times slower), and every message goes through the same :class:`bridge.core.BridgeCore`
+times slower), and every message goes through the same :class:`bridge.core.bridge.BridgeCore`
 as in flight, in recorded order, with the log's timestamps as the wall clock and the
 vehicle's timestamps for the controller's dt. What the core sends is collected instead
 of sent.
@@ -23,6 +23,15 @@ from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+from bridge.core.bridge import (
+    FROM_GCS,
+    WANTED,
+    BridgeCore,
+    BridgeSettings,
+    StepRecord,
+    VelocitySource,
+)
+from bridge.gcs import frontend as gcs
 from controller.interface import Estimates, named
 from controller.registry import build as build_controller
 from sim.config import Config
@@ -30,9 +39,6 @@ from sim.runner import columns, make_row
 from sim.wire import codecs
 from sim.wire.mav import mavlink
 from sim.wire.tlog import read_tlog
-
-from . import gcs
-from .core import FROM_GCS, WANTED, BridgeCore, BridgeSettings, StepRecord, VelocitySource
 
 
 @dataclass
@@ -119,7 +125,7 @@ class ReplayResult:
     notes: list[str] = field(default_factory=list)
     counters: object = None
     log_span_s: float = 0.0
-    #: the ground-station side replayed (bridge/gcs.py's log lines: missions, parameter
+    #: the ground-station side replayed (bridge/gcs/frontend.py's log lines: missions, parameter
     #: changes, commands, state changes), each with the vehicle time [s] of its step
     gcs_events: list[dict] = field(default_factory=list)
 
@@ -159,7 +165,7 @@ class Prescan:
 def prescan(path: str, settings: BridgeSettings, mission: bool = False) -> Prescan:
     """What the log holds for replay; stops reading as soon as everything is known
     (with ``mission``, also whether the bridge downloaded a mission)."""
-    from .core import PositionSource
+    from bridge.core.bridge import PositionSource
 
     vehicle = (settings.vehicle_system_id, settings.vehicle_component_id)
     bridge = (settings.system_id, settings.component_id)
@@ -213,19 +219,19 @@ def check_usable(path: str, p: Prescan, settings: BridgeSettings) -> None:
 
 
 #: what a ground station sends the bridge's component (from any sender, as the daemon
-#: takes them), replayed through bridge/gcs.py
+#: takes them), replayed through bridge/gcs/frontend.py
 GCS_TYPES = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
                        "COMMAND_LONG", "COMMAND_INT"})
-#: the vehicle's side of the mission protocol, replayed through bridge/gcs.py
+#: the vehicle's side of the mission protocol, replayed through bridge/gcs/frontend.py
 MISSION_TYPES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
                            "MISSION_ACK", "MISSION_CURRENT"})
 
 MAX_GCS_EVENTS = 1000  # kept in ReplayResult.gcs_events (memory bounded); the rest counted
 
 #: the messages replay decodes; the others are counted from their header and skipped:
-#: the daemon's (bridge/core.py) but the vehicle supervisor's identity and outputs, which
+#: the daemon's (bridge/core/bridge.py) but the vehicle supervisor's identity and outputs, which
 #: replay does not supervise, plus the bridge's own MISSION_REQUEST_LIST (where a download
-#: starts, bridge/gcs.py) and its setpoints, every encoder of the table
+#: starts, bridge/gcs/frontend.py) and its setpoints, every encoder of the table
 WANTED_IDS = frozenset((WANTED - {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                                    mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW})
                       | FROM_GCS | {mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST}
@@ -302,7 +308,7 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
     # while a mission is awaited and its setpoints are zero). A log without the
     # vehicle's heartbeat is controlled from its start.
     core.vehicle_seen = not pre.heartbeat
-    # as in flight (bridge/daemon.py): missions, parameters and commands through the GCS
+    # as in flight (bridge/daemon/loop.py): missions, parameters and commands through the GCS
     # front end, passive: each applied at the message, so the step, the live bridge did
     events: list[dict] = []
 

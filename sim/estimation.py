@@ -1,6 +1,6 @@
 """The observer velocity source: decoded telemetry → :class:`VelocityObserver` → ν̂_r.
 
-Sits between the :class:`bridge.core.TelemetryAssembler` and the controller. Every
+Sits between the :class:`bridge.core.bridge.TelemetryAssembler` and the controller. Every
 accepted sample is given to the observer with its vehicle timestamp (attitude: heading
 and yaw rate; a position fix: position and, if enabled, velocity over ground); a control
 step is due at each attitude sample once the observer has started, and the controller
@@ -8,7 +8,7 @@ then gets the observer's (η̂, ν̂_r) predicted to that instant. After the ste
 reports the wrench it sent (saturated), which drives the observer's model from then on.
 
 Used by the bridge, replay (the same :class:`BridgeCore`) and the in-process sampled
-simulation (``bridge.observed``), so all three run the same code.
+simulation (``sim.observed``), so all three run the same code.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ inside :func:`write_report`, so nothing else in the package needs it. The ``plot
 functions draw onto axes the caller owns and return the artists they made, keyed by
 name, so what a figure shows can be checked without reading pixels.
 
-Rows are dicts from column name to float or None (:func:`bridge.output.read_csv`,
+Rows are dicts from column name to float or None (:func:`sim.output.read_csv`,
 :attr:`sim.runner.RunResult.rows`); None and missing cells become gaps. Positions are
 NED: the horizontal axis is east (column ``y``), the vertical north (column ``x``).
 """
@@ -17,8 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from controller.paths import period
-
-from .output import atomic_write, read_csv
+from sim.output import atomic_write, read_csv
 
 PATH_SAMPLES = 1000
 PHI_PREFIX = "phi_hat_"
@@ -391,7 +390,7 @@ def write_report(*, rows: list[dict], columns: Sequence[str], out_dir: str | Pat
 
 def report_from_csv(csv_path: str | Path, out_dir: str | Path, *, config=None,
                     summary: dict | None = None) -> dict[str, Path]:
-    """:func:`write_report` on a run CSV written by :func:`bridge.output.write_csv`."""
+    """:func:`write_report` on a run CSV written by :func:`sim.output.write_csv`."""
     columns, rows = read_csv(csv_path)
     return write_report(rows=rows, columns=columns, out_dir=out_dir, summary=summary,
                         config=config, title=f"vesselguide run: {Path(csv_path).name}")

@@ -22,7 +22,7 @@ a glitch or a forger) clears the chain, so interleaved junk never re-anchors.
 The ``[bridge]`` keys are ``gate_max_speed_m_s``, ``gate_max_accel_m_s2``,
 ``gate_max_yaw_rate_deg_s``, ``gate_position_noise_m``, ``gate_velocity_noise_m_s``,
 ``gate_heading_noise_deg`` and ``gate_reanchor_samples``, read by
-:func:`bridge.settings.gate_settings`.
+:func:`bridge.core.settings.gate_settings`.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """The bridge's link supervision: heartbeat, stream requests, keep-alive, the stale
 failsafe, the water-velocity fallback and the status line.
 
-:class:`LinkSupervision` is the part of :class:`bridge.core.BridgeCore` driven by the
-wall clock (``tick``); it never runs the controller (:mod:`bridge.control_step`).
+:class:`LinkSupervision` is the part of :class:`bridge.core.bridge.BridgeCore` driven by the
+wall clock (``tick``); it never runs the controller (:mod:`bridge.core.control`).
 """
 
 from __future__ import annotations
@@ -10,11 +10,10 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+from bridge.core.sources import PositionSource, VelocitySource
+from sim.estimation import VelocityEstimator
 from sim.wire import codecs
 from sim.wire.mav import mavlink
-
-from .estimation import VelocityEstimator
-from .sources import PositionSource, VelocitySource
 
 STREAMS = {  # message id → name, for SET_MESSAGE_INTERVAL
     mavlink.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
@@ -25,7 +24,7 @@ STREAMS = {  # message id → name, for SET_MESSAGE_INTERVAL
 
 
 class LinkSupervision:
-    """Mixin of :class:`bridge.core.BridgeCore` (its attributes are the core's)."""
+    """Mixin of :class:`bridge.core.bridge.BridgeCore` (its attributes are the core's)."""
 
     def _supervise(self, msg, now: float) -> list:
         """The vehicle supervisor's view of the message; one zero setpoint when it takes

@@ -1,12 +1,12 @@
-"""The bridge daemon: a MAVLink link, :class:`bridge.core.BridgeCore`, a tlog, a state log.
+"""The bridge daemon: a MAVLink link, :class:`bridge.core.bridge.BridgeCore`, a tlog, a state log.
 
 One control thread: wait on the link's socket until the next tick is due (at most
-``TICK_S``), read and decode what arrived through :class:`bridge.link.Link` (at most
+``TICK_S``), read and decode what arrived through :class:`bridge.daemon.link.Link` (at most
 ``POLL_FRAMES`` datagrams and ``POLL_S`` seconds per round), hand the vehicle's
 messages to ``BridgeCore.handle``, then ``BridgeCore.tick``. The receive round yields
 to the tick by time and by count, so the failsafe, the heartbeat and the keep-alive run
 on schedule however fast input arrives. Files (tlog, state CSV, checkpoint) are written
-by :class:`bridge.writer.BackgroundWriter`'s thread. The tlog holds every packet sent
+by :class:`bridge.daemon.writer.BackgroundWriter`'s thread. The tlog holds every packet sent
 and every received packet that passed the id and signature checks; the rest is counted.
 """
 
@@ -20,19 +20,19 @@ import threading
 import time
 from collections.abc import Callable
 
+from bridge.core.bridge import FROM_GCS, WANTED, BridgeCore, BridgeSettings, StepRecord
+from bridge.core.settings import bridge_settings, robustness_settings  # noqa: F401  (their old home)
+from bridge.daemon import checkpoint
+from bridge.daemon.link import Link
+from bridge.daemon.writer import BackgroundWriter
+from bridge.gcs import frontend as gcs
 from controller.interface import Estimates
 from controller.registry import adaptive_fields
 from controller.registry import build as build_controller
 from sim.config import Config, ConfigError
+from sim.output import CsvStream
 from sim.wire import signing
 from sim.wire.tlog import TlogWriter
-
-from . import checkpoint, gcs
-from .core import FROM_GCS, WANTED, BridgeCore, BridgeSettings, StepRecord
-from .link import Link
-from .output import CsvStream
-from .settings import bridge_settings, robustness_settings  # noqa: F401  (their old home)
-from .writer import BackgroundWriter
 
 TICK_S = 0.02       # the longest wait between two ticks of the core
 POLL_FRAMES = 256   # datagrams (or stream chunks) read in one receive round …
@@ -66,8 +66,8 @@ def state_row(rec: StepRecord, unknown_names, controller=None) -> dict:
 
 
 def open_link(connect: str, settings: BridgeSettings) -> Link:
-    """The bridge's link (:mod:`bridge.link`); raises ValueError with one line on failure."""
-    from .urls import UrlError, parse
+    """The bridge's link (:mod:`bridge.daemon.link`); raises ValueError with one line on failure."""
+    from sim.wire.urls import UrlError, parse
 
     try:
         parse(connect)  # the accepted forms, checked before anything is opened

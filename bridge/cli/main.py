@@ -11,12 +11,11 @@ import math
 import sys
 from collections.abc import Sequence
 
+from bridge.cli.runs import UsageError, load_config, run_sim  # noqa: F401  (run_sim: the API)
+from bridge.replay.verdict import check_verdict
 from sim import config as config_mod
+from sim.output import human_summary, write_csv, write_json
 from sim.wire import codecs as codecs_mod
-
-from .output import human_summary, write_csv, write_json
-from .runs import UsageError, load_config, run_sim  # noqa: F401  (run_sim: the API)
-from .verdict import check_verdict
 
 EXIT_USAGE = 2
 
@@ -222,9 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "run, out/bench-quick.json with --quick")
     be.set_defaults(func=_cmd_bench)
 
-    from .campaign import add_parser as add_campaign_parser
+    from bridge.analysis.campaign import add_parser as add_campaign_parser
     add_campaign_parser(sub, _positive_int).set_defaults(func=_cmd_campaign)
-    from .calibrate import add_parser as add_calibrate_parser
+    from bridge.sitl.calibrate import add_parser as add_calibrate_parser
     add_calibrate_parser(sub).set_defaults(func=_cmd_calibrate)
     return p
 
@@ -240,7 +239,7 @@ def _positive_int(text: str) -> int:
 
 
 def _cmd_campaign(args) -> int:
-    from .campaign import SpecError, command
+    from bridge.analysis.campaign import SpecError, command
 
     try:
         return command(args)
@@ -249,7 +248,7 @@ def _cmd_campaign(args) -> int:
 
 
 def _cmd_calibrate(args) -> int:
-    from .calibrate import CalibrationError, command
+    from bridge.sitl.calibrate import CalibrationError, command
 
     try:
         return command(args)
@@ -272,8 +271,8 @@ ENCODERS = codecs_mod.ENCODER_NAMES
 
 def _bridge_settings(cfg, args):
     """[bridge] of the config with the command line's --encoder/--*-source on top."""
-    from .settings import bridge_settings
-    from .vehicle import SupervisorSettings
+    from bridge.core.autopilot import SupervisorSettings
+    from bridge.core.settings import bridge_settings
     vehicle = (SupervisorSettings(arm=args.arm, mode=args.mode)
                if getattr(args, "arm", False) or getattr(args, "mode", None) else None)
     try:
@@ -330,7 +329,7 @@ def _bridge_options(b) -> None:
 
 
 def _vehicle_options(b) -> None:
-    from .vehicle import MODE_NAMES
+    from bridge.core.autopilot import MODE_NAMES
     b.add_argument("--arm", action="store_true",
                    help="ArduPilot: arm the vehicle once at the start (for SITL and tests; by "
                         "default the bridge never arms and waits for the operator)")
@@ -420,7 +419,7 @@ def _stop_on_signals():
 
 def _check_url(text: str, option: str) -> None:
     """A connection URL in one of the accepted forms, before any link opens (exit 2)."""
-    from .urls import UrlError, parse
+    from sim.wire.urls import UrlError, parse
 
     try:
         parse(text, option)
@@ -429,7 +428,7 @@ def _check_url(text: str, option: str) -> None:
 
 
 def _cmd_bridge(args) -> int:
-    from .daemon import run_bridge
+    from bridge.daemon.loop import run_bridge
 
     _check_url(args.connect, "--connect")
     cfg = load_config(args.config, args.set, args.controller)
@@ -499,9 +498,8 @@ def _cmd_plant_json(args) -> int:
 
 
 def _cmd_sitl(args) -> int:
+    from bridge.sitl.bundled import SitlError, run_sitl
     from sim.metrics import summarize
-
-    from .sitl import SitlError, run_sitl
 
     _check_speedup(args)
     cfg = load_config(args.config, args.set, args.controller)
@@ -525,7 +523,7 @@ def _cmd_sitl(args) -> int:
         extra = {"vehicle_t0_ms": res.t0_ms, "speedup": args.speedup}
     else:
         extra = {}
-    # a firmware run (bridge/ardupilot_sitl.py) is not interruptible this way yet
+    # a firmware run (bridge/sitl/firmware.py) is not interruptible this way yet
     interrupted = getattr(res, "interrupted", False)
     if not res.rows:
         print("vesselguide sitl: " + ("interrupted before the first sample: nothing written"
@@ -558,9 +556,9 @@ def _cmd_sitl(args) -> int:
 
 
 def _firmware_sitl(cfg, args):
-    """`sitl --autopilot`: the run of bridge/ardupilot_sitl.py, or a UsageError."""
-    from .ardupilot_sitl import FirmwareError, default_dir, run_firmware_sitl
-    from .sitl import SitlError
+    """`sitl --autopilot`: the run of bridge/sitl/firmware.py, or a UsageError."""
+    from bridge.sitl.bundled import SitlError
+    from bridge.sitl.firmware import FirmwareError, default_dir, run_firmware_sitl
 
     try:
         return run_firmware_sitl(
@@ -616,7 +614,7 @@ def _cmd_sim(args) -> int:
 def _maybe_report(out_dir, rows, cols, summary, cfg, title) -> None:
     if not out_dir:
         return
-    from .report import PlotExtraMissing, write_report
+    from bridge.analysis.report import PlotExtraMissing, write_report
 
     skipped: dict[str, str] = {}
     try:
@@ -630,10 +628,9 @@ def _maybe_report(out_dir, rows, cols, summary, cfg, title) -> None:
 def _cmd_replay(args) -> int:
     import time
 
+    from bridge.replay.player import ReplayInputError, replay, tty_progress
+    from sim.output import CsvRowStream
     from sim.runner import columns
-
-    from .output import CsvRowStream
-    from .replay import ReplayInputError, replay, tty_progress
 
     cfg = load_config(args.config, args.set, args.controller)
     settings = _bridge_settings(cfg, args)
@@ -736,8 +733,8 @@ def _report_config(args, summary: dict | None, summary_path: str | None):
 def _cmd_report(args) -> int:
     from pathlib import Path
 
-    from .output import read_csv
-    from .report import PlotExtraMissing, write_report
+    from bridge.analysis.report import PlotExtraMissing, write_report
+    from sim.output import read_csv
 
     summary_path = args.summary
     guessed = False
@@ -755,8 +752,8 @@ def _cmd_report(args) -> int:
         cfg = _report_config(args, summary, summary_path)
         if cfg is None:
             raise UsageError("a tlog input needs --config to be replayed")
-        from .replay import ReplayInputError, replay
-        from .settings import bridge_settings
+        from bridge.core.settings import bridge_settings
+        from bridge.replay.player import ReplayInputError, replay
         try:
             res = replay(config=cfg, path=args.input, settings=bridge_settings(cfg))
         except FileNotFoundError:

@@ -21,8 +21,7 @@ import time
 from controller.adaptive import ControllerState
 from controller.interface import named
 from controller.observer import ObserverSnapshot
-
-from .output import write_json
+from sim.output import write_json
 
 VERSION = 2
 READABLE = (1, 2)

@@ -95,7 +95,7 @@ class ParamError(Exception):
 class ParamServer:
     """Parameter values, the protocol, and pending changes.
 
-    ``values`` start from the configuration (:func:`values_from` in bridge/gcs.py); a
+    ``values`` start from the configuration (:func:`values_from` in bridge/gcs/frontend.py); a
     parameter file, if given and present, overrides them (each value validated).
     """
 

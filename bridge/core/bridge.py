@@ -10,9 +10,9 @@ timestamps (``time_boot_ms``/``time_usec``), never with ``now``.
 Data path (architecture page): message → :func:`sim.wire.codecs.decode_telemetry` →
 :class:`TelemetryAssembler` (latest attitude, position and velocity on the vehicle
 clock; complete, fresh states) → the controller (any
-:class:`controller.interface.Controller`, :mod:`bridge.control_step`) → saturate →
+:class:`controller.interface.Controller`, :mod:`bridge.core.control`) → saturate →
 :func:`sim.wire.codecs.encode_setpoint`. Link supervision (heartbeat, stream requests,
-keep-alive, stale failsafe, status line) is :mod:`bridge.link_supervision`.
+keep-alive, stale failsafe, status line) is :mod:`bridge.core.supervision`.
 
 The sampled controller is advanced lazily: at the state of time t_k the core first
 integrates the controller from t_{k−1} to t_k with the measurement of t_{k−1} held
@@ -27,8 +27,15 @@ from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+from bridge.core.autopilot import SupervisorSettings, VehicleSupervisor
+from bridge.core.control import FLOAT32_MAX, ControlStep, StepRecord  # noqa: F401  (re-exported)
+from bridge.core.gate import GateSettings, PlausibilityGate
+from bridge.core.rates import StreamWatch
+from bridge.core.sources import PositionSource, VelocitySource
+from bridge.core.supervision import STREAMS, LinkSupervision
 from controller.interface import Estimates
 from controller.registry import wrap
+from sim.estimation import EstimatorSettings, VelocityEstimator
 from sim.wire import codecs
 from sim.wire.calibration import Calibration
 from sim.wire.codecs import (
@@ -43,14 +50,6 @@ from sim.wire.codecs import (
 )
 from sim.wire.mav import mavlink
 
-from .control_step import FLOAT32_MAX, ControlStep, StepRecord  # noqa: F401  (re-exported)
-from .estimation import EstimatorSettings, VelocityEstimator
-from .gate import GateSettings, PlausibilityGate
-from .link_supervision import STREAMS, LinkSupervision
-from .sources import PositionSource, VelocitySource
-from .streams import StreamWatch
-from .vehicle import SupervisorSettings, VehicleSupervisor
-
 Vec3 = tuple[float, float, float]
 
 
@@ -58,14 +57,14 @@ Vec3 = tuple[float, float, float]
 WANTED = {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
           mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
           mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_DEBUG_VECT,
-          # the vehicle supervisor's (bridge/vehicle.py): identity, GCS id, outputs, warnings
+          # the vehicle supervisor's (bridge/core/autopilot.py): identity, GCS id, outputs, warnings
           mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
           mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
-          # the vehicle's side of the mission protocol (bridge/gcs.py, sim/wire/mission.py)
+          # the vehicle's side of the mission protocol (bridge/gcs/frontend.py, sim/wire/mission.py)
           mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
           mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
           mavlink.MAVLINK_MSG_ID_MISSION_CURRENT}
-#: what a ground station sends the bridge's own component (bridge/gcs.py, bridge/params.py):
+#: what a ground station sends the bridge's own component (bridge/gcs/):
 #: decoded from any sender, rate-limited per sender, signature-checked when signing is on
 FROM_GCS = frozenset({
     mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
@@ -94,7 +93,7 @@ class BridgeSettings:
     reboot_confirm: int = 3            # … once this many messages agree on the new timeline
     future_jump_s: float = 1.0         # a sample this far ahead of the newest accepted one
     #                                    is held back until other streams confirm the jump
-    gate: GateSettings = field(default_factory=GateSettings)  # plausibility (bridge.gate)
+    gate: GateSettings = field(default_factory=GateSettings)  # plausibility (bridge.core.gate)
     divergence_path_error_m: float = 25.0   # path error beyond this: recovery (_recover)
     divergence_at_bound_s: float = 300.0    # vehicle time an estimate may sit at its bound
     #                                         before it is reset to its initial value
@@ -105,7 +104,7 @@ class BridgeSettings:
     limits: Limits = field(default_factory=Limits)
     observer: EstimatorSettings = field(default_factory=EstimatorSettings)  # [observer]
     rc: RcMapping = field(default_factory=RcMapping)
-    vehicle: SupervisorSettings = field(default_factory=SupervisorSettings)  # bridge/vehicle.py
+    vehicle: SupervisorSettings = field(default_factory=SupervisorSettings)  # core/autopilot.py
     calibration: Calibration | None = None  # [bridge.calibration]: τ → command; None: τ/tau_max
     #: carry each axis's rounding to the encoder's quantum into the next step (error
     #: feedback): the command averages to τ instead of holding a slow rounding error
@@ -117,7 +116,7 @@ class BridgeSettings:
         object.__setattr__(self, "position_source", PositionSource(self.position_source))
 
 
-#: vehicle messages the supervisor (bridge/vehicle.py) sees
+#: vehicle messages the supervisor (bridge/core/autopilot.py) sees
 SUPERVISED = frozenset({"HEARTBEAT", "AUTOPILOT_VERSION", "COMMAND_ACK", "PARAM_VALUE",
                         "SERVO_OUTPUT_RAW", "STATUSTEXT"})
 
@@ -146,7 +145,7 @@ class TelemetryAssembler:
     """The latest attitude, position and velocity, each on the vehicle's clock.
 
     Rejects duplicated and out-of-order samples, samples far ahead of the timeline, and
-    implausible ones (:class:`bridge.gate.PlausibilityGate`). A jump of the timeline is
+    implausible ones (:class:`bridge.core.gate.PlausibilityGate`). A jump of the timeline is
     adopted only on consistent evidence from more than one stream: each stream keeps its
     own list of pending samples (a clock that went back by more than
     ``reboot_backstep_s``, or ahead of the newest accepted time of any stream by more

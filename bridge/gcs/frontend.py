@@ -1,10 +1,10 @@
 """The bridge as a ground-station-visible component: parameters, commands, missions.
 
-:class:`GcsFrontEnd` wraps a :class:`bridge.core.BridgeCore` with the same interface
+:class:`GcsFrontEnd` wraps a :class:`bridge.core.bridge.BridgeCore` with the same interface
 (``handle(msg, now)``, ``tick(now)``, ``shutdown(now)``, everything else delegated), so
 the daemon needs one line to use it. Between two control steps it
 
-* answers the parameter protocol on the bridge's own component (:mod:`bridge.params`)
+* answers the parameter protocol on the bridge's own component (:mod:`bridge.gcs.params`)
   and applies accepted changes by rebuilding the controller with the new gains;
 * answers COMMAND_LONG/COMMAND_INT addressed to the bridge's component with COMMAND_ACK:
 
@@ -42,15 +42,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from bridge.gcs.params import ParamError, ParamServer
+from bridge.gcs.params import _f32 as param_f32
+from bridge.gcs.params import _name as param_name
 from controller.adaptive import AdaptivePathFollower
 from controller.paths import ConstantSpeed, nearest_gamma, period
 from sim.wire import codecs
 from sim.wire.mav import mavlink
 from sim.wire.mission import MissionDownload, MissionError, MissionPathOptions, mission_path
-
-from .params import ParamError, ParamServer
-from .params import _f32 as param_f32
-from .params import _name as param_name
 
 WAITING, STOPPED, RUNNING, HOLDING = 0, 1, 2, 3
 STATE_NAMES = {WAITING: "waiting for a mission", STOPPED: "stopped", RUNNING: "running",
@@ -118,7 +117,7 @@ class GcsFrontEnd:
                  mission_opts: MissionPathOptions | None = None,
                  mission_timeout_s: float = 1.5, passive: bool = False):
         d = self.__dict__
-        # passive (replay, bridge/replay.py): what it would send is dropped and tick() is
+        # passive (replay, bridge/replay/player.py): what it would send is dropped and tick() is
         # not called, so a mission is read as the log recorded it, from the vehicle's
         # MISSION_COUNT to this component on, and a download ends as the recorded bridge's
         # did (see recorded_output)
@@ -461,7 +460,7 @@ class GcsFrontEnd:
             return self._flush(self._filter(core.handle(msg, now)))
         if typ in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             # a ground station asking the bridge; the vehicle's PARAM_VALUE (e.g. its
-            # MAV_GCS_SYSID, asked by bridge/vehicle.py) goes on to the core
+            # MAV_GCS_SYSID, asked by bridge/core/autopilot.py) goes on to the core
             out = self.params.handle(msg)
             if self.passive and typ == "PARAM_SET" and out:
                 self.last_set = param_name(msg.param_id)

@@ -1,0 +1,9 @@
+"""What runs leave behind, read back.
+
+``bridge.analysis.report``
+    A run's figures (the paper's Fig. 2-5 and more) and its markdown page.
+``bridge.analysis.campaign``
+    Many variations of one scenario, in chunks, resumable.
+``bridge.analysis.campaign_report``
+    A campaign's report.md and figures, from its table.
+"""
