@@ -30,8 +30,12 @@ from .stats import Figure, Target, machine, now_iso, percentile, source_revision
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "configs" / "paper.toml"
 CIRCLE = ROOT / "configs" / "circle.toml"
-DEFAULT_OUT = ROOT / "benchmarks" / "results.json"  # a full run: the figures of the README
+DEFAULT_OUT = ROOT / "benchmarks" / "results.json"  # a full run: the figures of the docs
 QUICK_OUT = Path("out") / "bench-quick.json"  # a quick run: a check, never the tracked file
+#: A full run also rewrites the part of this page between the two markers (docs/results.md).
+PAGE = ROOT / "docs" / "results.md"
+PAGE_BEGIN = "<!-- vesselguide bench: begin (generated; edit benchmarks/suite.py) -->"
+PAGE_END = "<!-- vesselguide bench: end -->"
 
 #: Every figure the suite produces, in the order printed.
 FIGURES = (
@@ -314,6 +318,46 @@ def report(results: dict) -> str:
                         quality_table(results, "circle")])
 
 
+def page_section(results: dict) -> str:
+    """The generated part of docs/results.md: every figure of the run, with how to redo it."""
+    m = results["machine"]
+    load = m["loadavg_1_5_15_start"]
+    idle = "idle" if load[0] < 0.5 else f"**not idle** (load {load[0]:.1f})"
+    src = results.get("source") or {}
+    rev = f"commit {(src.get('commit') or 'unknown')[:10]}"
+    if src.get("modified"):
+        rev += f" with {len(src['modified'])} modified file(s)"
+    head = (f"Produced by `vesselguide bench` (the same as `python -m benchmarks`) on "
+            f"{results['date']}, source {rev}: {m['processor'] or m['platform']}, "
+            f"{m['cpu_count']} CPUs, Python {results['python']}, numpy {results['numpy']}; "
+            f"machine {idle} at the start (load average 1/5/15 min "
+            f"{' / '.join(f'{x:.2f}' for x in load)}), "
+            f"{' / '.join(f'{x:.2f}' for x in m['loadavg_1_5_15_end'])} at the end. "
+            "The raw figures, every repeat, are in `benchmarks/results.json`; "
+            "`benchmarks/README.md` says how each is measured.")
+    return "\n\n".join([
+        head, "### Speed and memory", speed_table(results), report(results).split("\n\n")[2],
+        "### Control quality: every controller on the same runs",
+        quality_table(results, "paper"), quality_table(results, "circle")])
+
+
+def write_page(results: dict, page: Path = PAGE) -> bool:
+    """Replace the generated section of ``page``; False (and nothing written) if the page or
+    its markers are missing."""
+    try:
+        text = page.read_text(encoding="utf-8")
+    except OSError:
+        return False
+    a, b = text.find(PAGE_BEGIN), text.find(PAGE_END)
+    if a < 0 or b < a:
+        return False
+    new = text[:a + len(PAGE_BEGIN)] + "\n\n" + page_section(results) + "\n\n" + text[b:]
+    tmp = page.with_suffix(page.suffix + ".tmp")
+    tmp.write_text(new, encoding="utf-8")
+    tmp.replace(page)
+    return True
+
+
 def default_out(quick: bool) -> Path:
     """Where results go without --out: the tracked file for a full run only."""
     return QUICK_OUT if quick else DEFAULT_OUT
@@ -332,4 +376,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     results = run(quick=args.quick, out=args.out)
     print(report(results))
     print(f"\nwrote {args.out}")
+    if not args.quick and Path(args.out).resolve() == DEFAULT_OUT.resolve():
+        if write_page(results):
+            print(f"updated the generated section of {PAGE.relative_to(ROOT)}")
+        else:
+            print(f"not updated: {PAGE.relative_to(ROOT)} (missing, or without its markers)")
     return 0

@@ -143,3 +143,28 @@ def test_a_quick_run_never_overwrites_the_tracked_results():
     assert default_out(quick=False) == DEFAULT_OUT == ROOT / "benchmarks" / "results.json"
     quick = default_out(quick=True)
     assert not quick.is_absolute() and quick.parts[0] == "out"
+
+
+@pytest.mark.slow
+def test_the_results_page_section_is_rewritten_between_its_markers_only(quick, tmp_path):
+    from benchmarks.suite import PAGE_BEGIN, PAGE_END, page_section, write_page
+    results, _ = quick
+    page = tmp_path / "results.md"
+    page.write_text(f"# Results\n\nhand-written before\n\n{PAGE_BEGIN}\nold figures\n{PAGE_END}\n"
+                    "\nhand-written after\n")
+    assert write_page(results, page)
+    text = page.read_text()
+    assert "old figures" not in text
+    assert text.startswith("# Results\n\nhand-written before\n\n" + PAGE_BEGIN)
+    assert text.endswith(PAGE_END + "\n\nhand-written after\n")
+    section = page_section(results)
+    assert section in text
+    for key in FIGURES:  # every figure's label, and the run's date and machine
+        assert results["figures"][key]["label"] in section, key
+    assert results["date"] in section and "load average" in section
+    again = page.read_text()
+    assert write_page(results, page) and page.read_text() == again  # idempotent
+    bare = tmp_path / "bare.md"
+    bare.write_text("no markers here\n")
+    assert not write_page(results, bare) and bare.read_text() == "no markers here\n"
+    assert not write_page(results, tmp_path / "missing.md")
