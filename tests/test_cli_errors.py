@@ -154,3 +154,14 @@ def test_help_texts_say_which_duration_is_which_and_the_time_default(capsys, mon
     assert "WALL-CLOCK" in bridge and "pyserial" in bridge
     for cmd in ("sim", "plant"):
         assert "SIMULATED seconds" in help_of(cmd)
+
+
+def test_every_subcommand_has_a_handler_in_the_help_s_order():
+    from bridge.cli.main import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert list(sub.choices) == ["sim", "bridge", "plant", "sitl", "replay", "report", "bench",
+                                 "campaign", "calibrate"]
+    for name, parser in sub.choices.items():
+        func = parser.get_default("func")
+        assert callable(func) and func.__module__.startswith("bridge.cli."), name

@@ -1,7 +1,7 @@
 """Runs behind the command line: config loading with ``--controller``, and ``sim``.
 
-Kept out of :mod:`bridge.cli.main` (argument parsing only) so that other tools can call
-:func:`run_sim` and :func:`load_config` without the parser.
+Kept out of the parsers (:mod:`bridge.cli.main` and the ``*_cmds`` modules) so that other
+tools can call :func:`run_sim` and :func:`load_config` without the parser.
 """
 
 from __future__ import annotations

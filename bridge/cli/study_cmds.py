@@ -1,0 +1,58 @@
+"""The measuring commands: ``bench`` (``python -m benchmarks`` in a child process),
+``campaign`` (:mod:`bridge.analysis.campaign`) and ``calibrate``
+(:mod:`bridge.sitl.calibrate`); the last two define their own options, added here.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from bridge.cli.options import positive_int
+from bridge.cli.runs import UsageError
+from sim import config as config_mod
+
+
+def add_parsers(sub) -> None:
+    """Add ``bench``, ``campaign`` and ``calibrate`` to the CLI's subparsers."""
+    be = sub.add_parser(
+        "bench", help="speed and control-quality benchmarks (python -m benchmarks)",
+        description="Speed of the controller, the simulation, SITL, the bridge and replay, and "
+                    "control quality against baselines; prints tables and writes a JSON file.",
+    )
+    be.add_argument("--quick", action="store_true", help="small sizes, well under a minute")
+    be.add_argument("--out", metavar="JSON",
+                    help="default: benchmarks/results.json (the README's figures) for a full "
+                         "run, out/bench-quick.json with --quick")
+    be.set_defaults(func=_cmd_bench)
+
+    from bridge.analysis.campaign import add_parser as add_campaign_parser
+    add_campaign_parser(sub, positive_int).set_defaults(func=_cmd_campaign)
+    from bridge.sitl.calibrate import add_parser as add_calibrate_parser
+    add_calibrate_parser(sub).set_defaults(func=_cmd_calibrate)
+
+
+def _cmd_campaign(args) -> int:
+    from bridge.analysis.campaign import SpecError, command
+
+    try:
+        return command(args)
+    except SpecError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _cmd_calibrate(args) -> int:
+    from bridge.sitl.calibrate import CalibrationError, command
+
+    try:
+        return command(args)
+    except (CalibrationError, config_mod.ConfigError) as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _cmd_bench(args) -> int:
+    # A child process, not an import: benchmarks sit on top of bridge and sim and import
+    # them, so nothing in the package imports benchmarks (tests/test_layers.py).
+    import subprocess
+
+    argv = (["--quick"] if args.quick else []) + (["--out", args.out] if args.out else [])
+    return subprocess.call([sys.executable, "-m", "benchmarks", *argv])
