@@ -39,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``vesselguide`` with ``argv`` (default: ``sys.argv[1:]``); return the exit
+    status (0, 1 a run failed, 2 bad usage: one line on stderr; 130 on Ctrl-C)."""
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

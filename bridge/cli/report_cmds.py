@@ -28,6 +28,11 @@ def add_parser(sub) -> None:
 
 
 def maybe_report(out_dir, rows, cols, summary, cfg, title) -> None:
+    """The ``--report DIR`` of sim, sitl and replay: figures and report.md of a run.
+
+    Parameters: ``out_dir`` (None: nothing to do), the run's ``rows`` and ``cols``, its
+    ``summary`` and config ``cfg``, the page's ``title``. Raises UsageError without the
+    plot extra."""
     if not out_dir:
         return
     from bridge.analysis.report import PlotExtraMissing, write_report
@@ -155,6 +160,7 @@ def _same_run(summary: dict, rows: list[dict]) -> bool:
 
 
 def say_report(paths, skipped, who: str) -> None:
+    """Say what a report wrote (``paths``) and which figures it skipped and why."""
     for name, why in skipped.items():
         print(f"{who}: {name}.png not drawn: {why}", file=sys.stderr)
     print(f"wrote {len(paths) - 1} figures ({paths['report'].parent}/*.png) and "
