@@ -14,8 +14,8 @@ from mavwire import Wire
 from procs import Proc
 from tlogtools import header, packets, write
 
-from bridge.gcs import params as P
 from bridge.core.bridge import BridgeCore, BridgeSettings
+from bridge.gcs import params as P
 from bridge.gcs.frontend import WAITING, GcsFrontEnd, GcsSettings
 from sim.wire import geodesy
 from sim.wire.mav import mavlink
