@@ -24,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 #: Summary keys that measure the machine, not the run.
 WALL_KEYS = ("wall", "elapsed", "steps_per_s", "speed", "rate", "version", "path", "file",
-             "started", "host", "pid", "dir", "log", "per_s")
+             "started", "host", "pid", "dir", "log", "per_s", "span")
 
 
 CAMPAIGN = """
