@@ -1,6 +1,11 @@
 """Run outputs shared by ``sim``, ``sitl`` and ``replay``: the CSV, the summary, the console text.
 
-Files are written to a temporary name and renamed, so a reader never sees half a file.
+Files are written to a temporary name and renamed, so a reader never sees half a file:
+:class:`AtomicFile` (and :func:`atomic_write`, its one-call form) is the one way the
+project writes a file atomically: run outputs here, the bridge's checkpoint and
+parameter file, a campaign's manifest, chunks and table. :func:`read_csv` is the one
+reader of the numeric CSVs the project writes (run CSVs, the plant's truth, the
+bridge's state CSV).
 """
 
 from __future__ import annotations
@@ -9,24 +14,67 @@ import csv
 import json
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
+from typing import IO, NamedTuple
 
 
-def atomic_write(path: str | os.PathLike, write) -> None:
-    path = Path(path)
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w", newline="", encoding="utf-8") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+class AtomicFile:
+    """A file written under a temporary name beside ``path`` (``.NAME.tmpPID``) and renamed
+    onto it by :meth:`commit` (after flush and fsync), or removed by :meth:`abort`: a
+    reader sees the old file or the new one, never half of one. As a context manager it
+    commits on success and aborts on an exception.
+
+    Parameters: ``path`` the file to replace (its folder is created if missing);
+    ``binary`` open the temporary file in binary mode (else UTF-8 text, ``newline=""``).
+    """
+
+    def __init__(self, path: str | os.PathLike, *, binary: bool = False):
+        self.path = Path(path)
+        if self.path.parent and not self.path.parent.exists():
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = self.path.with_name(f".{self.path.name}.tmp{os.getpid()}")
+        self.fh: IO = (open(self.tmp, "wb") if binary  # noqa: SIM115
+                       else open(self.tmp, "w", newline="", encoding="utf-8"))  # noqa: SIM115
+
+    def commit(self) -> None:
+        """Flush, fsync, close and rename onto ``path``."""
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
+        self.fh.close()
+        os.replace(self.tmp, self.path)
+
+    def abort(self) -> None:
+        """Close and remove the temporary file; ``path`` is left as it was."""
+        if not self.fh.closed:
+            self.fh.close()
+        self.tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> IO:
+        return self.fh
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            try:
+                self.commit()
+            finally:
+                self.abort()  # a commit that failed leaves no temporary file
+        else:
+            self.abort()
+
+
+def atomic_write(path: str | os.PathLike, content: str | bytes | Callable[[IO], None], *,
+                 binary: bool = False) -> None:
+    """Write ``path`` atomically (:class:`AtomicFile`).
+
+    Parameters: ``content`` the text or bytes to write, or a function that writes to the
+    open file; ``binary`` open it in binary mode (implied by bytes content).
+    """
+    with AtomicFile(path, binary=binary or isinstance(content, bytes)) as fh:
+        if callable(content):
+            content(fh)
+        else:
+            fh.write(content)
 
 
 def _fmt(v) -> str:
@@ -47,14 +95,35 @@ def write_csv(path: str | os.PathLike, columns: Sequence[str], rows: Iterable[di
     atomic_write(path, write)
 
 
-def read_csv(path: str | os.PathLike) -> tuple[list[str], list[dict]]:
-    """Read a run CSV back: floats, None for empty cells."""
+class Table(NamedTuple):
+    """A numeric CSV read back: its header and one dict per row."""
+
+    columns: list[str]
+    rows: list[dict]
+
+
+def read_csv(path: str | os.PathLike, *, omit_empty: bool = False,
+             skip_partial: bool = False) -> Table:
+    """Read a numeric CSV back (a run CSV, the plant's truth, the bridge's state CSV).
+
+    Parameters: ``omit_empty`` leave empty cells out of their row's dict (else they are
+    None); ``skip_partial`` leave out rows with fewer or more cells than the header (a
+    child killed mid-write; a blank line is such a row), else such a row raises ValueError.
+
+    Returns: ``Table(columns, rows)``, the cells as floats. Raises ValueError (a cell that
+    is not a number, a partial row) and StopIteration (an empty file).
+    """
     with open(path, newline="", encoding="utf-8") as fh:
         rd = csv.reader(fh)
         cols = next(rd)
-        rows = [{c: (float(v) if v != "" else None) for c, v in zip(cols, rec, strict=True)}
-                for rec in rd]
-    return cols, rows
+        rows = []
+        for rec in rd:
+            if skip_partial and len(rec) != len(cols):
+                continue
+            pairs = zip(cols, rec, strict=True)
+            rows.append({c: float(v) for c, v in pairs if v != ""} if omit_empty else
+                        {c: (float(v) if v != "" else None) for c, v in pairs})
+    return Table(cols, rows)
 
 
 def _json_safe(obj):
@@ -156,12 +225,9 @@ class CsvRowStream:
     the rows); :meth:`abort` removes the temporary file."""
 
     def __init__(self, path: str | os.PathLike, columns: Sequence[str]):
-        self.path = Path(path)
-        if self.path.parent and not self.path.parent.exists():
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = self.path.with_name(f".{self.path.name}.tmp{os.getpid()}")
-        self._fh = open(self.tmp, "w", newline="", encoding="utf-8")  # noqa: SIM115
-        self._w = csv.writer(self._fh, lineterminator="\n")
+        self._file = AtomicFile(path)
+        self.path, self.tmp = self._file.path, self._file.tmp
+        self._w = csv.writer(self._file.fh, lineterminator="\n")
         self.columns = tuple(columns)
         self._w.writerow(self.columns)
 
@@ -169,12 +235,7 @@ class CsvRowStream:
         self._w.writerow([_fmt(row.get(c)) for c in self.columns])
 
     def close(self) -> None:
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
-        self._fh.close()
-        os.replace(self.tmp, self.path)
+        self._file.commit()
 
     def abort(self) -> None:
-        if not self._fh.closed:
-            self._fh.close()
-        self.tmp.unlink(missing_ok=True)
+        self._file.abort()

@@ -61,6 +61,7 @@ import numpy as np
 
 from controller.registry import names as registry_names
 from sim import config as config_mod
+from sim.output import atomic_write
 
 #: Controllers a campaign can compare; engine "batch" runs through sim.batch (the
 #: adaptive law, with adaptation off and the estimates set by --set overrides for oracle
@@ -489,15 +490,6 @@ def chunk_tasks(spec: Spec) -> list[dict]:
     return out
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 class Progress:
     """tqdm when installed (runs, rate, time left on stderr), else plain lines."""
 
@@ -577,7 +569,7 @@ def run_campaign(spec: Spec, out_dir: str | os.PathLike, *, workers: int | None 
             raise SpecError(f"{out}: holds another campaign (spec digest {old.get('digest')}, "
                             f"this one {spec.digest}); use another --out")
     else:
-        _atomic_write(man_path, json.dumps(manifest, indent=2) + "\n")
+        atomic_write(man_path, json.dumps(manifest, indent=2) + "\n")
     tasks = chunk_tasks(spec)
     todo = [t for t in tasks if not (chunks_dir / f"chunk-{t['index']:06d}.json").exists()]
     skipped = len(tasks) - len(todo)
@@ -588,7 +580,7 @@ def run_campaign(spec: Spec, out_dir: str | os.PathLike, *, workers: int | None 
 
     def store(task, records):
         path = chunks_dir / f"chunk-{task['index']:06d}.json"
-        _atomic_write(path, json.dumps({"digest": spec.digest, "records": records}) + "\n")
+        atomic_write(path, json.dumps({"digest": spec.digest, "records": records}) + "\n")
         bar.update(len(records))
 
     try:
@@ -723,9 +715,7 @@ def write_table(records: list[dict], out: Path) -> Path:
     if pa is not None:
         table = pa.Table.from_pylist([{c: rec.get(c) for c in cols} for rec in records])
         path = out / "runs.parquet"
-        tmp = out / ".runs.parquet.tmp"
-        pq.write_table(table, tmp)
-        os.replace(tmp, path)
+        atomic_write(path, lambda fh: pq.write_table(table, fh), binary=True)
         return path
     import csv
     import io
@@ -737,7 +727,7 @@ def write_table(records: list[dict], out: Path) -> Path:
         w.writerow(["" if rec.get(c) is None else
                     (repr(rec[c]) if isinstance(rec[c], float) else rec[c]) for c in cols])
     path = out / "runs.csv"
-    _atomic_write(path, buf.getvalue())
+    atomic_write(path, buf.getvalue())
     return path
 
 

@@ -185,16 +185,10 @@ class ParamServer:
 
 def save_file(path: str, values: dict[str, float]) -> None:
     """``NAME = value`` lines, written atomically."""
-    import os
+    from sim.output import atomic_write
 
-    tmp = f"{path}.tmp"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write("# vesselguide bridge parameters (written on every accepted PARAM_SET)\n")
-        for d in DEFS:
-            fh.write(f"{d.name} = {values[d.name]!r}\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    atomic_write(path, "# vesselguide bridge parameters (written on every accepted PARAM_SET)\n"
+                 + "".join(f"{d.name} = {values[d.name]!r}\n" for d in DEFS))
 
 
 def load_file(path: str) -> dict[str, float]:

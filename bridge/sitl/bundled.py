@@ -5,7 +5,9 @@ The plant listens on ``udpin:127.0.0.1:0`` (the OS picks a free port) and prints
 plant has simulated the duration it exits; the bridge is stopped with SIGTERM (it
 sends zero thrust, closes its logs and exits 0). The run's rows are then built from
 the plant's truth (its truth CSV) and the bridge's controller state (its state CSV),
-matched on the vehicle clock, in the same format as ``vesselguide sim``.
+matched on the vehicle clock, in the same format as ``vesselguide sim``
+(``bridge.sitl.truth``). :class:`SitlRun` is what the run is asked for; it builds the two
+children's command lines (``bridge.sitl.children`` starts and stops them).
 
 While it runs, the bridge's status lines (its stderr, in the work folder) are read as
 they come and shown as progress lines (simulated time, path error, current estimate).
@@ -17,8 +19,6 @@ returned with ``interrupted`` set. The temporary folder is removed in every case
 
 from __future__ import annotations
 
-import csv
-import os
 import re
 import selectors
 import shutil
@@ -29,12 +29,14 @@ import tempfile
 import threading
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
-from controller.interface import named
-from controller.registry import build as build_controller
+from bridge.sitl.children import Tail, child_env, cli, kill_child, last_line, read_back, stop_child
+from bridge.sitl.truth import merge, on_truth_grid
 from sim.config import Config
-from sim.runner import columns, make_row, measurement_of
+from sim.output import read_csv
+from sim.runner import columns
 
 
 class SitlError(Exception):
@@ -52,10 +54,6 @@ class SitlResult:
     bridge_stderr: str
     steps: int
     interrupted: bool = False  # stopped by ``stop`` before the duration was simulated
-
-
-def _cli() -> list[str]:
-    return [sys.executable, "-m", "bridge.cli"]
 
 
 class _Interrupted(Exception):
@@ -102,31 +100,56 @@ def progress_line(status: str, duration_s: float) -> str | None:
             f"{float(m['err']):.3f} m, current estimate ({m['vc']}) m/s N,E")
 
 
-class _Tail:
-    """New complete lines of a file another process appends to."""
+@dataclass(frozen=True)
+class SitlRun:
+    """What a bundled SITL run is asked for (the arguments of :func:`run_sitl` that shape
+    the children's command lines and the run's length)."""
 
-    def __init__(self, path: Path):
-        self._fh = open(path, encoding="utf-8", errors="replace")  # noqa: SIM115
-        self._part = ""
+    config: Config
+    config_path: str
+    duration_s: float
+    encoder: str | None = None
+    velocity_source: str | None = None
+    position_source: str | None = None
+    time_mode: str = "lockstep"
+    speedup: float = 1.0
+    signing_key: str | None = None
+    overrides: tuple[str, ...] = ()
+    extra_plant_args: tuple[str, ...] = ()
+    extra_bridge_args: tuple[str, ...] = ()
+    sample_period_s: float | None = None
 
-    def lines(self) -> list[str]:
-        text = self._part + self._fh.read()
-        *done, self._part = text.split("\n")
-        return done
+    @property
+    def realtime(self) -> bool:
+        return self.time_mode == "realtime"
 
-    def close(self) -> None:
-        self._fh.close()
+    def default_timeout_s(self) -> float:
+        return 60.0 + (self.duration_s / self.speedup if self.realtime else self.duration_s)
 
+    def _shared_args(self) -> list[str]:
+        """What both children are given: the signing key and the ``--set`` overrides."""
+        signing = ["--signing-key", self.signing_key] if self.signing_key else []
+        return [*signing, *(a for item in self.overrides for a in ("--set", item))]
 
-def _stop_child(proc: subprocess.Popen | None, sig: int, wait_s: float) -> None:
-    if proc is None or proc.poll() is not None:
-        return
-    proc.send_signal(sig)
-    try:
-        proc.wait(timeout=wait_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+    def plant_command(self, truth_csv: Path) -> list[str]:
+        """``vesselguide plant``, listening on a port the OS picks (``--speedup`` paces
+        realtime only)."""
+        pace = ["--speedup", str(self.speedup)] if self.realtime else []
+        return [*cli("plant"), self.config_path, "--listen", "udpin:127.0.0.1:0",
+                "--time", self.time_mode, *pace, "--duration", str(self.duration_s),
+                "--truth", str(truth_csv), *self.extra_plant_args, *self._shared_args()]
+
+    def bridge_command(self, plant_addr: str, tlog: str, state_csv: Path) -> list[str]:
+        """``vesselguide bridge``, connected to the plant's address."""
+        sources = [*(["--encoder", self.encoder] if self.encoder else []),
+                   *(["--velocity-source", self.velocity_source] if self.velocity_source
+                     else []),
+                   *(["--position-source", self.position_source] if self.position_source
+                     else [])]
+        return [*cli("bridge"), "--connect", f"udpout:{plant_addr}", self.config_path,
+                "--log", tlog, "--state-csv", str(state_csv), *sources,
+                "--controller", self.config.scenario.controller_type,
+                *self.extra_bridge_args, *self._shared_args()]
 
 
 def run_sitl(*, config: Config, config_path: str, duration_s: float | None = None,
@@ -141,172 +164,127 @@ def run_sitl(*, config: Config, config_path: str, duration_s: float | None = Non
              progress=None, stop: threading.Event | None = None) -> SitlResult:
     """Run plant and bridge to the end of the simulated duration, or until ``stop`` is set.
 
-    ``progress`` (default: ``log``) gets a line for each of the bridge's status lines.
+    Parameters: as ``vesselguide sitl``'s options (``duration_s`` None: the scenario's);
+    ``work_dir`` keep the children's files there (None: a temporary folder, removed);
+    ``timeout_s`` for the whole run (None: 60 s more than it should take); ``log`` gets the
+    run's own lines, ``progress`` (default: ``log``) a line for each of the bridge's status
+    lines; ``stop`` set it to end the run early (``interrupted`` in the result).
+
+    Returns: :class:`SitlResult`. Raises SitlError (a run that could not be completed).
     """
-    sc = config.scenario
-    T = sc.duration_s if duration_s is None else duration_s
-    progress = log if progress is None else progress
-    stop = stop if stop is not None else threading.Event()
-    tmp = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="vesselguide-sitl-"))
+    run = SitlRun(config=config, config_path=config_path,
+                  duration_s=config.scenario.duration_s if duration_s is None else duration_s,
+                  encoder=encoder, velocity_source=velocity_source,
+                  position_source=position_source, time_mode=time_mode, speedup=speedup,
+                  signing_key=signing_key, overrides=overrides,
+                  extra_plant_args=extra_plant_args, extra_bridge_args=extra_bridge_args,
+                  sample_period_s=sample_period_s)
+    work = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="vesselguide-sitl-"))
     try:
-        return _run(config, config_path, T, encoder, velocity_source, position_source,
-                    time_mode, speedup, tlog_path, signing_key, overrides, extra_plant_args,
-                    extra_bridge_args, tmp, sample_period_s, timeout_s, log, progress, stop)
+        return _run(run, work=work, tlog_path=tlog_path,
+                    timeout_s=run.default_timeout_s() if timeout_s is None else timeout_s,
+                    log=log, progress=log if progress is None else progress,
+                    stop=stop if stop is not None else threading.Event())
     finally:
-        if not work_dir:  # a --log path given by the user lies outside tmp and is kept
-            shutil.rmtree(tmp, ignore_errors=True)
+        if not work_dir:  # a --log path given by the user lies outside work and is kept
+            shutil.rmtree(work, ignore_errors=True)
 
 
-def _run(config, config_path, T, encoder, velocity_source, position_source, time_mode,
-         speedup, tlog_path, signing_key, overrides, extra_plant_args, extra_bridge_args,
-         tmp: Path, sample_period_s, timeout_s, log, progress,
-         stop: threading.Event) -> SitlResult:
-    sc = config.scenario
-    tmp.mkdir(parents=True, exist_ok=True)
-    truth_csv, state_csv = tmp / "truth.csv", tmp / "states.csv"
-    tlog = tlog_path or str(tmp / "run.tlog")
+class _Children:
+    """The plant and the bridge of a run, with their stderr files in the work folder."""
+
+    def __init__(self, work: Path):
+        self.plant: subprocess.Popen | None = None
+        self.bridge: subprocess.Popen | None = None
+        self.tail: Tail | None = None
+        self.bridge_err_path = work / "bridge.stderr"
+        self.plant_err = open(work / "plant.stderr", "w+")  # noqa: SIM115
+        self.bridge_err = open(self.bridge_err_path, "w+")  # noqa: SIM115
+
+    def start(self, cmd: list[str], stderr, **kw) -> subprocess.Popen:
+        # own process group: a terminal's Ctrl-C reaches sitl only, which stops them in order
+        return subprocess.Popen(cmd, stderr=stderr, text=True, env=child_env(),
+                                stdin=subprocess.DEVNULL, process_group=0, **kw)
+
+    def close(self) -> tuple[str, str]:
+        """Kill what still runs, close the pipes; (plant's stderr, bridge's stderr)."""
+        kill_child(self.plant)
+        kill_child(self.bridge)
+        if self.plant is not None and self.plant.stdout:
+            self.plant.stdout.close()
+        if self.tail is not None:
+            self.tail.close()
+        errs = read_back(self.plant_err), read_back(self.bridge_err)
+        self.plant_err.close()
+        self.bridge_err.close()
+        return errs
+
+
+def _run(run: SitlRun, *, work: Path, tlog_path: str | None, timeout_s: float, log,
+         progress, stop: threading.Event) -> SitlResult:
+    work.mkdir(parents=True, exist_ok=True)
+    truth_csv, state_csv = work / "truth.csv", work / "states.csv"
+    tlog = tlog_path or str(work / "run.tlog")
     Path(tlog).unlink(missing_ok=True)  # a SITL run's log is its own, like its CSV
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[2])  # the folder holding bridge/
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    plant_cmd = [*_cli(), "plant", config_path, "--listen", "udpin:127.0.0.1:0",
-                 "--time", time_mode, "--speedup", str(speedup), "--duration", str(T),
-                 "--truth", str(truth_csv), *extra_plant_args]
-    bridge_cmd = [*_cli(), "bridge", config_path, "--log", tlog, "--state-csv", str(state_csv),
-                  *(["--encoder", encoder] if encoder else []),
-                  *(["--velocity-source", velocity_source] if velocity_source else []),
-                  *(["--position-source", position_source] if position_source else []),
-                  "--controller", sc.controller_type, *extra_bridge_args]
-    if signing_key:
-        plant_cmd += ["--signing-key", signing_key]
-        bridge_cmd += ["--signing-key", signing_key]
-    for item in overrides:
-        plant_cmd += ["--set", item]
-        bridge_cmd += ["--set", item]
-    if time_mode != "realtime":  # the plant takes --speedup only in realtime
-        i = plant_cmd.index("--speedup")
-        del plant_cmd[i:i + 2]
-    if timeout_s is None:
-        timeout_s = 60.0 + (T / speedup if time_mode == "realtime" else T)
     t0 = time.perf_counter()
-    plant_err = open(tmp / "plant.stderr", "w+")  # noqa: SIM115
-    bridge_err = open(tmp / "bridge.stderr", "w+")  # noqa: SIM115
-    # own process group: a terminal's Ctrl-C reaches sitl only, which stops them in order
-    plant = subprocess.Popen(plant_cmd, stdout=subprocess.PIPE, stderr=plant_err, text=True,
-                             env=env, stdin=subprocess.DEVNULL, process_group=0)
-    bridge = None
-    tail = None
-    interrupted = False
+    kids = _Children(work)
     try:
+        kids.plant = kids.start(run.plant_command(truth_csv), kids.plant_err,
+                                stdout=subprocess.PIPE)
         try:
-            addr = _read_ready(plant, 30.0, stop)
+            addr = _read_ready(kids.plant, 30.0, stop)
         except _Interrupted:
             raise SitlError("interrupted before the plant was ready: nothing simulated") \
                 from None
-        bridge = subprocess.Popen([*bridge_cmd[:4], "--connect", f"udpout:{addr}",
-                                   *bridge_cmd[4:]], stdout=subprocess.DEVNULL,
-                                  stderr=bridge_err, text=True, env=env,
-                                  stdin=subprocess.DEVNULL, process_group=0)
-        tail = _Tail(tmp / "bridge.stderr")
-        pace = f"realtime {speedup:g}x" if time_mode == "realtime" else time_mode
-        log(f"sitl: plant on {addr} ({pace}), bridge started; simulating {T:g} s")
-        deadline = time.monotonic() + timeout_s
-        while plant.poll() is None:
-            for line in tail.lines():
-                shown = progress_line(line, T)
-                if shown:
-                    progress(shown)
-            if stop.is_set():
-                interrupted = True
-                _stop_child(plant, signal.SIGINT, 15.0)  # it closes its truth CSV
-                break
-            if bridge.poll() is not None:  # a dead bridge would stall a lockstep plant
-                plant.send_signal(signal.SIGTERM)
-                plant.wait(timeout=15.0)
-                bridge_err.seek(0)
-                last = (bridge_err.read().strip().splitlines() or ["(no output)"])[-1]
-                raise SitlError(f"the bridge exited early with status {bridge.returncode}: "
-                                f"{last}")
-            if time.monotonic() > deadline:
-                raise SitlError(f"the plant did not finish within {timeout_s:.0f} s")
-            stop.wait(0.05)
-        interrupted = interrupted or stop.is_set()
-        if bridge.poll() is None:
-            bridge.send_signal(signal.SIGTERM)
-        try:
-            bridge.wait(timeout=15.0)
-        except subprocess.TimeoutExpired:
-            bridge.kill()
-            bridge.wait()
-            raise SitlError("the bridge did not stop within 15 s of SIGTERM") from None
+        kids.bridge = kids.start(run.bridge_command(addr, tlog, state_csv), kids.bridge_err,
+                                 stdout=subprocess.DEVNULL)
+        kids.tail = Tail(kids.bridge_err_path)
+        pace = f"realtime {run.speedup:g}x" if run.realtime else run.time_mode
+        log(f"sitl: plant on {addr} ({pace}), bridge started; simulating {run.duration_s:g} s")
+        interrupted = _watch(run, kids, timeout_s, progress, stop)
+        stop_child(kids.bridge, wait_s=15.0, timeout_error=SitlError(
+            "the bridge did not stop within 15 s of SIGTERM"))
     finally:
-        for p in (plant, bridge):
-            if p is not None and p.poll() is None:
-                p.kill()
-                p.wait()
-        if plant.stdout:
-            plant.stdout.close()
-        if tail is not None:
-            tail.close()
-        plant_err.seek(0)
-        bridge_err.seek(0)
-        p_err, b_err = plant_err.read(), bridge_err.read()
-        plant_err.close()
-        bridge_err.close()
-    wall = time.perf_counter() - t0
-    if plant.returncode != 0 and not interrupted:
-        raise SitlError(f"the plant exited with status {plant.returncode}: "
-                        + (p_err.strip().splitlines() or ["(no output)"])[-1])
+        p_err, b_err = kids.close()
+    sc = run.config.scenario
+    result = partial(SitlResult, columns=columns(sc.model.unknown_names),
+                     wall_s=time.perf_counter() - t0, plant_returncode=kids.plant.returncode,
+                     bridge_returncode=kids.bridge.returncode if kids.bridge else -1,
+                     plant_stderr=p_err, bridge_stderr=b_err, interrupted=interrupted)
+    if kids.plant.returncode != 0 and not interrupted:
+        raise SitlError(f"the plant exited with status {kids.plant.returncode}: "
+                        + last_line(p_err))
     if not truth_csv.exists() or not state_csv.exists():
         if interrupted:
-            return SitlResult([], columns(sc.model.unknown_names), wall, plant.returncode,
-                              bridge.returncode, p_err, b_err, 0, True)
+            return result(rows=[], steps=0)
         raise SitlError("the run left no truth or state log")
-    rows, steps = merge_rows(config, _read(truth_csv), _read(state_csv),
-                             sample_period_s or sc.sample_period_s)
-    return SitlResult(rows, columns(sc.model.unknown_names), wall, plant.returncode,
-                      bridge.returncode if bridge else -1, p_err, b_err, steps, interrupted)
+    # a row cut short (a child killed mid-write) is left out
+    truth = read_csv(truth_csv, omit_empty=True, skip_partial=True).rows
+    states = read_csv(state_csv, omit_empty=True, skip_partial=True).rows
+    rows = merge(run.config, on_truth_grid(truth, run.sample_period_s or sc.sample_period_s),
+                 states)
+    return result(rows=rows, steps=len(states))
 
 
-def _read(path: Path) -> list[dict]:
-    with open(path, newline="", encoding="utf-8") as fh:
-        # a row cut short (a child killed mid-write) has None cells: leave it out
-        return [{k: float(v) for k, v in r.items() if v != ""} for r in csv.DictReader(fh)
-                if None not in r.values() and None not in r]
-
-
-def merge_rows(config: Config, truth: list[dict], states: list[dict],
-               sample_period_s: float) -> tuple[list[dict], int]:
-    """Rows at each sample time from the plant's truth and the bridge's controller state.
-
-    For a sample time t the truth row at t (τ = the wrench applied from t on) is paired
-    with the newest controller state at or before t; path errors and V4 are recomputed
-    from the truth, as in ``vesselguide sim``.
-    """
-    sc = config.scenario
-    ctrl = build_controller(sc.controller_type, sc)  # the controller the bridge ran
-    by_t = {round(r["t_ms"]): r for r in states}
-    times = sorted(by_t)
-    step_ms = round(sample_period_s * 1000)
-    out = []
-    j = 0
-    for tr in truth:
-        t_ms = round(tr["t_ms"])
-        if t_ms % step_ms:
-            continue
-        while j + 1 < len(times) and times[j + 1] <= t_ms:
-            j += 1
-        if not times or times[j] > t_ms:
-            continue
-        st = by_t[times[j]]
-        state = ctrl.unflatten([st[f.name] for f in ctrl.state_fields])
-        xc = ctrl.flatten(state)
-        xp = (tr["x"], tr["y"], tr["psi"], tr["u_r"], tr["v_r"], tr["r"])
-        meas = measurement_of(xp)
-        ev = ctrl.evaluate(state, meas)
-        tau = (tr["tau_u"], tr["tau_v"], tr["tau_r"])
-        sat = bool(st.get("sat_u") or st.get("sat_v") or st.get("sat_r"))
-        V4 = ctrl.lyapunov(xc, meas, sc.current_ned, sc.phi_u_true)
-        out.append(make_row(sc, t_ms / 1000.0, xp, named(ctrl, state), tau, ev.diagnostics,
-                            sat, V4))
-    return out, len(states)
+def _watch(run: SitlRun, kids: _Children, timeout_s: float, progress,
+           stop: threading.Event) -> bool:
+    """Until the plant has simulated the duration, showing the bridge's progress; whether
+    ``stop`` ended the run (the plant then stopped with SIGINT: it closes its truth CSV)."""
+    plant, bridge = kids.plant, kids.bridge
+    deadline = time.monotonic() + timeout_s
+    while plant.poll() is None:
+        for line in kids.tail.lines():
+            shown = progress_line(line, run.duration_s)
+            if shown:
+                progress(shown)
+        if stop.is_set():
+            stop_child(plant, sig=signal.SIGINT, wait_s=15.0)
+            return True
+        if bridge.poll() is not None:  # a dead bridge would stall a lockstep plant
+            stop_child(plant, wait_s=15.0)
+            raise SitlError(f"the bridge exited early with status {bridge.returncode}: "
+                            f"{last_line(read_back(kids.bridge_err))}")
+        if time.monotonic() > deadline:
+            raise SitlError(f"the plant did not finish within {timeout_s:.0f} s")
+        stop.wait(0.05)
+    return stop.is_set()
