@@ -11,17 +11,17 @@ after that, and exits when the SERIAL0 client disconnects.
 firmware with its own physics (libraries/SITL/SIM_Submarine.cpp), the bridge on
 SERIAL0 with ``--arm --mode MANUAL``, and a truth recorder on SERIAL1 that reads the
 simulator's own state (SIM_STATE: position, velocity, attitude, rates), from which
-the same rows, summary and tlog as the bundled-plant SITL are built.
+the same rows, summary and tlog as the bundled-plant SITL are built (``bridge.sitl.truth``
+merges them with the bridge's states). :class:`FirmwareRun` is what the run is asked for; it
+builds the children's command lines (``bridge.sitl.children`` starts and stops them).
 """
 
 from __future__ import annotations
 
 import contextlib
-import csv
 import math
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -29,9 +29,21 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
+from bridge.sitl.children import (
+    child_env,
+    cli,
+    kill_child,
+    last_line,
+    last_line_of,
+    read_back,
+    stop_child,
+)
+from bridge.sitl.truth import TruthSample, merge, on_sample_clock
 from sim.config import Config, ConfigError
-from sim.runner import columns, make_row
+from sim.output import read_csv
+from sim.runner import columns
 from sim.wire.geodesy import ned_from_geodetic
 
 ENV_VAR = "VESSELGUIDE_ARDUPILOT_DIR"
@@ -198,17 +210,7 @@ class Firmware:
         return self.proc is not None and self.proc.poll() is None
 
     def stop(self) -> None:
-        p = self.proc
-        if p is None or p.poll() is not None:
-            return
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(p.pid, signal.SIGTERM)
-        try:
-            p.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+        stop_child(self.proc, wait_s=5.0, group=True)  # its own session: the whole group
 
     def __enter__(self) -> Firmware:
         return self.start() if self.proc is None else self
@@ -250,6 +252,19 @@ def firmware_for(config: Config, *, autopilot: str, ardupilot_dir: str | Path,
 
 # ---- the truth, read from the simulator over SERIAL1 ---------------------------------------
 
+class GeoSample(NamedTuple):
+    """One SIM_STATE on the vehicle clock (the newest ATTITUDE's time): geodetic position
+    [deg], heading [rad], body-frame velocity relative to the water [m/s], yaw rate [rad/s]."""
+
+    t_ms: int
+    lat: float
+    lon: float
+    psi: float
+    u_r: float
+    v_r: float
+    r: float
+
+
 class TruthRecorder:
     """A second MAVLink client (system 254, not the GCS id, so it masks no failsafe) that
     asks for SIM_STATE and ATTITUDE and turns them into truth rows on the vehicle clock."""
@@ -261,7 +276,7 @@ class TruthRecorder:
         self.home = home
         self.current = current_ned
         self.rate_hz = rate_hz
-        self.rows: list[tuple] = []   # (t_ms, lat, lon, psi, u_r, v_r, r); see truth()
+        self.rows: list[GeoSample] = []   # see truth()
         self.origin: tuple[float, float] | None = None  # the EKF's, as LOCAL_POSITION_NED's
         self.t_ms = 0
         self.armed_since_ms: int | None = None
@@ -318,19 +333,20 @@ class TruthRecorder:
                         self.armed_since_ms = self.t_ms
             msg = self.conn.recv_match(blocking=False)
 
-    def _truth(self, t_ms: int, s) -> tuple:
+    def _truth(self, t_ms: int, s) -> GeoSample:
         psi = s.yaw
         dn, de = s.vn - self.current[0], s.ve - self.current[1]
         c, sn = math.cos(psi), math.sin(psi)
-        return (t_ms, s.lat_int / 1e7, s.lon_int / 1e7, psi, c * dn + sn * de,
-                -sn * dn + c * de, s.zgyro)
+        return GeoSample(t_ms, s.lat_int / 1e7, s.lon_int / 1e7, psi, c * dn + sn * de,
+                         -sn * dn + c * de, s.zgyro)
 
-    def truth(self) -> list[tuple]:
-        """(t_ms, x, y, psi, u_r, v_r, r): positions about the EKF origin, the frame of the
-        vehicle's LOCAL_POSITION_NED (the vehicle may drift with the current before its GPS
-        fix sets that origin; --home is where it started, not the origin)."""
+    def truth(self) -> list[TruthSample]:
+        """The rows with positions about the EKF origin, the frame of the vehicle's
+        LOCAL_POSITION_NED (the vehicle may drift with the current before its GPS fix sets
+        that origin; --home is where it started, not the origin)."""
         o = self.origin or self.home
-        return [(t, *ned_from_geodetic(lat, lon, *o), *rest) for t, lat, lon, *rest in self.rows]
+        return [TruthSample(g.t_ms, *ned_from_geodetic(g.lat, g.lon, *o), g.psi, g.u_r, g.v_r,
+                            g.r) for g in self.rows]
 
     def close(self) -> None:
         with contextlib.suppress(OSError):
@@ -348,50 +364,43 @@ class FirmwareSitlResult:
     t0_ms: int          # vehicle time (time_boot_ms) of the rows' t = 0
 
 
-def _read_states(path: Path) -> list[dict]:
-    with open(path, newline="", encoding="utf-8") as fh:
-        return [{k: float(v) for k, v in r.items() if v != ""} for r in csv.DictReader(fh)]
+@dataclass(frozen=True)
+class FirmwareRun:
+    """What a firmware SITL run is asked for (the arguments of :func:`run_firmware_sitl`
+    that shape the children's command lines and the run's length)."""
 
+    config: Config
+    config_path: str
+    autopilot: str
+    physics: str
+    duration_s: float
+    speedup: float
+    overrides: tuple[str, ...] = ()
+    extra_bridge_args: tuple[str, ...] = ()
 
-def rows_from_truth(config: Config, truth: list[tuple], states: list[dict], t0_ms: int,
-                    sample_period_s: float, duration_s: float) -> list[dict]:
-    """Rows every sample period from ``t0_ms`` (t = 0 there): the newest truth and
-    controller state at or before each sample time, path errors and V4 from the truth."""
-    from controller.interface import named
-    from controller.registry import build as build_controller
-    from sim.runner import measurement_of
+    def default_timeout_s(self) -> float:
+        # bundled: lockstep with a Python plant, about 10x real time on an idle 2-core machine
+        pace = self.speedup if self.physics == "builtin" else min(self.speedup, 3.0)
+        return 120.0 + 3.0 * (self.duration_s + 60.0) / pace
 
-    sc = config.scenario
-    ctrl = build_controller(sc.controller_type, sc)  # the controller the bridge ran
-    out = []
-    i = j = 0
-    step_ms = round(sample_period_s * 1000)
-    k = 0
-    while True:
-        t_ms = t0_ms + k * step_ms
-        if k * sample_period_s > duration_s + 1e-9:
-            break
-        while i + 1 < len(truth) and truth[i + 1][0] <= t_ms:
-            i += 1
-        while j + 1 < len(states) and states[j + 1]["t_ms"] <= t_ms:
-            j += 1
-        k += 1
-        if not truth or not states or truth[i][0] > t_ms or states[j]["t_ms"] > t_ms:
-            continue
-        if t_ms - truth[i][0] > 1000 or truth[-1][0] < t_ms:
-            break  # the truth ended (or has a hole): stop the table there
-        st = states[j]
-        state = ctrl.unflatten([st[f.name] for f in ctrl.state_fields])
-        xc = ctrl.flatten(state)
-        xp = truth[i][1:]
-        meas = measurement_of(xp)
-        ev = ctrl.evaluate(state, meas)
-        tau = (st["tau_u"], st["tau_v"], st["tau_r"])
-        sat = bool(st.get("sat_u") or st.get("sat_v") or st.get("sat_r"))
-        V4 = ctrl.lyapunov(xc, meas, sc.current_ned, sc.phi_u_true)
-        out.append(make_row(sc, (t_ms - t0_ms) / 1000.0, xp, named(ctrl, state), tau,
-                            ev.diagnostics, sat, V4))
-    return out
+    def _sets(self) -> list[str]:
+        return [a for item in self.overrides for a in ("--set", item)]
+
+    def bridge_command(self, fw: Firmware, tlog: str, state_csv: Path) -> list[str]:
+        """``vesselguide bridge`` on SERIAL0, in MANUAL (and armed with builtin physics:
+        with bundled physics the run arms the vehicle itself, as the operator would, once
+        the EKF has a position and the plant's run has started, RELEASE_S)."""
+        arm = ["--arm"] if self.physics == "builtin" else []
+        return [*cli("bridge"), self.config_path, "--connect", fw.url(0), *arm,
+                "--mode", "MANUAL", "--log", tlog, "--state-csv", str(state_csv),
+                "--controller", self.config.scenario.controller_type,
+                *self.extra_bridge_args, *self._sets()]
+
+    def plant_command(self, instance: int, truth_csv: Path) -> list[str]:
+        """``vesselguide plant --ardupilot-json`` on the JSON port of firmware ``instance``."""
+        return [*cli("plant"), self.config_path, "--ardupilot-json",
+                f"127.0.0.1:{9002 + 10 * instance}", "--truth", str(truth_csv),
+                "--release-at", f"{RELEASE_S:g}", *self._sets()]
 
 
 def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
@@ -403,123 +412,152 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
                       log=lambda line: print(line, file=sys.stderr, flush=True)
                       ) -> FirmwareSitlResult:
     """Firmware + bridge (--arm --mode MANUAL) + truth recorder; duration counted from the
-    first armed heartbeat with a position estimate. Raises FirmwareError (bad setup) or
-    RuntimeError (a run that failed)."""
+    first armed heartbeat with a position estimate.
+
+    Parameters: as ``vesselguide sitl --autopilot``'s options (``duration_s`` None: the
+    scenario's); ``work_dir`` keep the run's files there (None: a temporary folder, removed
+    after a run that succeeded); ``timeout_s`` for the whole run (None: from the speedup).
+
+    Returns: :class:`FirmwareSitlResult`. Raises FirmwareError, ConfigError (bad setup) or
+    RuntimeError (a run that failed; its files are kept).
+    """
     if physics not in ("builtin", "bundled"):
         raise FirmwareError(f"unknown --physics {physics!r} (builtin or bundled)")
-    sc = config.scenario
-    T = sc.duration_s if duration_s is None else duration_s
-    tmp = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="vesselguide-fw-"))
-    tmp.mkdir(parents=True, exist_ok=True)
+    run = FirmwareRun(config=config, config_path=config_path, autopilot=autopilot,
+                      physics=physics, speedup=speedup, overrides=overrides,
+                      duration_s=config.scenario.duration_s if duration_s is None
+                      else duration_s, extra_bridge_args=extra_bridge_args)
+    work = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="vesselguide-fw-"))
+    work.mkdir(parents=True, exist_ok=True)
     try:
-        fw = firmware_for(config, autopilot=autopilot, ardupilot_dir=ardupilot_dir,
-                          work_dir=tmp / "firmware", speedup=speedup, physics=physics)
-        if physics == "bundled":
-            from sim.thrusters import from_config
-            from_config(config)  # a bad [thrusters] is a usage error, before anything runs
+        fw = _firmware_of(run, ardupilot_dir, work)
     except (FirmwareError, ConfigError):
         if not work_dir:
-            shutil.rmtree(tmp, ignore_errors=True)
+            shutil.rmtree(work, ignore_errors=True)
         raise
-    state_csv = tmp / "states.csv"
-    tlog = tlog_path or str(tmp / "run.tlog")
+    state_csv = work / "states.csv"
+    tlog = tlog_path or str(work / "run.tlog")
     Path(tlog).unlink(missing_ok=True)
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[2])  # the folder holding bridge/
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    if timeout_s is None:
-        # bundled: lockstep with a Python plant, about 10x real time on an idle 2-core machine
-        timeout_s = 120.0 + 3.0 * (T + 60.0) / (speedup if physics == "builtin" else
-                                                min(speedup, 3.0))
     t_start = time.perf_counter()
+    recorder, b_err = _fly(run, fw, work=work, tlog=tlog, state_csv=state_csv, log=log,
+                           timeout_s=run.default_timeout_s() if timeout_s is None else timeout_s)
+    wall = time.perf_counter() - t_start
+    if not state_csv.exists():
+        raise RuntimeError("the bridge left no state log")
+    states = read_csv(state_csv, omit_empty=True, skip_partial=True).rows
+    rows = _rows(run, fw, recorder, states, sample_period_s or config.scenario.sample_period_s,
+                 log)
+    if not work_dir:
+        shutil.rmtree(work, ignore_errors=True)
+    return FirmwareSitlResult(rows=rows, columns=columns(config.scenario.model.unknown_names),
+                              wall_s=wall, steps=len(states), bridge_stderr=b_err,
+                              instance=fw.instance, t0_ms=recorder.armed_since_ms)
+
+
+def _firmware_of(run: FirmwareRun, ardupilot_dir: str | Path, work: Path) -> Firmware:
+    """The run's firmware (not started); a bad [thrusters] of bundled physics is a usage
+    error too, before anything runs."""
+    fw = firmware_for(run.config, autopilot=run.autopilot, ardupilot_dir=ardupilot_dir,
+                      work_dir=work / "firmware", speedup=run.speedup, physics=run.physics)
+    if run.physics == "bundled":
+        from sim.thrusters import from_config
+        from_config(run.config)
+    return fw
+
+
+class _Flight(NamedTuple):
+    recorder: TruthRecorder
+    bridge_stderr: str
+
+
+def _fly(run: FirmwareRun, fw: Firmware, *, work: Path, tlog: str, state_csv: Path,
+         timeout_s: float, log) -> _Flight:
+    """Start the plant (bundled physics), the firmware, the bridge and the truth recorder;
+    fly until the duration has passed once armed; stop them all."""
     bridge = recorder = plant = None
-    bridge_err = open(tmp / "bridge.stderr", "w+")  # noqa: SIM115
+    bridge_err = open(work / "bridge.stderr", "w+")  # noqa: SIM115
     try:
-        if physics == "bundled":
-            plant = _start_json_plant(fw, config_path, overrides, tmp, env)
+        if run.physics == "bundled":
+            plant = _start_json_plant(fw, run, work)
         fw.start()
-        # bundled: the run arms the vehicle itself (as the operator would) once the EKF has
-        # a position and the plant's run has started (RELEASE_S)
-        arm = ["--arm"] if physics == "builtin" else []
-        cmd = [sys.executable, "-m", "bridge.cli", "bridge", config_path,
-               "--connect", fw.url(0), *arm, "--mode", "MANUAL", "--log", tlog,
-               "--state-csv", str(state_csv), "--controller",
-               config.scenario.controller_type, *extra_bridge_args]
-        for item in overrides:
-            cmd += ["--set", item]
-        bridge = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=bridge_err, env=env,
-                                  stdin=subprocess.DEVNULL)
+        bridge = subprocess.Popen(run.bridge_command(fw, tlog, state_csv),
+                                  stdout=subprocess.DEVNULL, stderr=bridge_err,
+                                  env=child_env(), stdin=subprocess.DEVNULL)
         if not fw.wait_for("SERIAL1 on TCP", 30.0):
             raise RuntimeError("the firmware did not open SERIAL1: " + fw.log_tail())
+        sc = run.config.scenario
         recorder = TruthRecorder(fw.url(1), fw.home, sc.current_ned,
                                  max(sc.control_rate_hz, 1.0 / sc.sample_period_s))
-        log(f"sitl: {autopilot} (instance {fw.instance}, speedup {speedup:g}) in {fw.work_dir}"
-            f", bridge on {fw.url(0)}; flying {T:g} s once armed with a position")
-        deadline = time.monotonic() + timeout_s
-        while True:
-            recorder.request(time.monotonic())
-            recorder.pump()
-            if physics == "bundled":
-                recorder.arm_when_positioned(time.monotonic(), RELEASE_S)
-            t0 = recorder.armed_since_ms
-            if t0 is not None and recorder.t_ms >= t0 + T * 1000 + 1000:
-                break
-            if bridge.poll() is not None:
-                raise RuntimeError(f"the bridge exited early with status {bridge.returncode}: "
-                                   + _last_line(bridge_err))
-            if not fw.alive:
-                raise RuntimeError("the firmware exited: " + fw.log_tail())
-            if plant is not None and plant.poll() is not None:
-                raise RuntimeError(f"the JSON plant exited with status {plant.returncode}")
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"the run did not finish within {timeout_s:.0f} s (vehicle "
-                                   f"time {recorder.t_ms / 1000:.1f} s, armed "
-                                   f"{'yes' if t0 is not None else 'no'})")
-        bridge.send_signal(signal.SIGTERM)
-        bridge.wait(timeout=15.0)
+        log(f"sitl: {run.autopilot} (instance {fw.instance}, speedup {run.speedup:g}) in "
+            f"{fw.work_dir}, bridge on {fw.url(0)}; flying {run.duration_s:g} s once armed "
+            "with a position")
+        _until_flown(run, fw, recorder, bridge=bridge, bridge_err=bridge_err, plant=plant,
+                     timeout_s=timeout_s)
+        stop_child(bridge, wait_s=15.0, timeout_error=RuntimeError(
+            "the bridge did not stop within 15 s of SIGTERM"))
     except RuntimeError as exc:
-        raise RuntimeError(f"{exc} (logs kept in {tmp})") from None
+        raise RuntimeError(f"{exc} (logs kept in {work})") from None
     finally:
         if recorder is not None:
             recorder.close()
-        if bridge is not None and bridge.poll() is None:
-            bridge.kill()
-            bridge.wait()
+        kill_child(bridge)
         fw.stop()
-        if plant is not None:
-            _stop_plant(plant)
-    wall = time.perf_counter() - t_start
-    bridge_err.seek(0)
-    b_err = bridge_err.read()
-    bridge_err.close()
-    if not state_csv.exists():
-        raise RuntimeError("the bridge left no state log")
-    states = _read_states(state_csv)
-    if physics == "bundled":  # the plant's frame: NED about --home = [origin]
+        stop_child(plant, wait_s=10.0)
+        b_err = read_back(bridge_err)
+        bridge_err.close()
+    return _Flight(recorder, b_err)
+
+
+def _until_flown(run: FirmwareRun, fw: Firmware, recorder: TruthRecorder, *,
+                 bridge: subprocess.Popen, bridge_err, plant: subprocess.Popen | None,
+                 timeout_s: float) -> None:
+    """Pump the recorder (and arm, with bundled physics) until a second past the duration
+    after the first armed heartbeat; RuntimeError if a child exits or time runs out."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        recorder.request(time.monotonic())
+        recorder.pump()
+        if run.physics == "bundled":
+            recorder.arm_when_positioned(time.monotonic(), RELEASE_S)
+        t0 = recorder.armed_since_ms
+        if t0 is not None and recorder.t_ms >= t0 + run.duration_s * 1000 + 1000:
+            return
+        if bridge.poll() is not None:
+            raise RuntimeError(f"the bridge exited early with status {bridge.returncode}: "
+                               + last_line(read_back(bridge_err)))
+        if not fw.alive:
+            raise RuntimeError("the firmware exited: " + fw.log_tail())
+        if plant is not None and plant.poll() is not None:
+            raise RuntimeError(f"the JSON plant exited with status {plant.returncode}")
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the run did not finish within {timeout_s:.0f} s (vehicle "
+                               f"time {recorder.t_ms / 1000:.1f} s, armed "
+                               f"{'yes' if t0 is not None else 'no'})")
+
+
+def _rows(run: FirmwareRun, fw: Firmware, recorder: TruthRecorder, states: list[dict],
+          sample_period_s: float, log) -> list[dict]:
+    """The run's rows: the recorded truth (about the EKF origin; with bundled physics about
+    the plant's frame, NED about --home = [origin]) merged with the bridge's states."""
+    if run.physics == "bundled":
         recorder.origin = fw.home
     elif recorder.origin is None:
         log("sitl: the firmware sent no GPS_GLOBAL_ORIGIN: truth about --home instead")
-    rows = rows_from_truth(config, recorder.truth(), states, recorder.armed_since_ms,
-                           sample_period_s or sc.sample_period_s, T)
-    if not work_dir:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return FirmwareSitlResult(rows, columns(sc.model.unknown_names), wall, len(states), b_err,
-                              fw.instance, recorder.armed_since_ms)
+    t0 = recorder.armed_since_ms
+    samples = on_sample_clock(recorder.truth(), t0_ms=t0, sample_period_s=sample_period_s,
+                              duration_s=run.duration_s)
+    return merge(run.config, samples, states, t0_ms=t0)
 
 
-def _start_json_plant(fw: Firmware, config_path: str, overrides, tmp: Path, env):
+def _start_json_plant(fw: Firmware, run: FirmwareRun, work: Path) -> subprocess.Popen:
     """`vesselguide plant CONFIG --ardupilot-json 127.0.0.1:9002+10N` for the firmware's
     instance (chosen here); waits for its READY line. The plant's own truth (every control
     period of its time) is kept in truth-plant.csv of the work dir."""
     for attempt in range(3):
         fw.instance = free_instance(None if attempt == 0 else fw.instance + 1)
-        cmd = [sys.executable, "-m", "bridge.cli", "plant", config_path, "--ardupilot-json",
-               f"127.0.0.1:{9002 + 10 * fw.instance}", "--truth", str(tmp / "truth-plant.csv"),
-               "--release-at", f"{RELEASE_S:g}"]
-        for item in overrides:
-            cmd += ["--set", item]
-        err = open(tmp / "plant.stderr", "w")  # noqa: SIM115
-        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, env=env,
+        err = open(work / "plant.stderr", "w")  # noqa: SIM115
+        p = subprocess.Popen(run.plant_command(fw.instance, work / "truth-plant.csv"),
+                             stdout=subprocess.PIPE, stderr=err, env=child_env(),
                              stdin=subprocess.DEVNULL, text=True)
         err.close()
         line = p.stdout.readline()
@@ -527,30 +565,7 @@ def _start_json_plant(fw: Firmware, config_path: str, overrides, tmp: Path, env)
             fw.pin_instance = True
             return p
         p.wait()
-    raise RuntimeError("the JSON plant did not start: " + _tail(tmp / "plant.stderr"))
-
-
-def _stop_plant(p) -> None:
-    with contextlib.suppress(ProcessLookupError):
-        p.send_signal(signal.SIGTERM)
-    try:
-        p.wait(timeout=10.0)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait()
-
-
-def _tail(path: Path) -> str:
-    try:
-        return (path.read_text(errors="replace").strip().splitlines() or ["(no output)"])[-1]
-    except OSError:
-        return "(no output)"
-
-
-def _last_line(fh) -> str:
-    fh.flush()
-    fh.seek(0)
-    return (fh.read().strip().splitlines() or ["(no output)"])[-1]
+    raise RuntimeError("the JSON plant did not start: " + last_line_of(work / "plant.stderr"))
 
 
 __all__ = ["ENV_VAR", "Firmware", "FirmwareError", "TruthRecorder", "default_dir",
