@@ -40,6 +40,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -68,18 +69,25 @@ class CalibrationError(Exception):
 
 # ---- the excitation ---------------------------------------------------------------------
 
-def schedule(levels=LEVELS, hold_s=HOLD_S, rest_s=REST_S, axes=(0, 1, 2)):
-    """[(duration_s, (c_surge, c_sway, c_yaw)), …]: for each axis a rest, then +a, −a for
-    every magnitude a, then a final rest."""
+class Step(NamedTuple):
+    """One step of an excitation plan: a command held for a duration of vehicle time."""
+
+    duration_s: float
+    command: Vec3   # (c_surge, c_sway, c_yaw), fractions of full command
+
+
+def schedule(levels=LEVELS, hold_s=HOLD_S, rest_s=REST_S, axes=(0, 1, 2)) -> list[Step]:
+    """The plan: for each axis a rest, then +a, −a for every magnitude a, then a final
+    rest."""
     out = []
     for i in axes:
-        out.append((rest_s, (0.0, 0.0, 0.0)))
+        out.append(Step(rest_s, (0.0, 0.0, 0.0)))
         for a in levels:
             for s in (1.0, -1.0):
                 c = [0.0, 0.0, 0.0]
                 c[i] = s * a
-                out.append((hold_s[i], tuple(c)))
-    out.append((rest_s, (0.0, 0.0, 0.0)))
+                out.append(Step(hold_s[i], tuple(c)))
+    out.append(Step(rest_s, (0.0, 0.0, 0.0)))
     return out
 
 
@@ -91,15 +99,38 @@ def manual_control(cmd: Vec3, target_system: int = 1):
 
 # ---- reading a run ------------------------------------------------------------------------
 
+class Command(NamedTuple):
+    t: float        # the vehicle time it was sent at (or took effect at)
+    cmd: Vec3       # (cx, cy, cr)
+
+
+class AttitudeSample(NamedTuple):
+    t: float
+    yaw: float
+    yaw_rate: float
+
+
+class VelocitySample(NamedTuple):
+    t: float
+    vn: float
+    ve: float
+
+
+class ServoSample(NamedTuple):
+    t: float
+    outputs: tuple[int, ...]   # servo1..8 [µs]
+
+
 @dataclass
 class Recording:
-    """What identification needs from a log, on the vehicle's clock [s]."""
+    """What identification needs from a log, on the vehicle's clock [s] (records as the
+    NamedTuples above; plain tuples of the same fields do too)."""
 
-    commands: list = field(default_factory=list)   # (t_sent, (cx, cy, cr)), in log order
-    attitude: list = field(default_factory=list)   # (t, yaw, yaw_rate)
-    velocity: list = field(default_factory=list)   # (t, vn, ve) of LOCAL_POSITION_NED
-    sim_velocity: list = field(default_factory=list)  # (t, vn, ve) of SIM_STATE (SITL)
-    servos: list = field(default_factory=list)     # (t, (servo1..8))
+    commands: list[Command] = field(default_factory=list)       # in log order
+    attitude: list[AttitudeSample] = field(default_factory=list)
+    velocity: list[VelocitySample] = field(default_factory=list)  # of LOCAL_POSITION_NED
+    sim_velocity: list[VelocitySample] = field(default_factory=list)  # of SIM_STATE (SITL)
+    servos: list[ServoSample] = field(default_factory=list)
 
 
 def read_log(path: str | Path) -> Recording:
@@ -119,21 +150,21 @@ def read_log(path: str | Path) -> Recording:
                 if target is None:
                     target = m.target
                 if m.target == target and t_vehicle is not None:
-                    rec.commands.append((t_vehicle, (m.x / 1000.0, m.y / 1000.0,
-                                                     m.r / 1000.0)))
+                    rec.commands.append(Command(t_vehicle, (m.x / 1000.0, m.y / 1000.0,
+                                                            m.r / 1000.0)))
                 continue
             if target is None or m.get_srcSystem() != target:
                 continue
             if typ == "ATTITUDE":
                 t_vehicle = m.time_boot_ms / 1000.0
-                rec.attitude.append((t_vehicle, m.yaw, m.yawspeed))
+                rec.attitude.append(AttitudeSample(t_vehicle, m.yaw, m.yawspeed))
             elif typ == "LOCAL_POSITION_NED":
                 t_vehicle = m.time_boot_ms / 1000.0
-                rec.velocity.append((t_vehicle, m.vx, m.vy))
+                rec.velocity.append(VelocitySample(t_vehicle, m.vx, m.vy))
             elif typ == "SIM_STATE" and t_vehicle is not None:  # no stamp: the ATTITUDE's
-                rec.sim_velocity.append((t_vehicle, m.vn, m.ve))
+                rec.sim_velocity.append(VelocitySample(t_vehicle, m.vn, m.ve))
             elif typ == "SERVO_OUTPUT_RAW":
-                rec.servos.append((m.time_usec / 1e6, tuple(
+                rec.servos.append(ServoSample(m.time_usec / 1e6, tuple(
                     getattr(m, f"servo{i}_raw") for i in range(1, 9))))
     except OSError as exc:
         raise CalibrationError(f"{path}: cannot read: {exc.strerror or exc}") from None
@@ -149,18 +180,19 @@ class Level:
 
 def levels_of(rec: Recording, min_hold_s: float = MIN_HOLD_S) -> list[Level]:
     """Runs of one constant command, with the times they took effect on the vehicle."""
-    runs = []
+    runs: list[Command] = []
     for t, cmd in rec.commands:
-        if runs and runs[-1][1] == cmd:
+        if runs and runs[-1].cmd == cmd:
             continue
-        runs.append((t, cmd))
+        runs.append(Command(t, cmd))
     if not runs:
         return []
-    servo_t = np.array([s[0] for s in rec.servos]) if rec.servos else np.zeros(0)
+    servos = [ServoSample(*s) for s in rec.servos]
+    servo_t = np.array([s.t for s in servos]) if servos else np.zeros(0)
     starts = []
     for t, _ in runs:
-        starts.append(_effect_time(t, servo_t, rec.servos))
-    end = max([a[0] for a in rec.attitude] + [v[0] for v in rec.velocity] + [runs[-1][0]])
+        starts.append(_effect_time(t, servo_t, servos))
+    end = max([t for t, *_ in rec.attitude] + [t for t, *_ in rec.velocity] + [runs[-1].t])
     out = []
     for k, (_t, cmd) in enumerate(runs):
         t0 = starts[k]
@@ -170,17 +202,17 @@ def levels_of(rec: Recording, min_hold_s: float = MIN_HOLD_S) -> list[Level]:
     return out
 
 
-def _effect_time(t_sent: float, servo_t, servos) -> float:
+def _effect_time(t_sent: float, servo_t, servos: list[ServoSample]) -> float:
     """The first SERVO_OUTPUT_RAW within 0.5 s after a setpoint was sent whose outputs
     changed (the change happened before it), else the time the setpoint was sent."""
     if len(servo_t) < 2:
         return t_sent
     i = int(np.searchsorted(servo_t, t_sent - 0.05))
     i = max(i, 1)
-    ref = servos[i - 1][1]
-    while i < len(servos) and servos[i][0] <= t_sent + 0.5:
-        if servos[i][1] != ref:
-            return servos[i][0]
+    ref = servos[i - 1].outputs
+    while i < len(servos) and servos[i].t <= t_sent + 0.5:
+        if servos[i].outputs != ref:
+            return servos[i].t
         i += 1
     return t_sent
 
@@ -226,9 +258,15 @@ class AxisFit:
     rms_residual: float             # of the curve fit, relative to the full scale
 
 
+class LevelForces(NamedTuple):
+    commands: tuple[float, ...]     # the active levels' commands on the axis
+    forces: tuple[float, ...]       # their identified forces [N or N·m]
+    drag: tuple[float, float]       # d₁ (linear), d₂ (quadratic)
+
+
 def level_forces(t, x, levels: list[Level], axis: int, inertia: float,
-                 margin_s: float = 0.0):
-    """The least squares of the module's docstring: (commands, forces, (d₁, d₂)).
+                 margin_s: float = 0.0) -> LevelForces:
+    """The least squares of the module's docstring: the levels' forces and the drag.
     Samples within ``margin_s`` of a level's ends are left out (a difference quotient
     stamped at its midpoint averages half an interval on each side)."""
     others = [i for i in range(3) if i != axis]
@@ -258,11 +296,16 @@ def level_forces(t, x, levels: list[Level], axis: int, inertia: float,
                                f"({len(rows)}) to identify {n} forces and the drag")
     A, y = np.array(rows), np.array(rhs)
     sol, *_ = np.linalg.lstsq(A, y, rcond=None)
-    return (tuple(lv.cmd[axis] for lv in active), tuple(float(f) for f in sol[:n]),
-            (float(sol[n]), float(sol[n + 1])))
+    return LevelForces(tuple(lv.cmd[axis] for lv in active), tuple(float(f) for f in sol[:n]),
+                       (float(sol[n]), float(sol[n + 1])))
 
 
-def fit_curve(commands, forces) -> tuple[AxisCalibration, float]:
+class CurveFit(NamedTuple):
+    calibration: AxisCalibration
+    rms_residual: float             # of (F_j − F(c_j)) / G
+
+
+def fit_curve(commands, forces) -> CurveFit:
     """(c_j, F_j) → the calibration curve (module docstring, step 3) and the rms of
     (F_j − F(c_j)) / G. Levels of both signs are pooled (the curve is odd). The deadband
     is chosen among the midpoints between consecutive magnitudes (and zero) as the one
@@ -291,7 +334,7 @@ def fit_curve(commands, forces) -> tuple[AxisCalibration, float]:
         raise CalibrationError("fewer than two levels with a force in the commanded direction "
                                "outside a deadband: cannot fit the curve")
     sse, cal = best
-    return cal, math.sqrt(sse / len(c)) / cal.full_scale
+    return CurveFit(cal, math.sqrt(sse / len(c)) / cal.full_scale)
 
 
 def identify(rec: Recording, inertia: Vec3, velocity: str = "auto") -> list[AxisFit]:
@@ -324,13 +367,19 @@ def run_excitation(config: Config, *, ardupilot_dir, tlog_path: str | Path,
                    timeout_s: float | None = None,
                    log=lambda line: print(line, file=sys.stderr, flush=True)) -> None:
     """Start the firmware (still water), arm it in MANUAL, play the excitation ``plan``
-    (default :func:`schedule`) in vehicle time, and record both directions in a tlog."""
+    (default :func:`schedule`; (duration_s, command) pairs) in vehicle time, and record
+    both directions in a tlog.
+
+    Parameters: ``tlog_path`` the tlog written; ``work_dir`` the firmware's folder (None: a
+    temporary one, removed); ``timeout_s`` for the whole run (None: from the plan and the
+    speedup). Raises CalibrationError (a run that failed), FirmwareError (bad setup).
+    """
     from bridge.sitl.firmware import firmware_for
-    from sim.wire.mav import mavlink, mavutil
+    from sim.wire.mav import mavutil
     from sim.wire.tlog import TlogWriter
 
-    plan = schedule() if plan is None else plan
-    total = sum(d for d, _ in plan)
+    plan = [Step(*s) for s in (schedule() if plan is None else plan)]
+    total = sum(s.duration_s for s in plan)
     tmp = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="vesselguide-cal-"))
     fw = firmware_for(config, autopilot="ardusub", ardupilot_dir=ardupilot_dir,
                       work_dir=tmp / "firmware", speedup=speedup)
@@ -344,84 +393,9 @@ def run_excitation(config: Config, *, ardupilot_dir, tlog_path: str | Path,
         fw.start()
         conn = mavutil.mavlink_connection(fw.url(0), source_system=255, source_component=191,
                                           autoreconnect=False)
-        mav = conn.mav
-
-        def send(msg):
-            mav.send(msg)
-            tlog.write(msg.get_msgbuf())
-
         log(f"calibrate: ardusub SITL (instance {fw.instance}, speedup {speedup:g}); "
             f"excitation of {total:g} s once armed in MANUAL with a position")
-        deadline = time.monotonic() + timeout_s
-        t_vehicle = 0.0
-        next_req = next_hb = -math.inf
-        armed = manual = positioned = False
-        start = None
-        step = 0
-        t_step = None
-        next_send = 0.0
-        while True:
-            if time.monotonic() > deadline:
-                raise CalibrationError(
-                    f"the excitation did not finish within {timeout_s:.0f} s (vehicle time "
-                    f"{t_vehicle:.1f} s, armed {'yes' if armed else 'no'}, position "
-                    f"{'yes' if positioned else 'no'}); firmware: {fw.log_tail()}")
-            if not fw.alive:
-                raise CalibrationError("the firmware exited: " + fw.log_tail())
-            now = time.monotonic()
-            if now >= next_req and start is None:
-                next_req = now + 1.0
-                for mid, hz in STREAMS.items():
-                    send(mavlink.MAVLink_command_long_message(
-                        1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(mid),
-                        1e6 / hz, 0, 0, 0, 0, 0))
-                if positioned and not manual:
-                    send(mavlink.MAVLink_set_mode_message(
-                        1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 19))
-                if positioned and manual and not armed:
-                    send(mavlink.MAVLink_command_long_message(
-                        1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
-            msg = conn.recv_match(blocking=True, timeout=0.05)
-            budget = 20  # then send: the setpoints and heartbeats must keep up
-            while msg is not None:
-                tlog.write(msg.get_msgbuf())
-                typ = msg.get_type()
-                if msg.get_srcSystem() == 1:
-                    if typ == "ATTITUDE":
-                        t_vehicle = msg.time_boot_ms / 1000.0
-                    elif typ == "LOCAL_POSITION_NED":
-                        positioned = True
-                    elif typ == "HEARTBEAT" and msg.autopilot == \
-                            mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
-                        armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-                        manual = msg.custom_mode == 19
-                        if start is not None and not (armed and manual):
-                            raise CalibrationError("the vehicle left MANUAL or disarmed "
-                                                   "during the excitation")
-                    elif typ == "STATUSTEXT" and start is None:
-                        log(f"calibrate: vehicle says: {msg.text}")
-                budget -= 1
-                msg = conn.recv_match(blocking=False) if budget > 0 else None
-            if t_vehicle >= next_hb:  # the GCS failsafe counts vehicle seconds
-                next_hb = t_vehicle + 1.0
-                send(mavlink.MAVLink_heartbeat_message(
-                    mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-            if start is None and armed and manual and positioned:
-                start = t_step = t_vehicle
-                log(f"calibrate: armed in MANUAL at vehicle time {t_vehicle:.1f} s: exciting")
-            if start is None:
-                continue
-            while step < len(plan) and t_vehicle >= t_step + plan[step][0]:
-                t_step += plan[step][0]
-                step += 1
-            if step >= len(plan):
-                break
-            if t_vehicle >= next_send:
-                next_send = t_vehicle + 1.0 / SEND_HZ
-                send(manual_control(plan[step][1]))
-        send(manual_control((0.0, 0.0, 0.0)))
-        send(mavlink.MAVLink_command_long_message(
-            1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
+        _excite(_Excitation(conn, tlog, plan, log), fw, timeout_s)
     finally:
         tlog.close()
         if conn is not None:
@@ -429,6 +403,125 @@ def run_excitation(config: Config, *, ardupilot_dir, tlog_path: str | Path,
         fw.stop()
         if not work_dir:
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _excite(ex: _Excitation, fw, timeout_s: float) -> None:
+    """Drive ``ex`` until its plan has been played (then neutral and disarm), or raise
+    CalibrationError when the firmware exits or ``timeout_s`` passes."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if time.monotonic() > deadline:
+            raise CalibrationError(
+                f"the excitation did not finish within {timeout_s:.0f} s (vehicle time "
+                f"{ex.t_vehicle:.1f} s, armed {'yes' if ex.armed else 'no'}, position "
+                f"{'yes' if ex.positioned else 'no'}); firmware: {fw.log_tail()}")
+        if not fw.alive:
+            raise CalibrationError("the firmware exited: " + fw.log_tail())
+        ex.ask(time.monotonic())
+        ex.receive()
+        ex.heartbeat()
+        if ex.play():
+            break
+    ex.finish()
+
+
+class _Excitation:
+    """The operator's side of an excitation run on the vehicle's clock: ask for the
+    streams, MANUAL and arming until the vehicle is armed in MANUAL with a position, then
+    play the plan; everything sent and received goes to the tlog."""
+
+    #: messages read per pass, then send: the setpoints and heartbeats must keep up
+    BUDGET = 20
+
+    def __init__(self, conn, tlog, plan: list[Step], log):
+        from sim.wire.mav import mavlink
+        self.ml = mavlink
+        self.conn, self.tlog, self.plan, self.log = conn, tlog, plan, log
+        self.t_vehicle = 0.0
+        self.armed = self.manual = self.positioned = False
+        self.start: float | None = None   # vehicle time the plan started
+        self.step = 0                     # the plan's step being played …
+        self.t_step: float | None = None  # … since this vehicle time
+        self._next_req = self._next_hb = -math.inf
+        self._next_send = 0.0
+
+    def send(self, msg) -> None:
+        self.conn.mav.send(msg)
+        self.tlog.write(msg.get_msgbuf())
+
+    def ask(self, now: float) -> None:
+        """Before the plan starts, once a second (wall clock): the streams, then MANUAL,
+        then arming, each once the one before holds."""
+        ml = self.ml
+        if now < self._next_req or self.start is not None:
+            return
+        self._next_req = now + 1.0
+        for mid, hz in STREAMS.items():
+            self.send(ml.MAVLink_command_long_message(
+                1, 1, ml.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(mid), 1e6 / hz, 0, 0, 0, 0, 0))
+        if self.positioned and not self.manual:
+            self.send(ml.MAVLink_set_mode_message(1, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 19))
+        if self.positioned and self.manual and not self.armed:
+            self.send(ml.MAVLink_command_long_message(
+                1, 1, ml.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+
+    def receive(self) -> None:
+        """Up to :attr:`BUDGET` messages (waiting up to 0.05 s for the first); the vehicle
+        leaving MANUAL or disarming during the plan is a CalibrationError."""
+        ml = self.ml
+        msg = self.conn.recv_match(blocking=True, timeout=0.05)
+        budget = self.BUDGET
+        while msg is not None:
+            self.tlog.write(msg.get_msgbuf())
+            typ = msg.get_type()
+            if msg.get_srcSystem() == 1:
+                if typ == "ATTITUDE":
+                    self.t_vehicle = msg.time_boot_ms / 1000.0
+                elif typ == "LOCAL_POSITION_NED":
+                    self.positioned = True
+                elif typ == "HEARTBEAT" and msg.autopilot == ml.MAV_AUTOPILOT_ARDUPILOTMEGA:
+                    self.armed = bool(msg.base_mode & ml.MAV_MODE_FLAG_SAFETY_ARMED)
+                    self.manual = msg.custom_mode == 19
+                    if self.start is not None and not (self.armed and self.manual):
+                        raise CalibrationError("the vehicle left MANUAL or disarmed during "
+                                               "the excitation")
+                elif typ == "STATUSTEXT" and self.start is None:
+                    self.log(f"calibrate: vehicle says: {msg.text}")
+            budget -= 1
+            msg = self.conn.recv_match(blocking=False) if budget > 0 else None
+
+    def heartbeat(self) -> None:
+        """The GCS heartbeat, once a vehicle second (the GCS failsafe counts those)."""
+        if self.t_vehicle >= self._next_hb:
+            self._next_hb = self.t_vehicle + 1.0
+            self.send(self.ml.MAVLink_heartbeat_message(
+                self.ml.MAV_TYPE_GCS, self.ml.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+
+    def play(self) -> bool:
+        """Start the plan once armed in MANUAL with a position, then send the current
+        step's setpoint at SEND_HZ (vehicle time); True when the plan has been played."""
+        if self.start is None and self.armed and self.manual and self.positioned:
+            self.start = self.t_step = self.t_vehicle
+            self.log(f"calibrate: armed in MANUAL at vehicle time {self.t_vehicle:.1f} s: "
+                     "exciting")
+        if self.start is None:
+            return False
+        while self.step < len(self.plan) and \
+                self.t_vehicle >= self.t_step + self.plan[self.step].duration_s:
+            self.t_step += self.plan[self.step].duration_s
+            self.step += 1
+        if self.step >= len(self.plan):
+            return True
+        if self.t_vehicle >= self._next_send:
+            self._next_send = self.t_vehicle + 1.0 / SEND_HZ
+            self.send(manual_control(self.plan[self.step].command))
+        return False
+
+    def finish(self) -> None:
+        """Neutral, then disarm."""
+        self.send(manual_control((0.0, 0.0, 0.0)))
+        self.send(self.ml.MAVLink_command_long_message(
+            1, 1, self.ml.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
 
 
 # ---- truth of ArduSub's SITL model ----------------------------------------------------------
@@ -576,6 +669,7 @@ def command(args) -> int:
     return 0
 
 
-__all__ = ["AxisFit", "CalibrationError", "ConfigError", "Level", "Recording", "add_parser",
-           "ardusub_truth", "command", "fit_curve", "identify", "level_forces", "levels_of",
-           "read_log", "run_excitation", "schedule"]
+__all__ = ["AttitudeSample", "AxisFit", "CalibrationError", "Command", "ConfigError",
+           "CurveFit", "Level", "LevelForces", "Recording", "ServoSample", "Step",
+           "VelocitySample", "add_parser", "ardusub_truth", "command", "fit_curve", "identify",
+           "level_forces", "levels_of", "read_log", "run_excitation", "schedule"]
