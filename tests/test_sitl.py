@@ -137,3 +137,80 @@ def test_global_position_source_follows_the_local_one(paper_config, float_sitl):
     local, _ = float_sitl
     dev = np.max(np.hypot(*(_xy(res.rows) - _xy(local.rows[:121])).T))
     assert 1e-6 < dev < 0.05  # different (quantised), and close
+
+
+# ---- the parts: child processes and the truth merger ------------------------------------
+
+_IGNORES_SIGTERM = ("import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+                    "print('ready', flush=True); time.sleep(60)")
+
+
+def _child(code):
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "ready"
+    return p
+
+
+def test_stop_child_kills_one_that_outlives_the_wait_and_raises_only_if_asked():
+    from bridge.sitl.children import stop_child
+
+    p = _child(_IGNORES_SIGTERM)
+    stop_child(p, wait_s=0.3)  # a timeout means only the kill
+    assert p.returncode == -9
+    p = _child(_IGNORES_SIGTERM)
+    with pytest.raises(TimeoutError, match="did not stop"):
+        stop_child(p, wait_s=0.3, timeout_error=TimeoutError("did not stop"))
+    assert p.returncode == -9
+    p = _child("import time; print('ready', flush=True); time.sleep(60)")
+    stop_child(p, wait_s=10.0, timeout_error=TimeoutError("did not stop"))
+    assert p.returncode == -15  # stopped by the signal within the wait: no error
+    stop_child(p, wait_s=0.1, timeout_error=TimeoutError("did not stop"))  # exited: nothing
+    stop_child(None, wait_s=0.1)
+
+
+def _states(paper, *rows):
+    from controller.interface import named
+    from controller.registry import build
+
+    ctrl = build(paper.controller_type, paper)
+    base = named(ctrl, ctrl.initial_state())
+    return [{**base, "t_ms": float(t), "gamma": g, "tau_u": 1.0, "tau_v": 2.0, "tau_r": 3.0}
+            for t, g in rows]
+
+
+def test_the_bundled_truth_grid_pairs_each_sample_with_the_newest_state_before_it(
+        paper_config):
+    from bridge.sitl.truth import merge, on_truth_grid
+
+    truth = [{"t_ms": float(t), "x": t / 100, "y": 0.0, "psi": 0.0, "u_r": 1.0, "v_r": 0.0,
+              "r": 0.0, "tau_u": 10.0, "tau_v": 20.0, "tau_r": 30.0} for t in range(0, 250, 50)]
+    states = _states(paper_config.scenario, (40, 9.0), (0, 1.0), (120, 2.0), (120, 3.0))
+    rows = merge(paper_config, on_truth_grid(truth, 0.1), states)
+    assert [r["t"] for r in rows] == [0.0, 0.1, 0.2]
+    assert [r["x"] for r in rows] == [0.0, 1.0, 2.0]
+    # sorted by time; of two states of one millisecond the last written counts
+    assert [r["gamma"] for r in rows] == [1.0, 9.0, 3.0]
+    assert all((r["tau_u"], r["tau_v"], r["tau_r"]) == (10.0, 20.0, 30.0) for r in rows)
+    assert merge(paper_config, on_truth_grid(truth, 0.1), []) == []
+
+
+def test_the_firmware_sample_clock_holds_the_truth_and_stops_where_it_ends(paper_config):
+    from bridge.sitl.truth import TruthSample, merge, on_sample_clock
+
+    t0 = 5000
+    truth = [TruthSample(t, 1.0, 2.0, 0.0, 0.5, 0.0, 0.0) for t in
+             (4990, 5030, 5090, 5210, 6500, 6600)]  # a hole of 1.29 s after 5210
+    states = _states(paper_config.scenario, (4950, 1.0), (5150, 2.0))
+    samples = list(on_sample_clock(truth, t0_ms=t0, sample_period_s=0.1, duration_s=2.0))
+    assert [s.t_ms for s in samples] == list(range(5000, 7001, 100))
+    rows = merge(paper_config, samples, states, t0_ms=t0)
+    assert [r["t"] for r in rows] == [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9,
+                                      1.0, 1.1, 1.2]  # 1.3: the truth is 1.09 s old
+    assert [r["gamma"] for r in rows[:3]] == [1.0, 1.0, 2.0]
+    assert all((r["tau_u"], r["tau_v"], r["tau_r"]) == (1.0, 2.0, 3.0) for r in rows)
+    late = _states(paper_config.scenario, (5150, 2.0))  # no state before t = 0.2 s
+    assert [r["t"] for r in merge(paper_config, on_sample_clock(
+        truth, t0_ms=t0, sample_period_s=0.1, duration_s=2.0), late, t0_ms=t0)][:1] == [0.2]
