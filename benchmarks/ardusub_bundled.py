@@ -14,7 +14,6 @@ is given to work with). Needs the firmware ($VESSELGUIDE_ARDUPILOT_DIR, default
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -32,15 +31,15 @@ def ekf_errors(work: Path, tlog: Path, origin, current) -> dict:
     against the plant's truth (truth-plant.csv), over the run (firmware time = plant time)."""
     import numpy as np
 
+    from sim.output import read_csv
     from sim.wire.geodesy import ned_from_geodetic
     from sim.wire.mav import mavutil
 
-    with open(work / "truth-plant.csv", newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    rows = read_csv(work / "truth-plant.csv").rows
     if len(rows) < 10:
         return {}
-    tf = np.array([float(r["t_fw"]) for r in rows])
-    X = np.array([[float(r[k]) for k in ("x", "y", "psi", "u_r", "v_r")] for r in rows])
+    tf = np.array([r["t_fw"] for r in rows])
+    X = np.array([[r[k] for k in ("x", "y", "psi", "u_r", "v_r")] for r in rows])
     log = mavutil.mavlink_connection(str(tlog))
     G, A = [], []
     while (m := log.recv_match()) is not None:

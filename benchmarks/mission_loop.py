@@ -12,7 +12,6 @@ the file's by about a centimetre.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import tempfile
 from pathlib import Path
@@ -23,10 +22,11 @@ TARGET_M = 0.05
 
 
 def last_lap(work: Path, length_m: float) -> tuple[float, float, int]:
-    with open(work / "states.csv", encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
-    g_end = float(rows[-1]["gamma"])
-    lap = [float(r["pos_err"]) for r in rows if float(r["gamma"]) >= g_end - length_m]
+    from sim.output import read_csv
+
+    rows = read_csv(work / "states.csv").rows
+    g_end = rows[-1]["gamma"]
+    lap = [r["pos_err"] for r in rows if r["gamma"] >= g_end - length_m]
     return math.sqrt(sum(e * e for e in lap) / len(lap)), max(lap), len(lap)
 
 
