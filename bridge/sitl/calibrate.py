@@ -608,9 +608,36 @@ def _floats(text: str, what: str, n: int | None = None) -> tuple[float, ...]:
     return vals
 
 
+def _excited(cfg: Config, args) -> Recording:
+    """``calibrate --autopilot``: the excitation run of the options, read back."""
+    from bridge.sitl.firmware import FirmwareError, default_dir
+
+    levels = _floats(args.levels, "--levels") if args.levels else LEVELS
+    if any(v > 1.0 for v in levels):
+        raise CalibrationError(f"--levels: magnitudes must be at most 1, got {args.levels}")
+    hold = _floats(args.hold, "--hold", 3) if args.hold else HOLD_S
+    if not (math.isfinite(args.speedup) and args.speedup > 0):
+        raise CalibrationError(f"--speedup must be positive, got {args.speedup:g}")
+    keep = args.log
+    tmp = None if keep else tempfile.mkdtemp(prefix="vesselguide-cal-")
+    path = keep or str(Path(tmp) / "calibrate.tlog")
+    t0 = time.perf_counter()
+    try:
+        run_excitation(cfg, ardupilot_dir=args.ardupilot_dir or default_dir(),
+                       tlog_path=path, speedup=args.speedup, plan=schedule(levels, hold))
+    except FirmwareError as exc:
+        raise CalibrationError(str(exc)) from None
+    print(f"calibrate: excitation done in {time.perf_counter() - t0:.1f} s of wall time",
+          file=sys.stderr)
+    rec = read_log(path)
+    if tmp:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return rec
+
+
 def command(args) -> int:
     """The ``calibrate`` subcommand. CalibrationError and ConfigError become exit 2."""
-    from bridge.sitl.firmware import AutopilotSection, FirmwareError, default_dir
+    from bridge.sitl.firmware import AutopilotSection
     from sim import config as config_mod
 
     cfg = config_mod.load(args.config, overrides=args.set)
@@ -622,27 +649,7 @@ def command(args) -> int:
         rec = read_log(args.from_log)
         origin = f"from the log {args.from_log}"
     else:
-        levels = _floats(args.levels, "--levels") if args.levels else LEVELS
-        if any(v > 1.0 for v in levels):
-            raise CalibrationError(f"--levels: magnitudes must be at most 1, got {args.levels}")
-        hold = _floats(args.hold, "--hold", 3) if args.hold else HOLD_S
-        if not (math.isfinite(args.speedup) and args.speedup > 0):
-            raise CalibrationError(f"--speedup must be positive, got {args.speedup:g}")
-        keep = args.log
-        tmp = None if keep else tempfile.mkdtemp(prefix="vesselguide-cal-")
-        path = keep or str(Path(tmp) / "calibrate.tlog")
-        t0 = time.perf_counter()
-        try:
-            run_excitation(cfg, ardupilot_dir=args.ardupilot_dir or default_dir(),
-                           tlog_path=path, speedup=args.speedup,
-                           plan=schedule(levels, hold))
-        except FirmwareError as exc:
-            raise CalibrationError(str(exc)) from None
-        print(f"calibrate: excitation done in {time.perf_counter() - t0:.1f} s of wall time",
-              file=sys.stderr)
-        rec = read_log(path)
-        if tmp:
-            shutil.rmtree(tmp, ignore_errors=True)
+        rec = _excited(cfg, args)
         origin = f"against ArduSub SITL at speedup {args.speedup:g}"
     fits = identify(rec, inertia, {"sim_state": "sim", "local_position": "ekf"}.get(
         args.velocity_from, "auto"))
