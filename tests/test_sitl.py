@@ -214,3 +214,25 @@ def test_the_firmware_sample_clock_holds_the_truth_and_stops_where_it_ends(paper
     late = _states(paper_config.scenario, (5150, 2.0))  # no state before t = 0.2 s
     assert [r["t"] for r in merge(paper_config, on_sample_clock(
         truth, t0_ms=t0, sample_period_s=0.1, duration_s=2.0), late, t0_ms=t0)][:1] == [0.2]
+
+
+def test_the_children_command_lines_are_built_from_named_parts(paper_config, tmp_path):
+    from bridge.sitl.bundled import SitlRun
+
+    run = SitlRun(config=paper_config, config_path="p.toml", duration_s=30.0,
+                  encoder="manual_control", signing_key="k.key", overrides=("a=1", "b=2"))
+    plant = run.plant_command(tmp_path / "t.csv")
+    assert plant[1:] == ["-m", "bridge.cli", "plant", "p.toml", "--listen",
+                         "udpin:127.0.0.1:0", "--time", "lockstep", "--duration", "30.0",
+                         "--truth", str(tmp_path / "t.csv"), "--signing-key", "k.key",
+                         "--set", "a=1", "--set", "b=2"]  # --speedup paces realtime only
+    bridge = run.bridge_command("127.0.0.1:5555", "r.tlog", tmp_path / "s.csv")
+    assert bridge[1:] == ["-m", "bridge.cli", "bridge", "--connect", "udpout:127.0.0.1:5555",
+                          "p.toml", "--log", "r.tlog", "--state-csv", str(tmp_path / "s.csv"),
+                          "--encoder", "manual_control", "--controller",
+                          paper_config.scenario.controller_type, "--signing-key", "k.key",
+                          "--set", "a=1", "--set", "b=2"]
+    rt = SitlRun(config=paper_config, config_path="p.toml", duration_s=30.0,
+                 time_mode="realtime", speedup=4.0)
+    assert rt.plant_command(tmp_path / "t.csv")[8:10] == ["--speedup", "4.0"]
+    assert rt.default_timeout_s() == 60.0 + 30.0 / 4.0
