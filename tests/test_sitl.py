@@ -234,5 +234,5 @@ def test_the_children_command_lines_are_built_from_named_parts(paper_config, tmp
                           "--set", "a=1", "--set", "b=2"]
     rt = SitlRun(config=paper_config, config_path="p.toml", duration_s=30.0,
                  time_mode="realtime", speedup=4.0)
-    assert rt.plant_command(tmp_path / "t.csv")[8:10] == ["--speedup", "4.0"]
+    assert rt.plant_command(tmp_path / "t.csv")[8:11] == ["realtime", "--speedup", "4.0"]
     assert rt.default_timeout_s() == 60.0 + 30.0 / 4.0
