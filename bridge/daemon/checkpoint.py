@@ -2,8 +2,8 @@
 
 So that a bridge killed mid-run (SIGKILL, power loss) and started again keeps what it
 had learnt of the current and the damping instead of starting 30 % off again. The file
-is JSON, replaced atomically (temporary file, fsync, rename): a reader sees the old
-checkpoint or the new one, never half of one.
+is JSON, replaced atomically (``sim.output.atomic_write``: temporary file, fsync, rename):
+a reader sees the old checkpoint or the new one, never half of one.
 
 Version 2 adds the observer's state (``"observer"``, see ``controller.observer``) when the
 bridge runs the observer velocity source; version-1 files (no observer) still load.
