@@ -16,6 +16,7 @@ import argparse
 import csv
 import hashlib
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -86,30 +87,33 @@ def _vg(*args: str, cwd: Path) -> None:
 
 
 def fingerprints(work: Path) -> dict[str, str]:
-    paper = str(ROOT / "configs" / "paper.toml")
+    # the configs copied into the work folder and named relative to it: a summary records
+    # its config's path, and the fingerprint must not depend on where the checkout is
+    shutil.copytree(ROOT / "configs", work / "configs")
+    paper = "configs/paper.toml"
     out: dict[str, str] = {}
     runs = {
         "sim-sampled": ["sim", paper, "--duration", "120"],
         "sim-continuous": ["sim", paper, "--duration", "120", "--mode", "continuous"],
         "sim-observer": ["sim", paper, "--duration", "120", "--velocity-source", "observer"],
-        "sitl": ["sitl", paper, "--duration", "60", "--log", str(work / "sitl.tlog")],
+        "sitl": ["sitl", paper, "--duration", "60", "--log", "sitl.tlog"],
         "sitl-observer": ["sitl", paper, "--duration", "60", "--velocity-source", "observer",
-                          "--log", str(work / "sitl-observer.tlog")],
+                          "--log", "sitl-observer.tlog"],
     }
     for name, args in runs.items():
         csv_p, js = work / f"{name}.csv", work / f"{name}.json"
-        _vg(*args, "--out", str(csv_p), "--summary", str(js), cwd=work)
+        _vg(*args, "--out", csv_p.name, "--summary", js.name, cwd=work)
         out[f"{name} csv"] = _csv_sha(csv_p)
         out[f"{name} summary"] = _json_sha(js)
     rcsv, rjs = work / "replay.csv", work / "replay.json"
-    _vg("replay", str(work / "sitl.tlog"), "--config", paper, "--check",
-        "--out", str(rcsv), "--summary", str(rjs), cwd=work)
+    _vg("replay", "sitl.tlog", "--config", paper, "--check",
+        "--out", rcsv.name, "--summary", rjs.name, cwd=work)
     out["replay csv"] = _csv_sha(rcsv)
     out["replay summary"] = _json_sha(rjs)
     cdir = work / "campaign"
     spec = work / "campaign.toml"
-    spec.write_text(CAMPAIGN.format(base=paper))
-    _vg("campaign", str(spec), "--workers", "1", "--no-report", "--quiet", "--out", str(cdir),
+    spec.write_text(CAMPAIGN.format(base="configs/paper.toml"))
+    _vg("campaign", spec.name, "--workers", "1", "--no-report", "--quiet", "--out", cdir.name,
         cwd=work)
     out["campaign runs"] = _table_sha(cdir)
     return out
