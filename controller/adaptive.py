@@ -21,6 +21,10 @@ for the paper's numbers. A second-order scheme is then exact to ~1e−8 relative
 step at 10–50 Hz (``tests/test_adaptive.py`` checks it against a 1000-substep RK4),
 far below the O(dt) effect of holding the measurement itself, and costs two
 evaluations instead of RK4's four.
+
+The same law on arrays, N laws at once, is :mod:`controller.adaptive_batch` (the
+campaigns' engine, :mod:`sim.batch`): a change to the law here is made there too, line
+for line, and ``tests/test_batch.py`` fails until it is.
 """
 
 from __future__ import annotations
@@ -139,6 +143,27 @@ class Evaluation(NamedTuple):
     diagnostics: Diagnostics
 
 
+class LawConstants(NamedTuple):
+    """What :meth:`AdaptivePathFollower.evaluate` needs that does not change, looked up
+    once (a NamedTuple: unpacked in the hot loop as fast as a tuple)."""
+
+    M: tuple[float, ...]             # M, 9 entries row by row
+    Mi: tuple[float, ...]            # M⁻¹, likewise
+    K1: Vec3
+    K2: Vec3
+    lam: float                       # λ of (21)
+    beta: float                      # β of (21)
+    Sigma1: tuple[float, float]      # Σ of (24a)
+    Gamma: tuple[float, ...]         # Γ of (24b)
+    tau_max: Vec3
+    known: tuple[tuple[int, int, float], ...]  # (row, regressor_table index, coefficient)
+    unknown_idx: tuple[int, ...]     # regressor_table index of each φ̂_j
+    unknown_rows: tuple[int, ...]    # the row of Φ_u each φ̂_j acts in
+    fossen: bool                     # C ν_r's third row (CoriolisModel.FOSSEN)
+    bounds: tuple[tuple[float, float], ...]  # φ̂'s box
+    gamma_dot_max: float
+
+
 @dataclass(frozen=True)
 class AdaptivePathFollower:
     """Control law (15), path-parameter law (21) and adaptation laws (24a, 24b).
@@ -178,7 +203,7 @@ class AdaptivePathFollower:
     phi_hat_bounds: tuple[tuple[float, float], ...] | None = None
     gamma_dot_max: float = math.inf
     _n_u: int = field(init=False, repr=False)
-    _k: tuple = field(init=False, repr=False, compare=False)  # constants of the hot loop
+    _k: LawConstants = field(init=False, repr=False, compare=False)  # of the hot loop
 
     def __post_init__(self) -> None:
         n_u = len(self.model.unknown_terms)
@@ -200,7 +225,7 @@ class AdaptivePathFollower:
         m, g = self.model, self.gains
         # Everything evaluate() needs that does not change, looked up once: the entries
         # of M and M⁻¹, the gains, the damping terms as indices into regressor_table.
-        object.__setattr__(self, "_k", (
+        object.__setattr__(self, "_k", LawConstants(
             tuple(v for row in m.mass_matrix for v in row),
             tuple(v for row in m.mass_matrix_inverse for v in row),
             g.K1, g.K2, g.lam, g.beta, g.Sigma1, g.Gamma, m.tau_max,

@@ -20,9 +20,10 @@ and never through a controller's own state layout:
   damping estimates, for controllers that have them (None otherwise);
 * :meth:`Controller.diverged`, :meth:`Controller.reseat`, :meth:`Controller.boxes`,
   :meth:`Controller.at_path_point` — what the bridge's recovery and a ground station's
-  hold/resume need.
+  hold/resume need (:class:`Box`: a bounded number's flat index and bounds).
 
-Implementations: :mod:`controller.registry` (``adaptive``, ``oracle``, ``pid`` …).
+Implementations: :mod:`controller.registry` (``adaptive``, ``oracle``, ``fixed``, ``pid``,
+``los`` …).
 Diagnostics of every controller carry at least ``pos_err_m``, ``heading_err_rad``,
 ``zeta``, ``path`` (a :class:`~controller.paths.PathPoint`), ``v_d`` and ``saturated``.
 """
@@ -42,6 +43,23 @@ class StateField(NamedTuple):
 
     name: str
     unit: str
+
+
+class Box(NamedTuple):
+    """The bounds of one number of a controller's flat state (:meth:`Controller.flatten`):
+    its ``index`` there (its name is ``state_fields[index].name``), ``low`` and ``high``."""
+
+    index: int
+    low: float
+    high: float
+
+
+def field_index(fields: Sequence[StateField], name: str) -> int:
+    """The position of the field called ``name`` in ``fields`` (ValueError if none)."""
+    for i, f in enumerate(fields):
+        if f.name == name:
+            return i
+    raise ValueError(f"no state field {name!r}")
 
 
 class Needs(NamedTuple):
@@ -109,7 +127,9 @@ class Controller(Protocol):
 
     def with_estimates(self, state, est: Estimates) -> Any: ...
 
-    def boxes(self) -> tuple[tuple[int, float, float], ...]: ...
+    def boxes(self) -> tuple[Box, ...]:
+        """The bounds of the state's numbers that have them (the estimates' projection
+        boxes); () for none."""
 
     def diverged(self, state) -> str | None: ...
 

@@ -1,22 +1,33 @@
 """The controllers by name, and the adapters that give each the :class:`Controller` face.
 
-Pure maths. :data:`REGISTRY` maps a name to a builder taking a scenario (duck-typed:
-``controller`` — the configured :class:`~controller.adaptive.AdaptivePathFollower`, which
-carries the path, speed and gains —, ``initial_controller_state``, ``model``,
-``current_ned``): the one place where a name becomes a controller. The command line's
-``--controller`` choices and ``[controller] type`` are derived from it.
+Pure maths. :data:`REGISTRY` maps a name to an :class:`Entry`: a builder taking a
+scenario (duck-typed: ``controller`` — the configured
+:class:`~controller.adaptive.AdaptivePathFollower`, which carries the path, speed and
+gains —, ``initial_controller_state``, ``model``, ``current_ned``) and, for the
+controllers that are the adaptive law (as configured or made a reference of it), the
+:class:`AdaptiveVariant` that says how: those have a vectorised form
+(:class:`controller.adaptive_batch.BatchAdaptiveLaw`, :meth:`Entry.batch_member`) that
+campaigns run through :mod:`sim.batch`. The one place where a name becomes a
+controller: the command line's ``--controller`` choices, ``[controller] type``, the
+campaign's controllers and their engine are derived from it.
 
 * ``adaptive`` — the paper's law (15, 21, 24) as configured;
 * ``oracle`` — the same backstepping without adaptation (Σ = 0, Γ = 0), its estimates
   set to the true current and damping: what the adaptive law converges to;
-* ``pid`` — :class:`controller.baselines.PIDPathTracker` with its tuned gains.
+* ``fixed`` — the same backstepping without adaptation from the configured (wrong)
+  estimates: what adaptation buys;
+* ``pid`` — :class:`controller.baselines.PIDPathTracker` with its tuned gains;
+* ``los`` — :class:`controller.los.LosPathFollower` (ILOS/ALOS) with its tuned design.
 
 :class:`AdaptiveController` calls :class:`~controller.adaptive.AdaptivePathFollower`'s
 own methods, so runs through it are bit-identical to runs through the law itself.
 :class:`TrackerController` wraps any tracker with PIDPathTracker's duck-typed API
 (``initial_state(gamma0)``, ``evaluate(state, meas) -> (tau, diag)``,
 ``step(state, meas, dt) -> (tau, next_state, diag)``, a state with ``gamma``,
-``gamma_dot`` and ``as_tuple()``), so a new one is a builder and one registry entry.
+``gamma_dot`` and ``as_tuple()``), so a new one is a builder and one registry entry
+(:func:`tracker_builder`); a new reference made of the adaptive law is one entry
+``Entry(variant_builder(name, v), v)`` with ``v`` an :class:`AdaptiveVariant`, and runs
+vectorised in campaigns with nothing else to change.
 """
 
 from __future__ import annotations
@@ -26,10 +37,10 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
+from typing import Any, NamedTuple
 
 from .adaptive import AdaptivePathFollower, ControllerState, Measurement, dissipation
-from .interface import Controller, Estimates, Evaluated, Needs, StateField
+from .interface import Box, Controller, Estimates, Evaluated, Needs, StateField, field_index
 from .paths import nearest_gamma
 from .recovery import diverged as adaptive_diverged
 from .recovery import gamma_window
@@ -125,10 +136,15 @@ class AdaptiveController(_OfALaw):
     def with_estimates(self, state: ControllerState, est: Estimates) -> ControllerState:
         return state._replace(vc_hat=tuple(est.vc_hat), phi_hat=tuple(est.phi_hat))
 
-    def boxes(self) -> tuple[tuple[int, float, float], ...]:
-        b = self.law.vc_hat_max_m_s
-        return ((2, -b, b), (3, -b, b),
-                *((4 + j, lo, hi) for j, (lo, hi) in enumerate(self.law.phi_hat_bounds)))
+    def boxes(self) -> tuple[Box, ...]:
+        """v̂_c within ±vc_hat_max_m_s, each φ̂_j within phi_hat_bounds[j] (the law's
+        projection), indexed by their names in :attr:`state_fields`."""
+        f, law = self.state_fields, self.law
+        b = law.vc_hat_max_m_s
+        return (Box(field_index(f, "vc_hat_n"), -b, b), Box(field_index(f, "vc_hat_e"), -b, b),
+                *(Box(field_index(f, f"phi_hat_{n}"), lo, hi)
+                  for n, (lo, hi) in zip(law.model.unknown_names, law.phi_hat_bounds,
+                                         strict=True)))
 
     def diverged(self, state) -> str | None:
         return adaptive_diverged(self.law, state.as_tuple())
@@ -241,7 +257,7 @@ class TrackerController(_OfALaw):
     def with_estimates(self, state, est):
         return state
 
-    def boxes(self):
+    def boxes(self) -> tuple[Box, ...]:
         return ()
 
     def diverged(self, state, max_abs: float = 1e6) -> str | None:
@@ -273,15 +289,46 @@ class TrackerController(_OfALaw):
 
 # ---- the builders ------------------------------------------------------------------------
 
+class AdaptiveVariant(NamedTuple):
+    """A controller that is the configured adaptive law, as is or made a reference of it.
+
+    ``adapt``: Σ and Γ as configured (True) or zero, the estimates held (False,
+    :meth:`~controller.adaptive.AdaptivePathFollower.without_adaptation`);
+    ``from_truth``: the estimates start at the true current and coefficients (an oracle,
+    :attr:`Needs.oracle`) instead of the configured ones. Campaigns express the same
+    as ``--set`` overrides of the scenario (bridge.analysis.campaign.spec).
+    """
+
+    adapt: bool = True
+    from_truth: bool = False
+
+    def law(self, sc) -> tuple[AdaptivePathFollower, ControllerState]:
+        """The law and its initial state for scenario ``sc``.
+
+        Returns
+        -------
+        (law, initial state): ``sc.controller`` or its non-adapting copy, started from
+        ``sc.initial_controller_state`` or from the truth at the same γ₀.
+        """
+        law, x0 = sc.controller, sc.initial_controller_state
+        if self.from_truth:
+            x0 = law.initial_state(sc.current_ned, sc.model.phi_u, x0.gamma)
+        if not self.adapt:
+            law = law.without_adaptation()
+        return law, x0
+
+
+def variant_builder(name: str, variant: AdaptiveVariant
+                    ) -> Callable[[Any], AdaptiveController]:
+    """A builder of the adaptive law made ``variant``, called ``name``."""
+    def build(sc) -> AdaptiveController:
+        law, x0 = variant.law(sc)
+        return AdaptiveController(law, x0, name=name, needs=Needs(oracle=variant.from_truth))
+    return build
+
+
 def build_adaptive(sc) -> AdaptiveController:
     return AdaptiveController(sc.controller, sc.initial_controller_state)
-
-
-def build_oracle(sc) -> AdaptiveController:
-    law, x0 = sc.controller, sc.initial_controller_state
-    return AdaptiveController(law.without_adaptation(),
-                              law.initial_state(sc.current_ned, sc.model.phi_u, x0.gamma),
-                              name="oracle", needs=Needs(oracle=True))
 
 
 def build_pid(sc) -> TrackerController:
@@ -314,34 +361,76 @@ def _los(sc):
                            phi_u_nominal=sc.initial_controller_state.phi_hat)
 
 
-#: name → builder from a scenario. The command line and ``[controller] type`` list these.
-REGISTRY: dict[str, Callable[[Any], Controller]] = {
-    "adaptive": build_adaptive,
-    "oracle": build_oracle,
-    "pid": build_pid,
-    "los": tracker_builder("los", lambda sc: _los(sc)),
+@dataclass(frozen=True)
+class Entry:
+    """One controller of the registry.
+
+    ``build``: scenario → :class:`Controller`; ``variant``: the
+    :class:`AdaptiveVariant` it is, for a controller that is the adaptive law (it then
+    has a vectorised form), None for the others.
+    """
+
+    build: Callable[[Any], Controller]
+    variant: AdaptiveVariant | None = None
+
+    @property
+    def vectorised(self) -> bool:
+        """Whether it has a vectorised form (:mod:`controller.adaptive_batch`)."""
+        return self.variant is not None
+
+    def batch_member(self, sc) -> tuple[AdaptivePathFollower, ControllerState]:
+        """What this controller is in a :class:`~controller.adaptive_batch.BatchAdaptiveLaw`
+        for scenario ``sc``: the law and its initial state (:meth:`AdaptiveVariant.law`).
+        ValueError for a controller without a vectorised form."""
+        if self.variant is None:
+            raise ValueError("this controller has no vectorised form")
+        return self.variant.law(sc)
+
+
+ADAPTIVE = AdaptiveVariant()
+ORACLE = AdaptiveVariant(adapt=False, from_truth=True)
+FIXED = AdaptiveVariant(adapt=False)
+
+#: name → entry. The command line, ``[controller] type`` and campaigns list these.
+REGISTRY: dict[str, Entry] = {
+    "adaptive": Entry(build_adaptive, ADAPTIVE),
+    "oracle": Entry(variant_builder("oracle", ORACLE), ORACLE),
+    "fixed": Entry(variant_builder("fixed", FIXED), FIXED),
+    "pid": Entry(build_pid),
+    "los": Entry(tracker_builder("los", lambda sc: _los(sc))),
 }
 
 DEFAULT = "adaptive"
 
 
 def names() -> tuple[str, ...]:
+    """Every registered name, in the registry's order."""
     return tuple(REGISTRY)
+
+
+def vectorised_names() -> tuple[str, ...]:
+    """The names of the controllers with a vectorised form (:attr:`Entry.vectorised`)."""
+    return tuple(n for n, e in REGISTRY.items() if e.vectorised)
 
 
 class UnknownController(ValueError):
     pass
 
 
-def build(name: str, scenario) -> Controller:
-    """The controller called ``name`` for ``scenario``; UnknownController (one line,
-    listing the names) for another name."""
+def entry(name: str) -> Entry:
+    """The registry's entry called ``name``; UnknownController (one line, listing the
+    names) for another name."""
     try:
-        builder = REGISTRY[name]
+        return REGISTRY[name]
     except (KeyError, TypeError):
         raise UnknownController(f"unknown controller {name!r}; one of "
                                 f"{', '.join(REGISTRY)}") from None
-    return builder(scenario)
+
+
+def build(name: str, scenario) -> Controller:
+    """The controller called ``name`` for ``scenario``; UnknownController (one line,
+    listing the names) for another name."""
+    return entry(name).build(scenario)
 
 
 def wrap(obj, initial) -> Controller:
