@@ -171,10 +171,9 @@ def worst_per_controller(records):
 
 
 def _trajectories(plt, records, spec, path, n=4):
+    from controller.registry import entry
     from sim import config as config_mod
     from sim.runner import Mode, controller_summary, run
-
-    BATCH = ("adaptive", "oracle", "fixed")  # bridge.analysis.campaign.BATCH_CONTROLLERS (no cycle)
 
     worst = worst_per_controller(records)[:n]
     if not worst:
@@ -184,9 +183,9 @@ def _trajectories(plt, records, spec, path, n=4):
         plan = spec.runs[rec["run_id"]]
         sc = config_mod.loads(spec.base_text, source=spec.base_path,
                               overrides=plan.overrides).scenario
-        if plan.controller not in BATCH:  # pid (and any tracker of controller/registry.py)
+        if not entry(plan.controller).vectorised:  # pid, los, any tracker of the registry
             rows = controller_summary(sc, plan.controller, spec.duration_s)[0]
-        else:
+        else:  # a variant of the adaptive law: the run's overrides realise it
             rows = run(sc, mode=Mode.SAMPLED, duration_s=spec.duration_s,
                        truth_known=False).rows
         ax.plot([r["y_d"] for r in rows], [r["x_d"] for r in rows], "k--", lw=0.8,

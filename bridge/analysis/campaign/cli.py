@@ -1,0 +1,70 @@
+"""``vesselguide campaign``: its parser and its command (bridge.cli.main delegates here)."""
+
+from __future__ import annotations
+
+import sys
+
+from controller.registry import names
+
+from .execute import run_campaign
+from .plan import load_spec
+from .spec import load_spec_digest
+
+
+def add_parser(sub, positive_int):
+    """``vesselguide campaign`` on the CLI's subparsers; returns its parser."""
+    c = sub.add_parser(
+        "campaign", help="robustness campaign: many runs of a scenario's variations",
+        description="Run every variation of a base scenario that SPEC names (grids and "
+                    "seeded random draws of current, initial state, estimates, true "
+                    f"coefficients, gains; controllers {', '.join(names())}), in "
+                    "chunks over local processes or a Dask cluster, resumable; writes "
+                    "DIR/runs.parquet (runs.csv without pyarrow) and DIR/report.md with "
+                    "figures (matplotlib).",
+    )
+    c.add_argument("spec", metavar="SPEC.toml", help="campaign spec, e.g. "
+                                                     "configs/campaign-currents.toml")
+    c.add_argument("--out", default="campaign", metavar="DIR",
+                   help="output directory (default: campaign); run again to resume")
+    c.add_argument("--workers", type=positive_int, metavar="N",
+                   help="local worker processes (default: the CPU count)")
+    c.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on a Dask cluster: scheduler address (tcp://host:8786), or "
+                        "'local' for a LocalCluster of --workers processes")
+    c.add_argument("--chunk-size", type=positive_int, metavar="K",
+                   help="runs per chunk (default: campaign.chunk_size or 200)")
+    c.add_argument("--no-report", action="store_true", help="only the table, no report")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
+    return c
+
+
+def command(args) -> int:
+    """Run the ``campaign`` subcommand; SpecError becomes exit 2 in bridge.cli.main."""
+    spec = load_spec(args.spec)
+    if args.chunk_size:
+        spec.chunk_size = args.chunk_size
+        load_spec_digest(spec)
+    try:
+        res = run_campaign(spec, args.out, workers=args.workers, scheduler=args.scheduler,
+                           progress=not args.quiet)
+    except KeyboardInterrupt:
+        print(f"vesselguide campaign: interrupted; the chunks written stay in {args.out}/chunks:"
+              " run the same command again to resume", file=sys.stderr)
+        return 130
+    for e in res.errors:
+        print(f"vesselguide campaign: {e}", file=sys.stderr)
+    n = len(res.records)
+    failed = sum(1 for r in res.records if r.get("status") == "failed")
+    print(f"campaign: {n} runs in {res.chunks_total} chunks ({res.chunks_skipped} already "
+          f"done, {res.chunks_done} run now in {res.wall_s:.1f} s); {failed} failed")
+    if res.table is None:
+        print(f"vesselguide campaign: {res.chunks_total - res.chunks_skipped - res.chunks_done}"
+              " chunks not done: run the same command again to resume", file=sys.stderr)
+        return 1
+    print(f"wrote {res.table}")
+    if not args.no_report:
+        from bridge.analysis.campaign_report import write_report
+        paths = write_report(res.records, res.out_dir, spec)
+        print(f"wrote {paths['report']}" + (f" and {len(paths) - 1} figures"
+                                            if len(paths) > 1 else ""))
+    return 0
