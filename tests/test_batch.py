@@ -48,13 +48,16 @@ def _draw(rng, i, extra=()):
     return sets
 
 
-def _compare(text, draws, T):
+def _compare(text, draws, T, controllers="adaptive"):
+    """The batch of ``draws`` against the scalar loop, scenario by scenario; ``controllers``
+    (registry names, one or one per draw) run through their registry entries on both."""
     scenarios = [loads(text, overrides=d).scenario for d in draws]
     assert len({structure_key(sc, T) for sc in scenarios}) == 1
-    res = run_batch(scenarios, T, record=True)
+    names = [controllers] * len(scenarios) if isinstance(controllers, str) else controllers
+    res = run_batch(scenarios, T, record=True, controllers=names)
     worst = 0.0
     for i, sc in enumerate(scenarios):
-        ref = run(sc, mode=Mode.SAMPLED, duration_s=T)
+        ref = run(sc, mode=Mode.SAMPLED, duration_s=T, controller=names[i])
         xs = np.array([[r["x"], r["y"], r["psi"], r["u_r"], r["v_r"], r["r"]]
                        for r in ref.rows])
         got = res.plant_rows[i].copy()
@@ -119,10 +122,34 @@ def test_what_the_batch_cannot_run_is_said(paper):
     from dataclasses import replace
 
     from controller.baselines import PIDPathTracker, tuned_gains
+    from controller.registry import names, vectorised_names
     c = paper.controller
     pid = PIDPathTracker(paper.model, c.path, c.speed, tuned_gains(paper.model))
     assert "PIDPathTracker" in supported(replace(paper, controller=pid))
     assert supported(paper) is None
+    # the registry says which controllers have a vectorised form
+    assert vectorised_names() == ("adaptive", "oracle", "fixed")
+    for name in names():
+        why = supported(paper, name)
+        assert (why is None) == (name in vectorised_names()), name
+        if why:
+            assert "no vectorised form" in why and len(why.splitlines()) == 1
+    assert "unknown controller 'bogus'" in supported(paper, "bogus")
+    with pytest.raises(ValueError, match="no vectorised form"):
+        Batch([paper], 5.0, "pid")
+    with pytest.raises(ValueError, match="2 controller names for 1 scenarios"):
+        Batch([paper], 5.0, ["adaptive", "oracle"])
+
+
+def test_the_registry_s_references_run_vectorised_as_the_scalar_loop_runs_them():
+    """oracle (truth, held) and fixed (configured estimates, held) built from their
+    registry entries, mixed with adaptive in one batch, equal the scalar runner's
+    controller of the same name; the oracle's current error stays 0, fixed's does not."""
+    rng = np.random.default_rng(11)
+    draws = [_draw(rng, i) for i in (0, 2, 3)]  # no tight box (the truth inside it)
+    names = ["adaptive", "oracle", "fixed"]
+    _, res = _compare(PAPER_TEXT, draws, 10.0, names)
+    assert res.metrics["vc_err_m_s"][1] == 0.0 and res.metrics["vc_err_m_s"][2] > 0.0
 
 
 @pytest.mark.slow

@@ -3,7 +3,8 @@
 * the runner's rows through the protocol equal the rows of the old direct loop over the
   bare law, bit for bit, and the bridge core's steps likewise;
 * every registered controller runs through the same runner with the same columns and
-  summary keys, and converges on the circle within a bound set by the oracle;
+  summary keys, and each that adapts converges on the circle within a bound set by the
+  oracle; the "fixed" reference (no adaptation, wrong estimates) holds them and does not;
 * the names of the registry are the command line's --controller choices;
 * a checkpoint of another controller is refused with one line; --controller bogus and
   [controller] type = "bogus" are one-line errors with exit status 2.
@@ -92,6 +93,25 @@ def test_the_protocol_is_implemented_by_every_registered_controller(paper):
     assert o.estimates(o.initial_state()) == (paper.current_ned, paper.model.phi_u)
     assert o.law.gains.Sigma1 == (0.0, 0.0) and set(o.law.gains.Gamma) == {0.0}
     assert build("pid", paper).estimates(build("pid", paper).initial_state()) is None
+    # "fixed": the configured (wrong) estimates, held; not an oracle
+    f = build("fixed", paper)
+    assert not f.needs.oracle and f.initial_state() == paper.initial_controller_state
+    assert f.law.gains.Sigma1 == (0.0, 0.0) and set(f.law.gains.Gamma) == {0.0}
+    assert f.law.gains.K1 == paper.controller.gains.K1
+
+
+def test_the_estimates_boxes_are_named_by_the_state_fields(paper):
+    """Box(index, low, high): v̂_c within ±vc_hat_max, φ̂_j within its bounds, each at the
+    flat index of its named field; a tracker has none."""
+    c, law = build("adaptive", paper), paper.controller
+    boxes = c.boxes()
+    assert [c.state_fields[b.index].name for b in boxes] == [
+        "vc_hat_n", "vc_hat_e", *(f"phi_hat_{n}" for n in paper.model.unknown_names)]
+    b = law.vc_hat_max_m_s
+    assert [(x.low, x.high) for x in boxes] == [(-b, b), (-b, b), *law.phi_hat_bounds]
+    s0 = c.initial_state()
+    assert [c.flatten(s0)[i] for i, _, _ in boxes] == [*s0.vc_hat, *s0.phi_hat]
+    assert build("pid", paper).boxes() == () and build("los", paper).boxes() == ()
 
 
 def _meas(sc):
@@ -122,8 +142,13 @@ def oracle_rows(circle):
     return run(circle, duration_s=T_CONVERGE, controller="oracle", truth_known=False).rows
 
 
+def _late_max(rows, T=T_CONVERGE):
+    return max(r["pos_err"] for r in rows if r["t"] >= T - 50.0)
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [n for n in REGISTRY if n != "oracle"])
+@pytest.mark.parametrize("name", [n for n, e in REGISTRY.items()
+                                  if e.variant is None or e.variant.adapt])
 def test_each_controller_converges_on_the_circle_within_the_oracle_s_bound(
         circle, oracle_rows, name):
     """From 11 m off the circle, over the last 50 s of 300 s: the path error stays below
@@ -141,6 +166,18 @@ def test_each_controller_converges_on_the_circle_within_the_oracle_s_bound(
     bound = 10.0 * late_max(oracle) + 0.01 * e0
     assert late_max(rows) < bound, (name, late_max(rows), bound)
     assert all(math.isfinite(r["tau_u"]) for r in rows)
+
+
+@pytest.mark.slow
+def test_the_fixed_reference_holds_its_wrong_estimates_and_misses_the_circle(circle,
+                                                                             oracle_rows):
+    """"fixed" is the backstepping without adaptation from the configured estimates (the
+    registry's non-adapting references are the oracle and it): its estimates stay where
+    they started and its late path error is far above the oracle's (what adaptation buys)."""
+    rows = run(circle, duration_s=T_CONVERGE, controller="fixed", truth_known=False).rows
+    x0 = circle.initial_controller_state
+    assert (rows[-1]["vc_hat_n"], rows[-1]["vc_hat_e"]) == x0.vc_hat
+    assert _late_max(rows) > 10.0 * _late_max(oracle_rows) + 0.01 * rows[0]["pos_err"]
 
 
 def test_the_cli_choices_are_the_registry_s_names():
@@ -171,7 +208,7 @@ def test_an_unknown_controller_type_in_the_config_is_one_line(tmp_path, capsys, 
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1, p.stderr
-    assert "controller.type: must be one of adaptive, oracle, pid" in lines[0]
+    assert f"controller.type: must be one of {', '.join(names())}" in lines[0]
     assert "'bogus'" in lines[0]
     # and a known one selects the controller
     cfg.write_text(PAPER.read_text().replace('rate_hz = 20.0\n', 'rate_hz = 20.0\ntype = "pid"\n',
