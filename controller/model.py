@@ -14,7 +14,9 @@ non-zero entry, which the hot loop exploits: Φ_u φ̂ and π = Φ_uᵀ z2 cost 
 multiplication per term.
 
 All arithmetic here is scalar float algebra: three degrees of freedom do not pay
-for numpy's per-call overhead.
+for numpy's per-call overhead. :func:`regressor_table` uses only ``abs`` and ``*``, so
+the same function gives the table on numpy arrays, element by element: the vectorised
+law (:mod:`controller.adaptive_batch`) and plant (:mod:`sim.batch`) call it too.
 """
 
 from __future__ import annotations
@@ -49,7 +51,8 @@ REGRESSOR_INDEX = {name: i for i, name in enumerate(REGRESSORS)}
 
 def regressor_table(u: float, v: float, r: float) -> tuple[float, ...]:
     """Every regressor of :data:`REGRESSORS` at (u_r [m/s], v_r [m/s], r [rad/s]), in
-    that order: the one definition of the regressors, for the plant and the controller.
+    that order: the one definition of the regressors, for the plant and the controller,
+    scalar and vectorised (floats or numpy arrays of one shape, elementwise).
 
     Computed once per evaluation and indexed, which is cheaper than calling one
     function per damping term.

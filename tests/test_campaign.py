@@ -292,3 +292,40 @@ def test_the_report_has_the_success_table_and_figures(inline, tmp_path, monkeypa
     (tmp_path / "bare").mkdir()
     bare = write_report(res.records, tmp_path / "bare", spec)
     assert list(bare) == ["report"] and "need matplotlib" in bare["report"].read_text()
+
+
+def test_the_controllers_and_their_engine_come_from_the_registry(tmp_path, capsys):
+    """Every registry name is a campaign controller; those with a vectorised form run on
+    the batch engine; the spec's error and ``campaign --help`` list the registry's names;
+    a variant's overrides follow its AdaptiveVariant (fixed: held, configured estimates)."""
+    from controller.registry import names, vectorised_names
+
+    assert tuple(cp.CONTROLLERS) == names()
+    assert tuple(n for n, e in cp.CONTROLLERS.items() if e == "batch") == vectorised_names()
+    p = _spec(tmp_path, SPEC.replace('controllers = ["adaptive", "oracle", "pid"]',
+                                     'controllers = ["adaptive", "lqr"]'))
+    assert main(["campaign", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert f"(one of {', '.join(names())})" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["campaign", "--help"])
+    helptext = " ".join(capsys.readouterr().out.split())
+    assert f"controllers {', '.join(names())}" in helptext
+    base = {"current": {"north_m_s": 0.5, "east_m_s": 0.0},
+            "vessel": {"damping": [{"name": "X_|u|u", "coefficient": -0.5},
+                                   {"name": "N_|r|r", "coefficient": -2.0, "known": True}]}}
+    vals = {"estimate_error_pct": 50.0}
+    fixed = cp.case_overrides(vals, base, "fixed")
+    oracle = cp.case_overrides(vals, base, "oracle")
+    adaptive = cp.case_overrides(vals, base, "adaptive")
+    held = ["controller.Sigma1=[0.0, 0.0]", 'controller.Gamma."X_|u|u"=0.0']
+    assert fixed == adaptive + held
+    assert "initial.estimates.vc_hat_north_m_s=0.25" in fixed
+    assert "initial.estimates.vc_hat_north_m_s=0.5" in oracle and oracle[-2:] == held
+    assert cp.case_overrides(vals, base, "pid") == adaptive
+    tiny = SPEC.replace('controllers = ["adaptive", "oracle", "pid"]',
+                        'controllers = ["fixed"]').replace("[0.0, 1.5]", "[1.5]")
+    spec = cp.load_spec(_spec(tmp_path, tiny, "tiny.toml"))
+    res = cp.run_campaign(spec, tmp_path / "tiny", workers=1, progress=False)
+    assert [r["engine"] for r in res.records] == ["batch"] * 2
+    for r in res.records:  # held at 70 % of the truth (estimate_error_pct = 30)
+        assert r["vc_hat_n_m_s"] == pytest.approx(0.7 * r["current_north_m_s"], rel=1e-12)
