@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.adaptive import AdaptivePathFollower
-from controller.adaptive_batch import BatchAdaptiveLaw, diagonal, mat_vec
+from controller.adaptive_batch import BatchAdaptiveLaw, law_structure, mat_vec
 from controller.model import CoriolisModel, regressor_table
 from controller.paths_batch import PATHS, SPEEDS, column, wrap_angles
 from controller.registry import UnknownController, entry
@@ -72,15 +72,13 @@ def supported(scenario: Scenario, controller: str = "adaptive") -> str | None:
 
 
 def structure_key(scenario: Scenario, duration_s: float | None = None) -> tuple:
-    """Scenarios with equal keys can share a batch."""
-    m = scenario.model
-    c = scenario.controller
+    """Scenarios with equal keys can share a batch: the law's structure
+    (:func:`controller.adaptive_batch.law_structure`: path and speed types, Coriolis
+    model, whether M is diagonal, the damping terms and which are estimated; its model is
+    the plant's, :func:`supported`), then the rates, sample period and duration."""
     T = scenario.duration_s if duration_s is None else float(duration_s)
-    return (type(c.path).__name__, type(c.speed).__name__, m.coriolis.value,
-            diagonal(m.mass_matrix) and diagonal(m.mass_matrix_inverse),
-            tuple((t.row, t.index, t.known) for t in m.damping),
-            scenario.control_rate_hz, scenario.plant_steps_per_control,
-            scenario.sample_period_s, T)
+    return (*law_structure(scenario.controller), scenario.control_rate_hz,
+            scenario.plant_steps_per_control, scenario.sample_period_s, T)
 
 
 # ---- the batch -------------------------------------------------------------------------
