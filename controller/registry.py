@@ -26,8 +26,8 @@ own methods, so runs through it are bit-identical to runs through the law itself
 ``step(state, meas, dt) -> (tau, next_state, diag)``, a state with ``gamma``,
 ``gamma_dot`` and ``as_tuple()``), so a new one is a builder and one registry entry
 (:func:`tracker_builder`); a new reference made of the adaptive law is one entry
-``Entry(variant_builder(name, v), v)`` with ``v`` an :class:`AdaptiveVariant`, and runs
-vectorised in campaigns with nothing else to change.
+``variant_entry(name, AdaptiveVariant(...))``, and runs vectorised in campaigns with
+nothing else to change.
 """
 
 from __future__ import annotations
@@ -327,10 +327,6 @@ def variant_builder(name: str, variant: AdaptiveVariant
     return build
 
 
-def build_adaptive(sc) -> AdaptiveController:
-    return AdaptiveController(sc.controller, sc.initial_controller_state)
-
-
 def build_pid(sc) -> TrackerController:
     from .baselines import PIDPathTracker, tuned_gains
 
@@ -387,15 +383,17 @@ class Entry:
         return self.variant.law(sc)
 
 
-ADAPTIVE = AdaptiveVariant()
-ORACLE = AdaptiveVariant(adapt=False, from_truth=True)
-FIXED = AdaptiveVariant(adapt=False)
+def variant_entry(name: str, variant: AdaptiveVariant) -> Entry:
+    """The registry entry of the adaptive law made ``variant``, called ``name``: its
+    builder and its vectorised form."""
+    return Entry(variant_builder(name, variant), variant)
+
 
 #: name → entry. The command line, ``[controller] type`` and campaigns list these.
 REGISTRY: dict[str, Entry] = {
-    "adaptive": Entry(build_adaptive, ADAPTIVE),
-    "oracle": Entry(variant_builder("oracle", ORACLE), ORACLE),
-    "fixed": Entry(variant_builder("fixed", FIXED), FIXED),
+    "adaptive": variant_entry("adaptive", AdaptiveVariant()),
+    "oracle": variant_entry("oracle", AdaptiveVariant(adapt=False, from_truth=True)),
+    "fixed": variant_entry("fixed", AdaptiveVariant(adapt=False)),
     "pid": Entry(build_pid),
     "los": Entry(tracker_builder("los", lambda sc: _los(sc))),
 }
