@@ -1,4 +1,4 @@
-"""``vesselguide campaign``: its parser and its command (bridge.cli.main delegates here)."""
+"""``vesselguide campaign``: its parser and command (bridge.cli.study_cmds delegates here)."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def add_parser(sub, positive_int):
 
 
 def command(args) -> int:
-    """Run the ``campaign`` subcommand; SpecError becomes exit 2 in bridge.cli.main."""
+    """Run the ``campaign`` subcommand; SpecError becomes exit 2 in bridge.cli.study_cmds."""
     spec = load_spec(args.spec)
     if args.chunk_size:
         spec.chunk_size = args.chunk_size
