@@ -20,7 +20,7 @@ from pathlib import Path
 
 from controller.baselines import TUNED
 from controller.los import TUNED as LOS_TUNED
-from controller.registry import as_controller, build, names
+from controller.registry import build, names
 from sim.config import load
 
 from . import inprocess, latency, mavlink_runs
@@ -101,10 +101,10 @@ def quality_tables(duration_s: float, log: Callable[[str], None]) -> dict:
     out = {}
     for name, path in (("paper", PAPER), ("circle", CIRCLE)):
         sc = load(path).scenario
-        # the registry's controllers (controller/registry.py), and the adaptive law with
-        # adaptation off from the config's 30 %-wrong estimates
+        # the registry's controllers (controller/registry.py); its "fixed" (the adaptive
+        # law with adaptation off from the config's 30 %-wrong estimates) is row (c)
         runs = {name: build(name, sc) for name in names()}
-        runs["wrong_fixed"] = as_controller(sc.controller.without_adaptation(), sc)
+        runs["wrong_fixed"] = runs.pop("fixed")
         order = [k for k in CONTROLLER_LABELS if k in runs]  # the table's order, then
         runs = {k: runs[k] for k in order + sorted(set(runs) - set(order))}  # the rest
         table = {}
