@@ -23,9 +23,11 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-#: Summary keys that measure the machine, not the run.
+#: Summary keys that measure the machine, not the run (and replay's message counts: a
+#: SITL tlog holds one heartbeat a wall-clock second, so one more or less from run to run).
 WALL_KEYS = ("wall", "elapsed", "steps_per_s", "speed", "rate", "version", "path", "file",
-             "started", "host", "pid", "dir", "log", "per_s", "span")
+             "started", "host", "pid", "dir", "log", "per_s", "span",
+             "messages", "skipped")
 
 
 CAMPAIGN = """
@@ -122,9 +124,15 @@ def fingerprints(work: Path) -> dict[str, str]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", help="also write the fingerprints to this JSON file")
+    ap.add_argument("--keep", metavar="DIR",
+                    help="run in DIR (created; must not exist) and keep the outputs there")
     a = ap.parse_args(argv)
-    with tempfile.TemporaryDirectory(prefix="vg-fp-") as d:
-        fp = fingerprints(Path(d))
+    if a.keep:
+        Path(a.keep).mkdir(parents=True)
+        fp = fingerprints(Path(a.keep))
+    else:
+        with tempfile.TemporaryDirectory(prefix="vg-fp-") as d:
+            fp = fingerprints(Path(d))
     for k, v in fp.items():
         print(f"{k:32s} {v}")
     if a.out:
