@@ -209,9 +209,9 @@ def test_a_non_float32_report_is_skipped_and_counted(paper):
     core, _ = _core(paper)
     _feed(core, 0.0, 2)
     core.state = core.state._replace(gamma=1e39)  # finite in float64, not in float32
-    core._next_report_t = -math.inf
+    core.control.next_report_t = -math.inf
     rec = core.last_record._replace(state=core.state)
-    msgs = core._reports(rec, 100)
+    msgs = core.control.reports(rec, 100)
     assert core.counters.reports_skipped == 1 and len(msgs) == 1 + 1 + 4  # VG_VC skipped
     for m in msgs:
         m.pack(mavlink.MAVLink(None))
@@ -249,13 +249,14 @@ def test_a_path_error_beyond_the_bound_restores_old_estimates_and_freezes_adapta
     core.assembler.gate.reset()  # a real excursion (the gate would otherwise hold it)
     _feed(core, 15.05, 20, xp=far)
     assert core.counters.recoveries["path_error"] == 1
-    assert core._diverged_episode and not core.last_record.adapted
+    assert core.control.diverged_episode and not core.last_record.adapted
     assert any("adaptation frozen" in line for line in logs)
-    snap = [sn for sn in core._snapshots if sn[0] <= 15_050_000 - 10_000_000][-1]
-    assert core.state.phi_hat == snap[2] and core.state.vc_hat == snap[1]
+    snap = [sn for sn in core.control.snapshots
+            if sn.t_us is None or sn.t_us <= 15_050_000 - 10_000_000][-1]
+    assert core.state.phi_hat == snap.phi_hat and core.state.vc_hat == snap.vc_hat
     core.assembler.gate.reset()
     _feed(core, 16.1, 3)
-    assert not core._diverged_episode and any("adaptation resumed" in line for line in logs)
+    assert not core.control.diverged_episode and any("adaptation resumed" in line for line in logs)
 
 
 # ---- controller: sign-respecting bounds and the γ̇ bound ---------------------------------

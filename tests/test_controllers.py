@@ -68,7 +68,7 @@ def test_the_bridge_core_steps_the_same_with_a_bare_law_or_the_registry_controll
             parts = (t_us, Attitude(t_us, xp[2], 0.01),
                      Position(t_us, xp[0], xp[1] + 0.05 * k, 0.0, 1.0),
                      WaterVelocity(t_us, 0.3, -0.1, 0.01))
-            core._control_step(parts, now=k * 0.05)
+            core.control.step(parts, now=k * 0.05)
         recs[how] = out
     assert len(recs["law"]) == 40
     assert recs["law"] == recs["registry"]

@@ -6,8 +6,8 @@ import math
 import pytest
 from mavwire import Wire, heartbeat, telemetry
 
-from bridge.gcs import params as P
 from bridge.core.bridge import BridgeCore, BridgeSettings
+from bridge.gcs import params as P
 from bridge.gcs.frontend import HOLDING, RUNNING, STOPPED, WAITING, GcsFrontEnd, GcsSettings
 from controller.adaptive import Measurement
 from sim.mission_server import MissionServer

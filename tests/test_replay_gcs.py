@@ -14,8 +14,8 @@ from mavwire import Wire
 from procs import Proc
 from tlogtools import header, packets, write
 
-from bridge.gcs import params as P
 from bridge.core.bridge import BridgeCore, BridgeSettings
+from bridge.gcs import params as P
 from bridge.gcs.frontend import WAITING, GcsFrontEnd, GcsSettings
 from sim.wire import geodesy
 from sim.wire.mav import mavlink
@@ -325,22 +325,22 @@ def test_the_recorded_param_value_answering_a_param_set_is_authoritative(paper):
 
 def test_a_passive_download_starts_at_the_recorded_request_and_ends_at_its_cancel(paper):
     front = _passive(paper, path_from="mission")
-    assert front.mode == WAITING and front.download is None
+    assert front.mode == WAITING and front.missions.download is None
     front.recorded_output(BRIDGE(mavlink.MAVLink_mission_request_list_message(1, 1, 0)))
-    dl = front.download
+    dl = front.missions.download
     assert dl is not None and dl.state == "count"
     # a retry of the request while the count is awaited: the same download goes on
     front.recorded_output(BRIDGE(mavlink.MAVLink_mission_request_list_message(1, 1, 0)))
-    assert front.download is dl
+    assert front.missions.download is dl
     front.handle(VEH(mavlink.MAVLink_mission_count_message(255, 191, 10, 0)), 0.0)
     assert dl.state == "items"
     # the live bridge gave up (its retries ran out on its own clock): so does replay
     front.recorded_output(BRIDGE(mavlink.MAVLink_mission_ack_message(
         1, 1, mavlink.MAV_MISSION_OPERATION_CANCELLED, 0)))
-    assert front.download is None and front.mode == WAITING
+    assert front.missions.download is None and front.mode == WAITING
     # nothing is ever sent by a passive front end's tick: it is not called in replay, and
     # a download is not started on its own
-    assert front.mission_total is None
+    assert front.missions.total is None
 
 
 def _recorded_run(path, cfg, seconds, heartbeat_from_s, script=(), server=None,

@@ -22,17 +22,16 @@ is exactly the in-process ``sampled`` loop of ``sim.runner``.
 
 from __future__ import annotations
 
-import math
-from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 from bridge.core.autopilot import SupervisorSettings, VehicleSupervisor
 from bridge.core.control import FLOAT32_MAX, ControlStep, StepRecord  # noqa: F401  (re-exported)
 from bridge.core.gate import GateSettings, PlausibilityGate
-from bridge.core.rates import StreamWatch
 from bridge.core.sources import PositionSource, VelocitySource
-from bridge.core.supervision import STREAMS, LinkSupervision
+from bridge.core.state import CoreState, Counters  # noqa: F401  (Counters re-exported)
+from bridge.core.supervision import STREAMS, LinkSupervision, heartbeat, wanted_streams
 from controller.interface import Estimates
 from controller.registry import wrap
 from sim.estimation import EstimatorSettings, VelocityEstimator
@@ -122,24 +121,14 @@ SUPERVISED = frozenset({"HEARTBEAT", "AUTOPILOT_VERSION", "COMMAND_ACK", "PARAM_
 
 
 
-@dataclass
-class Counters:
-    received: Counter = field(default_factory=Counter)   # by message type, vehicle only
-    rejected: Counter = field(default_factory=Counter)   # by reason
-    foreign: int = 0        # from another system/component than the vehicle
-    steps: int = 0          # control steps run
-    saturated: list = field(default_factory=lambda: [0, 0, 0])  # steps saturated, per axis
-    setpoints_sent: int = 0
-    keepalives: int = 0
-    zero_setpoints: int = 0
-    stale_events: int = 0
-    gaps: int = 0
-    reboots: int = 0
-    jumps: int = 0          # timeline jumps ahead adopted (the end of an outage)
-    reanchors: int = 0      # position/heading jumps confirmed by consistent samples
-    recoveries: Counter = field(default_factory=Counter)   # controller re-seated, by reason
-    step_errors: Counter = field(default_factory=Counter)  # exceptions caught, by type
-    reports_skipped: int = 0  # GCS reports not sent: a non-finite or float32-overflowing field
+class TelemetryState(NamedTuple):
+    """One complete state on the vehicle's clock: what a control step is run at."""
+
+    t_us: int                        # the oldest part's time
+    attitude: Attitude
+    position: Position | None        # None: the observer source steps at an attitude
+    water: WaterVelocity | None      # None unless the water velocity source
+
 
 class TelemetryAssembler:
     """The latest attitude, position and velocity, each on the vehicle's clock.
@@ -246,9 +235,9 @@ class TelemetryAssembler:
     def missing(self) -> list[str]:
         return sorted(self.need - set(self.latest))
 
-    def complete(self):
-        """(t_us, attitude, position, water or None) if every part is present and they
-        agree in time within max_skew_s; t_us is the oldest part's time."""
+    def complete(self) -> TelemetryState | None:
+        """The state of one instant if every part is present and they agree in time
+        within max_skew_s (its t_us is the oldest part's time), else None."""
         latest = self.latest
         att, pos, water = latest.get("attitude"), latest.get("position"), latest.get("water")
         if att is None or pos is None or (water is None and "water" in self.need):
@@ -257,10 +246,10 @@ class TelemetryAssembler:
         t_lo, t_hi = min(att.t_us, pos.t_us, t_w), max(att.t_us, pos.t_us, t_w)
         if t_hi - t_lo > self.s.max_skew_s * 1e6:
             return None
-        return t_lo, att, pos, water
+        return TelemetryState(t_lo, att, pos, water)
 
 
-class BridgeCore(ControlStep, LinkSupervision):
+class BridgeCore:
     """Heartbeat, stream requests, telemetry → controller → setpoints, failsafes.
 
     ``controller`` is a :class:`controller.interface.Controller` (or a bare
@@ -268,85 +257,161 @@ class BridgeCore(ControlStep, LinkSupervision):
     state to start from. ``prior``: the current and damping estimates the observer
     velocity source starts from when the controller has none of its own (a PID).
     ``core.controller`` is the Controller, ``core.ctrl`` its law (what a ground station
-    retunes: assigning it replaces the law inside the Controller)."""
+    retunes: assigning it replaces the law inside the Controller).
+
+    Composed of its message intake (here), a :class:`bridge.core.control.ControlStep`
+    (``core.control``) and a :class:`bridge.core.supervision.LinkSupervision`
+    (``core.supervision``); what they share is one :class:`bridge.core.state.CoreState`
+    (``core.st``), which the properties below expose."""
 
     def __init__(self, controller, initial_state,
                  settings: BridgeSettings, tau_max: Vec3, control_rate_hz: float,
                  log: Callable[[str], None] = lambda line: None,
                  on_step: Callable[[StepRecord], None] | None = None,
                  prior: Estimates | None = None):
-        self.controller = wrap(controller, initial_state)
-        self.state = initial_state
-        est0 = self.controller.estimates(initial_state)
-        #: the estimates the observer starts from (the controller's, else ``prior``)
-        self.prior = est0 if est0 is not None else prior
-        self.s = settings
+        controller = wrap(controller, initial_state)
+        est0 = controller.estimates(initial_state)
+        #: what the parts share (settings in force, controller and state, observer, flags)
+        self.st = st = CoreState(settings, controller, initial_state,
+                                 est0 if est0 is not None else prior)
         self.tau_max = tau_max
         self.period_s = 1.0 / control_rate_hz
         self._period_us = round(1e6 / control_rate_hz)
         self.log = log
-        self.on_step = on_step
-        self.counters = Counters()
         self.assembler = TelemetryAssembler(settings)
         #: the observer velocity source (None for water and ground)
-        self.estimator = (VelocityEstimator(self.controller.model, settings.observer,
-                                            self._estimates())
-                          if settings.velocity_source is VelocitySource.OBSERVER else None)
-        self.vehicle_seen = False
-        self.streams_ok = False
-        self.stale = False
-        self._t_last: int | None = None          # vehicle time [µs] of the last step
-        self._prev: tuple | None = None           # (measurement, state_dot) of that step
-        self._last_fresh_wall: float | None = None
-        self._last_setpoint = None
-        self._quant_residual = (0.0, 0.0, 0.0)  # error feedback (control_step.py)
-        self._last_send_wall = -math.inf
-        self._next_heartbeat = -math.inf
-        self._next_stream_request = -math.inf
-        self._next_wait_line = -math.inf
-        self._next_status = None
-        self._next_report_t = -math.inf
-        self._acks = 0
-        self._status_steps = 0
-        self._status_t0: float | None = None
-        self.last_record: StepRecord | None = None
-        #: extra figures of the link for the status line (the daemon's: packets lost)
-        self.link_status: Callable[[], str] | None = None
-        #: a hint for the "waiting for the vehicle's heartbeat" line (the daemon's link)
-        self.wait_hint: Callable[[], str] | None = None
-        self._started: float | None = None
-        self._streams = StreamWatch(control_rate_hz)
-        self._last_time_usec = 0
-        self._no_water_since: float | None = None
-        self._initial_state = initial_state
-        self._needs_reseat: str | None = None   # why the next step must re-seat γ
-        self._at_bound_since: dict[int, int] = {}  # flat index → vehicle time [µs]
-        self._last_recovery_log: dict[str, int] = {}
-        # estimates learnt while near the path, one every 10 s of vehicle time: what a
-        # path-error recovery goes back to (the newest at least 10 s old)
-        self._snapshots: deque = deque([(-(1 << 62), *(est0 or ((), ())))], maxlen=4)
-        self._diverged_episode = False  # far off the path since the last recovery
-        self._hold = False  # the operator had control: hold the controller state, not integrate
+        if settings.velocity_source is VelocitySource.OBSERVER:
+            st.estimator = VelocityEstimator(controller.model, settings.observer,
+                                             st.estimates())
         self.vehicle = VehicleSupervisor(
             settings.vehicle, vehicle_system_id=settings.vehicle_system_id,
             vehicle_component_id=settings.vehicle_component_id, system_id=settings.system_id,
             component_id=settings.component_id,
-            streams=[(m, STREAMS[m], control_rate_hz) for m in self._wanted_streams()],
-            received=self.counters.received, heartbeat=self.heartbeat, log=log)
+            streams=[(m, STREAMS[m], control_rate_hz) for m in wanted_streams(settings)],
+            received=st.counters.received, heartbeat=heartbeat, log=log)
+        self.control = ControlStep(st, self.vehicle, tau_max, initial_state, log, on_step)
+        self.supervision = LinkSupervision(st, self.vehicle, self.assembler,
+                                           self.control.zero, self.period_s,
+                                           control_rate_hz, log)
+
+    # ---- what the daemon, replay, the GCS front end and tests read and set -------------
+    @property
+    def s(self) -> BridgeSettings:
+        """The settings in force (a ground station may change the telemetry timeout)."""
+        return self.st.settings
+
+    @s.setter
+    def s(self, settings: BridgeSettings) -> None:
+        self.st.settings = settings
+
+    @property
+    def controller(self):
+        """The :class:`controller.interface.Controller`."""
+        return self.st.controller
+
+    @controller.setter
+    def controller(self, controller) -> None:
+        self.st.controller = controller
 
     @property
     def ctrl(self):
         """The controller's law (an AdaptivePathFollower for adaptive and oracle)."""
-        return self.controller.law
+        return self.st.controller.law
 
     @ctrl.setter
     def ctrl(self, law) -> None:
-        self.controller = replace(self.controller, law=law)
+        self.st.controller = replace(self.st.controller, law=law)
 
-    def _estimates(self) -> Estimates | None:
-        """The controller's current estimates, else the prior (for the observer)."""
-        est = self.controller.estimates(self.state)
-        return est if est is not None else self.prior
+    @property
+    def state(self):
+        """The controller's state."""
+        return self.st.state
+
+    @state.setter
+    def state(self, state) -> None:
+        self.st.state = state
+
+    @property
+    def prior(self) -> Estimates | None:
+        """The estimates the observer starts from (the controller's, else ``prior``)."""
+        return self.st.prior
+
+    @property
+    def counters(self) -> Counters:
+        return self.st.counters
+
+    @property
+    def estimator(self) -> VelocityEstimator | None:
+        """The observer velocity source (None for water and ground)."""
+        return self.st.estimator
+
+    @property
+    def last_record(self) -> StepRecord | None:
+        """The last control step."""
+        return self.st.last_record
+
+    @property
+    def stale(self) -> bool:
+        """Whether the stale failsafe holds thrust at zero."""
+        return self.st.stale
+
+    @property
+    def streams_ok(self) -> bool:
+        return self.st.streams_ok
+
+    @property
+    def vehicle_seen(self) -> bool:
+        """The vehicle's first heartbeat arrived (replay sets it for a log without one)."""
+        return self.st.vehicle_seen
+
+    @vehicle_seen.setter
+    def vehicle_seen(self, seen: bool) -> None:
+        self.st.vehicle_seen = seen
+
+    @property
+    def on_step(self) -> Callable[[StepRecord], None] | None:
+        """Called with each control step's :class:`StepRecord`."""
+        return self.control.on_step
+
+    @on_step.setter
+    def on_step(self, fn: Callable[[StepRecord], None] | None) -> None:
+        self.control.on_step = fn
+
+    @property
+    def link_status(self) -> Callable[[], str] | None:
+        """Extra figures of the link for the status line (the daemon's: packets lost)."""
+        return self.supervision.link_status
+
+    @link_status.setter
+    def link_status(self, fn: Callable[[], str] | None) -> None:
+        self.supervision.link_status = fn
+
+    @property
+    def wait_hint(self) -> Callable[[], str] | None:
+        """A hint for the "waiting for the vehicle's heartbeat" line (the daemon's link)."""
+        return self.supervision.wait_hint
+
+    @wait_hint.setter
+    def wait_hint(self, fn: Callable[[], str] | None) -> None:
+        self.supervision.wait_hint = fn
+
+    def heartbeat(self):
+        """The bridge's HEARTBEAT message."""
+        return heartbeat()
+
+    def status_line(self, now: float) -> str:
+        """The periodic status line (figures since the last one)."""
+        return self.supervision.status_line(now)
+
+    def shutdown(self, now: float) -> list:
+        """Zero thrust, a few times over; nothing while the operator has the vehicle."""
+        return self.supervision.shutdown(now)
+
+    def enter_stale(self, now: float) -> list:
+        """The stale failsafe (:meth:`LinkSupervision.enter_stale`): what the live tick
+        does after telemetry_timeout_s without a fresh state, and replay where the log
+        recorded it."""
+        return self.supervision.enter_stale(now)
 
     # ---- guarded entry points ---------------------------------------------------------
     def handle(self, msg, now: float) -> list:
@@ -356,119 +421,125 @@ class BridgeCore(ControlStep, LinkSupervision):
         try:
             return self._handle(msg, now)
         except Exception as exc:  # noqa: BLE001  (no input may end the daemon)
-            return self._step_error(exc, now)
+            return self.step_error(exc, now)
 
     def tick(self, now: float) -> list:
         """Heartbeat, retries, keep-alive, failsafe. Never raises (as :meth:`handle`)."""
         try:
-            return self._tick(now)
+            return self.supervision.tick(now)
         except Exception as exc:  # noqa: BLE001
-            return self._step_error(exc, now)
+            return self.step_error(exc, now)
 
-    def _step_error(self, exc: Exception, now: float) -> list:
+    def step_error(self, exc: Exception, now: float) -> list:
+        """An exception caught while handling input (here or in a wrapper such as the
+        GCS front end): counted by type, logged once per type; returns a zero setpoint,
+        and the next step re-seats the controller."""
         kind = type(exc).__name__
-        self.counters.step_errors[kind] += 1
-        if self.counters.step_errors[kind] == 1:
+        errors = self.st.counters.step_errors
+        errors[kind] += 1
+        if errors[kind] == 1:
             self.log(f"internal error ({kind}: {exc}): zero thrust, controller re-seated at "
                      "the next step (logged once per kind)")
-        self._needs_reseat = "step_error"
+        self.control.needs_reseat = "step_error"
         try:
-            return [self._zero(now)]
+            return [self.control.zero(now)]
         except Exception:  # noqa: BLE001
             return []
 
     # ---- messages in ------------------------------------------------------------------
     def _handle(self, msg, now: float) -> list:
+        st = self.st
+        s = st.settings
+        counters = st.counters
         typ = msg.get_type()
         if typ == "BAD_DATA":
             reason = getattr(msg, "reason", "") or ""
-            self.counters.rejected["bad_signature" if "signature" in reason else "bad_data"] += 1
+            counters.rejected["bad_signature" if "signature" in reason else "bad_data"] += 1
             return []
-        if (msg.get_srcSystem(), msg.get_srcComponent()) != (self.s.vehicle_system_id,
-                                                             self.s.vehicle_component_id):
-            self.counters.foreign += 1
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != (s.vehicle_system_id,
+                                                             s.vehicle_component_id):
+            counters.foreign += 1
             return []
-        self.counters.received[typ] += 1
-        self._streams.seen(getattr(msg, "id", -1))
-        out: list = self._supervise(msg, now) if typ in SUPERVISED else []
+        counters.received[typ] += 1
+        sup = self.supervision
+        sup.streams.seen(getattr(msg, "id", -1))
+        out: list = sup.supervise(msg, now) if typ in SUPERVISED else []
         if typ == "HEARTBEAT":
-            if not self.vehicle_seen:
-                self.vehicle_seen = True
-                self.log(f"vehicle heartbeat from system {self.s.vehicle_system_id} component "
-                         f"{self.s.vehicle_component_id} (type {msg.type}); requesting streams")
-                out += self._stream_requests(now)
+            if not st.vehicle_seen:
+                st.vehicle_seen = True
+                self.log(f"vehicle heartbeat from system {s.vehicle_system_id} component "
+                         f"{s.vehicle_component_id} (type {msg.type}); requesting streams")
+                out += sup.stream_requests(now)
             return out
         if typ == "COMMAND_ACK":
             ts, tc = getattr(msg, "target_system", 0), getattr(msg, "target_component", 0)
-            if (ts, tc) != (0, 0) and (ts, tc) != (self.s.system_id, self.s.component_id):
-                self.counters.rejected["ack_for_another"] += 1  # another GCS's command
-                return out
-            if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-                if msg.result == mavlink.MAV_RESULT_ACCEPTED:
-                    self._acks += 1
-                    if self._acks >= len(self._wanted_streams()):
-                        self.streams_ok = True
-                else:
-                    self.counters.rejected["stream_refused"] += 1
+            if (ts, tc) != (0, 0) and (ts, tc) != (s.system_id, s.component_id):
+                counters.rejected["ack_for_another"] += 1  # another GCS's command
+            elif msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                sup.stream_ack(msg)
             return out
         try:
-            sample = codecs.decode_telemetry(msg, self.s.limits, self.s.water_velocity_name)
+            sample = codecs.decode_telemetry(msg, s.limits, s.water_velocity_name)
         except Rejected as rej:
-            self.counters.rejected[rej.reason] += 1
+            counters.rejected[rej.reason] += 1
             return out
         if sample is None:
             return out
         verdict = self.assembler.add(sample)
+        if verdict is not None and not self._verdict(verdict, sample, now, out):
+            return out
+        if not st.vehicle_seen:
+            return out
+        state = self._state_due(sample)
+        if state is None or not self.vehicle.may_command:
+            return out
+        t_last = self.control.t_last
+        if t_last is not None and state.t_us < t_last + self._period_us - 1000:
+            return out  # not yet time for the next step at the configured rate (1 ms slack)
+        return out + self.control.step(state, now)
+
+    def _verdict(self, verdict: str, sample, now: float, out: list) -> bool:
+        """Act on the assembler's verdict on ``sample``; True if it was kept."""
+        st = self.st
         if verdict == "reboot":
-            self.counters.reboots += 1
+            st.counters.reboots += 1
             self.log(f"vehicle clock went back to {sample.t_us / 1e6:.3f} s (reboot?): timeline "
                      "restarted, streams requested again")
-            self._t_last = None
-            self._prev = None
-            self._last_recovery_log.clear()   # vehicle-time marks of the old timeline
-            self._snapshots = deque([(-(1 << 62), *self._snapshots[-1][1:])], maxlen=4)
-            self._at_bound_since.clear()
-            if self.estimator is not None:
-                self.estimator.reset(self._estimates())
-            self.streams_ok = False
-            self._acks = 0
-            self._next_stream_request = -math.inf
-            out += self._stream_requests(now)
+            self.control.restart_timeline()
+            if st.estimator is not None:
+                st.estimator.reset(st.estimates())
+            out += self.supervision.restart_streams(now)
         elif verdict == "jump":
-            self.counters.jumps += 1
+            st.counters.jumps += 1
             self.log(f"vehicle clock jumped ahead to {sample.t_us / 1e6:.3f} s on every stream "
                      "(telemetry back after an outage)")
         elif verdict == "reanchor":
-            self.counters.reanchors += 1
-            self._needs_reseat = "reanchor"
+            st.counters.reanchors += 1
+            self.control.needs_reseat = "reanchor"
             self.log(f"{type(sample).__name__} jumped and stayed there for "
-                     f"{self.s.gate.reanchor_samples} samples: accepted, the controller is "
-                     "re-seated on the path")
+                     f"{st.settings.gate.reanchor_samples} samples: accepted, the controller "
+                     "is re-seated on the path")
             out.append(codecs.statustext("vesselguide: vehicle jumped, path re-seated"))
         elif verdict == "unused":
-            return out
-        elif verdict is not None:  # duplicate, out_of_order, future_timestamp, implausible_…
-            self.counters.rejected[verdict] += 1
-            return out
-        if not self.vehicle_seen:
-            return out
-        if self.estimator is not None:  # a step at each attitude once the observer runs
-            if self._t_last is None and not self.vehicle.may_command:
-                # The observer starts with the first control step, as in process: before
-                # the operator hands control over, ArduPilot's GLOBAL_POSITION_INT has moving
-                # positions with zero velocity until its EKF has an origin, which the
-                # observer would take for a ground velocity (docs/ardupilot.md).
-                return out
-            if isinstance(sample, GlobalPosition):  # the observer takes it about the origin
-                sample = self.assembler.latest["position"]
-            state = self.assembler.latest.get("attitude")
-            state = (state.t_us, state, None, None) if self.estimator.add(sample) else None
-        else:
-            state = self.assembler.complete()
-        if state is None or not self.vehicle.may_command:
-            return out
-        t_us = state[0]
-        if self._t_last is not None and t_us < self._t_last + self._period_us - 1000:
-            return out  # not yet time for the next step at the configured rate (1 ms slack)
-        return out + self._control_step(state, now)
+            return False
+        else:  # duplicate, out_of_order, future_timestamp, implausible_…
+            st.counters.rejected[verdict] += 1
+            return False
+        return True
 
+    def _state_due(self, sample) -> TelemetryState | None:
+        """The state a step may run at after ``sample``, if any."""
+        estimator = self.st.estimator
+        if estimator is None:
+            return self.assembler.complete()
+        # the observer: a step at each attitude once it runs
+        if self.control.t_last is None and not self.vehicle.may_command:
+            # The observer starts with the first control step, as in process: before
+            # the operator hands control over, ArduPilot's GLOBAL_POSITION_INT has moving
+            # positions with zero velocity until its EKF has an origin, which the
+            # observer would take for a ground velocity (docs/ardupilot.md).
+            return None
+        if isinstance(sample, GlobalPosition):  # the observer takes it about the origin
+            sample = self.assembler.latest["position"]
+        att = self.assembler.latest.get("attitude")
+        return TelemetryState(att.t_us, att, None, None) if estimator.add(sample) else None

@@ -1,20 +1,26 @@
 """The bridge's control step: measurement → controller → saturate → setpoint.
 
-:class:`ControlStep` is the part of :class:`bridge.core.bridge.BridgeCore` that runs the
+:class:`ControlStep` is the part :class:`bridge.core.bridge.BridgeCore` owns to run the
 controller (any :class:`controller.interface.Controller`): the lazy advance over the
 vehicle's time step, the measurement of the velocity source, divergence and recovery,
-saturation, the setpoint and the ground-station reports. Link supervision (heartbeat,
-streams, keep-alive, the stale failsafe, the status line) is in
+saturation, the setpoint and the ground-station reports. It reads and writes what the
+core's parts share through a :class:`bridge.core.state.CoreState`; the rest (the
+previous step, the recovery snapshots, error feedback) is its own. Link supervision
+(heartbeat, streams, keep-alive, the stale failsafe, the status line) is in
 :mod:`bridge.core.supervision`; message intake in :mod:`bridge.core.bridge`.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
+from collections.abc import Callable
 from typing import NamedTuple
 
+from bridge.core.state import CoreState, Snapshot
 from controller.adaptive import Measurement
 from controller.interface import Estimates
+from controller.kinematics import relative_velocity_body
 from controller.model import saturate
 from sim.wire import codecs
 from sim.wire.mav import mavlink
@@ -61,139 +67,216 @@ def feedback_quantise(n: Vec3, residual: Vec3, q: float) -> tuple[Vec3, Vec3]:
 
 
 class ControlStep:
-    """Mixin of :class:`bridge.core.bridge.BridgeCore` (its attributes are the core's)."""
+    """The controller's side of the core: one :meth:`step` per complete, fresh state.
 
-    # ---- the control step -------------------------------------------------------------
-    def _control_step(self, parts, now: float) -> list:
+    Built with the shared ``st``, the ``vehicle`` supervisor (told of each command),
+    the saturation ``tau_max``, the controller state recoveries go back to
+    (``initial_state``), the core's ``log`` and ``on_step`` (called with each
+    :class:`StepRecord`)."""
+
+    def __init__(self, st: CoreState, vehicle, tau_max: Vec3, initial_state,
+                 log: Callable[[str], None], on_step: Callable[[StepRecord], None] | None):
+        self.st = st
+        self.vehicle = vehicle
+        self.tau_max = tau_max
+        self.log = log
+        self.on_step = on_step
+        self.initial_state = initial_state
+        self.t_last: int | None = None    # vehicle time [µs] of the last step
+        self.prev: tuple | None = None    # (measurement, state_dot) of that step
+        self.quant_residual = (0.0, 0.0, 0.0)  # error feedback (feedback_quantise)
+        self.next_report_t = -math.inf    # vehicle time [µs] of the next GCS reports
+        self.needs_reseat: str | None = None   # why the next step must re-seat γ
+        self.at_bound_since: dict[int, int] = {}  # flat index → vehicle time [µs]
+        self.recovery_logged: dict[str, int] = {}  # reason → vehicle time [µs] last said
+        self.diverged_episode = False  # far off the path since the last recovery
+        # estimates learnt while near the path, one every 10 s of vehicle time: what a
+        # path-error recovery goes back to (the newest at least 10 s old)
+        est0 = st.controller.estimates(initial_state)
+        self.snapshots: deque[Snapshot] = deque([Snapshot(None, *(est0 or ((), ())))],
+                                                maxlen=4)
+
+    def restart_timeline(self) -> None:
+        """A vehicle reboot: forget the vehicle-time marks of the old timeline (the
+        previous step, recovery logs, at-bound times); the newest snapshot's estimates
+        stay, with no time."""
+        self.t_last = None
+        self.prev = None
+        self.recovery_logged.clear()
+        last = self.snapshots[-1]
+        self.snapshots = deque([Snapshot(None, last.vc_hat, last.phi_hat)], maxlen=4)
+        self.at_bound_since.clear()
+
+    # ---- the control step, in its stages -----------------------------------------------
+    def step(self, parts, now: float) -> list:
+        """The step at the state ``parts`` = (t_us, attitude, position, water or None),
+        a :class:`bridge.core.bridge.TelemetryState`; ``now`` the wall clock [s].
+
+        Returns the messages to send: status texts, the setpoint, the reports."""
         t_us, att, pos, water = parts
+        st = self.st
         out: list = []
-        recovering, self._hold = self.stale or self._hold, False
-        if self.stale:
-            self.stale = False
-            gap = now - (self._last_fresh_wall if self._last_fresh_wall is not None else now)
+        adapted = self._advance(t_us, self._resume(now, out))
+        meas = self._measure(t_us, att, pos, water)
+        ev = self._evaluate(meas, t_us, out)
+        self._snapshot(t_us)
+        self.t_last = t_us
+        self.prev = (meas, ev.aux)
+        st.counters.steps += 1
+        st.status_steps += 1
+        if not all(math.isfinite(v) for v in ev.tau):
+            st.counters.rejected["controller_non_finite"] += 1
+            self.log("controller produced a non-finite wrench: zero thrust sent")
+            out.append(self.zero(now, t_us))
+            return out
+        return self._send(ev, meas, t_us, now, adapted, out)
+
+    def _resume(self, now: float, out: list) -> bool:
+        """Fresh telemetry at ``now``: True if the step follows a stale or held period."""
+        st = self.st
+        recovering, st.hold = st.stale or st.hold, False
+        if st.stale:
+            st.stale = False
+            gap = now - (st.last_fresh_wall if st.last_fresh_wall is not None else now)
             self.log(f"telemetry fresh again after {gap:.1f} s: control resumed")
             out.append(codecs.statustext("vesselguide: telemetry back, control resumed",
                                          mavlink.MAV_SEVERITY_INFO))
-        self._last_fresh_wall = now
-        adapted = True
-        ctrl = self.controller
-        if self._t_last is not None and self._prev is not None:
-            dt = (t_us - self._t_last) / 1e6  # exact for whole microseconds
-            # Across a stale period the thrust was zero, not the τ the controller computed:
-            # hold its state (no adaptation, no path progress) rather than integrate it.
-            if recovering or dt > self.s.max_gap_s:
-                self.counters.gaps += 1
-                adapted = False
-                self.log(f"telemetry gap of {dt:.2f} s on the vehicle clock: controller state "
-                         "held, not integrated across it")
-            else:
-                prev_meas, prev_dot = self._prev
-                if self._diverged_episode:  # far off the path: learn nothing (see _recover)
-                    adapted = False
-                    self.state = ctrl.advance(self.state, prev_meas, dt, False)
-                else:
-                    self.state = ctrl.advance(self.state, prev_meas, dt, True, prev_dot)
+        st.last_fresh_wall = now
+        return recovering
+
+    def _advance(self, t_us: int, recovering: bool) -> bool:
+        """The lazy advance from the last step to ``t_us`` with its measurement held;
+        returns whether it adapted."""
+        st = self.st
+        if self.t_last is None or self.prev is None:
+            return True
+        dt = (t_us - self.t_last) / 1e6  # exact for whole microseconds
+        # Across a stale period the thrust was zero, not the τ the controller computed:
+        # hold its state (no adaptation, no path progress) rather than integrate it.
+        if recovering or dt > st.settings.max_gap_s:
+            st.counters.gaps += 1
+            self.log(f"telemetry gap of {dt:.2f} s on the vehicle clock: controller state "
+                     "held, not integrated across it")
+            return False
+        prev_meas, prev_dot = self.prev
+        if self.diverged_episode:  # far off the path: learn nothing (see recover)
+            st.state = st.controller.advance(st.state, prev_meas, dt, False)
+            return False
+        st.state = st.controller.advance(st.state, prev_meas, dt, True, prev_dot)
+        return True
+
+    def _measure(self, t_us: int, att, pos, water) -> Measurement:
+        """The controller's measurement from the configured velocity source."""
+        st = self.st
+        if st.estimator is not None:
+            return st.estimator.measurement(t_us, st.estimates())
         psi = att.yaw_rad
-        if self.estimator is not None:
-            meas = self.estimator.measurement(t_us, self._estimates())
-        elif water is not None:
+        if water is not None:
             nu = (water.u_m_s, water.v_m_s, water.r_rad_s)
-        else:  # ν_r ≈ Jᵀ (v_ground − v̂_c), with the current estimate of this instant
-            c, s = math.cos(psi), math.sin(psi)
-            vc = self._estimates().vc_hat
-            dn = pos.v_north_m_s - vc[0]
-            de = pos.v_east_m_s - vc[1]
-            nu = (c * dn + s * de, -s * dn + c * de, att.yaw_rate_rad_s)
-        if self.estimator is None:
-            meas = Measurement((pos.north_m, pos.east_m, psi), nu)
+        else:  # ν_r ≈ Jᵀ (v_ground − v̂_c), with the current estimate of this instant (8a)
+            u, v = relative_velocity_body(psi, pos.v_north_m_s, pos.v_east_m_s,
+                                          st.estimates().vc_hat)
+            nu = (u, v, att.yaw_rate_rad_s)
+        return Measurement((pos.north_m, pos.east_m, psi), nu)
+
+    def _evaluate(self, meas: Measurement, t_us: int, out: list):
+        """Recoveries due, then τ of this state (the controller's Evaluation)."""
+        st = self.st
+        ctrl = st.controller
+        lim = st.settings.divergence_path_error_m
         here = meas.eta[:2]  # where the vessel is (measured, or the observer's estimate)
-        why = self._needs_reseat or self.controller.diverged(self.state)
+        why = self.needs_reseat or ctrl.diverged(st.state)
         if why:
-            out += self._recover(why, here, t_us)
+            out += self.recover(why, here, t_us)
         elif self._long_at_bound(t_us):
-            out += self._recover("at_bound", here, t_us)
-        ev = ctrl.evaluate(self.state, meas, not self._diverged_episode)
+            out += self.recover("at_bound", here, t_us)
+        ev = ctrl.evaluate(st.state, meas, not self.diverged_episode)
         err = ev.diagnostics.pos_err_m
         if not all(math.isfinite(v) for v in ev.tau):
-            out += self._recover("controller_non_finite", here, t_us)
-            ev = ctrl.evaluate(self.state, meas, not self._diverged_episode)
-        elif not self._diverged_episode and err > self.s.divergence_path_error_m:
-            out += self._recover("path_error", here, t_us)
-            ev = ctrl.evaluate(self.state, meas, False)
-        elif self._diverged_episode and err < 0.5 * self.s.divergence_path_error_m:
-            self._diverged_episode = False
-            ev = ctrl.evaluate(self.state, meas)
+            out += self.recover("controller_non_finite", here, t_us)
+            ev = ctrl.evaluate(st.state, meas, not self.diverged_episode)
+        elif not self.diverged_episode and err > lim:
+            out += self.recover("path_error", here, t_us)
+            ev = ctrl.evaluate(st.state, meas, False)
+        elif self.diverged_episode and err < 0.5 * lim:
+            self.diverged_episode = False
+            ev = ctrl.evaluate(st.state, meas)
             self.log(f"path error back to {err:.1f} m: adaptation resumed")
             out.append(codecs.statustext("vesselguide: back near the path, adapting again",
                                          mavlink.MAV_SEVERITY_INFO))
-        if not self._diverged_episode and t_us - self._snapshots[-1][0] >= 10_000_000:
-            est = ctrl.estimates(self.state)
+        return ev
+
+    def _snapshot(self, t_us: int) -> None:
+        """Keep the estimates every 10 s of vehicle time while near the path."""
+        if self.diverged_episode:
+            return
+        last = self.snapshots[-1].t_us
+        if last is None or t_us - last >= 10_000_000:
+            est = self.st.controller.estimates(self.st.state)
             if est is not None:
-                self._snapshots.append((t_us, *est))
-        self._t_last = t_us
-        self._prev = (meas, ev.aux)
-        self.counters.steps += 1
-        self._status_steps += 1
-        if not all(math.isfinite(v) for v in ev.tau):
-            self.counters.rejected["controller_non_finite"] += 1
-            self.log("controller produced a non-finite wrench: zero thrust sent")
-            return out + [self._zero(now, t_us)]
+                self.snapshots.append(Snapshot(t_us, *est))
+
+    def _send(self, ev, meas: Measurement, t_us: int, now: float, adapted: bool,
+              out: list) -> list:
+        """Saturate, normalise, encode: the setpoint, VG_TAU and the due reports."""
+        st = self.st
+        s = st.settings
         tau, clipped = saturate(ev.tau, self.tau_max)
-        cal = self.s.calibration  # sim/wire/calibration.py: the vehicle's force of a command
+        cal = s.calibration  # sim/wire/calibration.py: the vehicle's force of a command
         tau_norm = codecs.normalise(tau, self.tau_max) if cal is None else cal.command(tau)
-        if self.s.error_feedback:
-            q = codecs.CODECS[self.s.encoder].resolution(self.s.rc)
-            tau_norm, self._quant_residual = feedback_quantise(tau_norm, self._quant_residual, q)
-        if self.estimator is not None:
-            self.estimator.applied(t_us, tau if cal is None else cal.force(tau_norm))
+        if s.error_feedback:
+            q = codecs.CODECS[s.encoder].resolution(s.rc)
+            tau_norm, self.quant_residual = feedback_quantise(tau_norm, self.quant_residual, q)
+        if st.estimator is not None:
+            st.estimator.applied(t_us, tau if cal is None else cal.force(tau_norm))
+        saturated = st.counters.saturated
         for i in range(3):
-            self.counters.saturated[i] += clipped[i]
-        time_usec = t_us
+            saturated[i] += clipped[i]
         self.vehicle.note_command(tau_norm)
         sp = codecs.encode_setpoint(
-            self.s.encoder, tau_norm,
-            target_system=self.s.vehicle_system_id,
-            target_component=self.s.vehicle_component_id, time_usec=time_usec, rc=self.s.rc)
+            s.encoder, tau_norm, target_system=s.vehicle_system_id,
+            target_component=s.vehicle_component_id, time_usec=t_us, rc=s.rc)
         out.append(sp)
-        out += self._checked([codecs.TAU_REPORT_NAME, time_usec, *tau])
-        self._last_setpoint = sp
-        self._last_send_wall = now
-        self.counters.setpoints_sent += 1
+        out += self.checked([codecs.TAU_REPORT_NAME, t_us, *tau])
+        st.last_setpoint = sp
+        st.last_send_wall = now
+        st.counters.setpoints_sent += 1
         d = ev.diagnostics
-        rec = StepRecord(t_us, meas, self.state, tau, ev.tau, clipped, d.pos_err_m,
+        rec = StepRecord(t_us, meas, st.state, tau, ev.tau, clipped, d.pos_err_m,
                          d.heading_err_rad, d.zeta, adapted)
-        self.last_record = rec
-        self._last_time_usec = time_usec
+        st.last_record = rec
+        st.last_time_usec = t_us
         if self.on_step is not None:
             self.on_step(rec)
-        if t_us >= self._next_report_t:
-            self._next_report_t = t_us + 1e6 / self.s.report_hz
-            out += self._reports(rec, time_usec)
+        if t_us >= self.next_report_t:
+            self.next_report_t = t_us + 1e6 / s.report_hz
+            out += self.reports(rec, t_us)
         return out
 
-    def _reports(self, rec: StepRecord, time_usec: int) -> list:
+    # ---- messages for a ground station ---------------------------------------------------
+    def reports(self, rec: StepRecord, time_usec: int) -> list:
         """Controller state for a ground station: path error, current estimate, φ̂."""
         st = rec.state
         t_ms = rec.t_ms
-        est = self.controller.estimates(st)  # None for a controller without estimates
+        est = self.st.controller.estimates(st)  # None for a controller without estimates
         vc, phi = ((0.0, 0.0), ()) if est is None else est
-        msgs = (self._checked([codecs.ERROR_REPORT_NAME, time_usec, rec.pos_err_m,
-                               rec.heading_err_rad, rec.zeta])
-                + self._checked([codecs.CURRENT_REPORT_NAME, time_usec, vc[0], vc[1],
-                                 st.gamma])
-                + self._checked(["VG_PATHERR", t_ms, rec.pos_err_m]))
+        msgs = (self.checked([codecs.ERROR_REPORT_NAME, time_usec, rec.pos_err_m,
+                              rec.heading_err_rad, rec.zeta])
+                + self.checked([codecs.CURRENT_REPORT_NAME, time_usec, vc[0], vc[1],
+                                st.gamma])
+                + self.checked(["VG_PATHERR", t_ms, rec.pos_err_m]))
         for i, v in enumerate(phi):
-            msgs += self._checked([f"VG_PHI{i}", t_ms, v])
+            msgs += self.checked([f"VG_PHI{i}", t_ms, v])
         return msgs
 
-    def _checked(self, fields: list) -> list:
+    def checked(self, fields: list) -> list:
         """[name, time, x, y, z] → a DEBUG_VECT, [name, time, v] → a NAMED_VALUE_FLOAT,
         or nothing (counted) if a value is not a finite float32 or the time is not a
         valid field: a diverged state must never stop the daemon in ``pack``."""
         name, t, *vals = fields
         if not (all(math.isfinite(v) and abs(v) <= FLOAT32_MAX for v in vals)
                 and 0 <= t < (1 << 63)):
-            self.counters.reports_skipped += 1
+            self.st.counters.reports_skipped += 1
             return []
         if len(vals) == 3:
             return [codecs.debug_vect(name, t, *vals)]
@@ -203,21 +286,23 @@ class ControlStep:
     def _long_at_bound(self, t_us: int) -> str | None:
         """"at_bound" if an estimate has sat at its bound for divergence_at_bound_s of
         vehicle time (the at-bound estimates are then reset to their initial values)."""
-        boxes = self.controller.boxes()
+        st = self.st
+        boxes = st.controller.boxes()
         if not boxes:
             return None
-        x = self.controller.flatten(self.state)
+        x = st.controller.flatten(st.state)
         long_ = False
         for i, lo, hi in boxes:
             if x[i] <= lo or x[i] >= hi:
-                since = self._at_bound_since.setdefault(i, t_us)
-                long_ |= t_us - since > self.s.divergence_at_bound_s * 1e6
+                since = self.at_bound_since.setdefault(i, t_us)
+                long_ |= t_us - since > st.settings.divergence_at_bound_s * 1e6
             else:
-                self._at_bound_since.pop(i, None)
+                self.at_bound_since.pop(i, None)
         return "at_bound" if long_ else None
 
-    def _recover(self, why: str, here: tuple[float, float], t_us: int) -> list:
-        """Put the controller back on its feet.
+    def recover(self, why: str, here: tuple[float, float], t_us: int) -> list:
+        """Put the controller back on its feet; the messages saying so (at most one per
+        reason per 5 s of vehicle time).
 
         * "at_bound": the estimates that sat at a bound for divergence_at_bound_s are
           reset to their initial values (nothing else changes);
@@ -231,40 +316,47 @@ class ControlStep:
           of the vehicle): γ re-seated, filter zeroed, non-finite estimates replaced by
           the initial ones.
         """
-        self._needs_reseat = None
-        self.counters.recoveries[why] += 1
-        st = self.state
+        self.needs_reseat = None
+        shared = self.st
+        shared.counters.recoveries[why] += 1
+        c = shared.controller
+        st = shared.state
         if why == "at_bound":
-            c = self.controller
-            x, x0 = list(c.flatten(st)), c.flatten(self._initial_state)
-            for i in self._at_bound_since:
+            x, x0 = list(c.flatten(st)), c.flatten(self.initial_state)
+            for i in self.at_bound_since:
                 x[i] = x0[i]
-            self.state = c.unflatten(x)
-            self._at_bound_since.clear()
+            shared.state = c.unflatten(x)
+            self.at_bound_since.clear()
             what = "estimates long at a bound reset to their initial values"
         else:
             if why == "path_error":
-                self._diverged_episode = True
-                old = [sn for sn in self._snapshots if sn[0] <= t_us - 10_000_000]
-                _, vc, phi = old[-1] if old else self._snapshots[0]
-                st = self.controller.with_estimates(st, Estimates(vc, phi))
-            self.state = self.controller.reseat(st, here[0], here[1], self._initial_state)
-            what = (f"γ re-seated at {self.state.gamma:.2f} m, the nearest path point to "
+                self.diverged_episode = True
+                old = [sn for sn in self.snapshots
+                       if sn.t_us is None or sn.t_us <= t_us - 10_000_000]
+                _, vc, phi = old[-1] if old else self.snapshots[0]
+                st = c.with_estimates(st, Estimates(vc, phi))
+            shared.state = c.reseat(st, here[0], here[1], self.initial_state)
+            what = (f"γ re-seated at {shared.state.gamma:.2f} m, the nearest path point to "
                     f"({here[0]:.1f}, {here[1]:.1f}) m; anti-windup filter reset"
                     + ("; estimates of 10 s before restored, adaptation frozen until back"
                        if why == "path_error" else ""))
-        if t_us - self._last_recovery_log.get(why, -(1 << 62)) < 5_000_000:
+        said = self.recovery_logged.get(why)
+        if said is not None and t_us - said < 5_000_000:
             return []  # logged and announced at most once per 5 s (vehicle time) per reason
-        self._last_recovery_log[why] = t_us
+        self.recovery_logged[why] = t_us
         self.log(f"controller recovery ({why}): {what}")
         return [codecs.statustext(f"vesselguide: recovery ({why})")]
 
-    def _zero(self, now: float, t_us: int | None = None):
-        t = self._last_time_usec if t_us is None else t_us
-        if self.estimator is not None:  # zero thrust from this step on, or just after the last
-            self.estimator.applied(t if t_us is not None else t + 1, (0.0, 0.0, 0.0))
-        self.counters.zero_setpoints += 1
-        self._last_send_wall = now
+    def zero(self, now: float, t_us: int | None = None):
+        """A zero setpoint (counted, the observer told) stamped ``t_us``, else the last
+        step's time; ``now`` is when it is sent."""
+        st = self.st
+        s = st.settings
+        t = st.last_time_usec if t_us is None else t_us
+        if st.estimator is not None:  # zero thrust from this step on, or just after the last
+            st.estimator.applied(t if t_us is not None else t + 1, (0.0, 0.0, 0.0))
+        st.counters.zero_setpoints += 1
+        st.last_send_wall = now
         return codecs.encode_setpoint(
-            self.s.encoder, (0.0, 0.0, 0.0), target_system=self.s.vehicle_system_id,
-            target_component=self.s.vehicle_component_id, time_usec=t, rc=self.s.rc)
+            s.encoder, (0.0, 0.0, 0.0), target_system=s.vehicle_system_id,
+            target_component=s.vehicle_component_id, time_usec=t, rc=s.rc)

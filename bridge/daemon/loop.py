@@ -2,8 +2,9 @@
 
 One control thread: wait on the link's socket until the next tick is due (at most
 ``TICK_S``), read and decode what arrived through :class:`bridge.daemon.link.Link` (at most
-``POLL_FRAMES`` datagrams and ``POLL_S`` seconds per round), hand the vehicle's
-messages to ``BridgeCore.handle``, then ``BridgeCore.tick``. The receive round yields
+``POLL_FRAMES`` datagrams and ``POLL_S`` seconds per round), hand them to the GCS
+front end (:class:`bridge.gcs.frontend.GcsFrontEnd`, which passes the vehicle's on to
+``BridgeCore.handle``), then tick it (``BridgeCore.tick`` inside). The receive round yields
 to the tick by time and by count, so the failsafe, the heartbeat and the keep-alive run
 on schedule however fast input arrives. Files (tlog, state CSV, checkpoint) are written
 by :class:`bridge.daemon.writer.BackgroundWriter`'s thread. The tlog holds every packet sent
@@ -156,7 +157,7 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
                       prior=Estimates(x0.vc_hat, x0.phi_hat))
     if observer_snap is not None and core.estimator is not None:
         core.estimator.restore(observer_snap)
-    core = gcs.wrap(core, config, log)  # parameters, commands, missions (issue 13)
+    front = gcs.wrap(core, config, log)  # parameters, commands, missions (issue 13)
     core.link_status = lambda: link_status(link) + (
         f"; log queue dropped {writer.dropped}" if writer.dropped else "")
     core.wait_hint = link.hint
@@ -192,7 +193,7 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
             if now >= next_checkpoint:
                 save_checkpoint()
                 next_checkpoint = now + checkpoint_period_s
-            send(core.tick(now))
+            send(front.tick(now))
             try:
                 ready, _, _ = select.select([fd], [], [], TICK_S)
             except (OSError, ValueError):
@@ -210,14 +211,14 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
             for msg in msgs:
                 if msg.get_type() != "BAD_DATA":
                     writer.packet(msg.get_msgbuf())
-                send(core.handle(msg, time.monotonic()))
+                send(front.handle(msg, time.monotonic()))
     finally:
         save_checkpoint()
         try:
-            send(core.shutdown(time.monotonic()))
+            send(front.shutdown(time.monotonic()))
         except OSError as exc:
             log(f"could not send the final zero setpoints: {exc}")
-        log("stopped: " + core.status_line(time.monotonic())
+        log("stopped: " + front.status_line(time.monotonic())
             + f"; {core.counters.steps} steps, {core.counters.setpoints_sent} setpoints, "
               f"{core.counters.stale_events} stale events, {core.counters.reboots} reboots")
     return 0

@@ -1,8 +1,11 @@
 """The bridge as a ground-station-visible component: parameters, commands, missions.
 
-:class:`GcsFrontEnd` wraps a :class:`bridge.core.bridge.BridgeCore` with the same interface
-(``handle(msg, now)``, ``tick(now)``, ``shutdown(now)``, everything else delegated), so
-the daemon needs one line to use it. Between two control steps it
+:class:`GcsFrontEnd` wraps a :class:`bridge.core.bridge.BridgeCore` (``front.core``) with
+the interface the daemon drives, ``handle(msg, now)``, ``tick(now)``, ``shutdown(now)``
+and ``status_line(now)``, and forwards nothing else: what the core is (its counters, its
+last step) is read from ``front.core``. Its parts: :mod:`bridge.gcs.params` (the
+parameter protocol), :mod:`bridge.gcs.commands` (the states and the command table),
+:mod:`bridge.gcs.missions` (downloads, mission → path). Between two control steps it
 
 * answers the parameter protocol on the bridge's own component (:mod:`bridge.gcs.params`)
   and applies accepted changes by rebuilding the controller with the new gains;
@@ -42,6 +45,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from bridge.gcs.commands import (  # noqa: F401  (the states, re-exported)
+    HOLDING,
+    RUNNING,
+    START,
+    STATE_NAMES,
+    STOPPED,
+    WAITING,
+    command_ack,
+    decide,
+)
+from bridge.gcs.missions import Missions, mission_plan
 from bridge.gcs.params import ParamError, ParamServer
 from bridge.gcs.params import _f32 as param_f32
 from bridge.gcs.params import _name as param_name
@@ -49,13 +63,11 @@ from controller.adaptive import AdaptivePathFollower
 from controller.paths import ConstantSpeed, nearest_gamma, period
 from sim.wire import codecs
 from sim.wire.mav import mavlink
-from sim.wire.mission import MissionDownload, MissionError, MissionPathOptions, mission_path
+from sim.wire.mission import MissionError, MissionPathOptions
 
-WAITING, STOPPED, RUNNING, HOLDING = 0, 1, 2, 3
-STATE_NAMES = {WAITING: "waiting for a mission", STOPPED: "stopped", RUNNING: "running",
-               HOLDING: "holding"}
 SETPOINT_TYPES = codecs.SETPOINT_TYPES  # every encoder of sim.wire.codecs.SETPOINT_CODECS
 _ZERO_SPEED = ConstantSpeed(0.0)
+PARAM_TYPES = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"})
 
 
 @dataclass(frozen=True)
@@ -77,6 +89,7 @@ class GcsSettings:
     autostart: bool = True
     home_item: str = "auto"          # "auto", "yes", "no": mission item 0 is home
     mission_retries: int = 5
+    mission_timeout_s: float = 1.5   # VG_MIS_TMO's initial value
 
 
 def gcs_settings(config) -> GcsSettings:
@@ -90,7 +103,7 @@ def gcs_settings(config) -> GcsSettings:
         mission_retries=sec.integer("mission_retries", 5, minimum=0, maximum=100))
     if s.params_file is not None and not isinstance(s.params_file, str):
         raise sec.fail("params_file", "must be a file name")
-    sec.number("mission_timeout_s", 1.5, positive=True)
+    s = replace(s, mission_timeout_s=sec.number("mission_timeout_s", 1.5, positive=True))
     sec.finish()
     return s
 
@@ -109,58 +122,46 @@ def initial_values(ctrl: AdaptivePathFollower, telemetry_timeout_s: float,
 
 
 class GcsFrontEnd:
-    """See the module docstring. ``core`` is a BridgeCore; ``log`` its log function."""
+    """See the module docstring. ``core`` is a BridgeCore; ``log`` its log function.
 
-    _own = frozenset()
+    ``passive`` (replay, bridge/replay/player.py): what it would send is dropped and
+    tick() is not called, so a mission is read as the log recorded it, from the
+    vehicle's MISSION_COUNT to this component on, and a download ends as the recorded
+    bridge's did (see :meth:`recorded_output`)."""
 
     def __init__(self, core, settings: GcsSettings, *, log=lambda line: None,
-                 mission_opts: MissionPathOptions | None = None,
-                 mission_timeout_s: float = 1.5, passive: bool = False):
-        d = self.__dict__
-        # passive (replay, bridge/replay/player.py): what it would send is dropped and tick() is
-        # not called, so a mission is read as the log recorded it, from the vehicle's
-        # MISSION_COUNT to this component on, and a download ends as the recorded bridge's
-        # did (see recorded_output)
-        d["passive"] = passive
-        d["replay_notes"] = []         # passive: what replay took from the log, or noted
-        d["last_set"] = None           # passive: the parameter of the last PARAM_SET
-        d["core"] = core
-        d["gs"] = settings
-        d["log"] = log
-        d["mission_opts"] = mission_opts or MissionPathOptions()
-        d["base_ctrl"] = core.ctrl        # the configured controller (path, speed, gains)
+                 mission_opts: MissionPathOptions | None = None, passive: bool = False):
+        s = core.s
+        self.core = core
+        self.gs = settings
+        self.log = log
+        self.passive = passive
+        self.replay_notes: list[str] = []  # passive: what replay took from the log, or noted
+        self.last_set: str | None = None   # passive: the parameter of the last PARAM_SET
+        self._noted: set[str] = set()      # passive: parameters already noted as differing
+        self.mission_opts = mission_opts or MissionPathOptions()
+        self.base_ctrl = core.ctrl         # the configured controller (path, speed, gains)
         # the adaptive law whose gains the VG_* parameters are (another controller's
         # registry entry keeps it as its reference; the gains then do not act on it)
-        d["gain_law"] = getattr(core.controller, "reference", None) or core.ctrl
-        d["path"], d["speed"] = core.ctrl.path, core.ctrl.speed
-        d["params"] = ParamServer(
-            initial_values(self.gain_law, core.s.telemetry_timeout_s, mission_timeout_s),
-            core.s.system_id, core.s.component_id, log=log, file=settings.params_file)
-        d["mode"] = WAITING if settings.path_from == "mission" else (
+        self.gain_law = getattr(core.controller, "reference", None) or core.ctrl
+        self.path, self.speed = core.ctrl.path, core.ctrl.speed
+        self.params = ParamServer(
+            initial_values(self.gain_law, s.telemetry_timeout_s, settings.mission_timeout_s),
+            s.system_id, s.component_id, log=log, file=settings.params_file)
+        self.missions = Missions(
+            settings, vehicle=(s.vehicle_system_id, s.vehicle_component_id),
+            own=(s.system_id, s.component_id),
+            timeout_s=lambda: self.params.values["VG_MIS_TMO"], log=log, passive=passive)
+        self.mode = WAITING if settings.path_from == "mission" else (
             RUNNING if settings.autostart else STOPPED)
-        d["hold_gamma"] = None
-        d["download"] = None
-        d["mission_total"] = None      # item count of the mission followed
-        d["mission_current"] = None
-        d["waypoint_seq"] = {}         # mission seq → γ of that waypoint
-        d["autopilot"] = None
-        d["pending_out"] = []
-        d["notes"] = []
-        d["next_download"] = -1.0    # wall time of the next download attempt
+        self.hold_gamma: float | None = None
+        self.notes: list[str] = []         # what the missions followed skipped
+        self._pending_out: list = []       # STATUSTEXTs said between two calls
+        self._text_id = 0                  # the id of the last chunked STATUSTEXT
         self._apply_params(self.params.take_changes() or {}, initial=True)
         if self.params.values["VG_ENABLE"] == 0.0 and self.mode == RUNNING:
-            d["mode"] = STOPPED  # VG_ENABLE = 0 saved in the parameter file
+            self.mode = STOPPED  # VG_ENABLE = 0 saved in the parameter file
         self._rebuild()
-
-    # delegation: anything not ours is the core's
-    def __getattr__(self, name):
-        return getattr(self.__dict__["core"], name)
-
-    def __setattr__(self, name, value):
-        if name in self.__dict__:
-            self.__dict__[name] = value
-        else:
-            setattr(self.core, name, value)
 
     # ---- state ------------------------------------------------------------------------
     def _say(self, text: str, severity=mavlink.MAV_SEVERITY_INFO) -> None:
@@ -168,28 +169,30 @@ class GcsFrontEnd:
         self.log(text)
         full = f"vesselguide: {text}"
         if len(full) <= 50:
-            self.pending_out.append(codecs.statustext(full, severity))
+            self._pending_out.append(codecs.statustext(full, severity))
             return
-        self.__dict__["text_id"] = self.__dict__.get("text_id", 0) % 65535 + 1
+        self._text_id = self._text_id % 65535 + 1
         for k in range(0, len(full), 50):
-            self.pending_out.append(mavlink.MAVLink_statustext_message(
-                severity, full[k:k + 50].encode(), self.text_id, k // 50))
+            self._pending_out.append(mavlink.MAVLink_statustext_message(
+                severity, full[k:k + 50].encode(), self._text_id, k // 50))
 
-    def _set_mode(self, mode: int, why: str = "") -> None:
+    def set_mode(self, mode: int, why: str = "") -> None:
+        """Go to state ``mode`` (said with ``why``); holding freezes γ, running resumes."""
         if mode == self.mode:
             return
+        core = self.core
         self.mode = mode
         if mode == HOLDING:
-            st = self.core.state
+            st = core.state
             self.hold_gamma = st.gamma
-            self.core.state = self.core.controller.at_path_point(st, st.gamma, 0.0)
+            core.state = core.controller.at_path_point(st, st.gamma, 0.0)
         elif mode == RUNNING:
             self.hold_gamma = None
         self._rebuild()
         if mode == RUNNING:  # γ̇ = v_d(γ), as at the start (math page §4)
-            st = self.core.state
-            self.core.state = self.core.controller.at_path_point(
-                st, st.gamma, self.core.ctrl.speed.evaluate(st.gamma)[0])
+            st = core.state
+            core.state = core.controller.at_path_point(
+                st, st.gamma, core.ctrl.speed.evaluate(st.gamma)[0])
         extra = f" at gamma {self.hold_gamma:.1f} m" if mode == HOLDING else ""
         self._say(f"{STATE_NAMES[mode]}{extra}" + (f" ({why})" if why else ""))
 
@@ -220,13 +223,13 @@ class GcsFrontEnd:
             return
         if "VG_TLM_TMO" in changes:
             self.core.s = replace(self.core.s, telemetry_timeout_s=changes["VG_TLM_TMO"])
-        if "VG_MIS_TMO" in changes and self.download is not None:
-            self.download.timeout_s = changes["VG_MIS_TMO"]
+        if "VG_MIS_TMO" in changes:
+            self.missions.set_timeout(changes["VG_MIS_TMO"])
         if "VG_ENABLE" in changes and not initial:
             if changes["VG_ENABLE"] == 0.0:
-                self._set_mode(STOPPED, "VG_ENABLE 0")
+                self.set_mode(STOPPED, "VG_ENABLE 0")
             else:
-                self._start("VG_ENABLE 1")
+                self.start("VG_ENABLE 1")
         if not initial:
             self.log("parameters applied between steps: " + ", ".join(
                 f"{k} = {v:g}" for k, v in sorted(changes.items())))
@@ -255,102 +258,63 @@ class GcsFrontEnd:
             if pos is None:
                 return
             gamma = nearest_gamma(self.path, pos[0], pos[1], *self._gamma_range(self.path))
-        st = self.core.state
-        v = self.core.ctrl.speed.evaluate(gamma)[0]
-        self.core.state = self.core.controller.at_path_point(st, gamma, v)
+        core = self.core
+        v = core.ctrl.speed.evaluate(gamma)[0]
+        core.state = core.controller.at_path_point(core.state, gamma, v)
 
-    def _start(self, why: str) -> int:
+    def start(self, why: str) -> int:
+        """Start following (from stopped: γ re-seated at the nearest path point; from
+        holding: resume); the MAV_RESULT (DENIED while waiting for a mission)."""
         if self.mode == WAITING:
             return mavlink.MAV_RESULT_DENIED
         if self.mode == HOLDING:
-            self._set_mode(RUNNING, why)
+            self.set_mode(RUNNING, why)
             return mavlink.MAV_RESULT_ACCEPTED
         if self.mode == STOPPED:
-            self._set_mode(RUNNING, why)
+            self.set_mode(RUNNING, why)
             self._reseat()
         return mavlink.MAV_RESULT_ACCEPTED
 
-    # ---- commands -----------------------------------------------------------------------
+    # ---- commands (the table: bridge/gcs/commands.py) -----------------------------------
     def _command(self, msg) -> list:
-        c = msg.command
-        p1 = msg.param1
-        if c == mavlink.MAV_CMD_MISSION_START:
-            res = self._start("MISSION_START")
-        elif c == mavlink.MAV_CMD_DO_PAUSE_CONTINUE:
-            if p1 == 0:
-                if self.mode == RUNNING:
-                    self._set_mode(HOLDING, "DO_PAUSE_CONTINUE 0")
-                res = (mavlink.MAV_RESULT_ACCEPTED if self.mode == HOLDING
-                       else mavlink.MAV_RESULT_DENIED)
-            elif p1 == 1:
-                res = (self._start("DO_PAUSE_CONTINUE 1") if self.mode in (HOLDING, RUNNING)
-                       else mavlink.MAV_RESULT_DENIED)
-            else:
-                res = mavlink.MAV_RESULT_DENIED
-        elif c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            if p1 == 0:
-                if self.mode != WAITING:
-                    self._set_mode(STOPPED, "disarmed")
-                res = mavlink.MAV_RESULT_ACCEPTED
-            elif p1 == 1:
-                res = self._start("armed")
-            else:
-                res = mavlink.MAV_RESULT_DENIED
-        else:
-            res = mavlink.MAV_RESULT_UNSUPPORTED
+        c, p1 = msg.command, msg.param1
+        d = decide(self.mode, c, p1)
+        if d.to == START:
+            self.start(d.why)
+        elif d.to is not None:
+            self.set_mode(d.to, d.why)
         self.log(f"command {c} (param1 {p1:g}) from {msg.get_srcSystem()}/"
-                 f"{msg.get_srcComponent()}: result {res}")
-        return [mavlink.MAVLink_command_ack_message(
-            c, res, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())]
+                 f"{msg.get_srcComponent()}: result {d.result}")
+        return [command_ack(msg, d.result)]
 
-    # ---- missions -----------------------------------------------------------------------
-    def _home_item(self) -> bool:
-        if self.gs.home_item != "auto":
-            return self.gs.home_item == "yes"
-        return self.autopilot != mavlink.MAV_AUTOPILOT_PX4
-
-    def _start_download(self, now: float, why: str) -> list:
-        s = self.core.s
-        self.download = MissionDownload(s.vehicle_system_id, s.vehicle_component_id,
-                                        self.params.values["VG_MIS_TMO"],
-                                        self.gs.mission_retries, self._home_item())
-        self.log(f"downloading the vehicle's mission ({why})")
-        return self.download.start(now)
-
+    # ---- missions (downloads: bridge/gcs/missions.py) ------------------------------------
     def _download_finished(self) -> None:
-        dl = self.download
+        """Follow the downloaded mission (or say why not)."""
+        dl = self.missions.finish()
         if dl.state == "failed":
             self._say(f"mission download failed: {dl.error}", mavlink.MAV_SEVERITY_WARNING)
-            self.download = None
             return
-        mission = dl.mission
-        self.download = None
         origin = self.core.s.origin or self.core.assembler.origin
         if origin is None:
             self._say("mission refused: no origin ([origin] or a global fix)",
                       mavlink.MAV_SEVERITY_WARNING)
             return
         try:
-            path, speed, notes = mission_path(mission, origin, self.mission_opts)
+            plan = mission_plan(dl.mission, origin, self.mission_opts)
         except MissionError as exc:
             self.log(str(exc))
             msg = str(exc).split(": ", 1)[-1]
             self._say(f"mission refused: {msg}", mavlink.MAV_SEVERITY_WARNING)
-            if self.mode in (RUNNING, HOLDING) and self.mission_total is None:
-                self._set_mode(STOPPED, "bad mission")
+            if self.mode in (RUNNING, HOLDING) and self.missions.total is None:
+                self.set_mode(STOPPED, "bad mission")
             return
-        for n in notes:
+        for n in plan.notes:
             self.log(n)
-        self.notes.extend(notes)
-        first = self.mission_total is None
-        # as MISSION_CURRENT.total counts them: without a home stored as item 0
-        self.mission_total = len(mission.items) - (1 if mission.home_item else 0)
-        from sim.wire.mission import mission_waypoints
-
-        wps, _ = mission_waypoints(mission, origin)
-        self.waypoint_seq = {int(w.label.split()[-1]): g
-                             for w, g in zip(wps, path.waypoint_gamma, strict=False)}
-        self.path, self.speed = path, speed
+        self.notes.extend(plan.notes)
+        first = self.missions.total is None
+        self.missions.total, self.missions.waypoint_seq = plan.total, plan.waypoint_seq
+        path = self.path = plan.path
+        self.speed = plan.speed
         self._rebuild()
         self._reseat()
         n_wp = len(path.waypoint_gamma)
@@ -358,44 +322,20 @@ class GcsFrontEnd:
         self._say(f"{'mission' if first else 'new mission'}: {n_wp} wp {kind} "
                   f"{path.length:.0f} m, gamma {self.core.state.gamma:.1f}")
         if self.mode == WAITING:
-            self._set_mode(RUNNING if self.gs.autostart else STOPPED, "mission loaded")
+            self.set_mode(RUNNING if self.gs.autostart else STOPPED, "mission loaded")
             self._reseat()
 
     def _mission_message(self, msg, now: float) -> list:
-        typ = msg.get_type()
-        out = []
-        if (self.passive and self.download is None and typ == "MISSION_COUNT"
-                and self.gs.path_from == "mission" and self._to_me(msg)):
-            self._start_download(now, "as the log recorded it")
-        if self.download is not None:
-            out += self.download.handle(msg, now)
-            if self.download.state in ("done", "failed"):
-                self._download_finished()
-            return out
-        if self.gs.path_from != "mission":
-            return out
-        if typ == "MISSION_CURRENT":
-            total = getattr(msg, "total", 0)
-            if self.mission_total is not None and total and total != self.mission_total:
-                return self._start_download(now, f"MISSION_CURRENT: {total} items")
-            seq = int(msg.seq)
-            if self.mission_current is not None and seq != self.mission_current \
-                    and seq in self.waypoint_seq and self.mode in (RUNNING, HOLDING):
-                g = self.waypoint_seq[seq]
-                self._reseat(g)
-                if self.mode == HOLDING:
-                    self.hold_gamma = g
-                self._say(f"current item {seq}: gamma {g:.1f} m")
-            self.mission_current = seq
-        elif typ == "MISSION_ACK" and msg.type == 0 and (
-                msg.target_system, msg.target_component) != (self.core.s.system_id,
-                                                             self.core.s.component_id):
-            return self._start_download(now, "an upload to the vehicle finished")
-        return out
-
-    def _to_me(self, msg) -> bool:
-        return (getattr(msg, "target_system", None), getattr(msg, "target_component", None)) \
-            == (self.core.s.system_id, self.core.s.component_id)
+        ev = self.missions.handle(msg, now, self.mode in (RUNNING, HOLDING))
+        if ev.finished:
+            self._download_finished()
+        elif ev.waypoint is not None:
+            seq, g = ev.waypoint
+            self._reseat(g)
+            if self.mode == HOLDING:
+                self.hold_gamma = g
+            self._say(f"current item {seq}: gamma {g:.1f} m")
+        return ev.out
 
     def recorded_output(self, msg) -> None:
         """Replay (passive): a message the recorded bridge sent.
@@ -412,37 +352,27 @@ class GcsFrontEnd:
         does not read); other PARAM_VALUEs that differ from the replay's value are noted,
         not taken (a ``--set`` what-if keeps its values).
         """
-        if msg.get_type() == "PARAM_VALUE":
-            name = param_name(msg.param_id)
-            values = self.params.values
-            if name not in values:
-                return
-            mine = param_f32(values[name])
-            v = float(msg.param_value)
-            if mine == v or (math.isnan(v) and math.isnan(mine)):
-                return
-            if name == self.__dict__.get("last_set"):
-                values[name] = v
-                self._apply_params({name: v})
-                self.replay_notes.append(f"{name} = {v:g} taken from the recorded PARAM_VALUE "
-                                         f"(replay had {mine:g})")
-            elif name not in self.__dict__.setdefault("noted", set()):
-                self.noted.add(name)
-                self.replay_notes.append(f"the recorded bridge reported {name} = {v:g}, "
-                                         f"replay has {mine:g} (not taken)")
+        if msg.get_type() != "PARAM_VALUE":
+            if self.missions.recorded(msg):
+                self._download_finished()
             return
-        dl = self.download
-        s = self.core.s
-        if (msg.get_type() == "MISSION_REQUEST_LIST" and self.gs.path_from == "mission"
-                and (msg.target_system, msg.target_component) == (s.vehicle_system_id,
-                                                                  s.vehicle_component_id)
-                and (dl is None or dl.state != "count")):
-            self._start_download(0.0, "as the log recorded it")
+        name = param_name(msg.param_id)
+        values = self.params.values
+        if name not in values:
             return
-        if (msg.get_type() == "MISSION_ACK" and dl is not None and dl.active
-                and msg.type != mavlink.MAV_MISSION_ACCEPTED):
-            dl.state, dl.error = "failed", f"cancelled (MISSION_ACK {msg.type}), as recorded"
-            self._download_finished()
+        mine = param_f32(values[name])
+        v = float(msg.param_value)
+        if mine == v or (math.isnan(v) and math.isnan(mine)):
+            return
+        if name == self.last_set:
+            values[name] = v
+            self._apply_params({name: v})
+            self.replay_notes.append(f"{name} = {v:g} taken from the recorded PARAM_VALUE "
+                                     f"(replay had {mine:g})")
+        elif name not in self._noted:
+            self._noted.add(name)
+            self.replay_notes.append(f"the recorded bridge reported {name} = {v:g}, "
+                                     f"replay has {mine:g} (not taken)")
 
     # ---- the interface ------------------------------------------------------------------
     def handle(self, msg, now: float) -> list:
@@ -450,15 +380,15 @@ class GcsFrontEnd:
         try:
             return self._handle(msg, now)
         except Exception as exc:  # noqa: BLE001
-            return self.core._step_error(exc, now)
+            return self.core.step_error(exc, now)
 
     def _handle(self, msg, now: float) -> list:
         typ = msg.get_type()
         core = self.core
-        out = []
+        s = core.s
         if typ == "BAD_DATA":  # a frame that failed its checks: the core counts it
             return self._flush(self._filter(core.handle(msg, now)))
-        if typ in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+        if typ in PARAM_TYPES:
             # a ground station asking the bridge; the vehicle's PARAM_VALUE (e.g. its
             # MAV_GCS_SYSID, asked by bridge/core/autopilot.py) goes on to the core
             out = self.params.handle(msg)
@@ -469,13 +399,13 @@ class GcsFrontEnd:
                 self._apply_params(ch)
             return self._flush(out)
         if typ in ("COMMAND_LONG", "COMMAND_INT") and (
-                msg.target_system, msg.target_component) == (core.s.system_id,
-                                                             core.s.component_id):
+                msg.target_system, msg.target_component) == (s.system_id, s.component_id):
             return self._flush(self._command(msg))
+        out = []
         vehicle = (msg.get_srcSystem(), msg.get_srcComponent()) == (
-            core.s.vehicle_system_id, core.s.vehicle_component_id)
+            s.vehicle_system_id, s.vehicle_component_id)
         if vehicle and typ == "HEARTBEAT":
-            self.autopilot = msg.autopilot
+            self.missions.autopilot = msg.autopilot
         if vehicle and typ.startswith("MISSION_"):
             out = self._mission_message(msg, now)
             if typ != "MISSION_CURRENT":
@@ -486,22 +416,23 @@ class GcsFrontEnd:
         return self._flush(out)
 
     def _flush(self, out: list) -> list:
-        if self.pending_out:
-            out = self.pending_out + out
-            self.pending_out = []
+        if self._pending_out:
+            out = self._pending_out + out
+            self._pending_out = []
         return out
 
     def _filter(self, msgs: list) -> list:
+        """Zero setpoints in place of the core's while neither running nor holding."""
         if self.mode in (RUNNING, HOLDING):
             return msgs
-        core = self.core
+        s = self.core.s
         out = []
         for m in msgs:
             if m.get_type() in SETPOINT_TYPES:
                 m = codecs.encode_setpoint(
-                    core.s.encoder, (0.0, 0.0, 0.0), target_system=core.s.vehicle_system_id,
-                    target_component=core.s.vehicle_component_id,
-                    time_usec=getattr(m, "time_usec", 0), rc=core.s.rc)
+                    s.encoder, (0.0, 0.0, 0.0), target_system=s.vehicle_system_id,
+                    target_component=s.vehicle_component_id,
+                    time_usec=getattr(m, "time_usec", 0), rc=s.rc)
             out.append(m)
         return out
 
@@ -510,7 +441,7 @@ class GcsFrontEnd:
         try:
             return self._tick(now)
         except Exception as exc:  # noqa: BLE001
-            return self.core._step_error(exc, now)
+            return self.core.step_error(exc, now)
 
     def _tick(self, now: float) -> list:
         out = self._filter(self.core.tick(now))
@@ -519,40 +450,38 @@ class GcsFrontEnd:
                 m.system_status = (mavlink.MAV_STATE_ACTIVE if self.mode in (RUNNING, HOLDING)
                                    else mavlink.MAV_STATE_STANDBY)
                 m.custom_mode = self.mode
-        if (self.gs.path_from == "mission" and self.mission_total is None
-                and self.download is None and self.core.vehicle_seen
-                and now >= self.next_download):
-            out += self._start_download(now, "vehicle seen, no mission yet")
-        if self.download is not None:
-            out += self.download.tick(now)
-            if self.download.state == "failed":
-                self._download_finished()
-                self.next_download = now + 5.0  # try again later
+        msgs, failed = self.missions.tick(now, self.core.vehicle_seen)
+        out += msgs
+        if failed:
+            self._download_finished()
         return self._flush(out)
 
     def shutdown(self, now: float) -> list:
+        """As BridgeCore.shutdown."""
         return self.core.shutdown(now)
 
+    def status_line(self, now: float) -> str:
+        """The core's status line."""
+        return self.core.status_line(now)
 
-def wrap(core, config, log=lambda line: None, passive: bool = False):
+
+def wrap(core, config, log=lambda line: None, passive: bool = False) -> GcsFrontEnd:
     """The daemon's hook: the core behind a GCS front end configured by [gcs] and [path].
     ``passive`` (replay): no parameter file is read or written, missions are read from the
     vehicle's recorded messages, parameter changes and commands from the recorded ground
-    station's."""
+    station's. Raises ValueError (one line) for a bad [gcs] section or parameter file."""
     from sim.config import ConfigError
 
     try:
         settings = gcs_settings(config)
-        if passive:
-            settings = replace(settings, params_file=None)
-        timeout = config.section("gcs").number("mission_timeout_s", 1.5, positive=True)
     except ConfigError as exc:
         raise ValueError(str(exc)) from None
+    if passive:
+        settings = replace(settings, params_file=None)
     v0 = getattr(config.scenario.controller.speed, "v0_m_s", 0.5)
     opts = MissionPathOptions(default_speed_m_s=v0 if v0 > 0 else 0.5)
     try:
-        return GcsFrontEnd(core, settings, log=log, mission_opts=opts,
-                           mission_timeout_s=timeout, passive=passive)
+        return GcsFrontEnd(core, settings, log=log, mission_opts=opts, passive=passive)
     except ParamError as exc:
         raise ValueError(str(exc)) from None
 

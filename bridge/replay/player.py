@@ -403,14 +403,12 @@ STALE_TEXT = b"vesselguide: telemetry stale"
 def _recorded_failsafe(core: BridgeCore, msg, now: float) -> None:
     """The recorded bridge went stale here (no fresh telemetry for telemetry_timeout_s of
     its wall clock, e.g. while it built a spline on a loaded machine): so does replay's
-    core, as BridgeCore.tick does it (zero thrust applied; the next step holds the
-    controller's state across the gap instead of integrating it)."""
+    core, with the live tick's own failsafe (:meth:`BridgeCore.enter_stale`: zero thrust
+    applied; the next step holds the controller's state across the gap instead of
+    integrating it). What it would send is not sent."""
     text = msg.text if isinstance(msg.text, bytes) else msg.text.encode()
-    if core.stale or not text.startswith(STALE_TEXT) or core._last_fresh_wall is None:
-        return
-    core.stale = True
-    core.counters.stale_events += 1
-    core._zero(now)  # what it does to the counters and the observer; the message is not sent
+    if text.startswith(STALE_TEXT):
+        core.enter_stale(now)
 
 
 class _Rower:
