@@ -42,6 +42,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .kinematics import relative_velocity_body
 from .model import CoriolisModel, VesselModel, regressor_table
 from .paths import wrap_angle
 
@@ -226,9 +227,7 @@ class VelocityObserver:
         x[NORTH], x[EAST], x[PSI], x[R] = north, east, wrap_angle(psi), yaw_rate
         x[VCN], x[VCE] = current
         if v_ground is not None:
-            c, s = math.cos(psi), math.sin(psi)
-            dn, de = v_ground[0] - current[0], v_ground[1] - current[1]
-            x[U], x[V] = c * dn + s * de, -s * dn + c * de
+            x[U], x[V] = relative_velocity_body(psi, v_ground[0], v_ground[1], current)
         self.x = x
         self.P = np.diag([tn.initial_position_std_m ** 2] * 2
                          + [tn.initial_heading_std_rad ** 2]

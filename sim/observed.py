@@ -26,6 +26,7 @@ import numpy as np
 
 from controller.adaptive import Measurement
 from controller.interface import Estimates, named
+from controller.kinematics import relative_velocity_body
 from controller.paths import wrap_angle
 from sim.estimation import EstimatorSettings, VelocityEstimator
 from sim.runner import Mode, RunResult, columns, make_row, measurement_of, resolve, saturate
@@ -141,9 +142,9 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
                     nu = (rd.u_r_m_s, rd.v_r_m_s, rd.yaw_rate_rad_s)
                 else:
                     vc = ctrl.estimates(state).vc_hat if adaptive else (0.0, 0.0)
-                    c, s = math.cos(att.yaw_rad), math.sin(att.yaw_rad)
-                    dn, de = last_fix.v_north_m_s - vc[0], last_fix.v_east_m_s - vc[1]
-                    nu = (c * dn + s * de, -s * dn + c * de, att.yaw_rate_rad_s)
+                    u, v = relative_velocity_body(att.yaw_rad, last_fix.v_north_m_s,
+                                                  last_fix.v_east_m_s, vc)
+                    nu = (u, v, att.yaw_rate_rad_s)
                 meas = Measurement((last_fix.north_m, last_fix.east_m, att.yaw_rad), nu)
         next_state = state
         if meas is not None:

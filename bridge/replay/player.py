@@ -259,7 +259,31 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
     replayed, FileNotFoundError for a missing one.
     """
     sc = config.scenario
-    names = sc.model.unknown_names
+    settings, pre, path_from, notes = _prepare(config, path, settings, encoder_given)
+    rows: list[dict] | None = [] if keep_rows else None
+    running = RunningSummary()
+
+    def row(r: dict) -> None:
+        running.add(r)
+        if rows is not None:
+            rows.append(r)
+        if on_row is not None:
+            on_row(r)
+
+    player = _Player(config, settings, pre, path_from, sample_period_s or sc.sample_period_s,
+                     row)
+    for msg in read_tlog(path, progress=progress, wanted=WANTED_IDS):
+        player.message(msg)
+    if progress is not None:
+        progress(1.0)
+    return player.result(rows, running, notes)
+
+
+def _prepare(config: Config, path: str, settings: BridgeSettings, encoder_given: bool
+             ) -> tuple[BridgeSettings, Prescan, str, list[str]]:
+    """Check the log and choose what the log decides: (settings, prescan, [gcs] path_from,
+    notes). The velocity source falls back to the observer without VEL_WATER; the
+    encoder is the recorded one unless given."""
     notes: list[str] = []
     if not os.path.isfile(path):
         raise FileNotFoundError(path)
@@ -274,9 +298,8 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
             "--path-from mission: the log holds no mission downloaded by the bridge (no "
             f"MISSION_ITEM_INT from the vehicle to {settings.system_id}/"
             f"{settings.component_id}); give the mission FILE")
-    mission_unused = False  # the log has a mission the bridge downloaded, not followed here
-    water, recorded_type = pre.water, pre.setpoint
-    if settings.velocity_source is VelocitySource.WATER and not water:
+    recorded_type = pre.setpoint
+    if settings.velocity_source is VelocitySource.WATER and not pre.water:
         settings = replace(settings, velocity_source=VelocitySource.OBSERVER)
         notes.append(f"the log has no DEBUG_VECT {settings.water_velocity_name} from system "
                      f"{settings.vehicle_system_id}/{settings.vehicle_component_id}: "
@@ -285,114 +308,133 @@ def replay(*, config: Config, path: str, settings: BridgeSettings,
         settings = replace(settings, encoder=ENCODER_OF[recorded_type])
         notes.append(f"the log's setpoints are {recorded_type}: encoding with "
                      f"{settings.encoder}")
-    rows: list[dict] | None = [] if keep_rows else None
-    running = RunningSummary()
-    compare = Comparison()
+    return settings, pre, path_from, notes
 
-    def row(r: dict) -> None:
-        running.add(r)
-        if rows is not None:
-            rows.append(r)
-        if on_row is not None:
-            on_row(r)
 
-    ctrl = build_controller(sc.controller_type, sc)  # [controller] type or --controller
-    rower = _Rower(config, sample_period_s or sc.sample_period_s, row, ctrl)
-    x0 = sc.initial_controller_state
-    core = BridgeCore(ctrl, ctrl.initial_state(), settings, sc.model.tau_max,
-                      sc.control_rate_hz, log=lambda line: None,
-                      prior=Estimates(x0.vc_hat, x0.phi_hat))
-    # As live, control starts at the vehicle's first heartbeat: telemetry before it only
-    # fills the assembler (a bridge started after the vehicle sees its streams first;
-    # steps the live bridge did not make would change the controller's state, unseen
-    # while a mission is awaited and its setpoints are zero). A log without the
-    # vehicle's heartbeat is controlled from its start.
-    core.vehicle_seen = not pre.heartbeat
-    # as in flight (bridge/daemon/loop.py): missions, parameters and commands through the GCS
-    # front end, passive: each applied at the message, so the step, the live bridge did
-    events: list[dict] = []
+class _Player:
+    """The core behind a passive GCS front end, fed the log one message at a time."""
 
-    def gcs_event(line: str) -> None:  # what the front end did, at the vehicle time of it
-        if len(events) < MAX_GCS_EVENTS:
-            rec = core.last_record
-            events.append({"t_s": rec.t_us / 1e6 if rec is not None else None, "event": line})
+    def __init__(self, config: Config, settings: BridgeSettings, pre: Prescan,
+                 path_from: str, sample_period_s: float, row: Callable[[dict], None]):
+        sc = config.scenario
+        self.names = sc.model.unknown_names
+        self.settings = settings
+        self.path_from = path_from
+        self.compare = Comparison()
+        self.skipped: Counter = Counter()
+        self.events: list[dict] = []
+        ctrl = build_controller(sc.controller_type, sc)  # [controller] type or --controller
+        self.rower = _Rower(config, sample_period_s, row, ctrl)
+        x0 = sc.initial_controller_state
+        self.core = core = BridgeCore(ctrl, ctrl.initial_state(), settings, sc.model.tau_max,
+                                      sc.control_rate_hz, log=lambda line: None,
+                                      prior=Estimates(x0.vc_hat, x0.phi_hat))
+        # As live, control starts at the vehicle's first heartbeat: telemetry before it
+        # only fills the assembler (a bridge started after the vehicle sees its streams
+        # first; steps the live bridge did not make would change the controller's state,
+        # unseen while a mission is awaited and its setpoints are zero). A log without
+        # the vehicle's heartbeat is controlled from its start.
+        core.vehicle_seen = not pre.heartbeat
+        # as in flight (bridge/daemon/loop.py): missions, parameters and commands through
+        # the GCS front end, passive: each applied at the message, so the step, the live
+        # bridge did
+        try:
+            self.front = gcs.wrap(core, config, log=self._gcs_event, passive=True)
+        except ValueError as exc:
+            raise ReplayInputError(str(exc)) from None
+        self.bridge_ids = (settings.system_id, settings.component_id)
+        self.vehicle_ids = (settings.vehicle_system_id, settings.vehicle_component_id)
+        self.last_bridge_setpoint = None
+        self.mission_unused = False  # the log has a mission the bridge downloaded, not followed
+        self.n = 0
+        self.t_first = self.t_last = None
+
+    def _gcs_event(self, line: str) -> None:  # what the front end did, at its vehicle time
+        if len(self.events) < MAX_GCS_EVENTS:
+            rec = self.core.last_record
+            self.events.append({"t_s": rec.t_us / 1e6 if rec is not None else None,
+                                "event": line})
         else:
-            skipped["gcs_events_not_kept"] += 1
+            self.skipped["gcs_events_not_kept"] += 1
 
-    skipped: Counter = Counter()
-    try:
-        front = gcs.wrap(core, config, log=gcs_event, passive=True)
-    except ValueError as exc:
-        raise ReplayInputError(str(exc)) from None
-    bridge_ids = (settings.system_id, settings.component_id)
-    vehicle_ids = (settings.vehicle_system_id, settings.vehicle_component_id)
-    last_bridge_setpoint = None
-    n = 0
-    t_first = t_last = None
-    for msg in read_tlog(path, progress=progress, wanted=WANTED_IDS):
-        n += 1
+    def message(self, msg) -> None:
+        """One message of the log, in recorded order."""
+        self.n += 1
         typ = msg.get_type()
+        skipped = self.skipped
         if typ == "BAD_DATA":
             skipped["truncated" if msg.reason == "truncated" else "bad_data"] += 1
-            continue
-        if typ == "UNUSED":
-            src = (msg.get_srcSystem(), msg.get_srcComponent())
-            skipped["bridge_output" if src == bridge_ids else "unused_type"] += 1
-            continue
-        now = msg._timestamp
-        t_first = now if t_first is None else t_first
-        t_last = now
+            return
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if src == bridge_ids:
-            if typ in codecs.SETPOINT_TYPES:
-                last_bridge_setpoint = msg
-            elif (typ == "DEBUG_VECT" and msg.name == codecs.TAU_REPORT_NAME
-                  and last_bridge_setpoint is not None):
-                compare.recorded(RecordedStep(
-                    msg.time_usec, codecs.setpoint_fields(last_bridge_setpoint),
-                    (msg.x, msg.y, msg.z)))
-                last_bridge_setpoint = None
-            elif typ in ("MISSION_ACK", "MISSION_REQUEST_LIST", "PARAM_VALUE"):
-                front.recorded_output(msg)
-            elif typ == "STATUSTEXT":
-                _recorded_failsafe(core, msg, now)
+        if typ == "UNUSED":
+            skipped["bridge_output" if src == self.bridge_ids else "unused_type"] += 1
+            return
+        now = msg._timestamp  # pymavlink's: the tlog's time of the packet
+        self.t_first = now if self.t_first is None else self.t_first
+        self.t_last = now
+        if src == self.bridge_ids:
+            self._bridge_output(msg, typ, now)
             skipped["bridge_output"] += 1
-            continue
-        if src != vehicle_ids and typ not in GCS_TYPES:
+            return
+        if src != self.vehicle_ids and typ not in GCS_TYPES:
             skipped["other_component"] += 1
-            continue
+            return
         if typ in ("PARAM_VALUE", "STATUSTEXT"):  # the vehicle's: not fed to the core
             skipped["unused_type"] += 1
-            continue
-        if (typ in ("MISSION_ITEM_INT", "MISSION_ITEM") and path_from != "mission"
-                and (msg.target_system, msg.target_component) == bridge_ids):
-            mission_unused = True
+            return
+        if (typ in ("MISSION_ITEM_INT", "MISSION_ITEM") and self.path_from != "mission"
+                and (msg.target_system, msg.target_component) == self.bridge_ids):
+            self.mission_unused = True
+        self._input(msg, typ, now)
+
+    def _input(self, msg, typ: str, now: float) -> None:
+        """The vehicle's or a ground station's message, through the front end."""
+        core = self.core
         before = core.counters.steps
-        out = front.handle(msg, now)
-        if core.counters.steps != before and core.last_record is not None:
-            rec = core.last_record
+        out = self.front.handle(msg, now)
+        rec = core.last_record
+        if core.counters.steps != before and rec is not None:
             sp = next((m for m in out if m.get_type() in codecs.SETPOINT_TYPES), None)
             if sp is not None:
-                compare.computed(rec.t_us, codecs.setpoint_fields(sp), rec.tau)
-            rower.step(rec)
+                self.compare.computed(rec.t_us, codecs.setpoint_fields(sp), rec.tau)
+            self.rower.step(rec)
         elif typ not in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
                          "DEBUG_VECT", "HEARTBEAT", "COMMAND_ACK") and not (
                 typ in GCS_TYPES or typ in MISSION_TYPES):
-            skipped["unused_type"] += 1
-    if progress is not None:
-        progress(1.0)
-    if mission_unused:
-        notes.append("the recorded bridge downloaded the vehicle's mission: replayed with "
-                     "the configured path (--path-from mission replays the mission as "
-                     "downloaded)")
-    notes += front.replay_notes
-    for reason, k in core.counters.rejected.items():
-        skipped[f"rejected_{reason}"] += k
-    if core.counters.foreign:
-        skipped["foreign"] += core.counters.foreign
-    return ReplayResult(rows, columns(names), compare, running, n, skipped,
-                        settings.velocity_source.value, notes, core.counters,
-                        (t_last - t_first) if t_first is not None else 0.0, events)
+            self.skipped["unused_type"] += 1
+
+    def _bridge_output(self, msg, typ: str, now: float) -> None:
+        """What the recorded bridge sent: setpoints to compare, GCS answers, failsafes."""
+        if typ in codecs.SETPOINT_TYPES:
+            self.last_bridge_setpoint = msg
+        elif (typ == "DEBUG_VECT" and msg.name == codecs.TAU_REPORT_NAME
+              and self.last_bridge_setpoint is not None):
+            self.compare.recorded(RecordedStep(
+                msg.time_usec, codecs.setpoint_fields(self.last_bridge_setpoint),
+                (msg.x, msg.y, msg.z)))
+            self.last_bridge_setpoint = None
+        elif typ in ("MISSION_ACK", "MISSION_REQUEST_LIST", "PARAM_VALUE"):
+            self.front.recorded_output(msg)
+        elif typ == "STATUSTEXT":
+            _recorded_failsafe(self.core, msg, now)
+
+    def result(self, rows: list[dict] | None, running: RunningSummary,
+               notes: list[str]) -> ReplayResult:
+        """The replay's result once the log is read."""
+        core, skipped = self.core, self.skipped
+        if self.mission_unused:
+            notes.append("the recorded bridge downloaded the vehicle's mission: replayed with "
+                         "the configured path (--path-from mission replays the mission as "
+                         "downloaded)")
+        notes += self.front.replay_notes
+        for reason, k in core.counters.rejected.items():
+            skipped[f"rejected_{reason}"] += k
+        if core.counters.foreign:
+            skipped["foreign"] += core.counters.foreign
+        span = (self.t_last - self.t_first) if self.t_first is not None else 0.0
+        return ReplayResult(rows, columns(self.names), self.compare, running, self.n, skipped,
+                            self.settings.velocity_source.value, notes, core.counters, span,
+                            self.events)
 
 
 #: the live core's staleness failsafe (BridgeCore.tick): recorded, as it ran on the wall
