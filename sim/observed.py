@@ -7,7 +7,8 @@ the controller's measurement the way the bridge does, from one of three sources:
 
 * ``water`` — ν_r from the (noisy) water-velocity sensor, η from the last fix delivered
   (this instant's, without latency: the bridge steps when VEL_WATER completes a state);
-* ``ground`` — ν_r ≈ Jᵀ(v_ground − v̂_c) (the bridge's ground source);
+* ``ground`` — ν_r ≈ Jᵀ(v_ground − v̂_c) (the bridge's ground source, the same
+  :func:`controller.kinematics.relative_velocity_body`);
 * ``observer`` — ``sim.estimation.VelocityEstimator``, the bridge's own observer code,
   fed with the same decoded samples (``sim.wire.codecs.Attitude``/``Position``) in the
   order the plant publishes them: at each control instant the attitude first (which

@@ -12,7 +12,9 @@ Data path (architecture page): message → :func:`sim.wire.codecs.decode_telemet
 clock; complete, fresh states) → the controller (any
 :class:`controller.interface.Controller`, :mod:`bridge.core.control`) → saturate →
 :func:`sim.wire.codecs.encode_setpoint`. Link supervision (heartbeat, stream requests,
-keep-alive, stale failsafe, status line) is :mod:`bridge.core.supervision`.
+keep-alive, stale failsafe, status line) is :mod:`bridge.core.supervision`. The core is
+composed of the two (``core.control``, ``core.supervision``); what they share is one
+:class:`bridge.core.state.CoreState` (``core.st``).
 
 The sampled controller is advanced lazily: at the state of time t_k the core first
 integrates the controller from t_{k−1} to t_k with the measurement of t_{k−1} held

@@ -56,9 +56,7 @@ from bridge.gcs.commands import (  # noqa: F401  (the states, re-exported)
     decide,
 )
 from bridge.gcs.missions import Missions, mission_plan
-from bridge.gcs.params import ParamError, ParamServer
-from bridge.gcs.params import _f32 as param_f32
-from bridge.gcs.params import _name as param_name
+from bridge.gcs.params import ParamError, ParamServer, f32, param_name
 from controller.adaptive import AdaptivePathFollower
 from controller.paths import ConstantSpeed, nearest_gamma, period
 from sim.wire import codecs
@@ -360,7 +358,7 @@ class GcsFrontEnd:
         values = self.params.values
         if name not in values:
             return
-        mine = param_f32(values[name])
+        mine = f32(values[name])
         v = float(msg.param_value)
         if mine == v or (math.isnan(v) and math.isnan(mine)):
             return

@@ -77,12 +77,14 @@ assert all(len(d.name) <= 16 and d.name.startswith(PREFIX) for d in DEFS)
 BY_NAME = {d.name: d for d in DEFS}
 
 
-def _f32(v: float) -> float:
+def f32(v: float) -> float:
+    """What a float32 PARAM_VALUE field holds of ``v`` (the value a GCS is shown)."""
     import struct
     return struct.unpack("<f", struct.pack("<f", v))[0]
 
 
-def _name(raw) -> str:
+def param_name(raw) -> str:
+    """A parameter id field (bytes or str, NUL-padded to 16) → its name."""
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", "replace")
     return raw.split("\x00", 1)[0].strip()
@@ -113,7 +115,7 @@ class ParamServer:
         self.refused = 0
         if file and FsPath(file).exists():
             for name, v in load_file(file).items():
-                if _f32(self.values[name]) != v:
+                if f32(self.values[name]) != v:
                     self.values[name] = v
                     self.pending[name] = v
             self.log(f"parameters read from {file}")
@@ -125,7 +127,7 @@ class ParamServer:
     def value_msg(self, name: str):
         i = [d.name for d in DEFS].index(name)
         return mavlink.MAVLink_param_value_message(
-            name.encode(), _f32(self.values[name]), REAL32, len(DEFS), i)
+            name.encode(), f32(self.values[name]), REAL32, len(DEFS), i)
 
     def handle(self, msg) -> list:
         """Answer a PARAM_* message addressed to this component (else [])."""
@@ -139,9 +141,9 @@ class ParamServer:
         if typ == "PARAM_REQUEST_READ":
             if 0 <= msg.param_index < len(DEFS):
                 return [self.value_msg(DEFS[msg.param_index].name)]
-            name = _name(msg.param_id)
+            name = param_name(msg.param_id)
             return [self.value_msg(name)] if name in BY_NAME else []
-        name = _name(msg.param_id)
+        name = param_name(msg.param_id)
         if name not in BY_NAME:
             if self.compid == msg.target_component:
                 self.log(f"PARAM_SET of unknown parameter {name!r} ignored")
@@ -161,8 +163,8 @@ class ParamServer:
             return [self.value_msg(name),
                     statustext(f"vesselguide: {name} {v:g} refused: {why}"[:50],
                                mavlink.MAV_SEVERITY_WARNING)]
-        v = _f32(v)
-        if v != _f32(self.values[name]):  # a GCS echoing the value shown: no change
+        v = f32(v)
+        if v != f32(self.values[name]):  # a GCS echoing the value shown: no change
             self.values[name] = v
             self.pending[name] = v
             self.log(f"PARAM_SET {name} = {v:g} accepted (applied before the next step)")
@@ -222,5 +224,5 @@ def load_file(path: str) -> dict[str, float]:
         why = BY_NAME[name].check(v)
         if why:
             raise ParamError(f"{path}: line {n}: {name} = {v:g}: {why}")
-        out[name] = _f32(v)
+        out[name] = f32(v)
     return out
