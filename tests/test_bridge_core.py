@@ -316,3 +316,59 @@ def test_the_state_is_held_across_a_stale_period_even_with_a_long_max_gap(paper)
     for m in telemetry(xp, 3.0):
         core.handle(veh(m), 3.0)
     assert not core.stale and core.state == held  # not integrated over the 2.8 s
+
+
+def test_the_stream_watch_names_the_streams_received_below_the_rate_in_each_window():
+    from collections import Counter
+
+    from bridge.core.rates import RateWindow, StreamWatch
+    from bridge.core.supervision import STREAMS
+
+    att, pos = mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    received = Counter(ATTITUDE=500)  # counted before the first window: not in it
+    watch = StreamWatch(received, STREAMS, rate_hz=20.0, window_s=3.0, fraction=0.8)
+    assert watch.slow([att, pos], 10.0) == []           # the first window starts
+    received.update(ATTITUDE=60, LOCAL_POSITION_NED=30)  # 20 Hz and 10 Hz over 3 s
+    assert watch.slow([att, pos], 12.0) == []           # the window is not over
+    assert watch.slow([att, pos], 13.0) == [pos]        # 30 < 0.8 · 20 · 3
+    received.update(ATTITUDE=47, LOCAL_POSITION_NED=48)  # 47 < 48 = 0.8 · 20 · 3
+    assert watch.slow([att, pos], 16.0) == [att]
+    assert watch.reasserted == 2
+    window = RateWindow(received, 3)
+    assert window.counts(["ATTITUDE"], 3) is None
+    received.update(ATTITUDE=4)
+    assert window.counts(["ATTITUDE", "DEBUG_VECT"], 6) == ({"ATTITUDE": 4, "DEBUG_VECT": 0}, 3)
+
+
+def test_the_stale_failsafe_is_one_public_method_that_replay_calls_too(paper):
+    from bridge.replay.player import _recorded_failsafe
+
+    core, logs = _core(paper)
+    veh = Wire(1, 1)
+    assert core.enter_stale(0.0) == []  # no fresh state yet: nothing to go stale from
+    core.handle(veh(heartbeat()), 0.0)
+    xp = (30.0, 0.0, math.pi / 2, 0.4, 0.1, 0.01)
+    for m in telemetry(xp, 0.0):
+        core.handle(veh(m), 0.0)
+    assert core.counters.steps == 1
+    zeros = core.counters.zero_setpoints
+    out = core.enter_stale(0.5)
+    assert [m.get_type() for m in out] == ["STATUSTEXT", "MANUAL_CONTROL"]
+    assert (out[1].x, out[1].y, out[1].r) == (0, 0, 0)
+    assert core.stale and core.counters.stale_events == 1
+    assert core.counters.zero_setpoints == zeros + 1
+    assert any("no fresh telemetry" in line for line in logs)
+    assert core.enter_stale(0.6) == [] and core.counters.stale_events == 1  # once
+    # replay: the recorded STATUSTEXT of the live failsafe does the same, once
+    core2, _ = _core(paper)
+    core2.handle(veh(heartbeat()), 0.0)
+    for m in telemetry(xp, 0.0):
+        core2.handle(veh(m), 0.0)
+    other = mavlink.MAVLink_statustext_message(6, b"vesselguide: recovery (x)")
+    _recorded_failsafe(core2, other, 0.5)
+    assert not core2.stale
+    text = mavlink.MAVLink_statustext_message(4, out[0].text.encode())
+    _recorded_failsafe(core2, text, 0.5)
+    _recorded_failsafe(core2, text, 0.6)
+    assert core2.stale and core2.counters.stale_events == 1
+    assert core2.counters.zero_setpoints == zeros + 1

@@ -19,7 +19,8 @@ The receive → decide → send path, in the order a message takes it:
     :class:`LinkSupervision`: heartbeat, stream requests, keep-alive, the stale failsafe
     (``enter_stale``, which replay calls too), the status line.
 ``bridge.core.rates``
-    Streams as received: re-assert a rate another ground station lowered.
+    Streams as received (:class:`RateWindow`, the one rate watcher): re-assert a rate
+    another ground station lowered; the vehicle supervisor's fallback uses it too.
 ``bridge.core.autopilot``
     The vehicle as a companion computer sees it: identity, arming, whether we may command.
 ``bridge.core.settings``

@@ -24,7 +24,8 @@ caller's wall clock ``now``, returns the messages to send, and keeps one flag,
 - **Streams**: the rate at which each requested stream actually arrives is measured
   over vehicle heartbeats (1 Hz of vehicle time, so the check holds at any SITL
   speedup); a stream below half its requested rate is asked for again the old way,
-  REQUEST_DATA_STREAM for ArduPilot's stream group holding it.
+  REQUEST_DATA_STREAM for ArduPilot's stream group holding it (the counting is
+  :class:`bridge.core.rates.RateWindow`, as for the core's wall-clock re-assertion).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from bridge.core.rates import RateWindow
 from sim.wire.mav import mavlink
 
 #: ArduPilot's custom_mode numbers, by vehicle (ArduSub/mode.h, Rover/mode.h).
@@ -133,8 +135,8 @@ class VehicleSupervisor:
         self._next_wait = -math.inf
         self._command_norm = 0.0              # largest |axis| of the latest setpoint
         self._quiet_since_us: int | None = None
-        self._beats = 0
-        self._rate_base: dict[str, int] | None = None
+        self._beats = 0                       # gated vehicle heartbeats: the rates' clock
+        self._rates = RateWindow(self.received, RATE_WINDOW_BEATS)
         self._rate_checked: set[str] = set()
 
     # ---- what the core asks -----------------------------------------------------------
@@ -351,39 +353,40 @@ class VehicleSupervisor:
         if not self.gated or not self.streams:
             return []
         self._beats += 1
-        if self._rate_base is None:
-            if self._beats >= 3:  # two heartbeats after the core's first request
-                self._rate_base = {n: self.received[n] for _, n, _ in self.streams}
-                self._beats = 0
+        if self._beats < 3:  # from two heartbeats after the core's first request
             return []
-        if self._beats < RATE_WINDOW_BEATS:
+        got = self._rates.counts([n for _, n, _ in self.streams], self._beats)
+        if got is None:
             return []
+        counts, beats = got
         out = []
         for _, name, hz in self.streams:
             if name in self._rate_checked or not self.received[name]:
                 continue  # checked, or nothing yet (e.g. no position before a GPS fix)
-            got = (self.received[name] - self._rate_base[name]) / self._beats
-            if got >= RATE_MIN_FRACTION * hz:
+            rate = counts[name] / beats
+            if rate >= RATE_MIN_FRACTION * hz:
                 self._rate_checked.add(name)
-                self.log(f"stream {name}: {got:.1f} Hz received ({hz:g} Hz requested)")
+                self.log(f"stream {name}: {rate:.1f} Hz received ({hz:g} Hz requested)")
                 continue
-            group = STREAM_GROUP.get(name)
-            if group is None or name in self.fallbacks:
-                self._rate_checked.add(name)
-                self.log(f"stream {name}: {got:.1f} Hz received, {hz:g} Hz requested; the "
-                         "vehicle does not stream it"
-                         + (" (ArduPilot never streams DEBUG_VECT: water velocity must come "
-                            "from another component, or use --velocity-source ground)"
-                            if name == "DEBUG_VECT" else ""))
-                continue
-            self.fallbacks.append(name)
-            self.log(f"stream {name}: {got:.1f} Hz received, {hz:g} Hz requested with "
-                     "SET_MESSAGE_INTERVAL; asking with REQUEST_DATA_STREAM")
-            out.append(mavlink.MAVLink_request_data_stream_message(
-                self.sysid, self.compid, group, max(1, round(hz)), 1))
-        self._rate_base = {n: self.received[n] for _, n, _ in self.streams}
-        self._beats = 0
+            out += self._fallback(name, rate, hz)
         return out
+
+    def _fallback(self, name: str, got: float, hz: float) -> list:
+        """A stream below half its rate: ask with REQUEST_DATA_STREAM, once."""
+        group = STREAM_GROUP.get(name)
+        if group is None or name in self.fallbacks:
+            self._rate_checked.add(name)
+            self.log(f"stream {name}: {got:.1f} Hz received, {hz:g} Hz requested; the "
+                     "vehicle does not stream it"
+                     + (" (ArduPilot never streams DEBUG_VECT: water velocity must come "
+                        "from another component, or use --velocity-source ground)"
+                        if name == "DEBUG_VECT" else ""))
+            return []
+        self.fallbacks.append(name)
+        self.log(f"stream {name}: {got:.1f} Hz received, {hz:g} Hz requested with "
+                 "SET_MESSAGE_INTERVAL; asking with REQUEST_DATA_STREAM")
+        return [mavlink.MAVLink_request_data_stream_message(
+            self.sysid, self.compid, group, max(1, round(hz)), 1)]
 
     def status(self) -> str:
         if not self.gated:

@@ -464,7 +464,6 @@ class BridgeCore:
             return []
         counters.received[typ] += 1
         sup = self.supervision
-        sup.streams.seen(getattr(msg, "id", -1))
         out: list = sup.supervise(msg, now) if typ in SUPERVISED else []
         if typ == "HEARTBEAT":
             if not st.vehicle_seen:

@@ -66,7 +66,7 @@ class LinkSupervision:
         self.zero = zero
         self.period_s = period_s
         self.log = log
-        self.streams = StreamWatch(control_rate_hz)
+        self.streams = StreamWatch(st.counters.received, STREAMS, control_rate_hz)
         self.link_status: Callable[[], str] | None = None
         self.wait_hint: Callable[[], str] | None = None
         self._acks = 0
