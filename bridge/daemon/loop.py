@@ -109,19 +109,38 @@ def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
                                      flush=True))
     stop = stop or threading.Event()
     with contextlib.ExitStack() as resources:  # closed in reverse, whatever happens
-        return _run(config, connect, settings, tlog_path, state_csv, signing_key,
-                    checkpoint_path, checkpoint_period_s, duration_s, stop, log, resources)
+        sc = config.scenario
+        ctrl = build_controller(sc.controller_type, sc)  # controller/registry.py
+        link = open_link(connect, settings)
+        resources.callback(link.close)
+        if signing_key is not None:
+            signing.enable(link, signing_key)
+        writer = _open_writer(ctrl, sc.model.unknown_names, tlog_path=tlog_path,
+                              state_csv=state_csv, checkpoint_path=checkpoint_path, log=log)
+        resources.callback(writer.close)  # drains the queue, then closes tlog and CSV
+        initial, observer_snap = _resume(ctrl, sc.model.unknown_names, checkpoint_path, log)
+        x0 = sc.initial_controller_state
+        core = BridgeCore(ctrl, initial, settings,
+                          sc.model.tau_max, sc.control_rate_hz, log=log,
+                          on_step=writer.step if state_csv else None,
+                          prior=Estimates(x0.vc_hat, x0.phi_hat))
+        if observer_snap is not None and core.estimator is not None:
+            core.estimator.restore(observer_snap)
+        front = gcs.wrap(core, config, log)  # parameters, commands, missions (issue 13)
+        core.link_status = lambda: link_status(link) + (
+            f"; log queue dropped {writer.dropped}" if writer.dropped else "")
+        core.wait_hint = link.hint
+        log(f"connected to {connect}; encoder {settings.encoder}, velocity source "
+            f"{settings.velocity_source}, position source {settings.position_source}"
+            + ("; MAVLink 2 signing on" if signing_key is not None else ""))
+        return _serve(link=link, writer=writer, core=core, front=front, stop=stop, log=log,
+                      duration_s=duration_s, checkpoint_period_s=checkpoint_period_s,
+                      resources=resources)
 
 
-def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoint_path,
-         checkpoint_period_s, duration_s, stop, log, resources) -> int:
-    sc = config.scenario
-    names = sc.model.unknown_names
-    ctrl = build_controller(sc.controller_type, sc)  # controller/registry.py
-    link = open_link(connect, settings)
-    resources.callback(link.close)
-    if signing_key is not None:
-        signing.enable(link, signing_key)
+def _open_writer(ctrl, names, *, tlog_path: str | None, state_csv: str | None,
+                 checkpoint_path: str | None, log) -> BackgroundWriter:
+    """The writer thread for the tlog, the state CSV and the checkpoint (each optional)."""
     tlog = TlogWriter(tlog_path) if tlog_path else None
     states = CsvStream(state_csv, state_columns(names, ctrl)) if state_csv else None
 
@@ -133,37 +152,37 @@ def _run(config, connect, settings, tlog_path, state_csv, signing_key, checkpoin
         except OSError as exc:
             log(f"could not write checkpoint {checkpoint_path}: {exc}")
 
-    writer = BackgroundWriter(tlog=tlog, states=states, row=lambda rec: state_row(rec, names, ctrl),
-                              save_checkpoint=write_checkpoint if checkpoint_path else None,
-                              log=log)
-    resources.callback(writer.close)  # drains the queue, then closes tlog and CSV
+    return BackgroundWriter(tlog=tlog, states=states,
+                            row=lambda rec: state_row(rec, names, ctrl),
+                            save_checkpoint=write_checkpoint if checkpoint_path else None,
+                            log=log)
+
+
+def _resume(ctrl, names, checkpoint_path: str | None, log):
+    """The controller's initial state and the observer's snapshot: from the checkpoint if
+    there is a usable one (said in one line either way), else fresh."""
     initial = ctrl.initial_state()
-    observer_snap = None
-    if checkpoint_path:
-        try:
-            initial, age, observer_snap = checkpoint.load_all(checkpoint_path, names, ctrl)
-            est = ctrl.estimates(initial)
-            log(f"resumed from checkpoint {checkpoint_path} ({age:.1f} s old): gamma "
-                f"{initial.gamma:.3f}" + (f", current ({est.vc_hat[0]:+.3f}, "
-                                          f"{est.vc_hat[1]:+.3f}) m/s" if est else ""))
-        except FileNotFoundError:
-            log(f"no checkpoint at {checkpoint_path}: starting fresh")
-        except checkpoint.CheckpointError as exc:
-            log(f"{exc}: starting fresh")
-    x0 = sc.initial_controller_state
-    core = BridgeCore(ctrl, initial, settings,
-                      sc.model.tau_max, sc.control_rate_hz, log=log,
-                      on_step=writer.step if states is not None else None,
-                      prior=Estimates(x0.vc_hat, x0.phi_hat))
-    if observer_snap is not None and core.estimator is not None:
-        core.estimator.restore(observer_snap)
-    front = gcs.wrap(core, config, log)  # parameters, commands, missions (issue 13)
-    core.link_status = lambda: link_status(link) + (
-        f"; log queue dropped {writer.dropped}" if writer.dropped else "")
-    core.wait_hint = link.hint
-    log(f"connected to {connect}; encoder {settings.encoder}, velocity source "
-        f"{settings.velocity_source}, position source {settings.position_source}"
-        + ("; MAVLink 2 signing on" if signing_key is not None else ""))
+    if not checkpoint_path:
+        return initial, None
+    try:
+        initial, age, observer_snap = checkpoint.load_all(checkpoint_path, names, ctrl)
+    except FileNotFoundError:
+        log(f"no checkpoint at {checkpoint_path}: starting fresh")
+        return initial, None
+    except checkpoint.CheckpointError as exc:
+        log(f"{exc}: starting fresh")
+        return initial, None
+    est = ctrl.estimates(initial)
+    log(f"resumed from checkpoint {checkpoint_path} ({age:.1f} s old): gamma "
+        f"{initial.gamma:.3f}" + (f", current ({est.vc_hat[0]:+.3f}, "
+                                  f"{est.vc_hat[1]:+.3f}) m/s" if est else ""))
+    return initial, observer_snap
+
+
+def _serve(*, link: Link, writer: BackgroundWriter, core: BridgeCore, front, stop, log,
+           duration_s: float | None, checkpoint_period_s: float, resources) -> int:
+    """The control thread's loop until ``stop`` or ``duration_s``; then the last checkpoint,
+    the zero setpoints and the closing status line."""
 
     def send(msgs):
         for m in msgs:
