@@ -36,16 +36,22 @@ report: $(STAMP)
 sim: $(STAMP)
 	$(BIN)/vesselguide sim configs/paper.toml --out out/sim.csv --summary out/sim_summary.json
 
-# The whole suite: what does not depend on the wall clock on two workers, then the
-# timing-sensitive tests (marked serial in tests/conftest.py) one at a time.
+# The whole suite in two parts, each on two workers: what does not depend on the wall clock
+# (CPU-bound), then the timing-sensitive tests (marked serial in tests/conftest.py: they
+# mostly wait on a clock, so two of them share the machine, but never with the first part).
+# --dist loadgroup keeps the tests of one costly module fixture on one worker.
+# pytest's exit 5 (no test selected) is a broken selection, not a pass: said and failed.
+PYTEST   := $(BIN)/python -m pytest -q -n 2 --dist loadgroup
+NO_TESTS  = { rc=$$?; [ $$rc -ne 5 ] || echo "make $@: pytest selected no test (exit 5)"; exit $$rc; }
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 -m 'not serial' --durations=10
-	$(BIN)/python -m pytest -q -m serial --durations=10
+	$(PYTEST) -m 'not serial' --durations=10 || $(NO_TESTS)
+	$(PYTEST) -m serial --durations=10 || $(NO_TESTS)
 
 # Skips the tests marked slow (realtime runs, long simulations): under a minute.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 -m 'not slow and not serial'
-	$(BIN)/python -m pytest -q -m 'serial and not slow'
+	$(PYTEST) -m 'not slow and not serial' || $(NO_TESTS)
+	$(BIN)/python -m pytest -q -m 'serial and not slow' || $(NO_TESTS)
 
 bench: $(STAMP)
 	$(BIN)/vesselguide bench

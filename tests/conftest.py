@@ -10,9 +10,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # for tests/reference.
 
 #: Files whose tests depend on the wall clock: realtime runs, firmware at a speedup (its
 #: physics does not wait for the bridge), ground stations on their own clocks, timing
-#: benchmarks, floods. `make test` runs them after the rest, one at a time
-#: (`-m serial`), so a parallel worker never competes with them for the two cores;
-#: lockstep runs are deterministic and run in parallel (`-n 2 -m "not serial"`).
+#: benchmarks, floods. They are marked ``serial``: `make test` runs them after the rest
+#: (`-m serial`), so a worker of the CPU-bound part never competes with them for the two
+#: cores. They mostly wait on a clock (CPU time is about half their wall time), so they
+#: run two at a time (`-n 2`), with each other only. Lockstep runs are deterministic and
+#: run in the first part (`-n 2 -m "not serial"`).
 SERIAL_FILES = frozenset({
     "test_faults.py", "test_sitl_interrupts.py", "test_plant_endpoint.py",
     "test_hostile.py", "test_benchmarks.py", "test_signing.py",
@@ -21,6 +23,17 @@ SERIAL_FILES = frozenset({
 })
 #: Files whose lockstep runs go in parallel, but whose realtime tests (named so) do not.
 REALTIME_NAMED = frozenset({"test_sitl.py"})
+#: Module-scoped fixtures that cost seconds (a SITL run, a benchmark run): under
+#: `--dist loadgroup` the tests that use one go to the same worker, so it is made once
+#: per run, not once per worker; xdist starts these groups first.
+SHARED_FIXTURES = frozenset({"float_sitl", "sitl_log", "quick", "paper_run", "inline",
+                             "wheel", "oracle_rows"})
+#: The longest files (measured), started first so that no worker is left finishing one
+#: long test alone at the end; the rest keep their order.
+LONG_FIRST = ("test_faults.py", "test_mavproxy.py", "test_batch.py", "test_hostile_core.py",
+              "test_replay.py", "test_sitl.py", "test_observer.py", "test_replay_gcs.py",
+              "test_disturbance.py", "test_report.py", "test_calibration.py",
+              "test_signing.py", "test_hostile.py", "test_ardupilot.py")
 
 
 def pytest_collection_modifyitems(config, items):
@@ -28,6 +41,11 @@ def pytest_collection_modifyitems(config, items):
         name = item.path.name
         if name in SERIAL_FILES or (name in REALTIME_NAMED and "realtime" in item.name):
             item.add_marker(pytest.mark.serial)
+        shared = SHARED_FIXTURES.intersection(getattr(item, "fixturenames", ()))
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(f"{name}:{min(shared)}"))
+    rank = {name: i for i, name in enumerate(LONG_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable
 
 
 @pytest.fixture(scope="session")
