@@ -3,7 +3,8 @@
 * ``wp load`` of a QGC WPL file into the bundled plant, then the bridge, started with
   ``--path-from mission``, downloads the mission, follows it and converges;
 * ``param fetch``/``param show``/``param set`` on the bridge's own component: a gain is
-  changed (and applied) and a bad value refused, the old value kept;
+  changed (and applied) and a bad value refused, the old value kept (parameters fetched
+  with PARAM_REQUEST_LIST at once; the plant's test keeps MAVProxy's FTP-first default);
 * ``long MISSION_START``/``long DO_PAUSE_CONTINUE 0`` get a COMMAND_ACK;
 * the plant pointed at a listening MAVProxy (``--listen udpout:``) is detected without
   MAVProxy sending first, answers ``param fetch`` and AUTOPILOT_VERSION, and takes
@@ -152,9 +153,12 @@ def test_wp_load_into_the_plant_then_the_bridge_follows_it(tmp_path):
 
 def test_param_show_and_set_on_the_bridge_component(tmp_path):
     port = _free_udp_port()
-    # the bridge's heartbeat is not an autopilot's: name the target component explicitly
+    # the bridge's heartbeat is not an autopilot's: name the target component explicitly.
+    # MAVProxy tries MAVLink FTP for parameters first and falls back to PARAM_REQUEST_LIST
+    # after about 11 s of FTP retries; the plant's test below keeps that default, here the
+    # list is asked for at once (the same PARAM_VALUE answers, 11 s sooner)
     mp = MavProxy(f"udpin:127.0.0.1:{port}", tmp_path, "--target-system", "1",
-                  "--target-component", "191")
+                  "--target-component", "191", "--cmd", "set param_ftp 0")
     pfile = tmp_path / "vg.params"
     br = Proc(["bridge", PAPER, "--connect", f"udpout:127.0.0.1:{port}", "--duration", "120",
                "--params-file", pfile, "--set", "bridge.system_id=1"],  # not MAVProxy's 255
