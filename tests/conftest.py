@@ -27,7 +27,7 @@ REALTIME_NAMED = frozenset({"test_sitl.py"})
 #: `--dist loadgroup` the tests that use one go to the same worker, so it is made once
 #: per run, not once per worker; xdist starts these groups first.
 SHARED_FIXTURES = frozenset({"float_sitl", "sitl_log", "quick", "paper_run", "inline",
-                             "wheel", "oracle_rows"})
+                             "wheel", "oracle_rows", "unsigned_run"})
 #: The longest files (measured), started first so that no worker is left finishing one
 #: long test alone at the end; the rest keep their order.
 LONG_FIRST = ("test_faults.py", "test_mavproxy.py", "test_batch.py", "test_hostile_core.py",

@@ -203,20 +203,26 @@ def _lockstep_run(tmp_path, name, *key_args, forger=False):
         return list(csv.reader(fh)), p.stderr
 
 
+@pytest.fixture(scope="module")
+def unsigned_run(tmp_path_factory):
+    """The 60 s lockstep run without a forger and without signing: the reference of both
+    tests below (made once)."""
+    rows, _ = _lockstep_run(tmp_path_factory.mktemp("unsigned"), "unsigned")
+    return rows
+
+
 @pytest.mark.slow
-def test_a_forger_cannot_move_a_signed_vessel(tmp_path):
+def test_a_forger_cannot_move_a_signed_vessel(tmp_path, unsigned_run):
     key = _key_file(tmp_path)
-    plain, _ = _lockstep_run(tmp_path, "unsigned")
     signed, err = _lockstep_run(tmp_path, "signed", "--signing-key", key, forger=True)
-    assert len(signed) == len(plain) == 1202  # header + 1201 steps
-    assert signed == plain  # bit for bit: no forged setpoint was ever applied
+    assert len(signed) == len(unsigned_run) == 1202  # header + 1201 steps
+    assert signed == unsigned_run  # bit for bit: no forged setpoint was ever applied
     rejected = int(err.split("bad_signature=")[1].split()[0].rstrip(";,"))
     assert rejected > 100
 
 
 @pytest.mark.slow
-def test_without_signing_the_same_forger_does_move_the_vessel(tmp_path):
+def test_without_signing_the_same_forger_does_move_the_vessel(tmp_path, unsigned_run):
     """The contrast that shows the signed test above can fail."""
-    plain, _ = _lockstep_run(tmp_path, "unsigned")
     forged, _ = _lockstep_run(tmp_path, "forged", forger=True)
-    assert forged != plain
+    assert forged != unsigned_run
