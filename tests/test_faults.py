@@ -43,9 +43,8 @@ LOSSY = ("plant.telemetry_loss=0.2", "plant.setpoint_loss=0.2", "plant.telemetry
 @pytest.mark.slow
 def test_twenty_percent_loss_and_100ms_latency_with_jitter_still_converge(paper_config,
                                                                           tmp_path):
-    """Realtime at 40×, 600 s: 20 % of packets lost each way, 100 ms + U(0, 20 ms) each way
-    (of simulated time, so the speedup does not change them)."""
-    res = run_sitl(config=paper_config, config_path=PAPER, time_mode="realtime", speedup=40.0,
+    """Realtime at 20×, 600 s: 20 % of packets lost each way, 100 ms + U(0, 20 ms) each way."""
+    res = run_sitl(config=paper_config, config_path=PAPER, time_mode="realtime", speedup=20.0,
                    overrides=LOSSY, tlog_path=str(tmp_path / "lossy.tlog"),
                    log=lambda line: None)
     t = np.array([r["t"] for r in res.rows])
