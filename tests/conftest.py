@@ -21,6 +21,8 @@ SERIAL_FILES = frozenset({
     "test_link.py", "test_bridge_daemon.py", "test_mavproxy.py", "test_mavsdk.py",
     "test_ardupilot.py", "test_ardusub_mission.py", "test_calibration.py",
 })
+#: A test marked ``lockstep`` in one of those files waits on no clock (deterministic,
+#: CPU-bound): it runs in the first part.
 #: Files whose lockstep runs go in parallel, but whose realtime tests (named so) do not.
 REALTIME_NAMED = frozenset({"test_sitl.py"})
 #: Module-scoped fixtures that cost seconds (a SITL run, a benchmark run): under
@@ -39,7 +41,8 @@ LONG_FIRST = ("test_faults.py", "test_mavproxy.py", "test_batch.py", "test_hosti
 def pytest_collection_modifyitems(config, items):
     for item in items:
         name = item.path.name
-        if name in SERIAL_FILES or (name in REALTIME_NAMED and "realtime" in item.name):
+        if item.get_closest_marker("lockstep") is None and (
+                name in SERIAL_FILES or (name in REALTIME_NAMED and "realtime" in item.name)):
             item.add_marker(pytest.mark.serial)
         shared = SHARED_FIXTURES.intersection(getattr(item, "fixturenames", ()))
         if shared:

@@ -146,6 +146,7 @@ def test_a_rebooted_vehicle_is_noticed_and_control_recovers(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.lockstep
 def test_too_weak_actuators_saturate_without_winding_up_the_estimates(paper_config, paper):
     """tau_max sway 100 N cannot hold the hull against a 1.4 m/s current: the bridge
     saturates and counts it; the compensation filter keeps V4 (in the compensated errors)
