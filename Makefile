@@ -51,7 +51,7 @@ test: $(STAMP)
 # Skips the tests marked slow (realtime runs, long simulations): under a minute.
 test-fast: $(STAMP)
 	$(PYTEST) -m 'not slow and not serial' || $(NO_TESTS)
-	$(BIN)/python -m pytest -q -m 'serial and not slow' || $(NO_TESTS)
+	$(PYTEST) -m 'serial and not slow' || $(NO_TESTS)
 
 bench: $(STAMP)
 	$(BIN)/vesselguide bench
