@@ -193,6 +193,17 @@ def test_param_show_and_set_on_the_bridge_component(tmp_path):
     assert "VG_K2_V = 200.0" in pfile.read_text()
 
 
+def _logged(tlog: Path, mtype: str) -> bool:
+    """Whether ``tlog`` (being written) already holds a message of type ``mtype``."""
+    if not tlog.exists():
+        return False
+    log = mavutil.mavlink_connection(str(tlog))
+    try:
+        return log.recv_match(type=mtype) is not None
+    finally:
+        log.close()
+
+
 def test_the_plant_pointed_at_a_listening_mavproxy_is_detected_and_answers(tmp_path):
     port = _free_udp_port()
     mp = MavProxy(f"udpin:127.0.0.1:{port}", tmp_path)
@@ -221,6 +232,12 @@ def test_the_plant_pointed_at_a_listening_mavproxy_is_detected_and_answers(tmp_p
             time.sleep(0.2)
         else:
             raise AssertionError("MAVProxy's RC override never moved the plant")
+        # MAVProxy runs typed commands on its own thread: on a loaded machine the request
+        # may not even have been sent yet, so wait for the answer in its tlog before closing
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not _logged(tmp_path / "mav.tlog",
+                                                          "AUTOPILOT_VERSION"):
+            time.sleep(0.2)
     finally:
         mp.close()
         plant.signal()
