@@ -1,5 +1,5 @@
 # Quick start: `make run` (the main job) and `make test` (the suite).
-# Each creates .venv, installs the project into it, and runs.
+# Each creates .venv, installs the project into it (uv, else pip), and runs.
 # Needs from the system: Python >= 3.11 with its venv module (Debian/Ubuntu: python3-venv)
 # and make. Afterwards the CLI is .venv/bin/vesselguide (or `source .venv/bin/activate`).
 PYTHON ?= python3
@@ -16,9 +16,13 @@ $(STAMP): pyproject.toml constraints.txt
 	@echo "creating $(VENV) ($$($(PYTHON) --version))"
 	@$(PYTHON) -m venv $(VENV) || { rm -rf $(VENV); \
 	  echo "'$(PYTHON) -m venv' failed: on Debian/Ubuntu install python3-venv"; exit 1; }
-	@echo "installing vesselguide and its dependencies into $(VENV) with pip"
-	@echo "(pymavlink, numpy, scipy, matplotlib, pytest...): about a minute on a first run"
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[dev,plot,campaign]'
+	@echo "installing vesselguide and its dependencies into $(VENV) (pymavlink, numpy, scipy,"
+	@echo "matplotlib, pytest...) with uv, about 15 s; with pip if uv cannot be had, about a minute"
+	@$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt uv \
+	  >/dev/null 2>&1 && $(BIN)/uv pip install --quiet --python $(BIN)/python \
+	  -c constraints.txt -e '.[dev,plot,campaign]' || \
+	  $(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt \
+	  -e '.[dev,plot,campaign]'
 	@touch $(STAMP)
 	@echo "installed: the CLI is $(BIN)/vesselguide (or 'source $(BIN)/activate', then vesselguide)"
 
