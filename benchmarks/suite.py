@@ -123,10 +123,13 @@ def quality_tables(duration_s: float, log: Callable[[str], None]) -> dict:
 
 
 def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
-        log: Callable[[str], None] = lambda line: print(line, file=sys.stderr, flush=True)
-        ) -> dict:
-    """Run every benchmark; return the results (and write them to ``out`` unless None)."""
-    z = QUICK if quick else FULL
+        log: Callable[[str], None] = lambda line: print(line, file=sys.stderr, flush=True),
+        sizes: Sizes | None = None) -> dict:
+    """Run every benchmark; return the results (and write them to ``out`` unless None).
+
+    ``sizes`` replaces ``QUICK``/``FULL`` (the test suite checks the figures' form on
+    smaller runs still)."""
+    z = sizes or (QUICK if quick else FULL)
     load_start = os.getloadavg()
     cfg = load(PAPER)
     sc = cfg.scenario

@@ -76,14 +76,17 @@ def unknown_id_frame(msgid: int, system=1, component=1, seq=0) -> bytes:
 
 class HostilePeer:
     def __init__(self, *, rate_hz=20.0, system=1, component=1, key: bytes | None = None,
-                 water_name=b"VEL_WATER"):
+                 water_name=b"VEL_WATER", speedup: float = 1.0):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
         self.mav = packer(system, component, key)
-        self.rate_hz = rate_hz
+        self.rate_hz = rate_hz  # per second of the vessel's time
+        #: the vessel's clock runs this many times faster than the wall clock (its stamps,
+        #: its dynamics and its stream): for tests of what happens, not of when
+        self.speedup = speedup
         self.water_name = water_name
         self.bridge_addr = None
         self.genuine = threading.Event()   # set: the genuine stream runs
@@ -134,7 +137,7 @@ class HostilePeer:
         self.send_raw(pack(self.mav, msg))
 
     def t_boot_ms(self) -> int:
-        return self.boot_offset_ms + int((time.monotonic() - self.t0) * 1000)
+        return self.boot_offset_ms + int((time.monotonic() - self.t0) * 1000 * self.speedup)
 
     def telemetry(self, t_ms: int, state=None) -> list:
         x, y, psi, u, v, r = state or self.state
@@ -195,7 +198,7 @@ class HostilePeer:
                 self.cond.notify_all()
 
     def _run(self) -> None:
-        period = 1.0 / self.rate_hz
+        period = 1.0 / (self.rate_hz * self.speedup)
         next_cycle = time.monotonic()
         next_hb = next_cycle
         last = next_cycle
@@ -205,7 +208,7 @@ class HostilePeer:
                 next_cycle += period
                 if next_cycle < now:
                     next_cycle = now + period
-                self._integrate(now - last)
+                self._integrate((now - last) * self.speedup)
                 last = now
                 if self.bridge_addr is not None:
                     for make in list(self.before_cycle):

@@ -4,6 +4,7 @@ No timing thresholds here (timing belongs in the benchmarks themselves): the qui
 is checked for completeness and consistency only.
 """
 
+import dataclasses
 import datetime as dt
 import json
 import math
@@ -18,13 +19,18 @@ sys.path.insert(0, str(ROOT))  # the benchmarks package lives at the top of the 
 
 from benchmarks import FIGURES, report, run  # noqa: E402
 from benchmarks.closedloop import run_loop  # noqa: E402
-from benchmarks.suite import CONTROLLERS  # noqa: E402
+from benchmarks.suite import CONTROLLERS, QUICK  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "results.json"
-    results = run(quick=True, out=out, log=lambda line: None)
+    # the quick sizes, smaller still where only wall time grows (what is checked here is
+    # that every figure is produced and well formed, not its value)
+    tiny = dataclasses.replace(QUICK, latency_samples=60, sitl_duration_s=30.0,
+                               memory_sitl_duration_s=10.0, sampled_repeats=1,
+                               replay_repeats=1)
+    results = run(quick=True, out=out, log=lambda line: None, sizes=tiny)
     return results, out
 
 

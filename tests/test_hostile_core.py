@@ -8,6 +8,7 @@ import math
 import time
 
 import pytest
+from hostile_peer import HostilePeer
 from hostile_run import bridge_against, wait_steps
 
 
@@ -79,7 +80,11 @@ def test_a_ten_km_position_jump_is_not_adapted_on(tmp_path):
 def test_a_large_disturbance_leaves_the_estimates_physically_plausible(tmp_path):
     """Defect 7: full-thrust setpoints from a second sender pushed the vessel off and the
     damping estimates to anti-damping (φ̂ of Y_|r|v +1644, true −339), for good."""
-    with bridge_against(tmp_path, name="disturb") as (peer, proc):
+    # the vessel's clock 4x the wall clock: 420 control steps in about 5 s of wall time
+    # (what is checked is what the estimates do, not when; the bridge integrates on the
+    # vehicle's stamps)
+    with bridge_against(tmp_path, name="disturb", peer=HostilePeer(speedup=4.0)) as (peer,
+                                                                                     proc):
         assert wait_steps(peer, 20, time.monotonic(), 30.0)
         t0 = time.monotonic()
         peer.override_tau = (600.0, 600.0, 100.0)  # the second sender's full thrust
