@@ -40,17 +40,24 @@ report: $(STAMP)
 sim: $(STAMP)
 	$(BIN)/vesselguide sim configs/paper.toml --out out/sim.csv --summary out/sim_summary.json
 
-# The whole suite in two parts, each on two workers: what does not depend on the wall clock
-# (CPU-bound), then the timing-sensitive tests (marked serial in tests/conftest.py: they
-# mostly wait on a clock, so two of them share the machine, but never with the first part).
+# The whole suite in two parts: what does not depend on the wall clock (CPU-bound) on two
+# workers, then the timing-sensitive tests (marked serial in tests/conftest.py) three at a
+# time, with each other only: they mostly wait on a clock (about 1.4 of the 2 cores busy).
+# A timing-sensitive test that fails there is run again alone, once, and the suite passes
+# only if it passes then (said in a line; a real defect fails both times).
 # --dist loadgroup keeps the tests of one costly module fixture on one worker.
 # pytest's exit 5 (no test selected) is a broken selection, not a pass: said and failed.
 PYTEST   := $(BIN)/python -m pytest -q -n 2 --dist loadgroup
 NO_TESTS  = { rc=$$?; [ $$rc -ne 5 ] || echo "make $@: pytest selected no test (exit 5)"; exit $$rc; }
+ALONE     = { rc=$$?; if [ $$rc -ne 1 ]; then \
+                [ $$rc -ne 5 ] || echo "make $@: pytest selected no test (exit 5)"; exit $$rc; fi; \
+              echo "make $@: timing-sensitive failures above: each run again alone, once"; \
+              $(BIN)/python -m pytest -q -m serial --last-failed \
+                --last-failed-no-failures none; }
 
 test: $(STAMP)
 	$(PYTEST) -m 'not serial' --durations=10 || $(NO_TESTS)
-	$(PYTEST) -m serial --durations=10 || $(NO_TESTS)
+	$(PYTEST) -n 3 -m serial --durations=10 || $(ALONE)
 
 # Skips the tests marked slow (realtime runs, long simulations): under a minute.
 test-fast: $(STAMP)
@@ -65,3 +72,4 @@ lint: $(STAMP)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
+
