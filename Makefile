@@ -19,8 +19,8 @@ $(STAMP): pyproject.toml constraints.txt
 	@echo "installing vesselguide and its dependencies into $(VENV) (pymavlink, numpy, scipy,"
 	@echo "matplotlib, pytest...) with uv, about 15 s; with pip if uv cannot be had, about a minute"
 	@$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt uv \
-	  >/dev/null 2>&1 && $(BIN)/uv pip install --quiet --python $(BIN)/python \
-	  -c constraints.txt -e '.[dev,plot,campaign]' || \
+	  >/dev/null 2>&1 && $(BIN)/uv pip install --quiet --compile-bytecode \
+	  --python $(BIN)/python -c constraints.txt -e '.[dev,plot,campaign]' || \
 	  $(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt \
 	  -e '.[dev,plot,campaign]'
 	@touch $(STAMP)
@@ -55,12 +55,18 @@ ALONE     = { rc=$$?; if [ $$rc -ne 1 ]; then \
               $(BIN)/python -m pytest -q -m serial --last-failed \
                 --last-failed-no-failures none; }
 
+# Bytecode for the project first: where PYTHONDONTWRITEBYTECODE is set (this CI machine),
+# each of the suite's ~300 child processes would otherwise compile every module it imports.
+COMPILE   = $(BIN)/python -m compileall -q -j 2 controller sim bridge benchmarks tests >/dev/null
+
 test: $(STAMP)
+	$(COMPILE)
 	$(PYTEST) -m 'not serial' --durations=10 || $(NO_TESTS)
 	$(PYTEST) -n 3 -m serial --durations=10 || $(ALONE)
 
 # Skips the tests marked slow (realtime runs, long simulations): under a minute.
 test-fast: $(STAMP)
+	$(COMPILE)
 	$(PYTEST) -m 'not slow and not serial' || $(NO_TESTS)
 	$(PYTEST) -m 'serial and not slow' || $(NO_TESTS)
 
