@@ -47,10 +47,10 @@ sim: $(STAMP)
 # only if it passes then (said in a line; a real defect fails both times).
 # --dist loadgroup keeps the tests of one costly module fixture on one worker.
 # pytest's exit 5 (no test selected) is a broken selection, not a pass: said and failed.
-PYTEST   := $(BIN)/python -m pytest -q -n 2 --dist loadgroup
-NO_TESTS  = { rc=$$?; [ $$rc -ne 5 ] || echo "make $@: pytest selected no test (exit 5)"; exit $$rc; }
-ALONE     = { rc=$$?; if [ $$rc -ne 1 ]; then \
-                [ $$rc -ne 5 ] || echo "make $@: pytest selected no test (exit 5)"; exit $$rc; fi; \
+PYTEST   := $(BIN)/python -m pytest -q --dist loadgroup
+SAY_NONE  = [ $$rc -ne 5 ] || echo "make $@: pytest selected no test (exit 5)"
+NO_TESTS  = { rc=$$?; $(SAY_NONE); exit $$rc; }
+ALONE     = { rc=$$?; if [ $$rc -ne 1 ]; then $(SAY_NONE); exit $$rc; fi; \
               echo "make $@: timing-sensitive failures above: each run again alone, once"; \
               $(BIN)/python -m pytest -q -m serial --last-failed \
                 --last-failed-no-failures none; }
@@ -61,14 +61,14 @@ COMPILE   = $(BIN)/python -m compileall -q -j 2 controller sim bridge benchmarks
 
 test: $(STAMP)
 	$(COMPILE)
-	$(PYTEST) -m 'not serial' --durations=10 || $(NO_TESTS)
+	$(PYTEST) -n 2 -m 'not serial' --durations=10 || $(NO_TESTS)
 	$(PYTEST) -n 3 -m serial --durations=10 || $(ALONE)
 
 # Skips the tests marked slow (realtime runs, long simulations): under a minute.
 test-fast: $(STAMP)
 	$(COMPILE)
-	$(PYTEST) -m 'not slow and not serial' || $(NO_TESTS)
-	$(PYTEST) -m 'serial and not slow' || $(NO_TESTS)
+	$(PYTEST) -n 2 -m 'not slow and not serial' || $(NO_TESTS)
+	$(PYTEST) -n 2 -m 'serial and not slow' || $(NO_TESTS)
 
 bench: $(STAMP)
 	$(BIN)/vesselguide bench

@@ -309,6 +309,12 @@ def report(results: dict) -> str:
     head = (f"vesselguide benchmarks{' (quick)' if results['quick'] else ''}, {results['date']}"
             f"\n{m['processor']}, {m['cpu_count']} CPUs, {m['platform']}; Python "
             f"{results['python']}, numpy {results['numpy']}")
+    return "\n\n".join([head, speed_table(results), speed_footnote(results),
+                        quality_table(results, "paper"), quality_table(results, "circle")])
+
+
+def speed_footnote(results: dict) -> str:
+    """The line under the speed table: the latency samples, and what a quick run judges."""
     lat = results["figures"]["latency_p99_ms"]
     foot = (f"Latency: {lat['samples']} samples in {lat['sessions']} session(s) at "
             f"{lat['rate_hz']:g} Hz, {lat['missed']} missed; pooled p50/p99/max "
@@ -317,8 +323,7 @@ def report(results: dict) -> str:
         foot += (" Quick run: the targets of whole runs are scaled to the shorter durations,"
                  " where process start-up (about 0.7 s for SITL) weighs more; only a full run"
                  " judges them.")
-    return "\n\n".join([head, speed_table(results), foot, quality_table(results, "paper"),
-                        quality_table(results, "circle")])
+    return foot
 
 
 def page_section(results: dict) -> str:
@@ -339,7 +344,7 @@ def page_section(results: dict) -> str:
             "The raw figures, every repeat, are in `benchmarks/results.json`; "
             "`benchmarks/README.md` says how each is measured.")
     return "\n\n".join([
-        head, "### Speed and memory", speed_table(results), report(results).split("\n\n")[2],
+        head, "### Speed and memory", speed_table(results), speed_footnote(results),
         "### Control quality: every controller on the same runs",
         quality_table(results, "paper"), quality_table(results, "circle")])
 

@@ -21,8 +21,9 @@ def add_parsers(sub) -> None:
     )
     be.add_argument("--quick", action="store_true", help="small sizes, well under a minute")
     be.add_argument("--out", metavar="JSON",
-                    help="default: benchmarks/results.json (the README's figures) for a full "
-                         "run, out/bench-quick.json with --quick")
+                    help="default: benchmarks/results.json for a full run (which also rewrites "
+                         "the generated section of docs/results.md), out/bench-quick.json "
+                         "with --quick")
     be.set_defaults(func=_cmd_bench)
 
     from bridge.analysis.campaign import add_parser as add_campaign_parser
