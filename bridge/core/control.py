@@ -245,7 +245,6 @@ class ControlStep:
         rec = StepRecord(t_us, meas, st.state, tau, ev.tau, clipped, d.pos_err_m,
                          d.heading_err_rad, d.zeta, adapted)
         st.last_record = rec
-        st.last_time_usec = t_us
         if self.on_step is not None:
             self.on_step(rec)
         if t_us >= self.next_report_t:
@@ -352,7 +351,10 @@ class ControlStep:
         step's time; ``now`` is when it is sent."""
         st = self.st
         s = st.settings
-        t = st.last_time_usec if t_us is None else t_us
+        if t_us is not None:
+            t = t_us
+        else:  # the last step's time (0 before the first step)
+            t = st.last_record.t_us if st.last_record is not None else 0
         if st.estimator is not None:  # zero thrust from this step on, or just after the last
             st.estimator.applied(t if t_us is not None else t + 1, (0.0, 0.0, 0.0))
         st.counters.zero_setpoints += 1

@@ -69,7 +69,6 @@ class CoreState:
     last_fresh_wall: float | None = None  # wall time of the last complete, fresh state
     last_send_wall: float = -math.inf     # wall time of the last setpoint sent
     last_setpoint: object = None          # what the keep-alive re-sends
-    last_time_usec: int = 0               # vehicle time [µs] of the last step's setpoint
     last_record: object = None            # the last step's StepRecord
     status_steps: int = 0                 # steps since the last status line
 
