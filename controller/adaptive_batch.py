@@ -47,6 +47,16 @@ def mat_vec(M, diag: bool, a, b, c):
             M[6] * a + M[7] * b + M[8] * c)
 
 
+def model_columns(models) -> tuple[list, list, list]:
+    """The numbers of N :class:`controller.model.VesselModel` as (N,) columns: the mass
+    matrix M and its inverse (9 entries each, row by row, as :func:`mat_vec` takes them)
+    and tau_max [N, N, N·m] (3). The batch plant and the batch law both read them so."""
+    M = [column([m.mass_matrix[i // 3][i % 3] for m in models]) for i in range(9)]
+    Mi = [column([m.mass_matrix_inverse[i // 3][i % 3] for m in models]) for i in range(9)]
+    tau_max = [column([m.tau_max[i] for m in models]) for i in range(3)]
+    return M, Mi, tau_max
+
+
 def law_structure(law: AdaptivePathFollower) -> tuple:
     """Laws with equal structures can share a :class:`BatchAdaptiveLaw`."""
     m = law.model
@@ -86,12 +96,9 @@ class BatchAdaptiveLaw:
         def per(f):
             return column([f(law) for law in laws])
 
-        self.M = [per(lambda w, i=i: w.model.mass_matrix[i // 3][i % 3]) for i in range(9)]
-        self.Mi = [per(lambda w, i=i: w.model.mass_matrix_inverse[i // 3][i % 3])
-                   for i in range(9)]
+        self.M, self.Mi, self.tm = model_columns([law.model for law in laws])
         self.coef_known = [per(lambda w, j=j: w.model.known_terms[j].coefficient)
                            for j in range(len(self.known_terms))]
-        self.tm = [per(lambda w, i=i: w.model.tau_max[i]) for i in range(3)]
         g = [law.gains for law in laws]
         self.K1 = [column([x.K1[i] for x in g]) for i in range(3)]
         self.K2 = [column([x.K2[i] for x in g]) for i in range(3)]

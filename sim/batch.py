@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.adaptive import AdaptivePathFollower
-from controller.adaptive_batch import BatchAdaptiveLaw, law_structure, mat_vec
+from controller.adaptive_batch import BatchAdaptiveLaw, law_structure, mat_vec, model_columns
 from controller.model import CoriolisModel, regressor_table
 from controller.paths_batch import PATHS, SPEEDS, column, wrap_angles
 from controller.registry import UnknownController, entry
@@ -137,12 +137,9 @@ class Batch:
         def per(f):
             return column([f(sc) for sc in scenarios])
 
-        self.M = [per(lambda sc, i=i: sc.model.mass_matrix[i // 3][i % 3]) for i in range(9)]
-        self.Mi = [per(lambda sc, i=i: sc.model.mass_matrix_inverse[i // 3][i % 3])
-                   for i in range(9)]
+        self.M, self.Mi, self.tm = model_columns([sc.model for sc in scenarios])
         self.coef_all = [per(lambda sc, j=j: sc.model.damping[j].coefficient)
                          for j in range(len(self.all_terms))]
-        self.tm = [per(lambda sc, i=i: sc.model.tau_max[i]) for i in range(3)]
         self.current = [per(lambda sc, i=i: sc.current_ned[i]) for i in range(2)]
         self.xp0 = [per(lambda sc, i=i: sc.initial_plant_state[i]) for i in range(6)]
         self.phi_true = [per(lambda sc, j=j: sc.model.phi_u[j]) for j in range(n_u)]
@@ -157,6 +154,9 @@ class Batch:
 
     # -- the plant (sim/plant.py) ----------------------------------------------------------
     def _plant_f(self, x, tau):
+        """(8a) η̇ = J(ψ) ν_r + v_c and (8b) M ν̇_r = τ − C(ν_r) ν_r + d(ν_r), d the
+        damping terms with their (negative) coefficients, on (N,) arrays, in
+        :class:`sim.plant.Plant`'s order of operations."""
         _, _, psi, u, v, r = x
         c, s = np.cos(psi), np.sin(psi)
         M = self.M
