@@ -67,14 +67,11 @@ def _json_sha(path: Path) -> str:
 
 
 def _table_sha(cdir: Path) -> str:
-    """The campaign's per-run table (Parquet, or CSV without pyarrow), wall-clock columns
-    dropped, rows in run order."""
-    if (cdir / "runs.parquet").exists():
-        import pyarrow.parquet as pq
-        table = pq.read_table(cdir / "runs.parquet").to_pylist()
-    else:
-        with (cdir / "runs.csv").open(newline="") as f:
-            table = list(csv.DictReader(f))
+    """The campaign's per-run table (Parquet, or CSV without pyarrow), read by the
+    campaign's own reader, wall-clock columns dropped, rows in run order."""
+    from bridge.analysis.campaign import read_table
+    parquet = cdir / "runs.parquet"
+    table = read_table(parquet if parquet.exists() else cdir / "runs.csv")
     rows = sorted(json.dumps(_clean(r), sort_keys=True, default=str) for r in table)
     if not rows:
         raise SystemExit(f"campaign wrote no runs in {cdir}")

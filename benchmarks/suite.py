@@ -22,6 +22,7 @@ from controller.baselines import TUNED
 from controller.los import TUNED as LOS_TUNED
 from controller.registry import build, names
 from sim.config import load
+from sim.output import atomic_write
 
 from . import inprocess, latency, mavlink_runs
 from .closedloop import quality, run_loop
@@ -359,10 +360,8 @@ def write_page(results: dict, page: Path = PAGE) -> bool:
     a, b = text.find(PAGE_BEGIN), text.find(PAGE_END)
     if a < 0 or b < a:
         return False
-    new = text[:a + len(PAGE_BEGIN)] + "\n\n" + page_section(results) + "\n\n" + text[b:]
-    tmp = page.with_suffix(page.suffix + ".tmp")
-    tmp.write_text(new, encoding="utf-8")
-    tmp.replace(page)
+    atomic_write(page, text[:a + len(PAGE_BEGIN)] + "\n\n" + page_section(results) + "\n\n"
+                 + text[b:])
     return True
 
 
