@@ -42,7 +42,8 @@ sim: $(STAMP)
 
 # The whole suite in two parts: what does not depend on the wall clock (CPU-bound) on two
 # workers, then the timing-sensitive tests (marked serial in tests/conftest.py) three at a
-# time, with each other only: they mostly wait on a clock (1.4-1.5 of the 2 cores busy in two measured runs).
+# time, with each other only: they mostly wait on a clock (1.4-1.5 of the 2 cores busy in
+# two measured runs).
 # A timing-sensitive test that fails there is run again alone, once, and the suite passes
 # only if it passes then (said in a line; a real defect fails both times).
 # --dist loadgroup keeps the tests of one costly module fixture on one worker.

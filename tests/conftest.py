@@ -12,10 +12,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # for tests/reference.
 #: physics does not wait for the bridge), ground stations on their own clocks, timing
 #: benchmarks, floods. They are marked ``serial``: `make test` runs them after the rest
 #: (`-m serial`), so a worker of the CPU-bound part never competes with them for the two
-#: cores. They mostly wait on a clock (1.4-1.5 of the 2 cores busy in two measured runs), so they run three
-#: at a time (`-n 3`), with each other only; one that fails there is run again alone, once
-#: (the Makefile's `test`). Lockstep runs are deterministic and
-#: run in the first part (`-n 2 -m "not serial"`).
+#: cores. They mostly wait on a clock (1.4-1.5 of the 2 cores busy in two measured runs),
+#: so they run three at a time (`-n 3`), with each other only; one that fails there is run
+#: again alone, once (the Makefile's `test`). Lockstep runs are deterministic and run in
+#: the first part (`-n 2 -m "not serial"`).
 SERIAL_FILES = frozenset({
     "test_faults.py", "test_sitl_interrupts.py", "test_plant_endpoint.py",
     "test_hostile.py", "test_benchmarks.py", "test_signing.py",
