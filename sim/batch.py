@@ -18,8 +18,10 @@ true coefficients, gains, bounds, path and speed parameters, actuator limits); t
 must share a *structure* (:func:`structure_key`): path and speed types, Coriolis model,
 which damping terms exist and which are estimated, rates, duration and sample period.
 :func:`supported` says whether a scenario can run here at all (a controller of the
-registry with a vectorised form, constant current, the bundled path and speed types);
-anything else goes to the scalar runner.
+registry with a vectorised form, the bundled path and speed types, a current of
+:mod:`sim.current` other than a Gauss–Markov drift); anything else goes to the scalar
+runner. The current's type is part of the structure; its numbers are columns
+(:class:`BatchCurrent`), evaluated at each RK4 stage's time as the scalar plant does.
 
 The per-step Python overhead is O(1) in N: about 1500 numpy operations per control
 step (20 plant derivative evaluations, 2 controller evaluations) on (N,) arrays.
@@ -27,6 +29,7 @@ step (20 plant derivative evaluations, 2 controller evaluations) on (N,) arrays.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -37,6 +40,7 @@ from controller.adaptive_batch import BatchAdaptiveLaw, law_structure, mat_vec, 
 from controller.model import CoriolisModel, regressor_table
 from controller.paths_batch import PATHS, SPEEDS, column, wrap_angles
 from controller.registry import UnknownController, entry
+from sim.current import ConstantCurrent, DriftingCurrent, StepCurrent, TidalCurrent
 from sim.metrics import CONVERGED_POS_ERR_M
 from sim.plant import Plant
 
@@ -60,12 +64,12 @@ def supported(scenario: Scenario, controller: str = "adaptive") -> str | None:
         return f"path {type(ctrl.path).__name__}"
     if type(ctrl.speed) not in SPEEDS:
         return f"speed assignment {type(ctrl.speed).__name__}"
-    if getattr(scenario, "current_model", None) is not None:
-        return "time-varying current"
+    why = current_unsupported(getattr(scenario, "current_model", None))
+    if why:
+        return why
     plant = scenario.plant
-    if type(plant) is not Plant or len(tuple(plant.current_ned)) != 2 \
-            or getattr(plant, "current", None) is not None:
-        return "plant other than a constant current"
+    if type(plant) is not Plant or len(tuple(plant.current_ned)) != 2:
+        return "plant other than sim.plant.Plant"
     if ctrl.model is not scenario.model and ctrl.model != scenario.model:
         return "controller model differs from the plant's"
     return None
@@ -78,7 +82,71 @@ def structure_key(scenario: Scenario, duration_s: float | None = None) -> tuple:
     the plant's, :func:`supported`), then the rates, sample period and duration."""
     T = scenario.duration_s if duration_s is None else float(duration_s)
     return (*law_structure(scenario.controller), scenario.control_rate_hz,
-            scenario.plant_steps_per_control, scenario.sample_period_s, T)
+            scenario.plant_steps_per_control, scenario.sample_period_s, T,
+            current_kind(getattr(scenario, "current_model", None)))
+
+
+# ---- the current (sim/current.py) on arrays --------------------------------------------
+
+def current_kind(model) -> str:
+    """The current's structure: "constant" (no model), "step", "tidal" or "drift"."""
+    if model is None or type(model) is ConstantCurrent:
+        return "constant"
+    return {StepCurrent: "step", TidalCurrent: "tidal", DriftingCurrent: "drift"}.get(
+        type(model), type(model).__name__)
+
+
+def current_unsupported(model) -> str | None:
+    kind = current_kind(model)
+    if kind not in ("constant", "step", "tidal", "drift"):
+        return f"current model {kind}"
+    if kind == "drift" and (model.gm_speed_std_m_s > 0.0 or model.gm_direction_std_rad > 0.0):
+        return "drifting current with a Gauss-Markov perturbation"
+    return None
+
+
+class BatchCurrent:
+    """v_c(t) of N scenarios of one current type, as (N,) arrays: each type's formula of
+    :mod:`sim.current`, operation for operation, its numbers per scenario."""
+
+    def __init__(self, scenarios: list[Scenario]):
+        models = [getattr(sc, "current_model", None) for sc in scenarios]
+        self.kind = current_kind(models[0])
+
+        def per(f):
+            return column([f(sc, m) for sc, m in zip(scenarios, models, strict=True)])
+
+        if self.kind == "constant":
+            self.const = [per(lambda sc, m, i=i: sc.current_ned[i]) for i in range(2)]
+        elif self.kind == "step":
+            self.t_step = per(lambda sc, m: m.step_time_s)
+            self.before = [per(lambda sc, m: m.north_m_s), per(lambda sc, m: m.east_m_s)]
+            self.after = [per(lambda sc, m: m.north_m_s + m.step_north_m_s),
+                          per(lambda sc, m: m.east_m_s + m.step_east_m_s)]
+        else:
+            self.speed0 = per(lambda sc, m: math.hypot(m.north_m_s, m.east_m_s))
+            self.dir0 = per(lambda sc, m: math.atan2(m.east_m_s, m.north_m_s))
+            if self.kind == "tidal":
+                self.w = per(lambda sc, m: 2.0 * math.pi / m.period_s)
+                self.amp = per(lambda sc, m: m.speed_amplitude_m_s)
+            else:
+                self.rate = per(lambda sc, m: m.speed_rate_m_s2)
+                self.rot = per(lambda sc, m: m.rotation_rate_rad_s)
+
+    def at(self, t: float):
+        """(north, east) at time t [s], each an (N,) array (or a number for all)."""
+        if self.kind == "constant":
+            return self.const
+        if self.kind == "step":
+            on = t >= self.t_step
+            return [np.where(on, a, b) for a, b in zip(self.after, self.before, strict=True)]
+        if self.kind == "tidal":
+            speed = np.maximum(0.0, self.speed0 + self.amp * np.sin(self.w * t))
+            d = self.dir0 + self.w * t
+        else:  # drift without the Gauss–Markov part (its grid is all zeros: + 0.0)
+            speed = np.maximum(0.0, self.speed0 + self.rate * t + 0.0)
+            d = self.dir0 + self.rot * t + 0.0
+        return [speed * np.cos(d), speed * np.sin(d)]
 
 
 # ---- the batch -------------------------------------------------------------------------
@@ -140,7 +208,7 @@ class Batch:
         self.M, self.Mi, self.tm = model_columns([sc.model for sc in scenarios])
         self.coef_all = [per(lambda sc, j=j: sc.model.damping[j].coefficient)
                          for j in range(len(self.all_terms))]
-        self.current = [per(lambda sc, i=i: sc.current_ned[i]) for i in range(2)]
+        self.current = BatchCurrent(scenarios)
         self.xp0 = [per(lambda sc, i=i: sc.initial_plant_state[i]) for i in range(6)]
         self.phi_true = [per(lambda sc, j=j: sc.model.phi_u[j]) for j in range(n_u)]
         # the controllers: each scenario's law and initial state from its registry entry
@@ -153,11 +221,12 @@ class Batch:
         self.per_sample = s0.controls_per_sample
 
     # -- the plant (sim/plant.py) ----------------------------------------------------------
-    def _plant_f(self, x, tau):
-        """(8a) η̇ = J(ψ) ν_r + v_c and (8b) M ν̇_r = τ − C(ν_r) ν_r + d(ν_r), d the
+    def _plant_f(self, x, tau, t):
+        """(8a) η̇ = J(ψ) ν_r + v_c(t) and (8b) M ν̇_r = τ − C(ν_r) ν_r + d(ν_r), d the
         damping terms with their (negative) coefficients, on (N,) arrays, in
         :class:`sim.plant.Plant`'s order of operations."""
         _, _, psi, u, v, r = x
+        vc = self.current.at(t)
         c, s = np.cos(psi), np.sin(psi)
         M = self.M
         if self.diag:
@@ -174,16 +243,15 @@ class Batch:
         f1 = tau[1] - Cn[1] + D[1]
         f2 = tau[2] - Cn[2] + D[2]
         a0, a1, a2 = mat_vec(self.Mi, self.diag, f0, f1, f2)
-        return (c * u - s * v + self.current[0], s * u + c * v + self.current[1], r,
-                a0, a1, a2)
+        return (c * u - s * v + vc[0], s * u + c * v + vc[1], r, a0, a1, a2)
 
-    def _rk4(self, x, tau, dt):
+    def _rk4(self, x, tau, dt, t):
         f = self._plant_f
-        k1 = f(x, tau)
+        k1 = f(x, tau, t)
         h = 0.5 * dt
-        k2 = f([a + h * b for a, b in zip(x, k1, strict=True)], tau)
-        k3 = f([a + h * b for a, b in zip(x, k2, strict=True)], tau)
-        k4 = f([a + dt * b for a, b in zip(x, k3, strict=True)], tau)
+        k2 = f([a + h * b for a, b in zip(x, k1, strict=True)], tau, t + h)
+        k3 = f([a + h * b for a, b in zip(x, k2, strict=True)], tau, t + h)
+        k4 = f([a + dt * b for a, b in zip(x, k3, strict=True)], tau, t + dt)
         d6 = dt / 6.0
         return [a + d6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
                 for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
@@ -250,14 +318,16 @@ class Batch:
                     ri += 1
                 if k == n_steps:
                     break
-                for _ in range(self.n_sub):
-                    xp = self._rk4(xp, tau, dt_p)
+                t = k * dt_c
+                for i in range(self.n_sub):
+                    xp = self._rk4(xp, tau, dt_p, t + i * dt_p)
                 xc = xc_next
         pos_err, head_err, xc_last = last
         t_arr = np.array(t_rows)
         conv_i = last_bad + 1
         t_conv = np.where(conv_i < n_rows, t_arr[np.minimum(conv_i, n_rows - 1)], np.nan)
         vcn, vce = xc_last[2], xc_last[3]
+        vc_end = self.current.at(t_rows[-1])  # the true current at the last row
         met = {
             "duration_s": np.full(N, t_rows[-1] - t_rows[0]),
             "final_pos_err_m": pos_err,
@@ -268,7 +338,7 @@ class Batch:
             "max_pos_err_m": max_all,
             "vc_hat_n_m_s": vcn,
             "vc_hat_e_m_s": vce,
-            "vc_err_m_s": np.hypot(self.current[0] - vcn, self.current[1] - vce),
+            "vc_err_m_s": np.hypot(vc_end[0] - vcn, vc_end[1] - vce),
             "max_abs_tau_u_N": max_tau[0], "max_abs_tau_v_N": max_tau[1],
             "max_abs_tau_r_N_m": max_tau[2],
             "saturated_fraction": sat_rows / n_rows,

@@ -375,13 +375,13 @@ def _vessel(sec: _Section) -> VesselModel:
         raise sec.fail(None, str(exc)) from None
 
 
-CURRENT_TYPES = ("constant", "drift", "tidal")
+CURRENT_TYPES = ("constant", "drift", "tidal", "step")
 
 
 def _current(sec: _Section):
-    """[current]: v_c(0) = (north_m_s, east_m_s) and, for type "drift" or "tidal", a
-    time-varying model (sim.current). Returns (v_c(0), model or None)."""
-    from sim.current import DriftingCurrent, TidalCurrent
+    """[current]: v_c(0) = (north_m_s, east_m_s) and, for type "drift", "tidal" or "step",
+    a time-varying model (sim.current). Returns (v_c(0), model or None)."""
+    from sim.current import DriftingCurrent, StepCurrent, TidalCurrent
 
     kind = sec.string("type", "constant", CURRENT_TYPES)
     vc0 = (sec.number("north_m_s"), sec.number("east_m_s"))
@@ -406,6 +406,11 @@ def _current(sec: _Section):
                 vc0[0], vc0[1], period_s=sec.number("rotation_period_s", positive=True),
                 speed_amplitude_m_s=sec.number("speed_amplitude_m_s", 0.0,
                                                non_negative=True))
+        elif kind == "step":
+            model = StepCurrent(
+                vc0[0], vc0[1], step_time_s=sec.number("step_time_s", non_negative=True),
+                step_north_m_s=sec.number("step_north_m_s", 0.0),
+                step_east_m_s=sec.number("step_east_m_s", 0.0))
     except ValueError as exc:
         raise sec.fail(None, str(exc)) from None
     sec.finish()

@@ -11,6 +11,8 @@ assumes a constant current; the others are there to measure what happens without
   and interpolated linearly, so v_c(t) is a deterministic continuous function of t.
 * :class:`TidalCurrent` — the direction rotates once per ``period_s`` (a tidal ellipse
   seen as a rotating current of constant speed, optionally with a speed oscillation).
+* :class:`StepCurrent` — v_c(0) until ``step_time_s``, then v_c(0) + Δv_c from then on
+  (t ≥ ``step_time_s``): the step change of issue 23's table.
 """
 
 from __future__ import annotations
@@ -105,3 +107,21 @@ class TidalCurrent:
         speed = max(0.0, speed0 + self.speed_amplitude_m_s * math.sin(w * t))
         d = dir0 + w * t
         return (speed * math.cos(d), speed * math.sin(d))
+
+
+@dataclass(frozen=True)
+class StepCurrent:
+    north_m_s: float             # v_c before the step
+    east_m_s: float
+    step_time_s: float           # the jump happens at this time (v_c(t) for t >= it is after)
+    step_north_m_s: float = 0.0  # Δv_c = (north, east) added at step_time_s
+    step_east_m_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.step_time_s) and self.step_time_s >= 0.0):
+            raise ValueError("step_time_s must be a non-negative number")
+
+    def at(self, t: float) -> tuple[float, float]:
+        if t >= self.step_time_s:
+            return (self.north_m_s + self.step_north_m_s, self.east_m_s + self.step_east_m_s)
+        return (self.north_m_s, self.east_m_s)

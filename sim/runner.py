@@ -278,6 +278,7 @@ def controller_summary(scenario, controller: str, duration_s: float | None = Non
     res = run(scenario, mode=Mode.SAMPLED, duration_s=duration_s, truth_known=False,
               controller=controller)
     summary = summarize(res.rows, scenario.model.unknown_names,
-                        current_ned=scenario.current_ned, phi_u_true=scenario.phi_u_true)
+                        current_ned=scenario.plant.current_at(res.rows[-1]["t"]),
+                        phi_u_true=scenario.phi_u_true)
     summary["controller"] = res.controller
     return res.rows, summary

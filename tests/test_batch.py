@@ -63,7 +63,8 @@ def _compare(text, draws, T, controllers="adaptive"):
         got = res.plant_rows[i].copy()
         got[:, 2] = (got[:, 2] + math.pi) % (2 * math.pi) - math.pi
         worst = max(worst, float(np.max(np.abs(got - xs))))
-        s = summarize(ref.rows, sc.model.unknown_names, current_ned=sc.current_ned,
+        s = summarize(ref.rows, sc.model.unknown_names,
+                      current_ned=sc.plant.current_at(ref.rows[-1]["t"]),
                       phi_u_true=sc.phi_u_true)
         m = {k: v[i] for k, v in res.metrics.items()}
         assert m["t_converge_s"] == pytest.approx(
@@ -110,6 +111,33 @@ def test_batch_equals_the_scalar_loop_on_a_circle_with_fossen_coriolis_and_a_ful
     draws = [[s for s in _draw(rng, i, extra) if not s.startswith("initial.x_m")]
              for i in range(5)]
     _compare(text, draws, 12.0)
+
+
+@pytest.mark.parametrize("current", [
+    ("current.type=step", "current.step_time_s=4.0", "current.step_north_m_s=-0.7",
+     "current.step_east_m_s=0.4"),
+    ("current.type=tidal", "current.rotation_period_s=60.0", "current.speed_amplitude_m_s=0.3"),
+    ("current.type=drift", "current.speed_rate_m_s_per_min=3.0",
+     "current.rotation_rate_deg_per_min=90.0"),
+])
+def test_batch_equals_the_scalar_loop_in_a_current_that_changes(current):
+    """Step, tidal and drifting currents, fast enough to matter in 8 s: each scenario's
+    trajectory and figures as the scalar plant's (v_c(t) at every RK4 stage)."""
+    rng = np.random.default_rng(23)
+    draws = [_draw(rng, i, current) for i in (0, 1, 2)]
+    scenarios, res = _compare(PAPER_TEXT, draws, 8.0)
+    # the current did change: the final true current is not v_c(0)
+    for sc in scenarios:
+        assert math.dist(sc.plant.current_at(8.0), sc.current_ned) > 0.05
+
+
+def test_a_gauss_markov_drift_goes_to_the_scalar_runner(paper):
+    sc = loads(PAPER_TEXT, overrides=["current.type=drift",
+                                      "current.gauss_markov_speed_std_m_s=0.1"]).scenario
+    assert "Gauss-Markov" in supported(sc)
+    step = loads(PAPER_TEXT, overrides=["current.type=step", "current.step_time_s=1.0"])
+    assert supported(step.scenario) is None
+    assert structure_key(step.scenario) != structure_key(paper)
 
 
 def test_scenarios_of_different_structure_do_not_share_a_batch(paper):

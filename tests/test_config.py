@@ -104,6 +104,13 @@ def test_current_types_and_observer_section_are_validated(tmp_path):
         loads(text, overrides=["current.type=tidal"])
     with pytest.raises(ConfigError, match=r"current\.speed_rate_m_s_per_min: unknown key"):
         loads(text, overrides=["current.speed_rate_m_s_per_min=0.02"])
+    step = loads(text, overrides=["current.type=step", "current.step_time_s=300",
+                                  "current.step_north_m_s=0.5"]).scenario.current_model
+    assert step.at(299.99) == (1.0, -1.0) and step.at(300.0) == (1.5, -1.0)
+    with pytest.raises(ConfigError, match=r"current\.step_time_s: missing key"):
+        loads(text, overrides=["current.type=step"])
+    with pytest.raises(ConfigError, match=r"current\.step_time_s: must not be negative"):
+        loads(text, overrides=["current.type=step", "current.step_time_s=-1"])
     with pytest.raises(ConfigError, match=r"current\.type: must be one of"):
         loads(text, overrides=["current.type=wavy"])
     cfg = loads(text, overrides=["observer.position_std_m=0.5", "observer.damping=nominal"])

@@ -46,7 +46,7 @@ def _scalar_metrics(scenario, controller: str, duration_s) -> dict:
 
         rows = run(scenario, mode=Mode.SAMPLED, duration_s=duration_s, truth_known=False).rows
         out = flat_summary(summarize(rows, scenario.model.unknown_names,
-                                     current_ned=scenario.current_ned,
+                                     current_ned=scenario.plant.current_at(rows[-1]["t"]),
                                      phi_u_true=scenario.phi_u_true))
     out["max_pos_err_m"] = max(r["pos_err"] for r in rows)
     return out
