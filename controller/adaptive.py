@@ -5,7 +5,7 @@ equation numbers are the paper's. No clock, no I/O: the caller passes measuremen
 and time steps in SI units and gets numbers back.
 
 The controller's own state is explicit, :class:`ControllerState`
-``(γ, γ̇, v̂_c, φ̂)``, and has two faces:
+``(γ, γ̇, v̂_c, φ̂, ξ, χ[, η̂, b̂])``, and has two faces:
 
 * :meth:`AdaptivePathFollower.derivative` / :meth:`~AdaptivePathFollower.evaluate`:
   the continuous-time right-hand side, for an ODE solver that integrates plant and
@@ -21,6 +21,13 @@ for the paper's numbers. A second-order scheme is then exact to ~1e−8 relative
 step at 10–50 Hz (``tests/test_adaptive.py`` checks it against a 1000-substep RK4),
 far below the O(dt) effect of holding the measurement itself, and costs two
 evaluations instead of RK4's four.
+
+The current's estimate v̂_c is the paper's gradient law (24a) by default; with
+``current_observer_rad_s`` > 0 it is a kinematic observer of v_c and its rate b = v̇_c
+(``docs/varying-currents.md``): η̂̇ = J ν_r + v̂_c + L1 e, v̂̇_c = b̂ + L2 e, b̂̇ = L3 e,
+e = (η − η̂) in north and east, its error dynamics linear and independent of the
+controller, exact for currents that change at a constant rate (drift; a step is a
+decaying transient); the control law (15) uses v̂_c and v̂̇_c by certainty equivalence.
 
 The same law on arrays, N laws at once, is :mod:`controller.adaptive_batch` (the
 campaigns' engine, :mod:`sim.batch`): a change to the law here is made there too, line
@@ -39,6 +46,7 @@ from .paths import Path, PathPoint, SpeedAssignment, wrap_angle
 
 Vec3 = tuple[float, float, float]
 FILTER_STATES = 6  # ξ and χ of the anti-windup filter
+OBSERVER_STATES = 4  # η̂ (north, east) and b̂ (north, east) of the current observer
 
 
 @dataclass(frozen=True)
@@ -80,6 +88,8 @@ class ControllerState(NamedTuple):
 
     ξ [m, m, rad] and χ [m/s, m/s, rad/s] are the anti-windup filter (see
     :class:`AdaptivePathFollower`); both stay zero while the wrench never saturates.
+    ``obs`` is the current observer's (η̂_n [m], η̂_e [m], b̂_n [m/s²], b̂_e [m/s²]) when
+    the law has one (``current_observer_rad_s`` > 0), else empty.
     """
 
     gamma: float
@@ -88,21 +98,27 @@ class ControllerState(NamedTuple):
     phi_hat: tuple[float, ...]
     xi: tuple[float, float, float] = (0.0, 0.0, 0.0)
     chi: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    obs: tuple[float, ...] = ()
 
     def as_tuple(self) -> tuple[float, ...]:
-        """Flat layout ``(γ, γ̇, v̂_cn, v̂_ce, φ̂_1 … φ̂_n, ξ_u, ξ_v, ξ_r, χ_u, χ_v, χ_r)``."""
+        """Flat layout ``(γ, γ̇, v̂_cn, v̂_ce, φ̂_1 … φ̂_n, ξ_u, ξ_v, ξ_r, χ_u, χ_v, χ_r)``,
+        then ``(η̂_n, η̂_e, b̂_n, b̂_e)`` with a current observer."""
         return (self.gamma, self.gamma_dot, self.vc_hat[0], self.vc_hat[1], *self.phi_hat,
-                *self.xi, *self.chi)
+                *self.xi, *self.chi, *self.obs)
 
     @classmethod
-    def from_sequence(cls, x: Sequence[float]) -> ControllerState:
-        n_u = len(x) - FILTER_STATES - 4
+    def from_sequence(cls, x: Sequence[float], observer: bool = False) -> ControllerState:
+        """The inverse of :meth:`as_tuple`; ``observer``: the layout ends with the
+        current observer's four numbers."""
+        n_obs = OBSERVER_STATES if observer else 0
+        n_u = len(x) - FILTER_STATES - 4 - n_obs
         if n_u < 0:
-            raise ValueError(f"a controller state has at least {FILTER_STATES + 4} numbers")
+            raise ValueError(f"a controller state has at least {FILTER_STATES + 4 + n_obs} "
+                             "numbers")
         x = [float(v) for v in x]
         k = 4 + n_u
         return cls(x[0], x[1], (x[2], x[3]), tuple(x[4:k]), tuple(x[k:k + 3]),
-                   tuple(x[k + 3:k + 6]))
+                   tuple(x[k + 3:k + 6]), tuple(x[k + 6:]))
 
 
 @dataclass(frozen=True)
@@ -162,6 +178,7 @@ class LawConstants(NamedTuple):
     fossen: bool                     # C ν_r's third row (CoriolisModel.FOSSEN)
     bounds: tuple[tuple[float, float], ...]  # φ̂'s box
     gamma_dot_max: float
+    obs_gains: tuple[float, float, float] | None  # (L1, L2, L3) of the current observer
 
 
 @dataclass(frozen=True)
@@ -193,6 +210,14 @@ class AdaptivePathFollower:
       to zero at a bound when it points outwards; the sampled step clamps γ̇). With
       ``gamma_dot_max`` ≥ sup |v_d| the removed γ̈ has the sign of ζ = γ̇ − v_d at the
       bound, so the projection only lowers V̇4 (docs/robustness.md).
+
+    The current's estimate (``docs/varying-currents.md``): with ``current_observer_rad_s``
+    = 0 (default) the paper's (24a); with p = ``current_observer_rad_s`` > 0 the kinematic
+    observer of the module docstring, its error polynomial (s + p)³ (L1 = 3p, L2 = 3p²,
+    L3 = p³) and v̂_c in the same box. Its states η̂, b̂ end the flat state. The sampled
+    step re-seats η̂ at the measured position when ‖η − η̂‖ > ``observer_reset_m`` (at the
+    first sample of a vessel that is not where the initial state says, or after a jump),
+    keeping v̂_c and b̂.
     """
 
     model: VesselModel
@@ -202,6 +227,9 @@ class AdaptivePathFollower:
     vc_hat_max_m_s: float = math.inf
     phi_hat_bounds: tuple[tuple[float, float], ...] | None = None
     gamma_dot_max: float = math.inf
+    current_observer_rad_s: float = 0.0
+    observer_reset_m: float = 5.0
+    observer_held: bool = False  # the observer's gains zero (without_adaptation)
     _n_u: int = field(init=False, repr=False)
     _k: LawConstants = field(init=False, repr=False, compare=False)  # of the hot loop
 
@@ -217,6 +245,11 @@ class AdaptivePathFollower:
             raise ValueError("vc_hat_max_m_s must be positive")
         if not self.gamma_dot_max > 0.0:
             raise ValueError("gamma_dot_max must be positive")
+        p = self.current_observer_rad_s
+        if not (math.isfinite(p) and p >= 0.0):
+            raise ValueError("current_observer_rad_s must be a non-negative number")
+        if not self.observer_reset_m > 0.0:
+            raise ValueError("observer_reset_m must be positive")
         if self.phi_hat_bounds is None:
             object.__setattr__(self, "phi_hat_bounds", sign_bounds(self.model))
         elif len(self.phi_hat_bounds) != n_u or any(
@@ -232,16 +265,26 @@ class AdaptivePathFollower:
             m.known_table_terms, m.unknown_table_index, m.unknown_rows,
             m.coriolis is CoriolisModel.FOSSEN, tuple(self.phi_hat_bounds),
             self.gamma_dot_max,
+            None if p == 0.0 else (0.0, 0.0, 0.0) if self.observer_held
+            else (3.0 * p, 3.0 * p * p, p * p * p),
         ))
 
+    @property
+    def has_observer(self) -> bool:
+        """Whether v̂_c comes from the kinematic current observer (state ends with η̂, b̂)."""
+        return self.current_observer_rad_s > 0.0
+
     def initial_state(self, vc_hat: tuple[float, float], phi_hat: Sequence[float],
-                      gamma0: float = 0.0) -> ControllerState:
-        """γ = γ₀, γ̇ = v_d(γ₀) (math page §4), and the initial estimates."""
+                      gamma0: float = 0.0, eta0: tuple[float, float] = (0.0, 0.0)
+                      ) -> ControllerState:
+        """γ = γ₀, γ̇ = v_d(γ₀) (math page §4), and the initial estimates; with a current
+        observer η̂ = ``eta0`` (the vessel's position, north and east [m]) and b̂ = 0."""
         if len(phi_hat) != self._n_u:
             raise ValueError(f"phi_hat needs {self._n_u} entries")
+        obs = (float(eta0[0]), float(eta0[1]), 0.0, 0.0) if self.has_observer else ()
         return ControllerState(float(gamma0), self.speed.evaluate(gamma0)[0],
                                (float(vc_hat[0]), float(vc_hat[1])),
-                               tuple(float(p) for p in phi_hat))
+                               tuple(float(p) for p in phi_hat), obs=obs)
 
     # ---- the continuous-time controller --------------------------------------------------
     def evaluate(self, x: Sequence[float], meas: Measurement, adapt: bool = True,
@@ -258,7 +301,7 @@ class AdaptivePathFollower:
         −s w0 + c w1, w2), J q = (c q0 − s q1, s q0 + c q1, q2).
         """
         (M, Mi, (K1a, K1b, K1c), (K2a, K2b, K2c), lam, beta, Sigma1, Gamma, tm,
-         known, unknown_idx, rows, fossen, bounds, gd_max) = self._k
+         known, unknown_idx, rows, fossen, bounds, gd_max, obs_gains) = self._k
         n_u = self._n_u
         gamma, gamma_dot, vcn, vce = x[0], x[1], x[2], x[3]
         phi_hat = x[4:4 + n_u]
@@ -292,9 +335,17 @@ class AdaptivePathFollower:
         qa, qb = z1ba + K1a * Mzb0, z1bb + K1b * Mzb1
         rho0, rho1 = c * qa - s * qb, s * qa + c * qb
         # (24a) dv̂_c/dt = Σ ρ, third entry zero (irrotational current), projected onto
-        # the box |v̂_c,i| ≤ vc_hat_max (see the class docstring)
+        # the box |v̂_c,i| ≤ vc_hat_max (see the class docstring); with the current
+        # observer instead dv̂_c/dt = b̂ + L2 e, e = η − η̂ (docs/varying-currents.md)
+        if obs_gains is not None:
+            L1, L2, L3 = obs_gains
+            k_o = 10 + n_u
+            eo_n, eo_e = xn - x[k_o], ye - x[k_o + 1]
         if adapt:
-            dvcn, dvce = Sigma1[0] * rho0, Sigma1[1] * rho1
+            if obs_gains is None:
+                dvcn, dvce = Sigma1[0] * rho0, Sigma1[1] * rho1
+            else:
+                dvcn, dvce = x[k_o + 2] + L2 * eo_n, x[k_o + 3] + L2 * eo_e
             bound = self.vc_hat_max_m_s
             if (vcn >= bound and dvcn > 0.0) or (vcn <= -bound and dvcn < 0.0):
                 dvcn = 0.0
@@ -369,6 +420,10 @@ class AdaptivePathFollower:
                   Mi[0] * f0 + Mi[1] * f1 + Mi[2] * f2,
                   Mi[3] * f0 + Mi[4] * f1 + Mi[5] * f2,
                   Mi[6] * f0 + Mi[7] * f1 + Mi[8] * f2)
+        if obs_gains is not None:
+            # η̂̇ = J ν_r + v̂_c + L1 e (8a with the estimate), b̂̇ = L3 e (held unadapted)
+            rates += (c * u - s * v + vcn + L1 * eo_n, s * u + c * v + vce + L1 * eo_e,
+                      L3 * eo_n if adapt else 0.0, L3 * eo_e if adapt else 0.0)
         if not diagnostics:
             return Evaluation(tau, rates, None)
         diag = Diagnostics(
@@ -412,9 +467,21 @@ class AdaptivePathFollower:
         Heun's method (see the module docstring for why it suffices). ``adapt=False``
         holds v̂_c and φ̂ while γ and the filter states evolve.
         """
+        state = self.seat_observer(state, meas)
         x0 = state.as_tuple()
         ev = self.evaluate(x0, meas, adapt)
         return ev.tau, self._advance(state, x0, meas, dt, adapt, ev.state_dot), ev.diagnostics
+
+    def seat_observer(self, state: ControllerState, meas: Measurement) -> ControllerState:
+        """``state`` with η̂ at the measured position if it is more than
+        ``observer_reset_m`` from it (v̂_c and b̂ kept); ``state`` itself otherwise and
+        without a current observer."""
+        if not state.obs:
+            return state
+        xn, ye = meas.eta[0], meas.eta[1]
+        if math.hypot(xn - state.obs[0], ye - state.obs[1]) <= self.observer_reset_m:
+            return state
+        return state._replace(obs=(xn, ye, *state.obs[2:]))
 
     def advance(self, state: ControllerState, meas: Measurement, dt: float,
                 adapt: bool = True, state_dot: Sequence[float] | None = None
@@ -422,8 +489,12 @@ class AdaptivePathFollower:
         """The controller state ``dt`` seconds later with ``meas`` held (Heun's method).
 
         ``state_dot`` may pass the derivative at (state, meas, adapt) already computed
-        by :meth:`evaluate`, saving one evaluation.
+        by :meth:`evaluate`, saving one evaluation (recomputed if the observer is
+        re-seated, :meth:`seat_observer`).
         """
+        seated = self.seat_observer(state, meas)
+        if seated is not state:
+            state, state_dot = seated, None
         return self._advance(state, state.as_tuple(), meas, dt, adapt, state_dot)
 
     def _advance(self, state, x0, meas, dt, adapt, state_dot) -> ControllerState:
@@ -439,7 +510,7 @@ class AdaptivePathFollower:
         xn = self.clamp([a + h * (b + d) for a, b, d in zip(x0, state_dot, f1, strict=True)])
         k = 4 + self._n_u  # the layout of ControllerState.as_tuple
         return ControllerState(xn[0], xn[1], (xn[2], xn[3]), tuple(xn[4:k]),
-                               tuple(xn[k:k + 3]), tuple(xn[k + 3:k + 6]))
+                               tuple(xn[k:k + 3]), tuple(xn[k + 3:k + 6]), tuple(xn[k + 6:]))
 
     # ---- Lyapunov functions (Sec. 4, Step 4 and Step 5) ---------------------------------
     def lyapunov_V3(self, x: Sequence[float], meas: Measurement) -> float:
@@ -457,12 +528,13 @@ class AdaptivePathFollower:
         """V4 (22) = V3 + ½ ṽ_cᵀ Σ⁺ ṽ_c + ½ φ̃ᵀ Γ⁻¹ φ̃, needing the truth (v_c, φ_u).
 
         Σ⁺ and Γ⁻¹ are taken as pseudo-inverses: an estimate whose gain is zero is not
-        adapted and contributes nothing.
+        adapted and contributes nothing. With the current observer v̂_c is not adapted
+        by (24a): V4 = V3 + ½ φ̃ᵀ Γ⁻¹ φ̃ (docs/varying-currents.md, its V̇ = −W + ρᵀ ṽ_c).
         """
         g = self.gains
         V = self.lyapunov_V3(x, meas)
         for i in range(2):
-            if g.Sigma1[i] > 0.0:
+            if g.Sigma1[i] > 0.0 and not self.has_observer:
                 V += 0.5 * (vc_true[i] - x[2 + i]) ** 2 / g.Sigma1[i]
         for j, Gj in enumerate(g.Gamma):
             if Gj > 0.0:
@@ -474,9 +546,18 @@ class AdaptivePathFollower:
         return dissipation(self.gains, self.evaluate(x, meas).diagnostics)
 
     def without_adaptation(self) -> AdaptivePathFollower:
-        """The same backstepping with Σ = 0 and Γ = 0 (estimates held at their initial values)."""
+        """The same backstepping with Σ = 0 and Γ = 0 (estimates held at their initial
+        values); a current observer keeps its states but its gains are zero (v̂_c and b̂
+        held, η̂ dead-reckoned)."""
         g = replace(self.gains, Sigma1=(0.0, 0.0), Gamma=(0.0,) * self._n_u)
-        return replace(self, gains=g)
+        return replace(self, gains=g, observer_held=self.has_observer)
+
+    def published(self) -> AdaptivePathFollower:
+        """The paper's law as published: no projection of v̂_c, φ̂ or γ̇ (the anti-windup
+        filter stays: it is identically zero while τ is within tau_max)."""
+        return replace(self, vc_hat_max_m_s=math.inf,
+                       phi_hat_bounds=((-math.inf, math.inf),) * self._n_u,
+                       gamma_dot_max=math.inf)
 
 
 def sign_bounds(model: VesselModel) -> tuple[tuple[float, float], ...]:

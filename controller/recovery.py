@@ -4,7 +4,8 @@ Pure maths, no I/O. :func:`reseat` puts γ back at the path point nearest the ve
 γ̇ = v_d(γ) (as at start, math page §4), zeroes the anti-windup filter (ξ, χ), and keeps
 the current and damping estimates when they are finite and inside their boxes (they
 describe the water and the hull, not the geometry of the error), replacing any
-non-finite one by its fallback value. :func:`diverged` says why a state is unusable.
+non-finite one by its fallback value; a current observer's η̂ goes to the vessel's
+position, its rate estimate b̂ is kept. :func:`diverged` says why a state is unusable.
 """
 
 from __future__ import annotations
@@ -32,14 +33,20 @@ def gamma_window(ctrl: AdaptivePathFollower, gamma: float, north_m: float,
 def reseat(ctrl: AdaptivePathFollower, state: ControllerState, north_m: float, east_m: float,
            fallback: ControllerState) -> ControllerState:
     """γ at the path point nearest (north, east), γ̇ = v_d(γ), ξ = χ = 0; v̂_c and φ̂
-    kept if finite (clamped into their boxes), else taken from ``fallback``."""
+    kept if finite (clamped into their boxes), else taken from ``fallback``; with a
+    current observer η̂ = (north, east) and b̂ kept (from ``fallback`` if non-finite)."""
     g = nearest_gamma(ctrl.path, north_m, east_m, *gamma_window(ctrl, state.gamma, north_m,
                                                                  east_m))
     vc = state.vc_hat if all(math.isfinite(v) for v in state.vc_hat) else fallback.vc_hat
     phi = tuple(p if math.isfinite(p) else f
                 for p, f in zip(state.phi_hat, fallback.phi_hat, strict=True))
     x = ctrl.clamp([g, ctrl.speed.evaluate(g)[0], vc[0], vc[1], *phi])
-    return ControllerState(x[0], x[1], (x[2], x[3]), tuple(x[4:]))
+    obs = ()
+    if state.obs:  # the current observer: η̂ at the vessel, b̂ kept if finite
+        b = state.obs[2:] if all(math.isfinite(v) for v in state.obs[2:]) \
+            else (fallback.obs[2:] if fallback.obs else (0.0, 0.0))
+        obs = (float(north_m), float(east_m), *b)
+    return ControllerState(x[0], x[1], (x[2], x[3]), tuple(x[4:]), obs=obs)
 
 
 def diverged(ctrl: AdaptivePathFollower, x: Sequence[float],

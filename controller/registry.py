@@ -50,14 +50,19 @@ Vec3 = tuple[float, float, float]
 _AXES = ("u", "v", "r")
 
 
-def adaptive_fields(unknown_names: Sequence[str]) -> tuple[StateField, ...]:
-    """The layout of :meth:`ControllerState.as_tuple`, named (the CSV column names)."""
+def adaptive_fields(unknown_names: Sequence[str], observer: bool = False
+                    ) -> tuple[StateField, ...]:
+    """The layout of :meth:`ControllerState.as_tuple`, named (the CSV column names);
+    ``observer``: the law's current observer adds η̂ and b̂ (docs/varying-currents.md)."""
+    obs = (StateField("eta_hat_n", "m"), StateField("eta_hat_e", "m"),
+           StateField("vc_rate_hat_n", "m/s^2"), StateField("vc_rate_hat_e", "m/s^2")
+           ) if observer else ()
     return (StateField("gamma", "m"), StateField("gamma_dot", "m/s"),
             StateField("vc_hat_n", "m/s"), StateField("vc_hat_e", "m/s"),
             *(StateField(f"phi_hat_{n}", "SI (coefficient)") for n in unknown_names),
             StateField("xi_u", "m"), StateField("xi_v", "m"), StateField("xi_r", "rad"),
             StateField("chi_u", "m/s"), StateField("chi_v", "m/s"),
-            StateField("chi_r", "rad/s"))
+            StateField("chi_r", "rad/s"), *obs)
 
 
 class _OfALaw:
@@ -88,7 +93,7 @@ class AdaptiveController(_OfALaw):
 
     @cached_property
     def state_fields(self) -> tuple[StateField, ...]:
-        return adaptive_fields(self.law.model.unknown_names)
+        return adaptive_fields(self.law.model.unknown_names, self.law.has_observer)
 
     def __post_init__(self) -> None:
         # the sampled loop's hot call goes straight to the law (same signature, no extra
@@ -128,7 +133,7 @@ class AdaptiveController(_OfALaw):
         return state.as_tuple()
 
     def unflatten(self, x: Sequence[float]) -> ControllerState:
-        return ControllerState.from_sequence(x)
+        return ControllerState.from_sequence(x, self.law.has_observer)
 
     def estimates(self, state: ControllerState) -> Estimates:
         return Estimates(state.vc_hat, state.phi_hat)
@@ -312,7 +317,8 @@ class AdaptiveVariant(NamedTuple):
         """
         law, x0 = sc.controller, sc.initial_controller_state
         if self.from_truth:
-            x0 = law.initial_state(sc.current_ned, sc.model.phi_u, x0.gamma)
+            x0 = law.initial_state(sc.current_ned, sc.model.phi_u, x0.gamma,
+                                   x0.obs[:2] if x0.obs else (0.0, 0.0))
         if not self.adapt:
             law = law.without_adaptation()
         return law, x0

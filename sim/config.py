@@ -264,9 +264,22 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
     if not gd_max > vd_sup:
         raise csec.fail("gamma_dot_max_m_s", f"must exceed the largest speed assignment "
                                              f"|v_d| = {vd_sup:g} m/s, got {gd_max:g}")
+    # the current's estimate: (24a) (0, the paper's) or the kinematic observer of v_c
+    # and v̇_c with its error polynomial (s + p)³ (docs/varying-currents.md)
+    p_obs = csec.number("current_observer_rad_s", 0.0, non_negative=True)
+    reset = csec.number("current_observer_reset_m", 5.0, positive=True)
+    form = csec.string("form", "projected", CONTROLLER_FORMS)
+    if form == "published":  # the law as published: no projection acting
+        given = [k for k in ("vc_hat_max_m_s", "phi_hat_bounds", "gamma_dot_max_m_s")
+                 if k in csec.data]
+        if given:
+            raise csec.fail(given[0], 'is a projection bound; form = "published" has none')
     try:
         ctrl = AdaptivePathFollower(model, path, speed, gains, vc_max, tuple(bounds),
-                                    gamma_dot_max=gd_max)
+                                    gamma_dot_max=gd_max, current_observer_rad_s=p_obs,
+                                    observer_reset_m=reset)
+        if form == "published":
+            ctrl = ctrl.published()
     except ValueError as exc:
         raise csec.fail(None, str(exc)) from None
 
@@ -293,7 +306,8 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
     try:
         scenario = Scenario(
             model=model, current_ned=current_ned, initial_plant_state=xp0, controller=ctrl,
-            initial_controller_state=ctrl.initial_state(vc_hat0, phi_hat0, gamma0),
+            initial_controller_state=ctrl.initial_state(vc_hat0, phi_hat0, gamma0,
+                                                        xp0[:2]),
             control_rate_hz=rate,
             plant_rate_hz=sim.number("plant_rate_hz", 100.0, positive=True),
             duration_s=sim.number("duration_s", 600.0, positive=True),
@@ -375,6 +389,9 @@ def _vessel(sec: _Section) -> VesselModel:
         raise sec.fail(None, str(exc)) from None
 
 
+#: [controller] form: "projected" (the default: v̂_c, φ̂ and γ̇ in their boxes,
+#: docs/robustness.md) or "published" (the paper's law, no projection)
+CONTROLLER_FORMS = ("projected", "published")
 CURRENT_TYPES = ("constant", "drift", "tidal", "step")
 
 

@@ -85,6 +85,13 @@ def load_all(path: str, unknown_names, controller=None
         if want in ADAPTIVE_KINDS:
             nums = [d["gamma"], d["gamma_dot"], *d["vc_hat"], *d["phi_hat"], *(0.0,) * 6]
             ok = len(d["vc_hat"]) == 2 and len(d["phi_hat"]) == len(unknown_names)
+            # a law with a current observer: its η̂, b̂ (named fields after the filter)
+            extra = [] if controller is None else \
+                [f.name for f in controller.state_fields[len(nums):]]
+            if extra and not all(n in d.get("state", {}) for n in extra):
+                raise CheckpointError(f"checkpoint {path}: no current-observer state "
+                                      f"({', '.join(extra)}); this bridge's law has one")
+            nums += [d["state"][n] for n in extra]
         else:
             nums = [d["state"][f.name] for f in controller.state_fields]
             ok = True
@@ -92,7 +99,7 @@ def load_all(path: str, unknown_names, controller=None
                 isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
                 for v in nums):
             raise CheckpointError(f"checkpoint {path}: missing or non-finite numbers")
-        state = (ControllerState.from_sequence(nums) if want in ADAPTIVE_KINDS
+        state = (ControllerState.from_sequence(nums, bool(extra)) if want in ADAPTIVE_KINDS
                  else controller.unflatten(nums))
         age = max(0.0, time.time() - float(d.get("written_unix_s", time.time())))
         snap = None
