@@ -270,6 +270,11 @@ class AdaptivePathFollower:
         ))
 
     @property
+    def observer_gains(self) -> tuple[float, float, float] | None:
+        """(L1, L2, L3) of the current observer (zeros when held), None without one."""
+        return self._k.obs_gains
+
+    @property
     def has_observer(self) -> bool:
         """Whether v̂_c comes from the kinematic current observer (state ends with η̂, b̂)."""
         return self.current_observer_rad_s > 0.0

@@ -8,14 +8,17 @@ evaluates them at once: :meth:`~BatchAdaptiveLaw.evaluate` is
 — the control law (15) with σ (12) and αᵞ (13), the path-parameter law (21), the
 adaptation laws (24a) and (24b), the anti-windup filter and the projections — on (N,)
 arrays, and :meth:`~BatchAdaptiveLaw.step` is its sampled Heun step with the box clamps
-(:meth:`~controller.adaptive.AdaptivePathFollower.step`). Each operation is the scalar
+(:meth:`~controller.adaptive.AdaptivePathFollower.step`), the current observer of
+``current_observer_rad_s`` > 0 (its states η̂, b̂ ending the flat state, re-seated as
+:meth:`~controller.adaptive.AdaptivePathFollower.seat_observer` does) included. Each operation is the scalar
 code's operation, in the same order, on float64, so element i equals the scalar law's
 result to round-off (``tests/test_batch.py`` compares whole closed loops, with
 saturation and active projection). The regressors are :func:`controller.model.regressor_table`,
 the same function on arrays.
 
 The laws of one batch share a *structure*: path and speed types, Coriolis model, which
-damping terms exist and which are estimated, and whether M is diagonal. The flat state is
+damping terms exist and which are estimated, whether M is diagonal and whether v̂_c comes
+from (24a) or the current observer. The flat state is
 a list of (N,) arrays in the layout of
 :meth:`ControllerState.as_tuple <controller.adaptive.ControllerState.as_tuple>`.
 Pure maths: numpy, no clock, no I/O. :mod:`sim.batch` runs it against a vectorised plant;
@@ -62,7 +65,7 @@ def law_structure(law: AdaptivePathFollower) -> tuple:
     m = law.model
     return (type(law.path).__name__, type(law.speed).__name__, m.coriolis.value,
             diagonal(m.mass_matrix) and diagonal(m.mass_matrix_inverse),
-            tuple((t.row, t.index, t.known) for t in m.damping))
+            tuple((t.row, t.index, t.known) for t in m.damping), law.has_observer)
 
 
 class BatchAdaptiveLaw:
@@ -112,6 +115,12 @@ class BatchAdaptiveLaw:
         self.gd_bounded = bool(np.any(np.isfinite(self.gd_max)))
         self.lo = [per(lambda w, j=j: w.phi_hat_bounds[j][0]) for j in range(self.n_u)]
         self.hi = [per(lambda w, j=j: w.phi_hat_bounds[j][1]) for j in range(self.n_u)]
+        # the current observer (AdaptivePathFollower: current_observer_rad_s > 0)
+        self.observer = key[5]
+        if self.observer:
+            gains = [law.observer_gains for law in laws]
+            self.L = [column([x[i] for x in gains]) for i in range(3)]
+            self.obs_reset = per(lambda w: w.observer_reset_m)
         self.path = BatchPath([law.path for law in laws])
         self.speed = BatchSpeed([law.speed for law in laws])
 
@@ -119,7 +128,8 @@ class BatchAdaptiveLaw:
         """N controller states as the flat layout of ControllerState.as_tuple, one (N,)
         array per number."""
         flat = [s.as_tuple() for s in states]
-        return [column([x[i] for x in flat]) for i in range(10 + self.n_u)]
+        return [column([x[i] for x in flat])
+                for i in range(10 + self.n_u + (4 if self.observer else 0))]
 
     def prepare(self, meas):
         """What depends on the measurement only (cos ψ, sin ψ, the regressor table),
@@ -176,8 +186,15 @@ class BatchAdaptiveLaw:
         # ρ = J (z̄1 + K1 M z̄2)
         qa, qb = z1ba + K1a * Mzb0, z1bb + K1b * Mzb1
         rho0, rho1 = c * qa - s * qb, s * qa + c * qb
-        # (24a) dv̂_c/dt = Σ ρ, projected onto the box |v̂_c,i| ≤ vc_hat_max
-        dvcn, dvce = self.Sigma1[0] * rho0, self.Sigma1[1] * rho1
+        # (24a) dv̂_c/dt = Σ ρ, projected onto the box |v̂_c,i| ≤ vc_hat_max; with the
+        # current observer dv̂_c/dt = b̂ + L2 e, e = η − η̂
+        if self.observer:
+            L1, L2, L3 = self.L
+            k_o = 10 + n_u
+            eo_n, eo_e = xn - x[k_o], ye - x[k_o + 1]
+            dvcn, dvce = x[k_o + 2] + L2 * eo_n, x[k_o + 3] + L2 * eo_e
+        else:
+            dvcn, dvce = self.Sigma1[0] * rho0, self.Sigma1[1] * rho1
         b = self.vc_max
         dvcn = np.where(((vcn >= b) & (dvcn > 0.0)) | ((vcn <= -b) & (dvcn < 0.0)), 0.0, dvcn)
         dvce = np.where(((vce >= b) & (dvce > 0.0)) | ((vce <= -b) & (dvce < 0.0)), 0.0, dvce)
@@ -251,6 +268,9 @@ class BatchAdaptiveLaw:
         a0, a1, a2 = mat_vec(Mi, diag, f0, f1, f2)
         rates += (r * xi_b - K1a * xi_a + chi_a, -r * xi_a - K1b * xi_b + chi_b,
                   -K1c * xi_c + chi_c, a0, a1, a2)
+        if self.observer:  # η̂̇ = J ν_r + v̂_c + L1 e, b̂̇ = L3 e
+            rates += (c * u - s * v + vcn + L1 * eo_n, s * u + c * v + vce + L1 * eo_e,
+                      L3 * eo_n, L3 * eo_e)
         tau = (t0, t1, t2)
         if not diagnostics:
             return tau, rates, None
@@ -262,6 +282,13 @@ class BatchAdaptiveLaw:
         method, then γ̇, v̂_c and φ̂ clamped into their boxes) and (path error, heading
         error) at this sample."""
         pre = self.prepare(meas)  # depends on the measurement only: shared by both
+        if self.observer:  # AdaptivePathFollower.seat_observer
+            k_o = 10 + self.n_u
+            far = np.hypot(meas[0] - x0[k_o], meas[1] - x0[k_o + 1]) > self.obs_reset
+            if np.any(far):
+                x0 = list(x0)
+                x0[k_o] = np.where(far, meas[0], x0[k_o])
+                x0[k_o + 1] = np.where(far, meas[1], x0[k_o + 1])
         tau, f0, diag = self.evaluate(x0, meas, True, pre)
         x1 = [a + dt * b for a, b in zip(x0, f0, strict=True)]
         _, f1, _ = self.evaluate(x1, meas, False, pre)

@@ -131,6 +131,19 @@ def test_batch_equals_the_scalar_loop_in_a_current_that_changes(current):
         assert math.dist(sc.plant.current_at(8.0), sc.current_ned) > 0.05
 
 
+@pytest.mark.parametrize("reset_m", [5.0, 0.002])
+def test_batch_equals_the_scalar_loop_with_the_current_observer(reset_m):
+    """The law with the kinematic current observer (v̂_c and its rate, docs/varying-
+    currents.md) in a drifting current, vectorised as the scalar law; with a 2 mm reset
+    radius η̂ is re-seated at many samples, in both alike."""
+    rng = np.random.default_rng(31)
+    extra = ("current.type=drift", "current.speed_rate_m_s_per_min=3.0",
+             "controller.current_observer_rad_s=0.15",
+             f"controller.current_observer_reset_m={reset_m}")
+    scenarios, res = _compare(PAPER_TEXT, [_draw(rng, i, extra) for i in (0, 1, 2)], 8.0)
+    assert all(sc.controller.has_observer for sc in scenarios)
+
+
 def test_a_gauss_markov_drift_goes_to_the_scalar_runner(paper):
     sc = loads(PAPER_TEXT, overrides=["current.type=drift",
                                       "current.gauss_markov_speed_std_m_s=0.1"]).scenario
