@@ -142,10 +142,11 @@ def resolve(scenario: Scenario, controller=None, controller_override=None) -> Co
     return as_controller(controller, scenario)
 
 
-def _V4(scenario, ctrl, xc, meas, truth_known):
+def _V4(scenario, ctrl, xc, meas, truth_known, t=0.0):
+    """V4 (22) with the truth at time t (a time-varying current's v_c(t))."""
     if not truth_known:
         return None
-    return ctrl.lyapunov(xc, meas, scenario.current_ned, scenario.phi_u_true)
+    return ctrl.lyapunov(xc, meas, scenario.plant.current_at(t), scenario.phi_u_true)
 
 
 def samples_per_row(scenario: Scenario, sample_period_s: float) -> int:
@@ -205,7 +206,7 @@ def _run_sampled(scenario, ctrl, T, Ts, truth_known, tau_hook, sensor_hook) -> R
             if sensor_hook is not None:  # rows report errors of the truth, not of the sensors
                 diag = ctrl.evaluate(state, meas).diagnostics
             rows.append(make_row(scenario, t, xp, named(ctrl, state), tau, diag, sat,
-                                 _V4(scenario, ctrl, xc, meas, truth_known)))
+                                 _V4(scenario, ctrl, xc, meas, truth_known, t)))
         if k < n_steps:
             sat_count += sat
     return RunResult(Mode.SAMPLED, rows, columns(scenario.model.unknown_names), 0.0,
@@ -222,12 +223,12 @@ def closed_loop_rhs(scenario: Scenario, ctrl) -> Callable:
     tau_max = scenario.model.tau_max
     n_c = len(ctrl.state_fields)
 
-    def rhs(_t, y):
+    def rhs(t, y):
         xp = y[:6]
         xc = y[6:6 + n_c]
         ev = ctrl.derivative(xc, measurement_of(xp))
         tau, _ = saturate(ev.tau, tau_max)
-        dp = plant.derivative(xp, tau)
+        dp = plant.derivative(xp, tau, t)  # v_c(t): a time-varying current varies here too
         return [*dp, *ev.state_dot, ctrl.dissipation(ev.diagnostics)]
 
     return rhs
@@ -259,7 +260,8 @@ def _run_continuous(scenario, ctrl, T, Ts, rtol, atol, truth_known) -> RunResult
         tau, sat = saturate(ev.tau, tau_max)
         sat_count += sat
         rows.append(make_row(scenario, float(t), xp, dict(zip(names, xc, strict=True)), tau,
-                             ev.diagnostics, sat, _V4(scenario, ctrl, xc, meas, truth_known)))
+                             ev.diagnostics, sat,
+                             _V4(scenario, ctrl, xc, meas, truth_known, float(t))))
         diss.append(float(y[-1]))
     return RunResult(Mode.CONTINUOUS, rows, cols, 0.0, sat_count, len(rows), diss)
 

@@ -1,0 +1,177 @@
+"""Currents that change (issue 23, docs/varying-currents.md): the law as published one key
+away, the kinematic current observer (v̂_c and its rate) and what its proof says along the
+continuous closed loop, and its state through the registry and the checkpoint."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from controller.adaptive import ControllerState, Measurement
+from controller.registry import build
+from sim.config import ConfigError, loads
+from sim.runner import Mode, closed_loop_rhs, measurement_of, run
+
+PAPER_TEXT = (ROOT / "configs" / "paper.toml").read_text()
+TERMS = ("X_|u|u", "Y_|r|v", "Y_|v|v", "N_|r|r")
+#: the five overrides that switched the projections off before [controller] form existed
+FIVE = (*(f'controller.phi_hat_bounds."{n}"=[-1e300, 1e300]' for n in TERMS),
+        "controller.gamma_dot_max_m_s=1e300")
+OBSERVER = ("controller.current_observer_rad_s=0.15",)
+RAMP = ("current.type=drift", "current.speed_rate_m_s_per_min=1.2")  # 0.02 m/s², fixed direction
+
+
+def test_the_published_form_is_the_five_overrides_bit_for_bit():
+    """form = "published" runs the paper's law with no projection: every row equals the
+    run with the five overrides; the default (projected) run differs, as the sign bound
+    on X_|u|u acts from about 53 s."""
+    T = 60.0
+    pub = run(loads(PAPER_TEXT, overrides=["controller.form=published"]).scenario,
+              duration_s=T).rows
+    five = run(loads(PAPER_TEXT, overrides=list(FIVE)).scenario, duration_s=T).rows
+    default = run(loads(PAPER_TEXT).scenario, duration_s=T).rows
+    assert pub == five
+    assert max(r["phi_hat_X_|u|u"] for r in pub) > 0.0  # unprojected: crosses the sign
+    assert max(r["phi_hat_X_|u|u"] for r in default) <= 0.0
+    assert max(abs(a["x"] - b["x"]) for a, b in zip(pub, default, strict=True)) > 1e-4
+
+
+def test_the_published_form_refuses_projection_bounds():
+    for bad, key in ((['controller.phi_hat_bounds."N_|r|r"=[-2000.0, 0.0]'], "phi_hat_bounds"),
+                     (["controller.gamma_dot_max_m_s=2.0"], "gamma_dot_max_m_s"),
+                     (["controller.vc_hat_max_m_s=3.0"], "vc_hat_max_m_s")):
+        with pytest.raises(ConfigError, match=rf"controller\.{key}: is a projection bound"):
+            loads(PAPER_TEXT, overrides=["controller.form=published", *bad])
+    with pytest.raises(ConfigError, match=r"controller\.form: must be one of"):
+        loads(PAPER_TEXT, overrides=["controller.form=paper"])
+    with pytest.raises(ConfigError, match=r"controller\.current_observer_rad_s: must not"):
+        loads(PAPER_TEXT, overrides=["controller.current_observer_rad_s=-0.1"])
+
+
+def _error_matrix(p):
+    """The observer's error dynamics per axis, (e, ṽ, b̃)' = A (e, ṽ, b̃) for a current of
+    constant rate: ė = ṽ − L1 e, ṽ̇ = b̃ − L2 e, b̃̇ = −L3 e; A's polynomial is (s + p)³."""
+    L1, L2, L3 = 3 * p, 3 * p * p, p ** 3
+    return np.array([[-L1, 1.0, 0.0], [-L2, 0.0, 1.0], [-L3, 0.0, 0.0]])
+
+
+def test_the_current_observer_s_error_is_the_linear_one_whatever_the_controller_does():
+    """Along the continuous closed loop in a ramp current, v̂_c(t) − v_c(t) is exactly
+    the solution of the observer's linear error system from (e, ṽ, b̃)(0) = (0,
+    v_c(0) − v̂_c(0), v̇_c): the controller does not enter it (the separation the proof
+    rests on), and it vanishes for a current of constant rate."""
+    from scipy.linalg import expm
+
+    sc = loads(PAPER_TEXT, overrides=[*RAMP, *OBSERVER]).scenario
+    res = run(sc, mode=Mode.CONTINUOUS, duration_s=60.0, sample_period_s=10.0, rtol=1e-9,
+              atol=1e-9)
+    A = _error_matrix(0.15)
+    b = 0.02 / math.sqrt(2.0) * np.array([1.0, -1.0])  # v̇_c along v_c(0) = (1, −1)
+    v0 = np.array(sc.current_ned) - np.array(sc.initial_controller_state.vc_hat)
+    worst = 0.0
+    for r in res.rows:
+        err = [(expm(A * r["t"]) @ np.array([0.0, v0[i], b[i]]))[1] for i in range(2)]
+        vc = sc.plant.current_at(r["t"])
+        got = (vc[0] - r["vc_hat_n"], vc[1] - r["vc_hat_e"])
+        worst = max(worst, abs(got[0] - err[0]), abs(got[1] - err[1]))
+    assert worst < 1e-6
+    last = res.rows[-1]
+    vc = sc.plant.current_at(last["t"])
+    assert math.hypot(vc[0] - last["vc_hat_n"], vc[1] - last["vc_hat_e"]) < 0.01 * math.hypot(*v0)
+
+
+def test_the_lyapunov_balance_of_the_observer_law_holds_along_the_continuous_loop():
+    """With the observer, V = V3 + ½ φ̃ᵀ Γ⁻¹ φ̃ obeys V̇ = −W + ρᵀ ṽ_c exactly (W the
+    dissipation of (25), ρ = J (z1 + K1 M z2)), in a ramp current, no projection and no
+    saturation: V(t) − V(0) = −∫W + ∫ρᵀṽ, integrated along with the loop; and once ṽ_c
+    has decayed V decreases."""
+    from scipy.integrate import solve_ivp
+
+    sc = loads(PAPER_TEXT, overrides=[*RAMP, *OBSERVER, "controller.form=published",
+                                      "vessel.tau_max_surge_N=1e6", "vessel.tau_max_sway_N=1e6",
+                                      "vessel.tau_max_yaw_N_m=1e6"]).scenario
+    ctrl = build("adaptive", sc)
+    law = ctrl.law
+    rhs = closed_loop_rhs(sc, ctrl)
+    n_c = len(ctrl.state_fields)
+    M = law.model.mass_matrix
+    K1 = law.gains.K1
+
+    def cross(t, y):
+        xp, xc = y[:6], y[6:6 + n_c]
+        d = law.evaluate(xc, measurement_of(xp)).diagnostics
+        psi = xp[2]
+        c, s = math.cos(psi), math.sin(psi)
+        z1, z2 = d.z1, d.z2
+        Mz2 = [sum(M[i][j] * z2[j] for j in range(3)) for i in range(3)]
+        qa, qb = z1[0] + K1[0] * Mz2[0], z1[1] + K1[1] * Mz2[1]
+        vc = sc.plant.current_at(t)
+        return (c * qa - s * qb) * (vc[0] - xc[2]) + (s * qa + c * qb) * (vc[1] - xc[3])
+
+    def full(t, y):
+        return [*rhs(t, y[:-1]), cross(t, y)]
+
+    y0 = [*sc.initial_plant_state, *ctrl.flatten(ctrl.initial_state()), 0.0, 0.0]
+    ts = np.linspace(0.0, 60.0, 13)
+    sol = solve_ivp(full, (0.0, 60.0), y0, method="DOP853", t_eval=ts, rtol=1e-10,
+                    atol=1e-10)
+    assert sol.success
+
+    def V(i):
+        y = sol.y[:, i]
+        return law.lyapunov_V4(y[6:6 + n_c], measurement_of(y[:6]),
+                               sc.plant.current_at(sol.t[i]), sc.phi_u_true)
+
+    V0 = V(0)
+    for i in range(len(ts)):
+        diss, xterm = sol.y[-2, i], sol.y[-1, i]
+        assert V(i) - V0 == pytest.approx(-diss + xterm, abs=1e-6 * V0)
+    assert abs(sol.y[-1, -1] - sol.y[-1, -4]) < 1e-3 * sol.y[-2, -1]  # ṽ gone: no input
+    assert V(len(ts) - 1) < V(len(ts) - 4)
+
+
+def test_the_observer_state_goes_through_the_registry_fields_and_a_checkpoint(tmp_path):
+    from bridge.daemon import checkpoint
+
+    plain = build("adaptive", loads(PAPER_TEXT).scenario)
+    sc = loads(PAPER_TEXT, overrides=list(OBSERVER)).scenario
+    ctrl = build("adaptive", sc)
+    names = [f.name for f in ctrl.state_fields]
+    assert names == [f.name for f in plain.state_fields] + [
+        "eta_hat_n", "eta_hat_e", "vc_rate_hat_n", "vc_rate_hat_e"]
+    x0 = ctrl.initial_state()
+    assert x0.obs == (30.0, 0.0, 0.0, 0.0)  # η̂ at the vessel's initial position
+    _, x1, _ = ctrl.step(x0, measurement_of(sc.initial_plant_state), 0.05)
+    x1 = x1._replace(obs=(x1.obs[0], x1.obs[1], 1e-4, -2e-4))
+    assert ctrl.unflatten(ctrl.flatten(x1)) == x1
+    path = str(tmp_path / "ck.json")
+    checkpoint.save(path, x1, sc.model.unknown_names, 1, controller=ctrl)
+    back, _ = checkpoint.load(path, sc.model.unknown_names, ctrl)
+    assert back.obs == x1.obs and back.vc_hat == x1.vc_hat
+    # a checkpoint of the law without the observer is refused by one with it, in one line
+    checkpoint.save(path, plain.initial_state(), sc.model.unknown_names, 1, controller=plain)
+    with pytest.raises(checkpoint.CheckpointError, match="no current-observer state"):
+        checkpoint.load(path, sc.model.unknown_names, ctrl)
+
+
+def test_the_observer_is_re_seated_far_from_the_vessel_and_by_a_recovery():
+    """At a first sample far from η̂ (a vessel not where the initial state says) η̂ jumps
+    to the measured position and v̂_c is not kicked; a reseat puts η̂ at the vessel and
+    keeps the rate estimate."""
+    sc = loads(PAPER_TEXT, overrides=list(OBSERVER)).scenario
+    law = sc.controller
+    x0 = sc.initial_controller_state
+    meas = Measurement((130.0, -40.0, 1.0), (0.2, 0.0, 0.0))
+    _, x1, _ = law.step(x0, meas, 0.05)
+    assert math.dist(x1.obs[:2], (130.0, -40.0)) < 0.05
+    assert math.dist(x1.vc_hat, x0.vc_hat) < 1e-3
+    kept = replace(law, observer_reset_m=1e6)  # no re-seat: the innovation kicks v̂_c
+    _, x2, _ = kept.step(x0, meas, 0.05)
+    assert math.dist(x2.vc_hat, x0.vc_hat) > 0.1
+    from controller.recovery import reseat
+    st = x1._replace(obs=(0.0, 0.0, 3e-4, 1e-4))
+    back = reseat(law, st, 12.0, 5.0, x0)
+    assert back.obs == (12.0, 5.0, 3e-4, 1e-4)
+    assert isinstance(back, ControllerState)
