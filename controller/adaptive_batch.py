@@ -10,11 +10,11 @@ adaptation laws (24a) and (24b), the anti-windup filter and the projections — 
 arrays, and :meth:`~BatchAdaptiveLaw.step` is its sampled Heun step with the box clamps
 (:meth:`~controller.adaptive.AdaptivePathFollower.step`), the current observer of
 ``current_observer_rad_s`` > 0 (its states η̂, b̂ ending the flat state, re-seated as
-:meth:`~controller.adaptive.AdaptivePathFollower.seat_observer` does) included. Each operation is the scalar
-code's operation, in the same order, on float64, so element i equals the scalar law's
-result to round-off (``tests/test_batch.py`` compares whole closed loops, with
-saturation and active projection). The regressors are :func:`controller.model.regressor_table`,
-the same function on arrays.
+:meth:`~controller.adaptive.AdaptivePathFollower.seat_observer` does) included.
+Each operation is the scalar code's operation, in the same order, on float64, so
+element i equals the scalar law's result to round-off (``tests/test_batch.py``
+compares whole closed loops, with saturation and active projection). The regressors are
+:func:`controller.model.regressor_table`, the same function on arrays.
 
 The laws of one batch share a *structure*: path and speed types, Coriolis model, which
 damping terms exist and which are estimated, whether M is diagonal and whether v̂_c comes

@@ -80,8 +80,8 @@ def atomic_write(path: str | os.PathLike, content: str | bytes | Callable[[IO], 
 def _fmt(v) -> str:
     if v is None:
         return ""
-    if isinstance(v, float):
-        return repr(v)
+    if isinstance(v, float):  # float(): a numpy float64 (a float) reprs as np.float64(…)
+        return repr(float(v))
     return str(v)
 
 

@@ -107,3 +107,15 @@ def test_read_csv_reads_empty_cells_and_cut_rows_as_asked(tmp_path):
     f.write_text("t_ms,a\n0,x\n")
     with pytest.raises(ValueError):
         read_csv(f)
+
+
+def test_numpy_floats_are_written_as_numbers(tmp_path):
+    """A numpy float64 is a float whose repr is np.float64(…) under numpy 2 (the LOS
+    baseline's wrench made the plant state numpy): the CSV holds the number."""
+    import numpy as np
+
+    from sim.output import read_csv, write_csv
+    path = tmp_path / "r.csv"
+    write_csv(path, ("a", "b"), [{"a": np.float64(0.1), "b": 0.25}])
+    assert "np." not in path.read_text()
+    assert read_csv(path)[1][0]["a"] == 0.1

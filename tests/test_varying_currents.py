@@ -175,3 +175,15 @@ def test_the_observer_is_re_seated_far_from_the_vessel_and_by_a_recovery():
     back = reseat(law, st, 12.0, 5.0, x0)
     assert back.obs == (12.0, 5.0, 3e-4, 1e-4)
     assert isinstance(back, ControllerState)
+
+
+def test_the_shipped_varying_current_configs_run_the_observer_and_paper_does_not():
+    from sim.config import load
+
+    assert not load(ROOT / "configs" / "paper.toml").scenario.controller.has_observer
+    for name in ("paper-drift", "paper-tidal", "paper-step"):
+        sc = load(ROOT / "configs" / f"{name}.toml").scenario
+        assert sc.controller.has_observer, name
+    step = load(ROOT / "configs" / "paper-step.toml").scenario.current_model
+    before, after = step.at(299.9), step.at(300.0)
+    assert math.dist(before, after) == pytest.approx(0.5)
