@@ -64,10 +64,12 @@ def test_the_current_observer_s_error_is_the_linear_one_whatever_the_controller_
     rests on), and it vanishes for a current of constant rate."""
     from scipy.linalg import expm
 
-    sc = loads(PAPER_TEXT, overrides=[*RAMP, *OBSERVER]).scenario
-    res = run(sc, mode=Mode.CONTINUOUS, duration_s=60.0, sample_period_s=10.0, rtol=1e-9,
+    # published: no projection switching on and off (the integrator's steps stay long)
+    sc = loads(PAPER_TEXT, overrides=[*RAMP, "controller.current_observer_rad_s=0.2",
+                                      "controller.form=published"]).scenario
+    res = run(sc, mode=Mode.CONTINUOUS, duration_s=45.0, sample_period_s=15.0, rtol=1e-9,
               atol=1e-9)
-    A = _error_matrix(0.15)
+    A = _error_matrix(0.2)
     b = 0.02 / math.sqrt(2.0) * np.array([1.0, -1.0])  # v̇_c along v_c(0) = (1, −1)
     v0 = np.array(sc.current_ned) - np.array(sc.initial_controller_state.vc_hat)
     worst = 0.0
