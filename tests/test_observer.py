@@ -295,6 +295,11 @@ def test_current_models_start_at_the_configured_current_and_vary_as_stated():
     same = DriftingCurrent(1.0, 0.0, gm_speed_std_m_s=0.1, gm_direction_std_rad=0.1, seed=3)
     assert gm.at(1234.5) == same.at(1234.5) != gm.at(1300.0)
     assert gm.at(10.0) == pytest.approx(gm.at(10.0 + 1e-6), abs=1e-6)  # continuous in t
+    from sim.current import StepCurrent
+    step = StepCurrent(1.0, -1.0, step_time_s=300.0, step_north_m_s=0.5)
+    assert step.at(0.0) == step.at(299.999) == (1.0, -1.0) and step.at(300.0) == (1.5, -1.0)
+    with pytest.raises(ValueError, match="step_time_s"):
+        StepCurrent(1.0, 0.0, step_time_s=math.nan)
 
 
 @pytest.mark.slow
