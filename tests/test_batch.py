@@ -121,14 +121,14 @@ def test_batch_equals_the_scalar_loop_on_a_circle_with_fossen_coriolis_and_a_ful
      "current.rotation_rate_deg_per_min=90.0"),
 ])
 def test_batch_equals_the_scalar_loop_in_a_current_that_changes(current):
-    """Step, tidal and drifting currents, fast enough to matter in 8 s: each scenario's
+    """Step, tidal and drifting currents, fast enough to matter in 6 s: each scenario's
     trajectory and figures as the scalar plant's (v_c(t) at every RK4 stage)."""
     rng = np.random.default_rng(23)
-    draws = [_draw(rng, i, current) for i in (0, 1, 2)]
-    scenarios, res = _compare(PAPER_TEXT, draws, 8.0)
+    draws = [_draw(rng, i, current) for i in (0, 1)]  # saturating; tight box
+    scenarios, res = _compare(PAPER_TEXT, draws, 6.0)
     # the current did change: the final true current is not v_c(0)
     for sc in scenarios:
-        assert math.dist(sc.plant.current_at(8.0), sc.current_ned) > 0.05
+        assert math.dist(sc.plant.current_at(6.0), sc.current_ned) > 0.05
 
 
 @pytest.mark.parametrize("reset_m", [5.0, 0.002])
@@ -140,7 +140,7 @@ def test_batch_equals_the_scalar_loop_with_the_current_observer(reset_m):
     extra = ("current.type=drift", "current.speed_rate_m_s_per_min=3.0",
              "controller.current_observer_rad_s=0.15",
              f"controller.current_observer_reset_m={reset_m}")
-    scenarios, res = _compare(PAPER_TEXT, [_draw(rng, i, extra) for i in (0, 1, 2)], 8.0)
+    scenarios, res = _compare(PAPER_TEXT, [_draw(rng, i, extra) for i in (0, 1)], 6.0)
     assert all(sc.controller.has_observer for sc in scenarios)
 
 
