@@ -318,3 +318,38 @@ def test_report_of_a_file_that_is_not_a_run_csv_is_one_line(tmp_path, capsys, mo
         assert p.returncode == 2
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and "not a run CSV" in lines[0] and "Traceback" not in p.stderr
+
+
+def test_a_summary_or_config_of_another_run_is_named_as_such(short_run, short_summary,
+                                                              paper_config):
+    from bridge.analysis.report import config_mismatch, format_value, summary_mismatch
+    from sim.config import load
+    rows, cols = short_run.rows, list(short_run.columns)
+    assert summary_mismatch(short_summary, rows) is None
+    other = dict(short_summary, final_pos_err_m=short_summary["final_pos_err_m"] + 1.0)
+    why = summary_mismatch(other, rows)
+    assert why is not None and "final_pos_err_m" in why
+    # both sides are named: the summary's value and the run's
+    assert format_value(other["final_pos_err_m"]) in why
+    assert format_value(short_summary["final_pos_err_m"]) in why
+    assert config_mismatch(paper_config, rows, cols) is None
+    circle = load("configs/circle.toml")
+    why = config_mismatch(circle, rows, cols)
+    assert why is not None and "desired point" in why and "config's path" in why
+
+
+def test_report_refuses_a_summary_or_config_of_another_run(tmp_path, capsys, monkeypatch):
+    from cli_helpers import ROOT, main_in_process
+    for name in ("paper", "circle"):
+        p = main_in_process(["sim", f"configs/{name}.toml", "--duration", "3", "--out",
+                             tmp_path / f"{name}.csv", "--summary", tmp_path / f"{name}.json"],
+                            capsys, monkeypatch, cwd=ROOT)
+        assert p.returncode == 0
+    p = main_in_process(["report", tmp_path / "circle.csv", "--out", tmp_path / "rep",
+                         "--summary", tmp_path / "paper.json"], capsys, monkeypatch, cwd=ROOT)
+    assert p.returncode == 2 and "paper.json is not the summary of" in p.stderr
+    p = main_in_process(["report", tmp_path / "circle.csv", "--out", tmp_path / "rep",
+                         "--config", "configs/paper.toml"], capsys, monkeypatch, cwd=ROOT)
+    assert p.returncode == 2 and "are not the same scenario" in p.stderr
+    assert "configs/paper.toml" in p.stderr and "circle.csv" in p.stderr
+    assert not (tmp_path / "rep").exists()

@@ -59,6 +59,70 @@ def path_curve(path, gamma_range: tuple[float, float],
     return [p.x for p in pts], [p.y for p in pts]
 
 
+# ---- does a summary or a config describe these rows? ---------------------------------------
+
+#: summary figures recomputed from the rows alone (no truth needed), and their tolerance
+_SUMMARY_FROM_ROWS = ("duration_s", "final_pos_err_m", "max_abs_tau", "control_effort")
+
+
+def _close(a, b, rel: float = 1e-6) -> bool:
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_close(x, y, rel) for x, y in zip(a, b, strict=True))
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return abs(a - b) <= rel * max(1.0, abs(a), abs(b))
+    return False
+
+
+def summary_mismatch(summary: dict, rows: Sequence[dict]) -> str | None:
+    """Why ``summary`` is not the summary of ``rows`` (None if it is): the figures that
+    need no truth (duration, final error, peak forces, effort) are recomputed from the
+    rows and compared, naming both values of the first that differs."""
+    from sim.metrics import control_effort
+
+    if not rows:
+        return None
+    try:
+        mine = {"duration_s": rows[-1]["t"] - rows[0]["t"],
+                "final_pos_err_m": rows[-1]["pos_err"],
+                "max_abs_tau": [max(abs(r[k]) for r in rows) for k in ("tau_u", "tau_v",
+                                                                        "tau_r")],
+                "control_effort": control_effort(rows)}
+    except (KeyError, TypeError):
+        mine = {"duration_s": rows[-1]["t"] - rows[0]["t"]}
+    for key in _SUMMARY_FROM_ROWS:
+        if key not in mine or key not in summary:
+            continue
+        if not _close(summary[key], mine[key]):
+            return (f"its {key} is {format_value(summary[key])}, the run's "
+                    f"{format_value(mine[key])}")
+    return None
+
+
+def config_mismatch(config, rows: Sequence[dict], columns: Sequence[str]) -> str | None:
+    """Why ``config`` is not the scenario of ``rows`` (None if it may be): the estimated
+    terms (``phi_hat_*`` columns against the config's uncertain terms) and the desired
+    point (``x_d``, ``y_d`` against the config's path at the row's γ), naming both sides.
+    A path from a mission (``gcs.path_from = "mission"``) is not compared."""
+    names = _phi_names(columns)
+    unknown = list(config.scenario.model.unknown_names)
+    if names and names != unknown:
+        return (f"the run estimates {', '.join(names)}, the config "
+                f"{', '.join(unknown) or 'nothing'}")
+    if config.sections.get("gcs", {}).get("path_from") == "mission":
+        return None
+    path = config.scenario.controller.path
+    step = max(1, len(rows) // 20)
+    for r in rows[::step]:
+        g, xd, yd = r.get("gamma"), r.get("x_d"), r.get("y_d")
+        if g is None or xd is None or yd is None:
+            continue
+        p = path.evaluate(g)
+        if math.hypot(p.x - xd, p.y - yd) > 1e-3 * max(1.0, math.hypot(xd, yd)):
+            return (f"at t = {r['t']:g} s (gamma = {g:.6g} m) the run's desired point is "
+                    f"({xd:.6g}, {yd:.6g}) m, the config's path has ({p.x:.6g}, {p.y:.6g}) m")
+    return None
+
+
 def _phi_names(columns: Sequence[str]) -> list[str]:
     return [c[len(PHI_PREFIX):] for c in columns if c.startswith(PHI_PREFIX)]
 

@@ -63,12 +63,29 @@ def _read_summary(path: str) -> dict:
     return summary
 
 
-def _report_config(args, summary: dict | None, summary_path: str | None):
-    """--config, else the config the summary records (said on stderr), else None (said)."""
+def _report_config(args, summary: dict | None, summary_path: str | None, rows=None,
+                   cols=None):
+    """--config, else the config the summary records (said on stderr), else None (said).
+
+    With the rows of a run CSV, a config that does not describe them (other estimated
+    terms, another path) is refused naming both sides: an error for --config, not used
+    for a recorded one."""
     from pathlib import Path
 
+    from bridge.analysis.report import config_mismatch
+
+    def checked(cfg, where: str, given: bool):
+        why = config_mismatch(cfg, rows, cols) if rows else None
+        if why is None:
+            return cfg
+        if given:
+            raise UsageError(f"{args.input} and {where} are not the same scenario: {why}")
+        print(f"vesselguide report: {where} is not this run's scenario ({why}): not used; "
+              "give --config", file=sys.stderr)
+        return None
+
     if args.config:
-        return load_config(args.config)
+        return checked(load_config(args.config), f"--config {args.config}", True)
     named = summary.get("config") if summary else None
     if isinstance(named, str) and named:
         sets = [x for x in summary.get("overrides") or [] if isinstance(x, str)]
@@ -77,9 +94,13 @@ def _report_config(args, summary: dict | None, summary_path: str | None):
             candidates.append(Path(summary_path).resolve().parent / named)
         for cand in candidates:
             if cand.is_file():
-                print(f"vesselguide report: config {cand} (recorded in {summary_path})"
-                      + (f" with --set {' '.join(sets)}" if sets else ""), file=sys.stderr)
-                return load_config(str(cand), sets)
+                cfg = checked(load_config(str(cand), sets),
+                              f"the config {cand} (recorded in {summary_path})", False)
+                if cfg is not None:
+                    print(f"vesselguide report: config {cand} (recorded in {summary_path})"
+                          + (f" with --set {' '.join(sets)}" if sets else ""),
+                          file=sys.stderr)
+                return cfg
         print(f"vesselguide report: {summary_path} names the config {named}, which is not "
               "there: the figures lack the whole path, the true current and the relative "
               "parameter errors (give --config)", file=sys.stderr)
@@ -89,20 +110,26 @@ def _report_config(args, summary: dict | None, summary_path: str | None):
     return None
 
 
+def _summary_beside(csv_path: str) -> list[str]:
+    """Where sim, sitl and replay put a run's summary: STEM.json, STEM_summary.json (replay:
+    replay.csv, replay_summary.json), summary.json (sim and sitl's default)."""
+    from pathlib import Path
+
+    p = Path(csv_path)
+    names = (f"{p.stem}.json", f"{p.stem}_summary.json", "summary.json")
+    return [str(p.with_name(n)) for n in dict.fromkeys(names) if p.with_name(n).is_file()]
+
+
 def _cmd_report(args) -> int:
     from pathlib import Path
 
-    from bridge.analysis.report import PlotExtraMissing, write_report
+    from bridge.analysis.report import PlotExtraMissing, summary_mismatch, write_report
     from sim.output import read_csv
 
     summary_path = args.summary
-    guessed = False
-    if summary_path is None:  # sim and sitl write summary.json beside run.csv
-        beside = Path(args.input).with_name("summary.json")
-        if beside.is_file() and not args.input.endswith(".tlog"):
-            summary_path, guessed = str(beside), True
     summary = _read_summary(summary_path) if summary_path else None
-    if args.input.endswith(".tlog"):
+    is_tlog = args.input.endswith(".tlog")
+    if is_tlog:
         if args.config is None and not (summary and summary.get("config")):
             raise UsageError("a tlog input needs --config (or a --summary naming one) to be "
                              "replayed")
@@ -133,11 +160,21 @@ def _cmd_report(args) -> int:
         if missing:
             raise UsageError(f"{args.input}: not a run CSV of sim, sitl or replay (no "
                              f"{', '.join(missing)} column)")
-        if guessed and rows and not _same_run(summary, rows):
-            print(f"vesselguide report: {summary_path} is not this run's summary (another "
-                  "duration): not used", file=sys.stderr)
-            summary = summary_path = None
-        cfg = _report_config(args, summary, summary_path)
+        if summary is not None and rows:
+            why = summary_mismatch(summary, rows)
+            if why is not None:
+                raise UsageError(f"--summary {summary_path} is not the summary of "
+                                 f"{args.input}: {why}")
+        elif rows:  # sim, sitl and replay write a summary beside the CSV: the one that fits
+            for cand in _summary_beside(args.input):
+                found = _read_summary(cand)
+                why = summary_mismatch(found, rows)
+                if why is None:
+                    summary, summary_path = found, cand
+                    break
+                print(f"vesselguide report: {cand} is not the summary of {args.input} "
+                      f"({why}): not used", file=sys.stderr)
+        cfg = _report_config(args, summary, summary_path, rows, cols)
     if not rows:
         raise UsageError(f"{args.input}: no rows to plot")
     skipped: dict[str, str] = {}
@@ -149,14 +186,6 @@ def _cmd_report(args) -> int:
         raise UsageError(str(exc)) from None
     say_report(paths, skipped, "vesselguide report")
     return 0
-
-
-def _same_run(summary: dict, rows: list[dict]) -> bool:
-    """Whether a summary found beside a CSV describes it (same duration)."""
-    d = summary.get("duration_s")
-    t0, t1 = rows[0].get("t"), rows[-1].get("t")
-    return (isinstance(d, (int, float)) and t0 is not None and t1 is not None
-            and abs(d - (t1 - t0)) < 1e-6)
 
 
 def say_report(paths, skipped, who: str) -> None:
