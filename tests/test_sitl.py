@@ -236,3 +236,29 @@ def test_the_children_command_lines_are_built_from_named_parts(paper_config, tmp
                  time_mode="realtime", speedup=4.0)
     assert rt.plant_command(tmp_path / "t.csv")[8:11] == ["realtime", "--speedup", "4.0"]
     assert rt.default_timeout_s() == 60.0 + 30.0 / 4.0
+
+
+def test_a_wrong_gcs_system_id_is_refused_before_the_run_naming_both_ids(tmp_path):
+    from bridge.sitl.bundled import id_mismatch
+    from sim.config import load
+    assert id_mismatch(load(PAPER)) is None
+    why = id_mismatch(load(PAPER, overrides=["bridge.system_id=1"]))
+    assert "bridge.system_id = 1" in why and "plant.gcs_system_id = 255" in why
+    why = id_mismatch(load(PAPER, overrides=["plant.system_id=7"]))
+    assert "bridge.vehicle_system_id = 1" in why and "plant.system_id = 7" in why
+    p = run_cli("sitl", PAPER, "--set", "bridge.system_id=1", "--duration", "1",
+                "--out", tmp_path / "r.csv", cwd=tmp_path)
+    assert p.returncode == 2 and "bridge.system_id = 1" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and not (tmp_path / "r.csv").exists()
+
+
+@pytest.mark.slow
+def test_the_plants_reason_for_a_stall_is_relayed_once(tmp_path):
+    # past the command line's check (run_sitl is the API): the plant ignores every setpoint
+    from sim.config import load
+    sets = ("bridge.system_id=1", "plant.answer_timeout_s=0.02")
+    lines = []
+    run_sitl(config=load(PAPER, overrides=sets), config_path=PAPER, duration_s=1.0,
+             overrides=sets, log=lines.append, work_dir=str(tmp_path))
+    said = [x for x in lines if "ignoring" in x]
+    assert len(said) == 1 and "from system 1" in said[0] and "255" in said[0]

@@ -294,12 +294,19 @@ def _cmd_plant_json(args) -> int:
 
 
 def _cmd_sitl(args) -> int:
-    from bridge.sitl.bundled import SitlError, run_sitl
+    from bridge.sitl.bundled import SitlError, id_mismatch, run_sitl
     from sim.metrics import summarize
 
     _check_speedup(args)
     cfg = load_config(args.config, args.set, args.controller)
     settings = settings_from_args(cfg, args)  # the encoder and sources actually used
+    if not args.autopilot:
+        try:
+            why = id_mismatch(cfg)
+        except config_mod.ConfigError as exc:
+            raise UsageError(str(exc)) from None
+        if why:
+            raise UsageError(f"{args.config}: {why}")
     _signing_key(args)  # fail early, with exit status 2, on a bad key file
     stop = _stop_on_signals()
     try:

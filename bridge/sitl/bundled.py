@@ -15,6 +15,10 @@ The children run in their own process group, so a Ctrl-C reaches only ``sitl``; 
 ``stop`` is set (the command line sets it on SIGINT or SIGTERM) the plant is stopped
 first (it closes its truth CSV), then the bridge, and the rows simulated so far are
 returned with ``interrupted`` set. The temporary folder is removed in every case.
+
+A run that cannot work is said before it starts (:func:`id_mismatch`: the bridge's ids
+against the plant's, both sides named), and the plant's own reason for a stall (setpoints
+ignored from another system, a bad signature) is relayed from its stderr as it comes.
 """
 
 from __future__ import annotations
@@ -54,6 +58,29 @@ class SitlResult:
     bridge_stderr: str
     steps: int
     interrupted: bool = False  # stopped by ``stop`` before the duration was simulated
+
+
+def id_mismatch(config: Config) -> str | None:
+    """Why the bundled plant would ignore this config's bridge (None if it would not): the
+    bridge's ``system_id`` against the plant's ``gcs_system_id`` (the plant, as ArduPilot,
+    takes setpoints only from its ground station), and the vehicle ids the bridge expects
+    against the plant's own. Raises ConfigError for a bad section."""
+    from bridge.core.settings import bridge_settings
+    from sim.plant_config import plant_settings
+
+    b, p = bridge_settings(config), plant_settings(config)
+    if b.system_id != p.gcs_system_id:
+        return (f"bridge.system_id = {b.system_id} but the plant takes setpoints only from "
+                f"plant.gcs_system_id = {p.gcs_system_id} (as ArduPilot's MAV_GCS_SYSID): "
+                "every setpoint would be ignored; set both alike")
+    if b.vehicle_system_id != p.system_id:
+        return (f"bridge.vehicle_system_id = {b.vehicle_system_id} but the plant is "
+                f"plant.system_id = {p.system_id}: the bridge would hear no vehicle")
+    return None
+
+
+#: the plant's stderr lines that explain a stall, relayed by ``sitl`` as they come
+_PLANT_REASONS = re.compile(r"ignoring |bad signature")
 
 
 class _Interrupted(Exception):
@@ -200,6 +227,7 @@ class _Children:
         self.bridge_err_path = work / "bridge.stderr"
         self.plant_err = open(work / "plant.stderr", "w+")  # noqa: SIM115
         self.bridge_err = open(self.bridge_err_path, "w+")  # noqa: SIM115
+        self.plant_tail = Tail(work / "plant.stderr")
 
     def start(self, cmd: list[str], stderr, **kw) -> subprocess.Popen:
         # own process group: a terminal's Ctrl-C reaches sitl only, which stops them in order
@@ -214,6 +242,7 @@ class _Children:
             self.plant.stdout.close()
         if self.tail is not None:
             self.tail.close()
+        self.plant_tail.close()
         errs = read_back(self.plant_err), read_back(self.bridge_err)
         self.plant_err.close()
         self.bridge_err.close()
@@ -241,7 +270,7 @@ def _run(run: SitlRun, *, work: Path, tlog_path: str | None, timeout_s: float, l
         kids.tail = Tail(kids.bridge_err_path)
         pace = f"realtime {run.speedup:g}x" if run.realtime else run.time_mode
         log(f"sitl: plant on {addr} ({pace}), bridge started; simulating {run.duration_s:g} s")
-        interrupted = _watch(run, kids, timeout_s, progress, stop)
+        interrupted = _watch(run, kids, timeout_s, progress, stop, log)
         stop_child(kids.bridge, wait_s=15.0, timeout_error=SitlError(
             "the bridge did not stop within 15 s of SIGTERM"))
     finally:
@@ -267,12 +296,18 @@ def _run(run: SitlRun, *, work: Path, tlog_path: str | None, timeout_s: float, l
 
 
 def _watch(run: SitlRun, kids: _Children, timeout_s: float, progress,
-           stop: threading.Event) -> bool:
-    """Until the plant has simulated the duration, showing the bridge's progress; whether
-    ``stop`` ended the run (the plant then stopped with SIGINT: it closes its truth CSV)."""
+           stop: threading.Event, log=lambda line: None) -> bool:
+    """Until the plant has simulated the duration, showing the bridge's progress and the
+    plant's reasons for a stall (each once); whether ``stop`` ended the run (the plant
+    then stopped with SIGINT: it closes its truth CSV)."""
     plant, bridge = kids.plant, kids.bridge
     deadline = time.monotonic() + timeout_s
+    said: set[str] = set()
     while plant.poll() is None:
+        for line in kids.plant_tail.lines():
+            if _PLANT_REASONS.search(line) and line not in said:
+                said.add(line)
+                log(f"sitl: {line.strip()}")
         for line in kids.tail.lines():
             shown = progress_line(line, run.duration_s)
             if shown:
