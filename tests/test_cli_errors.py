@@ -165,3 +165,18 @@ def test_every_subcommand_has_a_handler_in_the_help_s_order():
     for name, parser in sub.choices.items():
         func = parser.get_default("func")
         assert callable(func) and func.__module__.startswith("bridge.cli."), name
+
+
+def test_mavsdk_urls_are_answered_with_their_equivalent_and_tcpin_only_listens():
+    from sim.wire import urls
+    with pytest.raises(urls.UrlError) as exc:
+        urls.parse("udp://127.0.0.1:14550")
+    msg = str(exc.value)
+    assert "MAVSDK" in msg and "udpin:127.0.0.1:14550" in msg and "udpout:127.0.0.1:14550" in msg
+    with pytest.raises(urls.UrlError, match=r"write /dev/ttyUSB0,57600"):
+        urls.parse("serial:///dev/ttyUSB0:57600")
+    with pytest.raises(urls.UrlError, match="does not listen") as exc:
+        urls.parse("tcpin:127.0.0.1:5760")
+    assert "tcpin" not in str(exc.value).partition("accepted:")[2]
+    assert urls.parse("tcpin:127.0.0.1:0", "--listen", tcp_listen=True).kind == "tcpin"
+    assert "tcpin:HOST:PORT" in urls.LISTEN_FORMS

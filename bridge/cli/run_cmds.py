@@ -218,7 +218,7 @@ def _check_url(text: str, option: str) -> None:
     from sim.wire.urls import UrlError, parse
 
     try:
-        parse(text, option)
+        parse(text, option, tcp_listen=option == "--listen")
     except UrlError as exc:
         raise UsageError(str(exc)) from None
 

@@ -3,7 +3,10 @@
 pymavlink's ``mavlink_connection`` takes almost any string and fails late, with a
 traceback (``udpout:127.0.0.1:99999``) or an unrelated message (``foo:bar``: "invalid
 literal for int()"). :func:`parse` accepts the forms the project documents and says,
-in one line, which forms exist when a string is none of them.
+in one line, which forms exist when a string is none of them. ``tcpin:`` (listen for a
+TCP client) is a form of the plant's ``--listen`` only: the bridge's own link does not
+open it, so ``--connect`` neither accepts nor lists it. A MAVSDK-style URL
+(``udp://HOST:PORT``, ``serial:///dev/ttyUSB0:57600``) is answered with its equivalent here.
 """
 
 from __future__ import annotations
@@ -12,10 +15,12 @@ import importlib.util
 import re
 from dataclasses import dataclass
 
-#: The accepted forms, as shown in every error message.
+#: The accepted forms of ``--connect``, as shown in every error message.
 FORMS = ("udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT (= udpin), tcp:HOST:PORT, "
-         "tcpin:HOST:PORT, or a serial device DEVICE[,BAUD] such as /dev/ttyUSB0,57600 "
+         "or a serial device DEVICE[,BAUD] such as /dev/ttyUSB0,57600 "
          "(serial needs pyserial, a dependency of vesselguide)")
+#: ``--listen`` (the plant, pymavlink's link) also takes tcpin:
+LISTEN_FORMS = FORMS.replace("tcp:HOST:PORT, ", "tcp:HOST:PORT, tcpin:HOST:PORT, ")
 
 #: Forms that listen: port 0 asks the OS for a free port.
 LISTENING = ("udpin", "udp", "tcpin")
@@ -37,13 +42,45 @@ class LinkUrl:
     baud: int | None = None   # serial only
 
 
-def parse(text: str, option: str = "--connect") -> LinkUrl:
-    """Check ``text`` against the accepted forms; raise :class:`UrlError` if it is none."""
+_SCHEME = re.compile(r"^(?P<scheme>[a-z]+)://(?P<rest>.*)$", re.IGNORECASE)
+
+
+def _url_hint(scheme: str, rest: str) -> str:
+    """What to write here for a MAVSDK-style ``scheme://rest`` URL."""
+    scheme = scheme.lower()
+    if scheme == "serial":
+        dev, _, baud = rest.rpartition(":") if rest.count(":") else (rest, "", "")
+        return f"write {dev or rest}{',' + baud if baud else ''}"
+    host, _, port = rest.rpartition(":")
+    host = host or "0.0.0.0"
+    if scheme in ("udp", "udpin"):
+        return (f"write udpin:{host}:{port} (listen, as MAVSDK's {scheme}://) or "
+                f"udpout:{host}:{port} (send to a vehicle or router listening there)")
+    if scheme == "udpout":
+        return f"write udpout:{host}:{port}"
+    if scheme in ("tcp", "tcpout"):
+        return f"write tcp:{host}:{port}"
+    return "not a form of this command"
+
+
+def parse(text: str, option: str = "--connect", *, tcp_listen: bool = False) -> LinkUrl:
+    """Check ``text`` against the accepted forms; raise :class:`UrlError` if it is none.
+
+    ``tcp_listen``: also accept ``tcpin:`` (the plant's ``--listen``; the bridge cannot
+    open it)."""
+    forms = LISTEN_FORMS if tcp_listen else FORMS
+
     def bad(why: str) -> UrlError:
-        return UrlError(f"{option} {text!r}: cannot open link: {why}; accepted: {FORMS}")
+        return UrlError(f"{option} {text!r}: cannot open link: {why}; accepted: {forms}")
 
     text = text.strip()
+    m = _SCHEME.match(text)
+    if m:
+        raise bad(f"{m['scheme']}:// is MAVSDK's URL form: {_url_hint(m['scheme'], m['rest'])}")
     kind, sep, rest = text.partition(":")
+    if sep and kind.lower() == "tcpin" and not tcp_listen:
+        raise bad("the bridge connects to a TCP server (tcp:HOST:PORT, e.g. ArduPilot SITL's "
+                  "tcp:127.0.0.1:5760) and does not listen for one")
     if sep and kind.lower() in NETWORK:
         kind = kind.lower()
         host, sep2, port_text = rest.rpartition(":")
