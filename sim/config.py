@@ -2,7 +2,17 @@
 
 Units are in the key names; angles are in degrees only here and converted on load.
 Every problem is reported as one :class:`ConfigError` line naming the file and the
-key, e.g. ``configs/x.toml: controller.K2: must be three positive numbers``.
+key, e.g. ``configs/x.toml: controller.K2: must be three positive numbers`` (or the
+``--set`` it came from).
+
+Every key a reader accepts is declared next to the reader with :func:`describe` (unit and
+one line of meaning; the default is the one the reader passes): :data:`KEYS` holds them
+for every section, here and in the other readers (``sim.plant_config``, ``sim.estimation``,
+``sim.thrusters``, ``sim.wire.calibration``, ``sim.wire.mission``, ``bridge.core.settings``,
+``bridge.gcs.frontend``, ``bridge.sitl.firmware``). A load with ``record=True`` keeps every
+key the readers read (:class:`Reading`): ``vesselguide config show`` prints them, and the
+typo hints of :meth:`_Section.finish` and :meth:`_Section.get` draw on the declarations.
+A campaign spec given where a scenario is expected is named as such.
 """
 
 from __future__ import annotations
@@ -11,7 +21,7 @@ import difflib
 import math
 import tomllib
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -42,30 +52,115 @@ class ConfigError(Exception):
 
 _MISSING = object()
 
+#: Every key a reader accepts: section -> key -> (unit, meaning[, default as text]). An
+#: array of tables is named with ``[]`` (``vessel.damping[]``); the key ``*`` stands for
+#: keys named by the data (a damping term's name); section ``""`` lists the sections.
+KEYS: dict[str, dict[str, tuple[str, ...]]] = {}
+
+
+def describe(section: str, keys: dict[str, tuple[str, ...]]) -> dict[str, tuple[str, ...]]:
+    """Declare the keys a reader of ``section`` accepts (see :data:`KEYS`); returns them.
+
+    Each value is ``(unit, meaning)`` or ``(unit, meaning, default)`` where the reader
+    passes no default it could report (a key read only when present)."""
+    KEYS.setdefault(section, {}).update(keys)
+    return keys
+
+
+def section_name(prefix: str) -> str:
+    """The :data:`KEYS` name of a section prefix: ``vessel.damping[2]`` -> ``vessel.damping[]``."""
+    import re
+    return re.sub(r"\[\d+\]", "[]", prefix)
+
+
+def description(dotted: str) -> tuple[str, ...] | None:
+    """The declaration of a dotted key (``controller.K2``), or None if it has none."""
+    sec, _, k = dotted.rpartition(".")
+    if "[" in k and "." not in dotted:  # a top-level array item, e.g. "thruster[0]"
+        return None
+    table = KEYS.get(section_name(sec), {})
+    return table.get(k) or table.get("*")
+
+
+def undescribed(readings) -> list[str]:
+    """The keys among ``readings`` that no reader declared (tests/test_config_keys.py)."""
+    return sorted({r.key for r in readings if description(r.key) is None
+                   and not (r.table and section_name(r.key) in KEYS)})
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One key a reader read: its dotted name, the value used, the default the reader
+    offered (:data:`REQUIRED` if none) and where the value came from (``file``,
+    ``--set`` or ``default``); ``table`` for a section."""
+
+    key: str
+    value: Any
+    default: Any
+    origin: str
+    table: bool = False
+
+
+REQUIRED = "required"
+
 
 class _Section:
     """A view of one TOML table that knows its dotted name, for error messages."""
 
     def __init__(self, source: str, data: dict, prefix: str,
-                 set_keys: frozenset[str] = frozenset()):
+                 set_keys: frozenset[str] = frozenset(), readings: list | None = None):
         self.source, self.data, self.prefix = source, data, prefix
         self.set_keys = set_keys  # dotted keys given with --set, to name them in errors
+        self.readings = readings  # a list to record every Reading in, or None
         self.used: set[str] = set()
 
     def key(self, k: str) -> str:
         return f"{self.prefix}.{k}" if self.prefix else k
 
+    def child(self, data: dict, prefix: str) -> _Section:
+        """A view of a nested table (an array item), sharing the --set keys and readings."""
+        return _Section(self.source, data, prefix, self.set_keys, self.readings)
+
+    def given_by_set(self, dotted: str) -> str | None:
+        """The --set key that gave ``dotted`` (itself, a table above it or a key in it)."""
+        for s in sorted(self.set_keys):
+            if s == dotted or dotted.startswith(s + ".") or s.startswith(dotted + "."):
+                return s
+        return None
+
     def fail(self, k: str | None, msg: str) -> ConfigError:
         where = self.key(k) if k else (self.prefix or "(top level)")
+        given = self.given_by_set(where) if k else None
+        if given:
+            return ConfigError(f"--set {given} (over {self.source}): {where}: {msg}")
         return ConfigError(f"{self.source}: {where}: {msg}")
+
+    def known(self) -> list[str]:
+        """The keys this section accepts: those read so far and those declared."""
+        declared = [k for k in KEYS.get(section_name(self.prefix), {}) if k != "*"]
+        return sorted(set(self.used) | set(declared))
 
     def get(self, k: str, default: Any = _MISSING) -> Any:
         self.used.add(k)
         if k not in self.data:
             if default is _MISSING:
-                raise self.fail(k, "missing key")
+                raise self.fail(k, "missing key" + self._typo_of(k))
+            self._record(k, default, default, "default")
             return default
-        return self.data[k]
+        v = self.data[k]
+        self._record(k, v, default, "--set" if self.given_by_set(self.key(k)) else "file")
+        return v
+
+    def _typo_of(self, k: str) -> str:
+        """A hint for a missing key: a key given here, read by nobody, that is close to it."""
+        spare = [x for x in self.data if x not in self.used and x not in self.known()]
+        close = difflib.get_close_matches(k, spare, n=1, cutoff=0.6)
+        return f"; {self.key(close[0])} is given: a typo of {k}?" if close else ""
+
+    def _record(self, k: str, value: Any, default: Any, origin: str) -> None:
+        if self.readings is not None:
+            self.readings.append(Reading(self.key(k), value,
+                                         REQUIRED if default is _MISSING else default, origin))
 
     def number(self, k: str, default: Any = _MISSING, *, positive: bool = False,
                non_negative: bool = False) -> float:
@@ -124,7 +219,9 @@ class _Section:
         v = self.get(k, default)
         if not isinstance(v, dict):
             raise self.fail(k, "must be a table")
-        return _Section(self.source, v, self.key(k), self.set_keys)
+        if self.readings:
+            self.readings[-1] = replace(self.readings[-1], table=True)
+        return _Section(self.source, v, self.key(k), self.set_keys, self.readings)
 
     def finish(self) -> None:
         """Reject keys nobody read: a typo must not silently fall back to a default.
@@ -136,14 +233,50 @@ class _Section:
         if not extra:
             return
         k = extra[0]
-        close = difflib.get_close_matches(k, sorted(self.used), n=1, cutoff=0.6)
-        hint = f"; did you mean {self.key(close[0])}?" if close else ""
         dotted = self.key(k)
+        close = difflib.get_close_matches(k, self.known(), n=1, cutoff=0.6)
+        hint = f"; did you mean {self.key(close[0])}?" if close else ""
+        if k in KEYS.get(section_name(self.prefix), {}):  # a key of another branch
+            hint = (" here: a key of this section read only with another type, or in place "
+                    "of a key given")
         given = [s for s in sorted(self.set_keys) if s == dotted or s.startswith(dotted + ".")]
         if given:
             raise ConfigError(f"--set {given[0]}: {dotted}: unknown key{hint}")
         raise self.fail(k, "unknown key" + hint)
 
+
+
+describe("", {
+    "vessel": ("", "the vessel model (8): mass, Coriolis, damping terms, actuator limits"),
+    "current": ("", "the ocean current v_c: constant, drifting or tidal"),
+    "path": ("", "the path to follow: a curve, or a mission file (type waypoints)"),
+    "speed": ("", "the speed assignment v_d(gamma) along the path"),
+    "controller": ("", "the law's gains (15, 21, 24), bounds, rate and the controller type"),
+    "initial": ("", "the true initial state of the vessel and the initial estimates"),
+    "simulation": ("", "plant rate, duration and output period of sim and sitl"),
+    "origin": ("", "latitude and longitude of the local NED frame's origin"),
+    "rc_override": ("", "the RC channels of the rc_override encoder"),
+    "bridge": ("", "the bridge daemon: ids, encoder, sources, timeouts, gate, limits"),
+    "plant": ("", "the bundled plant as a MAVLink vehicle: ids, rates, noise, link"),
+    "observer": ("", "the observer velocity source (an EKF on GNSS and heading)"),
+    "autopilot": ("", "ArduPilot SITL firmware: model and parameters (sitl --autopilot)"),
+    "gcs": ("", "missions and ground-station control"),
+    "thrusters": ("", "the thruster layout of plant --ardupilot-json"),
+})
+
+#: [path] type = "waypoints", read by sim.wire.mission.config_path (which does not import
+#: this module): its keys are declared here
+WAYPOINT_KEYS = describe("path", {
+    "file": ("", "waypoints: a .plan, .waypoints or .csv mission, relative to the config; "
+                 "needs [origin]"),
+    "speed_m_s": ("m/s", "waypoints: speed where the mission sets none"),
+    "min_spacing_m": ("m", "waypoints: closer ones are refused as duplicates"),
+    "min_turn_radius_m": ("m", "waypoints: tighter turns are refused"),
+    "max_range_m": ("m", "waypoints: farther ones (from the origin) are refused"),
+    "close_tol_m": ("m", "waypoints: a mission ending this close to its start is a loop"),
+    "blend_m": ("m", "waypoints: a speed change blends in over this much of gamma"),
+    "resample_m": ("m", "waypoints: knots of the re-fitted spline at most this far apart"),
+})
 
 PATH_TYPES = ("lemniscate_bernoulli", "lemniscate_gerono", "circle", "line", "waypoints")
 SPEED_TYPES = ("constant", "sinusoid")
@@ -168,13 +301,17 @@ class Config:
     sections: dict[str, dict] = field(default_factory=dict)
     set_keys: frozenset[str] = frozenset()  # the dotted keys given with --set
     notes: tuple[str, ...] = ()  # e.g. mission items skipped
+    #: with ``load(..., record=True)``: every key read so far (the other sections' readers
+    #: add theirs when they read), for ``vesselguide config show``; None otherwise
+    readings: list[Reading] | None = field(default=None, compare=False, repr=False)
 
     def section(self, name: str) -> _Section:
         """A validating view of a raw section (empty if absent); call ``finish()`` after."""
-        return _Section(self.source, self.sections.get(name, {}), name, self.set_keys)
+        return _Section(self.source, self.sections.get(name, {}), name, self.set_keys,
+                        self.readings)
 
 
-def load(path: str | FsPath, overrides: Sequence[str] = ()) -> Config:
+def load(path: str | FsPath, overrides: Sequence[str] = (), *, record: bool = False) -> Config:
     """Read and validate a scenario file. Raises ConfigError (one line) on any problem.
 
     ``overrides`` are ``KEY=VALUE`` strings (``controller.K2=[150,150,150]``) applied
@@ -187,7 +324,7 @@ def load(path: str | FsPath, overrides: Sequence[str] = ()) -> Config:
         raise ConfigError(f"{src}: cannot read: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{src}: not UTF-8 text") from None
-    return loads(text, source=src, overrides=overrides)
+    return loads(text, source=src, overrides=overrides, record=record)
 
 
 def apply_overrides(data: dict, overrides: Sequence[str], source: str) -> frozenset[str]:
@@ -216,19 +353,31 @@ def apply_overrides(data: dict, overrides: Sequence[str], source: str) -> frozen
     return frozenset(keys)
 
 
-def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) -> Config:
+#: sections of a campaign spec (bridge.analysis.campaign.spec), never of a scenario
+CAMPAIGN_SECTIONS = ("campaign", "grid", "random")
+
+
+def loads(text: str, source: str = "<config>", overrides: Sequence[str] = (), *,
+          record: bool = False) -> Config:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    spec = [k for k in CAMPAIGN_SECTIONS if k in data]
+    if spec and "vessel" not in data:
+        raise ConfigError(f"{source}: a campaign spec (it has [{spec[0]}]), not a scenario "
+                          "file (which has [vessel], [path], [controller] …, as "
+                          "configs/paper.toml): give it to vesselguide campaign")
     set_keys = apply_overrides(data, overrides, source)
-    top = _Section(source, data, "", set_keys)
+    readings: list[Reading] | None = [] if record else None
+    top = _Section(source, data, "", set_keys, readings)
     model = _vessel(top.table("vessel"))
     current_ned, current_model = _current(top.table("current"))
     psec = top.table("path")
     speed = _speed(top.table("speed"))
     path_notes: list[str] = []
     if psec.data.get("type") == "waypoints":  # a mission file (issue 13): sim/wire/mission.py
+        # (its keys: WAYPOINT_KEYS)
         from .wire.mission import config_path
         path, speed, path_notes = config_path(psec, data.get("origin"), source,
                                               getattr(speed, "v0_m_s", 0.5))
@@ -332,8 +481,27 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
             others[name] = top.table(name).data
     top.finish()
     return Config(source=source, scenario=scenario, origin=origin, rc=rc, sections=others,
-                  set_keys=set_keys, notes=tuple(path_notes))
+                  set_keys=set_keys, notes=tuple(path_notes), readings=readings)
 
+
+
+describe("vessel", {
+    "m_u_kg": ("kg", "surge entry of the (rigid-body plus added) mass matrix M"),
+    "m_v_kg": ("kg", "sway entry of M"),
+    "I_r_kg_m2": ("kg m^2", "yaw entry of M"),
+    "mass_matrix_si": ("SI", "the full 3x3 M instead of the three diagonal keys", "none"),
+    "coriolis": ("", "C(nu_r): paper or fossen (controller/model.py)"),
+    "tau_max_surge_N": ("N", "surge force limit: the controller saturates there"),
+    "tau_max_sway_N": ("N", "sway force limit"),
+    "tau_max_yaw_N_m": ("N m", "yaw moment limit"),
+    "damping": ("", "one [[vessel.damping]] table per damping term"),
+})
+describe("vessel.damping[]", {
+    "name": ("", "<row>_<regressor>: row X, Y or N; regressor u, |u|u, v, |v|v, |r|v, r, "
+                 "|r|r, v*v"),
+    "coefficient": ("SI", "the true coefficient (the plant's)"),
+    "known": ("", "false: an uncertain term the controller estimates (24b)"),
+})
 
 
 def _vessel(sec: _Section) -> VesselModel:
@@ -360,7 +528,7 @@ def _vessel(sec: _Section) -> VesselModel:
     for i, raw in enumerate(raw_terms):
         if not isinstance(raw, dict):
             raise sec.fail(f"damping[{i}]", "must be a table")
-        t = _Section(sec.source, raw, f"{sec.prefix}.damping[{i}]", sec.set_keys)
+        t = sec.child(raw, f"{sec.prefix}.damping[{i}]")
         name = t.string("name")
         try:
             parse_term_name(name)
@@ -376,6 +544,22 @@ def _vessel(sec: _Section) -> VesselModel:
 
 
 CURRENT_TYPES = ("constant", "drift", "tidal")
+
+describe("current", {
+    "type": ("", "constant, drift or tidal (sim/current.py)"),
+    "north_m_s": ("m/s", "v_c(0), north component"),
+    "east_m_s": ("m/s", "v_c(0), east component"),
+    "speed_rate_m_s_per_min": ("m/s/min", "drift: linear change of the speed"),
+    "rotation_rate_deg_per_min": ("deg/min", "drift: linear rotation of the direction"),
+    "gauss_markov_speed_std_m_s": ("m/s", "drift: Gauss-Markov perturbation of the speed"),
+    "gauss_markov_direction_std_deg": ("deg", "drift: Gauss-Markov perturbation of the "
+                                              "direction"),
+    "gauss_markov_time_constant_s": ("s", "drift: the perturbations' time constant"),
+    "gauss_markov_span_s": ("s", "drift: the span the seeded perturbation is drawn over"),
+    "seed": ("", "drift: the perturbation's seed"),
+    "rotation_period_s": ("s", "tidal: one full turn of the direction"),
+    "speed_amplitude_m_s": ("m/s", "tidal: amplitude of the speed's variation"),
+})
 
 
 def _current(sec: _Section):
@@ -412,6 +596,20 @@ def _current(sec: _Section):
     return vc0, model
 
 
+describe("path", {
+    "type": ("", "lemniscate_bernoulli, lemniscate_gerono, circle, line or waypoints"),
+    "heading_offset_deg": ("deg", "rotation of the path"),
+    "center_north_m": ("m", "centre, north (lemniscates, circle)"),
+    "center_east_m": ("m", "centre, east (lemniscates, circle)"),
+    "a_m": ("m", "lemniscates: the half-width"),
+    "radius_m": ("m", "circle: radius"),
+    "clockwise": ("", "circle: direction"),
+    "start_north_m": ("m", "line: start, north"),
+    "start_east_m": ("m", "line: start, east"),
+    "course_deg": ("deg", "line: course"),
+})
+
+
 def _path(sec: _Section):
     kind = sec.string("type", choices=PATH_TYPES)
     off = math.radians(sec.number("heading_offset_deg", 0.0))
@@ -445,6 +643,14 @@ def speed_bound(speed) -> float:
     return abs(speed.v0_m_s)
 
 
+describe("speed", {
+    "type": ("", "constant or sinusoid"),
+    "v0_m_s": ("m/s", "the speed assignment v_d (sinusoid: its mean)"),
+    "amplitude_m_s": ("m/s", "sinusoid: v_d = v0 + amplitude sin(k gamma)"),
+    "k_rad_per_m": ("rad/m", "sinusoid: k"),
+})
+
+
 def _speed(sec: _Section):
     kind = sec.string("type", choices=SPEED_TYPES)
     if kind == "constant":
@@ -454,6 +660,56 @@ def _speed(sec: _Section):
                             sec.number("k_rad_per_m"))
     sec.finish()
     return s
+
+
+describe("controller", {
+    "K1": ("", "three positive gains of the kinematic step (15)"),
+    "K2": ("", "three positive gains of the dynamic step (15)"),
+    "lambda": ("", "the path-parameter law's gain lambda (21)"),
+    "beta": ("", "the path-parameter law's gain beta (21)"),
+    "Sigma1": ("", "two non-negative current-adaptation gains (24a)"),
+    "Gamma": ("", "[controller.Gamma]: the damping-adaptation gain per uncertain term (24b)"),
+    "vc_hat_max_m_s": ("m/s", "box projection of the current estimate"),
+    "phi_hat_bounds": ("", "[controller.phi_hat_bounds]: term = [low, high] per uncertain term"),
+    "gamma_dot_max_m_s": ("m/s", "bound on gamma-dot; must exceed sup |v_d|"),
+    "gamma0_m": ("m", "initial gamma, or \"nearest\" (the path point nearest the start)"),
+    "rate_hz": ("Hz", "control rate"),
+    "type": ("", "the controller that runs (controller/registry.py; --controller)"),
+})
+describe("controller.Gamma", {"*": ("", "damping-adaptation gain of this uncertain term")})
+describe("controller.phi_hat_bounds", {"*": ("SI", "[low, high] of this term's estimate",
+                                             "sign-keeping, 100 |phi_hat(0)| wide")})
+describe("initial", {
+    "x_m": ("m", "true initial north position"),
+    "y_m": ("m", "true initial east position"),
+    "psi_deg": ("deg", "true initial heading"),
+    "u_m_s": ("m/s", "true initial surge velocity relative to the water"),
+    "v_m_s": ("m/s", "true initial sway velocity relative to the water"),
+    "r_deg_s": ("deg/s", "true initial yaw rate"),
+    "estimates": ("", "[initial.estimates]: the controller's initial estimates"),
+})
+describe("initial.estimates", {
+    "vc_hat_north_m_s": ("m/s", "initial current estimate, north"),
+    "vc_hat_east_m_s": ("m/s", "initial current estimate, east"),
+    "phi_hat": ("", "[initial.estimates.phi_hat]: initial estimate per uncertain term"),
+})
+describe("initial.estimates.phi_hat", {"*": ("SI", "initial estimate of this uncertain term")})
+describe("simulation", {
+    "plant_rate_hz": ("Hz", "plant integration rate (a multiple of controller.rate_hz)"),
+    "duration_s": ("s", "simulated duration (--duration overrides it)"),
+    "sample_period_s": ("s", "output row period (--sample-period overrides it)"),
+})
+describe("origin", {
+    "lat_deg": ("deg", "latitude of the local NED frame's (0, 0), within +-89"),
+    "lon_deg": ("deg", "longitude of the local NED frame's (0, 0)"),
+})
+describe("rc_override", {
+    "surge_channel": ("", "RC channel (1-based) of surge"),
+    "sway_channel": ("", "RC channel (1-based) of sway"),
+    "yaw_channel": ("", "RC channel (1-based) of yaw"),
+    "trim_us": ("us", "PWM at zero: PWM = trim + range tau/tau_max"),
+    "range_us": ("us", "PWM from trim to full command"),
+})
 
 
 def _gains(sec: _Section, unknown: tuple[str, ...]) -> Gains:

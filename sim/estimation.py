@@ -134,6 +134,37 @@ class VelocityEstimator:
                 "too_late": o.too_late, "reacquired": o.reacquired}
 
 
+def _describe_keys() -> None:
+    from sim.config import describe
+    describe("observer", {
+        "damping": ("", "the observer model's damping: estimated (in the filter), nominal "
+                        "(phi_hat(0)) or controller (the controller's phi_hat)"),
+        "use_ground_velocity": ("", "fuse the velocity over ground as well as positions"),
+        "position_std_m": ("m", "position measurement noise"),
+        "ground_velocity_std_m_s": ("m/s", "ground-velocity measurement noise"),
+        "heading_std_deg": ("deg", "heading measurement noise"),
+        "yaw_rate_std_deg_s": ("deg/s", "yaw-rate measurement noise"),
+        "force_noise_surge_N": ("N", "process noise: model error of the surge force"),
+        "force_noise_sway_N": ("N", "process noise: model error of the sway force"),
+        "force_noise_yaw_N_m": ("N m", "process noise: model error of the yaw moment"),
+        "current_walk_m_s_sqrt_s": ("m/s/sqrt(s)", "random walk of the current"),
+        "initial_position_std_m": ("m", "initial covariance of the position"),
+        "initial_heading_std_deg": ("deg", "initial covariance of the heading"),
+        "initial_velocity_std_m_s": ("m/s", "initial covariance of the velocity"),
+        "initial_yaw_rate_std_deg_s": ("deg/s", "initial covariance of the yaw rate"),
+        "initial_current_std_m_s": ("m/s", "initial covariance of the current"),
+        "gate_chi2": ("", "chi-square gate of each measurement"),
+        "gate_reset_count": ("", "consecutive rejections that make the observer re-acquire"),
+        "history_s": ("s", "how late a fix may be and still be re-filtered"),
+        "max_step_s": ("s", "longest prediction step"),
+        "resume_window_s": ("s", "a checkpointed observer state is used if the first fix "
+                                 "after a restart is this close to it"),
+    })
+
+
+_describe_keys()
+
+
 def estimator_settings(config) -> EstimatorSettings:
     """The ``[observer]`` section of a scenario file, validated (units in the key names,
     angles in degrees, unknown keys are errors). Raises ConfigError."""

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sim.config import Config
+from sim.config import Config, describe
 from sim.sensors import SensorNoise
 from sim.vehicle.link import LinkModel
 from sim.vehicle.streams import (
@@ -69,6 +69,39 @@ class PlantSettings:
                  GLOBAL_POSITION_INT: self.global_position_hz,
                  DEBUG_VECT: self.water_velocity_hz}
         return {m: (1.0 / hz if hz > 0.0 else None) for m, hz in rates.items()}
+
+
+describe("plant", {
+    "system_id": ("", "the plant's MAVLink system id"),
+    "component_id": ("", "the plant's MAVLink component id"),
+    "gcs_system_id": ("", "the only system whose setpoints move the plant (as ArduPilot's "
+                          "MAV_GCS_SYSID); the bridge's bridge.system_id must equal it"),
+    "setpoint_timeout_s": ("s", "no setpoint for this long: zero thrust"),
+    "attitude_hz": ("Hz", "ATTITUDE rate (default: controller.rate_hz)"),
+    "local_position_hz": ("Hz", "LOCAL_POSITION_NED rate (default: controller.rate_hz)"),
+    "water_velocity_hz": ("Hz", "DEBUG_VECT VEL_WATER rate; 0: none (default: rate_hz)"),
+    "global_position_hz": ("Hz", "GLOBAL_POSITION_INT rate"),
+    "heartbeat_hz": ("Hz", "HEARTBEAT rate"),
+    "position_std_m": ("m", "position noise"),
+    "heading_std_deg": ("deg", "heading noise"),
+    "yaw_rate_std_deg_s": ("deg/s", "yaw-rate noise"),
+    "water_velocity_std_m_s": ("m/s", "water-velocity noise"),
+    "ground_velocity_std_m_s": ("m/s", "ground-velocity noise"),
+    "telemetry_loss": ("", "probability (0..1) that a telemetry packet is lost"),
+    "setpoint_loss": ("", "probability (0..1) that a setpoint packet is lost"),
+    "telemetry_latency_s": ("s", "telemetry link latency"),
+    "setpoint_latency_s": ("s", "setpoint link latency"),
+    "latency_jitter_s": ("s", "uniform jitter added to both latencies"),
+    "seed": ("", "the noise and loss seed"),
+    "answer_timeout_s": ("s", "lockstep: how long (wall clock) the plant waits for the "
+                              "setpoint answering its telemetry"),
+    "connect_timeout_s": ("s", "no valid message within this long (wall clock): exit 1"),
+    "telemetry_outage_start_s": ("s", "fault injection: a telemetry outage starts here",
+                                 "none"),
+    "telemetry_outage_s": ("s", "fault injection: the outage's length"),
+    "gnss_hz": ("Hz", "position fixes at this rate (0: every position message is fresh)"),
+    "gnss_latency_s": ("s", "each fix published this much later, stamped with its time"),
+})
 
 
 def plant_settings(config: Config) -> PlantSettings:

@@ -163,10 +163,27 @@ def pilot_full_scale(alloc: Allocation, yaw_scale: float = 1.0) -> tuple[float, 
     return tuple(out)
 
 
+def _describe_keys() -> None:
+    from sim.config import describe
+    describe("thrusters", {"thruster": ("", "one [[thrusters.thruster]] table per thruster")})
+    describe("thrusters.thruster[]", {
+        "channel": ("", "servo output, 1-based"),
+        "x_m": ("m", "position, body frame, forward"),
+        "y_m": ("m", "position, body frame, starboard"),
+        "direction_deg": ("deg", "thrust direction: 0 forward, 90 starboard"),
+        "max_thrust_N": ("N", "thrust at full output"),
+        "curve": ("", "linear or quadratic (f proportional to u|u|)"),
+        "deadband_us": ("us", "deadband, +- about 1500 us"),
+    })
+
+
+_describe_keys()
+
+
 def from_config(config) -> Allocation:
     """The ``[thrusters]`` section of a loaded config (sim.config.Config), or the default
     layout without one. Raises sim.config.ConfigError (one line naming the key)."""
-    from sim.config import ConfigError, _Section
+    from sim.config import ConfigError
 
     if "thrusters" not in config.sections:
         return DEFAULT_LAYOUT
@@ -179,7 +196,7 @@ def from_config(config) -> Allocation:
     for i, item in enumerate(raw):
         if not isinstance(item, dict):
             raise sec.fail(f"thruster[{i}]", "must be a table")
-        t = _Section(sec.source, item, f"thrusters.thruster[{i}]", sec.set_keys)
+        t = sec.child(item, f"thrusters.thruster[{i}]")
         fields = dict(
             channel=t.integer("channel", minimum=1, maximum=MAX_CHANNELS),
             x_m=t.number("x_m"), y_m=t.number("y_m"),

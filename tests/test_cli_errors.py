@@ -161,10 +161,17 @@ def test_every_subcommand_has_a_handler_in_the_help_s_order():
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     assert list(sub.choices) == ["sim", "bridge", "plant", "sitl", "replay", "report", "bench",
-                                 "campaign", "calibrate"]
+                                 "campaign", "calibrate", "config"]
     for name, parser in sub.choices.items():
-        func = parser.get_default("func")
-        assert callable(func) and func.__module__.startswith("bridge.cli."), name
+        if name == "config":  # config show, config check
+            inner = next(a for a in parser._actions if a.dest == "config_command")
+            assert list(inner.choices) == ["show", "check"]
+            parsers = list(inner.choices.values())
+        else:
+            parsers = [parser]
+        for p in parsers:
+            func = p.get_default("func")
+            assert callable(func) and func.__module__.startswith("bridge.cli."), name
 
 
 def test_mavsdk_urls_are_answered_with_their_equivalent_and_tcpin_only_listens():

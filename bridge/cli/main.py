@@ -3,7 +3,8 @@ families' handlers, each a thin layer over keyword-only ``run_*`` functions.
 
 The subcommands' parsers live with their handlers, one module per family
 (:mod:`bridge.cli.run_cmds`, :mod:`~bridge.cli.replay_cmds`, :mod:`~bridge.cli.report_cmds`,
-:mod:`~bridge.cli.study_cmds`); the options they share in :mod:`bridge.cli.options`.
+:mod:`~bridge.cli.study_cmds`, :mod:`~bridge.cli.config_cmds`); the options they share in
+:mod:`bridge.cli.options`. ``vesselguide --version`` prints the installed version.
 
 Exit status: 0 success, 1 a run that failed, 2 bad usage or bad configuration (one
 line on stderr, never a traceback).
@@ -15,7 +16,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bridge.cli import replay_cmds, report_cmds, run_cmds, study_cmds
+from bridge.cli import config_cmds, replay_cmds, report_cmds, run_cmds, study_cmds
 from bridge.cli.options import ENCODERS, Parser, apply_path_from  # noqa: F401  (ENCODERS: API)
 from bridge.cli.runs import UsageError, load_config, run_sim  # noqa: F401  (run_sim: the API)
 
@@ -35,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay_cmds.add_parser(sub)    # replay
     report_cmds.add_parser(sub)    # report
     study_cmds.add_parsers(sub)    # bench, campaign, calibrate
+    config_cmds.add_parser(sub)    # config show, config check
     return p
 
 

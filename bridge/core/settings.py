@@ -14,10 +14,62 @@ from dataclasses import replace
 
 from bridge.core.bridge import BridgeSettings
 from bridge.core.gate import GateSettings
-from sim.config import Config
+from sim.config import Config, describe
 from sim.estimation import estimator_settings
 from sim.wire import calibration
 from sim.wire.codecs import Limits
+
+describe("bridge", {
+    "encoder": ("", "setpoint message, a name of SETPOINT_CODECS (sim/wire/codecs.py; "
+                    "--encoder)"),
+    "velocity_source": ("", "water, ground or observer (--velocity-source)"),
+    "position_source": ("", "local (LOCAL_POSITION_NED) or global (GLOBAL_POSITION_INT)"),
+    "vehicle_system_id": ("", "the vehicle's system id; other senders are ignored, counted"),
+    "vehicle_component_id": ("", "the vehicle's component id (0: any)"),
+    "system_id": ("", "the bridge's own system id: the vehicle's GCS id (ArduPilot "
+                      "MAV_GCS_SYSID, 255), or its setpoints are ignored"),
+    "component_id": ("", "the bridge's own component id"),
+    "telemetry_timeout_s": ("s", "wall clock: no fresh state this long: zero setpoints, "
+                                 "adaptation frozen"),
+    "max_skew_s": ("s", "vehicle time between the parts (attitude, position, velocity) of "
+                        "one state"),
+    "max_gap_s": ("s", "vehicle time: longer gaps hold the controller state instead of "
+                       "integrating across them"),
+    "keepalive_s": ("s", "wall clock: the last setpoint is re-sent this often"),
+    "status_period_s": ("s", "wall clock: the status line's period"),
+    "report_hz": ("Hz", "vehicle time: rate of the VG_* state reports to a ground station"),
+    "water_velocity_name": ("", "the DEBUG_VECT name carrying nu_r (at most 10 characters)"),
+    "water_wait_s": ("s", "with water: no VEL_WATER this long switches to the observer"),
+    "max_speed_m_s": ("m/s", "telemetry speeds beyond are rejected as implausible"),
+    "max_position_m": ("m", "positions (and fixes from the origin) beyond are rejected"),
+    "max_yaw_rate_deg_s": ("deg/s", "yaw rates beyond are rejected"),
+    "error_feedback": ("", "carry each axis's rounding to the encoder's quantum into the "
+                           "next command"),
+    "gate_max_speed_m_s": ("m/s", "plausibility gate: position jumps the vessel cannot make"),
+    "gate_max_accel_m_s2": ("m/s^2", "plausibility gate: velocity jumps"),
+    "gate_max_yaw_rate_deg_s": ("deg/s", "plausibility gate: heading jumps"),
+    "gate_position_noise_m": ("m", "plausibility gate: position noise allowed on top"),
+    "gate_velocity_noise_m_s": ("m/s", "plausibility gate: velocity noise allowed on top"),
+    "gate_heading_noise_deg": ("deg", "plausibility gate: heading noise allowed on top"),
+    "gate_reanchor_samples": ("", "consecutive agreeing samples at a new place that "
+                                  "re-anchor the gate"),
+    "future_jump_s": ("s", "a sample stamped further ahead of the timeline is rejected"),
+    "divergence_path_error_m": ("m", "path error that restores older estimates and freezes "
+                                     "adaptation"),
+    "divergence_at_bound_s": ("s", "an estimate at its bound this long (vehicle time) is "
+                                   "reset"),
+    "calibration": ("", "[bridge.calibration]: setpoint calibration (vesselguide calibrate)"),
+})
+# [bridge.calibration] is read by sim.wire.calibration.read (which does not import sim.config)
+describe("bridge.calibration", {
+    **{f"full_scale_{a}_{u}": (u.replace("_", " "), f"{a}: force at full command; "
+                                                     "tau_max must not exceed it")
+       for a, u in (("surge", "N"), ("sway", "N"), ("yaw", "N_m"))},
+    **{f"deadband_{a}": ("", f"{a}: fraction of full command with no force")
+       for a in ("surge", "sway", "yaw")},
+    **{f"exponent_{a}": ("", f"{a}: force proportional to |command|^exponent")
+       for a in ("surge", "sway", "yaw")},
+})
 
 
 def gate_settings(sec) -> GateSettings:

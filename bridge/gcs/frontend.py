@@ -59,6 +59,7 @@ from bridge.gcs.missions import Missions, mission_plan
 from bridge.gcs.params import ParamError, ParamServer, f32, param_name
 from controller.adaptive import AdaptivePathFollower
 from controller.paths import ConstantSpeed, nearest_gamma, period
+from sim.config import describe
 from sim.wire import codecs
 from sim.wire.mav import mavlink
 from sim.wire.mission import MissionError, MissionPathOptions
@@ -88,6 +89,16 @@ class GcsSettings:
     home_item: str = "auto"          # "auto", "yes", "no": mission item 0 is home
     mission_retries: int = 5
     mission_timeout_s: float = 1.5   # VG_MIS_TMO's initial value
+
+
+describe("gcs", {
+    "path_from": ("", "config or mission (--path-from mission: download the vehicle's)"),
+    "params_file": ("", "the VG_* parameters' file (--params-file)"),
+    "autostart": ("", "start controlling without a ground station's start command"),
+    "home_item": ("", "auto (item 0 is home unless the vehicle is PX4), yes or no"),
+    "mission_retries": ("", "retries per request of the mission protocol, then cancelled"),
+    "mission_timeout_s": ("s", "per request of the mission protocol"),
+})
 
 
 def gcs_settings(config) -> GcsSettings:

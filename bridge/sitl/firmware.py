@@ -41,7 +41,7 @@ from bridge.sitl.children import (
     stop_child,
 )
 from bridge.sitl.truth import TruthSample, merge, on_sample_clock
-from sim.config import Config, ConfigError
+from sim.config import Config, ConfigError, describe
 from sim.output import read_csv
 from sim.runner import columns
 from sim.wire.geodesy import ned_from_geodetic
@@ -110,6 +110,14 @@ def current_parameters(current_ned: tuple[float, float]) -> dict[str, float]:
     speed = math.hypot(n, e)
     from_deg = (math.degrees(math.atan2(e, n)) + 180.0) % 360.0 if speed > 0 else 0.0
     return {"SIM_WIND_SPD": speed, "SIM_WIND_DIR": from_deg, "SIM_WIND_T": 1.0}
+
+
+describe("autopilot", {
+    "model": ("", "the firmware's SITL --model", "the firmware's (vectored for ArduSub)"),
+    "parameters": ("", "[autopilot.parameters]: firmware parameter name = value, applied "
+                       "after the stock defaults"),
+})
+describe("autopilot.parameters", {"*": ("", "an ArduPilot parameter (A-Z, 0-9, _)")})
 
 
 @dataclass(frozen=True)
