@@ -221,3 +221,21 @@ def test_replay_memory_does_not_grow_with_the_log(paper_config, tmp_path, monkey
         out.close()
         assert res.rows is None and res.comparison()["steps_compared"] == seconds * 20
     assert peaks[1] <= 1.3 * peaks[0] + 65536, peaks
+
+
+def test_the_verdict_gives_tau_in_newtons_and_names_the_recorded_config(tmp_path):
+    from bridge.replay.verdict import check_verdict, recorded_config_hint
+    cmp = {"steps_recorded": 2, "steps_compared": 2, "steps_differing": 1,
+           "first_difference": {"t_s": 0.0, "computed": [281, 172, 500, 76, 0],
+                                "recorded": [444, 165, 500, 83, 0],
+                                "tau_computed": [168.6, 103.1, 7.587],
+                                "tau_recorded": [266.7, 99.24, 8.277]}}
+    rc, _, err = check_verdict(cmp)
+    assert rc == 1 and "computed tau (168.6, 103.1, 7.587) N, N, N m" in err[0]
+    assert "recorded tau (266.7, 99.24, 8.277)" in err[0] and "[444, 165, 500, 83, 0]" in err[0]
+    recorded = {"config": PAPER, "overrides": ["controller.K2=[1,1,1]"], "tlog": "run.tlog"}
+    hint = recorded_config_hint(recorded, "configs/circle.toml", [])
+    assert f"recorded with {PAPER} --set controller.K2=[1,1,1]" in hint
+    assert "replayed with configs/circle.toml" in hint
+    assert recorded_config_hint(recorded, PAPER, ["controller.K2=[1,1,1]"]) is None
+    assert recorded_config_hint(None, PAPER, []) is None

@@ -17,7 +17,7 @@ from bridge.cli.options import (
 )
 from bridge.cli.report_cmds import maybe_report
 from bridge.cli.runs import UsageError, load_config
-from bridge.replay.verdict import check_verdict
+from bridge.replay.verdict import check_verdict, recorded_config_hint
 from sim.output import human_summary, write_json
 
 
@@ -48,6 +48,24 @@ def add_parser(sub) -> None:
     bridge_options(r)
     path_from_option(r, replay=True)
     r.set_defaults(func=_cmd_replay)
+
+
+def _run_summary_of(log: str) -> dict | None:
+    """The summary sitl wrote beside this log (one whose ``tlog`` names it), if any."""
+    import json
+    from pathlib import Path
+
+    p = Path(log)
+    for name in ("summary.json", f"{p.stem}.json", f"{p.stem}_summary.json"):
+        cand = p.with_name(name)
+        try:
+            s = json.loads(cand.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(s, dict) and isinstance(s.get("tlog"), str) and \
+                Path(s["tlog"]).name == p.name:
+            return s
+    return None
 
 
 def _cmd_replay(args) -> int:
@@ -105,6 +123,9 @@ def _cmd_replay(args) -> int:
     if args.check:
         rc, out, err = check_verdict(cmp, cfg.scenario.controller_type,
                                      load_config(args.config, args.set).scenario.controller_type)
+        if rc:
+            hint = recorded_config_hint(_run_summary_of(args.log), args.config, args.set)
+            err += [hint] if hint else []
         for line in out:
             print(line)
         for line in err:

@@ -94,7 +94,9 @@ class Comparison:
             self.n_diff += 1
             if self.first is None or t_us / 1e6 < self.first["t_s"]:
                 self.first = {"t_s": t_us / 1e6, "computed": list(fields),
-                              "recorded": list(rec.fields)}
+                              "recorded": list(rec.fields),
+                              "tau_computed": [f32(x) for x in tau],
+                              "tau_recorded": list(rec.tau)}
         for i in range(3):
             d = abs(f32(tau[i]) - rec.tau[i])
             self.max_dtau[i] = max(self.max_dtau[i], d)
