@@ -35,7 +35,7 @@ run: $(STAMP)
 
 # The figures again from out/run.csv; the config is taken from out/summary.json.
 report: $(STAMP)
-	$(BIN)/vesselguide report out/run.csv --out out/report
+	$(BIN)/vesselguide report out/run.csv --out-dir out/report
 
 sim: $(STAMP)
 	$(BIN)/vesselguide sim configs/paper.toml --out out/sim.csv --summary out/sim_summary.json

@@ -105,14 +105,14 @@ def fingerprints(work: Path) -> dict[str, str]:
         out[f"{name} csv"] = _csv_sha(csv_p)
         out[f"{name} summary"] = _json_sha(js)
     rcsv, rjs = work / "replay.csv", work / "replay.json"
-    _vg("replay", "sitl.tlog", "--config", paper, "--check",
+    _vg("replay", "sitl.tlog", paper, "--check",
         "--out", rcsv.name, "--summary", rjs.name, cwd=work)
     out["replay csv"] = _csv_sha(rcsv)
     out["replay summary"] = _json_sha(rjs)
     cdir = work / "campaign"
     spec = work / "campaign.toml"
     spec.write_text(CAMPAIGN.format(base="configs/paper.toml"))
-    _vg("campaign", spec.name, "--workers", "1", "--no-report", "--quiet", "--out", cdir.name,
+    _vg("campaign", spec.name, "--workers", "1", "--no-report", "--quiet", "--out-dir", cdir.name,
         cwd=work)
     out["campaign runs"] = _table_sha(cdir)
     return out

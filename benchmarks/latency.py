@@ -111,7 +111,7 @@ def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
     cmd = [sys.executable, "-m", "bridge.cli", "bridge", str(config_path), "--connect",
            f"udpout:127.0.0.1:{peer.port}", "--encoder", "actuator_control_target"]
     if with_files:
-        cmd += ["--log", str(Path(work.name) / "b.tlog"), "--state-csv",
+        cmd += ["--log", str(Path(work.name) / "b.tlog"), "--out",
                 str(Path(work.name) / "b.csv"), "--checkpoint", str(Path(work.name) / "b.json")]
     proc = subprocess.Popen(wrapped(cmd, rss_json), stdin=subprocess.DEVNULL,
                             stdout=subprocess.DEVNULL, stderr=err, env=env,

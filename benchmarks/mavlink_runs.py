@@ -91,6 +91,6 @@ def memory_sitl(config_path: str | os.PathLike, *, duration_s: float, work: str)
 
 
 def memory_replay(config_path: str | os.PathLike, tlog_path: str, *, work: str) -> float:
-    mb, _ = peak_rss_mb(["replay", str(tlog_path), "--config", str(config_path),
+    mb, _ = peak_rss_mb(["replay", str(tlog_path), str(config_path),
                          "--out", "replay.csv", "--summary", "replay.json"], cwd=work)
     return mb

@@ -83,7 +83,7 @@ def measure(hours: float, work: str, rate_hz: float = 20.0) -> dict:
     rss_json = os.path.join(work, f"rss_{hours:g}h.json")
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    cmd = [sys.executable, "-m", "bridge.cli", "replay", log, "--config",
+    cmd = [sys.executable, "-m", "bridge.cli", "replay", log,
            str(ROOT / "configs" / "paper.toml"), "--out", os.path.join(work, "r.csv"),
            "--summary", os.path.join(work, "s.json")]
     t0 = time.perf_counter()

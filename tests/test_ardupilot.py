@@ -170,7 +170,7 @@ def test_bridge_identifies_ardusub_and_waits_for_the_operator_without_arming(tmp
 @pytest.mark.slow
 def test_arm_and_mode_opt_in_drive_the_vehicle(tmp_path, firmware):
     br = _bridge(tmp_path, firmware, "--arm", "--mode", "MANUAL",
-                 "--state-csv", tmp_path / "states.csv")
+                 "--out", tmp_path / "states.csv")
     try:
         _wait_line(br, "vehicle armed in MANUAL: commanding")
         _wait_line(br, "SERVO_OUTPUT_RAW follows our setpoints")
@@ -220,7 +220,7 @@ def test_a_wrong_system_id_is_reported_as_ignored_setpoints(tmp_path, firmware):
 @pytest.mark.slow
 def test_operator_disarm_stops_the_commands_and_the_hand_back_resumes(tmp_path, firmware):
     br = _bridge(tmp_path, firmware, "--arm", "--mode", "MANUAL",
-                 "--state-csv", tmp_path / "states.csv")
+                 "--out", tmp_path / "states.csv")
     op = None
     try:
         _wait_line(br, "SERVO_OUTPUT_RAW follows our setpoints")
@@ -292,7 +292,7 @@ def test_sitl_with_the_firmware_writes_rows_summary_and_tlog_from_the_simulator_
     assert worst < 0.5  # measured: 0.16 m at most, 0.10 m on average
     assert (tmp_path / "work" / "firmware" / "eeprom.bin").exists()  # its own working dir
     # the firmware's log replays like our own: every recorded setpoint reproduced exactly
-    r = run_cli("replay", tlog, "--config", CONFIG, "--check", "--out", tmp_path / "rp.csv",
+    r = run_cli("replay", tlog, CONFIG, "--check", "--out", tmp_path / "rp.csv",
                 "--summary", tmp_path / "rp.json")
     assert r.returncode == 0 and "reproduced exactly" in r.stdout, r.stderr[-2000:]
 

@@ -212,7 +212,7 @@ def test_the_parquet_table_reads_back(inline):
 def test_a_bad_spec_is_one_line_naming_the_key_and_exit_2(tmp_path, capsys, old, new, key):
     assert old in SPEC
     p = _spec(tmp_path, SPEC.replace(old, new))
-    assert main(["campaign", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert main(["campaign", str(p), "--out-dir", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and key in err, err
 
@@ -220,7 +220,7 @@ def test_a_bad_spec_is_one_line_naming_the_key_and_exit_2(tmp_path, capsys, old,
 def test_a_base_value_out_of_range_is_a_spec_error(tmp_path, capsys):
     p = _spec(tmp_path, SPEC.replace('current_speed_m_s = [0.0, 1.5]',
                                      'current_speed_m_s = [0.0, 1.5]\n"controller.beta" = [-1.0]'))
-    assert main(["campaign", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert main(["campaign", str(p), "--out-dir", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "controller.beta" in err
 
@@ -247,7 +247,7 @@ def test_ctrl_c_keeps_the_written_chunks_and_the_same_command_resumes(tmp_path):
                                                                     "duration_s = 20.0")
     spec = _spec(tmp_path, text)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "bridge.cli", "campaign", str(spec), "--out", str(out),
+    cmd = [sys.executable, "-m", "bridge.cli", "campaign", str(spec), "--out-dir", str(out),
            "--workers", "1", "--quiet", "--no-report"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -304,7 +304,7 @@ def test_the_controllers_and_their_engine_come_from_the_registry(tmp_path, capsy
     assert tuple(n for n, e in cp.CONTROLLERS.items() if e == "batch") == vectorised_names()
     p = _spec(tmp_path, SPEC.replace('controllers = ["adaptive", "oracle", "pid"]',
                                      'controllers = ["adaptive", "lqr"]'))
-    assert main(["campaign", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert main(["campaign", str(p), "--out-dir", str(tmp_path / "o"), "--quiet"]) == 2
     assert f"(one of {', '.join(names())})" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["campaign", "--help"])

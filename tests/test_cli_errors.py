@@ -10,7 +10,7 @@ CASES = {
     "bridge_encoder": (["bridge", PAPER, "--connect", "udpout:127.0.0.1:9", "--encoder",
                         "bogus"], "invalid choice: 'bogus'"),
     "sitl_encoder": (["sitl", PAPER, "--encoder", "bogus"], "invalid choice: 'bogus'"),
-    "replay_encoder": (["replay", "x.tlog", "--config", PAPER, "--encoder", "bogus"],
+    "replay_encoder": (["replay", "x.tlog", PAPER, "--encoder", "bogus"],
                        "invalid choice: 'bogus'"),
     # unparsable or unusable connection strings
     "bridge_link": (["bridge", PAPER, "--connect", "nonsense:::"],
@@ -34,7 +34,7 @@ CASES = {
                               "--speedup 10 needs --time realtime"),
     "plant_speedup_lockstep": (["plant", PAPER, "--listen", "udpin:127.0.0.1:0", "--speedup",
                                 "3"], "--speedup 3 needs --time realtime"),
-    "report_not_csv": (["report", str(ROOT / "README.md"), "--out", "rep"],
+    "report_not_csv": (["report", str(ROOT / "README.md"), "--out-dir", "rep"],
                        "README.md: not a run CSV of sim, sitl or replay"),
     "set_typo_top": (["sim", PAPER, "--set", "controler.K2=[1,1,1]"],
                      "--set controler.K2: controler: unknown key; did you mean controller?"),
@@ -52,11 +52,11 @@ CASES = {
     "plant_config": (["plant", "missing.toml", "--listen", "udpin:127.0.0.1:0"],
                      "missing.toml: cannot read"),
     "sitl_config": (["sitl", "missing.toml"], "missing.toml: cannot read"),
-    "replay_log": (["replay", "missing.tlog", "--config", PAPER], "no such log file"),
-    "replay_config": (["replay", "missing.tlog", "--config", "missing.toml"],
+    "replay_log": (["replay", "missing.tlog", PAPER], "no such log file"),
+    "replay_config": (["replay", "missing.tlog", "missing.toml"],
                       "missing.toml: cannot read"),
-    "report_input": (["report", "missing.csv", "--out", "rep"], "cannot read a run CSV"),
-    "report_tlog_without_config": (["report", "x.tlog", "--out", "rep"], "needs --config"),
+    "report_input": (["report", "missing.csv", "--out-dir", "rep"], "cannot read a run CSV"),
+    "report_tlog_without_config": (["report", "x.tlog", "--out-dir", "rep"], "needs its CONFIG"),
     # bad overrides and values
     "set_not_key_value": (["sim", PAPER, "--set", "nokey"], "expected KEY=VALUE"),
     "set_bad_value": (["sim", PAPER, "--set", "controller.K2=oops"],
@@ -103,7 +103,7 @@ def test_an_unusable_checkpoint_is_reported_and_the_bridge_starts_fresh(tmp_path
 def test_a_summary_that_is_not_an_object_is_a_usage_error(tmp_path):
     bad = tmp_path / "s.json"
     bad.write_text("[1, 2]")
-    p = run_cli("report", bad, "--out", tmp_path / "rep", "--summary", bad, cwd=tmp_path)
+    p = run_cli("report", bad, "--out-dir", tmp_path / "rep", "--summary", bad, cwd=tmp_path)
     assert p.returncode == 2 and "not a summary" in p.stderr and "Traceback" not in p.stderr
 
 
@@ -187,3 +187,44 @@ def test_mavsdk_urls_are_answered_with_their_equivalent_and_tcpin_only_listens()
     assert "tcpin" not in str(exc.value).partition("accepted:")[2]
     assert urls.parse("tcpin:127.0.0.1:0", "--listen", tcp_listen=True).kind == "tcpin"
     assert "tcpin:HOST:PORT" in urls.LISTEN_FORMS
+
+
+def test_one_meaning_per_flag_and_the_old_spellings_still_work_with_a_message(tmp_path):
+    from bridge.cli.main import _parse, build_parser
+
+    def parse(*argv):
+        import contextlib
+        import io
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            args = _parse(build_parser(), [str(a) for a in argv])
+        return args, err.getvalue()
+
+    new_and_old = [
+        (("report", "r.csv", "--out-dir", "d"), ("report", "r.csv", "--out", "d"), "out", "d"),
+        (("campaign", "s.toml", "--out-dir", "d"), ("campaign", "s.toml", "--out", "d"),
+         "out", "d"),
+        (("bridge", PAPER, "--connect", "udpout:127.0.0.1:9", "--out", "s.csv"),
+         ("bridge", PAPER, "--connect", "udpout:127.0.0.1:9", "--state-csv", "s.csv"),
+         "state_csv", "s.csv"),
+        (("replay", "x.tlog", PAPER), ("replay", "x.tlog", "--config", PAPER), None, PAPER),
+        (("report", "x.csv", PAPER, "--out-dir", "d"),
+         ("report", "x.csv", "--out-dir", "d", "--config", PAPER), None, PAPER),
+    ]
+    for new, old, dest, value in new_and_old:
+        a, err = parse(*new)
+        got = getattr(a, dest) if dest else a.config
+        assert got == value and err == "", new
+        a, err = parse(*old)
+        got = getattr(a, dest) if dest else (a.config or a.config_flag)
+        assert got == value, old
+        assert len(err.strip().splitlines()) == 1 and "deprecated" in err and "use " in err, old
+    # CONFIG after the options is the positional CONFIG of report and replay
+    a, _ = parse("report", "x.csv", "--out-dir", "d", PAPER)
+    assert a.config == PAPER
+    for cmd in ("sim", "bridge", "plant", "sitl", "replay", "report", "bench", "campaign",
+                "calibrate"):
+        text = build_parser()._subparsers._group_actions[0].choices[cmd].format_help()
+        assert "--state-csv" not in text and ("--out-dir" in text or "--out " not in text
+                                              or "CSV" in text or "JSON" in text
+                                              or "FILE" in text), cmd

@@ -192,7 +192,7 @@ def test_the_cli_choices_are_the_registry_s_names():
 @pytest.mark.parametrize("cmd", ["sim", "sitl", "replay"])
 def test_an_unknown_controller_is_one_line_and_status_2(cmd, tmp_path, capsys, monkeypatch):
     args = {"sim": ["sim", PAPER], "sitl": ["sitl", PAPER],
-            "replay": ["replay", tmp_path / "x.tlog", "--config", PAPER]}[cmd]
+            "replay": ["replay", tmp_path / "x.tlog", PAPER]}[cmd]
     p = main_in_process([*args, "--controller", "bogus"], capsys, monkeypatch, cwd=tmp_path)
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()

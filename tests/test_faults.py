@@ -100,7 +100,7 @@ def test_a_killed_bridge_resumes_from_its_checkpoint(tmp_path):
         while log.recv_match() is not None:
             n += 1
         assert n > 1000
-        b = bridge(tmp_path, "b", addr, "--checkpoint", ck, "--state-csv", tmp_path / "b.csv")
+        b = bridge(tmp_path, "b", addr, "--checkpoint", ck, "--out", tmp_path / "b.csv")
         assert p.wait(60) == 0
         b.signal()
         assert b.wait(15) == 0

@@ -124,7 +124,7 @@ def test_wp_load_into_the_plant_then_the_bridge_follows_it(tmp_path):
         mp.close()
         mp = None
         br = Proc(["bridge", PAPER, "--connect", f"udpout:{addr}", "--path-from", "mission",
-                   "--state-csv", tmp_path / "states.csv", "--duration", "300",
+                   "--out", tmp_path / "states.csv", "--duration", "300",
                    "--log", tmp_path / "bridge.tlog"],
                   tmp_path / "bridge.stderr")
         assert plant.wait(timeout=300) == 0, plant.stderr
@@ -143,7 +143,7 @@ def test_wp_load_into_the_plant_then_the_bridge_follows_it(tmp_path):
     # replay takes the mission from the log as the bridge downloaded it (MAVProxy's
     # upload, through the plant) and reproduces every setpoint, the zero ones before the
     # mission arrived included
-    rep = run_cli("replay", tmp_path / "bridge.tlog", "--config", PAPER, "--path-from",
+    rep = run_cli("replay", tmp_path / "bridge.tlog", PAPER, "--path-from",
                   "mission", "--check", "--out", tmp_path / "replay.csv", "--summary",
                   tmp_path / "replay.json", cwd=tmp_path)
     assert rep.returncode == 0, explain(rep) + rep.stdout

@@ -27,7 +27,7 @@ def sitl_log(request, paper_config, tmp_path_factory):
 @pytest.mark.slow
 def test_a_sitl_log_replays_to_identical_setpoints(sitl_log, tmp_path):
     encoder, tlog = sitl_log
-    p = run_cli("replay", tlog, "--config", PAPER, "--check", "--out", tmp_path / "r.csv",
+    p = run_cli("replay", tlog, PAPER, "--check", "--out", tmp_path / "r.csv",
                 "--summary", tmp_path / "s.json", cwd=tmp_path)
     assert p.returncode == 0, p.stdout + p.stderr
     s = json.loads((tmp_path / "s.json").read_text())
@@ -41,7 +41,7 @@ def test_a_sitl_log_replays_to_identical_setpoints(sitl_log, tmp_path):
 @pytest.mark.slow
 def test_check_fails_naming_the_first_differing_sample(sitl_log, tmp_path):
     _, tlog = sitl_log
-    p = run_cli("replay", tlog, "--config", PAPER, "--check", "--set",
+    p = run_cli("replay", tlog, PAPER, "--check", "--set",
                 "controller.K2=[150.0, 200.0, 200.0]", cwd=tmp_path)
     assert p.returncode == 1
     assert "--check failed: first at t = 0.000 s" in p.stderr
@@ -102,7 +102,7 @@ def test_a_damaged_foreign_style_log_replays_to_a_summary(paper_config, sitl_log
     bad = tmp_path / "damaged.tlog"
     n_vel = _damaged_log(tlog, bad)
     assert n_vel > 2000
-    p = run_cli("replay", bad, "--config", PAPER, "--out", tmp_path / "r.csv", "--summary",
+    p = run_cli("replay", bad, PAPER, "--out", tmp_path / "r.csv", "--summary",
                 tmp_path / "s.json", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert "Traceback" not in p.stderr
@@ -120,7 +120,7 @@ def test_a_damaged_foreign_style_log_replays_to_a_summary(paper_config, sitl_log
 
 
 def test_replay_of_a_missing_file_is_a_usage_error(tmp_path):
-    p = run_cli("replay", tmp_path / "nope.tlog", "--config", PAPER, cwd=tmp_path)
+    p = run_cli("replay", tmp_path / "nope.tlog", PAPER, cwd=tmp_path)
     assert p.returncode == 2 and "no such log file" in p.stderr
 
 
@@ -131,7 +131,7 @@ def test_replay_of_a_missing_file_is_a_usage_error(tmp_path):
 def test_replay_of_an_empty_or_junk_file_is_a_usage_error(tmp_path, content, says):
     junk = tmp_path / "junk.tlog"
     junk.write_bytes(content)
-    p = run_cli("replay", junk, "--config", PAPER, "--summary", tmp_path / "s.json",
+    p = run_cli("replay", junk, PAPER, "--summary", tmp_path / "s.json",
                 "--out", tmp_path / "r.csv", cwd=tmp_path)
     assert p.returncode == 2, p.stderr
     lines = p.stderr.strip().splitlines()
@@ -159,7 +159,7 @@ def _vehicle_only(path, types):
 def test_replay_of_a_log_without_telemetry_or_position_says_so(tmp_path, types, says):
     log = tmp_path / "v.tlog"
     _vehicle_only(log, types)
-    p = run_cli("replay", log, "--config", PAPER, "--out", tmp_path / "r.csv",
+    p = run_cli("replay", log, PAPER, "--out", tmp_path / "r.csv",
                 "--summary", tmp_path / "s.json", cwd=tmp_path)
     assert p.returncode == 2 and says in p.stderr and len(p.stderr.strip().splitlines()) == 1
 

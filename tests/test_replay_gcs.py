@@ -29,7 +29,7 @@ FAILED = re.compile(r"--check failed: first at t = ([0-9.]+) s")
 
 
 def _replay(tmp, log, config, *args):
-    return run_cli("replay", log, "--config", config, "--check", "--out", tmp / "r.csv",
+    return run_cli("replay", log, config, "--check", "--out", tmp / "r.csv",
                    "--summary", tmp / "r.json", *args, cwd=tmp)
 
 
@@ -49,7 +49,7 @@ def test_path_from_mission_on_a_log_without_a_mission_is_one_line_exit_2(tmp_pat
 
     log = tmp_path / "plain.tlog"
     write_synthetic_log(log, 5.0)
-    r = run_cli("replay", log, "--config", PAPER, "--path-from", "mission", "--out",
+    r = run_cli("replay", log, PAPER, "--path-from", "mission", "--out",
                 tmp_path / "r.csv", "--summary", tmp_path / "s.json", cwd=tmp_path)
     assert r.returncode == 2, explain(r)
     lines = r.stderr.strip().splitlines()

@@ -214,7 +214,7 @@ def test_report_command_line_from_a_csv_and_from_a_tlog(tmp_path):
     assert (tmp_path / "a" / "report.md").exists() and (tmp_path / "a" / "trajectory.png").exists()
     p = run_cli("sitl", paper, "--duration", "10", "--log", tmp_path / "r.tlog", cwd=tmp_path)
     assert p.returncode == 0, explain(p)
-    p = run_cli("report", tmp_path / "r.tlog", "--out", tmp_path / "b", "--config", paper,
+    p = run_cli("report", tmp_path / "r.tlog", "--out-dir", tmp_path / "b", paper,
                 cwd=tmp_path)
     assert p.returncode == 0, explain(p)
     md = (tmp_path / "b" / "report.md").read_text()
@@ -282,7 +282,7 @@ def test_report_takes_the_config_from_the_summary_beside_the_csv(tmp_path, capsy
     pytest.importorskip("matplotlib")
     from cli_helpers import ROOT, explain, main_in_process
     _sim_with_summary(tmp_path, capsys, monkeypatch, "--set", "current.north_m_s=0.5")
-    p = main_in_process(["report", tmp_path / "run.csv", "--out", tmp_path / "rep"],
+    p = main_in_process(["report", tmp_path / "run.csv", "--out-dir", tmp_path / "rep"],
                         capsys, monkeypatch, cwd=ROOT)
     assert p.returncode == 0, explain(p)
     assert "configs/paper.toml (recorded in" in p.stderr and "current.north_m_s=0.5" in p.stderr
@@ -302,7 +302,7 @@ def test_report_says_plainly_when_it_has_no_config(tmp_path, capsys, monkeypatch
     s = json.loads((tmp_path / "summary.json").read_text())
     s["config"] = "gone/missing.toml"
     (tmp_path / "summary.json").write_text(json.dumps(s))
-    p = run_cli("report", tmp_path / "run.csv", "--out", tmp_path / "rep", cwd=ROOT)
+    p = run_cli("report", tmp_path / "run.csv", "--out-dir", tmp_path / "rep", cwd=ROOT)
     assert p.returncode == 0, explain(p)
     assert "names the config gone/missing.toml, which is not there" in p.stderr
     assert "Raw parameter estimates" in (tmp_path / "rep" / "report.md").read_text()
@@ -313,7 +313,7 @@ def test_report_of_a_file_that_is_not_a_run_csv_is_one_line(tmp_path, capsys, mo
     for name, text in (("README.md", "# a title\n\nsome, text\n"),
                        ("other.csv", "a,b\n1,2\n")):
         (tmp_path / name).write_text(text)
-        p = main_in_process(["report", tmp_path / name, "--out", tmp_path / "rep"], capsys,
+        p = main_in_process(["report", tmp_path / name, "--out-dir", tmp_path / "rep"], capsys,
                             monkeypatch, cwd=tmp_path)
         assert p.returncode == 2
         lines = p.stderr.strip().splitlines()
@@ -345,11 +345,12 @@ def test_report_refuses_a_summary_or_config_of_another_run(tmp_path, capsys, mon
                              tmp_path / f"{name}.csv", "--summary", tmp_path / f"{name}.json"],
                             capsys, monkeypatch, cwd=ROOT)
         assert p.returncode == 0
-    p = main_in_process(["report", tmp_path / "circle.csv", "--out", tmp_path / "rep",
+    p = main_in_process(["report", tmp_path / "circle.csv", "--out-dir", tmp_path / "rep",
                          "--summary", tmp_path / "paper.json"], capsys, monkeypatch, cwd=ROOT)
     assert p.returncode == 2 and "paper.json is not the summary of" in p.stderr
-    p = main_in_process(["report", tmp_path / "circle.csv", "--out", tmp_path / "rep",
-                         "--config", "configs/paper.toml"], capsys, monkeypatch, cwd=ROOT)
+    p = main_in_process(["report", tmp_path / "circle.csv", "--out-dir", tmp_path / "rep",
+                         "configs/paper.toml"], capsys, monkeypatch, cwd=ROOT)
     assert p.returncode == 2 and "are not the same scenario" in p.stderr
+    assert "CONFIG configs/paper.toml" in p.stderr
     assert "configs/paper.toml" in p.stderr and "circle.csv" in p.stderr
     assert not (tmp_path / "rep").exists()

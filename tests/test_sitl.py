@@ -228,7 +228,7 @@ def test_the_children_command_lines_are_built_from_named_parts(paper_config, tmp
                          "--set", "a=1", "--set", "b=2"]  # --speedup paces realtime only
     bridge = run.bridge_command("127.0.0.1:5555", "r.tlog", tmp_path / "s.csv")
     assert bridge[1:] == ["-m", "bridge.cli", "bridge", "--connect", "udpout:127.0.0.1:5555",
-                          "p.toml", "--log", "r.tlog", "--state-csv", str(tmp_path / "s.csv"),
+                          "p.toml", "--log", "r.tlog", "--out", str(tmp_path / "s.csv"),
                           "--encoder", "manual_control", "--controller",
                           paper_config.scenario.controller_type, "--signing-key", "k.key",
                           "--set", "a=1", "--set", "b=2"]

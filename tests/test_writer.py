@@ -58,7 +58,7 @@ def test_close_writes_everything_queued(tmp_path):
 @pytest.mark.slow
 def test_sigterm_loses_nothing_the_bridge_recorded(tmp_path):
     csv_path, ckpt = tmp_path / "s.csv", tmp_path / "c.json"
-    with bridge_against(tmp_path, "--state-csv", csv_path, "--checkpoint", ckpt,
+    with bridge_against(tmp_path, "--out", csv_path, "--checkpoint", ckpt,
                         name="term") as (peer, proc):
         assert wait_steps(peer, 30, time.monotonic(), 30.0)
         proc.signal(signal.SIGTERM)

@@ -40,12 +40,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _parse(parser, argv):
+    """parse_args, but CONFIG after the options (``report run.csv --out-dir d CONFIG``) is
+    taken as the optional CONFIG of replay and report (argparse leaves an optional
+    positional behind options unmatched)."""
+    args, extra = parser.parse_known_args(argv)
+    if (len(extra) == 1 and not extra[0].startswith("-") and hasattr(args, "config")
+            and getattr(args, "command", None) in ("replay", "report") and args.config is None):
+        args.config = extra[0]
+    elif extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``vesselguide`` with ``argv`` (default: ``sys.argv[1:]``); return the exit
     status (0, 1 a run failed, 2 bad usage: one line on stderr; 130 on Ctrl-C)."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args = _parse(parser, argv)
         apply_path_from(args)
         return int(args.func(args) or 0)
     except UsageError as exc:

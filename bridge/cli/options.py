@@ -4,6 +4,14 @@ Each ``*_option(s)`` function adds one option (or a group) to a subcommand's par
 the same help text wherever it appears; :func:`apply_path_from` turns ``--path-from`` and
 ``--params-file`` into ``--set`` overrides before dispatch; :func:`settings_from_args` lays
 ``--encoder`` and the ``--*-source`` options over the config's ``[bridge]`` section.
+
+One meaning per flag name across commands: ``--out`` is always a file (a run CSV for
+sim, sitl, replay and bridge; JSON for bench; TOML for calibrate), ``--out-dir`` a
+folder (report, campaign), ``--summary`` a summary JSON, ``--log`` a tlog; the scenario
+file is always a positional argument. The spellings of the last release
+(``report --out DIR``, ``campaign --out DIR``, ``bridge --state-csv``, ``replay`` and
+``report --config``) still work for one release, each with a one-line message
+(:func:`deprecated_option`).
 """
 
 from __future__ import annotations
@@ -16,6 +24,28 @@ from sim.wire import codecs as codecs_mod
 
 #: the --encoder choices: the names of sim.wire.codecs.SETPOINT_CODECS
 ENCODERS = codecs_mod.ENCODER_NAMES
+
+
+class _Deprecated(argparse.Action):
+    """An old spelling: stores like the new one and says, once, on stderr, what it is now."""
+
+    def __init__(self, option_strings, dest, new: str = "", why: str = "", **kw):
+        self.new, self.why = new, why
+        super().__init__(option_strings, dest, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import sys
+
+        setattr(namespace, self.dest, values)
+        print(f"{parser.prog}: {option_string} is deprecated{self.why}: use {self.new} "
+              f"(the old spelling works until the next release)", file=sys.stderr)
+
+
+def deprecated_option(p, old: str, new: str, dest: str, why: str = "",
+                      metavar: str | None = None) -> None:
+    """Accept ``old`` as a hidden, deprecated spelling of ``new`` (same ``dest``)."""
+    p.add_argument(old, dest=dest, action=_Deprecated, new=new, why=why,
+                   metavar=metavar, help=argparse.SUPPRESS, default=argparse.SUPPRESS)
 
 
 class Parser(argparse.ArgumentParser):
@@ -86,7 +116,8 @@ def time_options(p) -> None:
 
 
 def run_output_options(p, csv_default: str, json_default: str) -> None:
-    p.add_argument("--out", default=csv_default, metavar="CSV", help=f"default: {csv_default}")
+    p.add_argument("--out", default=csv_default, metavar="CSV",
+                   help=f"the run CSV (default: {csv_default})")
     p.add_argument("--summary", default=json_default, metavar="JSON",
                    help=f"default: {json_default}")
     p.add_argument("--sample-period", type=positive_float, metavar="S",

@@ -10,6 +10,7 @@ import sys
 from bridge.cli.options import (
     bridge_options,
     controller_option,
+    deprecated_option,
     path_from_option,
     run_output_options,
     set_option,
@@ -37,7 +38,11 @@ def add_parser(sub) -> None:
                     "position to control from exits 2 saying which.",
     )
     r.add_argument("log", metavar="LOG.tlog")
-    r.add_argument("--config", required=True, help="scenario file (TOML)")
+    r.add_argument("config", nargs="?", metavar="CONFIG",
+                   help="scenario file (TOML): the one the log was recorded with")
+    deprecated_option(r, "--config", "replay LOG CONFIG", "config_flag",
+                      " (the scenario is a positional argument in every command)",
+                      metavar="CONFIG")
     run_output_options(r, "replay.csv", "replay_summary.json")
     r.add_argument("--check", action="store_true",
                    help="exit 1 unless every recorded setpoint is reproduced exactly (with "
@@ -48,6 +53,18 @@ def add_parser(sub) -> None:
     bridge_options(r)
     path_from_option(r, replay=True)
     r.set_defaults(func=_cmd_replay)
+
+
+def config_positional(args, usage: str, required: bool = True) -> str | None:
+    """The scenario from the positional CONFIG or the deprecated ``--config`` (not both
+    different); UsageError naming the usage if required and absent."""
+    flag = getattr(args, "config_flag", None)
+    if flag and args.config and flag != args.config:
+        raise UsageError(f"two scenarios given: CONFIG {args.config} and --config {flag}")
+    config = args.config or flag
+    if required and not config:
+        raise UsageError(f"{usage}: the scenario file (CONFIG) is missing")
+    return config
 
 
 def _run_summary_of(log: str) -> dict | None:
@@ -75,6 +92,7 @@ def _cmd_replay(args) -> int:
     from sim.output import CsvRowStream
     from sim.runner import columns
 
+    args.config = config_positional(args, "replay LOG.tlog CONFIG")
     cfg = load_config(args.config, args.set, args.controller)
     settings = settings_from_args(cfg, args)
     t0 = time.perf_counter()

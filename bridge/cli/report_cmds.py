@@ -16,11 +16,20 @@ def add_parser(sub) -> None:
         description="INPUT is a run CSV (from sim, sitl or replay) or a tlog (replayed first, "
                     "which needs --config). Needs the plot extra (matplotlib).",
     )
+    from bridge.cli.options import deprecated_option
+
     rp.add_argument("input", metavar="INPUT", help="run.csv or LOG.tlog")
-    rp.add_argument("--out", required=True, metavar="DIR")
-    rp.add_argument("--config", help="scenario file: draws the whole path, the true current "
-                                     "and parameters, the actuator limits (default: the "
-                                     "config the summary records, with its --set overrides)")
+    rp.add_argument("config", nargs="?", metavar="CONFIG",
+                    help="scenario file: draws the whole path, the true current and "
+                         "parameters, the actuator limits (default: the config the summary "
+                         "records, with its --set overrides, if it describes the run)")
+    rp.add_argument("--out-dir", dest="out", metavar="DIR",
+                    help="the folder for the figures and report.md (required)")
+    deprecated_option(rp, "--out", "--out-dir DIR", "out",
+                      " (--out is a file in every other command)", metavar="DIR")
+    deprecated_option(rp, "--config", "report INPUT CONFIG", "config_flag",
+                      " (the scenario is a positional argument in every command)",
+                      metavar="CONFIG")
     rp.add_argument("--summary", metavar="JSON",
                     help="summary.json to tabulate (default: summary.json beside a run CSV, "
                          "if there is one)")
@@ -81,11 +90,11 @@ def _report_config(args, summary: dict | None, summary_path: str | None, rows=No
         if given:
             raise UsageError(f"{args.input} and {where} are not the same scenario: {why}")
         print(f"vesselguide report: {where} is not this run's scenario ({why}): not used; "
-              "give --config", file=sys.stderr)
+              "give CONFIG", file=sys.stderr)
         return None
 
     if args.config:
-        return checked(load_config(args.config), f"--config {args.config}", True)
+        return checked(load_config(args.config), f"CONFIG {args.config}", True)
     named = summary.get("config") if summary else None
     if isinstance(named, str) and named:
         sets = [x for x in summary.get("overrides") or [] if isinstance(x, str)]
@@ -103,9 +112,9 @@ def _report_config(args, summary: dict | None, summary_path: str | None, rows=No
                 return cfg
         print(f"vesselguide report: {summary_path} names the config {named}, which is not "
               "there: the figures lack the whole path, the true current and the relative "
-              "parameter errors (give --config)", file=sys.stderr)
+              "parameter errors (give CONFIG)", file=sys.stderr)
         return None
-    print("vesselguide report: no --config (and no summary naming one): the figures lack the "
+    print("vesselguide report: no CONFIG (and no summary naming one): the figures lack the "
           "whole path, the true current and the relative parameter errors", file=sys.stderr)
     return None
 
@@ -124,20 +133,26 @@ def _cmd_report(args) -> int:
     from pathlib import Path
 
     from bridge.analysis.report import PlotExtraMissing, summary_mismatch, write_report
+    from bridge.cli.replay_cmds import config_positional
     from sim.output import read_csv
+
+    if not getattr(args, "out", None):
+        raise UsageError("report: the following arguments are required: --out-dir DIR")
+    args.config = config_positional(args, "report INPUT CONFIG", required=False)
 
     summary_path = args.summary
     summary = _read_summary(summary_path) if summary_path else None
     is_tlog = args.input.endswith(".tlog")
     if is_tlog:
         if args.config is None and not (summary and summary.get("config")):
-            raise UsageError("a tlog input needs --config (or a --summary naming one) to be "
-                             "replayed")
+            raise UsageError("a tlog input needs its CONFIG (report LOG.tlog CONFIG, or a "
+                             "--summary naming one) to be replayed")
         if not Path(args.input).is_file():
             raise UsageError(f"{args.input}: no such log file")
         cfg = _report_config(args, summary, summary_path)
         if cfg is None:
-            raise UsageError("a tlog input needs --config to be replayed")
+            raise UsageError("a tlog input needs its CONFIG (report LOG.tlog CONFIG) to be "
+                             "replayed")
         from bridge.core.settings import bridge_settings
         from bridge.replay.player import ReplayInputError, replay
         try:

@@ -14,6 +14,7 @@ import sys
 from bridge.cli.options import (
     bridge_options,
     controller_option,
+    deprecated_option,
     params_file_option,
     path_from_option,
     positive_float,
@@ -84,9 +85,14 @@ def _add_bridge(sub) -> None:
     vehicle_options(b)
     b.add_argument("--log", metavar="TLOG",
                    help="append to this tlog every packet sent and every received packet "
-                        "that passed the id, CRC and signature checks (the rest is counted)")
-    b.add_argument("--state-csv", metavar="CSV",
-                   help="write the controller state of every step (full precision)")
+                        "that passed the id, CRC and signature checks (the rest is counted); "
+                        "default: none (sitl, which writes its outputs by default, logs to "
+                        "run.tlog). On a vehicle, always give one: replay and report read it")
+    b.add_argument("--out", dest="state_csv", metavar="CSV",
+                   help="the run CSV: the controller state of every step, full precision "
+                        "(default: none)")
+    deprecated_option(b, "--state-csv", "--out CSV", "state_csv",
+                      " (--out is the run CSV in every command)", metavar="CSV")
     b.add_argument("--duration", type=positive_float, metavar="S",
                    help="stop after S seconds of WALL-CLOCK time (unlike sim, sitl and plant, "
                         "whose --duration is simulated time; default: run until signalled)")
@@ -155,9 +161,11 @@ def _add_sitl(sub) -> None:
     st.add_argument("--work-dir", metavar="DIR",
                     help="keep the processes' logs and CSVs here (default: a temporary dir)")
     st.add_argument("--autopilot", choices=("ardusub", "ardurover"),
-                    help="fly real ArduPilot SITL firmware instead of the bundled plant "
-                         "(--speedup is then the firmware's: simulated seconds per wall "
-                         "second, default 1; 5 keeps the bridge's latency small)")
+                    help="fly real ArduPilot SITL firmware instead of the bundled plant: "
+                         "ardusub works (docs/ardupilot.md); ardurover is refused until "
+                         "issue 20 makes it a vehicle (--speedup is then the firmware's: "
+                         "simulated seconds per wall second, default 1; 5 keeps the bridge's "
+                         "latency small)")
     st.add_argument("--ardupilot-dir", metavar="DIR",
                     help="folder with bin/ardusub, bin/ardurover and params/ (default: "
                          "$VESSELGUIDE_ARDUPILOT_DIR or ../shared/ardupilot-sitl)")

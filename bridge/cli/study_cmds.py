@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import sys
 
-from bridge.cli.options import positive_int
+from bridge.cli.options import deprecated_option, positive_int
 from bridge.cli.runs import UsageError
 from sim import config as config_mod
 
@@ -27,7 +27,10 @@ def add_parsers(sub) -> None:
     be.set_defaults(func=_cmd_bench)
 
     from bridge.analysis.campaign import add_parser as add_campaign_parser
-    add_campaign_parser(sub, positive_int).set_defaults(func=_cmd_campaign)
+    cp = add_campaign_parser(sub, positive_int)
+    cp.set_defaults(func=_cmd_campaign)
+    deprecated_option(cp, "--out", "--out-dir DIR", "out",
+                      " (--out is a file in every other command)", metavar="DIR")
     from bridge.sitl.calibrate import add_parser as add_calibrate_parser
     add_calibrate_parser(sub).set_defaults(func=_cmd_calibrate)
 

@@ -174,7 +174,7 @@ class SitlRun:
                    *(["--position-source", self.position_source] if self.position_source
                      else [])]
         return [*cli("bridge"), "--connect", f"udpout:{plant_addr}", self.config_path,
-                "--log", tlog, "--state-csv", str(state_csv), *sources,
+                "--log", tlog, "--out", str(state_csv), *sources,
                 "--controller", self.config.scenario.controller_type,
                 *self.extra_bridge_args, *self._shared_args()]
 

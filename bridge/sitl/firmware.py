@@ -400,7 +400,7 @@ class FirmwareRun:
         the EKF has a position and the plant's run has started, RELEASE_S)."""
         arm = ["--arm"] if self.physics == "builtin" else []
         return [*cli("bridge"), self.config_path, "--connect", fw.url(0), *arm,
-                "--mode", "MANUAL", "--log", tlog, "--state-csv", str(state_csv),
+                "--mode", "MANUAL", "--log", tlog, "--out", str(state_csv),
                 "--controller", self.config.scenario.controller_type,
                 *self.extra_bridge_args, *self._sets()]
 

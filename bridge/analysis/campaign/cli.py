@@ -24,7 +24,7 @@ def add_parser(sub, positive_int):
     )
     c.add_argument("spec", metavar="SPEC.toml", help="campaign spec, e.g. "
                                                      "configs/campaign-currents.toml")
-    c.add_argument("--out", default="campaign", metavar="DIR",
+    c.add_argument("--out-dir", dest="out", default="campaign", metavar="DIR",
                    help="output directory (default: campaign); run again to resume")
     c.add_argument("--workers", type=positive_int, metavar="N",
                    help="local worker processes (default: the CPU count)")
