@@ -372,3 +372,13 @@ def test_the_stale_failsafe_is_one_public_method_that_replay_calls_too(paper):
     _recorded_failsafe(core2, text, 0.6)
     assert core2.stale and core2.counters.stale_events == 1
     assert core2.counters.zero_setpoints == zeros + 1
+
+
+def test_the_waiting_line_backs_off_and_does_not_repeat_its_hint(paper):
+    core, logs = _core(paper)
+    for second in range(0, 660):  # 11 minutes without a vehicle
+        core.tick(float(second))
+    waiting = [line for line in logs if "waiting for the vehicle's heartbeat" in line]
+    assert 8 <= len(waiting) <= 16  # 5, 10, 20, 40 s, then every 60 s (was 132 lines)
+    hinted = [line for line in waiting if "check" in line]
+    assert len(hinted) == 1 and all("as above" in line for line in waiting[2:])

@@ -228,3 +228,17 @@ def test_one_meaning_per_flag_and_the_old_spellings_still_work_with_a_message(tm
         assert "--state-csv" not in text and ("--out-dir" in text or "--out " not in text
                                               or "CSV" in text or "JSON" in text
                                               or "FILE" in text), cmd
+
+
+def test_version_and_a_file_of_the_wrong_kind_named_as_such(capsys, monkeypatch):
+    from cli_helpers import main_in_process
+    with pytest.raises(SystemExit) as exc:
+        from bridge.cli.main import main
+        main(["--version"])
+    assert exc.value.code == 0 and capsys.readouterr().out.startswith("vesselguide 0.")
+    p = main_in_process(["campaign", PAPER], capsys, monkeypatch, cwd=ROOT)
+    assert p.returncode == 2 and "a scenario file (it has [vessel]), not a campaign spec" \
+        in p.stderr
+    p = main_in_process(["sim", ROOT / "configs/campaign-currents.toml"], capsys, monkeypatch,
+                        cwd=ROOT)
+    assert p.returncode == 2 and "a campaign spec (it has [campaign]), not a scenario" in p.stderr

@@ -23,6 +23,17 @@ from bridge.cli.runs import UsageError, load_config, run_sim  # noqa: F401  (run
 EXIT_USAGE = 2
 
 
+def version() -> str:
+    """The installed distribution's version (pyproject.toml's, for an editable install)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("vesselguide")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The whole command line: every subcommand, in the order ``--help`` lists them."""
     p = Parser(
@@ -30,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Adaptive path-following for fully-actuated surface vessels "
                     "(Almeida, Silvestre & Pascoal 2007), in process or over MAVLink.",
     )
+    p.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
     run_cmds.add_parsers(sub)      # sim, bridge, plant, sitl

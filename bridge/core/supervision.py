@@ -6,6 +6,9 @@ the wall clock drives (``tick``); it never runs the controller (:mod:`bridge.cor
 and reads and writes what the parts share through a :class:`bridge.core.state.CoreState`.
 Its :meth:`LinkSupervision.enter_stale` is the one stale failsafe: the live tick and
 replay (which takes it from the recorded STATUSTEXT) both call it.
+
+The waiting lines (no heartbeat yet, no complete state yet) back off: 5 s, then twice as
+long each time up to a minute, and a hint already given is not repeated word for word.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ STREAMS = {  # message id → name, for SET_MESSAGE_INTERVAL
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT",
     mavlink.MAVLINK_MSG_ID_DEBUG_VECT: "DEBUG_VECT",
 }
+#: the waiting lines: the first interval and the longest (each one twice the last) [s]
+WAIT_LINE_FIRST_S, WAIT_LINE_MAX_S = 5.0, 60.0
 #: the STATUSTEXT the stale failsafe sends (replay finds the recorded failsafe by it)
 STALE_TEXT = "vesselguide: telemetry stale, thrust zeroed"
 
@@ -73,6 +78,8 @@ class LinkSupervision:
         self._next_heartbeat = -math.inf
         self._next_stream_request = -math.inf
         self._next_wait_line = -math.inf
+        self._wait_every = WAIT_LINE_FIRST_S
+        self._wait_said = ""  # the last waiting line's hint or missing parts
         self._next_status: float | None = None
         self._status_t0: float | None = None
         self._started: float | None = None
@@ -142,10 +149,10 @@ class LinkSupervision:
         self._maybe_switch_to_observer(now)
         self._streams_due(now, out)
         if st.counters.steps == 0 and now >= self._next_wait_line:
-            self._next_wait_line = now + 5.0
+            self._wait_due(now)
             missing = self.assembler.missing()
             what = ", ".join(missing) if missing else "parts of one state within max_skew_s"
-            self.log(f"waiting for telemetry: {what}")
+            self.log(f"waiting for telemetry: {self._once(what)}")
         if st.last_fresh_wall is not None and self.vehicle.may_command:
             self._failsafe(now, out)
         if self._next_status is None:
@@ -161,14 +168,26 @@ class LinkSupervision:
         if now < self._next_wait_line:
             return
         s = self.st.settings
-        self._next_wait_line = now + 5.0
+        self._wait_due(now)
         waited = now - self._started
         hint = (self.wait_hint() if self.wait_hint else "") or (
             "check the connection URL and port, and the vehicle's system and "
             "component ids ([bridge] vehicle_system_id, vehicle_component_id)")
         self.log(f"waiting for the vehicle's heartbeat (system {s.vehicle_system_id}"
                  f", component {s.vehicle_component_id})"
-                 + (f" for {waited:.0f} s: {hint}" if waited >= 1.0 else ""))
+                 + (f" for {waited:.0f} s: {self._once(hint)}" if waited >= 1.0 else ""))
+
+    def _wait_due(self, now: float) -> None:
+        """The next waiting line: twice as far off as the last, at most a minute."""
+        self._next_wait_line = now + self._wait_every
+        self._wait_every = min(WAIT_LINE_MAX_S, 2.0 * self._wait_every)
+
+    def _once(self, text: str) -> str:
+        """``text`` the first time, then "as above" while it stays the same."""
+        if text == self._wait_said:
+            return "as above"
+        self._wait_said = text
+        return text
 
     def _streams_due(self, now: float, out: list) -> None:
         """Requests until acknowledged; then re-assert streams another GCS lowered."""

@@ -42,6 +42,11 @@ def load_spec(path: str | os.PathLike) -> Spec:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise SpecError(f"{src}: not valid TOML: {exc}") from None
     extra = sorted(set(data) - {"campaign", "grid", "random"})
+    if "campaign" not in data and "vessel" in data:
+        raise SpecError(f"{src}: a scenario file (it has [vessel]), not a campaign spec (which "
+                        "has [campaign] base = SCENARIO and [grid] or [random], as "
+                        "configs/campaign-small.toml): give a scenario to sim, sitl or "
+                        "bridge, or name it as a spec's base")
     if extra:
         raise _fail(extra[0], "unknown section (campaign, grid, random)", src)
     camp = data.get("campaign")
