@@ -189,7 +189,10 @@ class Batch:
                 for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
 
     # -- the loop (sim.runner.sampled_steps) and the summary's figures ---------------------
-    def run(self, *, record: bool = False, diverged_pos_err_m: float = 1e4) -> BatchResult:
+    def run(self, *, record: bool = False, diverged_pos_err_m: float = 1e4,
+            progress=None) -> BatchResult:
+        """Run every scenario to the end. ``progress(fraction)``, if given, is called with
+        the fraction of the control steps done, about every 5 % (it reads nothing back)."""
         dt_c = 1.0 / self.control_rate_hz
         dt_p = dt_c / self.n_sub
         n_steps = round(self.T * self.control_rate_hz)
@@ -217,7 +220,10 @@ class Batch:
         last = None
         ri = 0
         with np.errstate(all="ignore"):
+            every = max(1, n_steps // 20)
             for k in range(n_steps + 1):
+                if progress is not None and k % every == 0 and k:
+                    progress(k / n_steps)
                 meas = (xp[0], xp[1], wrap_angles(xp[2]), xp[3], xp[4], xp[5])
                 tau_cmd, xc_next, (pos_err, head_err) = self.law.step(xc, meas, dt_c)
                 tm = self.tm

@@ -284,6 +284,9 @@ def test_the_report_has_the_success_table_and_figures(inline, tmp_path, monkeypa
     paths = write_report(res.records, tmp_path, spec, worst=2)
     text = paths["report"].read_text()
     assert "| adaptive | 4 | 0 | 0 |" in text and "vesselguide sim" in text
+    worst = text.partition("## Worst runs of each controller")[2].partition("##")[0]
+    for c in ("adaptive", "oracle", "pid"):  # each controller's own worst, not one's
+        assert worst.count(f"- {c}: run ") == 2
     for name in ("map_rms.png", "hist.png", "worst.png"):
         assert paths[name].stat().st_size > 1000
     # a map of convergence times only when some run converged (none does in 6 s)
@@ -329,3 +332,34 @@ def test_the_controllers_and_their_engine_come_from_the_registry(tmp_path, capsy
     assert [r["engine"] for r in res.records] == ["batch"] * 2
     for r in res.records:  # held at 70 % of the truth (estimate_error_pct = 30)
         assert r["vc_hat_n_m_s"] == pytest.approx(0.7 * r["current_north_m_s"], rel=1e-12)
+
+
+def test_a_small_spec_ships_and_duration_and_set_apply_to_every_run(tmp_path):
+    from bridge.analysis.campaign.cli import _apply_overrides
+    spec = cp.load_spec(ROOT / "configs" / "campaign-small.toml")
+    assert len(spec.runs) == 12 and spec.duration_s == 120.0
+    digest = spec.digest
+    _apply_overrides(spec, 30.0, ["controller.beta=0.02"])
+    cp.load_spec_digest(spec)
+    assert spec.duration_s == 30.0 and spec.digest != digest
+    assert all(r.overrides[0] == "controller.beta=0.02" for r in spec.runs)
+    assert all("--duration 30.0 " in cp.rerun_command(spec, r) for r in spec.runs)
+    with pytest.raises(cp.SpecError, match=r"--set controller\.beta"):
+        _apply_overrides(spec, None, ["controller.beta=oops"])
+    with pytest.raises(cp.SpecError, match="--duration"):
+        _apply_overrides(spec, -1.0, [])
+
+
+def test_progress_moves_within_a_chunk_and_counts_each_run_once():
+    spec = cp.load_spec(ROOT / "configs" / "campaign-small.toml")
+    spec.duration_s = 2.0
+    task = cp.chunk_tasks(spec)[0]  # 4 runs: a batch of the adaptive law and its oracle
+    told = []
+    records = cp.run_chunk(task, progress=told.append)
+    assert len(told) > len(task["runs"]) and sum(told) == pytest.approx(len(task["runs"]))
+    assert records == cp.run_chunk(task)  # reporting changes nothing
+    bar = cp.Progress(10, 0, enabled=False)
+    bar.partial(0, 1.5)
+    bar.update(4, 0)
+    bar.partial(0, 0.5)  # late: the chunk was counted whole
+    assert bar._shown == 4.0 and bar.done == 4

@@ -242,11 +242,13 @@ def write_report(records, out_dir, spec, *, worst: int = 4) -> dict:
             f"{_f(s['rms_p90'])} / {_f(s['rms_max'])} | {_f(s['tc_p50'], '.0f')} / "
             f"{_f(s['tc_p90'], '.0f')} | {_f(s['effort_p50'], '.4g')} | "
             f"{_f(100 * s['sat_p90'], '.1f')} % |")
-    lines += ["", "## Worst runs (re-run one alone with its command)", ""]
-    for r in worst_runs(records, max(worst, 4)):
-        lines += [f"- run {r['run_id']} ({r['controller']}): RMS "
-                  f"{_f(r.get('rms_pos_err_last_100s_m'))} m, diverged "
-                  f"{bool(r.get('diverged'))}", f"  `{r['command']}`"]
+    lines += ["", "## Worst runs of each controller (re-run one alone with its command)", ""]
+    for c in dict.fromkeys(r["controller"] for r in records):
+        mine = [r for r in records if r["controller"] == c]
+        for r in worst_runs(mine, 2):
+            lines += [f"- {c}: run {r['run_id']}, RMS "
+                      f"{_f(r.get('rms_pos_err_last_100s_m'))} m, diverged "
+                      f"{'yes' if r.get('diverged') else 'no'}", f"  `{r['command']}`"]
     failed = [r for r in records if r.get("status") == "failed"]
     if failed:
         lines += ["", "## Failed runs", ""]

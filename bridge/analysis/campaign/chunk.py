@@ -59,18 +59,28 @@ def _finite_or_none(v):
     return v if math.isfinite(v) else None
 
 
-def run_chunk(task: dict) -> list[dict]:
+def run_chunk(task: dict, progress=None) -> list[dict]:
     """Run one chunk: ``task`` = base text and path, duration, threshold, runs (dicts).
 
     Pure and deterministic (no clock in the results): whichever process runs a chunk,
     it returns the same records. Never raises for a run: failures become records.
+    ``progress(runs)``, if given, is told the runs done as they are done, in fractions of
+    a run for a batch (per slice of its simulated time), so a bar moves within a chunk.
     """
     from sim.batch import Batch, structure_key, supported
+
+    said = [0.0]
+
+    def tell(total: float) -> None:  # runs done so far in this chunk, never backwards
+        if progress is not None and total > said[0]:
+            progress(total - said[0])
+            said[0] = total
 
     base_text, base_path = task["base_text"], task["base_path"]
     dur, div = task["duration_s"], task["diverged_pos_err_m"]
     records: dict[int, dict] = {}
     groups: dict[tuple, list] = {}
+    done = 0  # runs finished (scalar ones, then whole batches)
     for r in task["runs"]:
         rec = {"run_id": r["run_id"], "status": "ok", "error": None, "engine": None}
         records[r["run_id"]] = rec
@@ -85,15 +95,24 @@ def run_chunk(task: dict) -> list[dict]:
             groups.setdefault(structure_key(sc, dur), []).append((rec, sc, r))
         else:
             _run_scalar(rec, sc, r["controller"], dur, div)
+            done += 1
+            tell(done)
     for members in groups.values():
+        base, n = done, len(members)
         try:
             res = Batch([sc for _, sc, _ in members], dur,
-                        [r["controller"] for _, _, r in members]).run(diverged_pos_err_m=div)
+                        [r["controller"] for _, _, r in members]).run(
+                diverged_pos_err_m=div,
+                progress=lambda f, b=base, n=n: tell(b + f * n))
         except Exception as exc:  # noqa: BLE001  correctness first: fall back, per run
             for rec, sc, r in members:
                 rec["batch_error"] = f"{type(exc).__name__}: {exc}"
                 _run_scalar(rec, sc, r["controller"], dur, div)
+            done += len(members)
+            tell(done)
             continue
+        done += len(members)
+        tell(done)
         for i, (rec, _sc, _r) in enumerate(members):
             rec["engine"] = "batch"
             for k, v in res.metrics.items():

@@ -33,16 +33,47 @@ def add_parser(sub, positive_int):
                         "'local' for a LocalCluster of --workers processes")
     c.add_argument("--chunk-size", type=positive_int, metavar="K",
                    help="runs per chunk (default: campaign.chunk_size or 200)")
+    c.add_argument("--duration", type=float, metavar="S",
+                   help="SIMULATED seconds of every run (default: campaign.duration_s, else "
+                        "the base's simulation.duration_s); a short one to try a spec")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key of the base scenario in every run (TOML value), "
+                        "before the campaign's own variables; repeatable")
     c.add_argument("--no-report", action="store_true", help="only the table, no report")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     return c
 
 
+def _apply_overrides(spec, duration_s, sets) -> None:
+    """``--duration`` and ``--set`` on a loaded spec: every run's duration, and the
+    overrides put before each run's own (so each run is still exactly its command)."""
+    import math
+    from dataclasses import replace
+
+    from sim import config as config_mod
+
+    from .spec import SpecError
+
+    if duration_s is not None:
+        if not (duration_s > 0 and math.isfinite(duration_s)):
+            raise SpecError(f"--duration {duration_s:g}: must be a positive number of seconds")
+        spec.duration_s = float(duration_s)
+    if sets:
+        try:
+            config_mod.loads(spec.base_text, source=spec.base_path, overrides=sets)
+        except config_mod.ConfigError as exc:
+            raise SpecError(str(exc)) from None
+        spec.runs[:] = [replace(r, overrides=(*sets, *r.overrides)) for r in spec.runs]
+
+
 def command(args) -> int:
     """Run the ``campaign`` subcommand; SpecError becomes exit 2 in bridge.cli.study_cmds."""
     spec = load_spec(args.spec)
+    if args.duration is not None or args.set:
+        _apply_overrides(spec, args.duration, args.set)
     if args.chunk_size:
         spec.chunk_size = args.chunk_size
+    if args.chunk_size or args.duration is not None or args.set:
         load_spec_digest(spec)
     try:
         res = run_campaign(spec, args.out, workers=args.workers, scheduler=args.scheduler,

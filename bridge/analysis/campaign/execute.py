@@ -39,13 +39,23 @@ def chunk_tasks(spec: Spec) -> list[dict]:
 
 
 class Progress:
-    """tqdm when installed (runs, rate, time left on stderr), else plain lines."""
+    """tqdm when installed (runs, rate, time left on stderr), else plain lines.
+
+    It moves per run, and within a batch per slice of simulated time (:meth:`partial`,
+    what :func:`run_chunk` reports as it goes), not per chunk; a finished chunk
+    (:meth:`update`) counts what its partial reports had not."""
 
     def __init__(self, total: int, done: int, enabled: bool = True):
+        import threading
+
         self.total, self.done, self.t0, self.start = total, done, time.monotonic(), done
         self.bar = None
         self.enabled = enabled
         self._last = 0.0
+        self._lock = threading.Lock()
+        self._partial: dict[int, float] = {}  # chunk index -> runs reported so far
+        self._shown = float(done)
+        self._finished: set[int] = set()  # chunks counted whole: late partials are dropped
         if not enabled:
             return
         try:
@@ -55,20 +65,39 @@ class Progress:
         self.bar = tqdm(total=total, initial=done, unit="run", file=sys.stderr,
                         desc="campaign", dynamic_ncols=True, smoothing=0.1)
 
-    def update(self, n: int) -> None:
-        self.done += n
+    def partial(self, chunk: int, runs: float) -> None:
+        """``runs`` more (fractions of) runs of chunk ``chunk`` done."""
+        with self._lock:
+            if chunk in self._finished:
+                return
+            self._partial[chunk] = self._partial.get(chunk, 0.0) + runs
+            self._show(self._shown + runs)
+
+    def update(self, n: int, chunk: int | None = None) -> None:
+        """Chunk ``chunk`` finished with ``n`` runs (what its partials said is not counted
+        twice)."""
+        with self._lock:
+            self.done += n
+            said = self._partial.pop(chunk, 0.0) if chunk is not None else 0.0
+            self._finished.add(chunk)
+            self._show(self._shown + n - said)
+
+    def _show(self, shown: float) -> None:
+        before, self._shown = self._shown, shown
         if not self.enabled:
             return
         if self.bar is not None:
-            self.bar.update(n)
+            step = int(shown) - int(before)  # whole runs: the bar counts runs
+            if step > 0:
+                self.bar.update(step)
             return
         now = time.monotonic()
-        if now - self._last < 2.0 and self.done < self.total:
+        if now - self._last < 2.0 and int(shown) < self.total:
             return
         self._last = now
-        rate = (self.done - self.start) / max(now - self.t0, 1e-9)
-        left = (self.total - self.done) / rate if rate > 0 else math.inf
-        print(f"campaign: {self.done}/{self.total} runs, {rate:.1f} runs/s, "
+        rate = (shown - self.start) / max(now - self.t0, 1e-9)
+        left = (self.total - shown) / rate if rate > 0 else math.inf
+        print(f"campaign: {int(shown)}/{self.total} runs, {rate:.1f} runs/s, "
               f"{left:.0f} s left", file=sys.stderr, flush=True)
 
     def close(self) -> None:
@@ -140,14 +169,15 @@ def run_campaign(spec: Spec, out_dir: str | os.PathLike, *, workers: int | None 
     def store(task, records):
         path = chunks_dir / f"chunk-{task['index']:06d}.json"
         atomic_write(path, json.dumps({"digest": spec.digest, "records": records}) + "\n")
-        bar.update(len(records))
+        bar.update(len(records), task["index"])
 
     try:
         if todo:
-            if client is not None or scheduler:
+            if client is not None or scheduler:  # Dask: the bar moves per chunk
                 _run_dask(todo, store, errors, client, scheduler, workers)
             else:
-                _run_local(todo, store, errors, workers, executor_factory)
+                _run_local(todo, store, errors, workers, executor_factory,
+                           bar.partial if progress else None)
     finally:
         bar.close()
     wall = time.perf_counter() - t0
@@ -159,19 +189,41 @@ def run_campaign(spec: Spec, out_dir: str | os.PathLike, *, workers: int | None 
     return Outcome(out, table, records, len(tasks), written - skipped, skipped, wall, errors)
 
 
-def _run_local(todo, store, errors, workers, executor_factory) -> None:
+def _reporting_chunk(task: dict, queue) -> list[dict]:
+    """run_chunk in a worker, its progress put on ``queue`` as (chunk index, runs)."""
+    return run_chunk(task, progress=lambda runs: queue.put((task["index"], runs)))
+
+
+def _drain(queue, partial) -> None:
+    """Hand the workers' progress to ``partial`` until a None arrives."""
+    while (item := queue.get()) is not None:
+        partial(*item)
+
+
+def _run_local(todo, store, errors, workers, executor_factory, partial=None) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
     n = workers or os.cpu_count() or 1
     if n == 1 and executor_factory is None:
         for task in todo:
-            store(task, run_chunk(task))
+            store(task, run_chunk(task, None if partial is None else
+                                  lambda runs, i=task["index"]: partial(i, runs)))
         return
     factory = executor_factory or (lambda: ProcessPoolExecutor(max_workers=n))
     ex = factory()
+    manager = drainer = queue = None
+    if partial is not None and executor_factory is None:  # progress within chunks
+        import multiprocessing
+        import threading
+
+        manager = multiprocessing.Manager()
+        queue = manager.Queue()
+        drainer = threading.Thread(target=_drain, args=(queue, partial), daemon=True)
+        drainer.start()
     try:
-        futs = {ex.submit(run_chunk, t): t for t in todo}
+        futs = ({ex.submit(_reporting_chunk, t, queue): t for t in todo} if queue is not None
+                else {ex.submit(run_chunk, t): t for t in todo})
         for f in as_completed(futs):
             task = futs[f]
             try:
@@ -183,6 +235,11 @@ def _run_local(todo, store, errors, workers, executor_factory) -> None:
     except KeyboardInterrupt:
         ex.shutdown(wait=False, cancel_futures=True)
         raise
+    finally:
+        if queue is not None:
+            queue.put(None)
+            drainer.join(timeout=5.0)
+            manager.shutdown()
     ex.shutdown(wait=True)
 
 
