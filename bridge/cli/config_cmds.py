@@ -33,6 +33,10 @@ def add_parser(sub) -> None:
         p = csub.add_parser(name, help=what, description=c.description)
         p.add_argument("config", help="scenario file (TOML), e.g. configs/paper.toml")
         set_option(p)
+        if name == "show":
+            p.add_argument("--section", metavar="NAME",
+                           help="only this section and the tables in it (e.g. bridge, "
+                                "bridge.calibration)")
         p.set_defaults(func=func)
 
 
@@ -93,7 +97,7 @@ def _unique(readings):
     return list(seen.values())
 
 
-def show_lines(cfg) -> list[str]:
+def show_lines(cfg, section: str | None = None) -> list[str]:
     """The lines of ``config show``: per section, each key read as ``key = value`` with a
     comment (unit; default or required; --set; meaning), then the section's keys this
     config leaves unread."""
@@ -108,6 +112,14 @@ def show_lines(cfg) -> list[str]:
     lines = [f"# {cfg.source}: every key the readers read"
              + (f", with --set {' '.join(sorted(cfg.set_keys))}" if cfg.set_keys else ""),
              "# key = value   # [unit] default (or required); meaning"]
+    if section is not None:
+        chosen = {p: v for p, v in sections.items()
+                  if p == section or p.startswith(section + ".")
+                  or config_mod.section_name(p) == section}
+        if not chosen:
+            raise UsageError(f"config show --section {section}: no such section read from "
+                             f"{cfg.source} (sections: {', '.join(k for k in sections if k)})")
+        sections = chosen
     for prefix, items in sections.items():
         name = config_mod.section_name(prefix)
         if not items and "*" in config_mod.KEYS.get(name, {}):  # e.g. no uncertain terms
@@ -143,7 +155,7 @@ def show_lines(cfg) -> list[str]:
 
 def _cmd_show(args) -> int:
     cfg = load_all(args.config, args.set)
-    print("\n".join(show_lines(cfg)))
+    print("\n".join(show_lines(cfg, args.section)))
     return 0
 
 
