@@ -179,12 +179,13 @@ def test_summary_table_formats_none_lists_dicts_and_escapes_pipes():
     md = render_markdown("t", {}, summary)
     table = [line for line in md.splitlines() if line.startswith("|")]
     assert len(table) == 2 + len(summary)
-    for line in table:  # every row has exactly the two cells of the header
-        assert len(re.findall(r"(?<!\\)\|", line)) == 3, line
-    assert "| `t_converge_s` | n/a |" in md
-    assert "(0.99912, -1.0005)" in md
+    for line in table:  # every row has exactly the three cells of the header
+        assert len(re.findall(r"(?<!\\)\|", line)) == 4, line
+    assert "| `t_converge_s` | n/a | s |" in md
+    assert "| 0.99912, -1.0005 | m/s (north, east) |" in md  # no Python tuple
     assert r"`X_\|u\|u` 12.346" in md and r"`N_\|r\|r` n/a" in md
-    assert "(12346, 0.000123)" in md
+    assert "| 12346, 0.000123 | N·s, N·s, N·m·s |" in md
+    assert "(" not in md.replace("(north, east)", "").replace("(φ", "")
 
 
 def test_without_matplotlib_write_report_asks_for_the_plot_extra(monkeypatch, tmp_path,
@@ -354,3 +355,28 @@ def test_report_refuses_a_summary_or_config_of_another_run(tmp_path, capsys, mon
     assert "CONFIG configs/paper.toml" in p.stderr
     assert "configs/paper.toml" in p.stderr and "circle.csv" in p.stderr
     assert not (tmp_path / "rep").exists()
+
+
+def test_fig5_leaves_out_an_early_transient_and_fig2_shows_the_desired_point(short_run,
+                                                                             paper_config):
+    pytest.importorskip("matplotlib")
+    from bridge.analysis.report import plot_parameters, robust_limits
+    values = [30.0, -2400.0, -900.0] + [30.0 - 0.3 * k for k in range(97)]
+    lo, hi = robust_limits(values)
+    assert lo < min(values[3:]) and hi > max(values[3:]) and lo > -900.0
+    assert robust_limits([30.0 - 0.3 * k for k in range(100)]) is None
+    truth = {t.name: t.coefficient for t in paper_config.scenario.model.unknown_terms}
+    rows = [{"t": float(k),
+             "phi_hat_X_|u|u": truth["X_|u|u"] * (1.0 - v / 100.0),  # a -2400 % transient
+             "phi_hat_Y_|r|v": truth["Y_|r|v"] * (1.0 - (30.0 - 0.3 * k) / 100.0)}
+            for k, v in enumerate(values)]
+    names = ["X_|u|u", "Y_|r|v"]
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(2, 1)
+    art = plot_parameters(axes, rows, names, paper_config)
+    assert "X_|u|u_clipped" in art and "Y_|r|v_clipped" not in art
+    assert axes[0].get_ylim()[0] > -2000.0
+    plt.close(fig)
+    art = plot_trajectory(_axes(), short_run.rows, paper_config)
+    assert art["desired"].get_zorder() > art["path"].get_zorder()
+    assert art["desired"].get_linestyle() == "None" and art["desired"].get_marker() == "o"

@@ -133,14 +133,23 @@ def plot_trajectory(ax, rows: Sequence[dict], config=None) -> dict:
     """Fig. 2: the vessel's track and the desired path, east horizontal, north vertical.
 
     The vessel's track is drawn wide and pale, the path thin and dark on top of it, so
-    the path stays visible where the vessel follows it to within a line's width.
+    the path stays visible where the vessel follows it to within a line's width; the
+    desired point p_d(γ) is drawn as markers above both (it lies on the path, which
+    would hide a line), with its last position and the vessel's ringed.
     """
     art = {}
     (art["vessel"],) = ax.plot(_series(rows, "y"), _series(rows, "x"),
                                color="tab:blue", lw=3.0, alpha=0.45, zorder=1, label="vessel")
-    (art["desired"],) = ax.plot(_series(rows, "y_d"), _series(rows, "x_d"), "--",
-                                color="tab:orange", lw=1.0, zorder=2,
-                                label="desired point p_d(γ) at the samples")
+    every = max(1, len(rows) // 60)
+    (art["desired"],) = ax.plot(_series(rows, "y_d"), _series(rows, "x_d"), "o",
+                                color="tab:orange", ms=3.0, markevery=every, zorder=4,
+                                label="desired point p_d(γ)")
+    last = rows[-1]
+    (art["desired_end"],) = ax.plot([last.get("y_d")], [last.get("x_d")], "o",
+                                    mfc="none", mec="tab:orange", ms=9.0, mew=1.5, zorder=5,
+                                    label="p_d and vessel at the end")
+    (art["vessel_end"],) = ax.plot([last.get("y")], [last.get("x")], "o", mfc="none",
+                                   mec="tab:blue", ms=9.0, mew=1.5, zorder=5)
     if config is not None:
         path = config.scenario.controller.path
         rng = path_gamma_range(path, rows)
@@ -250,10 +259,17 @@ def plot_parameters(axes, rows: Sequence[dict], names: Sequence[str], config=Non
         phi_hat = _series(rows, PHI_PREFIX + n)
         if truth is not None and truth[n] != 0.0:
             true = truth[n]
-            (art[n],) = ax.plot(t, [100.0 * (true - p) / true for p in phi_hat],
-                                color="tab:blue")
+            rel = [100.0 * (true - p) / true for p in phi_hat]
+            (art[n],) = ax.plot(t, rel, color="tab:blue")
             ax.axhline(0.0, color="0.5", lw=0.8)
             ax.set_ylabel("[%]")
+            clip = robust_limits(rel)
+            if clip is not None:  # an early transient (X_|u|u: -2400 %) would flatten it
+                ax.set_ylim(*clip)
+                worst = max((v for v in rel if math.isfinite(v)), key=abs)
+                art[f"{n}_clipped"] = ax.text(
+                    0.99, 0.95, f"axis clipped; extreme {worst:+.3g} %",
+                    transform=ax.transAxes, ha="right", va="top", fontsize="x-small")
             ax.set_title(f"{n}: 100·(φ_u − φ̂)/φ_u, φ_u = {true:g} {coefficient_unit(n)}",
                          fontsize="small", loc="left")
         else:
@@ -274,6 +290,21 @@ def plot_parameters(axes, rows: Sequence[dict], names: Sequence[str], config=Non
                    ha="center")
     axes[-1].set_xlabel("t [s]")
     return art
+
+
+def robust_limits(values: Sequence[float], skip: float = 0.1) -> tuple[float, float] | None:
+    """Y limits that leave out an early transient: the range of the first value, 0 and
+    the values after the first ``skip`` of the run, with a margin; None when the whole
+    range is less than three times that (nothing worth leaving out)."""
+    vals = [v for v in values if math.isfinite(v)]
+    if len(vals) < 20:
+        return None
+    body = [vals[0], 0.0, *vals[int(skip * len(vals)):]]
+    lo, hi = min(body), max(body)
+    span = hi - lo
+    if span <= 0.0 or (max(vals) - min(vals)) < 3.0 * span:
+        return None
+    return lo - 0.1 * span, hi + 0.1 * span
 
 
 def plot_forces(axes, rows: Sequence[dict], config=None) -> dict:
@@ -350,8 +381,30 @@ def format_value(v) -> str:
     if isinstance(v, dict):
         return ", ".join(f"`{k}` {format_value(x)}" for k, x in v.items())
     if isinstance(v, (list, tuple)):
-        return "(" + ", ".join(format_value(x) for x in v) + ")"
+        return ", ".join(format_value(x) for x in v)
     return str(v)
+
+
+#: units of the summary's keys whose name does not say it (sim.metrics.summarize, the runs)
+SUMMARY_UNITS = {
+    "vc_hat": "m/s (north, east)", "max_abs_tau": "N, N, N·m",
+    "control_effort": "N·s, N·s, N·m·s", "saturated_fraction": "fraction of the rows",
+    "phi_rel_err_pct": "%", "phi_hat": "each term's own (φ·regressor in N or N·m)",
+    "V4_max_increase": "V4's unit (22)", "wall_s": "s, wall clock", "steps": "control steps",
+    "messages_per_s": "1/s, wall clock", "overrides": "", "config": "", "mode": "",
+}
+_SUFFIX_UNITS = (("_m_s", "m/s"), ("_hz", "Hz"), ("_pct", "%"), ("_rad", "rad"),
+                 ("_deg", "deg"), ("_ms", "ms"), ("_m", "m"), ("_s", "s"))
+
+
+def summary_unit(key: str) -> str:
+    """The unit of a summary key: from :data:`SUMMARY_UNITS`, else its name's suffix."""
+    if key in SUMMARY_UNITS:
+        return SUMMARY_UNITS[key]
+    for suffix, unit in _SUFFIX_UNITS:
+        if key.endswith(suffix):
+            return unit
+    return ""
 
 
 def _cell(text: str) -> str:
@@ -369,8 +422,9 @@ def render_markdown(title: str, figures: dict[str, str], summary: dict | None,
     for name, why in (skipped or {}).items():
         lines += [f"*{name}.png not drawn: {why}.*", ""]
     if summary:
-        lines += ["| quantity | value |", "|---|---|"]
-        lines += [f"| `{_cell(k)}` | {_cell(format_value(v))} |" for k, v in summary.items()]
+        lines += ["| quantity | value | unit |", "|---|---|---|"]
+        lines += [f"| `{_cell(k)}` | {_cell(format_value(v))} | {_cell(summary_unit(k))} |"
+                  for k, v in summary.items()]
         lines.append("")
     for name, caption_key in figures.items():
         caption = CAPTIONS[caption_key]
