@@ -24,7 +24,7 @@ METHODS = {"get", "number", "numbers", "integer", "string", "boolean", "table"}
 
 #: scenarios reaching every branch of the readers: each shipped one, and variants
 VARIANTS = [(str(p.relative_to(ROOT)), ()) for p in sorted((ROOT / "configs").glob("*.toml"))
-            if p.name != "campaign-currents.toml"] + [
+            if not p.name.startswith("campaign-")] + [
     ("configs/paper.toml", ('path={type="line", course_deg=30.0}',
                             'current={type="tidal", north_m_s=1.0, east_m_s=0.0, '
                             'rotation_period_s=600.0}', "plant.telemetry_outage_start_s=5.0",
