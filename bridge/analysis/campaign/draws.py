@@ -100,11 +100,13 @@ def check_variable(key: str, where: str, base_data: dict, unknown: Sequence[str]
 
 
 def _fmt(v) -> str:
-    """A TOML value that reads back as exactly ``v``."""
+    """A TOML value for ``v``, to 12 significant digits: no float noise in the commands
+    (0.7 x 339.0 is 237.3, not 237.29999999999998). The run reads this text back, so it
+    is exactly what the run used and its command reproduces it."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, float)):
-        return repr(float(v))
+        return repr(float(f"{float(v):.12g}"))
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_fmt(x) for x in v) + "]"
     if isinstance(v, str):
