@@ -382,3 +382,17 @@ def test_the_waiting_line_backs_off_and_does_not_repeat_its_hint(paper):
     assert 8 <= len(waiting) <= 16  # 5, 10, 20, 40 s, then every 60 s (was 132 lines)
     hinted = [line for line in waiting if "check" in line]
     assert len(hinted) == 1 and all("as above" in line for line in waiting[2:])
+
+
+def test_the_link_hint_names_the_ids_heard_and_the_ids_configured():
+    from types import SimpleNamespace
+
+    from bridge.daemon.link import BoundedCounter, Link
+    foreign = BoundedCounter(8)
+    foreign.add((42, 1))
+    fake = SimpleNamespace(datagrams=3, bytes=90, url="udpin:0.0.0.0:14550",
+                           rx=SimpleNamespace(vehicle_received=0, foreign=foreign,
+                                              vehicle=(1, 1)))
+    hint = Link.hint(fake)
+    assert "system 42 component 1" in hint and "not the configured system 1 component 1" \
+        in hint

@@ -429,8 +429,9 @@ class Link:
         if rx.vehicle_received == 0 and rx.foreign:
             top = ", ".join(f"system {k[0]} component {k[1]}" for k, _ in
                             rx.foreign.most_common(3) if isinstance(k, tuple))
-            return (f"heard only other ids ({top}): check [bridge] vehicle_system_id and "
-                    "vehicle_component_id")
+            return (f"heard only other ids ({top}), not the configured system "
+                    f"{rx.vehicle[0]} component {rx.vehicle[1]}: check [bridge] "
+                    "vehicle_system_id and vehicle_component_id")
         return ""
 
     # ---- receiving -------------------------------------------------------------------
