@@ -148,7 +148,8 @@ class _Section:
             self._record(k, default, default, "default")
             return default
         v = self.data[k]
-        self._record(k, v, default, "--set" if self.given_by_set(self.key(k)) else "file")
+        if self.readings is not None:
+            self._record(k, v, default, "--set" if self.given_by_set(self.key(k)) else "file")
         return v
 
     def _typo_of(self, k: str) -> str:
