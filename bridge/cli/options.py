@@ -90,6 +90,18 @@ def settings_from_args(cfg, args):
         raise UsageError(str(exc)) from None
 
 
+def config_positional(args, usage: str, required: bool = True) -> str | None:
+    """The scenario from the positional CONFIG or the deprecated ``--config`` (not both
+    different); UsageError naming the usage if required and absent."""
+    flag = getattr(args, "config_flag", None)
+    if flag and args.config and flag != args.config:
+        raise UsageError(f"two scenarios given: CONFIG {args.config} and --config {flag}")
+    config = args.config or flag
+    if required and not config:
+        raise UsageError(f"{usage}: the scenario file (CONFIG) is missing")
+    return config
+
+
 def controller_option(p) -> None:
     from controller.registry import DEFAULT, names
     p.add_argument("--controller", choices=names(), metavar="NAME",

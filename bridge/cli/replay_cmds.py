@@ -9,6 +9,7 @@ import sys
 
 from bridge.cli.options import (
     bridge_options,
+    config_positional,
     controller_option,
     deprecated_option,
     path_from_option,
@@ -53,18 +54,6 @@ def add_parser(sub) -> None:
     bridge_options(r)
     path_from_option(r, replay=True)
     r.set_defaults(func=_cmd_replay)
-
-
-def config_positional(args, usage: str, required: bool = True) -> str | None:
-    """The scenario from the positional CONFIG or the deprecated ``--config`` (not both
-    different); UsageError naming the usage if required and absent."""
-    flag = getattr(args, "config_flag", None)
-    if flag and args.config and flag != args.config:
-        raise UsageError(f"two scenarios given: CONFIG {args.config} and --config {flag}")
-    config = args.config or flag
-    if required and not config:
-        raise UsageError(f"{usage}: the scenario file (CONFIG) is missing")
-    return config
 
 
 def _run_summary_of(log: str) -> dict | None:

@@ -133,7 +133,7 @@ def _cmd_report(args) -> int:
     from pathlib import Path
 
     from bridge.analysis.report import PlotExtraMissing, summary_mismatch, write_report
-    from bridge.cli.replay_cmds import config_positional
+    from bridge.cli.options import config_positional
     from sim.output import read_csv
 
     if not getattr(args, "out", None):
