@@ -171,7 +171,6 @@ def test_the_steps_without_a_vehicle_run_as_written(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.serial
 def test_the_whole_walkthrough_on_ardusub_sitl(tmp_path):
     from bridge.sitl.firmware import ENV_VAR, firmware_for
     from sim.config import load
