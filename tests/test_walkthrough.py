@@ -129,6 +129,7 @@ def _run(words: list[str], code: str, cwd: Path, env: dict, n: int, fw=None) -> 
     assert rc in ((0, 130) if ctrl_c else (0,)), f"exit {rc}; output:\n{step.output[-3000:]}"
 
 
+@pytest.mark.lockstep
 def test_the_page_has_its_steps_and_the_setup_sets_what_the_test_provides():
     found = steps()
     assert len(found) >= 8
