@@ -212,7 +212,7 @@ def test_the_parquet_table_reads_back(inline):
 def test_a_bad_spec_is_one_line_naming_the_key_and_exit_2(tmp_path, capsys, old, new, key):
     assert old in SPEC
     p = _spec(tmp_path, SPEC.replace(old, new))
-    assert main(["campaign", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert main(["campaign", str(p), "--out-dir", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and key in err, err
 
@@ -220,7 +220,7 @@ def test_a_bad_spec_is_one_line_naming_the_key_and_exit_2(tmp_path, capsys, old,
 def test_a_base_value_out_of_range_is_a_spec_error(tmp_path, capsys):
     p = _spec(tmp_path, SPEC.replace('current_speed_m_s = [0.0, 1.5]',
                                      'current_speed_m_s = [0.0, 1.5]\n"controller.beta" = [-1.0]'))
-    assert main(["campaign", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert main(["campaign", str(p), "--out-dir", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "controller.beta" in err
 
@@ -247,7 +247,7 @@ def test_ctrl_c_keeps_the_written_chunks_and_the_same_command_resumes(tmp_path):
                                                                     "duration_s = 20.0")
     spec = _spec(tmp_path, text)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "bridge.cli", "campaign", str(spec), "--out", str(out),
+    cmd = [sys.executable, "-m", "bridge.cli", "campaign", str(spec), "--out-dir", str(out),
            "--workers", "1", "--quiet", "--no-report"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -284,6 +284,9 @@ def test_the_report_has_the_success_table_and_figures(inline, tmp_path, monkeypa
     paths = write_report(res.records, tmp_path, spec, worst=2)
     text = paths["report"].read_text()
     assert "| adaptive | 4 | 0 | 0 |" in text and "vesselguide sim" in text
+    worst = text.partition("## Worst runs of each controller")[2].partition("##")[0]
+    for c in ("adaptive", "oracle", "pid"):  # each controller's own worst, not one's
+        assert worst.count(f"- {c}: run ") == 2
     for name in ("map_rms.png", "hist.png", "worst.png"):
         assert paths[name].stat().st_size > 1000
     # a map of convergence times only when some run converged (none does in 6 s)
@@ -304,7 +307,7 @@ def test_the_controllers_and_their_engine_come_from_the_registry(tmp_path, capsy
     assert tuple(n for n, e in cp.CONTROLLERS.items() if e == "batch") == vectorised_names()
     p = _spec(tmp_path, SPEC.replace('controllers = ["adaptive", "oracle", "pid"]',
                                      'controllers = ["adaptive", "lqr"]'))
-    assert main(["campaign", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert main(["campaign", str(p), "--out-dir", str(tmp_path / "o"), "--quiet"]) == 2
     assert f"(one of {', '.join(names())})" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["campaign", "--help"])
@@ -329,3 +332,34 @@ def test_the_controllers_and_their_engine_come_from_the_registry(tmp_path, capsy
     assert [r["engine"] for r in res.records] == ["batch"] * 2
     for r in res.records:  # held at 70 % of the truth (estimate_error_pct = 30)
         assert r["vc_hat_n_m_s"] == pytest.approx(0.7 * r["current_north_m_s"], rel=1e-12)
+
+
+def test_a_small_spec_ships_and_duration_and_set_apply_to_every_run(tmp_path):
+    from bridge.analysis.campaign.cli import _apply_overrides
+    spec = cp.load_spec(ROOT / "configs" / "campaign-small.toml")
+    assert len(spec.runs) == 12 and spec.duration_s == 120.0
+    digest = spec.digest
+    _apply_overrides(spec, 30.0, ["controller.beta=0.02"])
+    cp.load_spec_digest(spec)
+    assert spec.duration_s == 30.0 and spec.digest != digest
+    assert all(r.overrides[0] == "controller.beta=0.02" for r in spec.runs)
+    assert all("--duration 30.0 " in cp.rerun_command(spec, r) for r in spec.runs)
+    with pytest.raises(cp.SpecError, match=r"--set controller\.beta"):
+        _apply_overrides(spec, None, ["controller.beta=oops"])
+    with pytest.raises(cp.SpecError, match="--duration"):
+        _apply_overrides(spec, -1.0, [])
+
+
+def test_progress_moves_within_a_chunk_and_counts_each_run_once():
+    spec = cp.load_spec(ROOT / "configs" / "campaign-small.toml")
+    spec.duration_s = 2.0
+    task = cp.chunk_tasks(spec)[0]  # 4 runs: a batch of the adaptive law and its oracle
+    told = []
+    records = cp.run_chunk(task, progress=told.append)
+    assert len(told) > len(task["runs"]) and sum(told) == pytest.approx(len(task["runs"]))
+    assert records == cp.run_chunk(task)  # reporting changes nothing
+    bar = cp.Progress(10, 0, enabled=False)
+    bar.partial(0, 1.5)
+    bar.update(4, 0)
+    bar.partial(0, 0.5)  # late: the chunk was counted whole
+    assert bar._shown == 4.0 and bar.done == 4

@@ -179,12 +179,13 @@ def test_summary_table_formats_none_lists_dicts_and_escapes_pipes():
     md = render_markdown("t", {}, summary)
     table = [line for line in md.splitlines() if line.startswith("|")]
     assert len(table) == 2 + len(summary)
-    for line in table:  # every row has exactly the two cells of the header
-        assert len(re.findall(r"(?<!\\)\|", line)) == 3, line
-    assert "| `t_converge_s` | n/a |" in md
-    assert "(0.99912, -1.0005)" in md
+    for line in table:  # every row has exactly the three cells of the header
+        assert len(re.findall(r"(?<!\\)\|", line)) == 4, line
+    assert "| `t_converge_s` | n/a | s |" in md
+    assert "| 0.99912, -1.0005 | m/s (north, east) |" in md  # no Python tuple
     assert r"`X_\|u\|u` 12.346" in md and r"`N_\|r\|r` n/a" in md
-    assert "(12346, 0.000123)" in md
+    assert "| 12346, 0.000123 | N·s, N·s, N·m·s |" in md
+    assert "(" not in md.replace("(north, east)", "").replace("(φ", "")
 
 
 def test_without_matplotlib_write_report_asks_for_the_plot_extra(monkeypatch, tmp_path,
@@ -214,7 +215,7 @@ def test_report_command_line_from_a_csv_and_from_a_tlog(tmp_path):
     assert (tmp_path / "a" / "report.md").exists() and (tmp_path / "a" / "trajectory.png").exists()
     p = run_cli("sitl", paper, "--duration", "10", "--log", tmp_path / "r.tlog", cwd=tmp_path)
     assert p.returncode == 0, explain(p)
-    p = run_cli("report", tmp_path / "r.tlog", "--out", tmp_path / "b", "--config", paper,
+    p = run_cli("report", tmp_path / "r.tlog", "--out-dir", tmp_path / "b", paper,
                 cwd=tmp_path)
     assert p.returncode == 0, explain(p)
     md = (tmp_path / "b" / "report.md").read_text()
@@ -282,7 +283,7 @@ def test_report_takes_the_config_from_the_summary_beside_the_csv(tmp_path, capsy
     pytest.importorskip("matplotlib")
     from cli_helpers import ROOT, explain, main_in_process
     _sim_with_summary(tmp_path, capsys, monkeypatch, "--set", "current.north_m_s=0.5")
-    p = main_in_process(["report", tmp_path / "run.csv", "--out", tmp_path / "rep"],
+    p = main_in_process(["report", tmp_path / "run.csv", "--out-dir", tmp_path / "rep"],
                         capsys, monkeypatch, cwd=ROOT)
     assert p.returncode == 0, explain(p)
     assert "configs/paper.toml (recorded in" in p.stderr and "current.north_m_s=0.5" in p.stderr
@@ -302,7 +303,7 @@ def test_report_says_plainly_when_it_has_no_config(tmp_path, capsys, monkeypatch
     s = json.loads((tmp_path / "summary.json").read_text())
     s["config"] = "gone/missing.toml"
     (tmp_path / "summary.json").write_text(json.dumps(s))
-    p = run_cli("report", tmp_path / "run.csv", "--out", tmp_path / "rep", cwd=ROOT)
+    p = run_cli("report", tmp_path / "run.csv", "--out-dir", tmp_path / "rep", cwd=ROOT)
     assert p.returncode == 0, explain(p)
     assert "names the config gone/missing.toml, which is not there" in p.stderr
     assert "Raw parameter estimates" in (tmp_path / "rep" / "report.md").read_text()
@@ -313,8 +314,69 @@ def test_report_of_a_file_that_is_not_a_run_csv_is_one_line(tmp_path, capsys, mo
     for name, text in (("README.md", "# a title\n\nsome, text\n"),
                        ("other.csv", "a,b\n1,2\n")):
         (tmp_path / name).write_text(text)
-        p = main_in_process(["report", tmp_path / name, "--out", tmp_path / "rep"], capsys,
+        p = main_in_process(["report", tmp_path / name, "--out-dir", tmp_path / "rep"], capsys,
                             monkeypatch, cwd=tmp_path)
         assert p.returncode == 2
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and "not a run CSV" in lines[0] and "Traceback" not in p.stderr
+
+
+def test_a_summary_or_config_of_another_run_is_named_as_such(short_run, short_summary,
+                                                              paper_config):
+    from bridge.analysis.report import config_mismatch, format_value, summary_mismatch
+    from sim.config import load
+    rows, cols = short_run.rows, list(short_run.columns)
+    assert summary_mismatch(short_summary, rows) is None
+    other = dict(short_summary, final_pos_err_m=short_summary["final_pos_err_m"] + 1.0)
+    why = summary_mismatch(other, rows)
+    assert why is not None and "final_pos_err_m" in why
+    # both sides are named: the summary's value and the run's
+    assert format_value(other["final_pos_err_m"]) in why
+    assert format_value(short_summary["final_pos_err_m"]) in why
+    assert config_mismatch(paper_config, rows, cols) is None
+    circle = load("configs/circle.toml")
+    why = config_mismatch(circle, rows, cols)
+    assert why is not None and "desired point" in why and "config's path" in why
+
+
+def test_report_refuses_a_summary_or_config_of_another_run(tmp_path, capsys, monkeypatch):
+    from cli_helpers import ROOT, main_in_process
+    for name in ("paper", "circle"):
+        p = main_in_process(["sim", f"configs/{name}.toml", "--duration", "3", "--out",
+                             tmp_path / f"{name}.csv", "--summary", tmp_path / f"{name}.json"],
+                            capsys, monkeypatch, cwd=ROOT)
+        assert p.returncode == 0
+    p = main_in_process(["report", tmp_path / "circle.csv", "--out-dir", tmp_path / "rep",
+                         "--summary", tmp_path / "paper.json"], capsys, monkeypatch, cwd=ROOT)
+    assert p.returncode == 2 and "paper.json is not the summary of" in p.stderr
+    p = main_in_process(["report", tmp_path / "circle.csv", "--out-dir", tmp_path / "rep",
+                         "configs/paper.toml"], capsys, monkeypatch, cwd=ROOT)
+    assert p.returncode == 2 and "are not the same scenario" in p.stderr
+    assert "CONFIG configs/paper.toml" in p.stderr
+    assert "configs/paper.toml" in p.stderr and "circle.csv" in p.stderr
+    assert not (tmp_path / "rep").exists()
+
+
+def test_fig5_leaves_out_an_early_transient_and_fig2_shows_the_desired_point(short_run,
+                                                                             paper_config):
+    pytest.importorskip("matplotlib")
+    from bridge.analysis.report import plot_parameters, robust_limits
+    values = [30.0, -2400.0, -900.0] + [30.0 - 0.3 * k for k in range(97)]
+    lo, hi = robust_limits(values)
+    assert lo < min(values[3:]) and hi > max(values[3:]) and lo > -900.0
+    assert robust_limits([30.0 - 0.3 * k for k in range(100)]) is None
+    truth = {t.name: t.coefficient for t in paper_config.scenario.model.unknown_terms}
+    rows = [{"t": float(k),
+             "phi_hat_X_|u|u": truth["X_|u|u"] * (1.0 - v / 100.0),  # a -2400 % transient
+             "phi_hat_Y_|r|v": truth["Y_|r|v"] * (1.0 - (30.0 - 0.3 * k) / 100.0)}
+            for k, v in enumerate(values)]
+    names = ["X_|u|u", "Y_|r|v"]
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(2, 1)
+    art = plot_parameters(axes, rows, names, paper_config)
+    assert "X_|u|u_clipped" in art and "Y_|r|v_clipped" not in art
+    assert axes[0].get_ylim()[0] > -2000.0
+    plt.close(fig)
+    art = plot_trajectory(_axes(), short_run.rows, paper_config)
+    assert art["desired"].get_zorder() > art["path"].get_zorder()
+    assert art["desired"].get_linestyle() == "None" and art["desired"].get_marker() == "o"

@@ -59,6 +59,70 @@ def path_curve(path, gamma_range: tuple[float, float],
     return [p.x for p in pts], [p.y for p in pts]
 
 
+# ---- does a summary or a config describe these rows? ---------------------------------------
+
+#: summary figures recomputed from the rows alone (no truth needed), and their tolerance
+_SUMMARY_FROM_ROWS = ("duration_s", "final_pos_err_m", "max_abs_tau", "control_effort")
+
+
+def _close(a, b, rel: float = 1e-6) -> bool:
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_close(x, y, rel) for x, y in zip(a, b, strict=True))
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return abs(a - b) <= rel * max(1.0, abs(a), abs(b))
+    return False
+
+
+def summary_mismatch(summary: dict, rows: Sequence[dict]) -> str | None:
+    """Why ``summary`` is not the summary of ``rows`` (None if it is): the figures that
+    need no truth (duration, final error, peak forces, effort) are recomputed from the
+    rows and compared, naming both values of the first that differs."""
+    from sim.metrics import control_effort
+
+    if not rows:
+        return None
+    try:
+        mine = {"duration_s": rows[-1]["t"] - rows[0]["t"],
+                "final_pos_err_m": rows[-1]["pos_err"],
+                "max_abs_tau": [max(abs(r[k]) for r in rows) for k in ("tau_u", "tau_v",
+                                                                        "tau_r")],
+                "control_effort": control_effort(rows)}
+    except (KeyError, TypeError):
+        mine = {"duration_s": rows[-1]["t"] - rows[0]["t"]}
+    for key in _SUMMARY_FROM_ROWS:
+        if key not in mine or key not in summary:
+            continue
+        if not _close(summary[key], mine[key]):
+            return (f"its {key} is {format_value(summary[key])}, the run's "
+                    f"{format_value(mine[key])}")
+    return None
+
+
+def config_mismatch(config, rows: Sequence[dict], columns: Sequence[str]) -> str | None:
+    """Why ``config`` is not the scenario of ``rows`` (None if it may be): the estimated
+    terms (``phi_hat_*`` columns against the config's uncertain terms) and the desired
+    point (``x_d``, ``y_d`` against the config's path at the row's γ), naming both sides.
+    A path from a mission (``gcs.path_from = "mission"``) is not compared."""
+    names = _phi_names(columns)
+    unknown = list(config.scenario.model.unknown_names)
+    if names and names != unknown:
+        return (f"the run estimates {', '.join(names)}, the config "
+                f"{', '.join(unknown) or 'nothing'}")
+    if config.sections.get("gcs", {}).get("path_from") == "mission":
+        return None
+    path = config.scenario.controller.path
+    step = max(1, len(rows) // 20)
+    for r in rows[::step]:
+        g, xd, yd = r.get("gamma"), r.get("x_d"), r.get("y_d")
+        if g is None or xd is None or yd is None:
+            continue
+        p = path.evaluate(g)
+        if math.hypot(p.x - xd, p.y - yd) > 1e-3 * max(1.0, math.hypot(xd, yd)):
+            return (f"at t = {r['t']:g} s (gamma = {g:.6g} m) the run's desired point is "
+                    f"({xd:.6g}, {yd:.6g}) m, the config's path has ({p.x:.6g}, {p.y:.6g}) m")
+    return None
+
+
 def _phi_names(columns: Sequence[str]) -> list[str]:
     return [c[len(PHI_PREFIX):] for c in columns if c.startswith(PHI_PREFIX)]
 
@@ -69,14 +133,23 @@ def plot_trajectory(ax, rows: Sequence[dict], config=None) -> dict:
     """Fig. 2: the vessel's track and the desired path, east horizontal, north vertical.
 
     The vessel's track is drawn wide and pale, the path thin and dark on top of it, so
-    the path stays visible where the vessel follows it to within a line's width.
+    the path stays visible where the vessel follows it to within a line's width; the
+    desired point p_d(γ) is drawn as markers above both (it lies on the path, which
+    would hide a line), with its last position and the vessel's ringed.
     """
     art = {}
     (art["vessel"],) = ax.plot(_series(rows, "y"), _series(rows, "x"),
                                color="tab:blue", lw=3.0, alpha=0.45, zorder=1, label="vessel")
-    (art["desired"],) = ax.plot(_series(rows, "y_d"), _series(rows, "x_d"), "--",
-                                color="tab:orange", lw=1.0, zorder=2,
-                                label="desired point p_d(γ) at the samples")
+    every = max(1, len(rows) // 60)
+    (art["desired"],) = ax.plot(_series(rows, "y_d"), _series(rows, "x_d"), "o",
+                                color="tab:orange", ms=3.0, markevery=every, zorder=4,
+                                label="desired point p_d(γ)")
+    last = rows[-1]
+    (art["desired_end"],) = ax.plot([last.get("y_d")], [last.get("x_d")], "o",
+                                    mfc="none", mec="tab:orange", ms=9.0, mew=1.5, zorder=5,
+                                    label="p_d and vessel at the end")
+    (art["vessel_end"],) = ax.plot([last.get("y")], [last.get("x")], "o", mfc="none",
+                                   mec="tab:blue", ms=9.0, mew=1.5, zorder=5)
     if config is not None:
         path = config.scenario.controller.path
         rng = path_gamma_range(path, rows)
@@ -186,10 +259,17 @@ def plot_parameters(axes, rows: Sequence[dict], names: Sequence[str], config=Non
         phi_hat = _series(rows, PHI_PREFIX + n)
         if truth is not None and truth[n] != 0.0:
             true = truth[n]
-            (art[n],) = ax.plot(t, [100.0 * (true - p) / true for p in phi_hat],
-                                color="tab:blue")
+            rel = [100.0 * (true - p) / true for p in phi_hat]
+            (art[n],) = ax.plot(t, rel, color="tab:blue")
             ax.axhline(0.0, color="0.5", lw=0.8)
             ax.set_ylabel("[%]")
+            clip = robust_limits(rel)
+            if clip is not None:  # an early transient (X_|u|u: -2400 %) would flatten it
+                ax.set_ylim(*clip)
+                worst = max((v for v in rel if math.isfinite(v)), key=abs)
+                art[f"{n}_clipped"] = ax.text(
+                    0.99, 0.95, f"axis clipped; extreme {worst:+.3g} %",
+                    transform=ax.transAxes, ha="right", va="top", fontsize="x-small")
             ax.set_title(f"{n}: 100·(φ_u − φ̂)/φ_u, φ_u = {true:g} {coefficient_unit(n)}",
                          fontsize="small", loc="left")
         else:
@@ -210,6 +290,21 @@ def plot_parameters(axes, rows: Sequence[dict], names: Sequence[str], config=Non
                    ha="center")
     axes[-1].set_xlabel("t [s]")
     return art
+
+
+def robust_limits(values: Sequence[float], skip: float = 0.1) -> tuple[float, float] | None:
+    """Y limits that leave out an early transient: the range of the first value, 0 and
+    the values after the first ``skip`` of the run, with a margin; None when the whole
+    range is less than three times that (nothing worth leaving out)."""
+    vals = [v for v in values if math.isfinite(v)]
+    if len(vals) < 20:
+        return None
+    body = [vals[0], 0.0, *vals[int(skip * len(vals)):]]
+    lo, hi = min(body), max(body)
+    span = hi - lo
+    if span <= 0.0 or (max(vals) - min(vals)) < 3.0 * span:
+        return None
+    return lo - 0.1 * span, hi + 0.1 * span
 
 
 def plot_forces(axes, rows: Sequence[dict], config=None) -> dict:
@@ -286,8 +381,30 @@ def format_value(v) -> str:
     if isinstance(v, dict):
         return ", ".join(f"`{k}` {format_value(x)}" for k, x in v.items())
     if isinstance(v, (list, tuple)):
-        return "(" + ", ".join(format_value(x) for x in v) + ")"
+        return ", ".join(format_value(x) for x in v)
     return str(v)
+
+
+#: units of the summary's keys whose name does not say it (sim.metrics.summarize, the runs)
+SUMMARY_UNITS = {
+    "vc_hat": "m/s (north, east)", "max_abs_tau": "N, N, N·m",
+    "control_effort": "N·s, N·s, N·m·s", "saturated_fraction": "fraction of the rows",
+    "phi_rel_err_pct": "%", "phi_hat": "each term's own (φ·regressor in N or N·m)",
+    "V4_max_increase": "V4's unit (22)", "wall_s": "s, wall clock", "steps": "control steps",
+    "messages_per_s": "1/s, wall clock", "overrides": "", "config": "", "mode": "",
+}
+_SUFFIX_UNITS = (("_m_s", "m/s"), ("_hz", "Hz"), ("_pct", "%"), ("_rad", "rad"),
+                 ("_deg", "deg"), ("_ms", "ms"), ("_m", "m"), ("_s", "s"))
+
+
+def summary_unit(key: str) -> str:
+    """The unit of a summary key: from :data:`SUMMARY_UNITS`, else its name's suffix."""
+    if key in SUMMARY_UNITS:
+        return SUMMARY_UNITS[key]
+    for suffix, unit in _SUFFIX_UNITS:
+        if key.endswith(suffix):
+            return unit
+    return ""
 
 
 def _cell(text: str) -> str:
@@ -305,8 +422,9 @@ def render_markdown(title: str, figures: dict[str, str], summary: dict | None,
     for name, why in (skipped or {}).items():
         lines += [f"*{name}.png not drawn: {why}.*", ""]
     if summary:
-        lines += ["| quantity | value |", "|---|---|"]
-        lines += [f"| `{_cell(k)}` | {_cell(format_value(v))} |" for k, v in summary.items()]
+        lines += ["| quantity | value | unit |", "|---|---|---|"]
+        lines += [f"| `{_cell(k)}` | {_cell(format_value(v))} | {_cell(summary_unit(k))} |"
+                  for k, v in summary.items()]
         lines.append("")
     for name, caption_key in figures.items():
         caption = CAPTIONS[caption_key]

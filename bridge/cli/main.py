@@ -3,7 +3,8 @@ families' handlers, each a thin layer over keyword-only ``run_*`` functions.
 
 The subcommands' parsers live with their handlers, one module per family
 (:mod:`bridge.cli.run_cmds`, :mod:`~bridge.cli.replay_cmds`, :mod:`~bridge.cli.report_cmds`,
-:mod:`~bridge.cli.study_cmds`); the options they share in :mod:`bridge.cli.options`.
+:mod:`~bridge.cli.study_cmds`, :mod:`~bridge.cli.config_cmds`); the options they share in
+:mod:`bridge.cli.options`. ``vesselguide --version`` prints the installed version.
 
 Exit status: 0 success, 1 a run that failed, 2 bad usage or bad configuration (one
 line on stderr, never a traceback).
@@ -15,11 +16,22 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bridge.cli import replay_cmds, report_cmds, run_cmds, study_cmds
+from bridge.cli import config_cmds, replay_cmds, report_cmds, run_cmds, study_cmds
 from bridge.cli.options import ENCODERS, Parser, apply_path_from  # noqa: F401  (ENCODERS: API)
 from bridge.cli.runs import UsageError, load_config, run_sim  # noqa: F401  (run_sim: the API)
 
 EXIT_USAGE = 2
+
+
+def version() -> str:
+    """The installed distribution's version (pyproject.toml's, for an editable install)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("vesselguide")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,13 +41,28 @@ def build_parser() -> argparse.ArgumentParser:
         description="Adaptive path-following for fully-actuated surface vessels "
                     "(Almeida, Silvestre & Pascoal 2007), in process or over MAVLink.",
     )
+    p.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
     run_cmds.add_parsers(sub)      # sim, bridge, plant, sitl
     replay_cmds.add_parser(sub)    # replay
     report_cmds.add_parser(sub)    # report
     study_cmds.add_parsers(sub)    # bench, campaign, calibrate
+    config_cmds.add_parser(sub)    # config show, config check
     return p
+
+
+def _parse(parser, argv):
+    """parse_args, but CONFIG after the options (``report run.csv --out-dir d CONFIG``) is
+    taken as the optional CONFIG of replay and report (argparse leaves an optional
+    positional behind options unmatched)."""
+    args, extra = parser.parse_known_args(argv)
+    if (len(extra) == 1 and not extra[0].startswith("-") and hasattr(args, "config")
+            and getattr(args, "command", None) in ("replay", "report") and args.config is None):
+        args.config = extra[0]
+    elif extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -43,7 +70,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     status (0, 1 a run failed, 2 bad usage: one line on stderr; 130 on Ctrl-C)."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args = _parse(parser, argv)
         apply_path_from(args)
         return int(args.func(args) or 0)
     except UsageError as exc:

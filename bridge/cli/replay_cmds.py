@@ -9,7 +9,9 @@ import sys
 
 from bridge.cli.options import (
     bridge_options,
+    config_positional,
     controller_option,
+    deprecated_option,
     path_from_option,
     run_output_options,
     set_option,
@@ -17,7 +19,7 @@ from bridge.cli.options import (
 )
 from bridge.cli.report_cmds import maybe_report
 from bridge.cli.runs import UsageError, load_config
-from bridge.replay.verdict import check_verdict
+from bridge.replay.verdict import check_verdict, recorded_config_hint
 from sim.output import human_summary, write_json
 
 
@@ -37,7 +39,11 @@ def add_parser(sub) -> None:
                     "position to control from exits 2 saying which.",
     )
     r.add_argument("log", metavar="LOG.tlog")
-    r.add_argument("--config", required=True, help="scenario file (TOML)")
+    r.add_argument("config", nargs="?", metavar="CONFIG",
+                   help="scenario file (TOML): the one the log was recorded with")
+    deprecated_option(r, "--config", "replay LOG CONFIG", "config_flag",
+                      " (the scenario is a positional argument in every command)",
+                      metavar="CONFIG")
     run_output_options(r, "replay.csv", "replay_summary.json")
     r.add_argument("--check", action="store_true",
                    help="exit 1 unless every recorded setpoint is reproduced exactly (with "
@@ -50,6 +56,24 @@ def add_parser(sub) -> None:
     r.set_defaults(func=_cmd_replay)
 
 
+def _run_summary_of(log: str) -> dict | None:
+    """The summary sitl wrote beside this log (one whose ``tlog`` names it), if any."""
+    import json
+    from pathlib import Path
+
+    p = Path(log)
+    for name in ("summary.json", f"{p.stem}.json", f"{p.stem}_summary.json"):
+        cand = p.with_name(name)
+        try:
+            s = json.loads(cand.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(s, dict) and isinstance(s.get("tlog"), str) and \
+                Path(s["tlog"]).name == p.name:
+            return s
+    return None
+
+
 def _cmd_replay(args) -> int:
     import time
 
@@ -57,6 +81,7 @@ def _cmd_replay(args) -> int:
     from sim.output import CsvRowStream
     from sim.runner import columns
 
+    args.config = config_positional(args, "replay LOG.tlog CONFIG")
     cfg = load_config(args.config, args.set, args.controller)
     settings = settings_from_args(cfg, args)
     t0 = time.perf_counter()
@@ -105,6 +130,9 @@ def _cmd_replay(args) -> int:
     if args.check:
         rc, out, err = check_verdict(cmp, cfg.scenario.controller_type,
                                      load_config(args.config, args.set).scenario.controller_type)
+        if rc:
+            hint = recorded_config_hint(_run_summary_of(args.log), args.config, args.set)
+            err += [hint] if hint else []
         for line in out:
             print(line)
         for line in err:
