@@ -564,7 +564,7 @@ CONTROLLER_FORMS = ("projected", "published")
 CURRENT_TYPES = ("constant", "drift", "tidal", "step")
 
 describe("current", {
-    "type": ("", "constant, drift or tidal (sim/current.py)"),
+    "type": ("", "constant, drift, tidal or step (sim/current.py)"),
     "north_m_s": ("m/s", "v_c(0), north component"),
     "east_m_s": ("m/s", "v_c(0), east component"),
     "speed_rate_m_s_per_min": ("m/s/min", "drift: linear change of the speed"),
@@ -577,6 +577,9 @@ describe("current", {
     "seed": ("", "drift: the perturbation's seed"),
     "rotation_period_s": ("s", "tidal: one full turn of the direction"),
     "speed_amplitude_m_s": ("m/s", "tidal: amplitude of the speed's variation"),
+    "step_time_s": ("s", "step: the time the current jumps"),
+    "step_north_m_s": ("m/s", "step: the jump, north component"),
+    "step_east_m_s": ("m/s", "step: the jump, east component"),
 })
 
 
@@ -698,6 +701,12 @@ describe("controller", {
     "gamma0_m": ("m", "initial gamma, or \"nearest\" (the path point nearest the start)"),
     "rate_hz": ("Hz", "control rate"),
     "type": ("", "the controller that runs (controller/registry.py; --controller)"),
+    "form": ("", "\"projected\" (estimates and gamma-dot in their boxes) or \"published\" "
+                 "(the paper's law, no projection)"),
+    "current_observer_rad_s": ("rad/s", "pole of the current-and-rate observer "
+                                        "(docs/varying-currents.md); 0 = the paper's (24a)"),
+    "current_observer_reset_m": ("m", "the observer's position estimate is re-seated "
+                                      "beyond this distance from the measurement"),
 })
 describe("controller.Gamma", {"*": ("", "damping-adaptation gain of this uncertain term")})
 describe("controller.phi_hat_bounds", {"*": ("SI", "[low, high] of this term's estimate",
