@@ -319,7 +319,9 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
             surge_channel=rsec.integer("surge_channel", 3),
             sway_channel=rsec.integer("sway_channel", 4),
             yaw_channel=rsec.integer("yaw_channel", 1),
-            trim_us=rsec.integer("trim_us", 1500), range_us=rsec.integer("range_us", 500))
+            trim_us=rsec.integer("trim_us", 1500), range_us=rsec.integer("range_us", 500),
+            surge_steps=rsec.integer("surge_steps", 0), sway_steps=rsec.integer("sway_steps", 0),
+            yaw_steps=rsec.integer("yaw_steps", 0))
     except ValueError as exc:
         raise rsec.fail(None, str(exc)) from None
     rsec.finish()

@@ -48,17 +48,23 @@ class StepRecord(NamedTuple):
         return self.t_us // 1000
 
 
-def feedback_quantise(n: Vec3, residual: Vec3, q: float) -> tuple[Vec3, Vec3]:
+def feedback_quantise(n: Vec3, residual: Vec3, q: float | Vec3) -> tuple[Vec3, Vec3]:
     """Error feedback (first-order noise shaping) to the wire's quantum ``q`` per axis: the
     command sent is ``n`` plus the rounding left over from the last step, rounded to ``q``
     and kept in [−1, 1]; the new residual is what that rounding (or clipping) left out,
     bounded by ``q``. The commands then average to ``n`` over a few steps, where plain
     rounding holds an error of up to ``q/2`` for as long as ``n`` changes slowly (through
-    ArduSub's whole-µs RC inputs, ±0.75 N of surge and sway held for seconds)."""
-    if q <= 0.0:
+    ArduSub's whole-µs RC inputs, ±0.75 N of surge and sway held for seconds). ``q`` is
+    one quantum for every axis or one per axis (0: that axis is not quantised)."""
+    qs = (q, q, q) if isinstance(q, (int, float)) else tuple(q)
+    if max(qs) <= 0.0:
         return n, (0.0, 0.0, 0.0)
     sent, left = [], []
-    for a, r in zip(n, residual, strict=True):
+    for a, r, q in zip(n, residual, qs, strict=True):
+        if q <= 0.0:
+            sent.append(a)
+            left.append(0.0)
+            continue
         want = a + r
         k = max(-1.0, min(1.0, round(want / q) * q))
         sent.append(k)
@@ -225,7 +231,7 @@ class ControlStep:
         cal = s.calibration  # sim/wire/calibration.py: the vehicle's force of a command
         tau_norm = codecs.normalise(tau, self.tau_max) if cal is None else cal.command(tau)
         if s.error_feedback:
-            q = codecs.CODECS[s.encoder].resolution(s.rc)
+            q = codecs.axis_quanta(s.encoder, s.rc)
             tau_norm, self.quant_residual = feedback_quantise(tau_norm, self.quant_residual, q)
         if st.estimator is not None:
             st.estimator.applied(t_us, tau if cal is None else cal.force(tau_norm))

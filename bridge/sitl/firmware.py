@@ -49,8 +49,17 @@ from sim.wire.geodesy import ned_from_geodetic
 ENV_VAR = "VESSELGUIDE_ARDUPILOT_DIR"
 AUTOPILOTS = ("ardusub", "ardurover")
 DEFAULT_HOME = (38.7, -9.1)
-#: the model and defaults file of each firmware (as in the SITL folder's README)
-MODELS = {"ardusub": ("vectored", ("params/sub.parm",))}
+#: the builtin model and defaults files of each firmware (as in the SITL folder's README)
+MODELS = {"ardusub": ("vectored", ("params/sub.parm",)),
+          "ardurover": ("motorboat", ("params/rover.parm", "params/motorboat.parm"))}
+#: the stock defaults under the bundled plant (JSON physics): the vehicle's own, without the
+#: builtin model's (motorboat.parm sets SIM_WIND/WAVE for the builtin boat; the frame, its
+#: outputs and its inputs come from the config's [autopilot.parameters])
+BUNDLED_DEFAULTS = {"ardusub": ("params/sub.parm",), "ardurover": ("params/rover.parm",)}
+#: the axes of the builtin models: ArduSub's vectored frame is fully actuated; ArduRover's
+#: motorboat (SIM_Sailboat.cpp, motor on) has throttle and steering, no sway
+BUILTIN_AXES = {"ardusub": ("surge", "sway", "yaw"), "ardurover": ("surge", "yaw")}
+AXES = ("surge", "sway", "yaw")
 #: bundled physics: the run starts at this firmware time (its EKF has a GPS position from
 #: about 41 s); the plant drifts with the current until then, and the vehicle is armed then
 RELEASE_S = 60.0
@@ -103,13 +112,59 @@ def free_instance(first: int | None = None) -> int:
     raise FirmwareError("no free SITL instance (ports 5760 + 10 N) found")
 
 
-def current_parameters(current_ned: tuple[float, float]) -> dict[str, float]:
-    """SITL wind is ArduSub's water current: speed, the direction it comes *from*, and
-    SIM_WIND_T 1 (the default profile scales it to about zero at the surface)."""
+def current_parameters(current_ned: tuple[float, float],
+                       autopilot: str = "ardusub") -> dict[str, float]:
+    """The [current] as the builtin model's parameters. ArduSub: SITL wind is its water
+    current: speed, the direction it comes *from*, and SIM_WIND_T 1 (the default profile
+    scales it to about zero at the surface). ArduRover's motorboat: SIM_TIDE_SPEED and
+    SIM_TIDE_DIR (also the direction it comes *from*; SIM_Sailboat.cpp applies it only
+    while armed)."""
     n, e = current_ned
     speed = math.hypot(n, e)
     from_deg = (math.degrees(math.atan2(e, n)) + 180.0) % 360.0 if speed > 0 else 0.0
+    if autopilot == "ardurover":
+        return {"SIM_TIDE_SPEED": speed, "SIM_TIDE_DIR": from_deg}
     return {"SIM_WIND_SPD": speed, "SIM_WIND_DIR": from_deg, "SIM_WIND_T": 1.0}
+
+
+def frame_axes(config: Config, autopilot: str, physics: str) -> tuple[str, ...]:
+    """The axes (of surge, sway, yaw) the vehicle can push on: with bundled physics those
+    its [thrusters] reach (a non-zero row of B), with builtin physics the model's."""
+    if physics != "bundled":
+        return BUILTIN_AXES[autopilot]
+    from sim.thrusters import from_config
+    b = from_config(config).B
+    return tuple(a for a, row in zip(AXES, b, strict=True) if max(abs(v) for v in row) > 1e-9)
+
+
+def law_axes(controller_type: str) -> tuple[str, ...]:
+    """The axes a registered law commands: its entry's ``axes`` (or its needs'
+    ``actuated``) where it states them, else all three (every fully-actuated law)."""
+    from controller import registry
+    try:
+        entry = registry.entry(controller_type)
+    except registry.UnknownController:
+        return AXES
+    for holder in (entry, getattr(entry, "needs", None)):
+        for name in ("axes", "actuated"):
+            got = getattr(holder, name, None)
+            if got and not callable(got):
+                return tuple(got)
+    return AXES
+
+
+def refuse_missing_axes(config: Config, autopilot: str, physics: str,
+                        controller_type: str) -> None:
+    """FirmwareError (one line) where the law needs an axis the frame lacks."""
+    have = frame_axes(config, autopilot, physics)
+    missing = [a for a in law_axes(controller_type) if a not in have]
+    if missing:
+        frame = ("its [thrusters]" if physics == "bundled" else
+                 f"{autopilot}'s builtin {MODELS[autopilot][0]}")
+        raise FirmwareError(
+            f"controller {controller_type!r} needs {', '.join(law_axes(controller_type))}; "
+            f"{frame} give only {', '.join(have) or 'nothing'} (no {', '.join(missing)}): "
+            "choose a law for this vessel's axes (--controller) or a frame that has them")
 
 
 @dataclass(frozen=True)
@@ -225,10 +280,6 @@ def firmware_for(config: Config, *, autopilot: str, ardupilot_dir: str | Path,
     parameters and the [current] as SIM_WIND_* (builtin physics). With bundled physics the
     model is JSON:127.0.0.1 and home the config's [origin] (the plant's frame).
     Raises FirmwareError, ConfigError."""
-    if autopilot == "ardurover":
-        raise FirmwareError("ArduRover's boats are not fully actuated (the motorboat has "
-                            "throttle and steering, no sway): the paper's controller needs "
-                            "surge, sway and yaw; use --autopilot ardusub")
     if autopilot not in MODELS:
         raise FirmwareError(f"unknown autopilot {autopilot!r} (one of {', '.join(MODELS)})")
     binary = firmware_binary(ardupilot_dir, autopilot)
@@ -237,11 +288,12 @@ def firmware_for(config: Config, *, autopilot: str, ardupilot_dir: str | Path,
     if physics == "bundled":
         from sim.config import DEFAULT_ORIGIN
         params, model, home = {}, "JSON:127.0.0.1", config.origin or DEFAULT_ORIGIN
+        defaults = BUNDLED_DEFAULTS[autopilot]
     else:
         if (section.model or "").startswith("JSON"):
             raise FirmwareError(f"{config.source}: autopilot.model {section.model!r} is the "
                                 "bundled plant's: use --physics bundled")
-        params = current_parameters(config.scenario.current_ned)
+        params = current_parameters(config.scenario.current_ned, autopilot)
         model = section.model or model
         home = config.origin or DEFAULT_HOME
     params.update(dict(section.parameters))  # the table wins over the derived values
@@ -459,9 +511,8 @@ def _firmware_of(run: FirmwareRun, ardupilot_dir: str | Path, work: Path) -> Fir
     error too, before anything runs."""
     fw = firmware_for(run.config, autopilot=run.autopilot, ardupilot_dir=ardupilot_dir,
                       work_dir=work / "firmware", speedup=run.speedup, physics=run.physics)
-    if run.physics == "bundled":
-        from sim.thrusters import from_config
-        from_config(run.config)
+    refuse_missing_axes(run.config, run.autopilot, run.physics,
+                        run.config.scenario.controller_type)
     return fw
 
 

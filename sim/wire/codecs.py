@@ -155,6 +155,13 @@ class RcMapping:
     Defaults follow ArduPilot Rover's omni/vectored MANUAL mode: throttle (ch 3) →
     surge, the RCMAP_YAW channel (ch 4, lateral on Rover) → sway, the RCMAP_ROLL
     channel (ch 1, steering) → yaw.
+
+    ``surge_steps``, ``sway_steps``, ``yaw_steps``: how many whole steps the firmware reads
+    each input as, each side of trim (0: as many as µs). ArduPilot reads an RC input as
+    an integer ``control_in`` (RC_Channel::pwm_to_angle_dz_trim, truncated towards zero):
+    Rover's throttle and lateral ±100 (1 % steps, 4 µs at ±400 µs), steering ±4500. Where
+    a step spans 2 µs or more, the encoder sends the middle of the step it means and
+    the vehicle's side reads it as the firmware does (:meth:`axis_quanta`).
     """
 
     surge_channel: int = 3
@@ -162,6 +169,20 @@ class RcMapping:
     yaw_channel: int = 1
     trim_us: int = 1500
     range_us: int = 500
+    surge_steps: int = 0
+    sway_steps: int = 0
+    yaw_steps: int = 0
+
+    def stepped(self, axis: int) -> int:
+        """The firmware's steps of ``axis`` (0 surge, 1 sway, 2 yaw) where they are coarser
+        than 2 µs each, else 0 (the µs is the quantum)."""
+        steps = (self.surge_steps, self.sway_steps, self.yaw_steps)[axis]
+        return steps if 0 < steps and 2 * steps <= self.range_us else 0
+
+    def axis_quanta(self) -> Vec3:
+        """The quantum of each normalised axis between the controller and the firmware's
+        reading: one firmware step, or one µs."""
+        return tuple(1.0 / (self.stepped(i) or self.range_us) for i in range(3))
 
     def __post_init__(self) -> None:
         chans = (self.surge_channel, self.sway_channel, self.yaw_channel)
@@ -170,6 +191,8 @@ class RcMapping:
         if not (0 < self.range_us and 0 < self.trim_us - self.range_us
                 and self.trim_us + self.range_us < UINT16_MAX - 1):
             raise ValueError("PWM trim ± range must stay inside 1..65533 µs")
+        if min(self.surge_steps, self.sway_steps, self.yaw_steps) < 0:
+            raise ValueError("input steps must be 0 (as many as µs) or positive")
 
 
 def normalise(tau: Vec3, tau_max: Vec3) -> Vec3:
@@ -212,8 +235,9 @@ class SetpointCodec:
       (the vehicle's side, the plant's); raises :class:`Rejected` (``wrong_target``, …);
     * ``fields(msg)`` → the fields carrying the command at wire precision (replay compares
       them exactly);
-    * ``resolution(rc)`` → the quantum of one normalised axis on the wire (0 for floats:
-      their float32 rounding is below 1e-7 of full scale).
+    * ``resolution(rc)`` → the quantum of one normalised axis on the wire, the coarsest
+      axis's (0 for floats: their float32 rounding is below 1e-7 of full scale); per axis
+      :func:`axis_quanta`.
     """
 
     name: str
@@ -248,22 +272,39 @@ def _manual_decode(msg, system_id, component_id, rc):
 
 
 # -- RC_CHANNELS_OVERRIDE: trim + range × axis on the mapping's channels -----------------
+def _rc_pulse(val: float, rc: RcMapping, axis: int) -> int:
+    """The pulse for one normalised axis: trim + range × val, or, where the firmware reads
+    the input in coarse steps, the middle of the step nearest to val (step k > 0 spans
+    [k, k + 1) × range / steps µs above trim: truncation towards zero)."""
+    steps = rc.stepped(axis)
+    if not steps:
+        return round(rc.trim_us + rc.range_us * val)
+    k = round(val * steps)
+    mid = k + (0.5 if k > 0 else -0.5 if k < 0 else 0.0)
+    return round(rc.trim_us + rc.range_us * mid / steps)
+
+
 def _rc_encode(n: Vec3, target_system, target_component, time_usec, rc):
     chans = [UINT16_MAX] * 8 + [0] * 10  # ignore: UINT16_MAX on 1-8, 0 on 9-18
-    for ch, val in ((rc.surge_channel, n[0]), (rc.sway_channel, n[1]), (rc.yaw_channel, n[2])):
-        chans[ch - 1] = round(rc.trim_us + rc.range_us * val)
+    for axis, ch in enumerate((rc.surge_channel, rc.sway_channel, rc.yaw_channel)):
+        chans[ch - 1] = _rc_pulse(n[axis], rc, axis)
     return mavlink.MAVLink_rc_channels_override_message(target_system, target_component,
                                                         *chans)
 
 
-def _rc_axis(pwm: int, rc: RcMapping) -> float:
-    return 0.0 if pwm in RC_NO_COMMAND else (pwm - rc.trim_us) / rc.range_us
+def _rc_axis(pwm: int, rc: RcMapping, axis: int = 0) -> float:
+    if pwm in RC_NO_COMMAND:
+        return 0.0
+    steps = rc.stepped(axis)
+    if not steps:
+        return (pwm - rc.trim_us) / rc.range_us
+    return math.trunc((pwm - rc.trim_us) * steps / rc.range_us) / steps  # as the firmware
 
 
 def _rc_decode(msg, system_id, component_id, rc):
     _check_target(msg, system_id, component_id)
-    return tuple(_rc_axis(getattr(msg, f"chan{ch}_raw"), rc)
-                 for ch in (rc.surge_channel, rc.sway_channel, rc.yaw_channel)), None
+    return tuple(_rc_axis(getattr(msg, f"chan{ch}_raw"), rc, axis) for axis, ch in
+                 enumerate((rc.surge_channel, rc.sway_channel, rc.yaw_channel))), None
 
 
 # -- SET_ACTUATOR_CONTROL_TARGET: group 0, controls[3], [4], [2] (old PX4 UUV) -----------
@@ -298,7 +339,7 @@ SETPOINT_CODECS: tuple[SetpointCodec, ...] = (
         "rc_override", "RC_CHANNELS_OVERRIDE", mavlink.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE,
         _rc_encode, _rc_decode,
         lambda m: tuple(getattr(m, f"chan{i}_raw") for i in range(1, 19)),
-        lambda rc: 1.0 / rc.range_us),
+        lambda rc: max(rc.axis_quanta())),
     SetpointCodec(
         "actuator_control_target", "SET_ACTUATOR_CONTROL_TARGET",
         mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET,
@@ -347,6 +388,19 @@ def decode_setpoint(msg, *, system_id: int, component_id: int,
     n, stamp = codec.decode(msg, system_id, component_id, rc)
     clipped = tuple(max(-1.0, min(1.0, float(a))) for a in n)
     return Setpoint(codec.message_type, clipped, stamp, clipped != n)
+
+
+def axis_quanta(encoder: str, rc: RcMapping = RcMapping()) -> Vec3:
+    """The quantum of each normalised axis of ``encoder`` (for error feedback): the RC
+    mapping's per axis (:meth:`RcMapping.axis_quanta`) for RC overrides, else the
+    encoder's one resolution on every axis."""
+    codec = CODECS.get(str(encoder))
+    if codec is None:
+        raise ValueError(f"unknown encoder {encoder!r}")
+    if codec.name == "rc_override":
+        return rc.axis_quanta()
+    q = codec.resolution(rc)
+    return (q, q, q)
 
 
 def wrench_from_normalised(tau_norm: Vec3, tau_max: Vec3) -> Vec3:
