@@ -75,9 +75,17 @@ class Thruster:
         return TRIM_US + RANGE_US * u
 
 
+AXES = ("surge", "sway", "yaw")
+
+
 @dataclass(frozen=True)
 class Allocation:
+    """The thrusters and the axes they are meant to drive (``axes``, of surge, sway, yaw:
+    all three by default; an underactuated layout, e.g. a skid-steer pair, names the axes
+    it has and must leave the others alone: those rows of B are zero)."""
+
     thrusters: tuple[Thruster, ...]
+    axes: tuple[str, ...] = AXES
 
     def __post_init__(self) -> None:
         if not self.thrusters:
@@ -85,8 +93,19 @@ class Allocation:
         chans = [t.channel for t in self.thrusters]
         if len(set(chans)) != len(chans):
             raise ValueError("two thrusters on one servo channel")
-        if np.linalg.matrix_rank(self.B) < 3:
-            raise ValueError("the thrusters do not span surge, sway and yaw (rank of B < 3)")
+        if not self.axes or any(a not in AXES for a in self.axes) or \
+                len(set(self.axes)) != len(self.axes):
+            raise ValueError(f"axes must be distinct names of {', '.join(AXES)}")
+        if self.axes == AXES:
+            if np.linalg.matrix_rank(self.B) < 3:
+                raise ValueError("the thrusters do not span surge, sway and yaw (rank of B < 3)")
+            return
+        rows = [AXES.index(a) for a in self.axes]
+        if np.linalg.matrix_rank(self.B[rows]) < len(rows):
+            raise ValueError(f"the thrusters do not span {', '.join(self.axes)}")
+        for i, a in enumerate(AXES):
+            if i not in rows and np.max(np.abs(self.B[i])) > 1e-9:
+                raise ValueError(f"the thrusters push on {a}, which axes leaves out")
 
     @property
     def B(self) -> np.ndarray:
@@ -109,8 +128,9 @@ class Allocation:
         return (float(tau[0]), float(tau[1]), float(tau[2]))
 
     def allocate(self, tau) -> tuple[np.ndarray, bool]:
-        """f = B⁺ τ (least-norm); if a thruster would exceed its maximum, f is scaled
-        down as a whole (the direction of τ kept). Returns (f, saturated)."""
+        """f = B⁺ τ (least-norm; an axis the layout lacks is left out); if a thruster would
+        exceed its maximum, f is scaled down as a whole (the direction of τ kept).
+        Returns (f, saturated)."""
         f = np.linalg.pinv(self.B) @ np.asarray(tau, dtype=float)
         ratio = float(np.max(np.abs(f) / self.f_max))
         return (f / ratio, True) if ratio > 1.0 else (f, False)
@@ -171,6 +191,9 @@ def from_config(config) -> Allocation:
     if "thrusters" not in config.sections:
         return DEFAULT_LAYOUT
     sec = config.section("thrusters")
+    axes = sec.get("axes", list(AXES))
+    if not (isinstance(axes, list) and all(isinstance(a, str) for a in axes)):
+        raise sec.fail("axes", f"must be a list of names of {', '.join(AXES)}")
     raw = sec.get("thruster")
     if not isinstance(raw, list) or not raw:
         raise sec.fail("thruster", "must be a non-empty array of tables "
@@ -194,6 +217,6 @@ def from_config(config) -> Allocation:
             raise t.fail(None, str(exc)) from None
     sec.finish()
     try:
-        return Allocation(tuple(out))
+        return Allocation(tuple(out), tuple(axes))
     except ValueError as exc:
         raise ConfigError(f"{sec.source}: thrusters: {exc}") from None

@@ -109,9 +109,10 @@ def test_sitl_with_a_firmware_that_is_not_executable_exits_2(tmp_path):
               "not executable")
 
 
-def test_sitl_refuses_ardurover_boats(tmp_path):
+def test_sitl_refuses_a_law_that_needs_sway_on_ardurovers_motorboat(tmp_path):
+    # frame-aware (docs/ardurover.md): the builtin motorboat has surge and yaw only
     _one_line(run_cli("sitl", CONFIG, "--autopilot", "ardurover", "--ardupilot-dir", tmp_path),
-              "not fully actuated")
+              "(no sway)")
 
 
 @pytest.mark.slow

@@ -507,13 +507,13 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
 
 
 def _firmware_of(run: FirmwareRun, ardupilot_dir: str | Path, work: Path) -> Firmware:
-    """The run's firmware (not started); a bad [thrusters] of bundled physics is a usage
-    error too, before anything runs."""
-    fw = firmware_for(run.config, autopilot=run.autopilot, ardupilot_dir=ardupilot_dir,
-                      work_dir=work / "firmware", speedup=run.speedup, physics=run.physics)
-    refuse_missing_axes(run.config, run.autopilot, run.physics,
-                        run.config.scenario.controller_type)
-    return fw
+    """The run's firmware (not started); a law that needs an axis the frame lacks, and a
+    bad [thrusters] of bundled physics, are usage errors, before anything runs."""
+    if run.autopilot in MODELS:  # the law against the frame first: a usage error anywhere
+        refuse_missing_axes(run.config, run.autopilot, run.physics,
+                            run.config.scenario.controller_type)
+    return firmware_for(run.config, autopilot=run.autopilot, ardupilot_dir=ardupilot_dir,
+                        work_dir=work / "firmware", speedup=run.speedup, physics=run.physics)
 
 
 class _Flight(NamedTuple):
