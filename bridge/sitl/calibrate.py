@@ -26,9 +26,17 @@ vehicle's ATTITUDE, LOCAL_POSITION_NED and SERVO_OUTPUT_RAW) is then identified
    the full scale G and exponent p come from a least-squares fit of log|F| against
    log|c| over the levels outside it.
 
-Against SITL (``--autopilot ardusub``) the firmware is started as by ``vesselguide sitl
---autopilot`` with the current switched off (SIM_WIND_SPD 0), armed in MANUAL, excited,
-and stopped. The result is the ``[bridge.calibration]`` section, on stdout or ``--out``.
+Against SITL (``--autopilot ardusub|ardurover [--physics builtin|bundled]``) the
+firmware is started as by ``vesselguide sitl --autopilot`` with the current switched off
+(SIM_WIND_SPD 0 for ArduSub's model, SIM_TIDE_SPEED 0 for ArduRover's motorboat, a zero
+[current] for the bundled plant, which is started as the JSON physics and released at
+``firmware.RELEASE_S``), armed in MANUAL, excited on the axes the frame has
+(``firmware.frame_axes``: a skid-steer boat has no sway), and stopped. ArduSub is sent
+MANUAL_CONTROL; ArduRover the config's RC overrides ([rc_override], its whole steps), the
+setpoint its MANUAL mode reads. An axis the frame lacks keeps the linear map of its
+``tau_max`` in the section. With bundled physics the chain's truth is the config's own:
+its [thrusters] through the mixer give ``tau_max`` at full command, linearly. The result
+is the ``[bridge.calibration]`` section, on stdout or ``--out``.
 """
 
 from __future__ import annotations
@@ -97,6 +105,13 @@ def manual_control(cmd: Vec3, target_system: int = 1):
                            target_component=1, time_usec=0)
 
 
+def rc_override(cmd: Vec3, rc, target_system: int = 1):
+    """The RC override of ``cmd`` on the mapping ``rc`` (ArduRover's MANUAL inputs)."""
+    from sim.wire.codecs import Encoder, encode_setpoint
+    return encode_setpoint(Encoder.RC_OVERRIDE, cmd, target_system=target_system,
+                           target_component=1, time_usec=0, rc=rc)
+
+
 # ---- reading a run ------------------------------------------------------------------------
 
 class Command(NamedTuple):
@@ -133,11 +148,15 @@ class Recording:
     servos: list[ServoSample] = field(default_factory=list)
 
 
-def read_log(path: str | Path) -> Recording:
-    """Our MANUAL_CONTROL and the vehicle's telemetry from a tlog. A setpoint's time is
-    the vehicle time of the newest vehicle message before it in the log."""
+def read_log(path: str | Path, rc=None) -> Recording:
+    """Our MANUAL_CONTROL (or RC_CHANNELS_OVERRIDE, read on the mapping ``rc`` as the
+    firmware reads it; default: the default mapping) and the vehicle's telemetry from a
+    tlog. A setpoint's time is the vehicle time of the newest vehicle message before it in
+    the log."""
+    from sim.wire.codecs import RcMapping, decode_setpoint
     from sim.wire.tlog import BadRecord, read_tlog
 
+    rc = rc or RcMapping()
     rec = Recording()
     t_vehicle = None
     target = None
@@ -152,6 +171,14 @@ def read_log(path: str | Path) -> Recording:
                 if m.target == target and t_vehicle is not None:
                     rec.commands.append(Command(t_vehicle, (m.x / 1000.0, m.y / 1000.0,
                                                             m.r / 1000.0)))
+                continue
+            if typ == "RC_CHANNELS_OVERRIDE":
+                if target is None:
+                    target = m.target_system
+                if m.target_system == target and t_vehicle is not None:
+                    sp = decode_setpoint(m, system_id=target, component_id=m.target_component,
+                                         rc=rc)
+                    rec.commands.append(Command(t_vehicle, sp.tau_norm))
                 continue
             if target is None or m.get_srcSystem() != target:
                 continue
@@ -337,16 +364,17 @@ def fit_curve(commands, forces) -> CurveFit:
     return CurveFit(cal, math.sqrt(sse / len(c)) / cal.full_scale)
 
 
-def identify(rec: Recording, inertia: Vec3, velocity: str = "auto") -> list[AxisFit]:
-    """The three axes' fits from a recording (CalibrationError when one has no
-    excitation)."""
+def identify(rec: Recording, inertia: Vec3, velocity: str = "auto",
+             axes=(0, 1, 2)) -> list[AxisFit]:
+    """The fits of ``axes`` (default all three) from a recording (CalibrationError when
+    one has no excitation)."""
     levels = levels_of(rec)
     if not any(any(v != 0.0 for v in lv.cmd) for lv in levels):
         raise CalibrationError("no excitation in the log: no MANUAL_CONTROL held "
                                f"≥ {MIN_HOLD_S:g} s away from neutral (record one with "
                                "`vesselguide calibrate CONFIG --autopilot ardusub`)")
     fits = []
-    for axis in range(3):
+    for axis in axes:
         t, x = axis_signal(rec, axis, velocity)
         margin = 0.5 * float(np.median(np.diff(t))) if axis == 2 and len(t) > 1 else 0.0
         cmds, forces, drag = level_forces(t, x, levels, axis, inertia[axis], margin)
@@ -362,9 +390,15 @@ def inertia_of(config: Config) -> Vec3:
 
 # ---- against the firmware ----------------------------------------------------------------
 
+#: still water for each builtin model: ArduSub's current is the SITL wind, the motorboat's
+#: SIM_TIDE (drag on the ground velocity then)
+STILL_WATER = {"ardusub": {"SIM_WIND_SPD": 0.0}, "ardurover": {"SIM_TIDE_SPEED": 0.0}}
+
+
 def run_excitation(config: Config, *, ardupilot_dir, tlog_path: str | Path,
                    speedup: float = 5.0, plan=None, work_dir: str | Path | None = None,
-                   timeout_s: float | None = None,
+                   timeout_s: float | None = None, autopilot: str = "ardusub",
+                   physics: str = "builtin", config_path: str | None = None,
                    log=lambda line: print(line, file=sys.stderr, flush=True)) -> None:
     """Start the firmware (still water), arm it in MANUAL, play the excitation ``plan``
     (default :func:`schedule`; (duration_s, command) pairs) in vehicle time, and record
@@ -372,35 +406,53 @@ def run_excitation(config: Config, *, ardupilot_dir, tlog_path: str | Path,
 
     Parameters: ``tlog_path`` the tlog written; ``work_dir`` the firmware's folder (None: a
     temporary one, removed); ``timeout_s`` for the whole run (None: from the plan and the
-    speedup). Raises CalibrationError (a run that failed), FirmwareError (bad setup).
+    speedup); ``autopilot``, ``physics`` as ``vesselguide sitl``'s (bundled physics needs
+    ``config_path``, the plant's file). Raises CalibrationError (a run that failed),
+    FirmwareError (bad setup).
     """
-    from bridge.sitl.firmware import firmware_for
+    from bridge.sitl.children import stop_child
+    from bridge.sitl.firmware import RELEASE_S, FirmwareRun, firmware_for, start_json_plant
     from sim.wire.mav import mavutil
     from sim.wire.tlog import TlogWriter
 
     plan = [Step(*s) for s in (schedule() if plan is None else plan)]
     total = sum(s.duration_s for s in plan)
+    if physics == "bundled" and config_path is None:
+        raise CalibrationError("bundled physics needs the config's path (for the plant)")
     tmp = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="vesselguide-cal-"))
-    fw = firmware_for(config, autopilot="ardusub", ardupilot_dir=ardupilot_dir,
-                      work_dir=tmp / "firmware", speedup=speedup)
-    fw.parameters.update({"SIM_WIND_SPD": 0.0})  # still water: drag on the ground velocity
+    tmp.mkdir(parents=True, exist_ok=True)
+    fw = firmware_for(config, autopilot=autopilot, ardupilot_dir=ardupilot_dir,
+                      work_dir=tmp / "firmware", speedup=speedup, physics=physics)
+    if physics == "builtin":
+        fw.parameters.update(STILL_WATER[autopilot])
+    release = RELEASE_S if physics == "bundled" else 0.0
     if timeout_s is None:
-        timeout_s = 60.0 + 4.0 * (total + 60.0) / speedup
+        pace = speedup if physics == "builtin" else min(speedup, 3.0)
+        timeout_s = 60.0 + 4.0 * (total + 60.0 + release) / pace
     Path(tlog_path).unlink(missing_ok=True)
     tlog = TlogWriter(tlog_path)
-    conn = None
+    conn = plant = None
     try:
+        if physics == "bundled":
+            still = FirmwareRun(config=config, config_path=config_path, autopilot=autopilot,
+                                physics=physics, duration_s=total, speedup=speedup,
+                                overrides=("current.north_m_s=0", "current.east_m_s=0"))
+            plant = start_json_plant(fw, still, tmp)
         fw.start()
         conn = mavutil.mavlink_connection(fw.url(0), source_system=255, source_component=191,
                                           autoreconnect=False)
-        log(f"calibrate: ardusub SITL (instance {fw.instance}, speedup {speedup:g}); "
-            f"excitation of {total:g} s once armed in MANUAL with a position")
-        _excite(_Excitation(conn, tlog, plan, log), fw, timeout_s)
+        log(f"calibrate: {autopilot} SITL ({physics} physics, instance {fw.instance}, "
+            f"speedup {speedup:g}); excitation of {total:g} s once armed in MANUAL with a "
+            "position")
+        send = manual_control if autopilot == "ardusub" else \
+            (lambda cmd: rc_override(cmd, config.rc))
+        _excite(_Excitation(conn, tlog, plan, log, send=send, after_s=release), fw, timeout_s)
     finally:
         tlog.close()
         if conn is not None:
             conn.close()
         fw.stop()
+        stop_child(plant, wait_s=10.0)
         if not work_dir:
             shutil.rmtree(tmp, ignore_errors=True)
 
@@ -433,10 +485,14 @@ class _Excitation:
     #: messages read per pass, then send: the setpoints and heartbeats must keep up
     BUDGET = 20
 
-    def __init__(self, conn, tlog, plan: list[Step], log):
+    def __init__(self, conn, tlog, plan: list[Step], log, send=manual_control,
+                 after_s: float = 0.0):
         from sim.wire.mav import mavlink
         self.ml = mavlink
         self.conn, self.tlog, self.plan, self.log = conn, tlog, plan, log
+        self.setpoint = send          # command → the setpoint message
+        self.after_s = after_s        # arm from this vehicle time on (a bundled plant's run)
+        self.manual_mode = 19         # ArduSub's MANUAL until a heartbeat names the vehicle
         self.t_vehicle = 0.0
         self.armed = self.manual = self.positioned = False
         self.start: float | None = None   # vehicle time the plan started
@@ -460,8 +516,10 @@ class _Excitation:
             self.send(ml.MAVLink_command_long_message(
                 1, 1, ml.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(mid), 1e6 / hz, 0, 0, 0, 0, 0))
         if self.positioned and not self.manual:
-            self.send(ml.MAVLink_set_mode_message(1, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 19))
-        if self.positioned and self.manual and not self.armed:
+            self.send(ml.MAVLink_set_mode_message(1, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                  self.manual_mode))
+        if self.positioned and self.manual and not self.armed and \
+                self.t_vehicle >= self.after_s:
             self.send(ml.MAVLink_command_long_message(
                 1, 1, ml.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
 
@@ -480,8 +538,10 @@ class _Excitation:
                 elif typ == "LOCAL_POSITION_NED":
                     self.positioned = True
                 elif typ == "HEARTBEAT" and msg.autopilot == ml.MAV_AUTOPILOT_ARDUPILOTMEGA:
+                    from bridge.core.autopilot import MANUAL, modes_for
+                    self.manual_mode = (modes_for(msg.type) or {}).get(MANUAL, 19)
                     self.armed = bool(msg.base_mode & ml.MAV_MODE_FLAG_SAFETY_ARMED)
-                    self.manual = msg.custom_mode == 19
+                    self.manual = msg.custom_mode == self.manual_mode
                     if self.start is not None and not (self.armed and self.manual):
                         raise CalibrationError("the vehicle left MANUAL or disarmed during "
                                                "the excitation")
@@ -514,12 +574,12 @@ class _Excitation:
             return True
         if self.t_vehicle >= self._next_send:
             self._next_send = self.t_vehicle + 1.0 / SEND_HZ
-            self.send(manual_control(self.plan[self.step].command))
+            self.send(self.setpoint(self.plan[self.step].command))
         return False
 
     def finish(self) -> None:
         """Neutral, then disarm."""
-        self.send(manual_control((0.0, 0.0, 0.0)))
+        self.send(self.setpoint((0.0, 0.0, 0.0)))
         self.send(self.ml.MAVLink_command_long_message(
             1, 1, self.ml.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
 
@@ -543,9 +603,22 @@ def ardusub_truth(gain: float = 0.5) -> Calibration:
                        AxisCalibration(4 * SUB_THRUST_N * SUB_ARM_M * g2, d, 2.0))
 
 
-def report_lines(fits: list[AxisFit], truth: Calibration | None = None) -> list[str]:
+def _truth_of(cfg: Config, args, rec: Recording, gain: float) -> Calibration | None:
+    """What the identified curve is compared with: ArduSub's SITL model read from its
+    source (a run against it, or a log with SIM_STATE); the config's linear chain
+    (tau_max at full command) through a bundled plant; nothing for ArduRover's motorboat."""
+    if args.autopilot == "ardurover" and args.physics == "builtin":
+        return None
+    if args.autopilot and args.physics == "bundled":
+        return Calibration(*(AxisCalibration(t, 0.0, 1.0)
+                             for t in cfg.scenario.model.tau_max))
+    return ardusub_truth(gain) if args.autopilot or rec.sim_velocity else None
+
+
+def report_lines(fits: list[AxisFit], truth: Calibration | None = None,
+                 axes=(0, 1, 2)) -> list[str]:
     lines = []
-    for i, f in enumerate(fits):
+    for i, f in zip(axes, fits, strict=True):
         c = f.calibration
         unit = "N·m" if i == 2 else "N"
         line = (f"{f.axis}: full scale {c.full_scale:.3g} {unit}, deadband {c.deadband:.3f}, "
@@ -567,17 +640,22 @@ def add_parser(sub):
         description="Identify [bridge.calibration] (per axis: force at full command, deadband, "
                     "curve exponent) from an excitation run: MANUAL_CONTROL staircases one "
                     "axis at a time, the vehicle armed in MANUAL at the surface in still "
-                    "water. --autopilot ardusub runs it against ArduSub SITL firmware; "
+                    "water. --autopilot ardusub|ardurover runs it against SITL firmware "
+                    "(--physics builtin: its own model; bundled: the config's plant as its "
+                    "JSON physics), on the axes the frame has; "
                     "--from-log identifies it from the tlog of such a run. The section is "
                     "written to stdout or --out; the figures to stderr.")
     c.add_argument("config", help="scenario file (TOML): [vessel] inertia, [autopilot]")
     src = c.add_mutually_exclusive_group(required=True)
-    src.add_argument("--autopilot", choices=("ardusub",),
+    src.add_argument("--autopilot", choices=("ardusub", "ardurover"),
                      help="run the excitation against this SITL firmware")
     src.add_argument("--from-log", metavar="TLOG", help="identify from the tlog of a run")
     c.add_argument("--ardupilot-dir", metavar="DIR",
                    help="folder with bin/ardusub and params/ (default: "
                         "$VESSELGUIDE_ARDUPILOT_DIR or ../shared/ardupilot-sitl)")
+    c.add_argument("--physics", choices=("builtin", "bundled"), default="builtin",
+                   help="with --autopilot: the firmware's own vehicle model, or the bundled "
+                        "plant of the config as its JSON physics (as `sitl --physics`)")
     c.add_argument("--speedup", type=float, default=5.0,
                    help="the firmware's speedup (default 5: the telemetry is fast)")
     c.add_argument("--log", metavar="TLOG", help="keep the excitation run's tlog here")
@@ -608,8 +686,9 @@ def _floats(text: str, what: str, n: int | None = None) -> tuple[float, ...]:
     return vals
 
 
-def _excited(cfg: Config, args) -> Recording:
-    """``calibrate --autopilot``: the excitation run of the options, read back."""
+def _excited(cfg: Config, args, axes=(0, 1, 2)) -> Recording:
+    """``calibrate --autopilot``: the excitation run of the options on ``axes``, read
+    back."""
     from bridge.sitl.firmware import FirmwareError, default_dir
 
     levels = _floats(args.levels, "--levels") if args.levels else LEVELS
@@ -624,12 +703,14 @@ def _excited(cfg: Config, args) -> Recording:
     t0 = time.perf_counter()
     try:
         run_excitation(cfg, ardupilot_dir=args.ardupilot_dir or default_dir(),
-                       tlog_path=path, speedup=args.speedup, plan=schedule(levels, hold))
+                       tlog_path=path, speedup=args.speedup,
+                       plan=schedule(levels, hold, axes=axes), autopilot=args.autopilot,
+                       physics=args.physics, config_path=args.config)
     except FirmwareError as exc:
         raise CalibrationError(str(exc)) from None
     print(f"calibrate: excitation done in {time.perf_counter() - t0:.1f} s of wall time",
           file=sys.stderr)
-    rec = read_log(path)
+    rec = read_log(path, cfg.rc)
     if tmp:
         shutil.rmtree(tmp, ignore_errors=True)
     return rec
@@ -643,21 +724,32 @@ def command(args) -> int:
     cfg = config_mod.load(args.config, overrides=args.set)
     inertia = inertia_of(cfg)
     gain = dict(AutopilotSection.read(cfg).parameters).get("JS_GAIN_DEFAULT", 0.5)
+    axes = (0, 1, 2)
     if args.from_log:
         if not Path(args.from_log).is_file():
             raise CalibrationError(f"{args.from_log}: no such file")
-        rec = read_log(args.from_log)
+        rec = read_log(args.from_log, cfg.rc)
         origin = f"from the log {args.from_log}"
     else:
-        rec = _excited(cfg, args)
-        origin = f"against ArduSub SITL at speedup {args.speedup:g}"
+        from bridge.sitl.firmware import frame_axes
+        from sim.wire.calibration import AXES as NAMES
+        axes = tuple(NAMES.index(a) for a in frame_axes(cfg, args.autopilot, args.physics))
+        rec = _excited(cfg, args, axes)
+        name = {"ardusub": "ArduSub", "ardurover": "ArduRover"}[args.autopilot]
+        origin = f"against {name} SITL ({args.physics} physics) at speedup {args.speedup:g}"
     fits = identify(rec, inertia, {"sim_state": "sim", "local_position": "ekf"}.get(
-        args.velocity_from, "auto"))
-    # a SITL run (its log has the simulator's SIM_STATE): compare with the model's source
-    truth = ardusub_truth(gain) if args.autopilot or rec.sim_velocity else None
-    for line in report_lines(fits, truth):
+        args.velocity_from, "auto"), axes)
+    truth = _truth_of(cfg, args, rec, gain)
+    for line in report_lines(fits, truth, axes):
         print(f"calibrate: {line}", file=sys.stderr)
-    cal = Calibration(*(f.calibration for f in fits))
+    tau_max = cfg.scenario.model.tau_max
+    by_axis = {a: f.calibration for a, f in zip(axes, fits, strict=True)}
+    for a in range(3):
+        if a not in by_axis:  # not on this frame: the linear map of tau_max
+            print(f"calibrate: {AXES[a]}: not on this frame (the linear map of tau_max "
+                  "kept)", file=sys.stderr)
+    cal = Calibration(*(by_axis.get(a, AxisCalibration(tau_max[a], 0.0, 1.0))
+                        for a in range(3)))
     text = calibration.to_toml(
         cal, f"identified by `vesselguide calibrate` {origin}\n"
              "force at full command [N, N, N m], deadband (fraction of full command), "

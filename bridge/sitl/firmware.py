@@ -529,7 +529,7 @@ def _fly(run: FirmwareRun, fw: Firmware, *, work: Path, tlog: str, state_csv: Pa
     bridge_err = open(work / "bridge.stderr", "w+")  # noqa: SIM115
     try:
         if run.physics == "bundled":
-            plant = _start_json_plant(fw, run, work)
+            plant = start_json_plant(fw, run, work)
         fw.start()
         bridge = subprocess.Popen(run.bridge_command(fw, tlog, state_csv),
                                   stdout=subprocess.DEVNULL, stderr=bridge_err,
@@ -600,7 +600,7 @@ def _rows(run: FirmwareRun, fw: Firmware, recorder: TruthRecorder, states: list[
     return merge(run.config, samples, states, t0_ms=t0)
 
 
-def _start_json_plant(fw: Firmware, run: FirmwareRun, work: Path) -> subprocess.Popen:
+def start_json_plant(fw: Firmware, run: FirmwareRun, work: Path) -> subprocess.Popen:
     """`vesselguide plant CONFIG --ardupilot-json 127.0.0.1:9002+10N` for the firmware's
     instance (chosen here); waits for its READY line. The plant's own truth (every control
     period of its time) is kept in truth-plant.csv of the work dir."""

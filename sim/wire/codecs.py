@@ -156,12 +156,17 @@ class RcMapping:
     surge, the RCMAP_YAW channel (ch 4, lateral on Rover) → sway, the RCMAP_ROLL
     channel (ch 1, steering) → yaw.
 
-    ``surge_steps``, ``sway_steps``, ``yaw_steps``: how many whole steps the firmware reads
-    each input as, each side of trim (0: as many as µs). ArduPilot reads an RC input as
-    an integer ``control_in`` (RC_Channel::pwm_to_angle_dz_trim, truncated towards zero):
-    Rover's throttle and lateral ±100 (1 % steps, 4 µs at ±400 µs), steering ±4500. Where
-    a step spans 2 µs or more, the encoder sends the middle of the step it means and
-    the vehicle's side reads it as the firmware does (:meth:`axis_quanta`).
+    ``surge_steps``, ``sway_steps``, ``yaw_steps``: the steps each side of trim the axis is
+    commanded in (0: whole µs). ArduPilot reads an RC input as an integer ``control_in``
+    (RC_Channel::pwm_to_angle_dz_trim, integer division, truncated towards zero): Rover's
+    throttle and lateral ±100 (1 % steps, 4 µs at ±400 µs), steering ±4500 centidegrees;
+    its mixer then sends each motor a pulse of range × control_in / high µs, truncated to a
+    whole µs. With 100 steps on a ±400 µs input every pulse is k × 4 µs, which the
+    firmware reads exactly (k %, or 45 k centidegrees) and passes on as exactly 4 k µs to
+    the motors; finer pulses are truncated twice (steering: 1 µs in reads 11
+    centidegrees, 0.98 µs out, truncated to 0 on one side). Where a step spans 2 µs or
+    more the encoder sends k × range / steps µs and the vehicle's side reads the pulse as
+    the firmware does (:meth:`axis_quanta` is the quantum for error feedback).
     """
 
     surge_channel: int = 3
@@ -273,15 +278,13 @@ def _manual_decode(msg, system_id, component_id, rc):
 
 # -- RC_CHANNELS_OVERRIDE: trim + range × axis on the mapping's channels -----------------
 def _rc_pulse(val: float, rc: RcMapping, axis: int) -> int:
-    """The pulse for one normalised axis: trim + range × val, or, where the firmware reads
-    the input in coarse steps, the middle of the step nearest to val (step k > 0 spans
-    [k, k + 1) × range / steps µs above trim: truncation towards zero)."""
+    """The pulse for one normalised axis: trim + range × val rounded to a whole µs, or, in
+    steps, trim + range × k / steps with k the nearest step (exact when range / steps is a
+    whole number of µs, as the configs choose)."""
     steps = rc.stepped(axis)
     if not steps:
         return round(rc.trim_us + rc.range_us * val)
-    k = round(val * steps)
-    mid = k + (0.5 if k > 0 else -0.5 if k < 0 else 0.0)
-    return round(rc.trim_us + rc.range_us * mid / steps)
+    return round(rc.trim_us + rc.range_us * round(val * steps) / steps)
 
 
 def _rc_encode(n: Vec3, target_system, target_component, time_usec, rc):
