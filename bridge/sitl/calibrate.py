@@ -390,6 +390,15 @@ def inertia_of(config: Config) -> Vec3:
 
 # ---- against the firmware ----------------------------------------------------------------
 
+def streams_for(loop_rate_hz: float | None) -> dict[int, float]:
+    """:data:`STREAMS`, each at most 0.8 of the firmware's main loop rate (GCS_Common's
+    cap_message_interval denies a faster one: "Requested rate … too fast. Increase
+    SCHED_LOOP_RATE"); None: the vehicle's default loop (400 Hz on ArduSub)."""
+    if not loop_rate_hz:
+        return dict(STREAMS)
+    return {mid: min(hz, 0.8 * float(loop_rate_hz)) for mid, hz in STREAMS.items()}
+
+
 #: still water for each builtin model: ArduSub's current is the SITL wind, the motorboat's
 #: SIM_TIDE (drag on the ground velocity then)
 STILL_WATER = {"ardusub": {"SIM_WIND_SPD": 0.0}, "ardurover": {"SIM_TIDE_SPEED": 0.0}}
@@ -446,7 +455,9 @@ def run_excitation(config: Config, *, ardupilot_dir, tlog_path: str | Path,
             "position")
         send = manual_control if autopilot == "ardusub" else \
             (lambda cmd: rc_override(cmd, config.rc))
-        _excite(_Excitation(conn, tlog, plan, log, send=send, after_s=release), fw, timeout_s)
+        ex = _Excitation(conn, tlog, plan, log, send=send, after_s=release,
+                         streams=streams_for(fw.parameters.get("SCHED_LOOP_RATE")))
+        _excite(ex, fw, timeout_s)
     finally:
         tlog.close()
         if conn is not None:
@@ -486,13 +497,14 @@ class _Excitation:
     BUDGET = 20
 
     def __init__(self, conn, tlog, plan: list[Step], log, send=manual_control,
-                 after_s: float = 0.0):
+                 after_s: float = 0.0, streams: dict[int, float] | None = None):
         from sim.wire.mav import mavlink
         self.ml = mavlink
         self.conn, self.tlog, self.plan, self.log = conn, tlog, plan, log
         self.setpoint = send          # command → the setpoint message
         self.after_s = after_s        # arm from this vehicle time on (a bundled plant's run)
         self.manual_mode = 19         # ArduSub's MANUAL until a heartbeat names the vehicle
+        self.streams = STREAMS if streams is None else streams
         self.t_vehicle = 0.0
         self.armed = self.manual = self.positioned = False
         self.start: float | None = None   # vehicle time the plan started
@@ -512,7 +524,7 @@ class _Excitation:
         if now < self._next_req or self.start is not None:
             return
         self._next_req = now + 1.0
-        for mid, hz in STREAMS.items():
+        for mid, hz in self.streams.items():
             self.send(ml.MAVLink_command_long_message(
                 1, 1, ml.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(mid), 1e6 / hz, 0, 0, 0, 0, 0))
         if self.positioned and not self.manual:

@@ -1,0 +1,203 @@
+"""ArduRover as the vehicle, without the firmware (docs/ardurover.md): the frames' mixers
+through the configs' thrusters, the RC inputs in the firmware's whole steps, the
+frame-aware refusal, the builtin motorboat's current as SIM_TIDE_*.
+
+The mixers are written here from ArduPilot's source (libraries/AR_Motors/AP_MotorsUGV.cpp:
+setup_omni's OmniX factors, output_omni, output_skid_steering) and RC_Channel's integer
+reading (pwm_to_angle_dz_trim), as oracles for the configs."""
+
+import math
+import stat
+
+import numpy as np
+import pytest
+from cli_helpers import ROOT, run_cli
+
+from bridge.core.control import feedback_quantise
+from bridge.sitl.firmware import (
+    FirmwareError,
+    current_parameters,
+    firmware_for,
+    frame_axes,
+    law_axes,
+    refuse_missing_axes,
+)
+from sim.config import ConfigError, load, loads
+from sim.thrusters import Allocation, Thruster, from_config
+from sim.wire import codecs
+
+OMNI = ROOT / "configs" / "rover-omni-bundled.toml"
+SKID = ROOT / "configs" / "rover-skid-bundled.toml"
+#: AP_MotorsUGV::setup_omni, FRAME_TYPE_OMNIX: (throttle, steering, lateral) per motor
+OMNIX = ((1.0, -1.0, -1.0), (1.0, -1.0, 1.0), (1.0, 1.0, -1.0), (1.0, 1.0, 1.0))
+
+
+def omni_pwm(throttle: float, steering: float, lateral: float) -> list[int]:
+    """output_omni: each motor throttle·t + steering·s + lateral·l, all scaled back evenly
+    when the largest exceeds 1, to 1500 ± 400 µs (SERVOn 1100/1900) on outputs 1-4."""
+    out = [t * throttle + s * steering + lat * lateral for t, s, lat in OMNIX]
+    scale = 1.0 / max(1.0, *(abs(v) for v in out))
+    return [round(1500 + 400 * v * scale) for v in out] + [1500] * 12
+
+
+def skid_pwm(throttle: float, steering: float) -> list[int]:
+    """output_skid_steering (MOT_THST_ASYM 1, MOT_STR_THR_MIX 0.5, no saturation):
+    ThrottleLeft = throttle + steering on output 1, ThrottleRight = throttle - steering on
+    output 3."""
+    pwm = [1500] * 16
+    pwm[0] = round(1500 + 400 * (throttle + steering))
+    pwm[2] = round(1500 + 400 * (throttle - steering))
+    return pwm
+
+
+def test_the_omni_config_is_driven_on_all_three_axes_one_to_one():
+    cfg = load(OMNI)
+    alloc = from_config(cfg)
+    tau_max = cfg.scenario.model.tau_max
+    # each input alone: its own axis at full scale, nothing on the others
+    for axis, inputs in enumerate(((1, 0, 0), (0, 0, 1), (0, 1, 0))):  # thr, lat, steer
+        tau = alloc.wrench(omni_pwm(*inputs))
+        want = [0.0, 0.0, 0.0]
+        want[axis] = tau_max[axis]
+        assert np.allclose(tau, want, atol=1e-3), (inputs, tau)
+    # linear where the mixer does not scale back: τ = diag(tau_max) (surge, sway, yaw)
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        thr, steer, lat = rng.uniform(-0.33, 0.33, 3)
+        tau = alloc.wrench(omni_pwm(thr, steer, lat))
+        want = np.array([thr, lat, steer]) * tau_max
+        assert np.allclose(tau, want, atol=0.01 * max(tau_max)), (thr, steer, lat)
+    assert frame_axes(cfg, "ardurover", "bundled") == ("surge", "sway", "yaw")
+
+
+def test_the_skid_config_has_surge_and_yaw_and_no_sway():
+    cfg = load(SKID)
+    alloc = from_config(cfg)
+    tau_max = cfg.scenario.model.tau_max
+    assert alloc.axes == ("surge", "yaw")
+    assert frame_axes(cfg, "ardurover", "bundled") == ("surge", "yaw")
+    assert np.allclose(alloc.wrench(skid_pwm(1.0, 0.0)), (tau_max[0], 0, 0), atol=0.05)
+    assert np.allclose(alloc.wrench(skid_pwm(0.0, 1.0)), (0, 0, tau_max[2]), atol=0.05)
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        thr, steer = rng.uniform(-0.5, 0.5, 2)
+        tau = alloc.wrench(skid_pwm(thr, steer))
+        assert tau[1] == 0.0  # no sway, ever
+        assert tau[0] == pytest.approx(thr * tau_max[0], abs=0.005 * tau_max[0])
+        assert tau[2] == pytest.approx(steer * tau_max[2], abs=0.005 * tau_max[2])
+
+
+def test_a_layout_that_pushes_on_an_axis_it_leaves_out_is_refused():
+    side = Thruster(1, 0.0, 0.0, 90.0, 10.0)
+    fwd = (Thruster(2, 0.0, -0.4, 0.0, 10.0), Thruster(3, 0.0, 0.4, 0.0, 10.0))
+    Allocation(fwd, ("surge", "yaw"))
+    with pytest.raises(ValueError, match="push on sway"):
+        Allocation((*fwd, side), ("surge", "yaw"))
+    with pytest.raises(ValueError, match="rank of B < 3"):
+        Allocation(fwd)  # all three axes by default
+    with pytest.raises(ValueError, match="axes must be"):
+        Allocation(fwd, ("surge", "heave"))
+
+
+def test_a_law_that_needs_sway_is_refused_on_the_skid_frame():
+    cfg = load(SKID)
+    assert law_axes("adaptive") == ("surge", "sway", "yaw")
+    with pytest.raises(FirmwareError, match=r"give only surge, yaw \(no sway\)"):
+        refuse_missing_axes(cfg, "ardurover", "bundled", "adaptive")
+    refuse_missing_axes(load(OMNI), "ardurover", "bundled", "adaptive")  # all three: fine
+    with pytest.raises(FirmwareError, match=r"builtin motorboat give only surge, yaw"):
+        refuse_missing_axes(cfg, "ardurover", "builtin", "adaptive")
+
+
+def test_sitl_refuses_the_skid_frame_for_the_papers_law_in_one_line(tmp_path):
+    r = run_cli("sitl", str(SKID), "--autopilot", "ardurover", "--physics", "bundled",
+                "--ardupilot-dir", tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().count("\n") == 0 and "(no sway)" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_rover_inputs_in_whole_steps_reach_the_motors_exactly():
+    """RC_Channel::pwm_to_angle_dz_trim reads (pwm − trim)·high / range in int32 arithmetic
+    (truncated towards zero); the omni mixer then outputs range·control_in/high µs,
+    truncated to a whole µs. Every pulse the encoder sends in 100 steps is read as exactly
+    k % (throttle, lateral) or 45 k centidegrees (steering), and reaches the motors as
+    exactly 4 k µs; a finer steering pulse does not."""
+    rc = load(OMNI).rc
+    assert rc.axis_quanta() == (0.01, 0.01, 0.01)
+    for k in range(-100, 101):
+        n = k / 100 + 0.004  # anything within half a step of k
+        msg = codecs.encode_setpoint("rc_override", (n, n, n), target_system=1,
+                                     target_component=1, time_usec=0, rc=rc)
+        for ch, high in ((rc.surge_channel, 100), (rc.sway_channel, 100),
+                         (rc.yaw_channel, 4500)):
+            d = getattr(msg, f"chan{ch}_raw") - 1500
+            control_in = int(high * d / 400)           # truncated towards zero, as C
+            assert control_in == k * high // 100
+            assert math.trunc(400 * control_in / high) == 4 * k  # the motor's µs
+        sp = codecs.decode_setpoint(msg, system_id=1, component_id=1, rc=rc)
+        assert sp.tau_norm == pytest.approx((k / 100,) * 3)
+    # one µs of steering (the plain encoder) reads as 11 cd and loses its µs at the motor
+    assert math.trunc(400 * int(4500 * 1 / 400) / 4500) == 0
+
+
+def test_steps_default_off_keep_the_wire_quantum():
+    rc = codecs.RcMapping(range_us=400)
+    assert rc.axis_quanta() == (1 / 400,) * 3
+    assert codecs.axis_quanta("rc_override", rc) == (1 / 400,) * 3
+    assert codecs.axis_quanta("manual_control") == (1e-3,) * 3
+    msg = codecs.encode_setpoint("rc_override", (0.1234, 0, 0), target_system=1,
+                                 target_component=1, time_usec=0, rc=rc)
+    assert msg.chan3_raw == round(1500 + 400 * 0.1234)
+    with pytest.raises(ValueError, match="steps"):
+        codecs.RcMapping(surge_steps=-1)
+
+
+def test_error_feedback_per_axis_averages_to_the_command():
+    q = (0.01, 0.01, 1 / 400)
+    n = (0.1234, -0.0567, 0.00321)
+    r = (0.0, 0.0, 0.0)
+    sums = np.zeros(3)
+    steps = 400
+    for _ in range(steps):
+        sent, r = feedback_quantise(n, r, q)
+        for a, qa in zip(sent, q, strict=True):
+            assert abs(a / qa - round(a / qa)) < 1e-9  # on each axis's own grid
+        sums += sent
+    assert np.allclose(sums / steps, n, atol=0.01 / steps * 2)
+    assert feedback_quantise(n, (0, 0, 0), (0.0, 0.0, 0.0))[0] == n
+
+
+def test_the_motorboats_current_is_sim_tide_from_where_it_comes(tmp_path):
+    p = current_parameters((1.0, -1.0), "ardurover")
+    assert p == {"SIM_TIDE_SPEED": pytest.approx(math.sqrt(2)),
+                 "SIM_TIDE_DIR": pytest.approx(135.0)}  # flows to 315°: comes from 135°
+    assert current_parameters((0.0, 0.0), "ardurover")["SIM_TIDE_SPEED"] == 0.0
+    assert "SIM_WIND_SPD" in current_parameters((1.0, -1.0))  # ArduSub unchanged
+    (tmp_path / "bin").mkdir()
+    exe = tmp_path / "bin" / "ardurover"
+    exe.write_text("#!/bin/sh\n")
+    exe.chmod(stat.S_IRWXU)
+    cfg = load(ROOT / "configs" / "paper.toml", overrides=["current.north_m_s=0.5",
+                                                            "current.east_m_s=0.0"])
+    fw = firmware_for(cfg, autopilot="ardurover", ardupilot_dir=tmp_path,
+                      work_dir=tmp_path / "fw", speedup=10)
+    assert fw.model == "motorboat"
+    assert [d.name for d in fw.defaults] == ["rover.parm", "motorboat.parm"]
+    assert fw.parameters["SIM_TIDE_SPEED"] == pytest.approx(0.5)
+    assert fw.parameters["SIM_TIDE_DIR"] == pytest.approx(180.0)
+    bundled = firmware_for(load(OMNI), autopilot="ardurover", ardupilot_dir=tmp_path,
+                           work_dir=tmp_path / "fw2", speedup=10, physics="bundled")
+    assert bundled.model == "JSON:127.0.0.1"
+    assert [d.name for d in bundled.defaults] == ["rover.parm"]
+    assert bundled.parameters["FRAME_TYPE"] == 2 and "SIM_TIDE_SPEED" not in bundled.parameters
+
+
+def test_bad_steps_and_axes_are_one_line_config_errors():
+    text = (ROOT / "configs" / "paper.toml").read_text()
+    with pytest.raises(ConfigError, match="rc_override"):
+        loads(text + "\n[rc_override]\nsurge_steps = -3\n")
+    bad = text + ('\n[thrusters]\naxes = "surge"\n[[thrusters.thruster]]\nchannel = 1\n'
+                  'x_m = 0.0\ny_m = 0.0\ndirection_deg = 0.0\nmax_thrust_N = 5.0\n')
+    with pytest.raises(ConfigError, match="thrusters.axes"):
+        from_config(loads(bad))

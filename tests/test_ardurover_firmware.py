@@ -1,0 +1,103 @@
+"""ArduRover SITL firmware with the bundled plant as its JSON physics (skipped when the
+firmware is absent): the omni boat identified, gated and driven on all three axes by the
+bridge; the skid-steer boat driven in surge and yaw, never in sway, by the calibration's
+excitation (docs/ardurover.md). Each run is 60 s of firmware time before the plant's
+release (the EKF's GPS fix) and a few seconds after, at a high speedup."""
+
+import csv
+import os
+
+import numpy as np
+import pytest
+from cli_helpers import ROOT
+
+from bridge.sitl.calibrate import Step, identify, inertia_of, read_log, run_excitation
+from bridge.sitl.firmware import ENV_VAR, default_dir, run_firmware_sitl
+from sim.config import load
+
+OMNI = ROOT / "configs" / "rover-omni-bundled.toml"
+SKID = ROOT / "configs" / "rover-skid-bundled.toml"
+
+pytestmark = pytest.mark.slow
+
+
+def _rover_dir():
+    d = default_dir()
+    b = d / "bin" / "ardurover"
+    if not (b.is_file() and os.access(b, os.X_OK)):
+        pytest.skip(f"no ArduRover SITL firmware at {b} (set {ENV_VAR})")
+    return d
+
+
+def _plant_truth(path):
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def test_the_omni_boat_is_identified_gated_and_driven_on_all_three_axes(tmp_path):
+    d = _rover_dir()
+    res = run_firmware_sitl(config=load(OMNI), config_path=str(OMNI), autopilot="ardurover",
+                            ardupilot_dir=d, physics="bundled", duration_s=12.0,
+                            speedup=50.0, tlog_path=str(tmp_path / "r.tlog"),
+                            work_dir=str(tmp_path / "work"), log=lambda line: None)
+    err = res.bridge_stderr
+    assert "type MAV_TYPE_SURFACE_BOAT" in err
+    assert "vehicle armed in MANUAL: commanding" in err
+    assert "the vehicle accepts them" in err
+    assert len(res.rows) >= 10
+    with open(tmp_path / "work" / "states.csv") as fh:
+        states = [(float(r["t_ms"]) / 1000, [float(r[k]) for k in ("tau_u", "tau_v", "tau_r")])
+                  for r in csv.DictReader(fh)]
+    plant = _plant_truth(tmp_path / "work" / "truth-plant.csv")
+    tau_max = load(OMNI).scenario.model.tau_max
+    for axis, name in enumerate(("tau_u", "tau_v", "tau_r")):
+        close = total = 0
+        for t, tau in states:
+            # the plant's τ one control period after the setpoint (its clock is the
+            # firmware's: t_fw = time_boot_ms)
+            k = int(np.searchsorted(plant["t_fw"], t + 0.06))
+            if k >= len(plant["t_fw"]) or abs(tau[axis]) < 0.03 * tau_max[axis]:
+                continue
+            total += 1
+            # one 1 % step of the encoder and a µs of the mixer's rounding
+            close += abs(plant[name][k] - tau[axis]) <= 0.015 * tau_max[axis]
+        assert total >= 20, (name, total)
+        assert close >= 0.8 * total, (name, close, total)
+
+
+def test_the_skid_steer_boat_is_driven_in_surge_and_yaw_and_never_in_sway(tmp_path):
+    d = _rover_dir()
+    cfg = load(SKID)
+    plan = [Step(2.0, (0.0, 0.0, 0.0))]
+    for axis in (0, 2):
+        for a in (0.3, 0.6):
+            for s in (1.0, -1.0):
+                c = [0.0, 0.0, 0.0]
+                c[axis] = s * a
+                plan.append(Step(2.0, tuple(c)))
+        plan.append(Step(2.0, (0.0, 0.0, 0.0)))
+    tlog = tmp_path / "cal.tlog"
+    run_excitation(cfg, ardupilot_dir=d, tlog_path=tlog, speedup=50.0, plan=plan,
+                   work_dir=tmp_path / "work", autopilot="ardurover", physics="bundled",
+                   config_path=str(SKID), log=lambda line: None)
+    plant = _plant_truth(tmp_path / "work" / "truth-plant.csv")
+    assert len(plant["t"]) > 200
+    assert np.all(plant["tau_v"] == 0.0)            # no sway force at any step
+    tau_max = cfg.scenario.model.tau_max
+    for axis, name in ((0, "tau_u"), (2, "tau_r")):
+        levels = sorted({round(v / tau_max[axis], 2) for v in plant[name]})
+        # the staircase reached the plant on this axis: ±0.3 and ±0.6 of full scale
+        for want in (-0.6, -0.3, 0.3, 0.6):
+            assert any(abs(v - want) <= 0.011 for v in levels), (name, want, levels)
+    # the motion: surge forward under forward thrust, a turn under yaw, little sway
+    surge_on = plant["tau_u"] > 0.5 * tau_max[0]
+    yaw_on = plant["tau_r"] > 0.5 * tau_max[2]
+    assert np.mean(plant["u_r"][surge_on]) > 0.2
+    assert np.mean(plant["r"][yaw_on]) > 0.05
+    assert np.max(np.abs(plant["v_r"])) < 0.5 * np.max(np.abs(plant["u_r"]))
+    # and the calibration identifies the frame's full scales on its two axes
+    fits = identify(read_log(tlog, cfg.rc), inertia_of(cfg), axes=(0, 2))
+    assert [f.axis for f in fits] == ["surge", "yaw"]
+    for f, full in zip(fits, (tau_max[0], tau_max[2]), strict=True):
+        assert f.calibration.full_scale == pytest.approx(full, rel=0.15), f
