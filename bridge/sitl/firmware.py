@@ -14,6 +14,13 @@ simulator's own state (SIM_STATE: position, velocity, attitude, rates), from whi
 the same rows, summary and tlog as the bundled-plant SITL are built (``bridge.sitl.truth``
 merges them with the bridge's states). :class:`FirmwareRun` is what the run is asked for; it
 builds the children's command lines (``bridge.sitl.children`` starts and stops them).
+
+ArduRover (``--autopilot ardurover``, docs/ardurover.md): the builtin ``motorboat`` (its
+current as SIM_TIDE_*, :func:`current_parameters`) or, with bundled physics, the boat frame
+of the config's ``[autopilot.parameters]`` (omni, skid-steer) over its ``[thrusters]``.
+Before anything starts, :func:`refuse_missing_axes` compares the axes the frame has
+(:func:`frame_axes`) with those the law commands (:func:`law_axes`): a law that needs an
+axis the frame lacks is a one-line FirmwareError.
 """
 
 from __future__ import annotations
