@@ -84,6 +84,18 @@ at π̇_h = ψ_dᵞ γ̇, U changing with γ, and ĉ_t's drift), not of the LOS 
 ṙ_d = ψ_dᵞᵞ γ̇² + ψ_dᵞ v_dᵞ γ̇. Model error in the inner loop shows as a velocity bias,
 which the outer integrators absorb like current.
 
+Underactuated form (``underactuated=True``, a vessel without sway force, ``[vessel]
+actuated = ["surge", "yaw"]``): the same guidance (L1)–(L4) gives the water-relative
+velocity (w_t, w_n); the vessel points along it and sails at its speed, so the LOS
+compensation becomes the crab angle (heading for the crab, as Børhaug et al. and Fossen
+wrote it)::
+
+    ψ_ref = π_h + atan2(w_n, w_t),   u_ref = ‖(w_t, w_n)‖,   r_d = π_hᵞ γ̇,   τ_v = 0  (L7)
+
+with the surge loop of (L6) on u_ref and its heading loop on ψ_ref, solved for (τ_u, τ_r)
+with no sway force (controller.underactuated.surge_yaw_wrench). The sideslip the hull
+takes in turns is not measured into ψ_ref: the crab estimate absorbs it, as in ALOS.
+
 Anti-windup: the cross- and along-track integrators are held while the unsaturated τ is
 beyond tau_max in surge or sway (conditional integration), and clamped (β̂ and
 atan(k_i y_int/Δ) to ±θ_max, |ĉ_t| to ``current_max_m_s``).
@@ -182,6 +194,11 @@ class LosDesign(NamedTuple):
 #: The grid-search winner on the paper's scenario (docs/baselines.md).
 TUNED = LosDesign(compensation="adaptive", lookahead_m=0.25, integral_gain=30.0,
                   omega_along_rad_s=4.0, omega_v_rad_s=16.0, omega_psi_rad_s=1.0)
+#: The underactuated form's design (L7), by the same rule on
+#: configs/paper-underactuated.toml (docs/underactuated.md)
+TUNED_UNDERACTUATED = LosDesign(compensation="adaptive", lookahead_m=5.0,
+                                integral_gain=0.1, omega_along_rad_s=0.5,
+                                omega_v_rad_s=1.0, omega_psi_rad_s=1.0)
 
 
 def tuned_los(model: VesselModel | None = None, design: LosDesign = TUNED) -> LosGains:
@@ -254,6 +271,7 @@ class LosPathFollower:
     phi_u_nominal: Sequence[float] | None = None
     feedforward: bool = True
     anti_windup: bool = True
+    underactuated: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.gains, LosGains):
@@ -329,6 +347,9 @@ class LosPathFollower:
         vN = w_t * tc - w_n * ts
         vE = w_t * ts + w_n * tc
         c, s = math.cos(psi), math.sin(psi)
+        if self.underactuated:
+            return self._underactuated(state, meas, p, q, x_e, y_e, vd, vdg, gdot, U,
+                                       pi_h, chi_d, crab, w_t, w_n, vN, vE)
         u_ref, v_ref = c * vN + s * vE, -s * vN + c * vE
         r_d = p.psi_g * gdot
         e_psi = wrap_angle(psi - p.psi)
@@ -363,6 +384,48 @@ class LosPathFollower:
             cross_track_m=y_e, path_course_rad=pi_h, course_d_rad=chi_d, crab_rad=crab,
             cross_comp=state.cross, along_current_m_s=state.along, gamma_dot=gdot,
             w_path=(w_t, w_n), nu_ref=(u_ref, v_ref, r_d), tau_ff=tau_ff,
+            integrating=integrating)
+        return tau, diag
+
+    def _underactuated(self, state, meas, p, q, x_e, y_e, vd, vdg, gdot, U, pi_h, chi_d,
+                       crab, w_t, w_n, vN, vE):
+        """(L7): heading along the water-relative velocity reference, no sway force."""
+        from .underactuated import surge_yaw_wrench
+
+        g = self.gains
+        xn, ye, psi = meas.eta
+        u, v, r = meas.nu_r
+        u_ref = math.hypot(w_t, w_n)
+        psi_ref = math.atan2(vE, vN)
+        r_d = p.psi_g * gdot
+        e_psi = wrap_angle(psi - psi_ref)
+        if self.feedforward:
+            qg = (p.x_g * p.x_gg + p.y_g * p.y_gg) / q
+            Udot = (vdg * q + vd * qg) * gdot
+            wt_dot = Udot - g.along_integral * x_e
+            wn_dot = w_n / U * Udot if U != 0.0 else 0.0
+            du_ff = (w_t * wt_dot + w_n * wn_dot) / u_ref if u_ref > 0.0 else 0.0
+            dr_ff = p.psi_gg * gdot * gdot + p.psi_g * vdg * gdot
+        else:
+            du_ff = dr_ff = 0.0
+        wv, wp = g.omega_v_rad_s, g.omega_psi_rad_s
+        a_u = du_ff + wv * (u_ref - u)
+        a_r = dr_ff - 2.0 * wp * (r - r_d) - wp * wp * e_psi
+        C = self.model.coriolis_force(u, v, r)
+        D = self.nominal_damping(u, v, r)
+        f = (D[0] - C[0], D[1] - C[1], D[2] - C[2])
+        tau_u, tau_r = surge_yaw_wrench(self.model, a_u, a_r, f)
+        ff_u, ff_r = surge_yaw_wrench(self.model, du_ff, dr_ff, f)
+        tau = (tau_u, 0.0, tau_r)
+        tm = self.model.tau_max
+        over = (abs(tau_u) > tm[0], False, abs(tau_r) > tm[2])
+        integrating = not (self.anti_windup and (over[0] or over[2]))
+        diag = LosDiagnostics(
+            pos_err_m=math.hypot(xn - p.x, ye - p.y), heading_err_rad=e_psi,
+            zeta=gdot - vd, path=p, v_d=vd, saturated=any(over), along_track_m=x_e,
+            cross_track_m=y_e, path_course_rad=pi_h, course_d_rad=chi_d, crab_rad=crab,
+            cross_comp=state.cross, along_current_m_s=state.along, gamma_dot=gdot,
+            w_path=(w_t, w_n), nu_ref=(u_ref, 0.0, r_d), tau_ff=(ff_u, 0.0, ff_r),
             integrating=integrating)
         return tau, diag
 

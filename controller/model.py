@@ -45,6 +45,8 @@ class CoriolisModel(StrEnum):
 REGRESSORS = ("u", "|u|u", "v", "|v|v", "|r|v", "r", "|r|r", "v*v")
 
 ROWS = {"X": 0, "Y": 1, "N": 2}
+#: The three axes a vessel may be actuated in, in τ's order ([vessel] actuated).
+AXES = ("surge", "sway", "yaw")
 #: index of each regressor in :func:`regressor_table`
 REGRESSOR_INDEX = {name: i for i, name in enumerate(REGRESSORS)}
 
@@ -105,12 +107,17 @@ class VesselModel:
     ``mass_matrix`` is 3×3, symmetric positive definite (diagonal in the paper).
     ``tau_max`` holds the actuators' limits (X_max [N], Y_max [N], N_max [N·m]); it is
     not used by the control law (15) itself, only by whoever saturates its output.
+    ``actuated`` names the axes of :data:`AXES` the vessel has force on (default all
+    three; an underactuated surface vessel: ``("surge", "yaw")``): the plant applies no
+    force on another axis, and a law that needs one refuses the vessel
+    (:func:`controller.registry.refusal`).
     """
 
     mass_matrix: Mat3
     damping: tuple[DampingTerm, ...]
     coriolis: CoriolisModel = CoriolisModel.PAPER
     tau_max: Vec3 = (math.inf, math.inf, math.inf)
+    actuated: tuple[str, ...] = AXES
 
     def __post_init__(self) -> None:
         M = np.asarray(self.mass_matrix, dtype=float)
@@ -130,6 +137,28 @@ class VesselModel:
         object.__setattr__(self, "damping", tuple(self.damping))
         object.__setattr__(self, "coriolis", CoriolisModel(self.coriolis))
         object.__setattr__(self, "tau_max", tuple(float(x) for x in self.tau_max))
+        act = tuple(self.actuated)
+        if any(a not in AXES for a in act) or len(set(act)) != len(act):
+            raise ValueError(f"actuated axes must be distinct names of {', '.join(AXES)}, "
+                             f"got {list(act)}")
+        object.__setattr__(self, "actuated", tuple(a for a in AXES if a in act))
+
+    @property
+    def fully_actuated(self) -> bool:
+        """Force on surge, sway and yaw (the paper's vessel)."""
+        return len(self.actuated) == 3
+
+    @cached_property
+    def actuation_mask(self) -> Vec3:
+        """1.0 on an actuated axis, 0.0 on another, in τ's order."""
+        return tuple(1.0 if a in self.actuated else 0.0 for a in AXES)
+
+    def actuate(self, tau: Vec3) -> Vec3:
+        """τ as the actuators deliver it: zero on an unactuated axis."""
+        if len(self.actuated) == 3:
+            return tau
+        m = self.actuation_mask
+        return (tau[0] * m[0], tau[1] * m[1], tau[2] * m[2])
 
     # ---- derived, never stored twice -------------------------------------------------
     @cached_property

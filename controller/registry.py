@@ -17,7 +17,14 @@ campaign's controllers and their engine are derived from it.
 * ``fixed`` — the same backstepping without adaptation from the configured (wrong)
   estimates: what adaptation buys;
 * ``pid`` — :class:`controller.baselines.PIDPathTracker` with its tuned gains;
-* ``los`` — :class:`controller.los.LosPathFollower` (ILOS/ALOS) with its tuned design.
+* ``los`` — :class:`controller.los.LosPathFollower` (ILOS/ALOS) with its tuned design;
+  its underactuated form (heading for the crab angle, no sway force) on a vessel without
+  sway actuation;
+* ``under`` — :class:`controller.underactuated.UnderactuatedFollower`, the adaptive law
+  for a vessel actuated in surge and yaw only (docs/underactuated.md).
+
+Each entry names the axes its law needs (:attr:`Entry.axes`); :func:`refusal` says, in
+one line, why a law cannot drive a vessel lacking one (``[vessel] actuated``).
 
 :class:`AdaptiveController` calls :class:`~controller.adaptive.AdaptivePathFollower`'s
 own methods, so runs through it are bit-identical to runs through the law itself.
@@ -41,6 +48,7 @@ from typing import Any, NamedTuple
 
 from .adaptive import AdaptivePathFollower, ControllerState, Measurement, dissipation
 from .interface import Box, Controller, Estimates, Evaluated, Needs, StateField, field_index
+from .model import AXES
 from .paths import nearest_gamma
 from .recovery import diverged as adaptive_diverged
 from .recovery import gamma_window
@@ -353,8 +361,40 @@ def _los(sc):
     from .los import LosPathFollower, tuned_los
 
     law = sc.controller
+    if not sc.model.fully_actuated:
+        from .los import TUNED_UNDERACTUATED
+        return LosPathFollower(sc.model, law.path, law.speed,
+                               tuned_los(sc.model, TUNED_UNDERACTUATED),
+                               phi_u_nominal=sc.initial_controller_state.phi_hat,
+                               underactuated=True)
     return LosPathFollower(sc.model, law.path, law.speed, tuned_los(sc.model),
                            phi_u_nominal=sc.initial_controller_state.phi_hat)
+
+
+def build_under(sc):
+    """The underactuated adaptive law (controller/underactuated.py) on scenario ``sc``:
+    the path, speed, estimate bounds and initial estimates of the configured adaptive
+    law, its gains from ``[controller.underactuated]`` (``sc.under_gains``; defaults of
+    :class:`~controller.underactuated.UnderGains`, Γ by
+    :func:`~controller.underactuated.default_gamma`), the command filter started at
+    ``[initial]``'s heading, surge speed and yaw rate."""
+    from .underactuated import (
+        UnderactuatedController,
+        UnderactuatedFollower,
+        UnderGains,
+        default_gamma,
+    )
+
+    law, x0 = sc.controller, sc.initial_controller_state
+    gains = getattr(sc, "under_gains", None) or UnderGains()
+    if len(gains.Gamma) != len(sc.model.unknown_terms):
+        gains = dataclasses.replace(gains, Gamma=default_gamma(
+            sc.model, gains, abs(law.speed.evaluate(x0.gamma)[0])))
+    u = UnderactuatedFollower(sc.model, law.path, law.speed, gains, law.vc_hat_max_m_s,
+                              tuple(law.phi_hat_bounds))
+    xp = sc.initial_plant_state
+    st = u.initial_state(x0.vc_hat, x0.phi_hat, x0.gamma, xp[2], xp[3], xp[5])
+    return UnderactuatedController(u, st, "under", reference=law)
 
 
 @dataclass(frozen=True)
@@ -368,6 +408,8 @@ class Entry:
 
     build: Callable[[Any], Controller]
     variant: AdaptiveVariant | None = None
+    #: the axes of :data:`controller.model.AXES` the law needs force on
+    axes: tuple[str, ...] = AXES
 
     @property
     def vectorised(self) -> bool:
@@ -395,7 +437,8 @@ REGISTRY: dict[str, Entry] = {
     "oracle": variant_entry("oracle", AdaptiveVariant(adapt=False, from_truth=True)),
     "fixed": variant_entry("fixed", AdaptiveVariant(adapt=False)),
     "pid": Entry(build_pid),
-    "los": Entry(tracker_builder("los", lambda sc: _los(sc))),
+    "los": Entry(tracker_builder("los", lambda sc: _los(sc)), axes=("surge", "yaw")),
+    "under": Entry(build_under, axes=("surge", "yaw")),
 }
 
 DEFAULT = "adaptive"
@@ -425,10 +468,35 @@ def entry(name: str) -> Entry:
                                 f"{', '.join(REGISTRY)}") from None
 
 
+def refusal(name: str, model) -> str | None:
+    """None if the controller ``name`` can drive a vessel actuated as ``model`` is
+    (``model.actuated``), else why not, in one line naming the law and the axis."""
+    e = REGISTRY.get(name)
+    if e is None:
+        return None
+    actuated = tuple(getattr(model, "actuated", AXES))
+    missing = [a for a in e.axes if a not in actuated]
+    if not missing:
+        return None
+    alt = [n for n, x in REGISTRY.items() if all(a in actuated for a in x.axes)]
+    return (f"controller {name} needs {' and '.join(missing)} actuation, and this vessel "
+            f"is actuated in {', '.join(actuated)} only ([vessel] actuated); one of "
+            f"{', '.join(alt) or 'none'} can drive it")
+
+
+class UnactuatedAxis(ValueError):
+    pass
+
+
 def build(name: str, scenario) -> Controller:
     """The controller called ``name`` for ``scenario``; UnknownController (one line,
-    listing the names) for another name."""
-    return entry(name).build(scenario)
+    listing the names) for another name, UnactuatedAxis (:func:`refusal`) for a law
+    that needs an axis the vessel lacks."""
+    e = entry(name)
+    why = refusal(name, scenario.model)
+    if why:
+        raise UnactuatedAxis(why)
+    return e.build(scenario)
 
 
 def wrap(obj, initial) -> Controller:

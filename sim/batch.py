@@ -18,7 +18,8 @@ true coefficients, gains, bounds, path and speed parameters, actuator limits); t
 must share a *structure* (:func:`structure_key`): path and speed types, Coriolis model,
 which damping terms exist and which are estimated, rates, duration and sample period.
 :func:`supported` says whether a scenario can run here at all (a controller of the
-registry with a vectorised form, constant current, the bundled path and speed types);
+registry with a vectorised form, constant current, the bundled path and speed types, a
+fully-actuated vessel);
 anything else goes to the scalar runner.
 
 The per-step Python overhead is O(1) in N: about 1500 numpy operations per control
@@ -62,6 +63,8 @@ def supported(scenario: Scenario, controller: str = "adaptive") -> str | None:
         return f"speed assignment {type(ctrl.speed).__name__}"
     if getattr(scenario, "current_model", None) is not None:
         return "time-varying current"
+    if not scenario.model.fully_actuated:
+        return "underactuated vessel ([vessel] actuated)"
     plant = scenario.plant
     if type(plant) is not Plant or len(tuple(plant.current_ned)) != 2 \
             or getattr(plant, "current", None) is not None:

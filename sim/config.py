@@ -16,7 +16,7 @@ from pathlib import Path as FsPath
 from typing import Any
 
 from controller.adaptive import AdaptivePathFollower, Gains
-from controller.model import CoriolisModel, DampingTerm, VesselModel, parse_term_name
+from controller.model import AXES, CoriolisModel, DampingTerm, VesselModel, parse_term_name
 from controller.paths import (
     Circle,
     ConstantSpeed,
@@ -29,6 +29,7 @@ from controller.paths import (
 )
 from controller.registry import DEFAULT as DEFAULT_CONTROLLER
 from controller.registry import names as controller_names
+from controller.registry import refusal as controller_refusal
 from sim.scenario import Scenario
 
 from .wire.codecs import RcMapping
@@ -286,7 +287,13 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
     else:
         raise csec.fail("gamma0_m", f"must be a number or \"nearest\", got {g0!r}")
     rate = csec.number("rate_hz", 20.0, positive=True)
+    under = _under_gains(csec.table("underactuated", {}), unknown) \
+        if "underactuated" in csec.data else None
+    csec.used.add("underactuated")
     ctype = csec.string("type", DEFAULT_CONTROLLER, controller_names())
+    why = controller_refusal(ctype, model)
+    if why:
+        raise csec.fail("type", why)
     csec.finish()
 
     sim = top.table("simulation", {})
@@ -298,7 +305,7 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = ()) ->
             plant_rate_hz=sim.number("plant_rate_hz", 100.0, positive=True),
             duration_s=sim.number("duration_s", 600.0, positive=True),
             sample_period_s=sim.number("sample_period_s", 1.0, positive=True),
-            current_model=current_model, controller_type=ctype,
+            current_model=current_model, controller_type=ctype, under_gains=under,
         )
         scenario.plant_steps_per_control  # noqa: B018  (validates the rate ratio)
     except ValueError as exc:
@@ -353,6 +360,11 @@ def _vessel(sec: _Section) -> VesselModel:
     tau_max = (sec.number("tau_max_surge_N", positive=True),
                sec.number("tau_max_sway_N", positive=True),
                sec.number("tau_max_yaw_N_m", positive=True))
+    act = sec.get("actuated", list(AXES))
+    if (not isinstance(act, list) or not act or not all(isinstance(a, str) for a in act)
+            or any(a not in AXES for a in act) or len(set(act)) != len(act)):
+        raise sec.fail("actuated", f"must be a list of distinct axes out of "
+                                   f"{', '.join(AXES)}, got {act!r}")
     raw_terms = sec.get("damping")
     if not isinstance(raw_terms, list) or not raw_terms:
         raise sec.fail("damping", "must be a non-empty array of tables [[vessel.damping]]")
@@ -370,7 +382,7 @@ def _vessel(sec: _Section) -> VesselModel:
         t.finish()
     sec.finish()
     try:
-        return VesselModel(M, tuple(terms), CoriolisModel(coriolis), tau_max)
+        return VesselModel(M, tuple(terms), CoriolisModel(coriolis), tau_max, tuple(act))
     except ValueError as exc:
         raise sec.fail(None, str(exc)) from None
 
@@ -454,6 +466,30 @@ def _speed(sec: _Section):
                             sec.number("k_rad_per_m"))
     sec.finish()
     return s
+
+
+def _under_gains(sec: _Section, unknown: tuple[str, ...]):
+    """[controller.underactuated]: the gains of the underactuated law (controller/
+    underactuated.py, docs/underactuated.md); every key optional. ``Gamma`` per uncertain
+    term, all or none (none: the law's default_gamma)."""
+    from controller.underactuated import UnderGains
+
+    d = UnderGains()
+    kw = {n: sec.number(n, getattr(d, n), positive=True)
+          for n in ("k_p", "lookahead_m", "omega_heading_rad_s", "omega_surge_rad_s", "k_u",
+                    "lam", "k_r", "u_min_m_s")}
+    kw["k_s"] = sec.number("k_s", d.k_s, non_negative=True)
+    kw["sigma"] = sec.numbers("sigma", 2, list(d.sigma), non_negative=True)
+    gamma = ()
+    if "Gamma" in sec.data:
+        gtab = sec.table("Gamma")
+        gamma = tuple(gtab.number(n, non_negative=True) for n in unknown)
+        gtab.finish()
+    sec.finish()
+    try:
+        return UnderGains(**kw, Gamma=gamma)
+    except ValueError as exc:
+        raise sec.fail(None, str(exc)) from None
 
 
 def _gains(sec: _Section, unknown: tuple[str, ...]) -> Gains:

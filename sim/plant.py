@@ -3,7 +3,9 @@
     η̇      = J(ψ) ν_r + v_c                                            (8a)
     M ν̇_r = τ − C(ν_r) ν_r + Φ_k φ_k + Φ_u φ_u                         (8b)
 
-ψ is integrated unwrapped (it is continuous in time); sensors wrap it.
+ψ is integrated unwrapped (it is continuous in time); sensors wrap it. On an axis the
+vessel is not actuated in (``VesselModel.actuated``, ``[vessel] actuated``) τ is zero
+whatever is commanded: the plant applies no force there.
 
 The current is the constant ``current_ned`` (the paper's) unless a time-varying
 ``current`` model (``sim.current``) is given; the derivative then takes the time t and
@@ -38,6 +40,8 @@ class Plant:
     def derivative(self, x: PlantState, tau: Vec3, t: float = 0.0) -> PlantState:
         """(8a) and (8b) solved for ν̇_r = M⁻¹ (τ − C ν_r + Φ φ), at time t [s]."""
         _, _, psi, u, v, r = x
+        if len(self.model.actuated) != 3:
+            tau = self.model.actuate(tau)
         vc = self.current_ned if self.current is None else self.current.at(t)
         c, s = math.cos(psi), math.sin(psi)
         Cn = self.model.coriolis_force(u, v, r)

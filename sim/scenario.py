@@ -37,6 +37,9 @@ class Scenario:
     #: above is the configured adaptive law, which also carries the path, speed and gains
     #: every controller follows)
     controller_type: str = "adaptive"
+    #: the underactuated law's gains (``[controller.underactuated]``, a
+    #: controller.underactuated.UnderGains); None: its defaults
+    under_gains: object | None = None
 
     def __post_init__(self) -> None:
         for name in ("control_rate_hz", "plant_rate_hz", "duration_s", "sample_period_s"):

@@ -10,6 +10,7 @@ import math
 from dataclasses import replace
 
 from controller.registry import names as controller_names
+from controller.registry import refusal as controller_refusal
 from sim import config as config_mod
 
 
@@ -24,6 +25,9 @@ def with_controller(cfg, controller: str | None):
     if controller not in controller_names():
         raise UsageError(f"--controller {controller}: unknown controller; one of "
                          f"{', '.join(controller_names())}")
+    why = controller_refusal(controller, cfg.scenario.model)
+    if why:
+        raise UsageError(f"--controller {controller}: {cfg.source}: {why}")
     return replace(cfg, scenario=replace(cfg.scenario, controller_type=controller))
 
 
