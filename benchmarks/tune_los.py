@@ -13,6 +13,10 @@ the grid; ω_ψ is held at 1 rad/s (the heading error is not scored, and the PID
 showed it hardly moves the path error). Tuned on the paper's scenario only; the circle
 gets the same design. Two worker processes (the machine is shared): about 6 min on two
 idle cores (216 runs of about 1.9 s each).
+
+``--underactuated``: the same rule for the underactuated form (controller/los.py (L7),
+:data:`controller.los.TUNED_UNDERACTUATED`) on configs/paper-underactuated.toml, over
+:data:`GRID_UNDER` (ω_ψ searched too: the heading is its only steering), 216 runs.
 """
 
 from __future__ import annotations
@@ -42,20 +46,34 @@ GRID = {
 }
 
 
-def designs() -> list[LosDesign]:
+#: the underactuated form's grid (a 2 m lookahead … 10 m: the vessel turns on its heading)
+INTEGRAL_GAINS_UNDER = {"integral": (0.3, 1.0, 3.0), "adaptive": (0.01, 0.03, 0.1)}
+GRID_UNDER = {
+    "lookahead_m": (2.0, 5.0, 10.0),
+    "omega_along_rad_s": (0.5, 1.0),
+    "omega_v_rad_s": (1.0, 2.0),
+    "omega_psi_rad_s": (0.5, 1.0, 2.0),
+}
+
+
+def designs(underactuated: bool = False) -> list[LosDesign]:
+    gains_of, grid = (INTEGRAL_GAINS_UNDER, GRID_UNDER) if underactuated \
+        else (INTEGRAL_GAINS, GRID)
     out = []
-    for comp, gains in INTEGRAL_GAINS.items():
+    for comp, gains in gains_of.items():
         for k in gains:
-            for la, wx, wv, wp in itertools.product(*GRID.values()):
+            for la, wx, wv, wp in itertools.product(*grid.values()):
                 out.append(LosDesign(comp, la, k, wx, wv, wp))
     return out
 
 
 def los_for(sc, design: LosDesign) -> LosPathFollower:
-    """The LOS baseline on a scenario, its inner loop on the controller's prior φ̂."""
+    """The LOS baseline on a scenario, its inner loop on the controller's prior φ̂; its
+    underactuated form on a vessel without sway actuation."""
     c = sc.controller
     return LosPathFollower(sc.model, c.path, c.speed, tuned_los(sc.model, design),
-                           phi_u_nominal=sc.initial_controller_state.phi_hat)
+                           phi_u_nominal=sc.initial_controller_state.phi_hat,
+                           underactuated=not sc.model.fully_actuated)
 
 
 def score(design: LosDesign, config: str = "configs/paper.toml",
@@ -79,7 +97,11 @@ def choose(ok: list[dict], within: float = 1.25) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.tune_los")
-    ap.add_argument("--config", default="configs/paper.toml")
+    ap.add_argument("--config", default=None,
+                    help="default configs/paper.toml (configs/paper-underactuated.toml "
+                         "with --underactuated)")
+    ap.add_argument("--underactuated", action="store_true",
+                    help="tune the underactuated form (L7) over GRID_UNDER")
     ap.add_argument("--duration", type=float, default=600.0)
     ap.add_argument("--top", type=int, default=12)
     ap.add_argument("--workers", type=int, default=2)
@@ -88,7 +110,10 @@ def main(argv=None) -> int:
     if not (args.duration > 0.0 and args.workers >= 1):
         print("tune_los: --duration must be > 0 and --workers ≥ 1", file=sys.stderr)
         return 2
-    ds = designs()
+    if args.config is None:
+        args.config = "configs/paper-underactuated.toml" if args.underactuated \
+            else "configs/paper.toml"
+    ds = designs(args.underactuated)
     t0 = time.monotonic()
     with ProcessPoolExecutor(max_workers=args.workers) as ex:
         results = list(ex.map(score, ds, [args.config] * len(ds),
@@ -108,7 +133,7 @@ def main(argv=None) -> int:
               f"{r['rms_pos_err_last_m']:.4f} | {r['max_pos_err_last_m']:.4f} | "
               f"{r['t_converge_s']} | {r['effort_total']:.0f} | "
               f"{r['saturated_fraction']:.3f} |")
-    for comp in INTEGRAL_GAINS:
+    for comp in (INTEGRAL_GAINS_UNDER if args.underactuated else INTEGRAL_GAINS):
         mine = [r for r in ok if r["design"]["compensation"] == comp]
         if mine:
             b = mine[0]

@@ -78,8 +78,8 @@ class UnderGains:
     ``k_u``, ``lam`` λ, ``k_r`` [1/s] of (U7); ``Gamma`` Γ per uncertain damping term
     (the model's order) of (U8); ``u_min_m_s`` the least surge speed asked for (U5)."""
 
-    k_p: float = 0.3
-    lookahead_m: float = 5.0
+    k_p: float = 0.5
+    lookahead_m: float = 3.0
     k_s: float = 0.5
     sigma: tuple[float, float] = (0.02, 0.02)
     omega_heading_rad_s: float = 2.0
@@ -339,6 +339,11 @@ class UnderactuatedFollower:
         x = st.as_tuple()
         nxt = [a + dt * b for a, b in zip(x, xd, strict=True)]
         nxt[1] = d.gamma_dot
+        # the projection's boxes hold after the step too (a step may cross a bound)
+        b = self.vc_hat_max_m_s
+        nxt[2], nxt[3] = min(b, max(-b, nxt[2])), min(b, max(-b, nxt[3]))
+        for j, (lo, hi) in enumerate(self.phi_hat_bounds):
+            nxt[4 + j] = min(hi, max(lo, nxt[4 + j]))
         return tau, UnderState.from_sequence(nxt, len(st.phi_hat)), d
 
     def lyapunov(self, st: UnderState, meas: Measurement, phi_u_true) -> float:
