@@ -499,10 +499,16 @@ def build(name: str, scenario) -> Controller:
     return e.build(scenario)
 
 
+def _CONTROLLERS() -> tuple[type, ...]:  # noqa: N802  the adapters already Controllers
+    from .underactuated import UnderactuatedController
+
+    return (AdaptiveController, TrackerController, UnderactuatedController)
+
+
 def wrap(obj, initial) -> Controller:
     """``obj`` as a :class:`Controller` started at ``initial``: itself if it is one, a
     bare AdaptivePathFollower or tracker wrapped."""
-    if isinstance(obj, (AdaptiveController, TrackerController)):
+    if isinstance(obj, _CONTROLLERS()):
         return obj
     if isinstance(obj, AdaptivePathFollower):
         return AdaptiveController(obj, initial)
@@ -514,7 +520,7 @@ def as_controller(obj, scenario, initial=None) -> Controller:
     :class:`AdaptivePathFollower` (e.g. ``without_adaptation()``) or a tracker with
     PIDPathTracker's API wrapped (``initial`` defaults to the scenario's, or the
     tracker's own at the scenario's γ₀)."""
-    if isinstance(obj, (AdaptiveController, TrackerController)):
+    if isinstance(obj, _CONTROLLERS()):
         return obj
     if isinstance(obj, AdaptivePathFollower):
         return AdaptiveController(obj, initial if initial is not None
