@@ -165,3 +165,25 @@ def test_the_otter_s_coupled_mass_matrix_is_solved_with_no_sway_force():
     tu, tr = surge_yaw_wrench(m, 0.3, -0.1, f)
     acc = sc.plant.derivative((0.0, 0.0, 0.0, u, v, r), (tu, 0.0, tr))
     assert acc[3] == pytest.approx(0.3, abs=1e-12) and acc[5] == pytest.approx(-0.1, abs=1e-12)
+
+
+@pytest.mark.slow
+def test_lockstep_sitl_flies_the_underactuated_law_as_the_in_process_loop(tmp_path):
+    """`vesselguide sitl configs/paper-underactuated.toml`: the bundled plant (no sway
+    force) and the bridge over loopback, 30 s lockstep with the float encoder: the same
+    trajectory as the in-process loop given the wire's float32 fields, bit for bit."""
+    from test_bridge_core import _wire_hooks
+
+    from bridge.sitl.bundled import run_sitl
+
+    cfg = load(UNDER)
+    res = run_sitl(config=cfg, config_path=str(UNDER), duration_s=30.0,
+                   encoder="actuator_control_target", log=lambda line: None)
+    assert res.plant_returncode == 0 and res.bridge_returncode == 0
+    assert len(res.rows) == 31
+    sensor, actuator = _wire_hooks(cfg.scenario)
+    wire = runner.run(cfg.scenario, mode=runner.Mode.SAMPLED, duration_s=30.0,
+                      sensor_hook=sensor, tau_hook=actuator, controller="under").rows
+    xy = np.array([[r["x"], r["y"]] for r in res.rows])
+    np.testing.assert_array_equal(xy, [[r["x"], r["y"]] for r in wire])
+    assert all(r["tau_v"] == 0.0 for r in res.rows)
