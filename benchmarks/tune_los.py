@@ -16,7 +16,7 @@ idle cores (216 runs of about 1.9 s each).
 
 ``--underactuated``: the same rule for the underactuated form (controller/los.py (L7),
 :data:`controller.los.TUNED_UNDERACTUATED`) on configs/paper-underactuated.toml, over
-:data:`GRID_UNDER` (ω_ψ searched too: the heading is its only steering), 216 runs.
+:data:`GRID_UNDER` (ω_ψ searched too: the heading is its only steering), 72 runs.
 """
 
 from __future__ import annotations
@@ -47,12 +47,12 @@ GRID = {
 
 
 #: the underactuated form's grid (a 2 m lookahead … 10 m: the vessel turns on its heading)
-INTEGRAL_GAINS_UNDER = {"integral": (0.3, 1.0, 3.0), "adaptive": (0.01, 0.03, 0.1)}
+INTEGRAL_GAINS_UNDER = {"integral": (0.3, 1.0, 3.0), "adaptive": (0.03, 0.1, 0.3)}
 GRID_UNDER = {
-    "lookahead_m": (2.0, 5.0, 10.0),
-    "omega_along_rad_s": (0.5, 1.0),
+    "lookahead_m": (3.0, 5.0, 10.0),
+    "omega_along_rad_s": (1.0,),
     "omega_v_rad_s": (1.0, 2.0),
-    "omega_psi_rad_s": (0.5, 1.0, 2.0),
+    "omega_psi_rad_s": (1.0, 2.0),
 }
 
 
