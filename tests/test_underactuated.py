@@ -168,17 +168,21 @@ def test_the_otter_s_coupled_mass_matrix_is_solved_with_no_sway_force():
 
 
 @pytest.mark.slow
-def test_lockstep_sitl_flies_the_underactuated_law_as_the_in_process_loop(tmp_path):
+def test_lockstep_sitl_flies_the_underactuated_law_as_the_in_process_loop(
+        tmp_path, capsys, monkeypatch):
     """`vesselguide sitl configs/paper-underactuated.toml`: the bundled plant (no sway
     force) and the bridge over loopback, 30 s lockstep with the float encoder: the same
-    trajectory as the in-process loop given the wire's float32 fields, bit for bit."""
+    trajectory as the in-process loop given the wire's float32 fields, bit for bit; and
+    `replay --check` reproduces every recorded setpoint from the tlog."""
     from test_bridge_core import _wire_hooks
 
     from bridge.sitl.bundled import run_sitl
 
     cfg = load(UNDER)
+    tlog = tmp_path / "run.tlog"
     res = run_sitl(config=cfg, config_path=str(UNDER), duration_s=30.0,
-                   encoder="actuator_control_target", log=lambda line: None)
+                   encoder="actuator_control_target", tlog_path=str(tlog),
+                   log=lambda line: None)
     assert res.plant_returncode == 0 and res.bridge_returncode == 0
     assert len(res.rows) == 31
     sensor, actuator = _wire_hooks(cfg.scenario)
@@ -187,3 +191,6 @@ def test_lockstep_sitl_flies_the_underactuated_law_as_the_in_process_loop(tmp_pa
     xy = np.array([[r["x"], r["y"]] for r in res.rows])
     np.testing.assert_array_equal(xy, [[r["x"], r["y"]] for r in wire])
     assert all(r["tau_v"] == 0.0 for r in res.rows)
+    r = main_in_process(["replay", tlog, "--config", UNDER, "--check", "--out",
+                         tmp_path / "replay.csv"], capsys, monkeypatch, cwd=tmp_path)
+    assert r.returncode == 0 and "reproduced exactly" in r.stdout + r.stderr, r.stderr
