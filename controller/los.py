@@ -194,11 +194,12 @@ class LosDesign(NamedTuple):
 #: The grid-search winner on the paper's scenario (docs/baselines.md).
 TUNED = LosDesign(compensation="adaptive", lookahead_m=0.25, integral_gain=30.0,
                   omega_along_rad_s=4.0, omega_v_rad_s=16.0, omega_psi_rad_s=1.0)
-#: The underactuated form's design (L7), by the same rule on
-#: configs/paper-underactuated.toml (docs/underactuated.md)
+#: The underactuated form's design (L7): ``python -m benchmarks.tune_los --underactuated``,
+#: the same rule on configs/paper-underactuated.toml (docs/underactuated.md): ALOS,
+#: Δ = 5 m, k_β = 0.1 rad/(m·s), ω_x = 1, ω_v = 1, ω_ψ = 2 rad/s, RMS 0.136 m
 TUNED_UNDERACTUATED = LosDesign(compensation="adaptive", lookahead_m=5.0,
-                                integral_gain=0.1, omega_along_rad_s=0.5,
-                                omega_v_rad_s=1.0, omega_psi_rad_s=1.0)
+                                integral_gain=0.1, omega_along_rad_s=1.0,
+                                omega_v_rad_s=1.0, omega_psi_rad_s=2.0)
 
 
 def tuned_los(model: VesselModel | None = None, design: LosDesign = TUNED) -> LosGains:
