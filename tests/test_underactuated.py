@@ -194,3 +194,21 @@ def test_lockstep_sitl_flies_the_underactuated_law_as_the_in_process_loop(
     r = main_in_process(["replay", tlog, "--config", UNDER, "--check", "--out",
                          tmp_path / "replay.csv"], capsys, monkeypatch, cwd=tmp_path)
     assert r.returncode == 0 and "reproduced exactly" in r.stdout + r.stderr, r.stderr
+
+
+def test_the_underactuated_los_baseline_crabs_into_a_cross_current_on_a_line():
+    """ALOS's design case (Fossen 2023; Børhaug et al. 2008): a straight line at 1 m/s,
+    0.4 m/s across it. The tuned underactuated form (L7) holds the line and its course
+    through the water is the crab the current needs, −atan(0.4/1), with no sway force."""
+    sets = ['path={type="line", start_north_m=0.0, start_east_m=0.0, course_deg=0.0}',
+            'speed={type="constant", v0_m_s=1.0}', "current.north_m_s=0.0",
+            "current.east_m_s=0.4", "initial.x_m=0.0", "initial.y_m=5.0",
+            "initial.psi_deg=0.0", "initial.u_m_s=1.0"]
+    sc = load(UNDER, sets).scenario
+    rows = runner.run(sc, mode=runner.Mode.SAMPLED, duration_s=200.0, controller="los",
+                      truth_known=False).rows
+    assert max(r["pos_err"] for r in rows[-10:]) < 0.01
+    last = rows[-1]
+    course_water = last["psi"] + math.atan2(last["v_r"], last["u_r"])
+    assert course_water == pytest.approx(-math.atan(0.4), abs=0.01)
+    assert all(r["tau_v"] == 0.0 for r in rows)
