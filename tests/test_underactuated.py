@@ -43,6 +43,20 @@ def test_actuation_defaults_to_all_three_axes_and_is_validated():
         assert "\n" not in msg and msg.startswith("p.toml: vessel.actuated:"), msg
 
 
+def test_the_underactuated_law_s_gains_are_read_and_validated():
+    sc = load(OTTER).scenario
+    assert sc.under_gains.Gamma == (5.0, 452.65, 181060.0) and sc.under_gains.k_p == 0.5
+    assert build("under", sc).gains.Gamma == (5.0, 452.65, 181060.0)
+    text = UNDER.read_text(encoding="utf-8")
+    for bad, key in (("controller.underactuated.k_p=-1", "controller.underactuated.k_p"),
+                     ("controller.underactuated.kp=1", "controller.underactuated: kp"),
+                     ('controller.underactuated.Gamma={"X_|u|u"=1.0}',
+                      "controller.underactuated.Gamma.Y_|r|v")):
+        with pytest.raises(ConfigError) as e:
+            loads(text, "u.toml", [bad])
+        assert key in str(e.value) or key.replace(": ", ".") in str(e.value), str(e.value)
+
+
 def test_the_plant_applies_no_force_on_an_unactuated_axis():
     full, under = load(PAPER).scenario, load(UNDER).scenario
     x = (1.0, 2.0, 0.3, 0.8, 0.1, 0.02)
