@@ -46,7 +46,7 @@ FIGURES = (
     "latency_p50_ms", "latency_p99_ms", "latency_max_ms", "replay_messages_per_s",
     "sitl_peak_rss_mb", "replay_peak_rss_mb", "bridge_peak_rss_mb",
 )
-CONTROLLERS = ("adaptive", "oracle", "wrong_fixed", "pid", "los")
+CONTROLLERS = ("adaptive", "oracle", "wrong_fixed", "pid", "los", "under")
 CONTROLLER_LABELS = {
     "adaptive": "(a) adaptive (paper)",
     "oracle": "(b) backstepping, true v_c and φ (no adaptation)",
@@ -55,6 +55,7 @@ CONTROLLER_LABELS = {
     "los": ("(e) ILOS path following, surge/sway/heading loops on the prior φ̂"
             if LOS_TUNED.compensation == "integral" else
             "(e) ALOS path following, surge/sway/heading loops on the prior φ̂"),
+    "under": "(f) the underactuated adaptive law, its sway force unused (docs/underactuated.md)",
 }
 
 
