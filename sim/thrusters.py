@@ -191,7 +191,9 @@ def from_config(config) -> Allocation:
     if "thrusters" not in config.sections:
         return DEFAULT_LAYOUT
     sec = config.section("thrusters")
-    axes = sec.get("axes", list(AXES))
+    # the vessel's own axes by default ([vessel] actuated), all three without it
+    actuated = getattr(config.scenario.model, "actuated", AXES)
+    axes = sec.get("axes", list(actuated))
     if not (isinstance(axes, list) and all(isinstance(a, str) for a in axes)):
         raise sec.fail("axes", f"must be a list of names of {', '.join(AXES)}")
     raw = sec.get("thruster")

@@ -74,7 +74,7 @@ def test_the_skid_config_has_surge_and_yaw_and_no_sway():
     cfg = load(SKID)
     alloc = from_config(cfg)
     tau_max = cfg.scenario.model.tau_max
-    assert alloc.axes == ("surge", "yaw")
+    assert alloc.axes == ("surge", "yaw") == cfg.scenario.model.actuated
     assert frame_axes(cfg, "ardurover", "bundled") == ("surge", "yaw")
     assert np.allclose(alloc.wrench(skid_pwm(1.0, 0.0)), (tau_max[0], 0, 0), atol=0.05)
     assert np.allclose(alloc.wrench(skid_pwm(0.0, 1.0)), (0, 0, tau_max[2]), atol=0.05)
@@ -102,6 +102,10 @@ def test_a_layout_that_pushes_on_an_axis_it_leaves_out_is_refused():
 def test_a_law_that_needs_sway_is_refused_on_the_skid_frame():
     cfg = load(SKID)
     assert law_axes("adaptive") == ("surge", "sway", "yaw")
+    assert law_axes("under") == ("surge", "yaw")  # the registry's own axes (issue 21)
+    assert cfg.scenario.controller_type == "under"
+    refuse_missing_axes(cfg, "ardurover", "bundled", "under")
+    refuse_missing_axes(cfg, "ardurover", "builtin", "under")  # the motorboat: surge, yaw
     with pytest.raises(FirmwareError, match=r"give only surge, yaw \(no sway\)"):
         refuse_missing_axes(cfg, "ardurover", "bundled", "adaptive")
     refuse_missing_axes(load(OMNI), "ardurover", "bundled", "adaptive")  # all three: fine
@@ -111,9 +115,10 @@ def test_a_law_that_needs_sway_is_refused_on_the_skid_frame():
 
 def test_sitl_refuses_the_skid_frame_for_the_papers_law_in_one_line(tmp_path):
     r = run_cli("sitl", str(SKID), "--autopilot", "ardurover", "--physics", "bundled",
-                "--ardupilot-dir", tmp_path)
+                "--controller", "adaptive", "--ardupilot-dir", tmp_path)
     assert r.returncode == 2, r.stderr
-    assert r.stderr.strip().count("\n") == 0 and "(no sway)" in r.stderr
+    # the vessel's own [vessel] actuated refuses it first (controller.registry.refusal)
+    assert r.stderr.strip().count("\n") == 0 and "needs sway" in r.stderr
     assert "Traceback" not in r.stderr
 
 
