@@ -10,6 +10,10 @@ along ``direction_deg`` (0 = forward, 90 = starboard) and gives, for a servo pul
 
 The body wrench is τ = B f with column i of B = (cos α_i, sin α_i, x_i sin α_i − y_i cos α_i).
 
+A layout drives the axes it names (``[thrusters] axes``, by default the vessel's ``[vessel]
+actuated``, else all three): a skid-steer pair drives surge and yaw and must leave sway's row
+of B at zero.
+
 The default layout (``DEFAULT_LAYOUT``) is four horizontal thrusters at 45° in the pattern
 of ArduSub's vectored frame (motors 1–4; motors 5–6 are vertical and do nothing at the
 surface), sized for the paper's example: see docs/ardupilot.md. Pure maths, no I/O.
