@@ -19,9 +19,9 @@ must share a *structure* (:func:`structure_key`): path and speed types, Coriolis
 which damping terms exist and which are estimated, rates, duration and sample period.
 :func:`supported` says whether a scenario can run here at all (a controller of the
 registry with a vectorised form, the bundled path and speed types, a current of
-:mod:`sim.current` other than a Gauss–Markov drift); anything else goes to the scalar
-runner. The current's type is part of the structure; its numbers are columns
-(:class:`BatchCurrent`), evaluated at each RK4 stage's time as the scalar plant does.
+:mod:`sim.current` other than a Gauss–Markov drift, a fully-actuated vessel); anything else
+goes to the scalar runner. The current's type is part of the structure; its numbers are
+columns (:class:`BatchCurrent`), evaluated at each RK4 stage's time as the scalar plant does.
 
 The per-step Python overhead is O(1) in N: about 1500 numpy operations per control
 step (20 plant derivative evaluations, 2 controller evaluations) on (N,) arrays.
@@ -67,6 +67,8 @@ def supported(scenario: Scenario, controller: str = "adaptive") -> str | None:
     why = current_unsupported(getattr(scenario, "current_model", None))
     if why:
         return why
+    if not scenario.model.fully_actuated:
+        return "underactuated vessel ([vessel] actuated)"
     plant = scenario.plant
     if type(plant) is not Plant or len(tuple(plant.current_ned)) != 2:
         return "plant other than sim.plant.Plant"

@@ -26,7 +26,7 @@ from pathlib import Path as FsPath
 from typing import Any
 
 from controller.adaptive import AdaptivePathFollower, Gains
-from controller.model import CoriolisModel, DampingTerm, VesselModel, parse_term_name
+from controller.model import AXES, CoriolisModel, DampingTerm, VesselModel, parse_term_name
 from controller.paths import (
     Circle,
     ConstantSpeed,
@@ -39,6 +39,7 @@ from controller.paths import (
 )
 from controller.registry import DEFAULT as DEFAULT_CONTROLLER
 from controller.registry import names as controller_names
+from controller.registry import refusal as controller_refusal
 from sim.scenario import Scenario
 
 from .wire.codecs import RcMapping
@@ -449,7 +450,13 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = (), *,
     else:
         raise csec.fail("gamma0_m", f"must be a number or \"nearest\", got {g0!r}")
     rate = csec.number("rate_hz", 20.0, positive=True)
+    under = _under_gains(csec.table("underactuated", {}), unknown) \
+        if "underactuated" in csec.data else None
+    csec.used.add("underactuated")
     ctype = csec.string("type", DEFAULT_CONTROLLER, controller_names())
+    why = controller_refusal(ctype, model)
+    if why:
+        raise csec.fail("type", why)
     csec.finish()
 
     sim = top.table("simulation", {})
@@ -462,7 +469,7 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = (), *,
             plant_rate_hz=sim.number("plant_rate_hz", 100.0, positive=True),
             duration_s=sim.number("duration_s", 600.0, positive=True),
             sample_period_s=sim.number("sample_period_s", 1.0, positive=True),
-            current_model=current_model, controller_type=ctype,
+            current_model=current_model, controller_type=ctype, under_gains=under,
         )
         scenario.plant_steps_per_control  # noqa: B018  (validates the rate ratio)
     except ValueError as exc:
@@ -483,7 +490,9 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = (), *,
             surge_channel=rsec.integer("surge_channel", 3),
             sway_channel=rsec.integer("sway_channel", 4),
             yaw_channel=rsec.integer("yaw_channel", 1),
-            trim_us=rsec.integer("trim_us", 1500), range_us=rsec.integer("range_us", 500))
+            trim_us=rsec.integer("trim_us", 1500), range_us=rsec.integer("range_us", 500),
+            surge_steps=rsec.integer("surge_steps", 0), sway_steps=rsec.integer("sway_steps", 0),
+            yaw_steps=rsec.integer("yaw_steps", 0))
     except ValueError as exc:
         raise rsec.fail(None, str(exc)) from None
     rsec.finish()
@@ -510,6 +519,8 @@ describe("vessel", {
     "tau_max_sway_N": ("N", "sway force limit"),
     "tau_max_yaw_N_m": ("N m", "yaw moment limit"),
     "damping": ("", "one [[vessel.damping]] table per damping term"),
+    "actuated": ("", "the axes with force, of surge, sway, yaw (docs/underactuated.md)",
+                 "all three"),
 })
 describe("vessel.damping[]", {
     "name": ("", "<row>_<regressor>: row X, Y or N; regressor u, |u|u, v, |v|v, |r|v, r, "
@@ -536,6 +547,11 @@ def _vessel(sec: _Section) -> VesselModel:
     tau_max = (sec.number("tau_max_surge_N", positive=True),
                sec.number("tau_max_sway_N", positive=True),
                sec.number("tau_max_yaw_N_m", positive=True))
+    act = sec.get("actuated", list(AXES))
+    if (not isinstance(act, list) or not act or not all(isinstance(a, str) for a in act)
+            or any(a not in AXES for a in act) or len(set(act)) != len(act)):
+        raise sec.fail("actuated", f"must be a list of distinct axes out of "
+                                   f"{', '.join(AXES)}, got {act!r}")
     raw_terms = sec.get("damping")
     if not isinstance(raw_terms, list) or not raw_terms:
         raise sec.fail("damping", "must be a non-empty array of tables [[vessel.damping]]")
@@ -553,7 +569,7 @@ def _vessel(sec: _Section) -> VesselModel:
         t.finish()
     sec.finish()
     try:
-        return VesselModel(M, tuple(terms), CoriolisModel(coriolis), tau_max)
+        return VesselModel(M, tuple(terms), CoriolisModel(coriolis), tau_max, tuple(act))
     except ValueError as exc:
         raise sec.fail(None, str(exc)) from None
 
@@ -707,6 +723,7 @@ describe("controller", {
                                         "(docs/varying-currents.md); 0 = the paper's (24a)"),
     "current_observer_reset_m": ("m", "the observer's position estimate is re-seated "
                                       "beyond this distance from the measurement"),
+    "underactuated": ("", "[controller.underactuated]: the gains of the law `under`"),
 })
 describe("controller.Gamma", {"*": ("", "damping-adaptation gain of this uncertain term")})
 describe("controller.phi_hat_bounds", {"*": ("SI", "[low, high] of this term's estimate",
@@ -741,7 +758,46 @@ describe("rc_override", {
     "yaw_channel": ("", "RC channel (1-based) of yaw"),
     "trim_us": ("us", "PWM at zero: PWM = trim + range tau/tau_max"),
     "range_us": ("us", "PWM from trim to full command"),
+    "surge_steps": ("", "surge command in whole steps of range/steps (0 = continuous)"),
+    "sway_steps": ("", "sway command in whole steps (0 = continuous)"),
+    "yaw_steps": ("", "yaw command in whole steps (0 = continuous; docs/ardurover.md)"),
 })
+describe("controller.underactuated", {
+    "k_p": ("1/s", "kinematic gain of (U2)"),
+    "lookahead_m": ("m", "distance beyond which the correction's speed saturates at k_p Δ (U2)"),
+    "k_s": ("1/s", "path-parameter gain of (U1)"),
+    "sigma": ("1/s", "current-adaptation gains, north and east (U4)"),
+    "omega_heading_rad_s": ("rad/s", "heading command filter ω_f (U6)"),
+    "omega_surge_rad_s": ("rad/s", "surge command filter ω_u (U6)"),
+    "k_u": ("1/s", "surge gain of (U7)"),
+    "lam": ("1/s", "heading-error gain λ of (U7)"),
+    "k_r": ("1/s", "yaw-rate gain of (U7)"),
+    "u_min_m_s": ("m/s", "the least surge speed asked for (U5)"),
+    "Gamma": ("", "[controller.underactuated.Gamma]: damping-adaptation gain per term (U8)"),
+})
+describe("controller.underactuated.Gamma", {"*": ("", "damping-adaptation gain of this term")})
+def _under_gains(sec: _Section, unknown: tuple[str, ...]):
+    """[controller.underactuated]: the gains of the underactuated law (controller/
+    underactuated.py, docs/underactuated.md); every key optional. ``Gamma`` per uncertain
+    term, all or none (none: the law's default_gamma)."""
+    from controller.underactuated import UnderGains
+
+    d = UnderGains()
+    kw = {n: sec.number(n, getattr(d, n), positive=True)
+          for n in ("k_p", "lookahead_m", "omega_heading_rad_s", "omega_surge_rad_s", "k_u",
+                    "lam", "k_r", "u_min_m_s")}
+    kw["k_s"] = sec.number("k_s", d.k_s, non_negative=True)
+    kw["sigma"] = sec.numbers("sigma", 2, list(d.sigma), non_negative=True)
+    gamma = ()
+    if "Gamma" in sec.data:
+        gtab = sec.table("Gamma")
+        gamma = tuple(gtab.number(n, non_negative=True) for n in unknown)
+        gtab.finish()
+    sec.finish()
+    try:
+        return UnderGains(**kw, Gamma=gamma)
+    except ValueError as exc:
+        raise sec.fail(None, str(exc)) from None
 
 
 def _gains(sec: _Section, unknown: tuple[str, ...]) -> Gains:

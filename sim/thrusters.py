@@ -10,6 +10,10 @@ along ``direction_deg`` (0 = forward, 90 = starboard) and gives, for a servo pul
 
 The body wrench is τ = B f with column i of B = (cos α_i, sin α_i, x_i sin α_i − y_i cos α_i).
 
+A layout drives the axes it names (``[thrusters] axes``, by default the vessel's ``[vessel]
+actuated``, else all three): a skid-steer pair drives surge and yaw and must leave sway's row
+of B at zero.
+
 The default layout (``DEFAULT_LAYOUT``) is four horizontal thrusters at 45° in the pattern
 of ArduSub's vectored frame (motors 1–4; motors 5–6 are vertical and do nothing at the
 surface), sized for the paper's example: see docs/ardupilot.md. Pure maths, no I/O.
@@ -75,9 +79,17 @@ class Thruster:
         return TRIM_US + RANGE_US * u
 
 
+AXES = ("surge", "sway", "yaw")
+
+
 @dataclass(frozen=True)
 class Allocation:
+    """The thrusters and the axes they are meant to drive (``axes``, of surge, sway, yaw:
+    all three by default; an underactuated layout, e.g. a skid-steer pair, names the axes
+    it has and must leave the others alone: those rows of B are zero)."""
+
     thrusters: tuple[Thruster, ...]
+    axes: tuple[str, ...] = AXES
 
     def __post_init__(self) -> None:
         if not self.thrusters:
@@ -85,8 +97,19 @@ class Allocation:
         chans = [t.channel for t in self.thrusters]
         if len(set(chans)) != len(chans):
             raise ValueError("two thrusters on one servo channel")
-        if np.linalg.matrix_rank(self.B) < 3:
-            raise ValueError("the thrusters do not span surge, sway and yaw (rank of B < 3)")
+        if not self.axes or any(a not in AXES for a in self.axes) or \
+                len(set(self.axes)) != len(self.axes):
+            raise ValueError(f"axes must be distinct names of {', '.join(AXES)}")
+        if self.axes == AXES:
+            if np.linalg.matrix_rank(self.B) < 3:
+                raise ValueError("the thrusters do not span surge, sway and yaw (rank of B < 3)")
+            return
+        rows = [AXES.index(a) for a in self.axes]
+        if np.linalg.matrix_rank(self.B[rows]) < len(rows):
+            raise ValueError(f"the thrusters do not span {', '.join(self.axes)}")
+        for i, a in enumerate(AXES):
+            if i not in rows and np.max(np.abs(self.B[i])) > 1e-9:
+                raise ValueError(f"the thrusters push on {a}, which axes leaves out")
 
     @property
     def B(self) -> np.ndarray:
@@ -109,8 +132,9 @@ class Allocation:
         return (float(tau[0]), float(tau[1]), float(tau[2]))
 
     def allocate(self, tau) -> tuple[np.ndarray, bool]:
-        """f = B⁺ τ (least-norm); if a thruster would exceed its maximum, f is scaled
-        down as a whole (the direction of τ kept). Returns (f, saturated)."""
+        """f = B⁺ τ (least-norm; an axis the layout lacks is left out); if a thruster would
+        exceed its maximum, f is scaled down as a whole (the direction of τ kept).
+        Returns (f, saturated)."""
         f = np.linalg.pinv(self.B) @ np.asarray(tau, dtype=float)
         ratio = float(np.max(np.abs(f) / self.f_max))
         return (f / ratio, True) if ratio > 1.0 else (f, False)
@@ -165,7 +189,8 @@ def pilot_full_scale(alloc: Allocation, yaw_scale: float = 1.0) -> tuple[float, 
 
 def _describe_keys() -> None:
     from sim.config import describe
-    describe("thrusters", {"thruster": ("", "one [[thrusters.thruster]] table per thruster")})
+    describe("thrusters", {"thruster": ("", "one [[thrusters.thruster]] table per thruster"),
+                           "axes": ("", "the axes the layout pushes on", "[vessel] actuated")})
     describe("thrusters.thruster[]", {
         "channel": ("", "servo output, 1-based"),
         "x_m": ("m", "position, body frame, forward"),
@@ -188,6 +213,11 @@ def from_config(config) -> Allocation:
     if "thrusters" not in config.sections:
         return DEFAULT_LAYOUT
     sec = config.section("thrusters")
+    # the vessel's own axes by default ([vessel] actuated), all three without it
+    actuated = getattr(config.scenario.model, "actuated", AXES)
+    axes = sec.get("axes", list(actuated))
+    if not (isinstance(axes, list) and all(isinstance(a, str) for a in axes)):
+        raise sec.fail("axes", f"must be a list of names of {', '.join(AXES)}")
     raw = sec.get("thruster")
     if not isinstance(raw, list) or not raw:
         raise sec.fail("thruster", "must be a non-empty array of tables "
@@ -211,6 +241,6 @@ def from_config(config) -> Allocation:
             raise t.fail(None, str(exc)) from None
     sec.finish()
     try:
-        return Allocation(tuple(out))
+        return Allocation(tuple(out), tuple(axes))
     except ValueError as exc:
         raise ConfigError(f"{sec.source}: thrusters: {exc}") from None
