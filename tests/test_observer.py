@@ -14,7 +14,7 @@ from controller.observer import ObserverSnapshot, ObserverTuning, VelocityObserv
 from sim.current import DriftingCurrent, TidalCurrent
 from sim.estimation import EstimatorSettings, VelocityEstimator
 from sim.observed import run_observed
-from sim.wire.codecs import Attitude, Position
+from sim.wire.codecs import Attitude, Position, decode_setpoint, wrench_from_normalised
 
 TRUE_VC = (1.0, -1.0)
 
@@ -229,6 +229,34 @@ def test_bridge_switches_to_the_observer_when_no_water_velocity_arrives(paper):
     assert core.counters.steps > 700
     e = core.estimator.observer.estimate(core.estimator.observer.t_us)
     assert math.hypot(e.current[0] - 1.0, e.current[1] + 1.0) < 0.1
+
+
+@pytest.mark.parametrize("encoder", ["manual_control", "rc_override"])
+def test_bridge_observer_is_driven_by_the_wrench_the_wire_carries(paper, encoder):
+    """The observer's model (8b) gets the setpoint as the vehicle decodes it (1/1000 of
+    full scale for MANUAL_CONTROL, whole µs for RC), not the unquantised τ: the rounding,
+    held for seconds, otherwise reads as current (0.045 m RMS GNSS-only over MAVLink)."""
+    core = BridgeCore(paper.controller, paper.initial_controller_state,
+                      BridgeSettings(encoder=encoder, velocity_source="observer"),
+                      paper.model.tau_max, paper.control_rate_hz)
+    veh = Wire(1, 1)
+    xp = paper.initial_plant_state
+    core.handle(veh(heartbeat()), 0.0)
+    checked = 0
+    for k in range(20):
+        out = []
+        for m in telemetry(xp, 0.05 * k, paper.current_ned)[:2]:
+            out += core.handle(veh(m), 0.05 * k)
+        for m in out:
+            sp = decode_setpoint(m, system_id=1, component_id=1, rc=core.s.rc)
+            if sp is None:
+                continue
+            t_us, told = core.estimator.observer._inputs[-1]
+            assert t_us == core.last_record.t_us
+            assert told == wrench_from_normalised(sp.tau_norm, paper.model.tau_max)
+            assert told != core.last_record.tau  # the quantisation is there to see
+            checked += 1
+    assert checked >= 15
 
 
 @pytest.mark.slow

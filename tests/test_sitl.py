@@ -72,6 +72,27 @@ def test_quantised_manual_control_sitl_still_converges(paper_config, tmp_path):
 
 
 @pytest.mark.slow
+def test_gnss_only_lockstep_sitl_with_the_bridge_falling_back_meets_the_target(paper_config):
+    """Issue 23: the bridge waits for a water velocity named NO_DVL, which never comes
+    (VEL_WATER stripped), and falls back to the observer by itself; MANUAL_CONTROL: RMS
+    over the last 100 s ≤ 0.02 m, as in process (0.052 m while the observer was told the
+    unquantised τ; 0.009 m since). The full 600 s:
+    the paper's start converges at about 250 s (a start on the path with the true
+    estimates still has a 170 s transient through the observer's start), so no shorter
+    horizon measures the converged loop."""
+    res = run_sitl(config=paper_config, config_path=PAPER, encoder="manual_control",
+                   overrides=('bridge.water_velocity_name="NO_DVL"',), log=lambda line: None)
+    assert res.plant_returncode == 0 and res.bridge_returncode == 0
+    assert "switching to the observer" in res.bridge_stderr
+    t = np.array([r["t"] for r in res.rows])
+    err = np.array([r["pos_err"] for r in res.rows])
+    assert t[-1] >= 599.0
+    assert float(np.sqrt(np.mean(err[t >= t[-1] - 100.0] ** 2))) <= 0.02
+    last = res.rows[-1]
+    assert abs(last["vc_hat_n"] - 1.0) < 0.01 and abs(last["vc_hat_e"] + 1.0) < 0.01
+
+
+@pytest.mark.slow
 def test_ground_velocity_source_measured_behaviour(paper_config):
     """ν_r ≈ Jᵀ(v_ground − v̂_c) is outside the paper's proof. Measured (README): the
     kinematics then hold exactly with the estimate, so z1 carries no information on the

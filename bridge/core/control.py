@@ -227,8 +227,6 @@ class ControlStep:
         if s.error_feedback:
             q = codecs.CODECS[s.encoder].resolution(s.rc)
             tau_norm, self.quant_residual = feedback_quantise(tau_norm, self.quant_residual, q)
-        if st.estimator is not None:
-            st.estimator.applied(t_us, tau if cal is None else cal.force(tau_norm))
         saturated = st.counters.saturated
         for i in range(3):
             saturated[i] += clipped[i]
@@ -236,6 +234,8 @@ class ControlStep:
         sp = codecs.encode_setpoint(
             s.encoder, tau_norm, target_system=s.vehicle_system_id,
             target_component=s.vehicle_component_id, time_usec=t_us, rc=s.rc)
+        if st.estimator is not None:
+            st.estimator.applied(t_us, self._wire_wrench(sp, tau_norm))
         out.append(sp)
         out += self.checked([codecs.TAU_REPORT_NAME, t_us, *tau])
         st.last_setpoint = sp
@@ -251,6 +251,20 @@ class ControlStep:
             self.next_report_t = t_us + 1e6 / s.report_hz
             out += self.reports(rec, t_us)
         return out
+
+    def _wire_wrench(self, sp, tau_norm: Vec3) -> Vec3:
+        """The wrench the vehicle applies for setpoint ``sp``: the message decoded as the
+        vehicle decodes it (MANUAL_CONTROL carries 1/1000 of full scale, RC overrides
+        whole µs), through the calibration if there is one. The observer's model (8b) must
+        be driven by this, not by the unquantised τ: the up to ±0.3 N of surge and sway
+        rounding, held for seconds, is read by the observer as current and left the
+        GNSS-only loop over MAVLink at 0.045 m RMS instead of 0.009 m (docs/observer.md)."""
+        s = self.st.settings
+        wire = codecs.decode_setpoint(sp, system_id=s.vehicle_system_id,
+                                      component_id=s.vehicle_component_id, rc=s.rc)
+        n = tau_norm if wire is None else wire.tau_norm
+        cal = s.calibration
+        return codecs.wrench_from_normalised(n, self.tau_max) if cal is None else cal.force(n)
 
     # ---- messages for a ground station ---------------------------------------------------
     def reports(self, rec: StepRecord, time_usec: int) -> list:
