@@ -69,6 +69,9 @@ SPACES: dict[str, dict[str, Param]] = {
         "lambda": Param(0.005, 0.5),
         "Sigma1": Param(1e-4, 0.3),       # current adaptation (24a), both axes
         "Gamma_scale": Param(0.03, 30.0),  # × the paper's Γ (24b)
+        # issue 23's law (branch i23-law): (24a), or the kinematic current observer
+        "current_estimator": Param(choices=("gradient", "observer")),
+        "current_observer_rad_s": Param(0.003, 0.3),  # its pole, when chosen
     },
     "pid": {
         "omega_xy_rad_s": Param(0.2, 2.5),
@@ -86,7 +89,8 @@ SPACES: dict[str, dict[str, Param]] = {
     },
 }
 SHIPPED: dict[str, dict] = {
-    "adaptive": {"K1": 0.04, "K2": 200.0, "lambda": 0.05, "Sigma1": 1e-3, "Gamma_scale": 1.0},
+    "adaptive": {"K1": 0.04, "K2": 200.0, "lambda": 0.05, "Sigma1": 1e-3, "Gamma_scale": 1.0,
+                 "current_estimator": "gradient", "current_observer_rad_s": 0.05},
     "pid": {"omega_xy_rad_s": 1.2, "omega_psi_rad_s": 1.0, "damping_ratio": 0.2,
             "integral_ratio": 5.0},
     "los": {"compensation": "adaptive", "lookahead_m": 0.25, "integral_gain": 30.0,
@@ -110,6 +114,9 @@ def adaptive_overrides(design: dict) -> tuple[str, ...]:
     out = [f"controller.K1=[{k1!r}, {k1!r}, {k1!r}]", f"controller.K2=[{k2!r}, {k2!r}, {k2!r}]",
            f"controller.lambda={lam!r}", f"controller.Sigma1=[{s!r}, {s!r}]"]
     out += [f'controller.Gamma."{n}"={v * g!r}' for n, v in PAPER_GAMMA.items()]
+    if "current_estimator" in design:
+        p = design["current_observer_rad_s"] if design["current_estimator"] == "observer" else 0
+        out.append(f"controller.current_observer_rad_s={float(p)!r}")
     extra = {k: v for k, v in design.items() if k not in SHIPPED["adaptive"]}
     out += [f"controller.{k}={_toml(v)}" for k, v in extra.items()]  # e.g. the law's new keys
     return tuple(out)
