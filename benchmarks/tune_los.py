@@ -1,5 +1,9 @@
 """The grid search behind :data:`controller.los.TUNED`: ``python -m benchmarks.tune_los``.
 
+*Superseded* by :mod:`benchmarks.tune` (one rule, one search and one budget for every
+controller, in a loop that charges for gain: docs/tuning.md); kept as the provenance of
+the shipped constants the command line uses.
+
 The same rule as :mod:`benchmarks.tune_pid`: each point of the grid is a 600 s sampled
 run of the paper's scenario (100 Hz plant, 20 Hz control, saturation at tau_max) with
 the LOS baseline, scored by the RMS path error over the last 100 s; only designs that

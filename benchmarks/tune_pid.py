@@ -1,5 +1,9 @@
 """The grid search behind :data:`controller.baselines.TUNED`: ``python -m benchmarks.tune_pid``.
 
+*Superseded* by :mod:`benchmarks.tune` (one rule, one search and one budget for every
+controller, in a loop that charges for gain: docs/tuning.md); kept as the provenance of
+the shipped constants the command line uses.
+
 Each point of the grid is a 600 s sampled run of the paper's scenario (100 Hz plant,
 20 Hz control, saturation at tau_max) with the PID baseline, scored by the RMS path
 error over the last 100 s. Only designs that keep half the Routh bound on the integral
