@@ -113,7 +113,7 @@ def adaptive_overrides(design: dict) -> tuple[str, ...]:
     g = design["Gamma_scale"]
     out = [f"controller.K1=[{k1!r}, {k1!r}, {k1!r}]", f"controller.K2=[{k2!r}, {k2!r}, {k2!r}]",
            f"controller.lambda={lam!r}", f"controller.Sigma1=[{s!r}, {s!r}]"]
-    out += [f'controller.Gamma."{n}"={v * g!r}' for n, v in PAPER_GAMMA.items()]
+    out += [f'controller.Gamma."{n}"={float(f"{v * g:.6g}")!r}' for n, v in PAPER_GAMMA.items()]
     if "current_estimator" in design:
         p = design["current_observer_rad_s"] if design["current_estimator"] == "observer" else 0
         out.append(f"controller.current_observer_rad_s={float(p)!r}")

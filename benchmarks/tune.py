@@ -38,7 +38,7 @@ import numpy as np
 
 from . import fair
 
-HORIZON_S = 240.0
+HORIZON_S = 200.0
 FAILED = 20.0
 #: (name, scenario, sensors, seed, scenario overrides)
 CASES = (
@@ -165,8 +165,8 @@ def main(argv=None) -> int:
         "\n\n")[0])
     ap.add_argument("--controllers", nargs="+", default=["adaptive", "pid", "los"],
                     choices=sorted(fair.SPACES))
-    ap.add_argument("--random", type=int, default=8, help="random designs (default 8)")
-    ap.add_argument("--local", type=int, default=4, help="designs about the best (default 4)")
+    ap.add_argument("--random", type=int, default=5, help="random designs (default 5)")
+    ap.add_argument("--local", type=int, default=2, help="designs about the best (default 2)")
     ap.add_argument("--seed", type=int, default=23)
     ap.add_argument("--horizon", type=float, default=HORIZON_S)
     ap.add_argument("--workers", type=int, default=2)
