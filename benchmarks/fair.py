@@ -48,6 +48,7 @@ SENSORS = {
 
 #: The paper's Γ (configs/paper.toml), which the adaptive design scales as a whole.
 PAPER_GAMMA = {"X_|u|u": 10.0, "Y_|r|v": 1e4, "Y_|v|v": 2e2, "N_|r|r": 1e7}
+PAPER_BETA = 0.01
 
 
 @dataclass(frozen=True)
@@ -112,12 +113,14 @@ def adaptive_overrides(design: dict) -> tuple[str, ...]:
     k1, k2, lam, s = design["K1"], design["K2"], design["lambda"], design["Sigma1"]
     g = design["Gamma_scale"]
     out = [f"controller.K1=[{k1!r}, {k1!r}, {k1!r}]", f"controller.K2=[{k2!r}, {k2!r}, {k2!r}]",
-           f"controller.lambda={lam!r}", f"controller.Sigma1=[{s!r}, {s!r}]"]
+           f"controller.lambda={lam!r}", f"controller.Sigma1=[{s!r}, {s!r}]",
+           # not searched: the paper's β on every scenario (a scenario file may set its own)
+           f"controller.beta={design.get('beta', PAPER_BETA)!r}"]
     out += [f'controller.Gamma."{n}"={float(f"{v * g:.6g}")!r}' for n, v in PAPER_GAMMA.items()]
     if "current_estimator" in design:
         p = design["current_observer_rad_s"] if design["current_estimator"] == "observer" else 0
         out.append(f"controller.current_observer_rad_s={float(p)!r}")
-    extra = {k: v for k, v in design.items() if k not in SHIPPED["adaptive"]}
+    extra = {k: v for k, v in design.items() if k not in SHIPPED["adaptive"] and k != "beta"}
     out += [f"controller.{k}={_toml(v)}" for k, v in extra.items()]  # e.g. the law's new keys
     return tuple(out)
 

@@ -136,6 +136,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", help="also write every run's figures here")
+    ap.add_argument("--from-json", metavar="JSON",
+                    help="print (and write) the table of a previous --json, running nothing")
+    ap.add_argument("--note", default="", help="a sentence appended to the table's text")
     ap.add_argument("--write-readme", action="store_true",
                     help="replace the table in README.md between its markers")
     args = ap.parse_args(argv)
@@ -144,12 +147,20 @@ def main(argv=None) -> int:
         return 2
     t0 = time.monotonic()
     load0 = os.getloadavg()[0]
-    res = run_all(args.scenarios, args.sensors, args.controllers, seed=args.seed,
-                  duration_s=args.duration, workers=args.workers)
+    if args.from_json:
+        try:
+            res = json.loads(Path(args.from_json).read_text())
+        except (OSError, ValueError) as exc:
+            print(f"quality: {args.from_json}: {exc}", file=sys.stderr)
+            return 2
+        how = f"{len(res)} runs read from a previous `--json`"
+    else:
+        res = run_all(args.scenarios, args.sensors, args.controllers, seed=args.seed,
+                      duration_s=args.duration, workers=args.workers)
+        how = (f"{len(res)} runs in {time.monotonic() - t0:.0f} s wall on {args.workers} "
+               f"workers (load average {load0:.1f} at the start)")
     text = (table(res) + "\n\nDesigns (`configs/tuned/`, rule in docs/tuning.md):\n"
-            + design_lines() + f"\n\n{len(res)} runs in {time.monotonic() - t0:.0f} s wall on "
-            f"{args.workers} workers (load average {load0:.1f} at the start); "
-            "`python -m benchmarks.quality --write-readme`.")
+            + design_lines() + f"\n\n{how}. {args.note}".rstrip())
     print(text)
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1, default=str))
