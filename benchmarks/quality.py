@@ -105,7 +105,9 @@ def design_lines() -> str:
     for c in ("adaptive", "pid", "los"):
         p = fair.TUNED_DIR / f"{c}.toml"
         src = str(p.relative_to(fair.ROOT)) if p.exists() else "shipped (not tuned)"
-        out.append(f"- {c}: {fair.tuned_design(c)} ({src})")
+        design = ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}"
+                           for k, v in fair.tuned_design(c).items())
+        out.append(f"- {c}: {design} ({src})")
     return "\n".join(out)
 
 

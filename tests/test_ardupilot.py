@@ -59,6 +59,20 @@ def _wait_line(proc: Proc, text: str, timeout_s: float = 120.0, after: int = 0) 
     raise AssertionError(f"no {text!r} within {timeout_s:.0f} s; stderr:\n{proc.stderr[-3000:]}")
 
 
+def _wait_rows(proc: Proc, path, rows: int, timeout_s: float = 120.0) -> None:
+    """Until the bridge's state CSV at `path` holds more than `rows` data rows."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists():
+            with open(path, "rb") as fh:
+                if sum(1 for _ in fh) > rows + 1:  # the header line
+                    return
+        assert proc.p.poll() is None, f"the bridge exited: {proc.stderr[-2000:]}"
+        time.sleep(0.1)
+    raise AssertionError(f"{path} has not {rows} rows within {timeout_s:.0f} s; stderr:\n"
+                         f"{proc.stderr[-3000:]}")
+
+
 def _bridge(tmp_path, fw: Firmware, *args, name="bridge"):
     return Proc(["bridge", CONFIG, "--connect", fw.url(0), "--log", tmp_path / f"{name}.tlog",
                  *args], tmp_path / f"{name}.stderr")
@@ -175,7 +189,8 @@ def test_arm_and_mode_opt_in_drive_the_vehicle(tmp_path, firmware):
     try:
         _wait_line(br, "vehicle armed in MANUAL: commanding")
         _wait_line(br, "SERVO_OUTPUT_RAW follows our setpoints")
-        time.sleep(2.0)  # about 40 s of vehicle time under control
+        # under control for at least 20 s of vehicle time: wait on the rows, not a clock
+        _wait_rows(br, tmp_path / "states.csv", 210)
         _stop(br)
     finally:
         br.close()

@@ -70,7 +70,7 @@ def test_every_figure_is_a_png_linked_from_the_report(tmp_path, short_run, short
     for key in short_summary:
         assert f"`{key}`" in md
     assert "| `duration_s` | 60 |" in md
-    cell = re.search(r"^\| `final_pos_err_m` \| (\S+) \|$", md, re.M).group(1)
+    cell = re.search(r"^\| `final_pos_err_m` \| (\S+) \| m \|$", md, re.M).group(1)
     assert float(cell) == pytest.approx(short_summary["final_pos_err_m"], rel=1e-4)
 
 
