@@ -383,6 +383,7 @@ def build_under(sc):
         UnderactuatedFollower,
         UnderGains,
         default_gamma,
+        turn_rate_limit,
     )
 
     law, x0 = sc.controller, sc.initial_controller_state
@@ -390,6 +391,8 @@ def build_under(sc):
     if len(gains.Gamma) != len(sc.model.unknown_terms):
         gains = dataclasses.replace(gains, Gamma=default_gamma(
             sc.model, gains, abs(law.speed.evaluate(x0.gamma)[0])))
+    if gains.r_max_rad_s == math.inf:
+        gains = dataclasses.replace(gains, r_max_rad_s=turn_rate_limit(sc.model, x0.phi_hat))
     u = UnderactuatedFollower(sc.model, law.path, law.speed, gains, law.vc_hat_max_m_s,
                               tuple(law.phi_hat_bounds))
     xp = sc.initial_plant_state

@@ -31,8 +31,11 @@ Heading and surge references that realise w_d with the sway velocity v_r as it i
 
 Command filter (the references' derivatives without differentiating v_r): ψ_f, r_f, u_f::
 
-    ṙ_f = ω_f² wrap(ψ_d − ψ_f) + 2 ω_f (χ̇_d − r_f),   ψ̇_f = r_f,
+    ṙ_f = ω_f² wrap(ψ_d − ψ_f) + 2 ω_f (χ̇_d − r_f),   ψ̇_f = r_f,   |r_f| ≤ r_max,
     u̇_f = ω_u (u_d − u_f)                                                    (U6)
+
+r_max below the hull's own turn rate: a reference the hull cannot follow would leave the
+heading error beyond π, where wrap() turns it the other way (a vessel circling for ever).
 
 χ̇_d the rate of atan2(w_d) with v̂_c in place of v_c (a feed-forward; any bounded value
 keeps (U8)). Inner loop, e = wrap(ψ − ψ_f)::
@@ -76,7 +79,9 @@ class UnderGains:
     k_p Δ; ``k_s`` [1/s] of (U1); ``sigma`` Σ [1/s] of (U4), north and east;
     ``omega_heading_rad_s`` ω_f and ``omega_surge_rad_s`` ω_u of the command filter (U6);
     ``k_u``, ``lam`` λ, ``k_r`` [1/s] of (U7); ``Gamma`` Γ per uncertain damping term
-    (the model's order) of (U8); ``u_min_m_s`` the least surge speed asked for (U5)."""
+    (the model's order) of (U8); ``u_min_m_s`` the least surge speed asked for (U5);
+    ``r_max_rad_s`` the filter's turn-rate limit (U6), below the hull's own (the rate at
+    which its yaw damping takes the whole yaw moment: :func:`turn_rate_limit`)."""
 
     k_p: float = 0.5
     lookahead_m: float = 3.0
@@ -89,12 +94,13 @@ class UnderGains:
     k_r: float = 1.5
     Gamma: tuple[float, ...] = ()
     u_min_m_s: float = 0.1
+    r_max_rad_s: float = math.inf
 
     def __post_init__(self) -> None:
         for n in ("k_p", "lookahead_m", "omega_heading_rad_s", "omega_surge_rad_s", "k_u",
-                  "lam", "k_r", "u_min_m_s"):
+                  "lam", "k_r", "u_min_m_s", "r_max_rad_s"):
             v = float(getattr(self, n))
-            if not (math.isfinite(v) and v > 0.0):
+            if not ((math.isfinite(v) or n == "r_max_rad_s") and v > 0.0):
                 raise ValueError(f"{n} must be a finite number > 0, got {v!r}")
             object.__setattr__(self, n, v)
         for n in ("k_s",):
@@ -131,6 +137,29 @@ def default_gamma(model: VesselModel, gains: UnderGains, speed_m_s: float,
             (model.mass_matrix[2][2], gains.k_r)
         out.append(w * k / (time_constant_s * max(rho, 1e-6) ** 2))
     return tuple(out)
+
+
+def turn_rate_limit(model: VesselModel, phi_u: Sequence[float], share: float = 0.7) -> float:
+    """``share`` × the steady turn rate at which the yaw damping (the known coefficients
+    and ``phi_u`` for the uncertain ones, surge and sway at rest) takes the whole yaw
+    moment tau_max_yaw [rad/s]: a turn rate the hull can hold with a margin for
+    accelerating and for the Coriolis term (the filter's limit, (U6))."""
+    terms = [(t.row, t.index, t.coefficient) for t in model.known_terms]
+    terms += [(t.row, t.index, c) for t, c in zip(model.unknown_terms, phi_u, strict=True)]
+
+    def moment(r: float) -> float:
+        tab = regressor_table(0.0, 0.0, r)
+        return -sum(c * tab[i] for row, i, c in terms if row == 2)
+
+    lo, hi, tm = 0.0, 1.0, model.tau_max[2]
+    while moment(hi) < tm and hi < 64.0:
+        hi *= 2.0
+    if moment(hi) < tm:
+        return math.inf  # no yaw damping to speak of: no limit from it
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if moment(mid) < tm else (lo, mid)
+    return share * lo
 
 
 def surge_yaw_wrench(model: VesselModel, a_u: float, a_r: float,
@@ -288,6 +317,9 @@ class UnderactuatedFollower:
         # ---- command filter (U6)
         wf, wu = g.omega_heading_rad_s, g.omega_surge_rad_s
         rf_dot = wf * wf * wrap_angle(psi_d - st.psi_f) + 2.0 * wf * (chi_dot - st.r_f)
+        rm = g.r_max_rad_s
+        if (st.r_f >= rm and rf_dot > 0.0) or (st.r_f <= -rm and rf_dot < 0.0):
+            rf_dot = 0.0  # the turn-rate limit: the hull could not follow a faster turn
         uf_dot = wu * (u_d - st.u_f)
         # ---- inner loop (U7)
         e = wrap_angle(psi - st.psi_f)
@@ -344,6 +376,8 @@ class UnderactuatedFollower:
         nxt[2], nxt[3] = min(b, max(-b, nxt[2])), min(b, max(-b, nxt[3]))
         for j, (lo, hi) in enumerate(self.phi_hat_bounds):
             nxt[4 + j] = min(hi, max(lo, nxt[4 + j]))
+        rm, j = self.gains.r_max_rad_s, 5 + len(st.phi_hat)
+        nxt[j] = min(rm, max(-rm, nxt[j]))
         return tau, UnderState.from_sequence(nxt, len(st.phi_hat)), d
 
     def lyapunov(self, st: UnderState, meas: Measurement, phi_u_true) -> float:

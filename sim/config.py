@@ -479,6 +479,8 @@ def _under_gains(sec: _Section, unknown: tuple[str, ...]):
           for n in ("k_p", "lookahead_m", "omega_heading_rad_s", "omega_surge_rad_s", "k_u",
                     "lam", "k_r", "u_min_m_s")}
     kw["k_s"] = sec.number("k_s", d.k_s, non_negative=True)
+    if "r_max_rad_s" in sec.data:
+        kw["r_max_rad_s"] = sec.number("r_max_rad_s", positive=True)
     kw["sigma"] = sec.numbers("sigma", 2, list(d.sigma), non_negative=True)
     gamma = ()
     if "Gamma" in sec.data:
