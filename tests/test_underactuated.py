@@ -226,3 +226,25 @@ def test_the_underactuated_los_baseline_crabs_into_a_cross_current_on_a_line():
     course_water = last["psi"] + math.atan2(last["v_r"], last["u_r"])
     assert course_water == pytest.approx(-math.atan(0.4), abs=0.01)
     assert all(r["tau_v"] == 0.0 for r in rows)
+
+
+def test_a_reference_the_hull_cannot_turn_to_does_not_leave_it_circling():
+    """0.8 m/s towards 225°: where the path runs with the current the water velocity
+    asked for nearly vanishes and ψ_d swings by ~π. Without the filter's turn-rate limit
+    the heading error passed π, wrap() reversed it and the vessel circled for ever at
+    its largest turn rate, 240 m off after 400 s (found by configs/campaign-underactuated
+    .toml). With it: r_f within r_max, back on the path."""
+    s, d = 0.8, math.radians(225.0)
+    vn, ve = s * math.cos(d), s * math.sin(d)
+    sc = load(UNDER, [f"current.north_m_s={vn}", f"current.east_m_s={ve}",
+                      f"initial.estimates.vc_hat_north_m_s={0.7 * vn}",
+                      f"initial.estimates.vc_hat_east_m_s={0.7 * ve}"]).scenario
+    c = build("under", sc)
+    rmax = c.gains.r_max_rad_s
+    assert 0.0 < rmax < 0.24  # below the hull's 0.238 rad/s at full yaw moment
+    errs, rfs = [], []
+    for _k, _, _, st, _, _, _, d in runner.sampled_steps(sc, c, c.initial_state(), 150.0):
+        rfs.append(abs(st.r_f))
+        errs.append(d.pos_err_m)
+    assert max(rfs) <= rmax
+    assert max(errs[-200:]) < 0.1
