@@ -248,3 +248,16 @@ def test_a_reference_the_hull_cannot_turn_to_does_not_leave_it_circling():
         errs.append(d.pos_err_m)
     assert max(rfs) <= rmax
     assert max(errs[-200:]) < 0.1
+
+
+def test_a_campaign_refuses_a_sway_needing_law_on_an_underactuated_base(tmp_path):
+    from bridge.analysis.campaign import SpecError, load_spec
+
+    spec = tmp_path / "c.toml"
+    spec.write_text(f'[campaign]\nbase = "{UNDER}"\ncontrollers = ["under", "pid"]\n'
+                    "[grid]\ncurrent_speed_m_s = [0.3]\n", encoding="utf-8")
+    with pytest.raises(SpecError) as e:
+        load_spec(spec)
+    msg = str(e.value)
+    assert "campaign.controllers" in msg and "controller pid needs sway" in msg
+    assert "\n" not in msg

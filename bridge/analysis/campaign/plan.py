@@ -6,6 +6,7 @@ import os
 import tomllib
 from pathlib import Path
 
+from controller.registry import refusal
 from sim import config as config_mod
 
 from .draws import check_variable, grid_values, plan_runs, random_law
@@ -78,6 +79,9 @@ def load_spec(path: str | os.PathLike) -> Spec:
         if c not in CONTROLLERS:
             raise _fail("campaign.controllers", f"unknown controller {c!r} (one of "
                                                 f"{', '.join(CONTROLLERS)})", src)
+        why = refusal(c, base_cfg.scenario.model)  # [vessel] actuated of the base
+        if why:
+            raise _fail("campaign.controllers", why, src)
     dur = camp.get("duration_s")
     if dur is not None and not (_num(dur) and dur > 0):
         raise _fail("campaign.duration_s", "must be a positive number", src)
