@@ -1,4 +1,8 @@
-"""A smooth path through waypoints: a quintic spline, close to arc length (missions).
+"""A mission's path: its waypoints and speeds in, (path, speed assignment) out.
+
+:func:`waypoint_path` validates the waypoints and builds, by default, the operator's
+straight legs joined by smooth turns (:class:`controller.legs.LegPath`), or, for a
+mission meant as a curve (``shape = "spline"``), the quintic spline of this module.
 
 :class:`WaypointPath` follows the :class:`controller.paths.Path` interface: ``evaluate(γ)``
 returns the point, the tangent heading and their first and second γ-derivatives, all
@@ -34,12 +38,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .legs import LegPath, PathError
 from .paths import PathPoint, _heading_point
 
+__all__ = ["LegPath", "MissionSpeed", "PathError", "PathLimits", "Waypoint", "WaypointPath",
+           "waypoint_path"]
 
-class PathError(ValueError):
-    """A mission that cannot be turned into a path, phrased as one line."""
-
+SHAPES = ("legs", "spline")  # a mission's path: straight legs with turns, or the spline
 
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
 
@@ -256,16 +261,39 @@ class Waypoint:
     label: str = ""
 
 
+def _check_spline_radius(path: WaypointPath, body, limits: PathLimits) -> None:
+    """PathError if the spline turns tighter than ``min_turn_radius_m`` (sampled every 5 cm)."""
+    s = path.sample(max(2000, int(path.length / 0.05)))
+    k = int(np.argmax(s[:, 2]))
+    if s[k, 2] * limits.min_turn_radius_m > 1.0:
+        g = s[k, 0]
+        near = int(np.argmin([abs(g - wg) for wg in path.waypoint_gamma]))
+        name = body[near].label or f"waypoint {near + 1}"
+        raise PathError(f"turn near {name} has radius {1.0 / s[k, 2]:.1f} m, tighter than the "
+                        f"minimum {limits.min_turn_radius_m:g} m")
+
+
 def waypoint_path(waypoints: Sequence[Waypoint], default_speed_m_s: float,
                   limits: PathLimits = PathLimits(), resample_m: float = 1.0,
-                  blend_m: float = 5.0) -> tuple[WaypointPath, MissionSpeed]:
+                  blend_m: float = 5.0, *, shape: str = "legs",
+                  turn_radius_m: float | None = None, transition_m: float | None = None,
+                  ) -> tuple[WaypointPath | LegPath, MissionSpeed]:
     """Validate waypoints and build (path, speed assignment); PathError (one line) if bad.
+
+    ``shape``: ``"legs"`` (the default) follows the operator's straight legs, joined at
+    each inner waypoint by a turn of radius ``turn_radius_m`` (default twice
+    ``min_turn_radius_m``) with curvature transitions ``transition_m`` long (default half
+    the radius), :class:`controller.legs.LegPath`; ``"spline"`` the quintic spline
+    through the waypoints (:class:`WaypointPath`), for a mission meant as a curve.
 
     Refused: fewer than two usable points (three for a loop), two consecutive points
     closer than ``min_spacing_m`` (duplicates), a point farther than ``max_range_m`` from
-    the origin, a turn of the spline tighter than ``min_turn_radius_m``, a non-positive or
+    the origin, a turn tighter than ``min_turn_radius_m`` (of the spline; or of a leg
+    turn shrunk to fit between short legs), a reversal on legs, a non-positive or
     non-finite speed.
     """
+    if shape not in SHAPES:
+        raise PathError(f"path shape must be one of {', '.join(SHAPES)}, got {shape!r}")
     if not math.isfinite(default_speed_m_s) or default_speed_m_s <= 0.0:
         raise PathError(f"default speed must be positive, got {default_speed_m_s:g} m/s")
     wps = list(waypoints)
@@ -293,15 +321,19 @@ def waypoint_path(waypoints: Sequence[Waypoint], default_speed_m_s: float,
                             f"minimum {limits.min_spacing_m:g} m)")
     if closed and len(body) < 3:
         raise PathError("a closed mission needs at least three distinct waypoints")
-    path = WaypointPath([(w.north_m, w.east_m) for w in body], closed, resample_m)
-    s = path.sample(max(2000, int(path.length / 0.05)))
-    k = int(np.argmax(s[:, 2]))
-    if s[k, 2] * limits.min_turn_radius_m > 1.0:
-        g = s[k, 0]
-        near = int(np.argmin([abs(g - wg) for wg in path.waypoint_gamma]))
-        name = body[near].label or f"waypoint {near + 1}"
-        raise PathError(f"turn near {name} has radius {1.0 / s[k, 2]:.1f} m, tighter than the "
-                        f"minimum {limits.min_turn_radius_m:g} m")
+    if shape == "legs":
+        radius = 2.0 * limits.min_turn_radius_m if turn_radius_m is None else turn_radius_m
+        if radius < limits.min_turn_radius_m:
+            raise PathError(f"turn radius {radius:g} m is below the minimum "
+                            f"{limits.min_turn_radius_m:g} m")
+        path = LegPath([(w.north_m, w.east_m) for w in body], closed,
+                       turn_radius_m=radius,
+                       transition_m=0.5 * radius if transition_m is None else transition_m,
+                       min_radius_m=limits.min_turn_radius_m,
+                       labels=[w.label or f"waypoint {k + 1}" for k, w in enumerate(body)])
+    else:
+        path = WaypointPath([(w.north_m, w.east_m) for w in body], closed, resample_m)
+        _check_spline_radius(path, body, limits)
     changes = []
     current = default_speed_m_s
     for w, g in zip(body, path.waypoint_gamma, strict=False):

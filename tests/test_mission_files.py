@@ -7,6 +7,7 @@ import math
 import pytest
 from cli_helpers import ROOT, run_cli
 
+from controller.paths import nearest_gamma
 from sim.config import ConfigError, load
 from sim.wire import geodesy
 from sim.wire.mission import (
@@ -15,6 +16,7 @@ from sim.wire.mission import (
     Mission,
     MissionError,
     MissionItem,
+    MissionPathOptions,
     mission_path,
     read_csv,
     read_mission_file,
@@ -37,16 +39,33 @@ def _wp(seq, n, e):
 
 @pytest.mark.parametrize("name", ["loop6.plan", "loop6.waypoints", "loop6.csv"])
 def test_the_three_shipped_files_give_the_same_loop(name):
-    path, speed, notes = mission_path(read_mission_file(MISSIONS / name), ORIGIN)
+    mission = read_mission_file(MISSIONS / name)
+    # the spline passes through every waypoint
+    path, speed, notes = mission_path(mission, ORIGIN, MissionPathOptions(shape="spline"))
     assert path.closed and notes == []
     assert len(path.waypoint_gamma) == 6
     for g, (n, e) in zip(path.waypoint_gamma, HEX, strict=True):
         p = path.evaluate(g)
         assert (p.x, p.y) == pytest.approx((n, e), abs=1e-3)
+    # the legs (the default) turn inside each corner: γ of a waypoint is the path's point
+    # nearest it, the middle of the turn, heading along the bisector of the two legs
+    legs, speed_legs, _ = mission_path(mission, ORIGIN)
+    assert legs.closed and len(legs.waypoint_gamma) == 6
+    for k, (g, (n, e)) in enumerate(zip(legs.waypoint_gamma, legs.points, strict=True)):
+        assert (n, e) == pytest.approx(HEX[k], abs=1e-3)
+        p = legs.evaluate(g)
+        assert 0.5 < math.hypot(p.x - n, p.y - e) < 5.0
+        g_near = nearest_gamma(legs, n, e, g - 20.0, g + 20.0)
+        assert g_near == pytest.approx(g, abs=1e-3)
+        (pn, pe), (nn, ne) = legs.points[k - 1], legs.points[(k + 1) % 6]
+        h_in, h_out = math.atan2(e - pe, n - pn), math.atan2(ne - e, nn - n)
+        bisector = h_in + 0.5 * math.remainder(h_out - h_in, 2 * math.pi)
+        assert math.remainder(p.psi - bisector, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
     # DO_CHANGE_SPEED 0.7 after the fourth waypoint: 0.5 before it, 0.7 after
-    g4 = path.waypoint_gamma[3]
-    assert speed.evaluate(g4 - 1.0)[0] == pytest.approx(0.5)
-    assert speed.evaluate(g4 + 10.0)[0] == pytest.approx(0.7)
+    for pth, sp in ((path, speed), (legs, speed_legs)):
+        g4 = pth.waypoint_gamma[3]
+        assert sp.evaluate(g4 - 1.0)[0] == pytest.approx(0.5)
+        assert sp.evaluate(g4 + 10.0)[0] == pytest.approx(0.7)
 
 
 def test_plan_reader_fields():
@@ -65,7 +84,7 @@ def test_wpl_reader_skips_home(tmp_path):
     f = tmp_path / "far_home.waypoints"
     write_wpl(f, read_plan(MISSIONS / "loop6.plan"), (38.8, -9.2))
     path, _, _ = mission_path(read_wpl(f), ORIGIN)
-    assert path.evaluate(0.0).x == pytest.approx(40.0, abs=1e-3)
+    assert path.points[0] == pytest.approx((40.0, 0.0), abs=1e-3)
 
 
 def test_unsupported_items_are_listed_and_skipped():
@@ -138,8 +157,12 @@ def test_csv_reader(tmp_path):
 def test_config_with_a_waypoint_path():
     cfg = load(LOOP6)
     ctrl = cfg.scenario.controller
-    assert ctrl.path.closed and ctrl.path.length == pytest.approx(252.6, abs=0.1)
+    # six legs of 40.3 m, 60° turns of radius 20 m (twice min_turn_radius_m) between them
+    assert ctrl.path.closed and ctrl.path.length == pytest.approx(227.76, abs=0.01)
+    assert ctrl.path.turn_radii == (20.0,) * 6
     assert cfg.scenario.initial_controller_state.gamma_dot == pytest.approx(0.5)
+    spline = load(LOOP6, overrides=['path.shape="spline"']).scenario.controller.path
+    assert spline.closed and spline.length == pytest.approx(252.6, abs=0.1)
 
 
 @pytest.mark.parametrize("override, message", [
@@ -147,6 +170,9 @@ def test_config_with_a_waypoint_path():
     ("path.min_turn_radius_m=100.0", "path.file: .*tighter than the minimum 100 m"),
     ("path.max_range_m=30.0", "beyond the range limit 30 m"),
     ("path.bogus=1", "path.bogus: unknown key"),
+    ('path.shape="bezier"', "path.shape: must be one of legs, spline"),
+    ("path.turn_radius_m=-3", "path.turn_radius_m: must be positive"),
+    ("path.turn_radius_m=6", "path.file: .*turn radius 6 m is below the minimum 10 m"),
 ])
 def test_config_errors_name_the_key(override, message):
     with pytest.raises(ConfigError, match=message):

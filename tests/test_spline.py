@@ -1,4 +1,4 @@
-"""controller/spline.py: the waypoint path (quintic, ≈ arc length) and its speed assignment."""
+"""controller/spline.py: the spline waypoint path (quintic, ≈ arc length), its speed assignment."""
 
 import math
 
@@ -12,8 +12,14 @@ from controller.spline import (
     PathError,
     PathLimits,
     Waypoint,
-    waypoint_path,
 )
+from controller.spline import waypoint_path as _waypoint_path
+
+
+def waypoint_path(*args, **kwargs):
+    """The spline shape (the default for missions is the legs, tests/test_legs.py)."""
+    return _waypoint_path(*args, shape="spline", **kwargs)
+
 
 HEX = [(40, 0), (20, 35), (-20, 35), (-40, 0), (-20, -35), (20, -35), (40, 0)]
 OPEN = [(0, 0), (50, 10), (80, 60), (60, 110), (90, 150)]

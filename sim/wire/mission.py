@@ -5,8 +5,10 @@ A mission is a list of :class:`MissionItem` (the fields of MISSION_ITEM_INT, wit
 latitude/longitude in degrees). :func:`mission_path` keeps the items the path needs —
 ``MAV_CMD_NAV_WAYPOINT`` (position) and ``MAV_CMD_DO_CHANGE_SPEED`` (speed from the next
 waypoint on) — converts global positions to local NED about the origin with
-:mod:`sim.wire.geodesy`, lists every other item as skipped, and builds the spline
-(:mod:`controller.spline`), which refuses bad geometry with one clear line.
+:mod:`sim.wire.geodesy`, lists every other item as skipped, and builds the path
+(:mod:`controller.spline`: the straight legs with smooth turns of :mod:`controller.legs`,
+or with ``[path] shape = "spline"`` the interpolating spline), which refuses bad geometry
+with one clear line.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 
-from controller.spline import PathError, PathLimits, Waypoint, waypoint_path
+from controller.spline import SHAPES, PathError, PathLimits, Waypoint, waypoint_path
 
 from . import geodesy
 
@@ -219,6 +221,9 @@ class MissionPathOptions:
     limits: PathLimits = PathLimits()
     blend_m: float = 5.0
     resample_m: float = 1.0
+    shape: str = "legs"                 # "legs" (straight legs, smooth turns) or "spline"
+    turn_radius_m: float | None = None  # legs: the turns' radius (None: 2 × min_turn_radius_m)
+    turn_transition_m: float | None = None  # legs: curvature transitions (None: radius / 2)
 
 
 def mission_waypoints(mission: Mission, origin: tuple[float, float]
@@ -269,13 +274,20 @@ def mission_path(mission: Mission, origin: tuple[float, float],
     wps, skipped = mission_waypoints(mission, origin)
     try:
         path, speed = waypoint_path(wps, opts.default_speed_m_s, opts.limits,
-                                    opts.resample_m, opts.blend_m)
+                                    opts.resample_m, opts.blend_m, shape=opts.shape,
+                                    turn_radius_m=opts.turn_radius_m,
+                                    transition_m=opts.turn_transition_m)
     except PathError as exc:
         raise MissionError(f"{mission.source}: {exc}") from None
     notes = []
     if skipped:
         notes.append(f"{mission.source}: skipped (unsupported): " + ", ".join(skipped))
     return path, speed, notes
+
+
+def _optional(sec, key: str) -> float | None:
+    """A positive number, or None where the key is absent (its default is derived)."""
+    return sec.number(key, positive=True) if key in sec.data else None
 
 
 def config_path(sec, origin_data, source: str, speed_default_m_s: float):
@@ -295,7 +307,10 @@ def config_path(sec, origin_data, source: str, speed_default_m_s: float):
     opts = MissionPathOptions(
         default_speed_m_s=sec.number("speed_m_s", speed_default_m_s, positive=True),
         limits=limits, blend_m=sec.number("blend_m", 5.0, positive=True),
-        resample_m=sec.number("resample_m", 1.0, positive=True))
+        resample_m=sec.number("resample_m", 1.0, positive=True),
+        shape=sec.string("shape", "legs", choices=SHAPES),
+        turn_radius_m=_optional(sec, "turn_radius_m"),
+        turn_transition_m=_optional(sec, "turn_transition_m"))
     sec.finish()
     if not isinstance(origin_data, dict) or "lat_deg" not in origin_data \
             or "lon_deg" not in origin_data:
