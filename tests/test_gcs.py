@@ -400,7 +400,10 @@ def test_bridge_downloads_follows_and_replans(paper):
     assert (after.vc_hat, after.phi_hat, after.xi, after.chi) == (
         before.vc_hat, before.phi_hat, before.xi, before.chi)  # the learnt estimates kept
     assert any("new mission: 6 wp loop" in t for t in loop.texts(n))
-    assert front.path.length == pytest.approx(2 * math.pi * 30, rel=0.05)
+    # the uploaded hexagon's legs (perimeter 180 m), its corners turned inside them
+    got = [c for q in front.path.points for c in q]
+    assert got == pytest.approx([c for q in pts[:-1] for c in q], abs=0.01)
+    assert 0.9 * 180.0 < front.path.length < 180.0
     assert st.gamma != after.gamma
     p = front.path.evaluate(after.gamma)
     x, y = front.core.last_record.measurement.eta[:2]

@@ -270,12 +270,12 @@ def test_a_mission_uploaded_mid_run_is_replanned_at_the_recorded_step(tmp_path):
     gcs, err, log = _run_with_gcs(tmp_path, LOOP6, [(20.0, Mission(items, home_item=True))],
                                   40, "--path-from", "mission")
     assert gcs.upload_acks == [mavlink.MAV_MISSION_ACCEPTED], gcs.upload_acks
-    assert "new mission: 6 wp loop 189 m" in err, err
+    assert "new mission: 6 wp loop 173 m" in err, err
     r = _replay(tmp_path, log, LOOP6, "--path-from", "mission")
     m = CHECKED.search(r.stdout)
     assert r.returncode == 0 and m and int(m.group(1)) > 700, explain(r) + r.stdout
     events = json.loads((tmp_path / "r.json").read_text())["gcs_events"]
-    replan = [e["t_s"] for e in events if e["event"].startswith("new mission: 6 wp loop 189 m")]
+    replan = [e["t_s"] for e in events if e["event"].startswith("new mission: 6 wp loop 173 m")]
     assert len(replan) == 1 and 20.0 <= replan[0] < 25.0, events
     moved = tmp_path / "moved.tlog"
     # the 10 items of the first download, then the new mission's: its waypoint 2
@@ -437,7 +437,7 @@ def test_an_in_process_mission_run_with_gcs_changes_replays_exactly(tmp_path):
     assert c["steps_recorded"] == c["steps_compared"] == steps, c
     assert c["steps_differing"] == 0 and c["max_abs_dtau"] == [0.0, 0.0, 0.0], c
     events = [e["event"] for e in res.gcs_events]
-    assert any(e.startswith("mission: 6 wp loop 253 m") for e in events), events
+    assert any(e.startswith("mission: 6 wp loop 234 m") for e in events), events
     assert "parameters applied between steps: VG_K2_U = 150" in events, events
     assert any(e.startswith("holding at gamma") for e in events), events
     stripped = tmp_path / "no_gcs.tlog"
