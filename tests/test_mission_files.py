@@ -157,9 +157,11 @@ def test_csv_reader(tmp_path):
 def test_config_with_a_waypoint_path():
     cfg = load(LOOP6)
     ctrl = cfg.scenario.controller
-    # six legs of 40.3 m, 60° turns of radius 20 m (twice min_turn_radius_m) between them
-    assert ctrl.path.closed and ctrl.path.length == pytest.approx(227.76, abs=0.01)
-    assert ctrl.path.turn_radii == (20.0,) * 6
+    # six legs of 40.3 m, 60° turns of radius 10 m between them
+    assert ctrl.path.closed and ctrl.path.length == pytest.approx(234.50, abs=0.01)
+    assert ctrl.path.turn_radii == (10.0,) * 6
+    r20 = load(LOOP6, overrides=["path.turn_radius_m=20.0"]).scenario.controller.path
+    assert r20.length == pytest.approx(227.76, abs=0.01) and r20.turn_radii == (20.0,) * 6
     assert cfg.scenario.initial_controller_state.gamma_dot == pytest.approx(0.5)
     spline = load(LOOP6, overrides=['path.shape="spline"']).scenario.controller.path
     assert spline.closed and spline.length == pytest.approx(252.6, abs=0.1)
@@ -167,16 +169,20 @@ def test_config_with_a_waypoint_path():
 
 @pytest.mark.parametrize("override, message", [
     ('path.file="missions/missing.plan"', "path.file: .*cannot read"),
-    ("path.min_turn_radius_m=100.0", "path.file: .*tighter than the minimum 100 m"),
+    ("path.min_turn_radius_m=100.0", "path.file: .*turn radius 10 m is below the minimum 100"),
+    (('path.shape="spline"', "path.min_turn_radius_m=100.0"),
+     "path.file: .*tighter than the minimum 100 m"),
     ("path.max_range_m=30.0", "beyond the range limit 30 m"),
     ("path.bogus=1", "path.bogus: unknown key"),
     ('path.shape="bezier"', "path.shape: must be one of legs, spline"),
     ("path.turn_radius_m=-3", "path.turn_radius_m: must be positive"),
     ("path.turn_radius_m=6", "path.file: .*turn radius 6 m is below the minimum 10 m"),
+    (("path.turn_radius_m=100", "path.min_turn_radius_m=40"),
+     "path.file: .*turn at item 1 has radius .* minimum 40 m"),
 ])
 def test_config_errors_name_the_key(override, message):
     with pytest.raises(ConfigError, match=message):
-        load(LOOP6, overrides=[override])
+        load(LOOP6, overrides=[override] if isinstance(override, str) else list(override))
 
 
 def test_config_needs_an_origin(tmp_path):
