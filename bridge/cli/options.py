@@ -60,14 +60,16 @@ def settings_from_args(cfg, args):
         raise UsageError(str(exc)) from None
 
 
-def controller_option(p) -> None:
+def controller_option(p, extra: tuple[str, ...] = (), extra_help: str = "") -> None:
+    """``--controller NAME``; ``extra``: names beyond the registry's (sitl: autopilot)."""
     from controller.registry import DEFAULT, names
-    p.add_argument("--controller", choices=names(), metavar="NAME",
-                   help=f"the controller ({', '.join(names())}; controller/registry.py): "
+    p.add_argument("--controller", choices=names() + extra, metavar="NAME",
+                   help=f"the controller ({', '.join(names() + extra)}; "
+                        "controller/registry.py): "
                         "adaptive is the paper's law, oracle the same backstepping given the "
                         "true current and damping, pid the tuned baseline of "
-                        "controller/baselines.py; overrides [controller] type (default "
-                        f"{DEFAULT})")
+                        "controller/baselines.py" + extra_help + "; overrides [controller] "
+                        f"type (default {DEFAULT})")
 
 
 def sim_duration_option(p) -> None:

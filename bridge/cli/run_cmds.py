@@ -168,7 +168,10 @@ def _add_sitl(sub) -> None:
     set_option(st)
     path_from_option(st)
     params_file_option(st)
-    controller_option(st)
+    controller_option(st, ("autopilot",),
+                      "; autopilot (with --autopilot ardurover): the firmware's own "
+                      "navigation flies the path as its mission in AUTO, vesselguide only "
+                      "records (bridge/sitl/stock.py)")
     st.set_defaults(func=_cmd_sitl)
 
 
@@ -298,6 +301,8 @@ def _cmd_sitl(args) -> int:
     from sim.metrics import summarize
 
     _check_speedup(args)
+    if args.controller == "autopilot":
+        return _stock_sitl(args)
     cfg = load_config(args.config, args.set, args.controller)
     settings = settings_from_args(cfg, args)  # the encoder and sources actually used
     _signing_key(args)  # fail early, with exit status 2, on a bad key file
@@ -348,6 +353,56 @@ def _cmd_sitl(args) -> int:
               f"{T:g} s: the outputs hold the partial run (\"interrupted\": true)",
               file=sys.stderr)
         return _interrupt_status(stop)
+    return 0
+
+
+def _stock_sitl(args) -> int:
+    """`sitl --autopilot ardurover --controller autopilot`: bridge/sitl/stock.py's run."""
+    from bridge.sitl.firmware import FirmwareError, default_dir
+    from bridge.sitl.stock import run_stock_sitl
+    from sim.metrics import summarize
+
+    if not args.autopilot:
+        raise UsageError("--controller autopilot is the firmware's own navigation: it needs "
+                         "--autopilot ardurover")
+    if args.physics != "builtin":
+        raise UsageError("--controller autopilot flies the firmware's builtin model "
+                         "(--physics builtin)")
+    cfg = load_config(args.config, args.set)
+    if getattr(args, "path_from", None) == "mission":
+        raise UsageError("--controller autopilot uploads the path as the vehicle's mission: "
+                         "give --path-from FILE, not mission")
+    try:
+        res = run_stock_sitl(config=cfg, autopilot=args.autopilot,
+                             ardupilot_dir=args.ardupilot_dir or default_dir(),
+                             duration_s=args.duration, speedup=args.speedup,
+                             tlog_path=args.log, work_dir=args.work_dir,
+                             sample_period_s=args.sample_period)
+    except (FirmwareError, config_mod.ConfigError) as exc:
+        raise UsageError(str(exc)) from None
+    except RuntimeError as exc:
+        print(f"vesselguide sitl: {exc}", file=sys.stderr)
+        return 1
+    if not res.rows:
+        print("vesselguide sitl: the run produced no rows", file=sys.stderr)
+        return 1
+    sc = cfg.scenario
+    summary = summarize(res.rows, sc.model.unknown_names, current_ned=sc.current_ned,
+                        phi_u_true=sc.phi_u_true)
+    summary.update(mode=f"sitl-{args.autopilot}-builtin", wall_s=res.wall_s, steps=res.steps,
+                   control_rate_hz=sc.control_rate_hz, config=args.config,
+                   overrides=list(args.set), tlog=args.log, interrupted=False,
+                   controller="autopilot", vehicle_t0_ms=res.t0_ms, speedup=args.speedup,
+                   completed=res.completed, t_complete_s=res.t_complete_s,
+                   mission_items_reached=res.reached, autopilot_parameters=res.parameters)
+    write_csv(args.out, res.columns, res.rows)
+    write_json(args.summary, summary)
+    print(human_summary(summary))
+    done = (f"completed at t = {res.t_complete_s:.0f} s" if res.completed
+            else "did NOT complete the mission")
+    print(f"autopilot: {done} (within WP_RADIUS of the path's end)")
+    print(f"wrote {args.out} ({len(res.rows)} rows), {args.summary} and {args.log}")
+    maybe_report(args.report, res.rows, res.columns, summary, cfg, "vesselguide sitl")
     return 0
 
 

@@ -143,13 +143,14 @@ class Firmware:
     def __init__(self, binary: str | Path, *, model: str, defaults: list[str | Path],
                  work_dir: str | Path, speedup: float = 1.0,
                  home: tuple[float, float] = DEFAULT_HOME, parameters: dict | None = None,
-                 instance: int | None = None):
+                 instance: int | None = None, heading_deg: float = 0.0):
         self.binary = Path(binary)
         self.model = model
         self.work_dir = Path(work_dir).resolve()
         self.defaults = [Path(d).resolve() for d in defaults]
         self.speedup = speedup
         self.home = home
+        self.heading_deg = heading_deg  # the vehicle's heading at start (--home's yaw)
         self.parameters = dict(parameters or {})
         self.instance = instance
         self.pin_instance = False   # True: a JSON plant listens on this instance's port
@@ -173,7 +174,7 @@ class Firmware:
             if self.instance is None or (attempt and not self.pin_instance):
                 self.instance = free_instance(None if attempt == 0 else self.instance + 1)
             cmd = [str(self.binary), "--model", self.model, "--home",
-                   f"{self.home[0]:.7f},{self.home[1]:.7f},0,0",
+                   f"{self.home[0]:.7f},{self.home[1]:.7f},0,{self.heading_deg:g}",
                    "--defaults", ",".join(str(d) for d in defaults),
                    f"-I{self.instance}", "-w", "--speedup", f"{self.speedup:g}"]
             with open(self.log_path, "w") as log:
@@ -307,10 +308,13 @@ class TruthRecorder:
         self.conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                         1, 0, 0, 0, 0, 0, 0)
 
-    def pump(self, timeout_s: float = 0.05) -> None:
+    def pump(self, timeout_s: float = 0.05, most: int | None = None) -> None:
+        """Take what has arrived (``most``: at most that many messages, None: all)."""
         from sim.wire.mav import mavlink
         msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
-        while msg is not None:
+        left = math.inf if most is None else most
+        while msg is not None and left > 0:
+            left -= 1
             typ = msg.get_type()
             if msg.get_srcSystem() == 1:
                 if typ == "SIM_STATE":

@@ -471,3 +471,113 @@ class MissionDownload:
         msg = self._last
         out = self._send(msg, now, retry=True)
         return out
+
+
+# ---- the mission protocol, uploading (a GCS giving the vehicle its mission) ---------------
+
+CMD_NAV_LOITER_UNLIM = 17
+RESULT_NO_SPACE = 4  # MAV_MISSION_NO_SPACE: ArduPilot's answer while it is starting up
+
+
+class MissionUpload:
+    """Upload a mission: MISSION_COUNT → the vehicle's MISSION_REQUEST_INT (or MISSION_REQUEST)
+    for each item → MISSION_ITEM_INT (always: ArduPilot asks with MISSION_REQUEST but
+    refuses MISSION_ITEM answers) → its MISSION_ACK.
+
+    Driven as :class:`MissionDownload`: :meth:`start`, :meth:`handle`, :meth:`tick`
+    return the messages to send. The vehicle drives the transfer; an unanswered
+    MISSION_COUNT is sent again after ``timeout_s`` up to ``retries`` times. ``state``:
+    "idle", "sending", "done", "failed" (``error`` says why; ``result`` holds the ACK's
+    MAV_MISSION_RESULT, e.g. :data:`RESULT_NO_SPACE` while ArduPilot is starting up, which
+    the caller may retry later). ``mission.items`` are sent as they are numbered (with
+    ArduPilot, item 0 is home).
+    """
+
+    def __init__(self, mission: Mission, target_system: int, target_component: int,
+                 timeout_s: float = 1.5, retries: int = 5):
+        self.mission = mission
+        self.ts, self.tc = target_system, target_component
+        self.timeout_s, self.retries = timeout_s, retries
+        self.state = "idle"
+        self.error = ""
+        self.result: int | None = None
+        self.sent: set[int] = set()
+        self._deadline = math.inf
+        self._tries = 0
+
+    @property
+    def active(self) -> bool:
+        return self.state == "sending"
+
+    def _count(self):
+        from .mav import mavlink
+
+        return mavlink.MAVLink_mission_count_message(self.ts, self.tc,
+                                                     len(self.mission.items),
+                                                     MISSION_TYPE_MISSION)
+
+    def start(self, now: float) -> list:
+        self.state, self.error, self.result, self.sent = "sending", "", None, set()
+        self._deadline, self._tries = now + self.timeout_s, 0
+        return [self._count()]
+
+    def handle(self, msg, now: float) -> list:
+        typ = msg.get_type()
+        if not self.active or getattr(msg, "mission_type", 0) != MISSION_TYPE_MISSION:
+            return []
+        if typ in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            seq = int(msg.seq)
+            if not 0 <= seq < len(self.mission.items):
+                return []
+            self.sent.add(seq)
+            self._deadline = now + 8.0 * self.timeout_s  # the vehicle asks again itself
+            # ArduPilot asks with MISSION_REQUEST and wants MISSION_ITEM_INT answers
+            # ("got MISSION_ITEM; GCS should send MISSION_ITEM_INT", and it refuses them)
+            return [item_to_msg(self.mission.items[seq], self.ts, self.tc)]
+        if typ == "MISSION_ACK":
+            self.result = int(msg.type)
+            self._deadline = math.inf
+            if self.result == RESULT_ACCEPTED and len(self.sent) == len(self.mission.items):
+                self.state = "done"
+            else:
+                self.state = "failed"
+                self.error = f"the vehicle refused the mission (MISSION_ACK {msg.type})"
+        return []
+
+    def tick(self, now: float) -> list:
+        if not self.active or now < self._deadline:
+            return []
+        if self._tries >= self.retries:
+            self.state = "failed"
+            self.error = f"no answer to the upload after {self.retries + 1} tries"
+            self._deadline = math.inf
+            return []
+        self._tries += 1
+        self._deadline = now + self.timeout_s
+        return [self._count()] if not self.sent else []
+
+
+def waypoint_mission(points_ne: Sequence[tuple[float, float]], origin: tuple[float, float],
+                     *, speeds: Sequence[float | None] | None = None,
+                     home: tuple[float, float] | None = None) -> Mission:
+    """An ArduPilot mission (item 0 home) of NAV_WAYPOINTs at local NED points about
+    ``origin``, with a DO_CHANGE_SPEED before a waypoint wherever ``speeds`` gives one
+    (the speed from that waypoint on)."""
+    items = [MissionItem(0, CMD_NAV_WAYPOINT, 0, x=(home or origin)[0], y=(home or origin)[1])]
+    for k, (n, e) in enumerate(points_ne):
+        v = speeds[k] if speeds else None
+        if v is not None:
+            items.append(MissionItem(len(items), CMD_DO_CHANGE_SPEED, 2, (1.0, v, -1.0, 0.0)))
+        lat, lon = geodesy.geodetic_from_ned(n, e, *origin)
+        items.append(MissionItem(len(items), CMD_NAV_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT,
+                                 (0.0, 0.0, 0.0, 0.0), lat, lon, 0.0))
+    return Mission(items, home_item=True, source="waypoints")
+
+
+def loiter_mission(point_ne: tuple[float, float], origin: tuple[float, float]) -> Mission:
+    """Station keeping as a mission: home, then NAV_LOITER_UNLIM at ``point_ne``."""
+    lat, lon = geodesy.geodetic_from_ned(*point_ne, *origin)
+    return Mission([MissionItem(0, CMD_NAV_WAYPOINT, 0, x=origin[0], y=origin[1]),
+                    MissionItem(1, CMD_NAV_LOITER_UNLIM, FRAME_GLOBAL_RELATIVE_ALT,
+                                (0.0, 0.0, 0.0, 0.0), lat, lon, 0.0)],
+                   home_item=True, source="loiter")
