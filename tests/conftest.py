@@ -20,7 +20,7 @@ SERIAL_FILES = frozenset({
     "test_faults.py", "test_sitl_interrupts.py", "test_plant_endpoint.py",
     "test_hostile.py", "test_benchmarks.py", "test_signing.py",
     "test_link.py", "test_bridge_daemon.py", "test_mavproxy.py", "test_mavsdk.py",
-    "test_ardupilot.py", "test_ardusub_mission.py", "test_calibration.py",
+    "test_ardupilot.py", "test_ardusub_mission.py", "test_calibration.py", "test_stock.py",
 })
 #: A test marked ``lockstep`` in one of those files waits on no clock (deterministic,
 #: CPU-bound): it runs in the first part.

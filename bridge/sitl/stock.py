@@ -12,17 +12,18 @@ last waypoint, so the vehicle keeps station there, as vesselguide holds at the e
 open path: a mission of one leg is station keeping at a point (LOITER).
 
 :func:`run_stock_sitl` starts the firmware with its stock parameters for the frame, plus
-only what the scenario fixes (:func:`stock_parameters`): the current, the speed, and no
-wind or waves (the bundled plant has none). It is itself the ground station on SERIAL0
-(system 255): it waits for the EKF's position, uploads the mission with the
-MISSION_ITEM_INT protocol (:class:`sim.wire.mission.MissionUpload`), arms in HOLD and
-switches to AUTO; a :class:`bridge.sitl.firmware.TruthRecorder` on SERIAL1 records
-SIM_STATE. Everything the GCS link carried is written to the tlog. The rows are those of
-every other controller (:func:`stock_rows`): the truth, and against the path the point
-nearest the vessel (γ tracked along the path, so the cross-track error is ``pos_err``);
-τ is the motor's thrust from SERVO_OUTPUT_RAW (the builtin motorboat's
-``(pwm − 1500) · 0.1 N``, SIM_Sailboat.cpp), no estimates. :func:`completion` says
-whether and when the vessel reached the end of the path within ``WP_RADIUS``.
+only what the scenario fixes (:func:`stock_parameters`): the current, the speed, and no wind
+or waves (the bundled plant has none). It is itself the ground station on SERIAL0 (system
+255): it waits for the EKF's position, uploads the mission with the MISSION_ITEM_INT
+protocol (:class:`sim.wire.mission.MissionUpload`), switches to AUTO and arms (the mission
+starts there); a :class:`bridge.sitl.firmware.TruthRecorder` on SERIAL1 records SIM_STATE.
+Before it is armed the motorboat creeps backwards (about 7 m in the EKF's first 40 s, the
+firmware's own model): t = 0 is where it then is. Everything the GCS link carried is written
+to the tlog. The rows are those of every other controller (:func:`stock_rows`): the truth,
+and against the path the point nearest the vessel (γ tracked along the path, so the cross-
+track error is ``pos_err``); τ is the motor's thrust from SERVO_OUTPUT_RAW (the builtin
+motorboat's ``(pwm − 1500) · 0.1 N``, SIM_Sailboat.cpp), no estimates. :func:`completion`
+says whether and when the vessel reached the end of the path within ``WP_RADIUS``.
 """
 
 from __future__ import annotations
@@ -37,11 +38,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bridge.sitl.firmware import (
-    DEFAULT_HOME,
+    AutopilotSection,
     Firmware,
     FirmwareError,
     TruthRecorder,
-    firmware_binary,
+    current_parameters,
+    firmware_for,
 )
 from bridge.sitl.truth import on_sample_clock
 from controller.paths import nearest_gamma, period, wrap_angle
@@ -60,8 +62,9 @@ from sim.wire.mission import (
 )
 from sim.wire.tlog import TlogWriter
 
-#: the frames stock navigation is flown on: model, defaults files, firmware modes
-STOCK_FRAMES = {"ardurover": ("motorboat", ("params/rover.parm", "params/motorboat.parm"))}
+#: the builtin model stock navigation is flown on, per firmware (its defaults files:
+#: bridge.sitl.firmware.MODELS)
+STOCK_FRAMES = {"ardurover": "motorboat"}
 ROVER_MODES = {"MANUAL": 0, "HOLD": 4, "LOITER": 5, "AUTO": 10, "GUIDED": 15}
 #: the builtin motorboat's WP_RADIUS (params/motorboat.parm), the acceptance radius
 STOCK_WP_RADIUS_M = 3.0
@@ -129,23 +132,14 @@ def stock_mission(config: Config, *, spacing_m: float = 5.0) -> StockPlan:
                      (p_end.x, p_end.y), length)
 
 
-def tide_parameters(current_ned: tuple[float, float]) -> dict[str, float]:
-    """The motorboat's water current: SIM_TIDE_SPEED and SIM_TIDE_DIR, the direction it
-    comes *from* (applied only while armed, SIM_Sailboat.cpp)."""
-    n, e = current_ned
-    speed = math.hypot(n, e)
-    from_deg = (math.degrees(math.atan2(e, n)) + 180.0) % 360.0 if speed > 0 else 0.0
-    return {"SIM_TIDE_SPEED": speed, "SIM_TIDE_DIR": from_deg}
-
-
 def stock_parameters(config: Config, plan: StockPlan) -> dict[str, float]:
     """What is set on top of the frame's stock defaults, and why: the scenario's current
     (SIM_TIDE_*), its speed (WP_SPEED), and no wind or waves (SIM_WIND_SPD 0,
     SIM_WAVE_ENABLE 0: motorboat.parm turns them on; the bundled plant has neither, and
     the comparison is in the current alone). The navigation itself (WP_RADIUS, PSC_*,
     ATC_*, CRUISE_*) stays stock."""
-    return {**tide_parameters(config.scenario.current_ned), "SIM_WIND_SPD": 0.0,
-            "SIM_WAVE_ENABLE": 0.0, "WP_SPEED": plan.wp_speed_m_s}
+    return {**current_parameters(config.scenario.current_ned, "ardurover"),
+            "SIM_WIND_SPD": 0.0, "SIM_WAVE_ENABLE": 0.0, "WP_SPEED": plan.wp_speed_m_s}
 
 
 @dataclass
@@ -234,16 +228,22 @@ def run_stock_sitl(*, config: Config, autopilot: str, ardupilot_dir: str | Path,
     duration = sc.duration_s if duration_s is None else duration_s
     plan = stock_mission(config)
     params = stock_parameters(config, plan)
-    model, defaults = STOCK_FRAMES[autopilot]
+    model = STOCK_FRAMES[autopilot]
     origin = config.origin or DEFAULT_ORIGIN
     x0 = sc.initial_plant_state
-    home = geodetic_from_ned(x0[0], x0[1], *origin) if config.origin else DEFAULT_HOME
     work = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="vesselguide-stock-"))
     work.mkdir(parents=True, exist_ok=True)
-    fw = Firmware(firmware_binary(ardupilot_dir, autopilot), model=model,
-                  defaults=[Path(ardupilot_dir) / d for d in defaults],
-                  work_dir=work / "firmware", speedup=speedup, home=home,
-                  heading_deg=math.degrees(x0[2]) % 360.0, parameters=params)
+    # the frame's stock defaults and [autopilot.parameters] (bridge/sitl/firmware.py), then
+    # what the scenario fixes; the vehicle starts at [initial] (position and heading)
+    fw = firmware_for(config, autopilot=autopilot, ardupilot_dir=ardupilot_dir,
+                      work_dir=work / "firmware", speedup=speedup, physics="builtin")
+    if fw.model != model:
+        raise FirmwareError(f"--controller autopilot flies the builtin {model}, not "
+                            f"{fw.model} ([autopilot] model)")
+    params = {**params, **dict(AutopilotSection.read(config).parameters)}
+    fw.parameters.update(params)
+    home = geodetic_from_ned(x0[0], x0[1], *origin)
+    fw.home, fw.heading_deg = home, math.degrees(x0[2]) % 360.0
     tlog = tlog_path or str(work / "run.tlog")
     Path(tlog).unlink(missing_ok=True)
     limit = (120.0 + 3.0 * (duration + 60.0) / speedup) if timeout_s is None else timeout_s
@@ -256,7 +256,7 @@ def run_stock_sitl(*, config: Config, autopilot: str, ardupilot_dir: str | Path,
             raise RuntimeError("the firmware did not open SERIAL1: " + fw.log_tail())
         recorder = TruthRecorder(fw.url(1), home, sc.current_ned,
                                  max(TRUTH_RATE_HZ, 1.0 / sc.sample_period_s))
-        log(f"sitl: {autopilot} {model} (instance {fw.instance}, speedup {speedup:g}) flying "
+        log(f"sitl: {autopilot} {fw.model} (instance {fw.instance}, speedup {speedup:g}) flying "
             f"its own mission in AUTO ({len(plan.mission.items) - 1} items, WP_SPEED "
             f"{plan.wp_speed_m_s:g}); {duration:g} s once armed")
         _fly(fw, gcs, recorder, plan, duration, limit)
@@ -284,7 +284,7 @@ def run_stock_sitl(*, config: Config, autopilot: str, ardupilot_dir: str | Path,
 
 def _fly(fw: Firmware, gcs: _Gcs, recorder: TruthRecorder, plan: StockPlan,
          duration_s: float, limit_s: float) -> None:
-    """Position → upload → HOLD, arm → AUTO → fly ``duration_s`` of vehicle time."""
+    """Position → upload → AUTO → arm → fly ``duration_s`` of vehicle time."""
     from sim.wire.mav import mavlink
     deadline = time.monotonic() + limit_s
     upload: MissionUpload | None = None
@@ -312,12 +312,13 @@ def _fly(fw: Firmware, gcs: _Gcs, recorder: TruthRecorder, plan: StockPlan,
                 raise RuntimeError(f"mission upload ({tries} tries): {upload.error}")
             gcs.send(upload.tick(now))
         if upload is not None and upload.state == "done" and now > next_cmd:
-            next_cmd = now + 1.0
-            if not gcs.armed:
-                gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, ROVER_MODES["HOLD"])
-                gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            elif gcs.mode != ROVER_MODES["AUTO"]:
+            # AUTO first, then arm: the mission starts as the vehicle arms (t = 0, when
+            # the current starts too: SIM_TIDE acts only while armed)
+            next_cmd = now + 0.5
+            if gcs.mode != ROVER_MODES["AUTO"]:
                 gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, ROVER_MODES["AUTO"])
+            elif not gcs.armed:
+                gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         elif now > next_cmd:
             next_cmd = now + 1.0
         t0 = recorder.armed_since_ms
@@ -413,5 +414,4 @@ def completion(rows: list[dict], plan: StockPlan,
 
 
 __all__ = ["STOCK_FRAMES", "StockPlan", "StockResult", "completion", "run_stock_sitl",
-           "stock_mission", "stock_parameters", "stock_rows", "tide_parameters",
-           "track_gamma"]
+           "stock_mission", "stock_parameters", "stock_rows", "track_gamma"]
