@@ -1,0 +1,324 @@
+"""Back to back: stock ArduRover's own navigation against vesselguide, same mission and current.
+
+``python -m benchmarks.vs_autopilot [--missions survey,loop,station] [--currents 0,0.3,0.6,1]
+[--directions across,along,45] [--boats motorboat,omni] [--quick] [--out DIR]`` flies every
+(boat, mission, current) of the grid twice where both sides exist: ``vesselguide sitl
+--autopilot ardurover --controller autopilot`` (the firmware flies the mission in AUTO,
+bridge/sitl/stock.py) and ``vesselguide sitl --autopilot ardurover`` with vesselguide's law
+on the same boat. Every run is a ``vesselguide`` command (printed, and kept in the table),
+so each row reproduces on its own; its CSV, summary and tlog are kept under ``--out``.
+
+The figures come from the runs' CSVs, the same function for both sides (:func:`metrics`):
+the cross-track error (distance to the nearest point of the planned path, γ tracked along
+it) over the straight parts of the legs (RMS, p95, max), the time to complete (within
+WP_RADIUS of the path's end, having followed it), the energy ∫ |τ·ν_r| dt (thrust times
+speed through the water, summed over the body axes: a lower bound of ∫ Σ |f_i · v_i| over the
+thrusters), and for station keeping the distance to the point over the last 60 s (mean,
+p95); a completion flag. ``table.md`` holds the table, ``<mission>.png`` both tracks over the
+path for each mission (the strongest current run of the grid).
+
+Boats (the pieces each side needs; a side that cannot be run says why in the table):
+
+- ``motorboat``: ArduRover's builtin motorboat (SIM_Sailboat.cpp, throttle and rudder, no
+  sway), WP_SPEED 2 m/s. Stock: runs. vesselguide: needs a law for surge and yaw only (the
+  underactuated law of issue 21, ``[controller] type = "under"``) on the builtin model.
+- ``omni``: the paper's vessel as ArduRover's omni boat (configs/rover-omni-bundled.toml,
+  bundled JSON physics), 1 m/s. vesselguide: runs. Stock on the bundled physics: not yet
+  (bridge/sitl/stock.py flies the builtin model).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+MISSIONS = ROOT / "configs" / "missions"
+#: mission name → (file, hold at the end: station keeping)
+MISSION_FILES = {"survey": ("survey3.plan", False), "loop": ("box4.csv", False),
+                 "station": ("station.csv", True)}
+#: the legs run north-south (survey, loop's long sides): across = from the west
+DIRECTIONS = {"across": 90.0, "along": 0.0, "45": 45.0}
+CURRENTS = (0.0, 0.3, 0.6, 1.0)
+STATION_WINDOW_S = 60.0
+WP_RADIUS_M = 3.0
+
+
+@dataclass(frozen=True)
+class Boat:
+    name: str
+    config: str            # relative to ROOT
+    speed_m_s: float
+    stock: tuple[str, ...] | None        # the stock run's extra arguments, None: not possible
+    ours: tuple[str, ...] | None         # vesselguide's run, None: not possible
+    why_not_stock: str = ""
+    why_not_ours: str = ""
+
+
+def _has_controller(name: str) -> bool:
+    from controller.registry import names
+    return name in names()
+
+
+def boats() -> dict[str, Boat]:
+    under = _has_controller("under")
+    return {
+        "motorboat": Boat(
+            "motorboat", "configs/loop6.toml", 2.0,
+            stock=("--autopilot", "ardurover", "--controller", "autopilot"),
+            ours=("--autopilot", "ardurover", "--controller", "under") if under else None,
+            why_not_ours="" if under else "no surge-and-yaw law here (issue 21, branch "
+                                          "i21-under)"),
+        "omni": Boat(
+            "omni", "configs/rover-omni-bundled.toml", 1.0, stock=None,
+            ours=("--autopilot", "ardurover", "--physics", "bundled"),
+            why_not_stock="stock AUTO on the bundled physics not built yet (stock.py flies "
+                          "the builtin model)"),
+    }
+
+
+def current_ned(speed: float, direction: str) -> tuple[float, float]:
+    a = math.radians(DIRECTIONS[direction])
+    return speed * math.cos(a), speed * math.sin(a)
+
+
+def _mission_path(mission: str):
+    from sim.config import load
+    file, _ = MISSION_FILES[mission]
+    cfg = load(ROOT / "configs" / "loop6.toml",
+               overrides=[f'path={{type="waypoints", file="{MISSIONS / file}"}}'])
+    return cfg.scenario.controller.path
+
+
+def run_command(boat: Boat, side: str, mission: str, speed: float, direction: str,
+                out: Path, speedup: float) -> list[str]:
+    """The ``vesselguide sitl`` command of one run (starts at the path's start, heading
+    along its first leg; the duration covers the path at the boat's speed, plus 60 s)."""
+    path = _mission_path(mission)
+    p0 = path.evaluate(0.0)
+    n, e = current_ned(speed, direction)
+    file, hold = MISSION_FILES[mission]
+    duration = path.length / boat.speed_m_s + (STATION_WINDOW_S + 60.0 if hold else 60.0)
+    extra = boat.stock if side == "stock" else boat.ours
+    return [sys.executable, "-m", "bridge.cli", "sitl", str(ROOT / boat.config), *extra,
+            "--path-from", str(MISSIONS / file),
+            "--set", f'speed={{type="constant", v0_m_s={boat.speed_m_s}}}',
+            "--set", f"current.north_m_s={round(n, 6):g}",
+            "--set", f"current.east_m_s={round(e, 6):g}",
+            "--set", f"initial.x_m={round(p0.x, 3):g}", "--set", f"initial.y_m={round(p0.y, 3):g}",
+            "--set", f"initial.psi_deg={round(math.degrees(p0.psi), 3):g}",
+            "--set", "controller.gamma0_m=0.0",
+            "--duration", f"{duration:.0f}", "--speedup", f"{speedup:g}",
+            "--out", str(out / "run.csv"), "--summary", str(out / "summary.json"),
+            "--log", str(out / "run.tlog")]
+
+
+def _read_rows(csv_path: Path) -> list[dict]:
+    from sim.output import read_csv
+    return read_csv(csv_path, omit_empty=True).rows
+
+
+def metrics(rows: list[dict], mission: str) -> dict:
+    """The figures of one run from its rows (either side; see the module's docstring)."""
+    from bridge.sitl.stock import track_gamma
+
+    path = _mission_path(mission)
+    _, hold = MISSION_FILES[mission]
+    closed = bool(getattr(path, "closed", False))
+    g = track_gamma(path, path.length, closed, [r["x"] for r in rows], [r["y"] for r in rows])
+    xte = []
+    for r, gk in zip(rows, g, strict=True):
+        p = path.evaluate(gk)
+        d = math.hypot(r["x"] - p.x, r["y"] - p.y)
+        gl = gk % path.length if closed else gk
+        if any(a + 1.0 <= gl <= b - 1.0 for a, b in path.straights):
+            xte.append(d)
+    xte.sort()
+    out: dict = {"straight_samples": len(xte)}
+    if xte:
+        out.update(xte_rms_m=math.sqrt(sum(e * e for e in xte) / len(xte)),
+                   xte_p95_m=xte[min(len(xte) - 1, int(0.95 * len(xte)))], xte_max_m=xte[-1])
+    # completion: within WP_RADIUS of the end after following the path (one lap of a loop)
+    end = path.evaluate(path.length)
+    travelled, last, done_t = 0.0, g[0], None
+    for r, gk in zip(rows, g, strict=True):
+        d = gk - last
+        travelled += math.remainder(d, path.length) if closed else d
+        last = gk
+        if travelled >= path.length - g[0] * (not closed) - WP_RADIUS_M and \
+                math.hypot(r["x"] - end.x, r["y"] - end.y) <= WP_RADIUS_M:
+            done_t = r["t"]
+            break
+    out.update(completed=done_t is not None, t_complete_s=done_t)
+    dt = rows[1]["t"] - rows[0]["t"] if len(rows) > 1 else 1.0
+    out["energy_J"] = sum(abs(r["tau_u"] * r["u_r"]) + abs(r["tau_v"] * r["v_r"])
+                          + abs(r["tau_r"] * r["r"]) for r in rows) * dt
+    if hold:
+        t_end = rows[-1]["t"]
+        ds = sorted(math.hypot(r["x"] - end.x, r["y"] - end.y) for r in rows
+                    if r["t"] >= t_end - STATION_WINDOW_S)
+        out.update(station_mean_m=sum(ds) / len(ds),
+                   station_p95_m=ds[min(len(ds) - 1, int(0.95 * len(ds)))])
+    return out
+
+
+def _run(cmd: list[str], work: Path, timeout_s: float) -> tuple[bool, str]:
+    work.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    with open(work / "stdout.txt", "w") as so, open(work / "stderr.txt", "w") as se:
+        try:
+            p = subprocess.run(cmd, stdout=so, stderr=se, env=env, timeout=timeout_s,
+                               cwd=work)
+        except subprocess.TimeoutExpired:
+            return False, f"timed out after {timeout_s:.0f} s"
+    if p.returncode != 0:
+        tail = (work / "stderr.txt").read_text().strip().splitlines()[-1:] or ["?"]
+        return False, f"exit {p.returncode}: {tail[0][:120]}"
+    return True, ""
+
+
+def _fmt(v, spec=".2f") -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "**no**"
+    return format(v, spec)
+
+
+def table(results: list[dict]) -> str:
+    head = ("| boat | mission | current | side | XTE RMS | p95 | max | complete | time | "
+            "energy | station mean | p95 |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
+    lines = [head]
+    for r in results:
+        m = r.get("metrics") or {}
+        cur = f"{r['current']:g} m/s {r['direction']}"
+        if r.get("error"):
+            lines.append(f"| {r['boat']} | {r['mission']} | {cur} | {r['side']} | "
+                         f"{r['error']} |||||||||")
+            continue
+        lines.append(
+            f"| {r['boat']} | {r['mission']} | {cur} | {r['side']} | "
+            f"{_fmt(m.get('xte_rms_m'), '.3f')} m | {_fmt(m.get('xte_p95_m'), '.3f')} m | "
+            f"{_fmt(m.get('xte_max_m'), '.3f')} m | {_fmt(m.get('completed'))} | "
+            f"{_fmt(m.get('t_complete_s'), '.0f')} s | {_fmt(m.get('energy_J'), '.0f')} J | "
+            f"{_fmt(m.get('station_mean_m'))} | {_fmt(m.get('station_p95_m'))} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(results: list[dict], out: Path) -> list[Path]:
+    """One figure per mission: the planned path and every side's track (strongest current)."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return []
+    made = []
+    for mission in sorted({r["mission"] for r in results}):
+        runs = [r for r in results if r["mission"] == mission and not r.get("error")]
+        if not runs:
+            continue
+        top = max(r["current"] for r in runs)
+        runs = [r for r in runs if r["current"] == top]
+        path = _mission_path(mission)
+        gs = [path.length * k / 2000 for k in range(2001)]
+        pts = [path.evaluate(g) for g in gs]
+        fig, ax = plt.subplots(figsize=(6, 5))
+        ax.plot([p.y for p in pts], [p.x for p in pts], "k-", lw=1, label="path (planned)")
+        for r in runs:
+            rows = _read_rows(Path(r["dir"]) / "run.csv")
+            ax.plot([q["y"] for q in rows], [q["x"] for q in rows], lw=1,
+                    label=f"{r['boat']} {r['side']} ({top:g} m/s {r['direction']})")
+        ax.set_xlabel("east [m]")
+        ax.set_ylabel("north [m]")
+        ax.set_aspect("equal")
+        ax.legend(fontsize=7)
+        ax.set_title(f"{mission}: tracks over the planned path")
+        f = out / f"{mission}.png"
+        fig.savefig(f, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        made.append(f)
+    return made
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--missions", default="survey,loop,station")
+    ap.add_argument("--currents", default=",".join(f"{c:g}" for c in CURRENTS))
+    ap.add_argument("--directions", default="across,along,45")
+    ap.add_argument("--boats", default="motorboat,omni")
+    ap.add_argument("--sides", default="stock,vesselguide")
+    ap.add_argument("--quick", action="store_true",
+                    help="the survey in 0 and 0.6 m/s across only")
+    ap.add_argument("--speedup", type=float, default=10.0)
+    ap.add_argument("--out", default="out/vs_autopilot")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.missions, args.currents, args.directions = "survey", "0,0.6", "across"
+    try:
+        missions = [m for m in args.missions.split(",") if m]
+        currents = [float(c) for c in args.currents.split(",") if c]
+        directions = [d for d in args.directions.split(",") if d]
+        bad = [m for m in missions if m not in MISSION_FILES] + \
+            [d for d in directions if d not in DIRECTIONS]
+        if bad:
+            raise ValueError(f"unknown: {', '.join(bad)}")
+        all_boats = boats()
+        chosen = [all_boats[b] for b in args.boats.split(",") if b]
+    except (ValueError, KeyError) as exc:
+        print(f"vs_autopilot: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for boat in chosen:
+        for mission in missions:
+            for speed in currents:
+                for direction in (directions if speed > 0 else directions[:1]):
+                    for side in args.sides.split(","):
+                        name = f"{boat.name}-{mission}-{speed:g}-{direction}-{side}"
+                        rec = {"boat": boat.name, "mission": mission, "current": speed,
+                               "direction": direction if speed > 0 else "-", "side": side,
+                               "dir": str(out / name)}
+                        extra = boat.stock if side == "stock" else boat.ours
+                        if extra is None:
+                            rec["error"] = "not run: " + (boat.why_not_stock if side == "stock"
+                                                          else boat.why_not_ours)
+                            results.append(rec)
+                            continue
+                        cmd = run_command(boat, side, mission, speed, direction,
+                                          out / name, args.speedup)
+                        rec["command"] = "vesselguide " + shlex.join(cmd[3:])
+                        t0 = time.perf_counter()
+                        ok, err = _run(cmd, out / name, timeout_s=1800.0)
+                        rec["wall_s"] = time.perf_counter() - t0
+                        if ok:
+                            rec["metrics"] = metrics(_read_rows(out / name / "run.csv"),
+                                                     mission)
+                        else:
+                            rec["error"] = err
+                        print(f"{name}: " + (err or json.dumps(
+                            {k: round(v, 3) if isinstance(v, float) else v
+                             for k, v in rec["metrics"].items()})), flush=True)
+                        results.append(rec)
+    text = table(results)
+    (out / "table.md").write_text(text + "\nCommands:\n\n" + "".join(
+        f"- `{r['command']}`\n" for r in results if r.get("command")))
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    figs = plot(results, out)
+    print(text)
+    print(f"wrote {out / 'table.md'}, {out / 'results.json'}"
+          + "".join(f", {f}" for f in figs))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
