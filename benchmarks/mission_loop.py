@@ -1,7 +1,7 @@
 """The six-waypoint loop mission in the paper's current, lockstep SITL: RMS over the last lap.
 
 ``python -m benchmarks.mission_loop [--from-vehicle]`` runs ``configs/loop6.toml`` (1200 s,
-about 2.5 laps of 253 m) and prints the RMS and largest path error over the last lap
+about 2.5 laps of 234.5 m) and prints the RMS and largest path error over the last lap
 (the last ``length`` of γ), computed from the bridge's own state log: the distance from
 the true position to η_d(γ) of the path the bridge followed. ``--from-vehicle`` has the
 bridge download the mission from the plant (``--path-from mission``) instead of reading

@@ -14,8 +14,9 @@
     The PID and line-of-sight baselines.
 ``controller.observer``
     An observer of ν_r and the current from GNSS and heading.
-``controller.recovery``, ``controller.spline``
-    Reseating after divergence; smooth paths through waypoints.
+``controller.recovery``, ``controller.spline``, ``controller.legs``
+    Reseating after divergence; a mission's path: its straight legs joined by C² turns
+    (``legs``, the default) or a smooth spline through the waypoints (``spline``).
 ``controller.interface``, ``controller.registry``
     The one :class:`~controller.interface.Controller` protocol, and the controllers by
     name (``adaptive``, ``oracle``, ``fixed``, ``pid``, ``los``), each saying whether it

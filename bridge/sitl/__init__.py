@@ -4,6 +4,9 @@
     ``vesselguide sitl``: the bundled plant and the bridge, lockstep or realtime.
 ``bridge.sitl.firmware``
     ``sitl --autopilot ...``: real ArduPilot SITL firmware with its own or our physics.
+``bridge.sitl.stock``
+    ``sitl --autopilot ardurover --controller autopilot``: the firmware's own navigation
+    flies the path as its mission (AUTO), vesselguide only records.
 ``bridge.sitl.truth``
     a run's rows: the truth (plant CSV or firmware SIM_STATE) merged with the bridge's
     controller states on the vehicle clock.
