@@ -23,8 +23,8 @@ Boats (the pieces each side needs; a side that cannot be run says why in the tab
   sway), WP_SPEED 2 m/s. Stock: runs. vesselguide: needs a law for surge and yaw only (the
   underactuated law of issue 21, ``[controller] type = "under"``) on the builtin model.
 - ``omni``: the paper's vessel as ArduRover's omni boat (configs/rover-omni-bundled.toml,
-  bundled JSON physics), 1 m/s. vesselguide: runs. Stock on the bundled physics: not yet
-  (bridge/sitl/stock.py flies the builtin model).
+  bundled JSON physics), 1 m/s. Both sides run: the stock AUTO with the firmware's stock
+  tuning on the same JSON physics, and vesselguide's law through RC overrides in MANUAL.
 """
 
 from __future__ import annotations
@@ -78,10 +78,10 @@ def boats() -> dict[str, Boat]:
             why_not_ours="" if under else "no surge-and-yaw law here (issue 21, branch "
                                           "i21-under)"),
         "omni": Boat(
-            "omni", "configs/rover-omni-bundled.toml", 1.0, stock=None,
-            ours=("--autopilot", "ardurover", "--physics", "bundled"),
-            why_not_stock="stock AUTO on the bundled physics not built yet (stock.py flies "
-                          "the builtin model)"),
+            "omni", "configs/rover-omni-bundled.toml", 1.0,
+            stock=("--autopilot", "ardurover", "--physics", "bundled", "--controller",
+                   "autopilot"),
+            ours=("--autopilot", "ardurover", "--physics", "bundled")),
     }
 
 
@@ -116,6 +116,10 @@ def run_command(boat: Boat, side: str, mission: str, speed: float, direction: st
             "--set", f"initial.x_m={round(p0.x, 3):g}", "--set", f"initial.y_m={round(p0.y, 3):g}",
             "--set", f"initial.psi_deg={round(math.degrees(p0.psi), 3):g}",
             "--set", "controller.gamma0_m=0.0",
+            # the estimates start 30 % off the truth, as in the paper's example (a wrong
+            # sign throws the observer-fed law off on the omni boat: docs/vs-autopilot.md)
+            "--set", f"initial.estimates.vc_hat_north_m_s={round(0.7 * n, 6):g}",
+            "--set", f"initial.estimates.vc_hat_east_m_s={round(0.7 * e, 6):g}",
             "--duration", f"{duration:.0f}", "--speedup", f"{speedup:g}",
             "--out", str(out / "run.csv"), "--summary", str(out / "summary.json"),
             "--log", str(out / "run.tlog")]

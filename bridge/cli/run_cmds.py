@@ -365,9 +365,6 @@ def _stock_sitl(args) -> int:
     if not args.autopilot:
         raise UsageError("--controller autopilot is the firmware's own navigation: it needs "
                          "--autopilot ardurover")
-    if args.physics != "builtin":
-        raise UsageError("--controller autopilot flies the firmware's builtin model "
-                         "(--physics builtin)")
     cfg = load_config(args.config, args.set)
     if getattr(args, "path_from", None) == "mission":
         raise UsageError("--controller autopilot uploads the path as the vehicle's mission: "
@@ -375,6 +372,8 @@ def _stock_sitl(args) -> int:
     try:
         res = run_stock_sitl(config=cfg, autopilot=args.autopilot,
                              ardupilot_dir=args.ardupilot_dir or default_dir(),
+                             physics=args.physics, config_path=args.config,
+                             overrides=tuple(args.set),
                              duration_s=args.duration, speedup=args.speedup,
                              tlog_path=args.log, work_dir=args.work_dir,
                              sample_period_s=args.sample_period)
@@ -389,7 +388,8 @@ def _stock_sitl(args) -> int:
     sc = cfg.scenario
     summary = summarize(res.rows, sc.model.unknown_names, current_ned=sc.current_ned,
                         phi_u_true=sc.phi_u_true)
-    summary.update(mode=f"sitl-{args.autopilot}-builtin", wall_s=res.wall_s, steps=res.steps,
+    summary.update(mode=f"sitl-{args.autopilot}-{args.physics}", wall_s=res.wall_s,
+                   steps=res.steps,
                    control_rate_hz=sc.control_rate_hz, config=args.config,
                    overrides=list(args.set), tlog=args.log, interrupted=False,
                    controller="autopilot", vehicle_t0_ms=res.t0_ms, speedup=args.speedup,

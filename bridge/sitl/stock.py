@@ -37,13 +37,17 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from bridge.sitl.children import stop_child
 from bridge.sitl.firmware import (
+    RELEASE_S,
     AutopilotSection,
     Firmware,
     FirmwareError,
+    FirmwareRun,
     TruthRecorder,
     current_parameters,
     firmware_for,
+    start_json_plant,
 )
 from bridge.sitl.truth import on_sample_clock
 from controller.paths import nearest_gamma, period, wrap_angle
@@ -214,13 +218,19 @@ class _Gcs:
 
 
 def run_stock_sitl(*, config: Config, autopilot: str, ardupilot_dir: str | Path,
+                   physics: str = "builtin", config_path: str | None = None,
+                   overrides: tuple[str, ...] = (),
                    duration_s: float | None = None, speedup: float = 10.0,
                    tlog_path: str | None = None, work_dir: str | None = None,
                    sample_period_s: float | None = None, timeout_s: float | None = None,
                    log=lambda line: print(line, file=sys.stderr, flush=True)) -> StockResult:
     """The firmware flies the scenario's path in AUTO; duration counted from arming.
 
-    Raises FirmwareError (bad setup, exit 2) or RuntimeError (a run that failed)."""
+    ``physics``: ``"builtin"`` (the firmware's motorboat) or ``"bundled"`` (the scenario's
+    vessel as the firmware's JSON physics, ``config_path`` and ``overrides`` give the plant
+    its scenario; the frame from ``[autopilot.parameters]``, armed once the plant is
+    released, RELEASE_S). Raises FirmwareError (bad setup, exit 2) or RuntimeError (a run
+    that failed)."""
     if autopilot not in STOCK_FRAMES:
         raise FirmwareError(f"--controller autopilot flies {', '.join(STOCK_FRAMES)} "
                             f"(its AUTO mode and mission), not {autopilot}")
@@ -236,20 +246,32 @@ def run_stock_sitl(*, config: Config, autopilot: str, ardupilot_dir: str | Path,
     # the frame's stock defaults and [autopilot.parameters] (bridge/sitl/firmware.py), then
     # what the scenario fixes; the vehicle starts at [initial] (position and heading)
     fw = firmware_for(config, autopilot=autopilot, ardupilot_dir=ardupilot_dir,
-                      work_dir=work / "firmware", speedup=speedup, physics="builtin")
-    if fw.model != model:
+                      work_dir=work / "firmware", speedup=speedup, physics=physics)
+    if physics == "bundled":
+        if config_path is None:
+            raise FirmwareError("bundled physics needs the scenario's file for the plant")
+        params = {"WP_SPEED": plan.wp_speed_m_s}  # the plant has the current, no wind
+    elif fw.model != model:
         raise FirmwareError(f"--controller autopilot flies the builtin {model}, not "
                             f"{fw.model} ([autopilot] model)")
     params = {**params, **dict(AutopilotSection.read(config).parameters)}
     fw.parameters.update(params)
-    home = geodetic_from_ned(x0[0], x0[1], *origin)
-    fw.home, fw.heading_deg = home, math.degrees(x0[2]) % 360.0
+    if physics == "builtin":
+        fw.home = geodetic_from_ned(x0[0], x0[1], *origin)
+        fw.heading_deg = math.degrees(x0[2]) % 360.0
+    home = fw.home
     tlog = tlog_path or str(work / "run.tlog")
     Path(tlog).unlink(missing_ok=True)
-    limit = (120.0 + 3.0 * (duration + 60.0) / speedup) if timeout_s is None else timeout_s
+    pace = speedup if physics == "builtin" else min(speedup, 3.0)  # a Python plant's lockstep
+    limit = (120.0 + 3.0 * (duration + 60.0) / pace) if timeout_s is None else timeout_s
     t_start = time.perf_counter()
-    gcs = recorder = None
+    gcs = recorder = plant = None
     try:
+        if physics == "bundled":
+            plant = start_json_plant(fw, FirmwareRun(
+                config=config, config_path=config_path, autopilot=autopilot,
+                physics=physics, duration_s=duration, speedup=speedup,
+                overrides=overrides), work)
         fw.start()
         gcs = _Gcs(fw.url(0), tlog)
         if not fw.wait_for("SERIAL1 on TCP", 30.0):
@@ -259,7 +281,8 @@ def run_stock_sitl(*, config: Config, autopilot: str, ardupilot_dir: str | Path,
         log(f"sitl: {autopilot} {fw.model} (instance {fw.instance}, speedup {speedup:g}) flying "
             f"its own mission in AUTO ({len(plan.mission.items) - 1} items, WP_SPEED "
             f"{plan.wp_speed_m_s:g}); {duration:g} s once armed")
-        _fly(fw, gcs, recorder, plan, duration, limit)
+        _fly(fw, gcs, recorder, plan, duration, limit,
+             arm_after_ms=RELEASE_S * 1000 if physics == "bundled" else 0.0, plant=plant)
     except RuntimeError as exc:
         raise RuntimeError(f"{exc} (logs kept in {work})") from None
     finally:
@@ -268,10 +291,12 @@ def run_stock_sitl(*, config: Config, autopilot: str, ardupilot_dir: str | Path,
         if gcs is not None:
             gcs.close()
         fw.stop()
+        stop_child(plant, wait_s=10.0)
     wall = time.perf_counter() - t_start
     recorder.origin = origin  # SIM_STATE is geodetic: positions about the scenario's origin
     t0 = recorder.armed_since_ms
-    rows = stock_rows(config, recorder, gcs.thrust, t0_ms=t0, duration_s=duration,
+    thrust = gcs.thrust if physics == "builtin" else _plant_wrench(work / "truth-plant.csv")
+    rows = stock_rows(config, recorder, thrust, t0_ms=t0, duration_s=duration,
                       sample_period_s=sample_period_s or sc.sample_period_s)
     done, t_done = completion(rows, plan)
     if not work_dir:
@@ -282,8 +307,16 @@ def run_stock_sitl(*, config: Config, autopilot: str, ardupilot_dir: str | Path,
                        parameters=params)
 
 
+def _plant_wrench(truth_csv: Path) -> list[tuple[int, tuple[float, float, float]]]:
+    """(firmware time [ms], τ) from the JSON plant's truth: the wrench its thrusters gave."""
+    from sim.output import read_csv
+    return [(round(r["t_fw"] * 1000), (r["tau_u"], r["tau_v"], r["tau_r"]))
+            for r in read_csv(truth_csv, omit_empty=True, skip_partial=True).rows]
+
+
 def _fly(fw: Firmware, gcs: _Gcs, recorder: TruthRecorder, plan: StockPlan,
-         duration_s: float, limit_s: float) -> None:
+         duration_s: float, limit_s: float, arm_after_ms: float = 0.0,
+         plant=None) -> None:
     """Position → upload → AUTO → arm → fly ``duration_s`` of vehicle time."""
     from sim.wire.mav import mavlink
     deadline = time.monotonic() + limit_s
@@ -311,7 +344,8 @@ def _fly(fw: Firmware, gcs: _Gcs, recorder: TruthRecorder, plan: StockPlan,
                                                or tries >= UPLOAD_TRIES):
                 raise RuntimeError(f"mission upload ({tries} tries): {upload.error}")
             gcs.send(upload.tick(now))
-        if upload is not None and upload.state == "done" and now > next_cmd:
+        if upload is not None and upload.state == "done" and now > next_cmd \
+                and recorder.t_ms >= arm_after_ms:
             # AUTO first, then arm: the mission starts as the vehicle arms (t = 0, when
             # the current starts too: SIM_TIDE acts only while armed)
             next_cmd = now + 0.5
@@ -326,6 +360,8 @@ def _fly(fw: Firmware, gcs: _Gcs, recorder: TruthRecorder, plan: StockPlan,
             return
         if not fw.alive:
             raise RuntimeError("the firmware exited: " + fw.log_tail())
+        if plant is not None and plant.poll() is not None:
+            raise RuntimeError(f"the JSON plant exited with status {plant.returncode}")
         if now > deadline:
             raise RuntimeError(f"the run did not finish within {limit_s:.0f} s (vehicle time "
                                f"{recorder.t_ms / 1000:.1f} s, armed "
@@ -351,7 +387,7 @@ def track_gamma(path, length: float, closed: bool, xs, ys, window_m: float = 15.
     return out
 
 
-def stock_rows(config: Config, recorder: TruthRecorder, thrust: list[tuple[int, float]], *,
+def stock_rows(config: Config, recorder: TruthRecorder, thrust: list[tuple[int, object]], *,
                t0_ms: int, duration_s: float, sample_period_s: float) -> list[dict]:
     """The run's rows as ``sim.runner.make_row`` writes them, for a controller vesselguide
     did not run: γ the nearest path point's (tracked), ``pos_err`` the distance to it."""
@@ -374,6 +410,7 @@ def stock_rows(config: Config, recorder: TruthRecorder, thrust: list[tuple[int, 
         while j + 1 < len(thrust) and thrust[j + 1][0] <= s.t_ms:
             j += 1
         f = thrust[j][1] if thrust and thrust[j][0] <= s.t_ms else 0.0
+        tau = f if isinstance(f, tuple) else (f, 0.0, 0.0)
         tr = s.truth
         p = path.evaluate(g)
         t = (s.t_ms - t0_ms) / 1000.0
@@ -384,7 +421,7 @@ def stock_rows(config: Config, recorder: TruthRecorder, thrust: list[tuple[int, 
                "v_r": tr.v_r, "r": tr.r, "gamma": g, "gamma_dot": gdot, "x_d": p.x,
                "y_d": p.y, "psi_d": p.psi, "pos_err": err,
                "heading_err": wrap_angle(tr.psi - p.psi), "zeta": None, "vc_hat_n": None,
-               "vc_hat_e": None, "tau_u": f, "tau_v": 0.0, "tau_r": 0.0, "V4": None,
+               "vc_hat_e": None, "tau_u": tau[0], "tau_v": tau[1], "tau_r": tau[2], "V4": None,
                "saturated": 0.0}
         for name in sc.model.unknown_names:
             row[f"phi_hat_{name}"] = None
