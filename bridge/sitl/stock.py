@@ -49,7 +49,7 @@ from bridge.sitl.firmware import (
     firmware_for,
     start_json_plant,
 )
-from bridge.sitl.truth import on_sample_clock
+from bridge.sitl.truth import TruthSample, on_sample_clock
 from controller.paths import nearest_gamma, period, wrap_angle
 from sim.config import DEFAULT_ORIGIN, Config
 from sim.runner import columns
@@ -171,6 +171,8 @@ class _Gcs:
         self.conn.mav.set_send_callback(lambda m: self.tlog.write(m.get_msgbuf()))
         self.heartbeat = None
         self.armed = False
+        self.armed_since_ms: int | None = None  # vehicle time of the first armed heartbeat
+        self.t_ms = 0                           # vehicle time, from SERVO_OUTPUT_RAW
         self.mode: int | None = None
         self.thrust: list[tuple[int, float]] = []   # (t_ms, N), from SERVO_OUTPUT_RAW
         self.reached: list[int] = []
@@ -198,9 +200,12 @@ class _Gcs:
                 if typ == "HEARTBEAT" and msg.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
                     self.heartbeat = msg
                     self.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                    if self.armed and self.armed_since_ms is None and self.t_ms:
+                        self.armed_since_ms = self.t_ms
                     self.mode = msg.custom_mode
                 elif typ == "SERVO_OUTPUT_RAW":
                     pwm = msg.servo3_raw
+                    self.t_ms = msg.time_usec // 1000
                     self.thrust.append((msg.time_usec // 1000,
                                         (pwm - 1500) * 0.1 if pwm > 0 else 0.0))
                 elif typ == "MISSION_ITEM_REACHED":
@@ -293,30 +298,38 @@ def run_stock_sitl(*, config: Config, autopilot: str, ardupilot_dir: str | Path,
         fw.stop()
         stop_child(plant, wait_s=10.0)
     wall = time.perf_counter() - t_start
-    recorder.origin = origin  # SIM_STATE is geodetic: positions about the scenario's origin
-    t0 = recorder.armed_since_ms
-    thrust = gcs.thrust if physics == "builtin" else _plant_wrench(work / "truth-plant.csv")
-    rows = stock_rows(config, recorder, thrust, t0_ms=t0, duration_s=duration,
+    if physics == "builtin":
+        recorder.origin = origin  # SIM_STATE is geodetic: positions about [origin]
+        t0, truth, thrust = recorder.armed_since_ms, recorder.truth(), gcs.thrust
+    else:  # the plant's own truth (every control period, its wrench included)
+        t0, truth = gcs.armed_since_ms, _plant_truth(work / "truth-plant.csv")
+        thrust = [(tr.t_ms, tr.tau) for tr in truth]
+    rows = stock_rows(config, truth, thrust, t0_ms=t0, duration_s=duration,
                       sample_period_s=sample_period_s or sc.sample_period_s)
     done, t_done = completion(rows, plan)
     if not work_dir:
         shutil.rmtree(work, ignore_errors=True)
     return StockResult(rows=rows, columns=columns(sc.model.unknown_names), wall_s=wall,
-                       steps=len(recorder.rows), instance=fw.instance, t0_ms=t0,
+                       steps=len(truth), instance=fw.instance, t0_ms=t0,
                        completed=done, t_complete_s=t_done, reached=gcs.reached,
                        parameters=params)
 
 
-def _plant_wrench(truth_csv: Path) -> list[tuple[int, tuple[float, float, float]]]:
-    """(firmware time [ms], τ) from the JSON plant's truth: the wrench its thrusters gave."""
+def _plant_truth(truth_csv: Path) -> list[TruthSample]:
+    """The JSON plant's truth on the firmware clock, with the wrench its thrusters gave."""
     from sim.output import read_csv
-    return [(round(r["t_fw"] * 1000), (r["tau_u"], r["tau_v"], r["tau_r"]))
+    return [TruthSample(round(r["t_fw"] * 1000), r["x"], r["y"], r["psi"], r["u_r"],
+                        r["v_r"], r["r"], (r["tau_u"], r["tau_v"], r["tau_r"]))
             for r in read_csv(truth_csv, omit_empty=True, skip_partial=True).rows]
 
 
 def _fly(fw: Firmware, gcs: _Gcs, recorder: TruthRecorder, plan: StockPlan,
          duration_s: float, limit_s: float, arm_after_ms: float = 0.0,
          plant=None) -> None:
+    """``plant``: bundled physics, whose clock is read from the GCS link (SERVO_OUTPUT_RAW),
+    light enough to keep up where the truth recorder's link may lag on a loaded machine;
+    the truth is then the plant's own."""
+    clock = recorder if plant is None else gcs
     """Position → upload → AUTO → arm → fly ``duration_s`` of vehicle time."""
     from sim.wire.mav import mavlink
     deadline = time.monotonic() + limit_s
@@ -345,7 +358,7 @@ def _fly(fw: Firmware, gcs: _Gcs, recorder: TruthRecorder, plan: StockPlan,
                 raise RuntimeError(f"mission upload ({tries} tries): {upload.error}")
             gcs.send(upload.tick(now))
         if upload is not None and upload.state == "done" and now > next_cmd \
-                and recorder.t_ms >= arm_after_ms:
+                and clock.t_ms >= arm_after_ms:
             # AUTO first, then arm: the mission starts as the vehicle arms (t = 0, when
             # the current starts too: SIM_TIDE acts only while armed)
             next_cmd = now + 0.5
@@ -355,8 +368,8 @@ def _fly(fw: Firmware, gcs: _Gcs, recorder: TruthRecorder, plan: StockPlan,
                 gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         elif now > next_cmd:
             next_cmd = now + 1.0
-        t0 = recorder.armed_since_ms
-        if t0 is not None and recorder.t_ms >= t0 + duration_s * 1000 + 1000:
+        t0 = clock.armed_since_ms
+        if t0 is not None and clock.t_ms >= t0 + duration_s * 1000 + 1000:
             return
         if not fw.alive:
             raise RuntimeError("the firmware exited: " + fw.log_tail())
@@ -364,7 +377,7 @@ def _fly(fw: Firmware, gcs: _Gcs, recorder: TruthRecorder, plan: StockPlan,
             raise RuntimeError(f"the JSON plant exited with status {plant.returncode}")
         if now > deadline:
             raise RuntimeError(f"the run did not finish within {limit_s:.0f} s (vehicle time "
-                               f"{recorder.t_ms / 1000:.1f} s, armed "
+                               f"{clock.t_ms / 1000:.1f} s, armed "
                                f"{'yes' if t0 is not None else 'no'}, mission "
                                f"{upload.state if upload else 'not sent'})")
 
@@ -387,7 +400,7 @@ def track_gamma(path, length: float, closed: bool, xs, ys, window_m: float = 15.
     return out
 
 
-def stock_rows(config: Config, recorder: TruthRecorder, thrust: list[tuple[int, object]], *,
+def stock_rows(config: Config, truth: list[TruthSample], thrust: list[tuple[int, object]], *,
                t0_ms: int, duration_s: float, sample_period_s: float) -> list[dict]:
     """The run's rows as ``sim.runner.make_row`` writes them, for a controller vesselguide
     did not run: γ the nearest path point's (tracked), ``pos_err`` the distance to it."""
@@ -396,7 +409,7 @@ def stock_rows(config: Config, recorder: TruthRecorder, thrust: list[tuple[int, 
     lap = period(path)
     closed = lap is not None
     length = lap if closed else getattr(path, "length", sc.duration_s * 2.0)
-    samples = [s for s in on_sample_clock(recorder.truth(), t0_ms=t0_ms,
+    samples = [s for s in on_sample_clock(truth, t0_ms=t0_ms,
                                           sample_period_s=sample_period_s,
                                           duration_s=duration_s) if s.truth is not None]
     cut = next((k for k, s in enumerate(samples) if s.ended), len(samples))
