@@ -11,7 +11,8 @@ so each row reproduces on its own; its CSV, summary and tlog are kept under ``--
 The figures come from the runs' CSVs, the same function for both sides (:func:`metrics`):
 the cross-track error (distance to the nearest point of the planned path, γ tracked along
 it) over the straight parts of the legs (RMS, p95, max), the time to complete (within
-WP_RADIUS of the path's end, having followed it), the energy ∫ |τ·ν_r| dt (thrust times
+WP_RADIUS of the path's end, having followed it), the same over the last leg alone (where a
+learning law has converged), the energy ∫ |τ·ν_r| dt (thrust times
 speed through the water, summed over the body axes: a lower bound of ∫ Σ |f_i · v_i| over the
 thrusters), and for station keeping the distance to the point over the last 60 s (mean,
 p95); a completion flag. ``table.md`` holds the table, ``<mission>.png`` both tracks over the
@@ -138,18 +139,25 @@ def metrics(rows: list[dict], mission: str) -> dict:
     _, hold = MISSION_FILES[mission]
     closed = bool(getattr(path, "closed", False))
     g = track_gamma(path, path.length, closed, [r["x"] for r in rows], [r["y"] for r in rows])
-    xte = []
+    xte, last_leg = [], []
+    final = max(path.straights, key=lambda ab: ab[1])  # the last straight part of the path
     for r, gk in zip(rows, g, strict=True):
         p = path.evaluate(gk)
         d = math.hypot(r["x"] - p.x, r["y"] - p.y)
         gl = gk % path.length if closed else gk
         if any(a + 1.0 <= gl <= b - 1.0 for a, b in path.straights):
             xte.append(d)
+            if final[0] + 1.0 <= gl <= final[1] - 1.0 and (closed or gk > g[0]):
+                last_leg.append(d)
     xte.sort()
+    last_leg.sort()
     out: dict = {"straight_samples": len(xte)}
     if xte:
         out.update(xte_rms_m=math.sqrt(sum(e * e for e in xte) / len(xte)),
                    xte_p95_m=xte[min(len(xte) - 1, int(0.95 * len(xte)))], xte_max_m=xte[-1])
+    if last_leg:  # where a learning law has converged: the last leg alone
+        out.update(last_leg_rms_m=math.sqrt(sum(e * e for e in last_leg) / len(last_leg)),
+                   last_leg_p95_m=last_leg[min(len(last_leg) - 1, int(0.95 * len(last_leg)))])
     # completion: within WP_RADIUS of the end after following the path (one lap of a loop)
     end = path.evaluate(path.length)
     travelled, last, done_t = 0.0, g[0], None
@@ -198,20 +206,22 @@ def _fmt(v, spec=".2f") -> str:
 
 
 def table(results: list[dict]) -> str:
-    head = ("| boat | mission | current | side | XTE RMS | p95 | max | complete | time | "
-            "energy | station mean | p95 |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
+    head = ("| boat | mission | current | side | XTE RMS | p95 | max | last leg RMS | p95 | "
+            "complete | time | energy | station mean | p95 |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in results:
         m = r.get("metrics") or {}
         cur = f"{r['current']:g} m/s {r['direction']}"
         if r.get("error"):
             lines.append(f"| {r['boat']} | {r['mission']} | {cur} | {r['side']} | "
-                         f"{r['error']} |||||||||")
+                         f"{r['error']} |||||||||||")
             continue
         lines.append(
             f"| {r['boat']} | {r['mission']} | {cur} | {r['side']} | "
             f"{_fmt(m.get('xte_rms_m'), '.3f')} m | {_fmt(m.get('xte_p95_m'), '.3f')} m | "
-            f"{_fmt(m.get('xte_max_m'), '.3f')} m | {_fmt(m.get('completed'))} | "
+            f"{_fmt(m.get('xte_max_m'), '.3f')} m | {_fmt(m.get('last_leg_rms_m'), '.3f')} m | "
+            f"{_fmt(m.get('last_leg_p95_m'), '.3f')} m | {_fmt(m.get('completed'))} | "
             f"{_fmt(m.get('t_complete_s'), '.0f')} s | {_fmt(m.get('energy_J'), '.0f')} J | "
             f"{_fmt(m.get('station_mean_m'))} | {_fmt(m.get('station_p95_m'))} |")
     return "\n".join(lines) + "\n"
