@@ -8,7 +8,7 @@ import math
 import os
 
 import pytest
-from cli_helpers import ROOT, run_cli
+from cli_helpers import ROOT, main_in_process, run_cli
 
 from bridge.sitl.firmware import ENV_VAR, default_dir
 from bridge.sitl.stock import completion, stock_mission, stock_parameters, track_gamma
@@ -139,3 +139,14 @@ def test_autopilot_completes_a_short_mission_in_a_cross_current(tmp_path):
     assert float(rows[-1]["x"]) > 35.0
     assert max(abs(float(x["y"])) for x in rows) < 5.0
     assert tlog.stat().st_size > 10_000 and "completed at" in r.stdout
+
+
+@pytest.mark.lockstep
+def test_autopilot_needs_the_firmware_and_is_only_for_sitl(tmp_path, capsys, monkeypatch):
+    r = main_in_process(["sitl", str(LOOP6), "--controller", "autopilot",
+                         "--out", str(tmp_path / "r.csv")], capsys, monkeypatch)
+    assert r.returncode == 2 and "needs --autopilot ardurover" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    r = main_in_process(["sim", str(LOOP6), "--controller", "autopilot"], capsys, monkeypatch)
+    assert r.returncode == 2 and "invalid choice" in r.stderr  # not one of sim's controllers
+    assert not (tmp_path / "r.csv").exists()
