@@ -21,8 +21,10 @@ path for each mission (the strongest current run of the grid).
 Boats (the pieces each side needs; a side that cannot be run says why in the table):
 
 - ``motorboat``: ArduRover's builtin motorboat (SIM_Sailboat.cpp, throttle and rudder, no
-  sway), WP_SPEED 2 m/s. Stock: runs. vesselguide: needs a law for surge and yaw only (the
-  underactuated law of issue 21, ``[controller] type = "under"``) on the builtin model.
+  sway), WP_SPEED 2 m/s. Stock only: vesselguide has no model of it configured.
+- ``skid``: Fossen's Otter as ArduRover's skid-steer boat (configs/rover-skid-bundled.toml,
+  bundled JSON physics, surge and yaw only), 1 m/s: stock, and vesselguide's underactuated
+  law of issue 21 (``--controller under``, when the registry has it).
 - ``omni``: the paper's vessel as ArduRover's omni boat (configs/rover-omni-bundled.toml,
   bundled JSON physics), 1 m/s. Both sides run: the stock AUTO with the firmware's stock
   tuning on the same JSON physics, and vesselguide's law through RC overrides in MANUAL.
@@ -74,15 +76,22 @@ def boats() -> dict[str, Boat]:
     return {
         "motorboat": Boat(
             "motorboat", "configs/loop6.toml", 2.0,
-            stock=("--autopilot", "ardurover", "--controller", "autopilot"),
-            ours=("--autopilot", "ardurover", "--controller", "under") if under else None,
-            why_not_ours="" if under else "no surge-and-yaw law here (issue 21, branch "
-                                          "i21-under)"),
+            stock=("--autopilot", "ardurover", "--controller", "autopilot"), ours=None,
+            why_not_ours="no vesselguide model of the builtin motorboat (2 kg, "
+                         "SIM_Sailboat.cpp) is configured: the skid boat is the underactuated "
+                         "comparison"),
         "omni": Boat(
             "omni", "configs/rover-omni-bundled.toml", 1.0,
             stock=("--autopilot", "ardurover", "--physics", "bundled", "--controller",
                    "autopilot"),
             ours=("--autopilot", "ardurover", "--physics", "bundled")),
+        "skid": Boat(
+            "skid", "configs/rover-skid-bundled.toml", 1.0,
+            stock=("--autopilot", "ardurover", "--physics", "bundled", "--controller",
+                   "autopilot"),
+            ours=("--autopilot", "ardurover", "--physics", "bundled", "--controller", "under")
+            if under else None,
+            why_not_ours="" if under else "no surge-and-yaw law here (issue 21)"),
     }
 
 
@@ -268,7 +277,7 @@ def main(argv=None) -> int:
     ap.add_argument("--missions", default="survey,loop,station")
     ap.add_argument("--currents", default=",".join(f"{c:g}" for c in CURRENTS))
     ap.add_argument("--directions", default="across,along,45")
-    ap.add_argument("--boats", default="motorboat,omni")
+    ap.add_argument("--boats", default="motorboat,omni,skid")
     ap.add_argument("--sides", default="stock,vesselguide")
     ap.add_argument("--quick", action="store_true",
                     help="the survey in 0 and 0.6 m/s across only")
