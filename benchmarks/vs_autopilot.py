@@ -272,6 +272,30 @@ def plot(results: list[dict], out: Path) -> list[Path]:
     return made
 
 
+def collect(dirs: list[Path], out: Path) -> int:
+    """One table and the plots from the runs of several earlier ``--out`` folders."""
+    results = []
+    for d in dirs:
+        for rec in json.loads((d / "results.json").read_text()):
+            csv_path = Path(rec["dir"]) / "run.csv"
+            if not rec.get("error") and csv_path.exists():
+                rec["metrics"] = metrics(_read_rows(csv_path), rec["mission"])
+            results.append(rec)
+    order = {b: i for i, b in enumerate(("motorboat", "omni", "skid"))}
+    results.sort(key=lambda r: (r["mission"], r["current"], r["direction"],
+                                order.get(r["boat"], 9), r["side"]))
+    out.mkdir(parents=True, exist_ok=True)
+    text = table(results)
+    (out / "table.md").write_text(text + "\nCommands:\n\n" + "".join(
+        f"- `{r['command']}`\n" for r in results if r.get("command")))
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    figs = plot(results, out)
+    print(text)
+    print(f"wrote {out / 'table.md'}, {out / 'results.json'}"
+          + "".join(f", {f}" for f in figs))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--missions", default="survey,loop,station")
@@ -283,7 +307,13 @@ def main(argv=None) -> int:
                     help="the survey in 0 and 0.6 m/s across only")
     ap.add_argument("--speedup", type=float, default=10.0)
     ap.add_argument("--out", default="out/vs_autopilot")
+    ap.add_argument("--collect", nargs="+", metavar="DIR",
+                    help="run nothing: gather the runs of earlier --out folders (their "
+                         "results.json), recompute the figures, write one table and the "
+                         "plots into --out")
     args = ap.parse_args(argv)
+    if args.collect:
+        return collect([Path(d) for d in args.collect], Path(args.out))
     if args.quick:
         args.missions, args.currents, args.directions = "survey", "0,0.6", "across"
     try:
