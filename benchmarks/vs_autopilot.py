@@ -42,6 +42,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "configs" / "missions"
@@ -142,7 +143,7 @@ def _read_rows(csv_path: Path) -> list[dict]:
 
 def metrics(rows: list[dict], mission: str) -> dict:
     """The figures of one run from its rows (either side; see the module's docstring)."""
-    from bridge.sitl.stock import track_gamma
+    from bridge.sitl.stock import completion, track_gamma
 
     path = _mission_path(mission)
     _, hold = MISSION_FILES[mission]
@@ -167,18 +168,13 @@ def metrics(rows: list[dict], mission: str) -> dict:
     if last_leg:  # where a learning law has converged: the last leg alone
         out.update(last_leg_rms_m=math.sqrt(sum(e * e for e in last_leg) / len(last_leg)),
                    last_leg_p95_m=last_leg[min(len(last_leg) - 1, int(0.95 * len(last_leg)))])
-    # completion: within WP_RADIUS of the end after following the path (one lap of a loop)
+    # completion: within WP_RADIUS of the end after following the path (one lap of a loop),
+    # the same function as the autopilot run's summary, on the γ tracked here for both sides
     end = path.evaluate(path.length)
-    travelled, last, done_t = 0.0, g[0], None
-    for r, gk in zip(rows, g, strict=True):
-        d = gk - last
-        travelled += math.remainder(d, path.length) if closed else d
-        last = gk
-        if travelled >= path.length - g[0] * (not closed) - WP_RADIUS_M and \
-                math.hypot(r["x"] - end.x, r["y"] - end.y) <= WP_RADIUS_M:
-            done_t = r["t"]
-            break
-    out.update(completed=done_t is not None, t_complete_s=done_t)
+    along = SimpleNamespace(closed=closed, length=path.length, end=(end.x, end.y))
+    done, done_t = completion([dict(r, gamma=gk) for r, gk in zip(rows, g, strict=True)],
+                              along, WP_RADIUS_M)
+    out.update(completed=done, t_complete_s=done_t)
     dt = rows[1]["t"] - rows[0]["t"] if len(rows) > 1 else 1.0
     out["energy_J"] = sum(abs(r["tau_u"] * r["u_r"]) + abs(r["tau_v"] * r["v_r"])
                           + abs(r["tau_r"] * r["r"]) for r in rows) * dt
