@@ -117,7 +117,8 @@ def run_command(boat: Boat, side: str, mission: str, speed: float, direction: st
     p0 = path.evaluate(0.0)
     n, e = current_ned(speed, direction)
     file, hold = MISSION_FILES[mission]
-    duration = path.length / boat.speed_m_s + (STATION_WINDOW_S + 60.0 if hold else 60.0)
+    # time for the path at the boat's speed, half as much again for slow turns, 60 s more
+    duration = 1.5 * path.length / boat.speed_m_s + (STATION_WINDOW_S + 60.0 if hold else 60.0)
     extra = boat.stock if side == "stock" else boat.ours
     return [sys.executable, "-m", "bridge.cli", "sitl", str(ROOT / boat.config), *extra,
             "--path-from", str(MISSIONS / file),
@@ -171,7 +172,8 @@ def metrics(rows: list[dict], mission: str) -> dict:
     # completion: within WP_RADIUS of the end after following the path (one lap of a loop),
     # the same function as the autopilot run's summary, on the γ tracked here for both sides
     end = path.evaluate(path.length)
-    along = SimpleNamespace(closed=closed, length=path.length, end=(end.x, end.y))
+    along = SimpleNamespace(closed=closed, length=path.length, end=(end.x, end.y),
+                            end_waypoint=path.points[0] if closed else path.points[-1])
     done, done_t = completion([dict(r, gamma=gk) for r, gk in zip(rows, g, strict=True)],
                               along, WP_RADIUS_M)
     out.update(completed=done, t_complete_s=done_t)

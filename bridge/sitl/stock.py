@@ -83,13 +83,15 @@ RETRYABLE = (RESULT_NO_SPACE, RESULT_CANCELLED, None)  # None: no answer at all
 @dataclass(frozen=True)
 class StockPlan:
     """The vehicle's mission for a scenario: ``mission`` (item 0 home), ``wp_speed_m_s``,
-    ``closed`` (a loop, repeated), ``end`` the path's end point (NED, m) and ``length``."""
+    ``closed`` (a loop, repeated), ``end`` the path's end point (NED, m), ``length``, and
+    ``end_waypoint`` the mission's last waypoint as planned (a loop's: its first)."""
 
     mission: Mission
     wp_speed_m_s: float
     closed: bool
     end: tuple[float, float]
     length: float
+    end_waypoint: tuple[float, float] | None = None
 
 
 def stock_mission(config: Config, *, spacing_m: float = 5.0) -> StockPlan:
@@ -133,7 +135,7 @@ def stock_mission(config: Config, *, spacing_m: float = 5.0) -> StockPlan:
                                  (0.0, 0.0, 0.0, 0.0), lat, lon, 0.0))
     p_end = path.evaluate(length)
     return StockPlan(Mission(items, home_item=True, source=mission.source), v0, closed,
-                     (p_end.x, p_end.y), length)
+                     (p_end.x, p_end.y), length, tuple(pts[-1]))
 
 
 def stock_parameters(config: Config, plan: StockPlan) -> dict[str, float]:
@@ -446,7 +448,10 @@ def completion(rows: list[dict], plan: StockPlan,
                radius_m: float = STOCK_WP_RADIUS_M) -> tuple[bool, float | None]:
     """(completed, time): the first row at which the vessel, having followed the path to
     its end (γ within ``radius_m`` of the length; one lap of a loop), is within
-    ``radius_m`` of the end point — the firmware's own acceptance, WP_RADIUS."""
+    ``radius_m`` of the end point or of the last waypoint as planned (a loop's corner,
+    which the firmware passes through and the legs' turn does not) — the firmware's own
+    acceptance, WP_RADIUS."""
+    ends = [plan.end] + ([plan.end_waypoint] if getattr(plan, "end_waypoint", None) else [])
     lap_start = rows[0]["gamma"] if rows else 0.0
     travelled = 0.0
     last = lap_start
@@ -458,7 +463,7 @@ def completion(rows: list[dict], plan: StockPlan,
         last = r["gamma"]
         far_enough = travelled >= plan.length - (lap_start if not plan.closed else 0.0) \
             - radius_m
-        if far_enough and math.hypot(r["x"] - plan.end[0], r["y"] - plan.end[1]) <= radius_m:
+        if far_enough and min(math.hypot(r["x"] - a, r["y"] - b) for a, b in ends) <= radius_m:
             return True, r["t"]
     return False, None
 
