@@ -230,7 +230,7 @@ def table(results: list[dict]) -> str:
             f"{_fmt(m.get('xte_max_m'), '.3f')} m | {_fmt(m.get('last_leg_rms_m'), '.3f')} m | "
             f"{_fmt(m.get('last_leg_p95_m'), '.3f')} m | {_fmt(m.get('completed'))} | "
             f"{_fmt(m.get('t_complete_s'), '.0f')} s | {_fmt(m.get('energy_J'), '.0f')} J | "
-            f"{_fmt(m.get('station_mean_m'))} | {_fmt(m.get('station_p95_m'))} |")
+            f"{_fmt(m.get('station_mean_m'))} m | {_fmt(m.get('station_p95_m'))} m |")
     return "\n".join(lines) + "\n"
 
 
@@ -347,7 +347,9 @@ def main(argv=None) -> int:
                             continue
                         cmd = run_command(boat, side, mission, speed, direction,
                                           out / name, args.speedup)
-                        rec["command"] = "vesselguide " + shlex.join(cmd[3:])
+                        # as run from the checkout (the config and mission paths relative)
+                        rec["command"] = "vesselguide " + shlex.join(cmd[3:]).replace(
+                            str(ROOT) + os.sep, "")
                         t0 = time.perf_counter()
                         ok, err = _run(cmd, out / name, timeout_s=1800.0)
                         rec["wall_s"] = time.perf_counter() - t0
