@@ -269,8 +269,9 @@ def run_stock_sitl(*, config: Config, autopilot: str, ardupilot_dir: str | Path,
     home = fw.home
     tlog = tlog_path or str(work / "run.tlog")
     Path(tlog).unlink(missing_ok=True)
-    pace = speedup if physics == "builtin" else min(speedup, 3.0)  # a Python plant's lockstep
-    limit = (120.0 + 3.0 * (duration + 60.0) / pace) if timeout_s is None else timeout_s
+    # wall-clock bound: the firmware's speedup is not reached on a loaded machine (1.4x
+    # seen for a nominal 10x with six sessions on 2 cores), so it is not counted on
+    limit = (120.0 + 1.5 * (duration + 60.0)) if timeout_s is None else timeout_s
     t_start = time.perf_counter()
     gcs = recorder = plant = None
     try:
