@@ -443,7 +443,8 @@ class FirmwareRun:
 
     def default_timeout_s(self) -> float:
         # bundled: lockstep with a Python plant, about 10x real time on an idle 2-core machine
-        pace = self.speedup if self.physics == "builtin" else min(self.speedup, 3.0)
+        # (0.6x measured with six sessions on the 2 cores: the bound assumes 1x at best)
+        pace = self.speedup if self.physics == "builtin" else min(self.speedup, 1.0)
         return 120.0 + 3.0 * (self.duration_s + 60.0) / pace
 
     def _sets(self) -> list[str]:
