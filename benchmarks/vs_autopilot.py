@@ -110,7 +110,7 @@ def _mission_path(mission: str):
 
 
 def run_command(boat: Boat, side: str, mission: str, speed: float, direction: str,
-                out: Path, speedup: float) -> list[str]:
+                out: Path, speedup: float, duration_s: float | None = None) -> list[str]:
     """The ``vesselguide sitl`` command of one run (starts at the path's start, heading
     along its first leg; the duration covers the path at the boat's speed, plus 60 s)."""
     path = _mission_path(mission)
@@ -119,6 +119,7 @@ def run_command(boat: Boat, side: str, mission: str, speed: float, direction: st
     file, hold = MISSION_FILES[mission]
     # time for the path at the boat's speed, half as much again for slow turns, 60 s more
     duration = 1.5 * path.length / boat.speed_m_s + (STATION_WINDOW_S + 60.0 if hold else 60.0)
+    duration = duration if duration_s is None else duration_s
     extra = boat.stock if side == "stock" else boat.ours
     return [sys.executable, "-m", "bridge.cli", "sitl", str(ROOT / boat.config), *extra,
             "--path-from", str(MISSIONS / file),
@@ -304,6 +305,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="the survey in 0 and 0.6 m/s across only")
     ap.add_argument("--speedup", type=float, default=10.0)
+    ap.add_argument("--duration", type=float, metavar="S",
+                    help="vehicle seconds per run (default: 1.5 x the path at the boat's "
+                         "speed, + 60 s)")
     ap.add_argument("--out", default="out/vs_autopilot")
     ap.add_argument("--collect", nargs="+", metavar="DIR",
                     help="run nothing: gather the runs of earlier --out folders (their "
@@ -346,7 +350,7 @@ def main(argv=None) -> int:
                             results.append(rec)
                             continue
                         cmd = run_command(boat, side, mission, speed, direction,
-                                          out / name, args.speedup)
+                                          out / name, args.speedup, args.duration)
                         # as run from the checkout (the config and mission paths relative)
                         rec["command"] = "vesselguide " + shlex.join(cmd[3:]).replace(
                             str(ROOT) + os.sep, "")
