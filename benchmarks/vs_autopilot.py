@@ -205,12 +205,19 @@ def _run(cmd: list[str], work: Path, timeout_s: float) -> tuple[bool, str]:
     return True, ""
 
 
-def _fmt(v, spec=".2f") -> str:
+def _fmt(v, spec=".2f", unit="") -> str:
     if v is None:
         return "—"
     if isinstance(v, bool):
         return "yes" if v else "**no**"
-    return format(v, spec)
+    return format(v, spec) + unit
+
+
+#: the table's figures: (key of metrics(), format, unit)
+COLUMNS = (("xte_rms_m", ".3f", " m"), ("xte_p95_m", ".3f", " m"), ("xte_max_m", ".3f", " m"),
+           ("last_leg_rms_m", ".3f", " m"), ("last_leg_p95_m", ".3f", " m"),
+           ("completed", "", ""), ("t_complete_s", ".0f", " s"), ("energy_J", ".0f", " J"),
+           ("station_mean_m", ".2f", " m"), ("station_p95_m", ".2f", " m"))
 
 
 def table(results: list[dict]) -> str:
@@ -223,15 +230,11 @@ def table(results: list[dict]) -> str:
         cur = f"{r['current']:g} m/s {r['direction']}"
         if r.get("error"):
             lines.append(f"| {r['boat']} | {r['mission']} | {cur} | {r['side']} | "
-                         f"{r['error']} |||||||||||")
+                         f"{r['error']} |" + " |" * (len(COLUMNS) - 1))
             continue
         lines.append(
             f"| {r['boat']} | {r['mission']} | {cur} | {r['side']} | "
-            f"{_fmt(m.get('xte_rms_m'), '.3f')} m | {_fmt(m.get('xte_p95_m'), '.3f')} m | "
-            f"{_fmt(m.get('xte_max_m'), '.3f')} m | {_fmt(m.get('last_leg_rms_m'), '.3f')} m | "
-            f"{_fmt(m.get('last_leg_p95_m'), '.3f')} m | {_fmt(m.get('completed'))} | "
-            f"{_fmt(m.get('t_complete_s'), '.0f')} s | {_fmt(m.get('energy_J'), '.0f')} J | "
-            f"{_fmt(m.get('station_mean_m'))} m | {_fmt(m.get('station_p95_m'))} m |")
+            + " | ".join(_fmt(m.get(k), spec, unit) for k, spec, unit in COLUMNS) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -275,6 +278,10 @@ def collect(dirs: list[Path], out: Path) -> int:
     """One table and the plots from the runs of several earlier ``--out`` folders."""
     results = []
     for d in dirs:
+        if not (d / "results.json").exists():
+            print(f"vs_autopilot: {d}: no results.json (a run still going?), skipped",
+                  file=sys.stderr)
+            continue
         for rec in json.loads((d / "results.json").read_text()):
             csv_path = Path(rec["dir"]) / "run.csv"
             if not rec.get("error") and csv_path.exists():
