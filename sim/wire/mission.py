@@ -5,8 +5,10 @@ A mission is a list of :class:`MissionItem` (the fields of MISSION_ITEM_INT, wit
 latitude/longitude in degrees). :func:`mission_path` keeps the items the path needs —
 ``MAV_CMD_NAV_WAYPOINT`` (position) and ``MAV_CMD_DO_CHANGE_SPEED`` (speed from the next
 waypoint on) — converts global positions to local NED about the origin with
-:mod:`sim.wire.geodesy`, lists every other item as skipped, and builds the spline
-(:mod:`controller.spline`), which refuses bad geometry with one clear line.
+:mod:`sim.wire.geodesy`, lists every other item as skipped, and builds the path
+(:mod:`controller.spline`: the straight legs with smooth turns of :mod:`controller.legs`,
+or with ``[path] shape = "spline"`` the interpolating spline), which refuses bad geometry
+with one clear line.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 
-from controller.spline import PathError, PathLimits, Waypoint, waypoint_path
+from controller.spline import SHAPES, PathError, PathLimits, Waypoint, waypoint_path
 
 from . import geodesy
 
@@ -219,6 +221,9 @@ class MissionPathOptions:
     limits: PathLimits = PathLimits()
     blend_m: float = 5.0
     resample_m: float = 1.0
+    shape: str = "legs"                 # "legs" (straight legs, smooth turns) or "spline"
+    turn_radius_m: float | None = None  # legs: the turns' radius (None: 2 × min_turn_radius_m)
+    turn_transition_m: float | None = None  # legs: curvature transitions (None: radius / 2)
 
 
 def mission_waypoints(mission: Mission, origin: tuple[float, float]
@@ -269,13 +274,20 @@ def mission_path(mission: Mission, origin: tuple[float, float],
     wps, skipped = mission_waypoints(mission, origin)
     try:
         path, speed = waypoint_path(wps, opts.default_speed_m_s, opts.limits,
-                                    opts.resample_m, opts.blend_m)
+                                    opts.resample_m, opts.blend_m, shape=opts.shape,
+                                    turn_radius_m=opts.turn_radius_m,
+                                    transition_m=opts.turn_transition_m)
     except PathError as exc:
         raise MissionError(f"{mission.source}: {exc}") from None
     notes = []
     if skipped:
         notes.append(f"{mission.source}: skipped (unsupported): " + ", ".join(skipped))
     return path, speed, notes
+
+
+def _optional(sec, key: str) -> float | None:
+    """A positive number, or None where the key is absent (its default is derived)."""
+    return sec.number(key, positive=True) if key in sec.data else None
 
 
 def config_path(sec, origin_data, source: str, speed_default_m_s: float):
@@ -295,7 +307,10 @@ def config_path(sec, origin_data, source: str, speed_default_m_s: float):
     opts = MissionPathOptions(
         default_speed_m_s=sec.number("speed_m_s", speed_default_m_s, positive=True),
         limits=limits, blend_m=sec.number("blend_m", 5.0, positive=True),
-        resample_m=sec.number("resample_m", 1.0, positive=True))
+        resample_m=sec.number("resample_m", 1.0, positive=True),
+        shape=sec.string("shape", "legs", choices=SHAPES),
+        turn_radius_m=_optional(sec, "turn_radius_m"),
+        turn_transition_m=_optional(sec, "turn_transition_m"))
     sec.finish()
     if not isinstance(origin_data, dict) or "lat_deg" not in origin_data \
             or "lon_deg" not in origin_data:
@@ -456,3 +471,113 @@ class MissionDownload:
         msg = self._last
         out = self._send(msg, now, retry=True)
         return out
+
+
+# ---- the mission protocol, uploading (a GCS giving the vehicle its mission) ---------------
+
+CMD_NAV_LOITER_UNLIM = 17
+RESULT_NO_SPACE = 4  # MAV_MISSION_NO_SPACE: ArduPilot's answer while it is starting up
+
+
+class MissionUpload:
+    """Upload a mission: MISSION_COUNT → the vehicle's MISSION_REQUEST_INT (or MISSION_REQUEST)
+    for each item → MISSION_ITEM_INT (always: ArduPilot asks with MISSION_REQUEST but
+    refuses MISSION_ITEM answers) → its MISSION_ACK.
+
+    Driven as :class:`MissionDownload`: :meth:`start`, :meth:`handle`, :meth:`tick`
+    return the messages to send. The vehicle drives the transfer; an unanswered
+    MISSION_COUNT is sent again after ``timeout_s`` up to ``retries`` times. ``state``:
+    "idle", "sending", "done", "failed" (``error`` says why; ``result`` holds the ACK's
+    MAV_MISSION_RESULT, e.g. :data:`RESULT_NO_SPACE` while ArduPilot is starting up, which
+    the caller may retry later). ``mission.items`` are sent as they are numbered (with
+    ArduPilot, item 0 is home).
+    """
+
+    def __init__(self, mission: Mission, target_system: int, target_component: int,
+                 timeout_s: float = 1.5, retries: int = 5):
+        self.mission = mission
+        self.ts, self.tc = target_system, target_component
+        self.timeout_s, self.retries = timeout_s, retries
+        self.state = "idle"
+        self.error = ""
+        self.result: int | None = None
+        self.sent: set[int] = set()
+        self._deadline = math.inf
+        self._tries = 0
+
+    @property
+    def active(self) -> bool:
+        return self.state == "sending"
+
+    def _count(self):
+        from .mav import mavlink
+
+        return mavlink.MAVLink_mission_count_message(self.ts, self.tc,
+                                                     len(self.mission.items),
+                                                     MISSION_TYPE_MISSION)
+
+    def start(self, now: float) -> list:
+        self.state, self.error, self.result, self.sent = "sending", "", None, set()
+        self._deadline, self._tries = now + self.timeout_s, 0
+        return [self._count()]
+
+    def handle(self, msg, now: float) -> list:
+        typ = msg.get_type()
+        if not self.active or getattr(msg, "mission_type", 0) != MISSION_TYPE_MISSION:
+            return []
+        if typ in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            seq = int(msg.seq)
+            if not 0 <= seq < len(self.mission.items):
+                return []
+            self.sent.add(seq)
+            self._deadline = now + 8.0 * self.timeout_s  # the vehicle asks again itself
+            # ArduPilot asks with MISSION_REQUEST and wants MISSION_ITEM_INT answers
+            # ("got MISSION_ITEM; GCS should send MISSION_ITEM_INT", and it refuses them)
+            return [item_to_msg(self.mission.items[seq], self.ts, self.tc)]
+        if typ == "MISSION_ACK":
+            self.result = int(msg.type)
+            self._deadline = math.inf
+            if self.result == RESULT_ACCEPTED and len(self.sent) == len(self.mission.items):
+                self.state = "done"
+            else:
+                self.state = "failed"
+                self.error = f"the vehicle refused the mission (MISSION_ACK {msg.type})"
+        return []
+
+    def tick(self, now: float) -> list:
+        if not self.active or now < self._deadline:
+            return []
+        if self._tries >= self.retries:
+            self.state = "failed"
+            self.error = f"no answer to the upload after {self.retries + 1} tries"
+            self._deadline = math.inf
+            return []
+        self._tries += 1
+        self._deadline = now + self.timeout_s
+        return [self._count()] if not self.sent else []
+
+
+def waypoint_mission(points_ne: Sequence[tuple[float, float]], origin: tuple[float, float],
+                     *, speeds: Sequence[float | None] | None = None,
+                     home: tuple[float, float] | None = None) -> Mission:
+    """An ArduPilot mission (item 0 home) of NAV_WAYPOINTs at local NED points about
+    ``origin``, with a DO_CHANGE_SPEED before a waypoint wherever ``speeds`` gives one
+    (the speed from that waypoint on)."""
+    items = [MissionItem(0, CMD_NAV_WAYPOINT, 0, x=(home or origin)[0], y=(home or origin)[1])]
+    for k, (n, e) in enumerate(points_ne):
+        v = speeds[k] if speeds else None
+        if v is not None:
+            items.append(MissionItem(len(items), CMD_DO_CHANGE_SPEED, 2, (1.0, v, -1.0, 0.0)))
+        lat, lon = geodesy.geodetic_from_ned(n, e, *origin)
+        items.append(MissionItem(len(items), CMD_NAV_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT,
+                                 (0.0, 0.0, 0.0, 0.0), lat, lon, 0.0))
+    return Mission(items, home_item=True, source="waypoints")
+
+
+def loiter_mission(point_ne: tuple[float, float], origin: tuple[float, float]) -> Mission:
+    """Station keeping as a mission: home, then NAV_LOITER_UNLIM at ``point_ne``."""
+    lat, lon = geodesy.geodetic_from_ned(*point_ne, *origin)
+    return Mission([MissionItem(0, CMD_NAV_WAYPOINT, 0, x=origin[0], y=origin[1]),
+                    MissionItem(1, CMD_NAV_LOITER_UNLIM, FRAME_GLOBAL_RELATIVE_ALT,
+                                (0.0, 0.0, 0.0, 0.0), lat, lon, 0.0)],
+                   home_item=True, source="loiter")
