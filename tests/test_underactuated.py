@@ -206,7 +206,7 @@ def test_lockstep_sitl_flies_the_underactuated_law_as_the_in_process_loop(
     xy = np.array([[r["x"], r["y"]] for r in res.rows])
     np.testing.assert_array_equal(xy, [[r["x"], r["y"]] for r in wire])
     assert all(r["tau_v"] == 0.0 for r in res.rows)
-    r = main_in_process(["replay", tlog, "--config", UNDER, "--check", "--out",
+    r = main_in_process(["replay", tlog, UNDER, "--check", "--out",
                          tmp_path / "replay.csv"], capsys, monkeypatch, cwd=tmp_path)
     assert r.returncode == 0 and "reproduced exactly" in r.stdout + r.stderr, r.stderr
 
