@@ -278,6 +278,11 @@ WAYPOINT_KEYS = describe("path", {
     "close_tol_m": ("m", "waypoints: a mission ending this close to its start is a loop"),
     "blend_m": ("m", "waypoints: a speed change blends in over this much of gamma"),
     "resample_m": ("m", "waypoints: knots of the re-fitted spline at most this far apart"),
+    "shape": ("", "waypoints: legs (straight legs joined by C2 turns, controller/legs.py) or "
+                  "spline (an interpolating curve)"),
+    "turn_radius_m": ("m", "waypoints, legs: the turns' radius", "2 x min_turn_radius_m"),
+    "turn_transition_m": ("m", "waypoints, legs: length of each curvature transition",
+                          "turn_radius_m / 2"),
 })
 
 PATH_TYPES = ("lemniscate_bernoulli", "lemniscate_gerono", "circle", "line", "waypoints")
@@ -773,6 +778,8 @@ describe("controller.underactuated", {
     "lam": ("1/s", "heading-error gain λ of (U7)"),
     "k_r": ("1/s", "yaw-rate gain of (U7)"),
     "u_min_m_s": ("m/s", "the least surge speed asked for (U5)"),
+    "r_max_rad_s": ("rad/s", "the command filter's turn-rate limit (U6), below the hull's own",
+                    "none"),
     "Gamma": ("", "[controller.underactuated.Gamma]: damping-adaptation gain per term (U8)"),
 })
 describe("controller.underactuated.Gamma", {"*": ("", "damping-adaptation gain of this term")})

@@ -186,7 +186,9 @@ def test_the_cli_choices_are_the_registry_s_names():
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     for cmd in ("sim", "sitl", "bridge", "replay"):
         opt = next(a for a in sub.choices[cmd]._actions if "--controller" in a.option_strings)
-        assert tuple(opt.choices) == names(), cmd
+        # sitl alone offers the firmware's own navigation too (bridge/sitl/stock.py)
+        extra = ("autopilot",) if cmd == "sitl" else ()
+        assert tuple(opt.choices) == names() + extra, cmd
 
 
 @pytest.mark.parametrize("cmd", ["sim", "sitl", "replay"])
