@@ -140,4 +140,7 @@ def test_ardusub_accepts_an_upload_and_the_bridge_downloads_it(ardusub):
             assert (a.x, a.y) == pytest.approx((b.x, b.y), abs=2e-7)
     path, speed, notes = mission_path(dl.mission, ORIGIN)
     assert path.closed and len(path.waypoint_gamma) == 6
-    assert path.evaluate(0.0).x == pytest.approx(40.0, abs=0.05)
+    # the legs join the planned waypoints (first: 40 m north of the origin); the path itself
+    # cuts inside each corner, so the geodesy is checked on the waypoints it was built from
+    assert path.points[0] == pytest.approx((40.0, 0.0), abs=0.05)
+    assert len(path.points) == 6
