@@ -22,7 +22,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from sim.output import atomic_write
+from sim.output import replace_between
 
 from . import fair
 
@@ -113,15 +113,7 @@ def design_lines() -> str:
 
 def write_readme(text: str, page: Path = README) -> bool:
     """Replace the table between BEGIN and END; False (nothing written) without them."""
-    try:
-        page_text = page.read_text(encoding="utf-8")
-    except OSError:
-        return False
-    a, b = page_text.find(BEGIN), page_text.find(END)
-    if a < 0 or b < a:
-        return False
-    atomic_write(page, page_text[:a + len(BEGIN)] + "\n\n" + text + "\n\n" + page_text[b:])
-    return True
+    return replace_between(page, BEGIN, END, text)
 
 
 def main(argv=None) -> int:

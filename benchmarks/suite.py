@@ -22,7 +22,7 @@ from controller.baselines import TUNED
 from controller.los import TUNED as LOS_TUNED
 from controller.registry import build, names
 from sim.config import load
-from sim.output import atomic_write
+from sim.output import replace_between
 
 from . import inprocess, latency, mavlink_runs
 from .closedloop import quality, run_loop
@@ -354,16 +354,7 @@ def page_section(results: dict) -> str:
 def write_page(results: dict, page: Path = PAGE) -> bool:
     """Replace the generated section of ``page``; False (and nothing written) if the page or
     its markers are missing."""
-    try:
-        text = page.read_text(encoding="utf-8")
-    except OSError:
-        return False
-    a, b = text.find(PAGE_BEGIN), text.find(PAGE_END)
-    if a < 0 or b < a:
-        return False
-    atomic_write(page, text[:a + len(PAGE_BEGIN)] + "\n\n" + page_section(results) + "\n\n"
-                 + text[b:])
-    return True
+    return replace_between(page, PAGE_BEGIN, PAGE_END, page_section(results))
 
 
 def default_out(quick: bool) -> Path:

@@ -143,3 +143,21 @@ class Controller(Protocol):
 def named(ctrl: Controller, state) -> dict[str, float]:
     """The state as ``{field name: value}``."""
     return dict(zip((f.name for f in ctrl.state_fields), ctrl.flatten(state), strict=True))
+
+
+class OfALaw:
+    """What a controller adapter forwards to its ``law``: the model, path and speed
+    assignment (the adapters of :mod:`controller.registry` and
+    :class:`controller.underactuated.UnderactuatedController`)."""
+
+    @property
+    def model(self):
+        return self.law.model
+
+    @property
+    def path(self):
+        return self.law.path
+
+    @property
+    def speed(self):
+        return self.law.speed

@@ -42,7 +42,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .paths import PathPoint, _heading_point
+from .paths import PathPoint, _heading_point, sample_path
 
 
 class PathError(ValueError):
@@ -257,13 +257,7 @@ class LegPath:
 
     def sample(self, n: int = 4000) -> np.ndarray:
         """γ, |dp/dγ| and curvature at n + 1 points over [0, length]."""
-        g = np.linspace(0.0, self.length, n + 1)
-        out = np.empty((n + 1, 3))
-        for k, gk in enumerate(g):
-            p = self.evaluate(float(gk))
-            q = math.hypot(p.x_g, p.y_g)
-            out[k] = gk, q, abs(p.x_g * p.y_gg - p.y_g * p.x_gg) / q ** 3
-        return out
+        return sample_path(self, n)
 
     def speed_range(self, n: int = 4000) -> tuple[float, float]:
         """min and max of |dp/dγ| (1: γ is arc length)."""

@@ -19,6 +19,8 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
+import numpy as np
+
 
 class PathPoint(NamedTuple):
     """η_d(γ), η_dᵞ and η_dᵞᵞ, flattened: x, y [m], ψ [rad] and their γ-derivatives."""
@@ -250,3 +252,15 @@ def nearest_gamma(path: Path, north_m: float, east_m: float, gamma_min: float,
         else:
             lo = m1
     return 0.5 * (lo + hi)
+
+
+def sample_path(path, n: int = 4000) -> np.ndarray:
+    """γ, |dp/dγ| and curvature of ``path`` (anything with ``length`` and ``evaluate``) at
+    n + 1 points over [0, length] (the waypoint paths' ``sample``)."""
+    g = np.linspace(0.0, path.length, n + 1)
+    out = np.empty((n + 1, 3))
+    for k, gk in enumerate(g):
+        p = path.evaluate(float(gk))
+        q = math.hypot(p.x_g, p.y_g)
+        out[k] = gk, q, abs(p.x_g * p.y_gg - p.y_g * p.x_gg) / q ** 3
+    return out

@@ -47,7 +47,7 @@ from functools import cached_property
 from typing import Any, NamedTuple
 
 from .adaptive import AdaptivePathFollower, ControllerState, Measurement, dissipation
-from .interface import Box, Controller, Estimates, Evaluated, Needs, StateField, field_index
+from .interface import Box, Controller, Estimates, Evaluated, Needs, OfALaw, StateField, field_index
 from .model import AXES
 from .paths import nearest_gamma
 from .recovery import diverged as adaptive_diverged
@@ -73,24 +73,8 @@ def adaptive_fields(unknown_names: Sequence[str], observer: bool = False
             StateField("chi_r", "rad/s"), *obs)
 
 
-class _OfALaw:
-    """What an adapter forwards to its ``law``: the model, path and speed assignment."""
-
-    @property
-    def model(self):
-        return self.law.model
-
-    @property
-    def path(self):
-        return self.law.path
-
-    @property
-    def speed(self):
-        return self.law.speed
-
-
 @dataclass(frozen=True)
-class AdaptiveController(_OfALaw):
+class AdaptiveController(OfALaw):
     """:class:`AdaptivePathFollower` (``law``) as a :class:`Controller`."""
 
     law: AdaptivePathFollower
@@ -220,7 +204,7 @@ def _rebuild_like(template, x: Sequence[float]):
 
 
 @dataclass(frozen=True)
-class TrackerController(_OfALaw):
+class TrackerController(OfALaw):
     """A tracker with PIDPathTracker's duck-typed API as a :class:`Controller`.
 
     No estimates, no continuous derivative, no Lyapunov function; ``adapt`` is ignored

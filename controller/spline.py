@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .legs import LegPath, PathError
-from .paths import PathPoint, _heading_point
+from .paths import PathPoint, _heading_point, sample_path
 
 __all__ = ["LegPath", "MissionSpeed", "PathError", "PathLimits", "Waypoint", "WaypointPath",
            "waypoint_path"]
@@ -186,13 +186,7 @@ class WaypointPath:
 
     def sample(self, n: int = 4000) -> np.ndarray:
         """γ, |dp/dγ| and curvature at n + 1 points over [0, length]."""
-        g = np.linspace(0.0, self.length, n + 1)
-        out = np.empty((n + 1, 3))
-        for k, gk in enumerate(g):
-            p = self.evaluate(float(gk))
-            q = math.hypot(p.x_g, p.y_g)
-            out[k] = gk, q, abs(p.x_g * p.y_gg - p.y_g * p.x_gg) / q ** 3
-        return out
+        return sample_path(self, n)
 
     def speed_range(self, n: int = 4000) -> tuple[float, float]:
         """min and max of |dp/dγ| (1 would be exact arc length)."""

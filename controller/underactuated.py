@@ -64,7 +64,7 @@ from functools import cached_property
 from typing import Any, NamedTuple
 
 from .adaptive import Evaluation, Measurement
-from .interface import Box, Estimates, Evaluated, Needs, StateField, field_index
+from .interface import Box, Estimates, Evaluated, Needs, OfALaw, StateField, field_index
 from .model import AXES, VesselModel, regressor_table
 from .paths import Path, PathPoint, SpeedAssignment, nearest_gamma, period, wrap_angle
 
@@ -417,7 +417,7 @@ def under_fields(unknown_names: Sequence[str]) -> tuple[StateField, ...]:
 
 
 @dataclass(frozen=True)
-class UnderactuatedController:
+class UnderactuatedController(OfALaw):
     """:class:`UnderactuatedFollower` (``law``) as a :class:`controller.interface.Controller`.
 
     ``reference``: the configured adaptive law (only a ground station's VG_* gains read
@@ -429,18 +429,6 @@ class UnderactuatedController:
     reference: Any = None
     needs: Needs = Needs()
     has_derivative: bool = True
-
-    @property
-    def model(self):
-        return self.law.model
-
-    @property
-    def path(self):
-        return self.law.path
-
-    @property
-    def speed(self):
-        return self.law.speed
 
     @property
     def gains(self):

@@ -77,6 +77,20 @@ def atomic_write(path: str | os.PathLike, content: str | bytes | Callable[[IO], 
             fh.write(content)
 
 
+def replace_between(page: str | os.PathLike, begin: str, end: str, text: str) -> bool:
+    """Replace what stands between the markers ``begin`` and ``end`` of ``page`` with
+    ``text`` (atomically); False, and nothing written, if the page or a marker is missing."""
+    try:
+        old = Path(page).read_text(encoding="utf-8")
+    except OSError:
+        return False
+    a, b = old.find(begin), old.find(end)
+    if a < 0 or b < a:
+        return False
+    atomic_write(page, old[:a + len(begin)] + "\n\n" + text + "\n\n" + old[b:])
+    return True
+
+
 def _fmt(v) -> str:
     if v is None:
         return ""
