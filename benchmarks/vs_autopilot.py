@@ -21,7 +21,8 @@ path for each mission (the strongest current run of the grid).
 Boats (the pieces each side needs; a side that cannot be run says why in the table):
 
 - ``motorboat``: ArduRover's builtin motorboat (SIM_Sailboat.cpp, throttle and rudder, no
-  sway), WP_SPEED 2 m/s. Stock only: vesselguide has no model of it configured.
+  sway), WP_SPEED 2 m/s: stock on configs/loop6.toml, vesselguide's underactuated law on
+  configs/rover-motorboat-builtin.toml with its model at 2 m/s (:data:`MOTORBOAT_AT_2_M_S`).
 - ``skid``: Fossen's Otter as ArduRover's skid-steer boat (configs/rover-skid-bundled.toml,
   bundled JSON physics, surge and yaw only), 1 m/s: stock, and vesselguide's underactuated
   law of issue 21 (``--controller under``, when the registry has it).
@@ -65,6 +66,18 @@ class Boat:
     ours: tuple[str, ...] | None         # vesselguide's run, None: not possible
     why_not_stock: str = ""
     why_not_ours: str = ""
+    ours_config: str | None = None       # vesselguide's run on another config (same boat)
+
+
+#: configs/rover-motorboat-builtin.toml's model is drawn at 1 m/s; the hull's yaw damping is
+#: -1 / (0.947 u) (docs/ardurover.md), so at the stock side's WP_SPEED 2 its N_r is halved,
+#: its yaw inertia with it (the 0.2 s lag), its initial estimate 0.7 x
+MOTORBOAT_AT_2_M_S = (
+    "--set", 'vessel.damping=[{name="X_|u|u", coefficient=-0.5, known=false}, '
+             '{name="Y_v", coefficient=-20.0, known=true}, '
+             '{name="N_r", coefficient=-0.528, known=false}]',
+    "--set", "vessel.I_r_kg_m2=0.1056",
+    "--set", 'initial.estimates.phi_hat={"X_|u|u"=-0.35, "N_r"=-0.37}')
 
 
 def _has_controller(name: str) -> bool:
@@ -77,10 +90,11 @@ def boats() -> dict[str, Boat]:
     return {
         "motorboat": Boat(
             "motorboat", "configs/loop6.toml", 2.0,
-            stock=("--autopilot", "ardurover", "--controller", "autopilot"), ours=None,
-            why_not_ours="no vesselguide model of the builtin motorboat (2 kg, "
-                         "SIM_Sailboat.cpp) is configured: the skid boat is the underactuated "
-                         "comparison"),
+            stock=("--autopilot", "ardurover", "--controller", "autopilot"),
+            ours=("--autopilot", "ardurover", "--physics", "builtin", "--controller", "under",
+                  *MOTORBOAT_AT_2_M_S) if under else None,
+            why_not_ours="" if under else "no surge-and-yaw law here (issue 21)",
+            ours_config="configs/rover-motorboat-builtin.toml"),
         "omni": Boat(
             "omni", "configs/rover-omni-bundled.toml", 1.0,
             stock=("--autopilot", "ardurover", "--physics", "bundled", "--controller",
@@ -121,7 +135,8 @@ def run_command(boat: Boat, side: str, mission: str, speed: float, direction: st
     duration = 1.5 * path.length / boat.speed_m_s + (STATION_WINDOW_S + 60.0 if hold else 60.0)
     duration = duration if duration_s is None else duration_s
     extra = boat.stock if side == "stock" else boat.ours
-    return [sys.executable, "-m", "bridge.cli", "sitl", str(ROOT / boat.config), *extra,
+    config = boat.ours_config if side != "stock" and boat.ours_config else boat.config
+    return [sys.executable, "-m", "bridge.cli", "sitl", str(ROOT / config), *extra,
             "--path-from", str(MISSIONS / file),
             "--set", f'speed={{type="constant", v0_m_s={boat.speed_m_s}}}',
             "--set", f"current.north_m_s={round(n, 6):g}",

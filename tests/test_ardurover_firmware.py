@@ -3,7 +3,7 @@ firmware is absent): the omni boat identified, gated and driven on all three axe
 bridge; the skid-steer boat driven in surge and yaw, never in sway, by the calibration's
 excitation (docs/ardurover.md). Each run is 60 s of firmware time before the plant's
 release (the EKF's GPS fix) and a few seconds after, at a high speedup. And the firmware's
-own builtin motorboat (SIM_Sailboat.cpp) brought onto a straight path by the underactuated
+own builtin motorboat (SIM_Sailboat.cpp) brought back onto its path by the underactuated
 law through RC overrides in MANUAL, in a current set as SIM_TIDE_*."""
 
 import csv
@@ -106,19 +106,15 @@ def test_the_skid_steer_boat_is_driven_in_surge_and_yaw_and_never_in_sway(tmp_pa
         assert f.calibration.full_scale == pytest.approx(full, rel=0.15), f
 
 
-def test_the_underactuated_law_brings_the_builtin_motorboat_onto_a_line(tmp_path):
-    """configs/rover-motorboat-builtin.toml with its lemniscate replaced by a line 5 m east of
-    the boat's start, northwards, in the config's 0.42 m/s current: the law turns the boat
-    onto it, the cross-track error (the truth, from SIM_STATE) falls from the offset, and
-    no sway is ever commanded."""
+def test_the_underactuated_law_brings_the_builtin_motorboat_onto_its_path(tmp_path):
+    """configs/rover-motorboat-builtin.toml, 40 s, its boat started 3 m inside the lemniscate
+    (x = 37 m where the path runs east at x = 40 m), in the config's 0.42 m/s current
+    (SIM_TIDE_*): the cross-track error (the truth, from SIM_STATE) decreases from the
+    offset to a fraction of it. No sway is ever commanded."""
     d = _rover_dir()
-    text = MOTORBOAT.read_text()
-    start, end = text.index("[path]"), text.index("[speed]")
-    line = ('[path]\ntype = "line"\nstart_north_m = 0.0\nstart_east_m = 5.0\n'
-            'course_deg = 0.0\n\n')
-    cfg_path = tmp_path / "motorboat-line.toml"
-    cfg_path.write_text(text[:start] + line + text[end:])
-    res = run_firmware_sitl(config=load(cfg_path), config_path=str(cfg_path),
+    sets = ("initial.x_m=37.0",)
+    res = run_firmware_sitl(config=load(MOTORBOAT, overrides=list(sets)),
+                            config_path=str(MOTORBOAT), overrides=sets,
                             autopilot="ardurover", ardupilot_dir=d, physics="builtin",
                             duration_s=40.0, speedup=20.0, tlog_path=str(tmp_path / "m.tlog"),
                             work_dir=str(tmp_path / "work"), sample_period_s=1.0,
@@ -126,11 +122,9 @@ def test_the_underactuated_law_brings_the_builtin_motorboat_onto_a_line(tmp_path
     assert "vehicle armed in MANUAL: commanding" in res.bridge_stderr
     err = np.array([float(r["pos_err"]) for r in res.rows])
     assert len(err) >= 35
-    # it starts off the line by about the offset (the boat creeps a little before arming)
-    assert err[:3].mean() > 3.0, err[:5]
-    # and ends on it: everything in the last 10 s below a fifth of the start, and below
-    # everything of the first 5 s (the error decreased, not merely passed through zero)
-    assert err[-10:].max() < 0.2 * err[:3].mean(), err
+    assert err[:3].mean() > 2.0, err          # the offset (less the pre-arm creep)
+    # decreasing: the last 10 s all below a quarter of the start, and below its first 5 s
+    assert err[-10:].max() < 0.25 * err[:3].mean(), err
     assert err[-10:].max() < err[:5].min(), err
     with open(tmp_path / "work" / "states.csv") as fh:
         tau_v = [float(r["tau_v"]) for r in csv.DictReader(fh)]

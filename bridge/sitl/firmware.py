@@ -18,6 +18,8 @@ builds the children's command lines (``bridge.sitl.children`` starts and stops t
 ArduRover (``--autopilot ardurover``, docs/ardurover.md): the builtin ``motorboat`` (its
 current as SIM_TIDE_*, :func:`current_parameters`) or, with bundled physics, the boat frame
 of the config's ``[autopilot.parameters]`` (omni, skid-steer) over its ``[thrusters]``.
+The truth is about the EKF origin (LOCAL_POSITION_NED's frame), or about [origin] when the
+bridge takes GLOBAL_POSITION_INT (:meth:`FirmwareRun.bridge_positions_global`).
 Before anything starts, :func:`refuse_missing_axes` compares the axes the frame has
 (:func:`frame_axes`) with those the law commands (:func:`law_axes`): a law that needs an
 axis the frame lacks is a one-line FirmwareError.
@@ -51,7 +53,7 @@ from bridge.sitl.truth import TruthSample, merge, on_sample_clock
 from sim.config import Config, ConfigError, describe
 from sim.output import read_csv
 from sim.runner import columns
-from sim.wire.geodesy import ned_from_geodetic
+from sim.wire.geodesy import geodetic_from_ned, ned_from_geodetic
 
 ENV_VAR = "VESSELGUIDE_ARDUPILOT_DIR"
 AUTOPILOTS = ("ardusub", "ardurover")
@@ -456,6 +458,18 @@ class FirmwareRun:
     def _sets(self) -> list[str]:
         return [a for item in self.overrides for a in ("--set", item)]
 
+    def bridge_positions_global(self) -> bool:
+        """True when the bridge takes GLOBAL_POSITION_INT about [origin] (``--position-source
+        global`` or [bridge] position_source), not LOCAL_POSITION_NED about the EKF's."""
+        args = list(self.extra_bridge_args)
+        if "--position-source" in args[:-1]:
+            return args[args.index("--position-source") + 1] == "global"
+        from bridge.core.settings import bridge_settings
+        try:
+            return bridge_settings(self.config).position_source == "global"
+        except ConfigError:
+            return False
+
     def bridge_command(self, fw: Firmware, tlog: str, state_csv: Path) -> list[str]:
         """``vesselguide bridge`` on SERIAL0, in MANUAL (and armed with builtin physics:
         with bundled physics the run arms the vehicle itself, as the operator would, once
@@ -530,8 +544,16 @@ def _firmware_of(run: FirmwareRun, ardupilot_dir: str | Path, work: Path) -> Fir
     if run.autopilot in MODELS:  # the law against the frame first: a usage error anywhere
         refuse_missing_axes(run.config, run.autopilot, run.physics,
                             run.config.scenario.controller_type)
-    return firmware_for(run.config, autopilot=run.autopilot, ardupilot_dir=ardupilot_dir,
-                        work_dir=work / "firmware", speedup=run.speedup, physics=run.physics)
+    fw = firmware_for(run.config, autopilot=run.autopilot, ardupilot_dir=ardupilot_dir,
+                      work_dir=work / "firmware", speedup=run.speedup, physics=run.physics)
+    if run.physics == "builtin" and run.autopilot == "ardurover" and run.config.origin \
+            and run.bridge_positions_global():
+        # the builtin boat starts at [initial] (position and heading), as stock navigation's
+        # (bridge.sitl.stock): in the frame of [origin], which the bridge and the truth share
+        x0 = run.config.scenario.initial_plant_state
+        fw.home = geodetic_from_ned(x0[0], x0[1], *run.config.origin)
+        fw.heading_deg = math.degrees(x0[2]) % 360.0
+    return fw
 
 
 class _Flight(NamedTuple):
@@ -610,6 +632,10 @@ def _rows(run: FirmwareRun, fw: Firmware, recorder: TruthRecorder, states: list[
     the plant's frame, NED about --home = [origin]) merged with the bridge's states."""
     if run.physics == "bundled":
         recorder.origin = fw.home
+    elif run.config.origin and run.bridge_positions_global():
+        # the bridge's positions are about [origin] (= --home): the truth in the same frame
+        # (ArduRover's motorboat creeps before its EKF sets the origin: 4.7 m measured)
+        recorder.origin = run.config.origin
     elif recorder.origin is None:
         log("sitl: the firmware sent no GPS_GLOBAL_ORIGIN: truth about --home instead")
     t0 = recorder.armed_since_ms
