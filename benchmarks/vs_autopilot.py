@@ -71,13 +71,15 @@ class Boat:
 
 #: configs/rover-motorboat-builtin.toml's model is drawn at 1 m/s; the hull's yaw damping is
 #: -1 / (0.947 u) (docs/ardurover.md), so at the stock side's WP_SPEED 2 its N_r is halved,
-#: its yaw inertia with it (the 0.2 s lag), its initial estimate 0.7 x
+#: its yaw inertia with it (the 0.4 s lag), its initial estimate 0.7 x, its bounds
 MOTORBOAT_AT_2_M_S = (
     "--set", 'vessel.damping=[{name="X_|u|u", coefficient=-0.5, known=false}, '
              '{name="Y_v", coefficient=-20.0, known=true}, '
              '{name="N_r", coefficient=-0.528, known=false}]',
     "--set", "vessel.I_r_kg_m2=0.1056",
-    "--set", 'initial.estimates.phi_hat={"X_|u|u"=-0.35, "N_r"=-0.37}')
+    "--set", 'initial.estimates.phi_hat={"X_|u|u"=-0.35, "N_r"=-0.37}',
+    # the yaw loop's stable interval scales with N_r (docs/ardurover.md): the bounds halved
+    "--set", 'controller.phi_hat_bounds={"X_|u|u"=[-5.0, -0.05], "N_r"=[-0.75, -0.2]}')
 
 
 def _has_controller(name: str) -> bool:
