@@ -144,8 +144,12 @@ def test_receive_loop_survives_any_stream_and_recovers(paper, evs, encoder):
     rx = mavlink.MAVLink(None)
     rx.robust_parsing = True
     tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    # then a clean stream, after everything else on the vehicle clock
-    clean_times = [round((t + 1.0 + 0.05 * k) * 1000) for k in range(10)]
+    # then a clean stream, after everything else on the vehicle clock: 1 s of it, since a
+    # stray start byte with a large length field (garbage b"\xfd\xf5") makes the parser take
+    # the next ~260 bytes as one frame and re-scan them byte by byte after its CRC fails —
+    # six 50 ms steps of this stream, found by hypothesis — and the gate then drops the first
+    # sample after the gap; what follows must be controlled normally
+    clean_times = [round((t + 1.0 + 0.05 * k) * 1000) for k in range(20)]
     for t_ms in clean_times:
         for m in telemetry(paper.initial_plant_state, t_ms / 1000):
             data += bytes(m.pack(tx))
