@@ -65,7 +65,7 @@ class Param:
 #: What the tuner searches, per controller, and the shipped design it starts from.
 SPACES: dict[str, dict[str, Param]] = {
     "adaptive": {
-        "K1": Param(0.01, 1.0),           # 1/s, all three axes (24)
+        "K1": Param(0.01, 5.0),           # 1/s, all three axes (24); was ≤ 1, its winner's edge
         "K2": Param(20.0, 2000.0),        # all three axes
         "lambda": Param(0.005, 0.5),
         "Sigma1": Param(1e-4, 0.3),       # current adaptation (24a), both axes
@@ -82,7 +82,7 @@ SPACES: dict[str, dict[str, Param]] = {
     },
     "los": {
         "compensation": Param(choices=("adaptive", "integral")),
-        "lookahead_m": Param(0.25, 5.0),
+        "lookahead_m": Param(0.05, 5.0),  # was ≥ 0.25 m, its winner's edge
         "integral_gain": Param(0.3, 30.0),
         "omega_along_rad_s": Param(0.5, 4.0),
         "omega_v_rad_s": Param(1.0, 16.0),

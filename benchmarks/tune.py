@@ -46,7 +46,11 @@ CASES = (
     ("T2 circle, drift 0.02 m/s/min, RTK", "circle", "rtk", 102,
      ('current.type="drift"', "current.speed_rate_m_s_per_min=0.02",
       "current.rotation_rate_deg_per_min=0.0")),
+    ("T3 circle, constant current, no noise", "circle", "none", 103, ()),
+    ("T4 paper, 0.5 m/s step at 120 s, RTK", "step", "rtk", 104, ("current.step_time_s=120.0",)),
 )
+#: local designs are drawn in rounds of this many, each about the best so far
+LOCAL_ROUND = 5
 
 
 def case_score(fig: dict) -> float:
@@ -121,12 +125,16 @@ def tune(controller: str, pool, *, random_n: int, local_n: int, seed: int,
     for e in evals:
         log(_line(controller, e))
     best = min(evals, key=lambda e: e["objective"])
-    second = [_feasible_draw(controller, space, rng, best["design"]) for _ in range(local_n)]
-    more = evaluate_all(controller, second, pool, horizon)
-    for e in more:
-        log(_line(controller, e))
-    evals += more
-    best = min(evals, key=lambda e: e["objective"])
+    left = local_n
+    while left > 0:
+        k = min(LOCAL_ROUND, left)
+        left -= k
+        second = [_feasible_draw(controller, space, rng, best["design"]) for _ in range(k)]
+        more = evaluate_all(controller, second, pool, horizon)
+        for e in more:
+            log(_line(controller, e))
+        evals += more
+        best = min(evals, key=lambda e: e["objective"])
     return best, evals
 
 
@@ -165,8 +173,9 @@ def main(argv=None) -> int:
         "\n\n")[0])
     ap.add_argument("--controllers", nargs="+", default=["adaptive", "pid", "los"],
                     choices=sorted(fair.SPACES))
-    ap.add_argument("--random", type=int, default=5, help="random designs (default 5)")
-    ap.add_argument("--local", type=int, default=2, help="designs about the best (default 2)")
+    ap.add_argument("--random", type=int, default=6, help="random designs (default 6)")
+    ap.add_argument("--local", type=int, default=10,
+                    help="designs about the best, in rounds of 5 (default 10)")
     ap.add_argument("--seed", type=int, default=23)
     ap.add_argument("--horizon", type=float, default=HORIZON_S)
     ap.add_argument("--workers", type=int, default=2)

@@ -11,16 +11,20 @@ The controller's own state is explicit, :class:`ControllerState`
   the continuous-time right-hand side, for an ODE solver that integrates plant and
   controller together;
 * :meth:`AdaptivePathFollower.step`: a sampled step that returns τ for the current
-  sample and integrates the controller's states over ``dt`` with the measurement
-  held (zero-order hold), by Heun's method (explicit trapezoid, 2nd order).
+  sample and advances the controller's states over ``dt`` by the rectangle rule with
+  this sample's rates (forward Euler, the measurement held: zero-order hold).
 
-Why Heun: with the measurement held, the controller's states obey a slow, non-stiff
-ODE: φ̂ does not feed back into its own rate (π = Φ_uᵀ z2 does not depend on φ̂), v̂_c
-feeds back with gain ‖Σ J K1 M Jᵀ‖ ≈ 0.04 s⁻¹ and γ with λβ(‖η_dᵞ‖² + …) ≈ 1e−3 s⁻¹
-for the paper's numbers. A second-order scheme is then exact to ~1e−8 relative per
-step at 10–50 Hz (``tests/test_adaptive.py`` checks it against a 1000-substep RK4),
-far below the O(dt) effect of holding the measurement itself, and costs two
-evaluations instead of RK4's four.
+Why the rectangle rule and not a higher-order scheme: between samples the controller
+sees only the measurement of the sample, so every evaluation of the rates must pair the
+controller's state with that measurement's instant. A second stage (Heun's method, used
+here until issue 23's second round) evaluates z1 at γ(t + dt) against the position of t:
+the vessel looks dt·γ̇ behind its reference there, and the averaged γ law settles with
+the vessel ahead of p_d(γ) by about γ̇·dt/2 — 2.7 cm at 20 Hz and 1 m/s on the circle,
+for every gain, with exact current and damping (docs/tuning.md, "Why the oracle lost on
+the circle"). The rectangle rule has no such bias (0.3 mm there); its O(dt²) local error
+on the controller's slow states (φ̂ does not feed back into its own rate, v̂_c and γ do
+so at ≈ 0.04 s⁻¹ and 1e−3 s⁻¹ for the paper's numbers) is far below that of holding the
+measurement itself. The LOS baseline's step (controller.los) does the same for its γ.
 
 The current's estimate v̂_c is the paper's gradient law (24a) by default; with
 ``current_observer_rad_s`` > 0 it is a kinematic observer of v_c and its rate b = v̇_c
@@ -469,7 +473,7 @@ class AdaptivePathFollower:
              adapt: bool = True) -> tuple[Vec3, ControllerState, Diagnostics]:
         """τ for this sample, and the state ``dt`` seconds later with ``meas`` held.
 
-        Heun's method (see the module docstring for why it suffices). ``adapt=False``
+        The rectangle rule (see the module docstring for why). ``adapt=False``
         holds v̂_c and φ̂ while γ and the filter states evolve.
         """
         state = self.seat_observer(state, meas)
@@ -491,7 +495,7 @@ class AdaptivePathFollower:
     def advance(self, state: ControllerState, meas: Measurement, dt: float,
                 adapt: bool = True, state_dot: Sequence[float] | None = None
                 ) -> ControllerState:
-        """The controller state ``dt`` seconds later with ``meas`` held (Heun's method).
+        """The controller state ``dt`` seconds later with ``meas`` held (rectangle rule).
 
         ``state_dot`` may pass the derivative at (state, meas, adapt) already computed
         by :meth:`evaluate`, saving one evaluation (recomputed if the observer is
@@ -509,10 +513,9 @@ class AdaptivePathFollower:
             return state
         if state_dot is None:
             state_dot = self.evaluate(x0, meas, adapt, diagnostics=False).state_dot
-        x1 = [a + dt * b for a, b in zip(x0, state_dot, strict=True)]
-        f1 = self.evaluate(x1, meas, adapt, diagnostics=False).state_dot
-        h = 0.5 * dt
-        xn = self.clamp([a + h * (b + d) for a, b, d in zip(x0, state_dot, f1, strict=True)])
+        # the rectangle rule: the rates of this sample's (state, measurement) pair only
+        # (a second stage would pair γ(t + dt) with the position of t; module docstring)
+        xn = self.clamp([a + dt * b for a, b in zip(x0, state_dot, strict=True)])
         k = 4 + self._n_u  # the layout of ControllerState.as_tuple
         return ControllerState(xn[0], xn[1], (xn[2], xn[3]), tuple(xn[4:k]),
                                tuple(xn[k:k + 3]), tuple(xn[k + 3:k + 6]), tuple(xn[k + 6:]))

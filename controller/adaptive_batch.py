@@ -7,7 +7,8 @@ evaluates them at once: :meth:`~BatchAdaptiveLaw.evaluate` is
 :meth:`AdaptivePathFollower.evaluate <controller.adaptive.AdaptivePathFollower.evaluate>`
 — the control law (15) with σ (12) and αᵞ (13), the path-parameter law (21), the
 adaptation laws (24a) and (24b), the anti-windup filter and the projections — on (N,)
-arrays, and :meth:`~BatchAdaptiveLaw.step` is its sampled Heun step with the box clamps
+arrays, and :meth:`~BatchAdaptiveLaw.step` is its sampled step (rectangle rule)
+with the box clamps
 (:meth:`~controller.adaptive.AdaptivePathFollower.step`), the current observer of
 ``current_observer_rad_s`` > 0 (its states η̂, b̂ ending the flat state, re-seated as
 :meth:`~controller.adaptive.AdaptivePathFollower.seat_observer` does) included.
@@ -278,8 +279,8 @@ class BatchAdaptiveLaw:
 
     # ---- the sampled controller (AdaptivePathFollower.step) ----------------------------
     def step(self, x0, meas, dt: float):
-        """τ for this sample, the state ``dt`` seconds later with ``meas`` held (Heun's
-        method, then γ̇, v̂_c and φ̂ clamped into their boxes) and (path error, heading
+        """τ for this sample, the state ``dt`` seconds later with ``meas`` held (the
+        rectangle rule, then γ̇, v̂_c and φ̂ clamped into their boxes) and (path error, heading
         error) at this sample."""
         pre = self.prepare(meas)  # depends on the measurement only: shared by both
         if self.observer:  # AdaptivePathFollower.seat_observer
@@ -290,10 +291,7 @@ class BatchAdaptiveLaw:
                 x0[k_o] = np.where(far, meas[0], x0[k_o])
                 x0[k_o + 1] = np.where(far, meas[1], x0[k_o + 1])
         tau, f0, diag = self.evaluate(x0, meas, True, pre)
-        x1 = [a + dt * b for a, b in zip(x0, f0, strict=True)]
-        _, f1, _ = self.evaluate(x1, meas, False, pre)
-        h = 0.5 * dt
-        xn = [a + h * (b + d) for a, b, d in zip(x0, f0, f1, strict=True)]
+        xn = [a + dt * b for a, b in zip(x0, f0, strict=True)]  # the rectangle rule
         if self.gd_bounded:
             xn[1] = np.minimum(self.gd_max, np.maximum(-self.gd_max, xn[1]))
         b = self.vc_max

@@ -6,7 +6,8 @@ controller's sampled step at the control rate with zero-order hold on τ, satura
 scenario. This module holds the vectorised plant (:mod:`sim.plant`'s model, operation for
 operation), the loop and the summary's figures; the controller is
 :class:`controller.adaptive_batch.BatchAdaptiveLaw` (the adaptive law of
-:mod:`controller.adaptive` on arrays: its Heun step, anti-windup filter and projections),
+:mod:`controller.adaptive` on arrays: its sampled step (rectangle rule), anti-windup filter and
+projections),
 each scenario's law and initial state given by its controller's registry entry
 (:meth:`controller.registry.Entry.batch_member`: ``adaptive``, ``oracle``, ``fixed``).
 Each operation is the scalar code's operation, in the same order, on float64, so each

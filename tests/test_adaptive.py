@@ -140,37 +140,43 @@ def test_without_adaptation_and_exact_estimates_it_is_plain_backstepping(paper):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("rate_hz", [10.0, 20.0, 50.0])
-def test_heun_step_matches_a_fine_integration_with_the_measurement_held(paper, rate_hz):
+def test_step_is_the_rectangle_rule_of_the_held_measurement_ode(paper, rate_hz):
+    """The sampled step pairs the controller's state with this sample's measurement only
+    (issue 23: a second Heun stage paired γ(t + dt) with the position of t, a bias of
+    γ̇ dt/2 along the path): the state after dt is x0 + dt·f(x0, meas), and its local
+    error against a fine integration of the held-measurement ODE is O(dt²)."""
     unlimited = replace(paper.model, tau_max=(math.inf,) * 3)  # the smooth laws (24), (21)
     free = ((-math.inf, math.inf),) * 4  # random states: a box would act (projection, not ODE)
     ctrl = replace(paper.controller, model=unlimited, phi_hat_bounds=free)
     dt = 1.0 / rate_hz
     rng = np.random.default_rng(7)
-    worst = 0.0
-    for _ in range(20):
-        state = ControllerState(rng.uniform(0, 250), rng.uniform(0.2, 0.8),
-                                (rng.uniform(0.5, 1.2), rng.uniform(-1.2, -0.5)),
-                                tuple(np.array(paper.phi_u_true) * rng.uniform(0.5, 1.5, 4)))
-        meas = Measurement(tuple(rng.uniform(-40, 40, 2)) + (rng.uniform(-3, 3),),
-                           tuple(rng.uniform(-1, 1, 2)) + (rng.uniform(-0.2, 0.2),))
-        _, nxt, _ = ctrl.step(state, meas, dt)
-        # 1000-substep RK4 of the same held-measurement ODE
-        x = np.array(state.as_tuple())
-        n = 1000
-        h = dt / n
+
+    def fine(x, meas, T, n=400):
+        h = T / n
         def fx(x, meas=meas):
             return np.array(ctrl.derivative(x, meas))
 
         for _ in range(n):
             k1 = fx(x); k2 = fx(x + h / 2 * k1); k3 = fx(x + h / 2 * k2); k4 = fx(x + h * k3)  # noqa: E702
             x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x
+
+    ratios = []
+    for _ in range(10):
+        state = ControllerState(rng.uniform(0, 250), rng.uniform(0.2, 0.8),
+                                (rng.uniform(0.5, 1.2), rng.uniform(-1.2, -0.5)),
+                                tuple(np.array(paper.phi_u_true) * rng.uniform(0.5, 1.5, 4)))
+        meas = Measurement(tuple(rng.uniform(-40, 40, 2)) + (rng.uniform(-3, 3),),
+                           tuple(rng.uniform(-1, 1, 2)) + (rng.uniform(-0.2, 0.2),))
         x0 = np.array(state.as_tuple())
-        moved = np.abs(x - x0)
-        err = np.abs(np.array(nxt.as_tuple()) - x)
-        rel = err / np.maximum(moved, 1e-12)
-        worst = max(worst, float(np.max(np.where(moved > 1e-12, rel, 0.0))))
-    # Heun's local error relative to the change over one step: O(dt²) and tiny here.
-    assert worst < 1e-3
+        _, nxt, _ = ctrl.step(state, meas, dt)
+        assert np.array(nxt.as_tuple()) == pytest.approx(
+            x0 + dt * np.array(ctrl.derivative(x0, meas)), rel=1e-12, abs=1e-12)
+        errs = [float(np.linalg.norm(np.array(ctrl.step(state, meas, h)[1].as_tuple())
+                                     - fine(x0, meas, h))) for h in (dt, dt / 2)]
+        ratios.append(errs[0] / errs[1])
+    # local error O(dt²): halving the step quarters it (3–5 allows the O(dt³) term)
+    assert 3.0 < float(np.median(ratios)) < 5.0
 
 
 def test_step_returns_tau_of_the_sample_and_freezes_estimates_on_request(paper):

@@ -104,3 +104,16 @@ def test_readme_table_is_replaced_between_its_markers(tmp_path):
     assert "old" not in text and "new table" in text and text.endswith(f"{quality.END}\nrest\n")
     page.write_text("no markers\n")
     assert not quality.write_readme("x", page) and page.read_text() == "no markers\n"
+
+
+def test_noise_free_oracle_on_the_circle_improves_with_gain_and_has_no_sampling_lead():
+    """Issue 23: the oracle (exact current, damping and state) sat 2.7 cm ahead of its
+    reference on the circle at 20 Hz whatever its gains — the controller's Heun step
+    paired γ(t + dt) with the position of t. With the sampled step pairing each state
+    with its own measurement, the error is the backstepping's own: it shrinks as K2
+    grows and ends far below the old γ̇·dt/2 = 2.5 cm lead."""
+    d = dict(fair.SHIPPED["adaptive"], K1=1.0)
+    rms = [fair.run("oracle", dict(d, K2=k2), "circle", "none", duration_s=200.0)["rms_m"]
+           for k2 in (50.0, 200.0)]
+    assert rms[1] < 0.5 * rms[0]
+    assert rms[1] < 0.1 * 1.0 * 0.05 / 2  # a tenth of the old half-sample lead at 1 m/s
