@@ -10,7 +10,8 @@ at the edge of its grid). The rule (docs/tuning.md):
 * **Tuning cases** (:data:`CASES`, seeds not used by the evaluation table): T1 the
   paper's lemniscate with standard GNSS (0.5 m, 0.5°, 5 Hz, 0.2 s late); T2 the circle in
   a drifting current (+0.02 m/s per minute) with RTK GNSS (2 cm, 0.2°, 10 Hz, 0.1 s late);
-  each :data:`HORIZON_S` long.
+  T3 the circle in its constant current, no noise; T4 the lemniscate with a 0.5 m/s step
+  of the current at 120 s, RTK GNSS; each :data:`HORIZON_S` long.
 * **Objective** (lower is better), the mean over the cases of
   ``ln(RMS_last100 / 1 cm) + t_settle / T + 2 × saturated share``: the RMS path error over
   the last 100 s on a log scale, the time to settle into max(0.1 m, 2 × that RMS) as a
@@ -19,7 +20,8 @@ at the edge of its grid). The rule (docs/tuning.md):
 * **Search**, the same method and budget for every controller: the shipped design, then
   ``random`` designs drawn log-uniformly (uniformly for choices) from the controller's box
   (:data:`benchmarks.fair.SPACES`) with one seed, then ``local`` designs around the best so
-  far (each log-parameter × exp(N(0, 0.3²)), kept in the box). Infeasible designs (the PID
+  far in rounds of :data:`LOCAL_ROUND` (each log-parameter × exp(N(0, 0.3²)), kept in
+  the box). Infeasible designs (the PID
   beyond half its Routh bound) are redrawn, not counted.
 
 Writes ``configs/tuned/<controller>.toml`` (the design, its objective, the rule's
