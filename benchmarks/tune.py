@@ -10,7 +10,8 @@ at the edge of its grid). The rule (docs/tuning.md):
 * **Tuning cases** (:data:`CASES`, seeds not used by the evaluation table): T1 the
   paper's lemniscate with standard GNSS (0.5 m, 0.5°, 5 Hz, 0.2 s late); T2 the circle in
   a drifting current (+0.02 m/s per minute) with RTK GNSS (2 cm, 0.2°, 10 Hz, 0.1 s late);
-  each :data:`HORIZON_S` long.
+  T3 the circle in its constant current, no noise; T4 the lemniscate with a 0.5 m/s step
+  of the current at 120 s, RTK GNSS; each :data:`HORIZON_S` long.
 * **Objective** (lower is better), the mean over the cases of
   ``ln(RMS_last100 / 1 cm) + t_settle / T + 2 × saturated share``: the RMS path error over
   the last 100 s on a log scale, the time to settle into max(0.1 m, 2 × that RMS) as a
@@ -19,7 +20,8 @@ at the edge of its grid). The rule (docs/tuning.md):
 * **Search**, the same method and budget for every controller: the shipped design, then
   ``random`` designs drawn log-uniformly (uniformly for choices) from the controller's box
   (:data:`benchmarks.fair.SPACES`) with one seed, then ``local`` designs around the best so
-  far (each log-parameter × exp(N(0, 0.3²)), kept in the box). Infeasible designs (the PID
+  far in rounds of :data:`LOCAL_ROUND` (each log-parameter × exp(N(0, 0.3²)), kept in
+  the box). Infeasible designs (the PID
   beyond half its Routh bound) are redrawn, not counted.
 
 Writes ``configs/tuned/<controller>.toml`` (the design, its objective, the rule's
@@ -46,7 +48,11 @@ CASES = (
     ("T2 circle, drift 0.02 m/s/min, RTK", "circle", "rtk", 102,
      ('current.type="drift"', "current.speed_rate_m_s_per_min=0.02",
       "current.rotation_rate_deg_per_min=0.0")),
+    ("T3 circle, constant current, no noise", "circle", "none", 103, ()),
+    ("T4 paper, 0.5 m/s step at 120 s, RTK", "step", "rtk", 104, ("current.step_time_s=120.0",)),
 )
+#: local designs are drawn in rounds of this many, each about the best so far
+LOCAL_ROUND = 5
 
 
 def case_score(fig: dict) -> float:
@@ -121,12 +127,16 @@ def tune(controller: str, pool, *, random_n: int, local_n: int, seed: int,
     for e in evals:
         log(_line(controller, e))
     best = min(evals, key=lambda e: e["objective"])
-    second = [_feasible_draw(controller, space, rng, best["design"]) for _ in range(local_n)]
-    more = evaluate_all(controller, second, pool, horizon)
-    for e in more:
-        log(_line(controller, e))
-    evals += more
-    best = min(evals, key=lambda e: e["objective"])
+    left = local_n
+    while left > 0:
+        k = min(LOCAL_ROUND, left)
+        left -= k
+        second = [_feasible_draw(controller, space, rng, best["design"]) for _ in range(k)]
+        more = evaluate_all(controller, second, pool, horizon)
+        for e in more:
+            log(_line(controller, e))
+        evals += more
+        best = min(evals, key=lambda e: e["objective"])
     return best, evals
 
 
@@ -165,8 +175,9 @@ def main(argv=None) -> int:
         "\n\n")[0])
     ap.add_argument("--controllers", nargs="+", default=["adaptive", "pid", "los"],
                     choices=sorted(fair.SPACES))
-    ap.add_argument("--random", type=int, default=5, help="random designs (default 5)")
-    ap.add_argument("--local", type=int, default=2, help="designs about the best (default 2)")
+    ap.add_argument("--random", type=int, default=6, help="random designs (default 6)")
+    ap.add_argument("--local", type=int, default=10,
+                    help="designs about the best, in rounds of 5 (default 10)")
     ap.add_argument("--seed", type=int, default=23)
     ap.add_argument("--horizon", type=float, default=HORIZON_S)
     ap.add_argument("--workers", type=int, default=2)
