@@ -116,7 +116,7 @@ def test_the_underactuated_law_brings_the_builtin_motorboat_onto_its_path(tmp_pa
     res = run_firmware_sitl(config=load(MOTORBOAT, overrides=list(sets)),
                             config_path=str(MOTORBOAT), overrides=sets,
                             autopilot="ardurover", ardupilot_dir=d, physics="builtin",
-                            duration_s=40.0, speedup=20.0, tlog_path=str(tmp_path / "m.tlog"),
+                            duration_s=40.0, speedup=5.0, tlog_path=str(tmp_path / "m.tlog"),
                             work_dir=str(tmp_path / "work"), sample_period_s=1.0,
                             log=lambda line: None)
     assert "vehicle armed in MANUAL: commanding" in res.bridge_stderr
