@@ -430,3 +430,40 @@ def test_a_bad_mission_is_refused_and_nothing_moves(paper):
 
 def test_measurement_type_is_what_the_core_uses(paper):
     assert Measurement is not None
+
+
+@pytest.mark.parametrize("shape", ["legs", "spline"])
+def test_a_downloaded_mission_is_built_as_the_configs_own_mission_file(shape):
+    """configs/loop6.toml's [path] (a mission file) with --path-from mission and the
+    corners' turn radius set to 15 m: the mission the bridge downloads from the vehicle is
+    built with the same [path] settings (shape, turn radius) as the file was, not with the
+    defaults (legs with 10 m turns)."""
+    from pathlib import Path
+
+    from bridge.daemon.loop import bridge_settings
+    from bridge.gcs import frontend as gcs
+    from controller.legs import LegPath
+    from controller.spline import WaypointPath
+    from sim.config import load
+    from sim.wire.mission import MissionPathOptions, mission_path
+
+    cfg = load(Path(__file__).parent.parent / "configs" / "loop6.toml",
+               overrides=[f'path.shape="{shape}"', "path.turn_radius_m=15.0",
+                          'gcs.path_from="mission"'])
+    sc = cfg.scenario
+    core = BridgeCore(sc.controller, sc.initial_controller_state, bridge_settings(cfg),
+                      sc.model.tau_max, sc.control_rate_hz)
+    front = gcs.wrap(core, cfg)
+    mission = read_mission_file(sc.controller.path.mission_file)
+    server = MissionServer(1, 1)
+    server.preload(mission, cfg.origin)
+    Loop(sc, front, server).run(20.0)
+    assert front.mode == RUNNING
+    kind = WaypointPath if shape == "spline" else LegPath
+    assert isinstance(front.path, kind) and isinstance(sc.controller.path, kind)
+    # the file's path and the downloaded one: the same curve (length to a few cm; the
+    # defaults' 10 m turns would make the legs' loop longer by metres)
+    assert front.path.length == pytest.approx(sc.controller.path.length, abs=0.05)
+    default, _, _ = mission_path(mission, cfg.origin, MissionPathOptions(shape=shape))
+    if shape == "legs":
+        assert abs(default.length - front.path.length) > 1.0

@@ -488,7 +488,11 @@ def wrap(core, config, log=lambda line: None, passive: bool = False) -> GcsFront
     if passive:
         settings = replace(settings, params_file=None)
     v0 = getattr(config.scenario.controller.speed, "v0_m_s", 0.5)
-    opts = MissionPathOptions(default_speed_m_s=v0 if v0 > 0 else 0.5)
+    # a mission downloaded from the vehicle is built as the config's own mission file is
+    # ([path] type = "waypoints": shape, turn radius and transitions, limits), else defaults
+    opts = getattr(config.scenario.controller.path, "mission_opts", None)
+    opts = (MissionPathOptions(default_speed_m_s=v0 if v0 > 0 else 0.5) if opts is None
+            else opts)
     try:
         return GcsFrontEnd(core, settings, log=log, mission_opts=opts, passive=passive)
     except ParamError as exc:

@@ -323,6 +323,7 @@ def config_path(sec, origin_data, source: str, speed_default_m_s: float):
     except MissionError as exc:
         raise sec.fail("file", str(exc)) from None
     path.mission_file = str(file)  # the plant holds it as its mission (sim/mission_server.py)
+    path.mission_opts = opts       # a mission downloaded later is built the same way
     return path, speed, notes
 
 
