@@ -150,3 +150,76 @@ def test_autopilot_needs_the_firmware_and_is_only_for_sitl(tmp_path, capsys, mon
     r = main_in_process(["sim", str(LOOP6), "--controller", "autopilot"], capsys, monkeypatch)
     assert r.returncode == 2 and "invalid choice" in r.stderr  # not one of sim's controllers
     assert not (tmp_path / "r.csv").exists()
+
+
+def _armed_for(tlog, seconds: float, deadline_s: float) -> bool:
+    """True once the tlog holds the vehicle (system 1) armed for ``seconds`` of its own
+    time (time_boot_ms or time_usec of its messages after its first armed HEARTBEAT); False
+    at the deadline. Re-reads the growing file every half second."""
+    import time
+
+    from pymavlink import mavutil
+
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end:
+        if tlog.exists():
+            m = mavutil.mavlink_connection(str(tlog), robust_parsing=True)
+            t_ms = armed_ms = None
+            try:
+                while (msg := m.recv_match()) is not None:
+                    if msg.get_srcSystem() != 1:
+                        continue
+                    tb = getattr(msg, "time_boot_ms", None)
+                    tu = getattr(msg, "time_usec", None)
+                    t_ms = tb if tb else (tu // 1000 if tu else t_ms)
+                    if msg.get_type() == "HEARTBEAT" and msg.base_mode & 128 and armed_ms is None:
+                        armed_ms = t_ms
+                    if armed_ms is not None and t_ms is not None \
+                            and t_ms - armed_ms >= seconds * 1000:
+                        return True
+            finally:
+                m.close()
+        time.sleep(0.5)
+    return False
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["autopilot", "under"])
+def test_a_firmware_run_interrupted_by_sigint_writes_the_partial_run(tmp_path, controller):
+    """SIGINT to `vesselguide sitl --autopilot ardurover` (builtin motorboat) once the vehicle
+    has been armed for 8 s of its time: the run stops, writes the rows flown (CSV and
+    summary, "interrupted": true), says so in one line and exits 130 — for the stock
+    navigation and for the bridge's own law."""
+    import signal
+    import subprocess
+
+    from cli_helpers import vesselguide_cmd
+
+    d = _rover()
+    out, summ, tlog = tmp_path / "run.csv", tmp_path / "summary.json", tmp_path / "run.tlog"
+    p = subprocess.Popen([*vesselguide_cmd(), "sitl", str(ROOT / "configs" /
+                                                         "rover-motorboat-builtin.toml"),
+                          "--autopilot", "ardurover", "--controller", controller,
+                          "--ardupilot-dir", str(d), "--speedup", "5", "--out", str(out),
+                          "--summary", str(summ), "--log", str(tlog)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         stdin=subprocess.DEVNULL)
+    try:
+        assert _armed_for(tlog, 8.0, 120.0), "the vehicle was not armed for 8 s within 120 s"
+        p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 130, stderr[-3000:]
+    assert "Traceback" not in stderr
+    assert "interrupted by SIGINT" in stderr and "partial run" in stderr
+    s = json.loads(summ.read_text())
+    assert s["interrupted"] is True and s["controller"] == controller
+    with open(out) as fh:
+        t = [float(r["t"]) for r in csv.DictReader(fh)]
+    # the rows flown, from arming on the sample clock (the bridge's first state may come a
+    # sample after arming): at least the 8 s seen, well short of the config's 600 s
+    assert t[0] <= 1.0 and 8.0 <= t[-1] < 120.0, t[-3:]
+    assert t == [t[0] + k for k in range(len(t))]

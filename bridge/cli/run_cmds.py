@@ -323,7 +323,7 @@ def _cmd_sitl(args) -> int:
     _signing_key(args)  # fail early, with exit status 2, on a bad key file
     stop = _stop_on_signals()
     try:
-        res = _firmware_sitl(cfg, args) if args.autopilot else run_sitl(
+        res = _firmware_sitl(cfg, args, stop) if args.autopilot else run_sitl(
                        config=cfg, config_path=args.config, duration_s=args.duration,
                        encoder=args.encoder, velocity_source=args.velocity_source,
                        position_source=args.position_source,
@@ -339,8 +339,7 @@ def _cmd_sitl(args) -> int:
         extra = {"vehicle_t0_ms": res.t0_ms, "speedup": args.speedup}
     else:
         extra = {}
-    # a firmware run (bridge/sitl/firmware.py) is not interruptible this way yet
-    interrupted = getattr(res, "interrupted", False)
+    interrupted = res.interrupted
     if not res.rows:
         print("vesselguide sitl: " + ("interrupted before the first sample: nothing written"
                                       if interrupted else "the run produced no rows"),
@@ -359,16 +358,19 @@ def _cmd_sitl(args) -> int:
     print(human_summary(summary))
     print(f"wrote {args.out} ({len(res.rows)} rows), {args.summary} and {args.log}")
     maybe_report(args.report, res.rows, res.columns, summary, cfg, "vesselguide sitl")
-    if interrupted:
-        import signal
+    return _said_interrupted(stop, summary, sc.duration_s if args.duration is None
+                             else args.duration) if interrupted else 0
 
-        name = signal.Signals(getattr(stop, "signum", signal.SIGINT)).name
-        T = sc.duration_s if args.duration is None else args.duration
-        print(f"vesselguide sitl: interrupted by {name} at t = {summary['duration_s']:.0f} of "
-              f"{T:g} s: the outputs hold the partial run (\"interrupted\": true)",
-              file=sys.stderr)
-        return _interrupt_status(stop)
-    return 0
+
+def _said_interrupted(stop, summary: dict, duration_s: float) -> int:
+    """Say that the outputs hold a partial run; the exit status of the signal."""
+    import signal
+
+    name = signal.Signals(getattr(stop, "signum", signal.SIGINT)).name
+    print(f"vesselguide sitl: interrupted by {name} at t = {summary['duration_s']:.0f} of "
+          f"{duration_s:g} s: the outputs hold the partial run (\"interrupted\": true)",
+          file=sys.stderr)
+    return _interrupt_status(stop)
 
 
 def _stock_sitl(args) -> int:
@@ -384,6 +386,7 @@ def _stock_sitl(args) -> int:
     if getattr(args, "path_from", None) == "mission":
         raise UsageError("--controller autopilot uploads the path as the vehicle's mission: "
                          "give --path-from FILE, not mission")
+    stop = _stop_on_signals()
     try:
         res = run_stock_sitl(config=cfg, autopilot=args.autopilot,
                              ardupilot_dir=args.ardupilot_dir or default_dir(),
@@ -391,22 +394,24 @@ def _stock_sitl(args) -> int:
                              overrides=tuple(args.set),
                              duration_s=args.duration, speedup=args.speedup,
                              tlog_path=args.log, work_dir=args.work_dir,
-                             sample_period_s=args.sample_period)
+                             sample_period_s=args.sample_period, stop=stop)
     except (FirmwareError, config_mod.ConfigError) as exc:
         raise UsageError(str(exc)) from None
     except RuntimeError as exc:
         print(f"vesselguide sitl: {exc}", file=sys.stderr)
-        return 1
+        return _interrupt_status(stop) if stop.is_set() else 1
     if not res.rows:
-        print("vesselguide sitl: the run produced no rows", file=sys.stderr)
-        return 1
+        print("vesselguide sitl: " + ("interrupted before the first sample: nothing written"
+                                      if res.interrupted else "the run produced no rows"),
+              file=sys.stderr)
+        return _interrupt_status(stop) if res.interrupted else 1
     sc = cfg.scenario
     summary = summarize(res.rows, sc.model.unknown_names, current_ned=sc.current_ned,
                         phi_u_true=sc.phi_u_true)
     summary.update(mode=f"sitl-{args.autopilot}-{args.physics}", wall_s=res.wall_s,
                    steps=res.steps,
                    control_rate_hz=sc.control_rate_hz, config=args.config,
-                   overrides=list(args.set), tlog=args.log, interrupted=False,
+                   overrides=list(args.set), tlog=args.log, interrupted=res.interrupted,
                    controller="autopilot", vehicle_t0_ms=res.t0_ms, speedup=args.speedup,
                    completed=res.completed, t_complete_s=res.t_complete_s,
                    mission_items_reached=res.reached, autopilot_parameters=res.parameters)
@@ -414,14 +419,16 @@ def _stock_sitl(args) -> int:
     write_json(args.summary, summary)
     print(human_summary(summary))
     done = (f"completed at t = {res.t_complete_s:.0f} s" if res.completed
+            else "interrupted before completing the mission" if res.interrupted
             else "did NOT complete the mission")
     print(f"autopilot: {done} (within WP_RADIUS of the path's end)")
     print(f"wrote {args.out} ({len(res.rows)} rows), {args.summary} and {args.log}")
     maybe_report(args.report, res.rows, res.columns, summary, cfg, "vesselguide sitl")
-    return 0
+    return _said_interrupted(stop, summary, sc.duration_s if args.duration is None
+                             else args.duration) if res.interrupted else 0
 
 
-def _firmware_sitl(cfg, args):
+def _firmware_sitl(cfg, args, stop=None):
     """`sitl --autopilot`: the run of bridge/sitl/firmware.py, or a UsageError."""
     from bridge.sitl.bundled import SitlError
     from bridge.sitl.firmware import FirmwareError, default_dir, run_firmware_sitl
@@ -433,7 +440,7 @@ def _firmware_sitl(cfg, args):
             duration_s=args.duration,
             speedup=args.speedup, tlog_path=args.log,
             overrides=tuple(args.set), work_dir=args.work_dir,
-            sample_period_s=args.sample_period,
+            sample_period_s=args.sample_period, stop=stop,
             extra_bridge_args=(*(["--encoder", args.encoder] if args.encoder else []),
                                *(["--velocity-source", args.velocity_source]
                                  if args.velocity_source else []),

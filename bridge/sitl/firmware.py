@@ -36,7 +36,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import NamedTuple
 
@@ -433,6 +433,7 @@ class FirmwareSitlResult:
     bridge_stderr: str
     instance: int
     t0_ms: int          # vehicle time (time_boot_ms) of the rows' t = 0
+    interrupted: bool = False  # stopped by ``stop`` before the duration was flown
 
 
 @dataclass(frozen=True)
@@ -493,6 +494,7 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
                       tlog_path: str | None = None, overrides: tuple[str, ...] = (),
                       extra_bridge_args: tuple[str, ...] = (), work_dir: str | None = None,
                       sample_period_s: float | None = None, timeout_s: float | None = None,
+                      stop=None,
                       log=lambda line: print(line, file=sys.stderr, flush=True)
                       ) -> FirmwareSitlResult:
     """Firmware + bridge (--arm --mode MANUAL) + truth recorder; duration counted from the
@@ -500,7 +502,10 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
 
     Parameters: as ``vesselguide sitl --autopilot``'s options (``duration_s`` None: the
     scenario's); ``work_dir`` keep the run's files there (None: a temporary folder, removed
-    after a run that succeeded); ``timeout_s`` for the whole run (None: from the speedup).
+    after a run that succeeded); ``timeout_s`` for the whole run (None: from the speedup);
+    ``stop`` (a threading.Event, the command line's SIGINT/SIGTERM) ends the flight early:
+    the bridge is stopped as at the end (its state log closed), the rows are those flown and
+    ``interrupted`` is set.
 
     Returns: :class:`FirmwareSitlResult`. Raises FirmwareError, ConfigError (bad setup) or
     RuntimeError (a run that failed; its files are kept).
@@ -523,19 +528,23 @@ def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
     tlog = tlog_path or str(work / "run.tlog")
     Path(tlog).unlink(missing_ok=True)
     t_start = time.perf_counter()
-    recorder, b_err = _fly(run, fw, work=work, tlog=tlog, state_csv=state_csv, log=log,
-                           timeout_s=run.default_timeout_s() if timeout_s is None else timeout_s)
+    recorder, b_err, flown = _fly(
+        run, fw, work=work, tlog=tlog, state_csv=state_csv, log=log, stop=stop,
+        timeout_s=run.default_timeout_s() if timeout_s is None else timeout_s)
+    if flown is not None:  # interrupted: the rows of the time flown
+        run = replace(run, duration_s=flown)
     wall = time.perf_counter() - t_start
     if not state_csv.exists():
         raise RuntimeError("the bridge left no state log")
     states = read_csv(state_csv, omit_empty=True, skip_partial=True).rows
-    rows = _rows(run, fw, recorder, states, sample_period_s or config.scenario.sample_period_s,
-                 log)
+    rows = [] if recorder.armed_since_ms is None else _rows(
+        run, fw, recorder, states, sample_period_s or config.scenario.sample_period_s, log)
     if not work_dir:
         shutil.rmtree(work, ignore_errors=True)
     return FirmwareSitlResult(rows=rows, columns=columns(config.scenario.model.unknown_names),
                               wall_s=wall, steps=len(states), bridge_stderr=b_err,
-                              instance=fw.instance, t0_ms=recorder.armed_since_ms)
+                              instance=fw.instance, t0_ms=recorder.armed_since_ms,
+                              interrupted=flown is not None)
 
 
 def _firmware_of(run: FirmwareRun, ardupilot_dir: str | Path, work: Path) -> Firmware:
@@ -559,10 +568,11 @@ def _firmware_of(run: FirmwareRun, ardupilot_dir: str | Path, work: Path) -> Fir
 class _Flight(NamedTuple):
     recorder: TruthRecorder
     bridge_stderr: str
+    flown_s: float | None  # interrupted by ``stop``: vehicle time flown since arming
 
 
 def _fly(run: FirmwareRun, fw: Firmware, *, work: Path, tlog: str, state_csv: Path,
-         timeout_s: float, log) -> _Flight:
+         timeout_s: float, log, stop=None) -> _Flight:
     """Start the plant (bundled physics), the firmware, the bridge and the truth recorder;
     fly until the duration has passed once armed; stop them all."""
     bridge = recorder = plant = None
@@ -582,8 +592,8 @@ def _fly(run: FirmwareRun, fw: Firmware, *, work: Path, tlog: str, state_csv: Pa
         log(f"sitl: {run.autopilot} (instance {fw.instance}, speedup {run.speedup:g}) in "
             f"{fw.work_dir}, bridge on {fw.url(0)}; flying {run.duration_s:g} s once armed "
             "with a position")
-        _until_flown(run, fw, recorder, bridge=bridge, bridge_err=bridge_err, plant=plant,
-                     timeout_s=timeout_s)
+        flown = _until_flown(run, fw, recorder, bridge=bridge, bridge_err=bridge_err,
+                             plant=plant, timeout_s=timeout_s, stop=stop)
         stop_child(bridge, wait_s=15.0, timeout_error=RuntimeError(
             "the bridge did not stop within 15 s of SIGTERM"))
     except RuntimeError as exc:
@@ -596,14 +606,15 @@ def _fly(run: FirmwareRun, fw: Firmware, *, work: Path, tlog: str, state_csv: Pa
         stop_child(plant, wait_s=10.0)
         b_err = read_back(bridge_err)
         bridge_err.close()
-    return _Flight(recorder, b_err)
+    return _Flight(recorder, b_err, flown)
 
 
 def _until_flown(run: FirmwareRun, fw: Firmware, recorder: TruthRecorder, *,
                  bridge: subprocess.Popen, bridge_err, plant: subprocess.Popen | None,
-                 timeout_s: float) -> None:
+                 timeout_s: float, stop=None) -> float | None:
     """Pump the recorder (and arm, with bundled physics) until a second past the duration
-    after the first armed heartbeat; RuntimeError if a child exits or time runs out."""
+    after the first armed heartbeat; RuntimeError if a child exits or time runs out.
+    ``stop`` set: return the vehicle time flown since arming (s; 0 before), else None."""
     deadline = time.monotonic() + timeout_s
     while True:
         recorder.request(time.monotonic())
@@ -612,7 +623,9 @@ def _until_flown(run: FirmwareRun, fw: Firmware, recorder: TruthRecorder, *,
             recorder.arm_when_positioned(time.monotonic(), RELEASE_S)
         t0 = recorder.armed_since_ms
         if t0 is not None and recorder.t_ms >= t0 + run.duration_s * 1000 + 1000:
-            return
+            return None
+        if stop is not None and stop.is_set():
+            return 0.0 if t0 is None else max(0.0, (recorder.t_ms - t0) / 1000.0)
         if bridge.poll() is not None:
             raise RuntimeError(f"the bridge exited early with status {bridge.returncode}: "
                                + last_line(read_back(bridge_err)))

@@ -160,6 +160,7 @@ class StockResult:
     t_complete_s: float | None
     reached: list[int] = field(default_factory=list)  # MISSION_ITEM_REACHED seqs
     parameters: dict = field(default_factory=dict)
+    interrupted: bool = False  # stopped by ``stop`` before the duration was flown
 
 
 class _Gcs:
@@ -230,8 +231,11 @@ def run_stock_sitl(*, config: Config, autopilot: str, ardupilot_dir: str | Path,
                    duration_s: float | None = None, speedup: float = 10.0,
                    tlog_path: str | None = None, work_dir: str | None = None,
                    sample_period_s: float | None = None, timeout_s: float | None = None,
+                   stop=None,
                    log=lambda line: print(line, file=sys.stderr, flush=True)) -> StockResult:
     """The firmware flies the scenario's path in AUTO; duration counted from arming.
+    ``stop`` (a threading.Event, the command line's SIGINT/SIGTERM) ends the flight early:
+    the result holds the rows flown, ``interrupted`` set.
 
     ``physics``: ``"builtin"`` (the firmware's motorboat) or ``"bundled"`` (the scenario's
     vessel as the firmware's JSON physics, ``config_path`` and ``overrides`` give the plant
@@ -289,8 +293,9 @@ def run_stock_sitl(*, config: Config, autopilot: str, ardupilot_dir: str | Path,
         log(f"sitl: {autopilot} {fw.model} (instance {fw.instance}, speedup {speedup:g}) flying "
             f"its own mission in AUTO ({len(plan.mission.items) - 1} items, WP_SPEED "
             f"{plan.wp_speed_m_s:g}); {duration:g} s once armed")
-        _fly(fw, gcs, recorder, plan, duration, limit,
-             arm_after_ms=RELEASE_S * 1000 if physics == "bundled" else 0.0, plant=plant)
+        flown = _fly(fw, gcs, recorder, plan, duration, limit,
+                     arm_after_ms=RELEASE_S * 1000 if physics == "bundled" else 0.0,
+                     plant=plant, stop=stop)
     except RuntimeError as exc:
         raise RuntimeError(f"{exc} (logs kept in {work})") from None
     finally:
@@ -307,15 +312,18 @@ def run_stock_sitl(*, config: Config, autopilot: str, ardupilot_dir: str | Path,
     else:  # the plant's own truth (every control period, its wrench included)
         t0, truth = gcs.armed_since_ms, _plant_truth(work / "truth-plant.csv")
         thrust = [(tr.t_ms, tr.tau) for tr in truth]
-    rows = stock_rows(config, truth, thrust, t0_ms=t0, duration_s=duration,
-                      sample_period_s=sample_period_s or sc.sample_period_s)
+    if flown is not None:  # interrupted: the rows of the time flown
+        duration = flown
+    rows = [] if t0 is None else stock_rows(
+        config, truth, thrust, t0_ms=t0, duration_s=duration,
+        sample_period_s=sample_period_s or sc.sample_period_s)
     done, t_done = completion(rows, plan)
     if not work_dir:
         shutil.rmtree(work, ignore_errors=True)
     return StockResult(rows=rows, columns=columns(sc.model.unknown_names), wall_s=wall,
                        steps=len(truth), instance=fw.instance, t0_ms=t0,
                        completed=done, t_complete_s=t_done, reached=gcs.reached,
-                       parameters=params)
+                       parameters=params, interrupted=flown is not None)
 
 
 def _plant_truth(truth_csv: Path) -> list[TruthSample]:
@@ -328,12 +336,13 @@ def _plant_truth(truth_csv: Path) -> list[TruthSample]:
 
 def _fly(fw: Firmware, gcs: _Gcs, recorder: TruthRecorder, plan: StockPlan,
          duration_s: float, limit_s: float, arm_after_ms: float = 0.0,
-         plant=None) -> None:
-    """``plant``: bundled physics, whose clock is read from the GCS link (SERVO_OUTPUT_RAW),
-    light enough to keep up where the truth recorder's link may lag on a loaded machine;
-    the truth is then the plant's own."""
+         plant=None, stop=None) -> float | None:
+    """Position → upload → AUTO → arm → fly ``duration_s`` of vehicle time. ``plant``:
+    bundled physics, whose clock is read from the GCS link (SERVO_OUTPUT_RAW), light enough
+    to keep up where the truth recorder's link may lag on a loaded machine; the truth is
+    then the plant's own. ``stop`` (an Event) set: return early with the vehicle time flown
+    since arming (s; 0 before arming), else None."""
     clock = recorder if plant is None else gcs
-    """Position → upload → AUTO → arm → fly ``duration_s`` of vehicle time."""
     from sim.wire.mav import mavlink
     deadline = time.monotonic() + limit_s
     upload: MissionUpload | None = None
@@ -373,7 +382,9 @@ def _fly(fw: Firmware, gcs: _Gcs, recorder: TruthRecorder, plan: StockPlan,
             next_cmd = now + 1.0
         t0 = clock.armed_since_ms
         if t0 is not None and clock.t_ms >= t0 + duration_s * 1000 + 1000:
-            return
+            return None
+        if stop is not None and stop.is_set():
+            return 0.0 if t0 is None else max(0.0, (clock.t_ms - t0) / 1000.0)
         if not fw.alive:
             raise RuntimeError("the firmware exited: " + fw.log_tail())
         if plant is not None and plant.poll() is not None:
