@@ -308,6 +308,11 @@ def collect(dirs: list[Path], out: Path) -> int:
     results.sort(key=lambda r: (r["mission"], r["current"], r["direction"],
                                 order.get(r["boat"], 9), r["side"]))
     out.mkdir(parents=True, exist_ok=True)
+    return _write(results, out)
+
+
+def _write(results: list[dict], out: Path) -> int:
+    """The table (with each run's command), results.json and the plots into ``out``."""
     text = table(results)
     (out / "table.md").write_text(text + "\nCommands:\n\n" + "".join(
         f"- `{r['command']}`\n" for r in results if r.get("command")))
@@ -390,15 +395,7 @@ def main(argv=None) -> int:
                             {k: round(v, 3) if isinstance(v, float) else v
                              for k, v in rec["metrics"].items()})), flush=True)
                         results.append(rec)
-    text = table(results)
-    (out / "table.md").write_text(text + "\nCommands:\n\n" + "".join(
-        f"- `{r['command']}`\n" for r in results if r.get("command")))
-    (out / "results.json").write_text(json.dumps(results, indent=1))
-    figs = plot(results, out)
-    print(text)
-    print(f"wrote {out / 'table.md'}, {out / 'results.json'}"
-          + "".join(f", {f}" for f in figs))
-    return 0
+    return _write(results, out)
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ Diagnostics of every controller carry at least ``pos_err_m``, ``heading_err_rad`
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
@@ -143,6 +144,16 @@ class Controller(Protocol):
 def named(ctrl: Controller, state) -> dict[str, float]:
     """The state as ``{field name: value}``."""
     return dict(zip((f.name for f in ctrl.state_fields), ctrl.flatten(state), strict=True))
+
+
+def flat_diverged(x, max_abs: float = 1e6) -> str | None:
+    """A flat controller state ``x`` (γ first) gone wrong: ``"non_finite"``, ``"absurd"``
+    (γ beyond 1000 × ``max_abs``, any other number beyond ``max_abs``), or None."""
+    if not all(math.isfinite(v) for v in x):
+        return "non_finite"
+    if abs(x[0]) > 1e3 * max_abs or any(abs(v) > max_abs for v in x[1:]):
+        return "absurd"
+    return None
 
 
 class OfALaw:

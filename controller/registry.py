@@ -47,7 +47,17 @@ from functools import cached_property
 from typing import Any, NamedTuple
 
 from .adaptive import AdaptivePathFollower, ControllerState, Measurement, dissipation
-from .interface import Box, Controller, Estimates, Evaluated, Needs, OfALaw, StateField, field_index
+from .interface import (
+    Box,
+    Controller,
+    Estimates,
+    Evaluated,
+    Needs,
+    OfALaw,
+    StateField,
+    field_index,
+    flat_diverged,
+)
 from .model import AXES
 from .paths import nearest_gamma
 from .recovery import diverged as adaptive_diverged
@@ -258,12 +268,7 @@ class TrackerController(OfALaw):
         return ()
 
     def diverged(self, state, max_abs: float = 1e6) -> str | None:
-        x = self.flatten(state)
-        if not all(math.isfinite(v) for v in x):
-            return "non_finite"
-        if abs(x[0]) > 1e3 * max_abs or any(abs(v) > max_abs for v in x[1:]):
-            return "absurd"
-        return None
+        return flat_diverged(self.flatten(state), max_abs)
 
     def reseat(self, state, north_m, east_m, fallback):
         """γ at the nearest path point, γ̇ = v_d(γ); the other numbers kept if finite,

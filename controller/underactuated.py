@@ -64,7 +64,16 @@ from functools import cached_property
 from typing import Any, NamedTuple
 
 from .adaptive import Evaluation, Measurement
-from .interface import Box, Estimates, Evaluated, Needs, OfALaw, StateField, field_index
+from .interface import (
+    Box,
+    Estimates,
+    Evaluated,
+    Needs,
+    OfALaw,
+    StateField,
+    field_index,
+    flat_diverged,
+)
 from .model import AXES, VesselModel, regressor_table
 from .paths import Path, PathPoint, SpeedAssignment, nearest_gamma, period, wrap_angle
 
@@ -484,12 +493,7 @@ class UnderactuatedController(OfALaw):
                                          strict=True)))
 
     def diverged(self, state, max_abs: float = 1e6) -> str | None:
-        x = self.flatten(state)
-        if not all(math.isfinite(v) for v in x):
-            return "non_finite"
-        if abs(x[0]) > 1e3 * max_abs or any(abs(v) > max_abs for v in x[1:]):
-            return "absurd"
-        return None
+        return flat_diverged(self.flatten(state), max_abs)
 
     def reseat(self, state, north_m, east_m, fallback):
         """γ at the nearest path point, γ̇ = v_d(γ); other numbers kept if finite, else
