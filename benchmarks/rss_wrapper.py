@@ -5,7 +5,7 @@ vforked) from until its ``exec``, so a child spawned straight from a large bench
 process reports at least the parent's size. This small process forks and execs the
 command itself, so only its own few MB can leak into the figure. It forwards SIGTERM
 and SIGINT to the command, reaps it with ``os.wait4`` (whose rusage covers the command
-and every descendant it waited for), writes ``{"maxrss_kb", "returncode"}`` to OUT.json
+and every descendant it waited for), writes ``{"maxrss_kb", "returncode"}`` (and the CPU times and context switches) to OUT.json
 and exits with the command's status. Standard library only (run with ``-S``).
 """
 
@@ -51,7 +51,9 @@ def main() -> int:
     _, status, ru = os.wait4(pid, 0)
     code = os.waitstatus_to_exitcode(status)
     with open(out, "w", encoding="utf-8") as fh:
-        json.dump({"maxrss_kb": ru.ru_maxrss, "returncode": code}, fh)
+        json.dump({"maxrss_kb": ru.ru_maxrss, "returncode": code, "user_s": ru.ru_utime,
+                   "sys_s": ru.ru_stime, "voluntary_switches": ru.ru_nvcsw,
+                   "involuntary_switches": ru.ru_nivcsw}, fh)
     return code if code >= 0 else 128 - code
 
 

@@ -11,8 +11,8 @@ new key, never freed.
 Here:
 
 - a UDP datagram is parsed on its own (:func:`split_frames`): frames are cut on the
-  MAVLink header's length and decoded by pymavlink's ``MAVLink.decode`` (CRC, signature,
-  fields), a frame announced beyond the datagram's end is dropped with the rest of that
+  MAVLink header's length and decoded by :func:`sim.wire.frames.decode_frame` (pymavlink's
+  CRC and message classes; signed frames by pymavlink's ``MAVLink.decode``), a frame announced beyond the datagram's end is dropped with the rest of that
   datagram, and a datagram yields at most ``MAX_FRAMES`` frames and ``MAX_BAD`` bad ones;
 - TCP and serial links are byte streams: a buffer of at most ``STREAM_BUFFER`` bytes,
   resynchronised byte by byte on garbage (the oldest bytes are dropped past the cap);
@@ -42,6 +42,14 @@ import socket
 import time
 from collections import Counter
 
+from sim.wire.frames import (  # noqa: F401  (split_frames: tests and the fuzz mode use it)
+    Batch,
+    decode_frame,
+    frame_header,
+    frame_size,
+    next_magic,
+    split_frames,
+)
 from sim.wire.mav import mavlink
 
 MAX_FRAMES = 64          # frames taken from one datagram
@@ -92,58 +100,6 @@ class BadFrame:
 
     def get_type(self) -> str:
         return "BAD_DATA"
-
-
-def frame_size(data, i: int) -> int | None:
-    """The length of the frame whose magic byte is at ``data[i]``, or None if its
-    header is not all there."""
-    b0 = data[i]
-    n = len(data)
-    if b0 == 0xFD:
-        if i + 3 > n:
-            return None
-        return 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
-    if i + 2 > n:
-        return None
-    return 8 + data[i + 1]
-
-
-def frame_header(data, i: int) -> tuple[int, int, int]:
-    """(system, component, message id) of the frame at ``data[i]`` (header present)."""
-    if data[i] == 0xFD:
-        return data[i + 5], data[i + 6], data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-    return data[i + 3], data[i + 4], data[i + 5]
-
-
-def _next_magic(data, i: int) -> int:
-    a = data.find(b"\xfd", i)
-    b = data.find(b"\xfe", i)
-    if a < 0:
-        return b
-    if b < 0:
-        return a
-    return min(a, b)
-
-
-def split_frames(data: bytes, *, max_frames: int = MAX_FRAMES, max_bad: int = MAX_BAD):
-    """Cut one datagram into frames: yields (offset, size) for each frame whose bytes are
-    all inside ``data``, or (offset, None) for a frame that runs past the end (then stops).
-    Bytes between frames are skipped. At most ``max_frames`` frames and, counting the
-    runs of skipped bytes, ``max_bad`` bad stretches are yielded; the rest is dropped."""
-    i = 0
-    n = len(data)
-    frames = 0
-    while i < n and frames < max_frames:
-        j = _next_magic(data, i)
-        if j < 0:
-            return
-        size = frame_size(data, j)
-        if size is None or j + size > n:
-            yield j, None
-            return
-        yield j, size
-        frames += 1
-        i = j + size
 
 
 class Receiver:
@@ -249,7 +205,7 @@ class Receiver:
             self.dropped.add("rate_limited")
             return True
         try:
-            msg = self.mav.decode(bytearray(data[j:j + size]))
+            msg = decode_frame(self.mav, data, j, size, msgid)
         except mavlink.MAVError as exc:
             text = str(getattr(exc, "message", exc))
             out.append(BadFrame("bad_signature" if "signature" in text else "bad_data"))
@@ -273,7 +229,7 @@ class Receiver:
             self._frame(data, 0, n, addr, now, out)  # the usual case: exactly one frame
             return out
         bad = 0
-        for j, size in split_frames(data):
+        for j, size in split_frames(data, max_frames=MAX_FRAMES):
             if size is None:
                 self.dropped.add("truncated")
                 break
@@ -294,7 +250,7 @@ class Receiver:
         n = len(buf)
         frames = 0
         while i < n and frames < max_frames:
-            j = _next_magic(buf, i)
+            j = next_magic(buf, i)
             if j < 0:
                 self.dropped.add("garbage")
                 i = n
@@ -407,6 +363,11 @@ class Link:
             if exc.errno not in (errno.ECONNREFUSED, errno.EAGAIN, errno.ENOBUFS):
                 raise
             self.send_errors.add(errno.errorcode.get(exc.errno, "error"))
+
+    def batch(self) -> Batch:
+        """``with link.batch(): link.send(…) …``: what is sent in the block leaves as few
+        datagrams (or writes) as fit :data:`sim.wire.frames.MAX_DATAGRAM` bytes each."""
+        return Batch(self.mav, self.write)
 
     def send(self, msg) -> bytes:
         """Encode (and sign) ``msg`` with pymavlink's encoder and send it; returns the

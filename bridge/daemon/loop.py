@@ -185,9 +185,10 @@ def _serve(*, link: Link, writer: BackgroundWriter, core: BridgeCore, front, sto
     the zero setpoints and the closing status line."""
 
     def send(msgs):
-        for m in msgs:
-            buf = link.send(m)
-            writer.packet(buf)
+        if msgs:
+            with link.batch():  # one datagram for what one tick or one round sends
+                for m in msgs:
+                    writer.packet(link.send(m))
 
     def save_checkpoint():
         rec = core.last_record
@@ -227,10 +228,11 @@ def _serve(*, link: Link, writer: BackgroundWriter, core: BridgeCore, front, sto
                 stop.wait(0.05)
                 continue
             core.counters.foreign = link.rx.foreign_count
-            for msg in msgs:
-                if msg.get_type() != "BAD_DATA":
-                    writer.packet(msg.get_msgbuf())
-                send(front.handle(msg, time.monotonic()))
+            with link.batch():  # what the round's messages answer leaves in one datagram
+                for msg in msgs:
+                    if msg.get_type() != "BAD_DATA":
+                        writer.packet(msg.get_msgbuf())
+                    send(front.handle(msg, time.monotonic()))
     finally:
         save_checkpoint()
         try:

@@ -14,7 +14,7 @@ import select
 import socket
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -31,6 +31,7 @@ from sim.wire.codecs import (
     decode_setpoint,
     wrench_from_normalised,
 )
+from sim.wire.frames import Batch, decode_frame, split_frames
 from sim.wire.mav import mavlink, mavutil
 
 from .clock import TIME_EPS_S, time_boot_ms, time_usec
@@ -166,14 +167,24 @@ class Endpoint:
         self._ignored_senders: set[int] = set()  # systems whose setpoints were ignored
         self._bad_signature_said = False
         self.missions = _mission_server(config, settings, log)  # issue 13
+        # UDP: datagrams read here, each parsed on its own (sim.wire.frames, as the
+        # bridge's receive path); other links: pymavlink's reader
+        self._udp = isinstance(conn, mavutil.mavudp)
+        self._inbox: deque = deque()
         self.services = VehicleServices(
             system_id=settings.system_id, component_id=settings.component_id,
             gcs_system_id=settings.gcs_system_id, schedule=self.schedule, log=log,
             now=lambda: self.t_s, home=config.origin or DEFAULT_ORIGIN)
 
     def send(self, msgs) -> None:
-        for m in msgs:
-            self.conn.mav.send(m)
+        if msgs:
+            with self.batch():
+                for m in msgs:
+                    self.conn.mav.send(m)
+
+    def batch(self) -> Batch:
+        """``with ep.batch():`` what is sent in the block leaves in as few datagrams as fit."""
+        return Batch(self.conn.mav, self.conn.write)
 
     # -- receiving ----------------------------------------------------------------------
 
@@ -191,7 +202,7 @@ class Endpoint:
             if time.monotonic() >= next_beat:
                 self.conn.mav.send(heartbeat())
                 next_beat += beat_s
-            msg = self.conn.recv_msg()
+            msg = self.recv()
             if msg is not None:
                 if msg.get_type() == "BAD_DATA":
                     self._bad_data(msg)
@@ -207,13 +218,53 @@ class Endpoint:
                                                                 - time.monotonic())))
         return False
 
+    def recv(self) -> Message | None:
+        """The next message received (BAD_DATA for a bad frame), None if none is waiting.
+
+        On UDP each datagram is cut into frames on the header's length field and each
+        frame decoded on its own by :func:`sim.wire.frames.decode_frame` (pymavlink's CRC
+        and classes; signatures by pymavlink), as the bridge reads; a frame announced
+        past the datagram's end is BAD_DATA, never joined to the next datagram."""
+        if not self._udp:
+            return self.conn.recv_msg()
+        if not self._inbox:
+            self._read_datagrams()
+        return self._inbox.popleft() if self._inbox else None
+
+    def _read_datagrams(self) -> None:
+        """Read datagrams until one yields a message or none is waiting."""
+        conn, inbox, dialect = self.conn, self._inbox, mavlink.mavlink_map
+        while not inbox:
+            data = conn.recv()  # pymavlink's: recvfrom and the reply address; "" if none
+            if not data:
+                return
+            for j, size in split_frames(data):
+                if size is None:
+                    inbox.append(mavlink.MAVLink_bad_data(data[j:], "truncated frame"))
+                    break
+                if data[j] == 0xFD:
+                    if data[j + 2] & ~0x01:
+                        inbox.append(mavlink.MAVLink_bad_data(data[j:j + size],
+                                                              "invalid incompat_flags"))
+                        continue
+                    msgid = data[j + 7] | data[j + 8] << 8 | data[j + 9] << 16
+                else:
+                    msgid = data[j + 5]
+                if msgid not in dialect:
+                    continue  # nothing the vehicle knows
+                try:
+                    inbox.append(decode_frame(conn.mav, data, j, size, msgid))
+                except mavlink.MAVError as exc:
+                    inbox.append(mavlink.MAVLink_bad_data(
+                        data[j:j + size], str(getattr(exc, "message", exc))))
+
     def drain(self, t_s: float) -> None:
         """Handle everything already received (non-blocking)."""
         while True:
-            msg = self.conn.recv_msg()
+            msg = self.recv()
             if msg is not None:
                 self.handle(msg, t_s)
-            elif not readable(self.conn.fd, 0.0):
+            elif self._udp or not readable(self.conn.fd, 0.0):
                 return
 
     def _bad_data(self, msg: Message) -> None:
@@ -283,7 +334,7 @@ class Endpoint:
         """
         deadline = time.monotonic() + self.settings.answer_timeout_s
         while not self.stop.is_set():
-            msg = self.conn.recv_msg()
+            msg = self.recv()
             if msg is not None:
                 sp = self.handle(msg, t_s)
                 if sp is not None and (sp.time_usec is None or sp.time_usec in stamps_usec):
@@ -369,13 +420,14 @@ class Endpoint:
         if fix is not None:
             self._latest_fix = fix
         stamps: set[int] = set()
-        for _, _, (m, sent_s, msg) in self.telemetry_link.arrived(t_s):
-            self.conn.mav.send(msg)
-            group = self._in_flight.get(sent_s)
-            if m in ANSWERED_STREAMS and group is not None:
-                group[1] += 1
-                if group[1] == group[0] and not group[2]:
-                    stamps.update((time_usec(sent_s), time_boot_ms(sent_s) * 1000))
+        with self.batch():  # the step's telemetry in one datagram
+            for _, _, (m, sent_s, msg) in self.telemetry_link.arrived(t_s):
+                self.conn.mav.send(msg)
+                group = self._in_flight.get(sent_s)
+                if m in ANSWERED_STREAMS and group is not None:
+                    group[1] += 1
+                    if group[1] == group[0] and not group[2]:
+                        stamps.update((time_usec(sent_s), time_boot_ms(sent_s) * 1000))
         for sent_s in [k for k, g in self._in_flight.items() if g[2] or g[1] == g[0]]:
             del self._in_flight[sent_s]
         return state_due, stamps

@@ -87,8 +87,9 @@ class UnusedRecord:
 def read_tlog(path: str | os.PathLike, mav=None, progress=None, wanted=None):
     """Yield the packets of a tlog as pymavlink messages, each with ``_timestamp`` [s].
 
-    The frames are decoded by pymavlink's own ``MAVLink.decode`` (CRC, signature and
-    field unpacking exactly as on a live link), but the records are split here, on the
+    The frames are decoded by :func:`sim.wire.frames.decode_frame`, as on a live link
+    (pymavlink's CRC and message classes; signed frames by ``MAVLink.decode``), but the
+    records are split here, on the
     tlog's layout (8-byte big-endian µs timestamp, then one MAVLink 1 or 2 frame): that
     is three times faster than ``mavutil``'s byte-by-byte reader, which replay needs.
     Anything that is not a plausible record (garbage, a frame cut short, a timestamp
@@ -122,6 +123,9 @@ def _records(fh, total, mav, MAVError, progress, wanted):  # noqa: N803
     last_ts = None
     bad_from = None    # file offset where a run of bad bytes began
     unpack = _STAMP.unpack_from
+    from .frames import decode_frame
+    from .mav import mavlink
+    dialect = mavlink.mavlink_map
     while True:
         if not eof and len(buf) - i < _LOOKAHEAD:
             more = fh.read(_CHUNK)
@@ -155,19 +159,24 @@ def _records(fh, total, mav, MAVError, progress, wanted):  # noqa: N803
         if bad_from is not None:
             yield BadRecord("garbage", base + i - bad_from)
             bad_from = None
-        if wanted is not None:
+        if b0 == 0xFD:
+            msgid = data[j + 7] | data[j + 8] << 8 | data[j + 9] << 16
+        else:
+            msgid = data[j + 5]
+        if wanted is not None and msgid not in wanted:
             if b0 == 0xFD:
-                msgid = data[j + 7] | data[j + 8] << 8 | data[j + 9] << 16
                 system, component = data[j + 5], data[j + 6]
             else:
-                msgid, system, component = data[j + 5], data[j + 3], data[j + 4]
-            if msgid not in wanted:
-                yield UnusedRecord(msgid, system, component, ts)
-                last_ts = ts
-                i = j + size
-                continue
+                system, component = data[j + 3], data[j + 4]
+            yield UnusedRecord(msgid, system, component, ts)
+            last_ts = ts
+            i = j + size
+            continue
         try:
-            msg = mav.decode(bytearray(data[j:j + size]))
+            if msgid in dialect:
+                msg = decode_frame(mav, data, j, size, msgid)
+            else:  # outside the dialect: pymavlink's MAVLink_unknown
+                msg = mav.decode(bytearray(data[j:j + size]))
         except MAVError as exc:
             yield BadRecord(str(exc), size)
             i = j + size
