@@ -102,7 +102,8 @@ def _latency(samples: int, log) -> dict:
                   rate_hz=sc.control_rate_hz, warmup=warm, with_files=True)
     lat = res.latencies_ms
     if not lat:
-        raise RuntimeError("latency: no sample (bridge: " + " / ".join(res.bridge_stderr_tail) + ")")
+        raise RuntimeError("latency: no sample (bridge: "
+                           + " / ".join(res.bridge_stderr_tail) + ")")
     log(f"perf_link: latency p99 {percentile(lat, 99):.3f} ms over {len(lat)} samples")
     return {"latency_samples": len(lat), "latency_missed": res.missed,
             "latency_p50_ms": percentile(lat, 50), "latency_p99_ms": percentile(lat, 99),
@@ -140,12 +141,14 @@ def report(fig: dict) -> str:
         f"scan {fig['pymavlink_scan_msg_per_s']:.0f} msg/s = {fig['replay_vs_pymavlink']:.2f}x "
         + goal("replay_vs_pymavlink", fig["replay_vs_pymavlink"] >= GOALS["replay_vs_pymavlink"]),
         f"peak RSS: sitl {fig['sitl_peak_rss_mb']:.1f} MB, replay "
-        f"{fig['replay_peak_rss_mb']:.1f} MB, bridge {fig['bridge_peak_rss_mb'] or float('nan'):.1f} MB",
+        f"{fig['replay_peak_rss_mb']:.1f} MB, bridge "
+        f"{fig['bridge_peak_rss_mb'] or float('nan'):.1f} MB",
         f"realtime latency, files on ({fig['latency_samples']} samples, "
         f"{fig['latency_missed']} missed): p50 {fig['latency_p50_ms']:.3f} ms, p99 "
         f"{fig['latency_p99_ms']:.3f} ms, max {fig['latency_max_ms']:.3f} ms "
         + goal("latency_p99_ms", fig["latency_p99_ms"] <= GOALS["latency_p99_ms"]),
-        f"load average: {fig['loadavg_start']:.2f} at the start, {fig['loadavg_end']:.2f} at the end",
+        f"load average: {fig['loadavg_start']:.2f} at the start, "
+        f"{fig['loadavg_end']:.2f} at the end",
     ])
 
 

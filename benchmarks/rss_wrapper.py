@@ -5,8 +5,8 @@ vforked) from until its ``exec``, so a child spawned straight from a large bench
 process reports at least the parent's size. This small process forks and execs the
 command itself, so only its own few MB can leak into the figure. It forwards SIGTERM
 and SIGINT to the command, reaps it with ``os.wait4`` (whose rusage covers the command
-and every descendant it waited for), writes ``{"maxrss_kb", "returncode"}`` (and the CPU times and context switches) to OUT.json
-and exits with the command's status. Standard library only (run with ``-S``).
+and every descendant it waited for), writes ``{"maxrss_kb", "returncode"}`` (and the
+CPU times and context switches) to OUT.json and exits with the command's status. Standard library only (run with ``-S``).
 """
 
 import json

@@ -11,9 +11,10 @@ new key, never freed.
 Here:
 
 - a UDP datagram is parsed on its own (:func:`split_frames`): frames are cut on the
-  MAVLink header's length and decoded by :func:`sim.wire.frames.decode_frame` (pymavlink's
-  CRC and message classes; signed frames by pymavlink's ``MAVLink.decode``), a frame announced beyond the datagram's end is dropped with the rest of that
-  datagram, and a datagram yields at most ``MAX_FRAMES`` frames and ``MAX_BAD`` bad ones;
+  MAVLink header's length and decoded by :func:`sim.wire.frames.decode_frame`
+  (pymavlink's CRC and message classes; signed frames by pymavlink's ``MAVLink.decode``),
+  a frame announced beyond the datagram's end is dropped with the rest of that datagram,
+  and a datagram yields at most ``MAX_FRAMES`` frames and ``MAX_BAD`` bad ones;
 - TCP and serial links are byte streams: a buffer of at most ``STREAM_BUFFER`` bytes,
   resynchronised byte by byte on garbage (the oldest bytes are dropped past the cap);
 - frames from senders other than the vehicle are counted from their header and never

@@ -1,14 +1,16 @@
 """The bridge daemon: a MAVLink link, :class:`bridge.core.bridge.BridgeCore`, a tlog, a state log.
 
 One control thread: wait on the link's socket until the next tick is due (at most
-``TICK_S``), read and decode what arrived through :class:`bridge.daemon.link.Link` (at most
-``POLL_FRAMES`` datagrams and ``POLL_S`` seconds per round), hand them to the GCS
-front end (:class:`bridge.gcs.frontend.GcsFrontEnd`, which passes the vehicle's on to
-``BridgeCore.handle``), then tick it (``BridgeCore.tick`` inside). The receive round yields
-to the tick by time and by count, so the failsafe, the heartbeat and the keep-alive run
-on schedule however fast input arrives. Files (tlog, state CSV, checkpoint) are written
-by :class:`bridge.daemon.writer.BackgroundWriter`'s thread. The tlog holds every packet sent
-and every received packet that passed the id and signature checks; the rest is counted.
+``TICK_S``; ticks at most every ``TICK_MIN_S``), read and decode what arrived through
+:class:`bridge.daemon.link.Link` (at most ``POLL_FRAMES`` datagrams and ``POLL_S``
+seconds per round), hand them to the GCS front end
+(:class:`bridge.gcs.frontend.GcsFrontEnd`, which passes the vehicle's on to
+``BridgeCore.handle``), then tick it (``BridgeCore.tick`` inside). The receive round
+yields to the tick by time and by count, so the failsafe, the heartbeat and the
+keep-alive run on schedule however fast input arrives. Files (tlog, state CSV, checkpoint)
+are written by :class:`bridge.daemon.writer.BackgroundWriter`'s thread. The tlog holds
+every packet sent and every received packet that passed the id and signature checks; the
+rest is counted.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from sim.wire.tlog import TlogWriter
 TICK_S = 0.02       # the longest wait between two ticks of the core
 POLL_FRAMES = 256   # datagrams (or stream chunks) read in one receive round …
 POLL_S = 0.01       # … and the time it may take before the core ticks again
+TICK_MIN_S = 0.001  # the shortest time between two ticks (failsafe, heartbeat, keep-alive)
 
 
 def state_columns(unknown_names, controller=None) -> tuple[str, ...]:
@@ -198,6 +201,7 @@ def _serve(*, link: Link, writer: BackgroundWriter, core: BridgeCore, front, sto
 
     t_end = None if duration_s is None else time.monotonic() + duration_s
     next_checkpoint = time.monotonic() + checkpoint_period_s
+    next_tick = 0.0
     fd = link.fileno()
     # Latency: the writer thread hands the interpreter back within 0.5 ms (not 5 ms) when
     # the control thread wakes, and the start-up objects leave the collector's scans.
@@ -213,7 +217,9 @@ def _serve(*, link: Link, writer: BackgroundWriter, core: BridgeCore, front, sto
             if now >= next_checkpoint:
                 save_checkpoint()
                 next_checkpoint = now + checkpoint_period_s
-            send(front.tick(now))
+            if now >= next_tick:  # not on every wake-up: a lockstep peer wakes us 20 000
+                send(front.tick(now))  # times a second
+                next_tick = now + TICK_MIN_S
             try:
                 ready, _, _ = select.select([fd], [], [], TICK_S)
             except (OSError, ValueError):

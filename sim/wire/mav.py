@@ -11,6 +11,9 @@ from __future__ import annotations
 import os
 
 os.environ["MAVLINK20"] = "1"
+# the dialect mavutil loads at import: ours, not its default "all" (a second, larger
+# module that every process would import for nothing: about 30 ms of each start-up)
+os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")
 
 from pymavlink import mavutil  # noqa: E402
 
