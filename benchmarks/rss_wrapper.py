@@ -6,7 +6,8 @@ process reports at least the parent's size. This small process forks and execs t
 command itself, so only its own few MB can leak into the figure. It forwards SIGTERM
 and SIGINT to the command, reaps it with ``os.wait4`` (whose rusage covers the command
 and every descendant it waited for), writes ``{"maxrss_kb", "returncode"}`` (and the
-CPU times and context switches) to OUT.json and exits with the command's status. Standard library only (run with ``-S``).
+CPU times and context switches) to OUT.json and exits with the command's status.
+Standard library only (run with ``-S``).
 """
 
 import json
