@@ -117,12 +117,14 @@ class Table(NamedTuple):
 
 
 def read_csv(path: str | os.PathLike, *, omit_empty: bool = False,
-             skip_partial: bool = False) -> Table:
+             skip_partial: bool = False, keep=None) -> Table:
     """Read a numeric CSV back (a run CSV, the plant's truth, the bridge's state CSV).
 
     Parameters: ``omit_empty`` leave empty cells out of their row's dict (else they are
     None); ``skip_partial`` leave out rows with fewer or more cells than the header (a
-    child killed mid-write; a blank line is such a row), else such a row raises ValueError.
+    child killed mid-write; a blank line is such a row), else such a row raises ValueError;
+    ``keep`` a test of a row's raw cells (strings), before they are converted: rows it
+    rejects are left out (None: every row).
 
     Returns: ``Table(columns, rows)``, the cells as floats. Raises ValueError (a cell that
     is not a number, a partial row) and StopIteration (an empty file).
@@ -133,6 +135,8 @@ def read_csv(path: str | os.PathLike, *, omit_empty: bool = False,
         rows = []
         for rec in rd:
             if skip_partial and len(rec) != len(cols):
+                continue
+            if keep is not None and not keep(rec):
                 continue
             pairs = zip(cols, rec, strict=True)
             rows.append({c: float(v) for c, v in pairs if v != ""} if omit_empty else

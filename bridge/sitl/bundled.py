@@ -23,6 +23,7 @@ ignored from another system, a bad signature) is relayed from its stderr as it c
 
 from __future__ import annotations
 
+import csv
 import re
 import selectors
 import shutil
@@ -287,12 +288,59 @@ def _run(run: SitlRun, *, work: Path, tlog_path: str | None, timeout_s: float, l
         if interrupted:
             return result(rows=[], steps=0)
         raise SitlError("the run left no truth or state log")
-    # a row cut short (a child killed mid-write) is left out
-    truth = read_csv(truth_csv, omit_empty=True, skip_partial=True).rows
-    states = read_csv(state_csv, omit_empty=True, skip_partial=True).rows
+    truth, states, n_states = read_logs(truth_csv, state_csv,
+                                        run.sample_period_s or sc.sample_period_s)
     rows = merge(run.config, on_truth_grid(truth, run.sample_period_s or sc.sample_period_s),
                  states)
-    return result(rows=rows, steps=len(states))
+    return result(rows=rows, steps=n_states)
+
+
+def _times(path: Path) -> tuple[list[int], int]:
+    """The rounded ``t_ms`` of a CSV's complete rows, and their number (cells not converted)."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        rd = csv.reader(fh)
+        cols = next(rd, [])
+        if "t_ms" not in cols:
+            return [], 0
+        i, n = cols.index("t_ms"), len(cols)
+        times = [round(float(rec[i])) for rec in rd if len(rec) == n and rec[i] != ""]
+    return times, len(times)
+
+
+def read_logs(truth_csv: Path, state_csv: Path, sample_period_s: float
+              ) -> tuple[list[dict], list[dict], int]:
+    """The truth rows on the sample grid, the state rows :func:`merge` pairs with them (the
+    newest at or before each grid time) and the number of state rows: the rows a merge
+    uses, read as ``read_csv`` reads them, the others only counted (a 600 s run's logs
+    hold 12 000 rows each, of which the table uses 601). A row cut short (a child killed
+    mid-write) is left out."""
+    step_ms = round(sample_period_s * 1000)
+
+    truth = _read_where(truth_csv, lambda t: t % step_ms == 0)
+    grid = sorted({round(r["t_ms"]) for r in truth})
+    times, n_states = _times(state_csv)
+    ordered = sorted(set(times))
+    needed: set[int] = set()
+    j = -1
+    for g in grid:  # the newest state time at or before each grid time
+        while j + 1 < len(ordered) and ordered[j + 1] <= g:
+            j += 1
+        if j >= 0:
+            needed.add(ordered[j])
+    states = _read_where(state_csv, needed.__contains__)
+    return truth, states, n_states
+
+
+def _read_where(path: Path, wanted) -> list[dict]:
+    """``read_csv``'s rows (empty cells omitted, partial rows skipped) whose rounded
+    ``t_ms`` passes ``wanted``."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        cols = next(csv.reader(fh), [])
+    if "t_ms" not in cols:
+        return read_csv(path, omit_empty=True, skip_partial=True).rows
+    i = cols.index("t_ms")
+    return read_csv(path, omit_empty=True, skip_partial=True,
+                    keep=lambda rec: rec[i] != "" and wanted(round(float(rec[i])))).rows
 
 
 def _watch(run: SitlRun, kids: _Children, timeout_s: float, progress,
