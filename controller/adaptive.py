@@ -51,6 +51,8 @@ from .paths import Path, PathPoint, SpeedAssignment, wrap_angle
 Vec3 = tuple[float, float, float]
 FILTER_STATES = 6  # ξ and χ of the anti-windup filter
 OBSERVER_STATES = 4  # η̂ (north, east) and b̂ (north, east) of the current observer
+_PI, _TWO_PI = math.pi, 2.0 * math.pi  # of paths.wrap_angle
+_new = tuple.__new__  # a NamedTuple from all its fields, without a Python-level call
 
 
 @dataclass(frozen=True)
@@ -165,23 +167,46 @@ class Evaluation(NamedTuple):
 
 class LawConstants(NamedTuple):
     """What :meth:`AdaptivePathFollower.evaluate` needs that does not change, looked up
-    once (a NamedTuple: unpacked in the hot loop as fast as a tuple)."""
+    once and flattened to numbers (a NamedTuple: unpacked in the hot loop as fast as a
+    tuple, and every entry a local after that, no indexing per use)."""
 
-    M: tuple[float, ...]             # M, 9 entries row by row
-    Mi: tuple[float, ...]            # M⁻¹, likewise
-    K1: Vec3
-    K2: Vec3
+    M0: float                        # M, row by row
+    M1: float
+    M2: float
+    M3: float
+    M4: float
+    M5: float
+    M6: float
+    M7: float
+    M8: float
+    Mi0: float                       # M⁻¹, likewise
+    Mi1: float
+    Mi2: float
+    Mi3: float
+    Mi4: float
+    Mi5: float
+    Mi6: float
+    Mi7: float
+    Mi8: float
+    K1a: float                       # K1 (surge, sway, yaw)
+    K1b: float
+    K1c: float
+    K2a: float                       # K2
+    K2b: float
+    K2c: float
     lam: float                       # λ of (21)
-    beta: float                      # β of (21)
-    Sigma1: tuple[float, float]      # Σ of (24a)
-    Gamma: tuple[float, ...]         # Γ of (24b)
-    tau_max: Vec3
+    lam_beta: float                  # λ β of (21), the product formed once
+    Sigma1n: float                   # Σ of (24a)
+    Sigma1e: float
+    tm0: float                       # tau_max
+    tm1: float
+    tm2: float
     known: tuple[tuple[int, int, float], ...]  # (row, regressor_table index, coefficient)
-    unknown_idx: tuple[int, ...]     # regressor_table index of each φ̂_j
-    unknown_rows: tuple[int, ...]    # the row of Φ_u each φ̂_j acts in
+    #: per φ̂_j: (regressor_table index, the row of Φ_u it acts in, Γ_j of (24b), low, high)
+    unknown: tuple[tuple[int, int, float, float, float], ...]
     fossen: bool                     # C ν_r's third row (CoriolisModel.FOSSEN)
-    bounds: tuple[tuple[float, float], ...]  # φ̂'s box
     gamma_dot_max: float
+    vc_max: float                    # the box of v̂_c
     obs_gains: tuple[float, float, float] | None  # (L1, L2, L3) of the current observer
 
 
@@ -263,12 +288,14 @@ class AdaptivePathFollower:
         # Everything evaluate() needs that does not change, looked up once: the entries
         # of M and M⁻¹, the gains, the damping terms as indices into regressor_table.
         object.__setattr__(self, "_k", LawConstants(
-            tuple(v for row in m.mass_matrix for v in row),
-            tuple(v for row in m.mass_matrix_inverse for v in row),
-            g.K1, g.K2, g.lam, g.beta, g.Sigma1, g.Gamma, m.tau_max,
-            m.known_table_terms, m.unknown_table_index, m.unknown_rows,
-            m.coriolis is CoriolisModel.FOSSEN, tuple(self.phi_hat_bounds),
-            self.gamma_dot_max,
+            *(v for row in m.mass_matrix for v in row),
+            *(v for row in m.mass_matrix_inverse for v in row),
+            *g.K1, *g.K2, g.lam, g.lam * g.beta, *g.Sigma1, *m.tau_max,
+            m.known_table_terms,
+            tuple((i, row, gj, lo, hi) for i, row, gj, (lo, hi) in zip(
+                m.unknown_table_index, m.unknown_rows, g.Gamma, self.phi_hat_bounds,
+                strict=True)),
+            m.coriolis is CoriolisModel.FOSSEN, self.gamma_dot_max, self.vc_hat_max_m_s,
             None if p == 0.0 else (0.0, 0.0, 0.0) if self.observer_held
             else (3.0 * p, 3.0 * p * p, p * p * p),
         ))
@@ -309,37 +336,40 @@ class AdaptivePathFollower:
         Scalar 3-DOF algebra, written out: S z = (−z_b, z_a, 0), Jᵀw = (c w0 + s w1,
         −s w0 + c w1, w2), J q = (c q0 − s q1, s q0 + c q1, q2).
         """
-        (M, Mi, (K1a, K1b, K1c), (K2a, K2b, K2c), lam, beta, Sigma1, Gamma, tm,
-         known, unknown_idx, rows, fossen, bounds, gd_max, obs_gains) = self._k
+        (M0, M1, M2, M3, M4, M5, M6, M7, M8, Mi0, Mi1, Mi2, Mi3, Mi4, Mi5, Mi6, Mi7, Mi8,
+         K1a, K1b, K1c, K2a, K2b, K2c, lam, lam_beta, Sig_n, Sig_e, tm0, tm1, tm2,
+         known, unknown, fossen, gd_max, vc_max, obs_gains) = self._k
         n_u = self._n_u
         gamma, gamma_dot, vcn, vce = x[0], x[1], x[2], x[3]
-        phi_hat = x[4:4 + n_u]
         xi_a, xi_b, xi_c, chi_a, chi_b, chi_c = x[4 + n_u:10 + n_u]
         xn, ye, psi = meas.eta
         u, v, r = meas.nu_r
 
         p = self.path.evaluate(gamma)
+        px, py, ppsi, x_g, y_g, psi_g, x_gg, y_gg, psi_gg = p
         vd, vdg = self.speed.evaluate(gamma)
         c, s = math.cos(psi), math.sin(psi)
+        ns = -s  # the −s of Jᵀ's second row, negated once
 
-        # Position/heading error in the inertial frame, heading wrapped (math page §3).
-        e0, e1, e2 = xn - p.x, ye - p.y, wrap_angle(psi - p.psi)
+        # Position/heading error in the inertial frame, heading wrapped to [−π, π) as
+        # paths.wrap_angle does, written out (math page §3).
+        e0, e1, e2 = xn - px, ye - py, (psi - ppsi + _PI) % _TWO_PI - _PI
         # z1 = Jᵀ (η − η_d)
-        z1a, z1b, z1c = c * e0 + s * e1, -s * e0 + c * e1, e2
+        z1a, z1b, z1c = c * e0 + s * e1, ns * e0 + c * e1, e2
         # ζ = γ̇ − v_d(γ)
         zeta = gamma_dot - vd
         # w = Jᵀ (v̂_c − η_dᵞ v_d); α = −w − K1 z1
-        w0, w1, w2 = vcn - p.x_g * vd, vce - p.y_g * vd, -p.psi_g * vd
-        wa, wb, wc = c * w0 + s * w1, -s * w0 + c * w1, w2
+        w0, w1, w2 = vcn - x_g * vd, vce - y_g * vd, -psi_g * vd
+        wa, wb, wc = c * w0 + s * w1, ns * w0 + c * w1, w2
         al_a, al_b, al_c = -wa - K1a * z1a, -wb - K1b * z1b, -wc - K1c * z1c
         # z2 = ν_r − α
         z2a, z2b, z2c = u - al_a, v - al_b, r - al_c
         # compensated errors z̄1 = z1 − ξ, z̄2 = z2 − χ (= z1, z2 unless τ saturated)
         z1ba, z1bb, z1bc = z1a - xi_a, z1b - xi_b, z1c - xi_c
         zba, zbb, zbc = z2a - chi_a, z2b - chi_b, z2c - chi_c
-        Mzb0 = M[0] * zba + M[1] * zbb + M[2] * zbc
-        Mzb1 = M[3] * zba + M[4] * zbb + M[5] * zbc
-        Mzb2 = M[6] * zba + M[7] * zbb + M[8] * zbc
+        Mzb0 = M0 * zba + M1 * zbb + M2 * zbc
+        Mzb1 = M3 * zba + M4 * zbb + M5 * zbc
+        Mzb2 = M6 * zba + M7 * zbb + M8 * zbc
         # ρ = J (z̄1 + K1 M z̄2)
         qa, qb = z1ba + K1a * Mzb0, z1bb + K1b * Mzb1
         rho0, rho1 = c * qa - s * qb, s * qa + c * qb
@@ -352,98 +382,98 @@ class AdaptivePathFollower:
             eo_n, eo_e = xn - x[k_o], ye - x[k_o + 1]
         if adapt:
             if obs_gains is None:
-                dvcn, dvce = Sigma1[0] * rho0, Sigma1[1] * rho1
+                dvcn, dvce = Sig_n * rho0, Sig_e * rho1
             else:
                 dvcn, dvce = x[k_o + 2] + L2 * eo_n, x[k_o + 3] + L2 * eo_e
-            bound = self.vc_hat_max_m_s
-            if (vcn >= bound and dvcn > 0.0) or (vcn <= -bound and dvcn < 0.0):
+            if (vcn >= vc_max and dvcn > 0.0) or (vcn <= -vc_max and dvcn < 0.0):
                 dvcn = 0.0
-            if (vce >= bound and dvce > 0.0) or (vce <= -bound and dvce < 0.0):
+            if (vce >= vc_max and dvce > 0.0) or (vce <= -vc_max and dvce < 0.0):
                 dvce = 0.0
         else:
             dvcn = dvce = 0.0
         # σ (12) with (24a) substituted:
         #   σ = −K1 (ν_r − r S z1 + Jᵀ v̂_c) + r S Jᵀ (v̂_c − η_dᵞ v_d) − Jᵀ dv̂_c/dt
-        jvc_a, jvc_b = c * vcn + s * vce, -s * vcn + c * vce
-        jdv_a, jdv_b = c * dvcn + s * dvce, -s * dvcn + c * dvce
+        jvc_a, jvc_b = c * vcn + s * vce, ns * vcn + c * vce
+        jdv_a, jdv_b = c * dvcn + s * dvce, ns * dvcn + c * dvce
         sig_a = -K1a * (u + r * z1b + jvc_a) - r * wb - jdv_a
         sig_b = -K1b * (v - r * z1a + jvc_b) + r * wa - jdv_b
         sig_c = -K1c * r
         # αᵞ (13) = K1 Jᵀ η_dᵞ + Jᵀ (η_dᵞᵞ v_d + η_dᵞ v_dᵞ)
-        ja, jb = c * p.x_g + s * p.y_g, -s * p.x_g + c * p.y_g
-        h0 = p.x_gg * vd + p.x_g * vdg
-        h1 = p.y_gg * vd + p.y_g * vdg
-        h2 = p.psi_gg * vd + p.psi_g * vdg
+        ja, jb = c * x_g + s * y_g, ns * x_g + c * y_g
+        h0 = x_gg * vd + x_g * vdg
+        h1 = y_gg * vd + y_g * vdg
+        h2 = psi_gg * vd + psi_g * vdg
         ag_a = K1a * ja + c * h0 + s * h1
         ag_b = K1b * jb - s * h0 + c * h1
-        ag_c = K1c * p.psi_g + h2
+        ag_c = K1c * psi_g + h2
         # Control law (15): τ = −z1 − K2 z2 + C ν_r − Φ_k φ_k − Φ_u φ̂ + M (σ + αᵞ v_d)
         # C ν_r with p = M ν_r: (−p_v r, p_u r, p_v u − p_u v), third row 0 for "paper" —
         # VesselModel.coriolis_force written out here to save two calls per evaluation;
         # tests/test_adaptive.py checks τ against the matrix form for both models
-        pu = M[0] * u + M[1] * v + M[2] * r
-        pv = M[3] * u + M[4] * v + M[5] * r
+        pu = M0 * u + M1 * v + M2 * r
+        pv = M3 * u + M4 * v + M5 * r
         Cn2 = pv * u - pu * v if fossen else 0.0
         tab = regressor_table(u, v, r)
         D = [0.0, 0.0, 0.0]           # Φ_k φ_k + Φ_u φ̂
         for row, i, coef in known:
             D[row] += coef * tab[i]
-        regs = [tab[i] for i in unknown_idx]
-        for j in range(n_u):
-            D[rows[j]] += regs[j] * phi_hat[j]
+        # Φ_u φ̂ and, in the same pass, (24b): dφ̂/dt = Γ π, π = Φ_uᵀ z̄2 (column j has
+        # one entry, in row rows[j]), projected onto [low_j, high_j]
+        zb = (zba, zbb, zbc)
+        rates = [gamma_dot, 0.0, dvcn, dvce]  # γ̈ (21) is set below
+        j = 4
+        for i, row, gain, lo, hi in unknown:
+            reg, ph = tab[i], x[j]
+            D[row] += reg * ph
+            rate = gain * reg * zb[row] if adapt else 0.0
+            if (ph >= hi and rate > 0.0) or (ph <= lo and rate < 0.0):
+                rate = 0.0
+            rates.append(rate)
+            j += 1
         m0, m1, m2 = sig_a + ag_a * vd, sig_b + ag_b * vd, sig_c + ag_c * vd
-        tau = (
-            -z1a - K2a * z2a - pv * r - D[0] + M[0] * m0 + M[1] * m1 + M[2] * m2,
-            -z1b - K2b * z2b + pu * r - D[1] + M[3] * m0 + M[4] * m1 + M[5] * m2,
-            -z1c - K2c * z2c + Cn2 - D[2] + M[6] * m0 + M[7] * m1 + M[8] * m2,
-        )
-        # Anti-windup filter: ξ̇ = −r S ξ − K1 ξ + χ,  M χ̇ = −K2 χ − ξ + Δτ, Δτ = sat(τ) − τ
-        d0 = max(-tm[0], min(tm[0], tau[0])) - tau[0]
-        d1 = max(-tm[1], min(tm[1], tau[1])) - tau[1]
-        d2 = max(-tm[2], min(tm[2], tau[2])) - tau[2]
+        t0 = -z1a - K2a * z2a - pv * r - D[0] + M0 * m0 + M1 * m1 + M2 * m2
+        t1 = -z1b - K2b * z2b + pu * r - D[1] + M3 * m0 + M4 * m1 + M5 * m2
+        t2 = -z1c - K2c * z2c + Cn2 - D[2] + M6 * m0 + M7 * m1 + M8 * m2
+        # Anti-windup filter: ξ̇ = −r S ξ − K1 ξ + χ,  M χ̇ = −K2 χ − ξ + Δτ, Δτ = sat(τ) − τ,
+        # sat(τ) = max(−τ_max, min(τ_max, τ)) written out (the same comparisons, NaN too)
+        y = t0 if t0 < tm0 else tm0
+        d0 = (y if y > -tm0 else -tm0) - t0
+        y = t1 if t1 < tm1 else tm1
+        d1 = (y if y > -tm1 else -tm1) - t1
+        y = t2 if t2 < tm2 else tm2
+        d2 = (y if y > -tm2 else -tm2) - t2
         f0 = d0 - K2a * chi_a - xi_a
         f1 = d1 - K2b * chi_b - xi_b
         f2 = d2 - K2c * chi_c - xi_c
         # μ = −(η_dᵞ)ᵀ J z̄1 − (αᵞ)ᵀ M z̄2, with J z̄1 = (η − η_d, wrapped) − J ξ
         jx0, jx1 = c * xi_a - s * xi_b, s * xi_a + c * xi_b
-        mu = (-(p.x_g * (e0 - jx0) + p.y_g * (e1 - jx1) + p.psi_g * (e2 - xi_c))
+        mu = (-(x_g * (e0 - jx0) + y_g * (e1 - jx1) + psi_g * (e2 - xi_c))
               - (ag_a * Mzb0 + ag_b * Mzb1 + ag_c * Mzb2))
         # (21): γ̈ = −λ ζ − λ β μ + v_dᵞ γ̇
-        gamma_ddot = -lam * zeta - lam * beta * mu + vdg * gamma_dot
+        gamma_ddot = -lam * zeta - lam_beta * mu + vdg * gamma_dot
         # projection of γ̇ onto [−γ̇_max, γ̇_max] (see the class docstring)
         if (gamma_dot >= gd_max and gamma_ddot > 0.0) or (gamma_dot <= -gd_max
                                                           and gamma_ddot < 0.0):
             gamma_ddot = 0.0
-        # (24b): dφ̂/dt = Γ π, π = Φ_uᵀ z̄2 (column j has one entry, in row rows[j]),
-        # projected onto [low_j, high_j]
-        zb = (zba, zbb, zbc)
-        rates = [gamma_dot, gamma_ddot, dvcn, dvce]
-        for j in range(n_u):
-            rate = Gamma[j] * regs[j] * zb[rows[j]] if adapt else 0.0
-            lo, hi = bounds[j]
-            if (phi_hat[j] >= hi and rate > 0.0) or (phi_hat[j] <= lo and rate < 0.0):
-                rate = 0.0
-            rates.append(rate)
+        rates[1] = gamma_ddot
         rates += (r * xi_b - K1a * xi_a + chi_a, -r * xi_a - K1b * xi_b + chi_b,
                   -K1c * xi_c + chi_c,
-                  Mi[0] * f0 + Mi[1] * f1 + Mi[2] * f2,
-                  Mi[3] * f0 + Mi[4] * f1 + Mi[5] * f2,
-                  Mi[6] * f0 + Mi[7] * f1 + Mi[8] * f2)
+                  Mi0 * f0 + Mi1 * f1 + Mi2 * f2,
+                  Mi3 * f0 + Mi4 * f1 + Mi5 * f2,
+                  Mi6 * f0 + Mi7 * f1 + Mi8 * f2)
         if obs_gains is not None:
             # η̂̇ = J ν_r + v̂_c + L1 e (8a with the estimate), b̂̇ = L3 e (held unadapted)
             rates += (c * u - s * v + vcn + L1 * eo_n, s * u + c * v + vce + L1 * eo_e,
                       L3 * eo_n if adapt else 0.0, L3 * eo_e if adapt else 0.0)
+        tau = (t0, t1, t2)
         if not diagnostics:
-            return Evaluation(tau, rates, None)
-        diag = Diagnostics(
-            z1=(z1a, z1b, z1c), z2=(z2a, z2b, z2c), zeta=zeta, mu=mu,
-            alpha=(al_a, al_b, al_c), sigma=(sig_a, sig_b, sig_c),
-            alpha_gamma=(ag_a, ag_b, ag_c), pos_err_m=math.hypot(e0, e1),
-            heading_err_rad=e2, path=p, v_d=vd,
-            saturated=d0 != 0.0 or d1 != 0.0 or d2 != 0.0,
-            z1_bar=(z1ba, z1bb, z1bc), z2_bar=zb,
-        )
-        return Evaluation(tau, tuple(rates), diag)
+            return _new(Evaluation, (tau, rates, None))
+        # Diagnostics and Evaluation built as the tuples they are (every field, in order)
+        diag = _new(Diagnostics, (
+            (z1a, z1b, z1c), (z2a, z2b, z2c), zeta, mu, (al_a, al_b, al_c),
+            (sig_a, sig_b, sig_c), (ag_a, ag_b, ag_c), math.hypot(e0, e1), e2, p, vd,
+            d0 != 0.0 or d1 != 0.0 or d2 != 0.0, (z1ba, z1bb, z1bc), zb))
+        return _new(Evaluation, (tau, tuple(rates), diag))
 
     def clamp(self, x: list[float]) -> list[float]:
         """The flat state with γ̇ and the estimates clamped into their boxes (in place)."""
@@ -515,10 +545,29 @@ class AdaptivePathFollower:
             state_dot = self.evaluate(x0, meas, adapt, diagnostics=False).state_dot
         # the rectangle rule: the rates of this sample's (state, measurement) pair only
         # (a second stage would pair γ(t + dt) with the position of t; module docstring)
-        xn = self.clamp([a + dt * b for a, b in zip(x0, state_dot, strict=True)])
-        k = 4 + self._n_u  # the layout of ControllerState.as_tuple
-        return ControllerState(xn[0], xn[1], (xn[2], xn[3]), tuple(xn[4:k]),
-                               tuple(xn[k:k + 3]), tuple(xn[k + 3:k + 6]), tuple(xn[k + 6:]))
+        xn = [a + dt * b for a, b in zip(x0, state_dot, strict=True)]
+        # clamp(xn) written out: γ̇ and the estimates into their boxes
+        k = self._k
+        g, b = k.gamma_dot_max, k.vc_max
+        y = xn[1]
+        if not -g <= y <= g:
+            xn[1] = min(g, max(-g, y))
+        y = xn[2]
+        if not -b <= y <= b:
+            xn[2] = min(b, max(-b, y))
+        y = xn[3]
+        if not -b <= y <= b:
+            xn[3] = min(b, max(-b, y))
+        j = 4
+        for _, _, _, lo, hi in k.unknown:
+            y = xn[j]
+            if not lo <= y <= hi:
+                xn[j] = min(hi, max(lo, y))
+            j += 1
+        # j = 4 + n_u: the layout of ControllerState.as_tuple; built as the tuple it is
+        return _new(ControllerState, (
+            xn[0], xn[1], (xn[2], xn[3]), tuple(xn[4:j]), (xn[j], xn[j + 1], xn[j + 2]),
+            (xn[j + 3], xn[j + 4], xn[j + 5]), tuple(xn[j + 6:])))
 
     # ---- Lyapunov functions (Sec. 4, Step 4 and Step 5) ---------------------------------
     def lyapunov_V3(self, x: Sequence[float], meas: Measurement) -> float:

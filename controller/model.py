@@ -189,7 +189,8 @@ class VesselModel:
         return tuple((t.row, t.index, t.coefficient) for t in self.known_terms)
 
     @cached_property
-    def _table_terms(self) -> tuple[tuple[int, int, float], ...]:
+    def damping_table_terms(self) -> tuple[tuple[int, int, float], ...]:
+        """(row, index in regressor_table, coefficient) of every term (the plant's)."""
         return tuple((t.row, t.index, t.coefficient) for t in self.damping)
 
     @cached_property
@@ -230,7 +231,7 @@ class VesselModel:
         """Φ(ν_r) φ (6) with the true coefficients (the plant's damping) [N, N, N·m]."""
         tab = regressor_table(u, v, r)
         f = [0.0, 0.0, 0.0]
-        for row, i, coef in self._table_terms:
+        for row, i, coef in self.damping_table_terms:
             f[row] += coef * tab[i]
         return (f[0], f[1], f[2])
 

@@ -22,6 +22,8 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 
+_new = tuple.__new__  # a NamedTuple from all its fields, without a Python-level call
+
 class PathPoint(NamedTuple):
     """η_d(γ), η_dᵞ and η_dᵞᵞ, flattened: x, y [m], ψ [rad] and their γ-derivatives."""
 
@@ -55,7 +57,7 @@ def _heading_point(
     psi_g = n / q
     dq = 2.0 * (x1 * x2 + y1 * y2)
     psi_gg = (x1 * y3 - y1 * x3) / q - psi_g * dq / q
-    return PathPoint(x, y, psi, x1, y1, psi_g, x2, y2, psi_gg)
+    return _new(PathPoint, (x, y, psi, x1, y1, psi_g, x2, y2, psi_gg))  # as PathPoint(...)
 
 
 def _quotient_derivatives(N, Dd):
@@ -95,9 +97,18 @@ class LemniscateBernoulli:
         Nx = (a * c, -a * s, -a * c, a * s)
         Ny = (0.5 * a * s2, a * c2, -2.0 * a * s2, -4.0 * a * c2)
 
-        Dd = (D, D1, D2, D3)
-        x0, x1, x2, x3 = _quotient_derivatives(Nx, Dd)
-        y0, y1, y2, y3 = _quotient_derivatives(Ny, Dd)
+        # _quotient_derivatives(Nx, D…) and (Ny, D…) written out (the hot path of the
+        # paper's scenario): q = N/D and its θ-derivatives, Leibniz on N = q D
+        n0, n1, n2, n3 = Nx
+        x0 = n0 / D
+        x1 = (n1 - x0 * D1) / D
+        x2 = (n2 - 2.0 * x1 * D1 - x0 * D2) / D
+        x3 = (n3 - 3.0 * x2 * D1 - 3.0 * x1 * D2 - x0 * D3) / D
+        n0, n1, n2, n3 = Ny
+        y0 = n0 / D
+        y1 = (n1 - y0 * D1) / D
+        y2 = (n2 - 2.0 * y1 * D1 - y0 * D2) / D
+        y3 = (n3 - 3.0 * y2 * D1 - 3.0 * y1 * D2 - y0 * D3) / D
         k1, k2, k3 = 1.0 / a, 1.0 / (a * a), 1.0 / (a * a * a)  # d/dγ = (1/a) d/dθ
         return _heading_point(
             x0 + self.center_north_m, y0 + self.center_east_m,
