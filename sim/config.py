@@ -19,9 +19,11 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -334,6 +336,10 @@ def load(path: str | FsPath, overrides: Sequence[str] = (), *, record: bool = Fa
     return loads(text, source=src, overrides=overrides, record=record)
 
 
+#: a TOML float without underscores (a decimal point or an exponent, or both)
+_TOML_FLOAT = re.compile(r"[+-]?(?:0|[1-9][0-9]*)(?:\.[0-9]+(?:[eE][+-]?[0-9]+)?|[eE][+-]?[0-9]+)")
+
+
 def apply_overrides(data: dict, overrides: Sequence[str], source: str) -> frozenset[str]:
     """Set dotted keys in parsed TOML data, in place (see :func:`load`); return the keys."""
     keys = []
@@ -342,10 +348,14 @@ def apply_overrides(data: dict, overrides: Sequence[str], source: str) -> frozen
         key = key.strip()
         if not sep or not key:
             raise ConfigError(f"{source}: --set {item!r}: expected KEY=VALUE")
-        try:
-            value = tomllib.loads(f"v = {raw.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw.strip()
+        raw = raw.strip()
+        if _TOML_FLOAT.fullmatch(raw):  # a campaign's drawn number: what tomllib gives
+            value = float(raw)          # for it (it calls float() on the same text)
+        else:
+            try:
+                value = tomllib.loads(f"v = {raw}")["v"]
+            except tomllib.TOMLDecodeError:
+                value = raw
         node = data
         parts = [p.strip().strip('"') for p in key.split(".")]
         for p in parts[:-1]:
@@ -364,10 +374,28 @@ def apply_overrides(data: dict, overrides: Sequence[str], source: str) -> frozen
 CAMPAIGN_SECTIONS = ("campaign", "grid", "random")
 
 
+@lru_cache(maxsize=8)
+def _parsed(text: str) -> dict:
+    """``tomllib.loads(text)``, kept: a campaign loads one base text once per run (with
+    its own overrides), and parsing it was the largest part of a run's set-up. Never
+    handed out: :func:`_copy` of it is (overrides and readers may change their copy)."""
+    return tomllib.loads(text)
+
+
+def _copy(obj):
+    """A copy of parsed TOML data: its tables and arrays new, its values (str, numbers,
+    booleans, dates: immutable) shared."""
+    if isinstance(obj, dict):
+        return {k: _copy(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_copy(v) for v in obj]
+    return obj
+
+
 def loads(text: str, source: str = "<config>", overrides: Sequence[str] = (), *,
           record: bool = False) -> Config:
     try:
-        data = tomllib.loads(text)
+        data = _copy(_parsed(text))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
     spec = [k for k in CAMPAIGN_SECTIONS if k in data]
