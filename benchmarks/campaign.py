@@ -55,6 +55,27 @@ def _rss_mb(who) -> float:
     return resource.getrusage(who).ru_maxrss / 1024.0  # Linux: kB
 
 
+def timed_campaign(runs: int, duration_s: float, workers: int, chunk_size: int) -> dict:
+    """The benchmark's campaign (:data:`SPEC`: ``runs`` draws of the paper's scenario) run
+    by ``bridge.analysis.campaign`` in ``workers`` local processes, without progress bar:
+    wall [s], CPU [s] of this process and its workers, runs ok (for benchmarks.suite)."""
+    from bridge.analysis.campaign import load_spec, run_campaign
+
+    with tempfile.TemporaryDirectory() as tmp:
+        spec_path = Path(tmp) / "bench.toml"
+        spec_path.write_text(SPEC.format(base=PAPER, runs=runs, duration=duration_s,
+                                         chunk=chunk_size))
+        t0 = time.perf_counter()
+        cpu0 = _cpu_s()
+        res = run_campaign(load_spec(spec_path), Path(tmp) / "out", workers=workers,
+                           progress=False)
+        wall = time.perf_counter() - t0
+        cpu = _cpu_s() - cpu0
+    return {"wall_s": wall, "cpu_s": cpu,
+            "ok_runs": sum(r.get("status") == "ok" for r in res.records),
+            "engines": sorted({r.get("engine") or "-" for r in res.records})}
+
+
 def scalar_rate(duration_s: float, runs: int) -> float:
     from sim.config import load
     from sim.runner import Mode, run

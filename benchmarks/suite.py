@@ -4,11 +4,22 @@
 sequence (never two measurements at once: the machine has two cores), prints the
 tables (Markdown) and writes the JSON. :func:`run` is the keyword-only entry point,
 :func:`main` the thin command line.
+
+Issue 24's figures are also printed as ratios against anchors measured in the same run
+(:func:`ratio_table`): the plant step against the supply-vessel step of the Python Vehicle
+Simulator (:mod:`benchmarks.anchors`), the campaign against one whole-process
+``vesselguide sim``, and the MAVLink loop's lockstep and replay ratios from
+``benchmarks.perf_link.measure(quick=...)`` when that module exists (imported lazily; a
+line says so when it is absent). That function returns a mapping, one entry per figure:
+``{"label", "ours", "anchor", "ratio", "goal", "met", "unit"}`` (missing keys print as
+blanks; any other value is printed as it is).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
 import json
 import math
 import os
@@ -24,7 +35,8 @@ from controller.registry import build, names
 from sim.config import load
 from sim.output import replace_between
 
-from . import inprocess, latency, mavlink_runs
+from . import anchors, inprocess, latency, mavlink_runs
+from .campaign import timed_campaign
 from .closedloop import quality, run_loop
 from .stats import Figure, Target, machine, now_iso, percentile, source_revision, versions
 
@@ -45,7 +57,14 @@ FIGURES = (
     "sitl_wall_s", "sitl_round_trips_per_s", "sitl_realtime_factor",
     "latency_p50_ms", "latency_p99_ms", "latency_max_ms", "replay_messages_per_s",
     "sitl_peak_rss_mb", "replay_peak_rss_mb", "bridge_peak_rss_mb",
+    "pvs_supply_step_us", "plant_step_vs_pvs_ratio", "sim_process_wall_s",
+    "campaign_wall_s", "campaign_10k_600s_wall_s", "campaign_speedup_vs_sim",
 )
+#: issue 24's goals
+CONTROLLER_STEP_GOAL_US = 10.0
+PLANT_VS_PVS_GOAL = 2.0
+CAMPAIGN_10K_GOAL_S = 60.0
+CAMPAIGN_WORKERS = 2
 CONTROLLERS = ("adaptive", "oracle", "wrong_fixed", "pid", "los", "under")
 CONTROLLER_LABELS = {
     "adaptive": "(a) adaptive (paper)",
@@ -75,6 +94,10 @@ class Sizes:
     replay_repeats: int
     memory_sitl_duration_s: float
     quality_duration_s: float
+    campaign_runs: int = 10000       # of the benchmark campaign (benchmarks.campaign.SPEC)
+    campaign_duration_s: float = 600.0  # each, and the whole-process sim's
+    campaign_chunk: int = 2500       # runs per chunk (benchmarks.campaign's default)
+    sim_repeats: int = 3             # of the whole-process sim (the campaign's anchor)
 
 
 FULL = Sizes(pairs=1000, pairs_duration_s=600.0, step_repeats=7, sampled_duration_s=600.0,
@@ -84,7 +107,8 @@ FULL = Sizes(pairs=1000, pairs_duration_s=600.0, step_repeats=7, sampled_duratio
 QUICK = Sizes(pairs=1000, pairs_duration_s=60.0, step_repeats=3, sampled_duration_s=60.0,
               sampled_repeats=2, sitl_duration_s=60.0, sitl_repeats=1, latency_samples=200,
               latency_sessions=1, replay_repeats=2, memory_sitl_duration_s=20.0,
-              quality_duration_s=60.0)
+              quality_duration_s=60.0, campaign_runs=1000, campaign_duration_s=30.0,
+              campaign_chunk=500, sim_repeats=1)
 LATENCY_WARMUP = 20
 
 
@@ -121,6 +145,21 @@ def quality_tables(duration_s: float, log: Callable[[str], None]) -> dict:
     return out
 
 
+# ---- the MAVLink loop's ratios (benchmarks/perf_link.py, when present) ------------------
+
+
+def link_figures(quick: bool, log: Callable[[str], None]) -> dict:
+    """``benchmarks.perf_link.measure(quick=quick)``, or ``{"absent": why}`` without it."""
+    if importlib.util.find_spec(f"{__package__}.perf_link") is None:
+        why = "benchmarks/perf_link.py absent: the lockstep and replay ratios are not measured"
+        log(why)
+        return {"absent": why}
+    mod = importlib.import_module(f"{__package__}.perf_link")
+    out = mod.measure(quick=quick)
+    log("MAVLink loop ratios done")
+    return dict(out)
+
+
 # ---- the suite -------------------------------------------------------------------------
 
 
@@ -146,13 +185,23 @@ def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
     # the step as the runner calls it: the registry's Controller (controller/registry.py)
     med, p99 = inprocess.time_controller_step(build("adaptive", sc), cpairs, dt_c,
                                               z.step_repeats)
+    g = CONTROLLER_STEP_GOAL_US
     figs.append(Figure("controller_step_median_us", "controller step (median)", "µs", med,
-                       Target("<=", 30.0, "≤ 30 µs"), {"pairs": len(cpairs)}))
+                       Target("<=", g, f"≤ {g:g} µs"), {"pairs": len(cpairs)}))
     figs.append(Figure("controller_step_p99_us", "controller step (p99)", "µs", p99,
                        None, {"pairs": len(cpairs)}))
-    figs.append(Figure("plant_step_us", "plant RK4 step (median)", "µs",
-                       inprocess.time_plant_step(sc.plant, ppairs, dt_p, z.step_repeats),
+    plant_us = inprocess.time_plant_step(sc.plant, ppairs, dt_p, z.step_repeats)
+    figs.append(Figure("plant_step_us", "plant RK4 step (median)", "µs", plant_us,
                        None, {"pairs": len(ppairs)}))
+    # the plant step's anchor: the Python Vehicle Simulator's supply-vessel Euler step,
+    # timed the same way right after it (benchmarks/anchors.py)
+    pvs_us = anchors.time_supply_step(z.pairs, z.step_repeats)
+    figs.append(Figure("pvs_supply_step_us", "anchor: Python Vehicle Simulator supply-vessel "
+                       "Euler step (median)", "µs", pvs_us, None, {"steps": z.pairs}))
+    g = PLANT_VS_PVS_GOAL
+    figs.append(Figure("plant_step_vs_pvs_ratio", "plant RK4 steps/s ÷ supply-vessel Euler "
+                       "steps/s", "×", [a / b for a, b in zip(pvs_us, plant_us, strict=True)],
+                       Target(">=", g, f"≥ {g:g}×"), {}))
     log("per-step timings done")
 
     # 2, 3: sampled in-process runs
@@ -234,6 +283,31 @@ def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
                            {"log_s": Ds}))
         log("memory done")
 
+    # 8: the campaign's engine against one whole-process `vesselguide sim` (issue 24)
+    Dc, R = z.campaign_duration_s, z.campaign_runs
+    sim_walls = anchors.sim_process_wall(PAPER, Dc, z.sim_repeats)
+    figs.append(Figure("sim_process_wall_s", f"anchor: one whole-process vesselguide sim, "
+                       f"{Dc:g} s", "s", sim_walls, None, {"duration_s": Dc}))
+    camp = timed_campaign(R, Dc, CAMPAIGN_WORKERS, chunk_size=z.campaign_chunk)
+    if camp["ok_runs"] != R:
+        raise RuntimeError(f"benchmark campaign: {camp['ok_runs']} of {R} runs ok")
+    ctx = {"runs": R, "duration_s": Dc, "workers": CAMPAIGN_WORKERS, "cpu_s": camp["cpu_s"],
+           "engines": camp["engines"]}
+    figs.append(Figure("campaign_wall_s", f"campaign, {R} × {Dc:g} s on {CAMPAIGN_WORKERS} "
+                       "workers", "s", [camp["wall_s"]], None, ctx))
+    # a full run measures issue 24's campaign itself (scale 1); a quick one scales its
+    # smaller campaign by run-seconds, which weighs start-up and set-up 600/D times more
+    scale = 10000 * 600.0 / (R * Dc)
+    g = CAMPAIGN_10K_GOAL_S
+    label = "campaign, 10 000 × 600 s" + ("" if scale == 1.0 else " (extrapolated from it)")
+    figs.append(Figure("campaign_10k_600s_wall_s", label, "s", [camp["wall_s"] * scale],
+                       Target("<=", g, f"≤ {g:g} s"), {**ctx, "scale": scale}))
+    sim_med = sorted(sim_walls)[len(sim_walls) // 2]
+    figs.append(Figure("campaign_speedup_vs_sim", "one whole-process sim ÷ campaign wall per "
+                       "run", "×", [sim_med / (camp["wall_s"] / R)], None, ctx))
+    log("campaign done")
+
+    link = link_figures(quick, log)
     qual = quality_tables(z.quality_duration_s, log)
     results = {
         "machine": {**machine(), "loadavg_1_5_15_start": load_start,
@@ -244,12 +318,13 @@ def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
         "quick": quick,
         "sizes": z.__dict__,
         "figures": {f.key: f.summary() for f in figs},
+        "link": link,
         "quality": qual,
     }
     missing = set(FIGURES) - set(results["figures"])
     if missing:
         raise RuntimeError(f"figures not produced: {sorted(missing)}")
-    results["markdown"] = {"speed": speed_table(results),
+    results["markdown"] = {"speed": speed_table(results), "ratios": ratio_table(results),
                            "quality_paper": quality_table(results, "paper"),
                            "quality_circle": quality_table(results, "circle")}
     if out is not None:
@@ -287,6 +362,51 @@ def speed_table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def ratio_table(results: dict) -> str:
+    """Issue 24's figures, each against its anchor of the same run."""
+    f = results["figures"]
+
+    def met(key):
+        return "" if "met" not in f[key] else ("met" if f[key]["met"] else "**not met**")
+
+    c, p, a = f["controller_step_median_us"], f["plant_step_us"], f["pvs_supply_step_us"]
+    r, sim = f["plant_step_vs_pvs_ratio"], f["sim_process_wall_s"]
+    cw, cx, cs = f["campaign_wall_s"], f["campaign_10k_600s_wall_s"], f["campaign_speedup_vs_sim"]
+    lines = ["| figure | ours | anchor | ratio | goal | met |", "|---|---:|---:|---:|---|---|",
+             f"| controller step (median) | {_num(c['median'])} µs | — | — | "
+             f"{c['target']['text']} | {met('controller_step_median_us')} |",
+             f"| plant RK4 step vs the Python Vehicle Simulator's supply-vessel Euler step | "
+             f"{_num(1e6 / p['median'])} steps/s | {_num(1e6 / a['median'])} steps/s | "
+             f"{_num(r['median'], 3)}× | {r['target']['text']} | {met('plant_step_vs_pvs_ratio')} |",
+             f"| campaign {cw['runs']} × {cw['duration_s']:g} s ({cw['workers']} workers) vs one "
+             f"whole-process `vesselguide sim` of {sim['duration_s']:g} s | {_num(cw['median'])} s "
+             f"| {_num(sim['median'])} s | {_num(cs['median'], 3)}× per run | — | |",
+             f"| {cx['label']} | {_num(cx['median'])} s | — | — | "
+             f"{cx['target']['text']} | {met('campaign_10k_600s_wall_s')} |"]
+    link = results.get("link") or {}
+    notes = []
+    for key, v in link.items():
+        if key == "absent":
+            notes.append(str(v))
+        elif isinstance(v, dict):
+            m = v.get("met")
+            lines.append("| {} | {} | {} | {} | {} | {} |".format(
+                v.get("label", key), _cell(v.get("ours"), v.get("unit")),
+                _cell(v.get("anchor"), v.get("unit")), _cell(v.get("ratio"), "×"),
+                v.get("goal", ""), "" if m is None else ("met" if m else "**not met**")))
+        else:
+            lines.append(f"| {key} | {_cell(v)} | | | | |")
+    return "\n".join(lines + ([""] + notes if notes else []))
+
+
+def _cell(v, unit: str | None = None) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return f"{_num(float(v), 3)}{'×' if unit == '×' else (' ' + unit if unit else '')}"
+    return str(v)
+
+
 def quality_table(results: dict, scenario: str) -> str:
     q = results["quality"][scenario]
     w = f"{q['window_s']:g}"
@@ -312,6 +432,8 @@ def report(results: dict) -> str:
             f"\n{m['processor']}, {m['cpu_count']} CPUs, {m['platform']}; Python "
             f"{results['python']}, numpy {results['numpy']}")
     return "\n\n".join([head, speed_table(results), speed_footnote(results),
+                        "Issue 24's figures against their anchors (same run):",
+                        ratio_table(results),
                         quality_table(results, "paper"), quality_table(results, "circle")])
 
 
@@ -347,6 +469,8 @@ def page_section(results: dict) -> str:
             "`benchmarks/README.md` says how each is measured.")
     return "\n\n".join([
         head, "### Speed and memory", speed_table(results), speed_footnote(results),
+        "### Against their anchors, measured in the same run (issue 24)",
+        ratio_table(results),
         "### Control quality: every controller on the same runs",
         quality_table(results, "paper"), quality_table(results, "circle")])
 

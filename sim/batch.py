@@ -45,6 +45,7 @@ from sim.current import ConstantCurrent, DriftingCurrent, StepCurrent, TidalCurr
 from sim.metrics import CONVERGED_POS_ERR_M
 from sim.plant import Plant
 
+from . import batch_kernel
 from .scenario import Scenario
 
 WINDOW_S = 100.0  # the summary's "last window" (sim.metrics.summarize)
@@ -259,6 +260,26 @@ class Batch:
         return [a + d6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
                 for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
 
+    def use_kernel(self) -> bool:
+        """Whether :meth:`run` steps the plant with :mod:`sim.batch_kernel` (numba present,
+        not turned off, a constant current); else the numpy path above."""
+        return batch_kernel.enabled() and self.current.kind == "constant"
+
+    def _kernel_args(self) -> tuple:
+        """The plant's numbers as sim.batch_kernel.plant_substeps takes them (C arrays)."""
+        n = self.n
+
+        def full(cols):
+            return np.ascontiguousarray(np.broadcast_to(np.array(cols, dtype=float),
+                                                        (len(cols), n)))
+
+        return (full(self.M), full(self.Mi), self.diag, self.fossen,
+                np.array([row for row, _ in self.all_terms], dtype=np.int64),
+                np.array([i for _, i in self.all_terms], dtype=np.int64),
+                full(self.coef_all) if self.coef_all else np.zeros((0, n)),
+                *(np.ascontiguousarray(np.broadcast_to(np.asarray(c, dtype=float), (n,)))
+                  for c in self.current.const))
+
     # -- the loop (sim.runner.sampled_steps) and the summary's figures ---------------------
     def run(self, *, record: bool = False, diverged_pos_err_m: float = 1e4,
             progress=None) -> BatchResult:
@@ -290,6 +311,7 @@ class Batch:
         pos_rows = np.empty((N, n_rows)) if record else None
         last = None
         ri = 0
+        kern = self._kernel_args() if self.use_kernel() else None
         with np.errstate(all="ignore"):
             every = max(1, n_steps // 20)
             for k in range(n_steps + 1):
@@ -328,8 +350,13 @@ class Batch:
                 if k == n_steps:
                     break
                 t = k * dt_c
-                for i in range(self.n_sub):
-                    xp = self._rk4(xp, tau, dt_p, t + i * dt_p)
+                if kern is not None:  # the same sub-steps, compiled (sim/batch_kernel.py)
+                    xk = np.array(xp)
+                    batch_kernel.plant_substeps(xk, np.array(tau), *kern, dt_p, self.n_sub)
+                    xp = list(xk)
+                else:
+                    for i in range(self.n_sub):
+                        xp = self._rk4(xp, tau, dt_p, t + i * dt_p)
                 xc = xc_next
         pos_err, head_err, xc_last = last
         t_arr = np.array(t_rows)

@@ -29,7 +29,8 @@ def quick(tmp_path_factory):
     # that every figure is produced and well formed, not its value)
     tiny = dataclasses.replace(QUICK, latency_samples=60, sitl_duration_s=30.0,
                                memory_sitl_duration_s=10.0, sampled_repeats=1,
-                               replay_repeats=1)
+                               replay_repeats=1, campaign_runs=40, campaign_duration_s=5.0,
+                               campaign_chunk=20)
     results = run(quick=True, out=out, log=lambda line: None, sizes=tiny)
     return results, out
 
@@ -174,3 +175,37 @@ def test_the_results_page_section_is_rewritten_between_its_markers_only(quick, t
     bare.write_text("no markers here\n")
     assert not write_page(results, bare) and bare.read_text() == "no markers here\n"
     assert not write_page(results, tmp_path / "missing.md")
+
+
+@pytest.mark.slow
+def test_issue24_ratios_are_printed_against_anchors_of_the_same_run(quick):
+    from benchmarks.suite import ratio_table
+    results, _ = quick
+    f = results["figures"]
+    # the plant's ratio is the anchor's step time over ours, repeat by repeat
+    ratios = [a / b for a, b in zip(f["pvs_supply_step_us"]["values"],
+                                    f["plant_step_us"]["values"], strict=True)]
+    assert f["plant_step_vs_pvs_ratio"]["values"] == pytest.approx(ratios, rel=1e-12)
+    assert f["campaign_wall_s"]["runs"] == 40
+    table = results["markdown"]["ratios"]
+    assert "supply-vessel Euler step" in table and "vesselguide sim" in table
+    link = results["link"]
+    if "absent" in link:
+        assert "perf_link.py absent" in table
+    # a perf_link figure, whatever the module returns, gets its own row
+    fake = {**results, "link": {"lockstep": {"label": "lockstep vs in-process", "ours": 4.0,
+                                             "anchor": 2.0, "ratio": 2.0, "goal": "≤ 2×",
+                                             "met": True, "unit": "s"}}}
+    row = [line for line in ratio_table(fake).splitlines() if "lockstep vs" in line]
+    assert row == ["| lockstep vs in-process | 4 s | 2 s | 2× | ≤ 2× | met |"]
+
+
+def test_the_supply_vessel_anchor_moves_and_stays_finite():
+    import numpy as np
+    from benchmarks.anchors import SupplyVesselStep
+    v = SupplyVesselStep()
+    eta, nu, n = v.initial()
+    for _ in range(500):  # 10 s with the main propellers commanded to 100 RPM
+        eta, nu, n = v.step(eta, nu, n, np.array([0.0, 0.0, 100.0, 100.0]), 0.02)
+    assert np.all(np.isfinite(eta)) and eta[0] > 1.0 and nu[0] > 0.1
+    assert n[2] == pytest.approx(100.0 * (1 - (1 - 0.02) ** 500), rel=1e-9)
