@@ -336,12 +336,21 @@ class AdaptivePathFollower:
         Scalar 3-DOF algebra, written out: S z = (−z_b, z_a, 0), Jᵀw = (c w0 + s w1,
         −s w0 + c w1, w2), J q = (c q0 − s q1, s q0 + c q1, q2).
         """
+        k = 4 + self._n_u  # the layout of ControllerState.as_tuple
+        return self._law(x[0], x[1], x[2], x[3], x[4:k], x[k:k + 3], x[k + 3:k + 6],
+                         x[k + 6:], meas, adapt, diagnostics, None, None)
+
+    def _law(self, gamma, gamma_dot, vcn, vce, phi, xi, chi, obs, meas, adapt, diagnostics,
+             dt, state):
+        """The body of :meth:`evaluate` (``dt`` None: its Evaluation) and of :meth:`step`
+        (``dt`` a checked step, ``state`` the seated state: (τ, the state ``dt`` later by
+        the rectangle rule and the clamps of :meth:`_advance`, diagnostics)), on the
+        state's parts: φ̂, ξ, χ and the observer's (η̂, b̂) as sequences."""
         (M0, M1, M2, M3, M4, M5, M6, M7, M8, Mi0, Mi1, Mi2, Mi3, Mi4, Mi5, Mi6, Mi7, Mi8,
          K1a, K1b, K1c, K2a, K2b, K2c, lam, lam_beta, Sig_n, Sig_e, tm0, tm1, tm2,
          known, unknown, fossen, gd_max, vc_max, obs_gains) = self._k
-        n_u = self._n_u
-        gamma, gamma_dot, vcn, vce = x[0], x[1], x[2], x[3]
-        xi_a, xi_b, xi_c, chi_a, chi_b, chi_c = x[4 + n_u:10 + n_u]
+        xi_a, xi_b, xi_c = xi
+        chi_a, chi_b, chi_c = chi
         xn, ye, psi = meas.eta
         u, v, r = meas.nu_r
 
@@ -378,13 +387,12 @@ class AdaptivePathFollower:
         # observer instead dv̂_c/dt = b̂ + L2 e, e = η − η̂ (docs/varying-currents.md)
         if obs_gains is not None:
             L1, L2, L3 = obs_gains
-            k_o = 10 + n_u
-            eo_n, eo_e = xn - x[k_o], ye - x[k_o + 1]
+            eo_n, eo_e = xn - obs[0], ye - obs[1]
         if adapt:
             if obs_gains is None:
                 dvcn, dvce = Sig_n * rho0, Sig_e * rho1
             else:
-                dvcn, dvce = x[k_o + 2] + L2 * eo_n, x[k_o + 3] + L2 * eo_e
+                dvcn, dvce = obs[2] + L2 * eo_n, obs[3] + L2 * eo_e
             if (vcn >= vc_max and dvcn > 0.0) or (vcn <= -vc_max and dvcn < 0.0):
                 dvcn = 0.0
             if (vce >= vc_max and dvce > 0.0) or (vce <= -vc_max and dvce < 0.0):
@@ -420,16 +428,14 @@ class AdaptivePathFollower:
         # Φ_u φ̂ and, in the same pass, (24b): dφ̂/dt = Γ π, π = Φ_uᵀ z̄2 (column j has
         # one entry, in row rows[j]), projected onto [low_j, high_j]
         zb = (zba, zbb, zbc)
-        rates = [gamma_dot, 0.0, dvcn, dvce]  # γ̈ (21) is set below
-        j = 4
-        for i, row, gain, lo, hi in unknown:
-            reg, ph = tab[i], x[j]
+        phi_rates = []
+        for (i, row, gain, lo, hi), ph in zip(unknown, phi, strict=True):
+            reg = tab[i]
             D[row] += reg * ph
             rate = gain * reg * zb[row] if adapt else 0.0
             if (ph >= hi and rate > 0.0) or (ph <= lo and rate < 0.0):
                 rate = 0.0
-            rates.append(rate)
-            j += 1
+            phi_rates.append(rate)
         m0, m1, m2 = sig_a + ag_a * vd, sig_b + ag_b * vd, sig_c + ag_c * vd
         t0 = -z1a - K2a * z2a - pv * r - D[0] + M0 * m0 + M1 * m1 + M2 * m2
         t1 = -z1b - K2b * z2b + pu * r - D[1] + M3 * m0 + M4 * m1 + M5 * m2
@@ -455,25 +461,58 @@ class AdaptivePathFollower:
         if (gamma_dot >= gd_max and gamma_ddot > 0.0) or (gamma_dot <= -gd_max
                                                           and gamma_ddot < 0.0):
             gamma_ddot = 0.0
-        rates[1] = gamma_ddot
-        rates += (r * xi_b - K1a * xi_a + chi_a, -r * xi_a - K1b * xi_b + chi_b,
-                  -K1c * xi_c + chi_c,
-                  Mi0 * f0 + Mi1 * f1 + Mi2 * f2,
-                  Mi3 * f0 + Mi4 * f1 + Mi5 * f2,
-                  Mi6 * f0 + Mi7 * f1 + Mi8 * f2)
+        # the anti-windup filter's rates: ξ̇ and χ̇ = M⁻¹ (−K2 χ − ξ + Δτ)
+        rxa, rxb = r * xi_b - K1a * xi_a + chi_a, -r * xi_a - K1b * xi_b + chi_b
+        rxc = -K1c * xi_c + chi_c
+        rca = Mi0 * f0 + Mi1 * f1 + Mi2 * f2
+        rcb = Mi3 * f0 + Mi4 * f1 + Mi5 * f2
+        rcc = Mi6 * f0 + Mi7 * f1 + Mi8 * f2
         if obs_gains is not None:
             # η̂̇ = J ν_r + v̂_c + L1 e (8a with the estimate), b̂̇ = L3 e (held unadapted)
-            rates += (c * u - s * v + vcn + L1 * eo_n, s * u + c * v + vce + L1 * eo_e,
-                      L3 * eo_n if adapt else 0.0, L3 * eo_e if adapt else 0.0)
+            obs_rates = (c * u - s * v + vcn + L1 * eo_n, s * u + c * v + vce + L1 * eo_e,
+                         L3 * eo_n if adapt else 0.0, L3 * eo_e if adapt else 0.0)
+        else:
+            obs_rates = ()
         tau = (t0, t1, t2)
-        if not diagnostics:
-            return _new(Evaluation, (tau, rates, None))
-        # Diagnostics and Evaluation built as the tuples they are (every field, in order)
-        diag = _new(Diagnostics, (
-            (z1a, z1b, z1c), (z2a, z2b, z2c), zeta, mu, (al_a, al_b, al_c),
-            (sig_a, sig_b, sig_c), (ag_a, ag_b, ag_c), math.hypot(e0, e1), e2, p, vd,
-            d0 != 0.0 or d1 != 0.0 or d2 != 0.0, (z1ba, z1bb, z1bc), zb))
-        return _new(Evaluation, (tau, tuple(rates), diag))
+        if dt is None:  # evaluate: the rates in the layout of ControllerState.as_tuple
+            rates = [gamma_dot, gamma_ddot, dvcn, dvce, *phi_rates, rxa, rxb, rxc, rca, rcb,
+                     rcc, *obs_rates]
+            if not diagnostics:
+                return _new(Evaluation, (tau, rates, None))
+        if diagnostics:
+            # Diagnostics and Evaluation built as the tuples they are (every field, in order)
+            diag = _new(Diagnostics, (
+                (z1a, z1b, z1c), (z2a, z2b, z2c), zeta, mu, (al_a, al_b, al_c),
+                (sig_a, sig_b, sig_c), (ag_a, ag_b, ag_c), math.hypot(e0, e1), e2, p, vd,
+                d0 != 0.0 or d1 != 0.0 or d2 != 0.0, (z1ba, z1bb, z1bc), zb))
+        else:
+            diag = None
+        if dt is None:
+            return _new(Evaluation, (tau, tuple(rates), diag))
+        if dt == 0.0:
+            return tau, state, diag
+        # step: the rectangle rule x + dt ẋ on every state, then γ̇, v̂_c and φ̂ clamped
+        # into their boxes, exactly as _advance does on the flat state
+        y = gamma_dot + dt * gamma_ddot
+        if not -gd_max <= y <= gd_max:
+            y = min(gd_max, max(-gd_max, y))
+        vn = vcn + dt * dvcn
+        if not -vc_max <= vn <= vc_max:
+            vn = min(vc_max, max(-vc_max, vn))
+        ve = vce + dt * dvce
+        if not -vc_max <= ve <= vc_max:
+            ve = min(vc_max, max(-vc_max, ve))
+        phi_next = []
+        for (_, _, _, lo, hi), ph, rate in zip(unknown, phi, phi_rates, strict=True):
+            q = ph + dt * rate
+            if not lo <= q <= hi:
+                q = min(hi, max(lo, q))
+            phi_next.append(q)
+        return tau, _new(ControllerState, (
+            gamma + dt * gamma_dot, y, (vn, ve), tuple(phi_next),
+            (xi_a + dt * rxa, xi_b + dt * rxb, xi_c + dt * rxc),
+            (chi_a + dt * rca, chi_b + dt * rcb, chi_c + dt * rcc),
+            tuple(a + dt * b for a, b in zip(obs, obs_rates, strict=True)))), diag
 
     def clamp(self, x: list[float]) -> list[float]:
         """The flat state with γ̇ and the estimates clamped into their boxes (in place)."""
@@ -506,10 +545,15 @@ class AdaptivePathFollower:
         The rectangle rule (see the module docstring for why). ``adapt=False``
         holds v̂_c and φ̂ while γ and the filter states evolve.
         """
-        state = self.seat_observer(state, meas)
-        x0 = state.as_tuple()
-        ev = self.evaluate(x0, meas, adapt)
-        return ev.tau, self._advance(state, x0, meas, dt, adapt, ev.state_dot), ev.diagnostics
+        if not (dt >= 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be finite and non-negative, got {dt!r}")
+        if state.obs:
+            state = self.seat_observer(state, meas)
+        # the law on the state's parts, advanced in the same pass (no flat copy of the
+        # state, no list of rates): the same operations as evaluate then _advance
+        gamma, gamma_dot, vc, phi, xi, chi, obs = state
+        return self._law(gamma, gamma_dot, vc[0], vc[1], phi, xi, chi, obs, meas, adapt, True,
+                         dt, state)
 
     def seat_observer(self, state: ControllerState, meas: Measurement) -> ControllerState:
         """``state`` with η̂ at the measured position if it is more than
