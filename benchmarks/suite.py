@@ -377,7 +377,8 @@ def ratio_table(results: dict) -> str:
              f"{c['target']['text']} | {met('controller_step_median_us')} |",
              f"| plant RK4 step vs the Python Vehicle Simulator's supply-vessel Euler step | "
              f"{_num(1e6 / p['median'])} steps/s | {_num(1e6 / a['median'])} steps/s | "
-             f"{_num(r['median'], 3)}× | {r['target']['text']} | {met('plant_step_vs_pvs_ratio')} |",
+             f"{_num(r['median'], 3)}× | {r['target']['text']} | "
+             f"{met('plant_step_vs_pvs_ratio')} |",
              f"| campaign {cw['runs']} × {cw['duration_s']:g} s ({cw['workers']} workers) vs one "
              f"whole-process `vesselguide sim` of {sim['duration_s']:g} s | {_num(cw['median'])} s "
              f"| {_num(sim['median'])} s | {_num(cs['median'], 3)}× per run | — | |",

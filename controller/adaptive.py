@@ -46,7 +46,7 @@ from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 from .model import CoriolisModel, VesselModel, regressor_table
-from .paths import Path, PathPoint, SpeedAssignment, wrap_angle
+from .paths import Path, PathPoint, SpeedAssignment
 
 Vec3 = tuple[float, float, float]
 FILTER_STATES = 6  # ξ and χ of the anti-windup filter

@@ -21,8 +21,8 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-
 _new = tuple.__new__  # a NamedTuple from all its fields, without a Python-level call
+
 
 class PathPoint(NamedTuple):
     """η_d(γ), η_dᵞ and η_dᵞᵞ, flattened: x, y [m], ψ [rad] and their γ-derivatives."""

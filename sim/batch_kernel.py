@@ -107,9 +107,14 @@ def _plant_substeps(x, tau, M, Mi, diag, fossen, rows, idx, coef, vcn, vce, dt, 
         x[0, j], x[1, j], x[2, j], x[3, j], x[4, j], x[5, j] = px, py, psi, u, v, r
 
 
-if AVAILABLE:
-    # no fastmath: IEEE operations as written (no reassociation, no fused multiply-add)
-    plant_substeps = numba.njit(cache=True, fastmath=False, error_model="numpy")(
-        _plant_substeps)
-else:
-    plant_substeps = None
+def _compile():
+    # no fastmath: IEEE operations as written (no reassociation, no fused multiply-add);
+    # cached on disk beside this file (or numba's user cache), compiled in memory when no
+    # cache folder can be written
+    try:
+        return numba.njit(cache=True, fastmath=False, error_model="numpy")(_plant_substeps)
+    except RuntimeError:
+        return numba.njit(cache=False, fastmath=False, error_model="numpy")(_plant_substeps)
+
+
+plant_substeps = _compile() if AVAILABLE else None

@@ -202,6 +202,7 @@ def test_issue24_ratios_are_printed_against_anchors_of_the_same_run(quick):
 
 def test_the_supply_vessel_anchor_moves_and_stays_finite():
     import numpy as np
+
     from benchmarks.anchors import SupplyVesselStep
     v = SupplyVesselStep()
     eta, nu, n = v.initial()

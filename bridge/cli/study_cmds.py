@@ -16,7 +16,10 @@ def add_parsers(sub) -> None:
     """Add ``bench``, ``campaign`` and ``calibrate`` to the CLI's subparsers."""
     be = sub.add_parser(
         "bench", help="speed and control-quality benchmarks (python -m benchmarks)",
-        description="Speed of the controller, the simulation, SITL, the bridge and replay, and "
+        description="Speed of the controller, the simulation, SITL, the bridge, replay and "
+                    "campaigns, issue 24's figures as ratios against anchors measured in the "
+                    "same run (the Python Vehicle Simulator's supply-vessel step, one "
+                    "whole-process sim, and benchmarks/perf_link.py's when present), and "
                     "control quality against baselines; prints tables and writes a JSON file.",
     )
     be.add_argument("--quick", action="store_true", help="small sizes, well under a minute")
