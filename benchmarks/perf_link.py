@@ -111,11 +111,13 @@ def _latency(samples: int, log) -> dict:
 
 
 def measure(quick: bool = False, *, repeats: int | None = None,
+            duration_s: float | None = None, latency_samples: int | None = None,
             log=lambda line: print(line, file=sys.stderr, flush=True)) -> dict:
     """The figures of the module text, in one run: a dict of numbers (walls [s], rates
     [msg/s], RSS [MB], latencies [ms]) with the ratios ``sitl_vs_sim`` and
-    ``replay_vs_pymavlink`` and the machine's load average at the start and the end."""
-    duration = 60.0 if quick else 600.0
+    ``replay_vs_pymavlink`` and the machine's load average at the start and the end.
+    ``duration_s`` and ``latency_samples`` replace the sizes ``quick`` picks."""
+    duration = duration_s or (60.0 if quick else 600.0)
     repeats = repeats or (1 if quick else 2)
     out: dict = {"duration_s": duration, "repeats": repeats,
                  "loadavg_start": os.getloadavg()[0]}
@@ -123,8 +125,39 @@ def measure(quick: bool = False, *, repeats: int | None = None,
         work = Path(tmp)
         out.update(_sitl_and_sim(duration, work, repeats, log))
         out.update(_replay(str(work / "sitl.tlog"), work, max(repeats, 2), log))
-    out.update(_latency(400 if quick else 2000, log))
+    out.update(_latency(latency_samples or (400 if quick else 2000), log))
     out["loadavg_end"] = os.getloadavg()[0]
+    return out
+
+
+def rows(fig: dict) -> dict:
+    """:func:`measure`'s figures as the rows of ``benchmarks.suite.ratio_table``: one dict
+    per figure, ``{"label", "ours", "anchor", "ratio", "goal", "met", "unit"}``."""
+    d = f"{fig['duration_s']:g}"
+    r_sitl, r_replay, p99 = (fig["sitl_vs_sim"], fig["replay_vs_pymavlink"],
+                             fig["latency_p99_ms"])
+    out = {
+        "lockstep": {"label": f"lockstep SITL of the paper's {d} s vs `vesselguide sim` of it "
+                              "(whole processes)", "ours": fig["sitl_wall_s"],
+                     "anchor": fig["sim_wall_s"], "ratio": r_sitl, "unit": "s",
+                     "goal": f"≤ {GOALS['sitl_vs_sim']:g}×",
+                     "met": r_sitl <= GOALS["sitl_vs_sim"]},
+        "replay": {"label": f"`replay` of that {d} s tlog vs pymavlink's `recv_match` scan of "
+                            "it", "ours": fig["replay_msg_per_s"],
+                   "anchor": fig["pymavlink_scan_msg_per_s"], "ratio": r_replay,
+                   "unit": "msg/s", "goal": f"≥ {GOALS['replay_vs_pymavlink']:g}×",
+                   "met": r_replay >= GOALS["replay_vs_pymavlink"]},
+        "latency": {"label": f"realtime latency p99, files on ({fig['latency_samples']} "
+                             f"samples; p50 {fig['latency_p50_ms']:.3f} ms)", "ours": p99,
+                    "unit": "ms", "goal": f"≤ {GOALS['latency_p99_ms']:g} ms",
+                    "met": p99 <= GOALS["latency_p99_ms"]},
+    }
+    for key, what in (("sitl", "`vesselguide sitl`"), ("replay", "`vesselguide replay`"),
+                      ("bridge", "the bridge (latency run)")):
+        mb = fig.get(f"{key}_peak_rss_mb")
+        if mb is not None:
+            out[f"rss_{key}"] = {"label": f"peak RSS, {what}", "ours": mb, "unit": "MB",
+                                 "goal": "not above the previous round's"}
     return out
 
 

@@ -18,6 +18,7 @@ blanks; any other value is printed as it is).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import importlib.util
 import json
@@ -49,6 +50,10 @@ QUICK_OUT = Path("out") / "bench-quick.json"  # a quick run: a check, never the 
 PAGE = ROOT / "docs" / "results.md"
 PAGE_BEGIN = "<!-- vesselguide bench: begin (generated; edit benchmarks/suite.py) -->"
 PAGE_END = "<!-- vesselguide bench: end -->"
+#: ... and this one, issue 24's ratios alone (also ``--ratios --write-results``).
+RATIOS_BEGIN = "<!-- vesselguide bench --ratios: begin (generated; edit benchmarks/suite.py) -->"
+RATIOS_END = "<!-- vesselguide bench --ratios: end -->"
+RATIOS_OUT = Path("out") / "bench-ratios.json"  # --ratios: never the tracked file
 
 #: Every figure the suite produces, in the order printed.
 FIGURES = (
@@ -148,40 +153,26 @@ def quality_tables(duration_s: float, log: Callable[[str], None]) -> dict:
 # ---- the MAVLink loop's ratios (benchmarks/perf_link.py, when present) ------------------
 
 
-def link_figures(quick: bool, log: Callable[[str], None]) -> dict:
-    """``benchmarks.perf_link.measure(quick=quick)``, or ``{"absent": why}`` without it."""
+def link_figures(z: Sizes, quick: bool, log: Callable[[str], None]) -> tuple[dict, dict]:
+    """``benchmarks.perf_link.measure`` at the SITL duration and latency samples of ``z``:
+    (its rows for :func:`ratio_table`, its raw figures), or ``({"absent": why}, {})``
+    without the module."""
     if importlib.util.find_spec(f"{__package__}.perf_link") is None:
         why = "benchmarks/perf_link.py absent: the lockstep and replay ratios are not measured"
         log(why)
-        return {"absent": why}
+        return {"absent": why}, {}
     mod = importlib.import_module(f"{__package__}.perf_link")
-    out = mod.measure(quick=quick)
+    raw = mod.measure(quick=quick, duration_s=z.sitl_duration_s,
+                      latency_samples=z.latency_samples, log=log)
     log("MAVLink loop ratios done")
-    return dict(out)
+    return mod.rows(raw), dict(raw)
 
 
-# ---- the suite -------------------------------------------------------------------------
-
-
-def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
-        log: Callable[[str], None] = lambda line: print(line, file=sys.stderr, flush=True),
-        sizes: Sizes | None = None) -> dict:
-    """Run every benchmark; return the results (and write them to ``out`` unless None).
-
-    ``sizes`` replaces ``QUICK``/``FULL`` (the test suite checks the figures' form on
-    smaller runs still)."""
-    z = sizes or (QUICK if quick else FULL)
-    load_start = os.getloadavg()
-    cfg = load(PAPER)
-    sc = cfg.scenario
+def step_figures(z: Sizes, sc, cpairs, ppairs, log: Callable[[str], None]) -> list[Figure]:
+    """The controller's and the plant's step, and the plant's anchor (issue 24)."""
     dt_c = 1.0 / sc.control_rate_hz
     dt_p = dt_c / sc.plant_steps_per_control
     figs: list[Figure] = []
-
-    # 1, 2: per-step timings on states of the paper's trajectory
-    log(f"collecting {z.pairs} states from a {z.pairs_duration_s:g} s sampled run")
-    cpairs, ppairs, traj = inprocess.trajectory_pairs(sc, duration_s=z.pairs_duration_s,
-                                                      n_pairs=z.pairs)
     # the step as the runner calls it: the registry's Controller (controller/registry.py)
     med, p99 = inprocess.time_controller_step(build("adaptive", sc), cpairs, dt_c,
                                               z.step_repeats)
@@ -203,6 +194,58 @@ def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
                        "steps/s", "×", [a / b for a, b in zip(pvs_us, plant_us, strict=True)],
                        Target(">=", g, f"≥ {g:g}×"), {}))
     log("per-step timings done")
+    return figs
+
+
+def campaign_figures(z: Sizes, log: Callable[[str], None]) -> list[Figure]:
+    """The campaign's engine against one whole-process ``vesselguide sim`` (issue 24)."""
+    figs: list[Figure] = []
+    Dc, R = z.campaign_duration_s, z.campaign_runs
+    sim_walls = anchors.sim_process_wall(PAPER, Dc, z.sim_repeats)
+    figs.append(Figure("sim_process_wall_s", f"anchor: one whole-process vesselguide sim, "
+                       f"{Dc:g} s", "s", sim_walls, None, {"duration_s": Dc}))
+    camp = timed_campaign(R, Dc, CAMPAIGN_WORKERS, chunk_size=z.campaign_chunk)
+    if camp["ok_runs"] != R:
+        raise RuntimeError(f"benchmark campaign: {camp['ok_runs']} of {R} runs ok")
+    ctx = {"runs": R, "duration_s": Dc, "workers": CAMPAIGN_WORKERS, "cpu_s": camp["cpu_s"],
+           "engines": camp["engines"]}
+    figs.append(Figure("campaign_wall_s", f"campaign, {R} × {Dc:g} s on {CAMPAIGN_WORKERS} "
+                       "workers", "s", [camp["wall_s"]], None, ctx))
+    # a full run measures issue 24's campaign itself (scale 1); a quick one scales its
+    # smaller campaign by run-seconds, which weighs start-up and set-up 600/D times more
+    scale = 10000 * 600.0 / (R * Dc)
+    g = CAMPAIGN_10K_GOAL_S
+    label = "campaign, 10 000 × 600 s" + ("" if scale == 1.0 else " (extrapolated from it)")
+    figs.append(Figure("campaign_10k_600s_wall_s", label, "s", [camp["wall_s"] * scale],
+                       Target("<=", g, f"≤ {g:g} s"), {**ctx, "scale": scale}))
+    sim_med = sorted(sim_walls)[len(sim_walls) // 2]
+    figs.append(Figure("campaign_speedup_vs_sim", "one whole-process sim ÷ campaign wall per "
+                       "run", "×", [sim_med / (camp["wall_s"] / R)], None, ctx))
+    log("campaign done")
+    return figs
+
+
+# ---- the suite -------------------------------------------------------------------------
+
+
+def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
+        log: Callable[[str], None] = lambda line: print(line, file=sys.stderr, flush=True),
+        sizes: Sizes | None = None) -> dict:
+    """Run every benchmark; return the results (and write them to ``out`` unless None).
+
+    ``sizes`` replaces ``QUICK``/``FULL`` (the test suite checks the figures' form on
+    smaller runs still)."""
+    z = sizes or (QUICK if quick else FULL)
+    load_start = os.getloadavg()
+    cfg = load(PAPER)
+    sc = cfg.scenario
+    figs: list[Figure] = []
+
+    # 1, 2: per-step timings on states of the paper's trajectory
+    log(f"collecting {z.pairs} states from a {z.pairs_duration_s:g} s sampled run")
+    cpairs, ppairs, traj = inprocess.trajectory_pairs(sc, duration_s=z.pairs_duration_s,
+                                                      n_pairs=z.pairs)
+    figs += step_figures(z, sc, cpairs, ppairs, log)
 
     # 2, 3: sampled in-process runs
     D = z.sampled_duration_s
@@ -283,31 +326,9 @@ def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
                            {"log_s": Ds}))
         log("memory done")
 
-    # 8: the campaign's engine against one whole-process `vesselguide sim` (issue 24)
-    Dc, R = z.campaign_duration_s, z.campaign_runs
-    sim_walls = anchors.sim_process_wall(PAPER, Dc, z.sim_repeats)
-    figs.append(Figure("sim_process_wall_s", f"anchor: one whole-process vesselguide sim, "
-                       f"{Dc:g} s", "s", sim_walls, None, {"duration_s": Dc}))
-    camp = timed_campaign(R, Dc, CAMPAIGN_WORKERS, chunk_size=z.campaign_chunk)
-    if camp["ok_runs"] != R:
-        raise RuntimeError(f"benchmark campaign: {camp['ok_runs']} of {R} runs ok")
-    ctx = {"runs": R, "duration_s": Dc, "workers": CAMPAIGN_WORKERS, "cpu_s": camp["cpu_s"],
-           "engines": camp["engines"]}
-    figs.append(Figure("campaign_wall_s", f"campaign, {R} × {Dc:g} s on {CAMPAIGN_WORKERS} "
-                       "workers", "s", [camp["wall_s"]], None, ctx))
-    # a full run measures issue 24's campaign itself (scale 1); a quick one scales its
-    # smaller campaign by run-seconds, which weighs start-up and set-up 600/D times more
-    scale = 10000 * 600.0 / (R * Dc)
-    g = CAMPAIGN_10K_GOAL_S
-    label = "campaign, 10 000 × 600 s" + ("" if scale == 1.0 else " (extrapolated from it)")
-    figs.append(Figure("campaign_10k_600s_wall_s", label, "s", [camp["wall_s"] * scale],
-                       Target("<=", g, f"≤ {g:g} s"), {**ctx, "scale": scale}))
-    sim_med = sorted(sim_walls)[len(sim_walls) // 2]
-    figs.append(Figure("campaign_speedup_vs_sim", "one whole-process sim ÷ campaign wall per "
-                       "run", "×", [sim_med / (camp["wall_s"] / R)], None, ctx))
-    log("campaign done")
+    figs += campaign_figures(z, log)
 
-    link = link_figures(quick, log)
+    link, link_raw = link_figures(z, quick, log)
     qual = quality_tables(z.quality_duration_s, log)
     results = {
         "machine": {**machine(), "loadavg_1_5_15_start": load_start,
@@ -319,6 +340,7 @@ def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
         "sizes": z.__dict__,
         "figures": {f.key: f.summary() for f in figs},
         "link": link,
+        "link_figures": link_raw,
         "quality": qual,
     }
     missing = set(FIGURES) - set(results["figures"])
@@ -332,6 +354,72 @@ def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
         Path(out).write_text(json.dumps(results, indent=2, ensure_ascii=False) + "\n",
                              encoding="utf-8")
     return results
+
+
+def run_ratios(*, quick: bool = False, campaign_runs: int | None = None,
+               out: str | Path | None = None,
+               log: Callable[[str], None] = lambda line: print(line, file=sys.stderr,
+                                                               flush=True)) -> dict:
+    """Issue 24's figures only (:func:`ratio_table`): the steps and the plant's anchor, the
+    campaign against one whole-process sim, and ``benchmarks.perf_link``'s lockstep,
+    replay, RSS and latency figures, at the sizes of ``QUICK``/``FULL``. ``campaign_runs``
+    replaces the campaign's 10 000 (or the quick 1000) runs; the 10 000 × 600 s figure is
+    then extrapolated by run-seconds, and labelled so."""
+    z = QUICK if quick else FULL
+    if campaign_runs:
+        z = dataclasses.replace(z, campaign_runs=campaign_runs,
+                                campaign_chunk=min(z.campaign_chunk, campaign_runs))
+    load_start = os.getloadavg()
+    sc = load(PAPER).scenario
+    log(f"collecting {z.pairs} states from a {z.pairs_duration_s:g} s sampled run")
+    cpairs, ppairs, _ = inprocess.trajectory_pairs(sc, duration_s=z.pairs_duration_s,
+                                                   n_pairs=z.pairs)
+    figs = step_figures(z, sc, cpairs, ppairs, log) + campaign_figures(z, log)
+    link, link_raw = link_figures(z, quick, log)
+    results = {
+        "machine": {**machine(), "loadavg_1_5_15_start": load_start,
+                    "loadavg_1_5_15_end": os.getloadavg()},
+        **versions(), "date": now_iso(), "source": source_revision(ROOT), "quick": quick,
+        "ratios_only": True, "sizes": z.__dict__,
+        "figures": {f.key: f.summary() for f in figs},
+        "link": link, "link_figures": link_raw,
+    }
+    results["markdown"] = {"ratios": ratio_table(results)}
+    if out is not None:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(json.dumps(results, indent=2, ensure_ascii=False) + "\n",
+                             encoding="utf-8")
+    return results
+
+
+def ratios_section(results: dict) -> str:
+    """The generated table of issue 24's ratios in docs/results.md, with how it was made."""
+    m = results["machine"]
+    a, b = m["loadavg_1_5_15_start"][0], m["loadavg_1_5_15_end"][0]
+    z = results["sizes"]
+    cmd = "vesselguide bench" + (" --ratios" if results.get("ratios_only") else "") \
+        + (" --quick" if results["quick"] else "")
+    if results.get("ratios_only") and z["campaign_runs"] != (QUICK if results["quick"]
+                                                             else FULL).campaign_runs:
+        cmd += f" --campaign-runs {z['campaign_runs']}"
+    src = results.get("source") or {}
+    rev = f"commit {(src.get('commit') or 'unknown')[:10]}"
+    if src.get("modified"):
+        rev += f" with {len(src['modified'])} modified file(s)"
+    state = ("an idle machine" if max(a, b) < 0.5 else
+             f"a **loaded** machine (load average {a:.1f} at the start, {b:.1f} at the end, "
+             f"on {m['cpu_count']} CPUs: other work shared the cores, so these are not the "
+             "idle machine's figures; the lockstep ratio and the latency suffer most)")
+    head = (f"Produced by `{cmd} --write-results` on {results['date']}, source {rev}, "
+            f"{m['processor'] or m['platform']}, {m['cpu_count']} CPUs, Python "
+            f"{results['python']}, numpy {results['numpy']}, on {state}. Each ratio is "
+            "against its anchor measured in the same run; `benchmarks/README.md` says how.")
+    return "\n\n".join([head, ratio_table(results)])
+
+
+def write_ratios(results: dict, page: Path = PAGE) -> bool:
+    """Replace the ratios' section of ``page``; False (nothing written) without it."""
+    return replace_between(page, RATIOS_BEGIN, RATIOS_END, ratios_section(results))
 
 
 # ---- printing ---------------------------------------------------------------------------
@@ -493,8 +581,32 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="small sizes (short runs, few repeats): well under a minute")
     ap.add_argument("--out", metavar="JSON",
                     help=f"results file (default: {DEFAULT_OUT.relative_to(ROOT)} for a full "
-                         f"run, {QUICK_OUT} under the current folder with --quick)")
+                         f"run, {QUICK_OUT} under the current folder with --quick, "
+                         f"{RATIOS_OUT} with --ratios)")
+    ap.add_argument("--ratios", action="store_true",
+                    help="issue 24's figures only, each against its anchor of the same run "
+                         "(steps, campaign, lockstep, replay, RSS, latency)")
+    ap.add_argument("--campaign-runs", type=int, metavar="N",
+                    help="with --ratios: N runs instead of 10 000 (quick: 1000); the "
+                         "10 000-run figure is then extrapolated, and says so")
+    ap.add_argument("--write-results", action="store_true",
+                    help=f"with --ratios: rewrite the ratios' section of "
+                         f"{PAGE.relative_to(ROOT)} (a full run rewrites its sections anyway)")
     args = ap.parse_args(argv)
+    if (args.campaign_runs is not None or args.write_results) and not args.ratios:
+        ap.error("--campaign-runs and --write-results go with --ratios")
+    if args.campaign_runs is not None and args.campaign_runs < 1:
+        ap.error(f"--campaign-runs: a positive number of runs, not {args.campaign_runs}")
+    page = PAGE.relative_to(ROOT)
+    if args.ratios:
+        out = args.out or str(RATIOS_OUT)
+        results = run_ratios(quick=args.quick, campaign_runs=args.campaign_runs, out=out)
+        print(ratios_section(results))
+        print(f"\nwrote {out}")
+        if args.write_results:
+            print(f"updated issue 24's ratios in {page}" if write_ratios(results) else
+                  f"not updated: {page} (missing, or without the ratios' markers)")
+        return 0
     if args.out is None:
         args.out = str(default_out(args.quick))
     results = run(quick=args.quick, out=args.out)
@@ -502,7 +614,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"\nwrote {args.out}")
     if not args.quick and Path(args.out).resolve() == DEFAULT_OUT.resolve():
         if write_page(results):
-            print(f"updated the generated section of {PAGE.relative_to(ROOT)}")
+            print(f"updated the generated section of {page}")
         else:
-            print(f"not updated: {PAGE.relative_to(ROOT)} (missing, or without its markers)")
+            print(f"not updated: {page} (missing, or without its markers)")
+        if write_ratios(results):
+            print(f"updated issue 24's ratios in {page}")
     return 0

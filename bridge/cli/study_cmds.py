@@ -27,6 +27,15 @@ def add_parsers(sub) -> None:
                     help="default: benchmarks/results.json for a full run (which also rewrites "
                          "the generated section of docs/results.md), out/bench-quick.json "
                          "with --quick")
+    be.add_argument("--ratios", action="store_true",
+                    help="issue 24's figures only, each a ratio against its anchor measured in "
+                         "the same run (controller and plant steps, campaign, lockstep SITL, "
+                         "replay, peak RSS, latency with files on); minutes, not the suite")
+    be.add_argument("--campaign-runs", type=positive_int, metavar="N",
+                    help="with --ratios: the campaign's runs (default 10 000, quick 1000); "
+                         "fewer and the 10 000 × 600 s figure is extrapolated, and says so")
+    be.add_argument("--write-results", action="store_true",
+                    help="with --ratios: rewrite the ratios' table in docs/results.md")
     be.set_defaults(func=_cmd_bench)
 
     from bridge.analysis.campaign import add_parser as add_campaign_parser
@@ -61,5 +70,10 @@ def _cmd_bench(args) -> int:
     # them, so nothing in the package imports benchmarks (tests/test_layers.py).
     import subprocess
 
-    argv = (["--quick"] if args.quick else []) + (["--out", args.out] if args.out else [])
+    if (args.campaign_runs is not None or args.write_results) and not args.ratios:
+        raise UsageError("bench: --campaign-runs and --write-results go with --ratios")
+    argv = (["--quick"] if args.quick else []) + (["--out", args.out] if args.out else []) \
+        + (["--ratios"] if args.ratios else []) + (["--write-results"] if args.write_results
+                                                   else []) \
+        + ([f"--campaign-runs={args.campaign_runs}"] if args.campaign_runs else [])
     return subprocess.call([sys.executable, "-m", "benchmarks", *argv])
