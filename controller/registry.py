@@ -136,6 +136,12 @@ class AdaptiveController(OfALaw):
     def boxes(self) -> tuple[Box, ...]:
         """v̂_c within ±vc_hat_max_m_s, each φ̂_j within phi_hat_bounds[j] (the law's
         projection), indexed by their names in :attr:`state_fields`."""
+        return self._boxes
+
+    @cached_property
+    def _boxes(self) -> tuple[Box, ...]:
+        # built once per controller: the law is frozen, and a change of gains
+        # (bridge/gcs/frontend.py) builds a new controller (dataclasses.replace)
         f, law = self.state_fields, self.law
         b = law.vc_hat_max_m_s
         return (Box(field_index(f, "vc_hat_n"), -b, b), Box(field_index(f, "vc_hat_e"), -b, b),

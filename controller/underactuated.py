@@ -476,6 +476,12 @@ class UnderactuatedController(OfALaw):
         return state._replace(vc_hat=tuple(est.vc_hat), phi_hat=tuple(est.phi_hat))
 
     def boxes(self) -> tuple[Box, ...]:
+        return self._boxes
+
+    @cached_property
+    def _boxes(self) -> tuple[Box, ...]:
+        # built once per controller: the law is frozen, and a change of gains
+        # (bridge/gcs/frontend.py) builds a new controller (dataclasses.replace)
         f, law = self.state_fields, self.law
         b = law.vc_hat_max_m_s
         return (Box(field_index(f, "vc_hat_n"), -b, b), Box(field_index(f, "vc_hat_e"), -b, b),
