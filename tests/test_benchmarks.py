@@ -210,3 +210,56 @@ def test_the_supply_vessel_anchor_moves_and_stays_finite():
         eta, nu, n = v.step(eta, nu, n, np.array([0.0, 0.0, 100.0, 100.0]), 0.02)
     assert np.all(np.isfinite(eta)) and eta[0] > 1.0 and nu[0] > 0.1
     assert n[2] == pytest.approx(100.0 * (1 - (1 - 0.02) ** 500), rel=1e-9)
+
+
+def _link_figures(**over):
+    fig = {"duration_s": 600.0, "sitl_wall_s": 3.0, "sim_wall_s": 2.0, "sitl_vs_sim": 1.5,
+           "replay_msg_per_s": 40000.0, "pymavlink_scan_msg_per_s": 20000.0,
+           "replay_vs_pymavlink": 2.0, "latency_samples": 100, "latency_p50_ms": 0.2,
+           "latency_p99_ms": 0.6, "sitl_peak_rss_mb": 60.0, "replay_peak_rss_mb": 61.0,
+           "bridge_peak_rss_mb": None}
+    return {**fig, **over}
+
+
+def test_perf_link_rows_judge_each_goal_on_its_own_side():
+    from benchmarks.perf_link import rows
+    r = rows(_link_figures())
+    assert r["lockstep"]["met"] and r["replay"]["met"] and not r["latency"]["met"]
+    assert r["lockstep"]["ratio"] == 1.5 and r["replay"]["anchor"] == 20000.0
+    assert "rss_bridge" not in r and r["rss_sitl"]["ours"] == 60.0  # no figure: no row
+    r = rows(_link_figures(sitl_vs_sim=2.5, replay_vs_pymavlink=1.2, latency_p99_ms=0.5))
+    assert not r["lockstep"]["met"] and not r["replay"]["met"] and r["latency"]["met"]
+
+
+@pytest.mark.slow
+def test_the_ratios_section_is_rewritten_between_its_own_markers(quick, tmp_path):
+    from benchmarks.perf_link import rows
+    from benchmarks.suite import (PAGE_BEGIN, PAGE_END, RATIOS_BEGIN, RATIOS_END,
+                                  ratios_section, write_ratios)
+    results, _ = quick
+    results = {**results, "link": rows(_link_figures())}
+    page = tmp_path / "results.md"
+    page.write_text(f"intro\n\n{RATIOS_BEGIN}\nold ratios\n{RATIOS_END}\n\n{PAGE_BEGIN}\n"
+                    f"suite\n{PAGE_END}\n")
+    assert write_ratios(results, page)
+    text = page.read_text()
+    assert "old ratios" not in text and f"{PAGE_BEGIN}\nsuite\n{PAGE_END}" in text
+    section = ratios_section(results)
+    assert section in text and "--write-results" in section
+    assert "| `replay` of that 600 s tlog vs pymavlink's `recv_match` scan of it | 40 000 " \
+           "msg/s | 20 000 msg/s | 2× | ≥ 1.5× | met |" in section
+    bare = tmp_path / "bare.md"
+    bare.write_text("no markers\n")
+    assert not write_ratios(results, bare) and bare.read_text() == "no markers\n"
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--write-results"], "go with --ratios"),
+    (["--campaign-runs", "5"], "go with --ratios"),
+    (["--ratios", "--campaign-runs", "0"], "0"),
+])
+def test_bench_ratio_options_are_checked_before_anything_runs(args, says):
+    p = subprocess.run([sys.executable, "-m", "bridge.cli", "bench", *args], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stderr
+    assert says in p.stderr and "Traceback" not in p.stderr
