@@ -32,6 +32,9 @@ ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "configs" / "paper.toml"
 
 GOALS = {"sitl_vs_sim": 2.0, "replay_vs_pymavlink": 1.5, "latency_p99_ms": 0.5}
+#: peak RSS [MB] of main before issue 24 (87dbd83), this module's measurement of it run
+#: twice on 2026-12-22 (docs/performance.md): the "unchanged or lower" anchor of the RSS rows
+PREVIOUS_RSS_MB = {"sitl": 95.3, "replay": 66.9, "bridge": 66.2}
 
 
 def pymavlink_scan(tlog: str) -> tuple[float, int]:
@@ -156,8 +159,11 @@ def rows(fig: dict) -> dict:
                       ("bridge", "the bridge (latency run)")):
         mb = fig.get(f"{key}_peak_rss_mb")
         if mb is not None:
-            out[f"rss_{key}"] = {"label": f"peak RSS, {what}", "ours": mb, "unit": "MB",
-                                 "goal": "not above the previous round's"}
+            before = PREVIOUS_RSS_MB[key]
+            out[f"rss_{key}"] = {"label": f"peak RSS, {what}; anchor: main before issue 24 "
+                                          "(87dbd83)", "ours": mb, "anchor": before,
+                                 "ratio": mb / before, "unit": "MB",
+                                 "goal": "not above main's", "met": mb <= before}
     return out
 
 

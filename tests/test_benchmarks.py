@@ -227,6 +227,8 @@ def test_perf_link_rows_judge_each_goal_on_its_own_side():
     assert r["lockstep"]["met"] and r["replay"]["met"] and not r["latency"]["met"]
     assert r["lockstep"]["ratio"] == 1.5 and r["replay"]["anchor"] == 20000.0
     assert "rss_bridge" not in r and r["rss_sitl"]["ours"] == 60.0  # no figure: no row
+    assert r["rss_sitl"]["met"] and not rows(_link_figures(replay_peak_rss_mb=99.0)
+                                             )["rss_replay"]["met"]
     r = rows(_link_figures(sitl_vs_sim=2.5, replay_vs_pymavlink=1.2, latency_p99_ms=0.5))
     assert not r["lockstep"]["met"] and not r["replay"]["met"] and r["latency"]["met"]
 
@@ -234,8 +236,14 @@ def test_perf_link_rows_judge_each_goal_on_its_own_side():
 @pytest.mark.slow
 def test_the_ratios_section_is_rewritten_between_its_own_markers(quick, tmp_path):
     from benchmarks.perf_link import rows
-    from benchmarks.suite import (PAGE_BEGIN, PAGE_END, RATIOS_BEGIN, RATIOS_END,
-                                  ratios_section, write_ratios)
+    from benchmarks.suite import (
+        PAGE_BEGIN,
+        PAGE_END,
+        RATIOS_BEGIN,
+        RATIOS_END,
+        ratios_section,
+        write_ratios,
+    )
     results, _ = quick
     results = {**results, "link": rows(_link_figures())}
     page = tmp_path / "results.md"
