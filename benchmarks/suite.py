@@ -4,11 +4,23 @@
 sequence (never two measurements at once: the machine has two cores), prints the
 tables (Markdown) and writes the JSON. :func:`run` is the keyword-only entry point,
 :func:`main` the thin command line.
+
+Issue 24's figures are also printed as ratios against anchors measured in the same run
+(:func:`ratio_table`): the plant step against the supply-vessel step of the Python Vehicle
+Simulator (:mod:`benchmarks.anchors`), the campaign against one whole-process
+``vesselguide sim``, and the MAVLink loop's lockstep and replay ratios from
+``benchmarks.perf_link.measure(quick=...)`` when that module exists (imported lazily; a
+line says so when it is absent). That function returns a mapping, one entry per figure:
+``{"label", "ours", "anchor", "ratio", "goal", "met", "unit"}`` (missing keys print as
+blanks; any other value is printed as it is).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import importlib
+import importlib.util
 import json
 import math
 import os
@@ -24,7 +36,8 @@ from controller.registry import build, names
 from sim.config import load
 from sim.output import replace_between
 
-from . import inprocess, latency, mavlink_runs
+from . import anchors, inprocess, latency, mavlink_runs
+from .campaign import timed_campaign
 from .closedloop import quality, run_loop
 from .stats import Figure, Target, machine, now_iso, percentile, source_revision, versions
 
@@ -37,6 +50,10 @@ QUICK_OUT = Path("out") / "bench-quick.json"  # a quick run: a check, never the 
 PAGE = ROOT / "docs" / "results.md"
 PAGE_BEGIN = "<!-- vesselguide bench: begin (generated; edit benchmarks/suite.py) -->"
 PAGE_END = "<!-- vesselguide bench: end -->"
+#: ... and this one, issue 24's ratios alone (also ``--ratios --write-results``).
+RATIOS_BEGIN = "<!-- vesselguide bench --ratios: begin (generated; edit benchmarks/suite.py) -->"
+RATIOS_END = "<!-- vesselguide bench --ratios: end -->"
+RATIOS_OUT = Path("out") / "bench-ratios.json"  # --ratios: never the tracked file
 
 #: Every figure the suite produces, in the order printed.
 FIGURES = (
@@ -45,7 +62,14 @@ FIGURES = (
     "sitl_wall_s", "sitl_round_trips_per_s", "sitl_realtime_factor",
     "latency_p50_ms", "latency_p99_ms", "latency_max_ms", "replay_messages_per_s",
     "sitl_peak_rss_mb", "replay_peak_rss_mb", "bridge_peak_rss_mb",
+    "pvs_supply_step_us", "plant_step_vs_pvs_ratio", "sim_process_wall_s",
+    "campaign_wall_s", "campaign_10k_600s_wall_s", "campaign_speedup_vs_sim",
 )
+#: issue 24's goals
+CONTROLLER_STEP_GOAL_US = 10.0
+PLANT_VS_PVS_GOAL = 2.0
+CAMPAIGN_10K_GOAL_S = 60.0
+CAMPAIGN_WORKERS = 2
 CONTROLLERS = ("adaptive", "oracle", "wrong_fixed", "pid", "los", "under")
 CONTROLLER_LABELS = {
     "adaptive": "(a) adaptive (paper)",
@@ -75,6 +99,10 @@ class Sizes:
     replay_repeats: int
     memory_sitl_duration_s: float
     quality_duration_s: float
+    campaign_runs: int = 10000       # of the benchmark campaign (benchmarks.campaign.SPEC)
+    campaign_duration_s: float = 600.0  # each, and the whole-process sim's
+    campaign_chunk: int = 2500       # runs per chunk (benchmarks.campaign's default)
+    sim_repeats: int = 3             # of the whole-process sim (the campaign's anchor)
 
 
 FULL = Sizes(pairs=1000, pairs_duration_s=600.0, step_repeats=7, sampled_duration_s=600.0,
@@ -84,7 +112,8 @@ FULL = Sizes(pairs=1000, pairs_duration_s=600.0, step_repeats=7, sampled_duratio
 QUICK = Sizes(pairs=1000, pairs_duration_s=60.0, step_repeats=3, sampled_duration_s=60.0,
               sampled_repeats=2, sitl_duration_s=60.0, sitl_repeats=1, latency_samples=200,
               latency_sessions=1, replay_repeats=2, memory_sitl_duration_s=20.0,
-              quality_duration_s=60.0)
+              quality_duration_s=60.0, campaign_runs=1000, campaign_duration_s=30.0,
+              campaign_chunk=500, sim_repeats=1)
 LATENCY_WARMUP = 20
 
 
@@ -121,6 +150,83 @@ def quality_tables(duration_s: float, log: Callable[[str], None]) -> dict:
     return out
 
 
+# ---- the MAVLink loop's ratios (benchmarks/perf_link.py, when present) ------------------
+
+
+def link_figures(z: Sizes, quick: bool, log: Callable[[str], None]) -> tuple[dict, dict]:
+    """``benchmarks.perf_link.measure`` at the SITL duration and latency samples of ``z``:
+    (its rows for :func:`ratio_table`, its raw figures), or ``({"absent": why}, {})``
+    without the module."""
+    if importlib.util.find_spec(f"{__package__}.perf_link") is None:
+        why = "benchmarks/perf_link.py absent: the lockstep and replay ratios are not measured"
+        log(why)
+        return {"absent": why}, {}
+    mod = importlib.import_module(f"{__package__}.perf_link")
+    raw = mod.measure(quick=quick, duration_s=z.sitl_duration_s,
+                      latency_samples=z.latency_samples, log=log)
+    log("MAVLink loop ratios done")
+    return mod.rows(raw), dict(raw)
+
+
+def step_figures(z: Sizes, sc, cpairs, ppairs, log: Callable[[str], None]) -> list[Figure]:
+    """The controller's and the plant's step, and the plant's anchor (issue 24)."""
+    dt_c = 1.0 / sc.control_rate_hz
+    dt_p = dt_c / sc.plant_steps_per_control
+    figs: list[Figure] = []
+    # the step as the runner calls it: the registry's Controller (controller/registry.py)
+    med, p99 = inprocess.time_controller_step(build("adaptive", sc), cpairs, dt_c,
+                                              z.step_repeats)
+    g = CONTROLLER_STEP_GOAL_US
+    figs.append(Figure("controller_step_median_us", "controller step (median)", "µs", med,
+                       Target("<=", g, f"≤ {g:g} µs"), {"pairs": len(cpairs)}))
+    figs.append(Figure("controller_step_p99_us", "controller step (p99)", "µs", p99,
+                       None, {"pairs": len(cpairs)}))
+    plant_us = inprocess.time_plant_step(sc.plant, ppairs, dt_p, z.step_repeats)
+    figs.append(Figure("plant_step_us", "plant RK4 step (median)", "µs", plant_us,
+                       None, {"pairs": len(ppairs)}))
+    # the plant step's anchor: the Python Vehicle Simulator's supply-vessel Euler step,
+    # timed the same way right after it (benchmarks/anchors.py)
+    pvs_us = anchors.time_supply_step(z.pairs, z.step_repeats)
+    figs.append(Figure("pvs_supply_step_us", "anchor: Python Vehicle Simulator supply-vessel "
+                       "Euler step (median)", "µs", pvs_us, None, {"steps": z.pairs}))
+    g = PLANT_VS_PVS_GOAL
+    figs.append(Figure("plant_step_vs_pvs_ratio", "plant RK4 steps/s ÷ supply-vessel Euler "
+                       "steps/s", "×", [a / b for a, b in zip(pvs_us, plant_us, strict=True)],
+                       Target(">=", g, f"≥ {g:g}×"), {}))
+    log("per-step timings done")
+    return figs
+
+
+def campaign_figures(z: Sizes, log: Callable[[str], None]) -> list[Figure]:
+    """The campaign's engine against one whole-process ``vesselguide sim`` (issue 24)."""
+    figs: list[Figure] = []
+    Dc, R = z.campaign_duration_s, z.campaign_runs
+    sim_walls = anchors.sim_process_wall(PAPER, Dc, z.sim_repeats)
+    figs.append(Figure("sim_process_wall_s", f"anchor: one whole-process vesselguide sim, "
+                       f"{Dc:g} s", "s", sim_walls, None, {"duration_s": Dc}))
+    camp = timed_campaign(R, Dc, CAMPAIGN_WORKERS, chunk_size=z.campaign_chunk)
+    if camp["ok_runs"] != R:
+        raise RuntimeError(f"benchmark campaign: {camp['ok_runs']} of {R} runs ok")
+    from sim import batch_kernel  # numba's plant ([fast]) or numpy's, as the workers chose
+    kernel = "numba" if batch_kernel.enabled() else "numpy"
+    ctx = {"runs": R, "duration_s": Dc, "workers": CAMPAIGN_WORKERS, "cpu_s": camp["cpu_s"],
+           "engines": camp["engines"], "plant_kernel": kernel}
+    figs.append(Figure("campaign_wall_s", f"campaign, {R} × {Dc:g} s on {CAMPAIGN_WORKERS} "
+                       "workers", "s", [camp["wall_s"]], None, ctx))
+    # a full run measures issue 24's campaign itself (scale 1); a quick one scales its
+    # smaller campaign by run-seconds, which weighs start-up and set-up 600/D times more
+    scale = 10000 * 600.0 / (R * Dc)
+    g = CAMPAIGN_10K_GOAL_S
+    label = "campaign, 10 000 × 600 s" + ("" if scale == 1.0 else " (extrapolated from it)")
+    figs.append(Figure("campaign_10k_600s_wall_s", label, "s", [camp["wall_s"] * scale],
+                       Target("<=", g, f"≤ {g:g} s"), {**ctx, "scale": scale}))
+    sim_med = sorted(sim_walls)[len(sim_walls) // 2]
+    figs.append(Figure("campaign_speedup_vs_sim", "one whole-process sim ÷ campaign wall per "
+                       "run", "×", [sim_med / (camp["wall_s"] / R)], None, ctx))
+    log("campaign done")
+    return figs
+
+
 # ---- the suite -------------------------------------------------------------------------
 
 
@@ -135,25 +241,13 @@ def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
     load_start = os.getloadavg()
     cfg = load(PAPER)
     sc = cfg.scenario
-    dt_c = 1.0 / sc.control_rate_hz
-    dt_p = dt_c / sc.plant_steps_per_control
     figs: list[Figure] = []
 
     # 1, 2: per-step timings on states of the paper's trajectory
     log(f"collecting {z.pairs} states from a {z.pairs_duration_s:g} s sampled run")
     cpairs, ppairs, traj = inprocess.trajectory_pairs(sc, duration_s=z.pairs_duration_s,
                                                       n_pairs=z.pairs)
-    # the step as the runner calls it: the registry's Controller (controller/registry.py)
-    med, p99 = inprocess.time_controller_step(build("adaptive", sc), cpairs, dt_c,
-                                              z.step_repeats)
-    figs.append(Figure("controller_step_median_us", "controller step (median)", "µs", med,
-                       Target("<=", 30.0, "≤ 30 µs"), {"pairs": len(cpairs)}))
-    figs.append(Figure("controller_step_p99_us", "controller step (p99)", "µs", p99,
-                       None, {"pairs": len(cpairs)}))
-    figs.append(Figure("plant_step_us", "plant RK4 step (median)", "µs",
-                       inprocess.time_plant_step(sc.plant, ppairs, dt_p, z.step_repeats),
-                       None, {"pairs": len(ppairs)}))
-    log("per-step timings done")
+    figs += step_figures(z, sc, cpairs, ppairs, log)
 
     # 2, 3: sampled in-process runs
     D = z.sampled_duration_s
@@ -234,6 +328,9 @@ def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
                            {"log_s": Ds}))
         log("memory done")
 
+    figs += campaign_figures(z, log)
+
+    link, link_raw = link_figures(z, quick, log)
     qual = quality_tables(z.quality_duration_s, log)
     results = {
         "machine": {**machine(), "loadavg_1_5_15_start": load_start,
@@ -244,12 +341,14 @@ def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
         "quick": quick,
         "sizes": z.__dict__,
         "figures": {f.key: f.summary() for f in figs},
+        "link": link,
+        "link_figures": link_raw,
         "quality": qual,
     }
     missing = set(FIGURES) - set(results["figures"])
     if missing:
         raise RuntimeError(f"figures not produced: {sorted(missing)}")
-    results["markdown"] = {"speed": speed_table(results),
+    results["markdown"] = {"speed": speed_table(results), "ratios": ratio_table(results),
                            "quality_paper": quality_table(results, "paper"),
                            "quality_circle": quality_table(results, "circle")}
     if out is not None:
@@ -257,6 +356,72 @@ def run(*, quick: bool = False, out: str | Path | None = DEFAULT_OUT,
         Path(out).write_text(json.dumps(results, indent=2, ensure_ascii=False) + "\n",
                              encoding="utf-8")
     return results
+
+
+def run_ratios(*, quick: bool = False, campaign_runs: int | None = None,
+               out: str | Path | None = None,
+               log: Callable[[str], None] = lambda line: print(line, file=sys.stderr,
+                                                               flush=True)) -> dict:
+    """Issue 24's figures only (:func:`ratio_table`): the steps and the plant's anchor, the
+    campaign against one whole-process sim, and ``benchmarks.perf_link``'s lockstep,
+    replay, RSS and latency figures, at the sizes of ``QUICK``/``FULL``. ``campaign_runs``
+    replaces the campaign's 10 000 (or the quick 1000) runs; the 10 000 × 600 s figure is
+    then extrapolated by run-seconds, and labelled so."""
+    z = QUICK if quick else FULL
+    if campaign_runs:
+        z = dataclasses.replace(z, campaign_runs=campaign_runs,
+                                campaign_chunk=min(z.campaign_chunk, campaign_runs))
+    load_start = os.getloadavg()
+    sc = load(PAPER).scenario
+    log(f"collecting {z.pairs} states from a {z.pairs_duration_s:g} s sampled run")
+    cpairs, ppairs, _ = inprocess.trajectory_pairs(sc, duration_s=z.pairs_duration_s,
+                                                   n_pairs=z.pairs)
+    figs = step_figures(z, sc, cpairs, ppairs, log) + campaign_figures(z, log)
+    link, link_raw = link_figures(z, quick, log)
+    results = {
+        "machine": {**machine(), "loadavg_1_5_15_start": load_start,
+                    "loadavg_1_5_15_end": os.getloadavg()},
+        **versions(), "date": now_iso(), "source": source_revision(ROOT), "quick": quick,
+        "ratios_only": True, "sizes": z.__dict__,
+        "figures": {f.key: f.summary() for f in figs},
+        "link": link, "link_figures": link_raw,
+    }
+    results["markdown"] = {"ratios": ratio_table(results)}
+    if out is not None:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(json.dumps(results, indent=2, ensure_ascii=False) + "\n",
+                             encoding="utf-8")
+    return results
+
+
+def ratios_section(results: dict) -> str:
+    """The generated table of issue 24's ratios in docs/results.md, with how it was made."""
+    m = results["machine"]
+    a, b = m["loadavg_1_5_15_start"][0], m["loadavg_1_5_15_end"][0]
+    z = results["sizes"]
+    cmd = "vesselguide bench" + (" --ratios" if results.get("ratios_only") else "") \
+        + (" --quick" if results["quick"] else "")
+    if results.get("ratios_only") and z["campaign_runs"] != (QUICK if results["quick"]
+                                                             else FULL).campaign_runs:
+        cmd += f" --campaign-runs {z['campaign_runs']}"
+    src = results.get("source") or {}
+    rev = f"commit {(src.get('commit') or 'unknown')[:10]}"
+    if src.get("modified"):
+        rev += f" with {len(src['modified'])} modified file(s)"
+    state = ("an idle machine" if max(a, b) < 0.5 else
+             f"a **loaded** machine (load average {a:.1f} at the start, {b:.1f} at the end, "
+             f"on {m['cpu_count']} CPUs: other work shared the cores, so these are not the "
+             "idle machine's figures; the lockstep ratio and the latency suffer most)")
+    head = (f"Produced by `{cmd} --write-results` on {results['date']}, source {rev}, "
+            f"{m['processor'] or m['platform']}, {m['cpu_count']} CPUs, Python "
+            f"{results['python']}, numpy {results['numpy']}, on {state}. Each ratio is "
+            "against its anchor measured in the same run; `benchmarks/README.md` says how.")
+    return "\n\n".join([head, ratio_table(results)])
+
+
+def write_ratios(results: dict, page: Path = PAGE) -> bool:
+    """Replace the ratios' section of ``page``; False (nothing written) without it."""
+    return replace_between(page, RATIOS_BEGIN, RATIOS_END, ratios_section(results))
 
 
 # ---- printing ---------------------------------------------------------------------------
@@ -287,6 +452,53 @@ def speed_table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def ratio_table(results: dict) -> str:
+    """Issue 24's figures, each against its anchor of the same run."""
+    f = results["figures"]
+
+    def met(key):
+        return "" if "met" not in f[key] else ("met" if f[key]["met"] else "**not met**")
+
+    c, p, a = f["controller_step_median_us"], f["plant_step_us"], f["pvs_supply_step_us"]
+    r, sim = f["plant_step_vs_pvs_ratio"], f["sim_process_wall_s"]
+    cw, cx, cs = f["campaign_wall_s"], f["campaign_10k_600s_wall_s"], f["campaign_speedup_vs_sim"]
+    lines = ["| figure | ours | anchor | ratio | goal | met |", "|---|---:|---:|---:|---|---|",
+             f"| controller step (median) | {_num(c['median'])} µs | — | — | "
+             f"{c['target']['text']} | {met('controller_step_median_us')} |",
+             f"| plant RK4 step vs the Python Vehicle Simulator's supply-vessel Euler step | "
+             f"{_num(1e6 / p['median'])} steps/s | {_num(1e6 / a['median'])} steps/s | "
+             f"{_num(r['median'], 3)}× | {r['target']['text']} | "
+             f"{met('plant_step_vs_pvs_ratio')} |",
+             f"| campaign {cw['runs']} × {cw['duration_s']:g} s ({cw['workers']} workers, "
+             f"{cw.get('plant_kernel', 'numpy')} plant) vs one "
+             f"whole-process `vesselguide sim` of {sim['duration_s']:g} s | {_num(cw['median'])} s "
+             f"| {_num(sim['median'])} s | {_num(cs['median'], 3)}× per run | — | |",
+             f"| {cx['label']} | {_num(cx['median'])} s | — | — | "
+             f"{cx['target']['text']} | {met('campaign_10k_600s_wall_s')} |"]
+    link = results.get("link") or {}
+    notes = []
+    for key, v in link.items():
+        if key == "absent":
+            notes.append(str(v))
+        elif isinstance(v, dict):
+            m = v.get("met")
+            lines.append("| {} | {} | {} | {} | {} | {} |".format(
+                v.get("label", key), _cell(v.get("ours"), v.get("unit")),
+                _cell(v.get("anchor"), v.get("unit")), _cell(v.get("ratio"), "×"),
+                v.get("goal", ""), "" if m is None else ("met" if m else "**not met**")))
+        else:
+            lines.append(f"| {key} | {_cell(v)} | | | | |")
+    return "\n".join(lines + ([""] + notes if notes else []))
+
+
+def _cell(v, unit: str | None = None) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return f"{_num(float(v), 3)}{'×' if unit == '×' else (' ' + unit if unit else '')}"
+    return str(v)
+
+
 def quality_table(results: dict, scenario: str) -> str:
     q = results["quality"][scenario]
     w = f"{q['window_s']:g}"
@@ -312,6 +524,8 @@ def report(results: dict) -> str:
             f"\n{m['processor']}, {m['cpu_count']} CPUs, {m['platform']}; Python "
             f"{results['python']}, numpy {results['numpy']}")
     return "\n\n".join([head, speed_table(results), speed_footnote(results),
+                        "Issue 24's figures against their anchors (same run):",
+                        ratio_table(results),
                         quality_table(results, "paper"), quality_table(results, "circle")])
 
 
@@ -347,6 +561,8 @@ def page_section(results: dict) -> str:
             "`benchmarks/README.md` says how each is measured.")
     return "\n\n".join([
         head, "### Speed and memory", speed_table(results), speed_footnote(results),
+        "### Against their anchors, measured in the same run (issue 24)",
+        ratio_table(results),
         "### Control quality: every controller on the same runs",
         quality_table(results, "paper"), quality_table(results, "circle")])
 
@@ -368,8 +584,32 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="small sizes (short runs, few repeats): well under a minute")
     ap.add_argument("--out", metavar="JSON",
                     help=f"results file (default: {DEFAULT_OUT.relative_to(ROOT)} for a full "
-                         f"run, {QUICK_OUT} under the current folder with --quick)")
+                         f"run, {QUICK_OUT} under the current folder with --quick, "
+                         f"{RATIOS_OUT} with --ratios)")
+    ap.add_argument("--ratios", action="store_true",
+                    help="issue 24's figures only, each against its anchor of the same run "
+                         "(steps, campaign, lockstep, replay, RSS, latency)")
+    ap.add_argument("--campaign-runs", type=int, metavar="N",
+                    help="with --ratios: N runs instead of 10 000 (quick: 1000); the "
+                         "10 000-run figure is then extrapolated, and says so")
+    ap.add_argument("--write-results", action="store_true",
+                    help=f"with --ratios: rewrite the ratios' section of "
+                         f"{PAGE.relative_to(ROOT)} (a full run rewrites its sections anyway)")
     args = ap.parse_args(argv)
+    if (args.campaign_runs is not None or args.write_results) and not args.ratios:
+        ap.error("--campaign-runs and --write-results go with --ratios")
+    if args.campaign_runs is not None and args.campaign_runs < 1:
+        ap.error(f"--campaign-runs: a positive number of runs, not {args.campaign_runs}")
+    page = PAGE.relative_to(ROOT)
+    if args.ratios:
+        out = args.out or str(RATIOS_OUT)
+        results = run_ratios(quick=args.quick, campaign_runs=args.campaign_runs, out=out)
+        print(ratios_section(results))
+        print(f"\nwrote {out}")
+        if args.write_results:
+            print(f"updated issue 24's ratios in {page}" if write_ratios(results) else
+                  f"not updated: {page} (missing, or without the ratios' markers)")
+        return 0
     if args.out is None:
         args.out = str(default_out(args.quick))
     results = run(quick=args.quick, out=args.out)
@@ -377,7 +617,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"\nwrote {args.out}")
     if not args.quick and Path(args.out).resolve() == DEFAULT_OUT.resolve():
         if write_page(results):
-            print(f"updated the generated section of {PAGE.relative_to(ROOT)}")
+            print(f"updated the generated section of {page}")
         else:
-            print(f"not updated: {PAGE.relative_to(ROOT)} (missing, or without its markers)")
+            print(f"not updated: {page} (missing, or without its markers)")
+        if write_ratios(results):
+            print(f"updated issue 24's ratios in {page}")
     return 0
