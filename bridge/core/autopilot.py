@@ -62,6 +62,9 @@ IGNORED_MIN_COMMAND = 0.1   # normalised setpoint magnitude that must move some 
 SERVO_NEUTRAL_US = 1500
 SERVO_MOVED_US = 8          # an output this far from neutral has moved
 SERVO_MONITOR_HZ = 5.0
+#: the GNSS fix and the EKF's verdict, asked for with the identification (core/navigation.py)
+NAVIGATION_STREAMS = ((mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 5.0),
+                      (mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 5.0))
 RATE_WINDOW_BEATS = 3       # vehicle heartbeats (≈ s of vehicle time) per rate check
 RATE_MIN_FRACTION = 0.5
 
@@ -276,6 +279,10 @@ class VehicleSupervisor:
             self.sysid, self.compid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
             float(mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW), 1e6 / SERVO_MONITOR_HZ,
             0, 0, 0, 0, 0))
+        for mid, hz in NAVIGATION_STREAMS:  # is the position GNSS-aided? (core/navigation.py)
+            out.append(mavlink.MAVLink_command_long_message(
+                self.sysid, self.compid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                float(mid), 1e6 / hz, 0, 0, 0, 0, 0))
         return out
 
     # ---- the clock --------------------------------------------------------------------

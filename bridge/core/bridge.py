@@ -31,6 +31,7 @@ from typing import NamedTuple
 from bridge.core.autopilot import SupervisorSettings, VehicleSupervisor
 from bridge.core.control import FLOAT32_MAX, ControlStep, StepRecord  # noqa: F401  (re-exported)
 from bridge.core.gate import GateSettings, PlausibilityGate
+from bridge.core.navigation import DEAD_RECKONING, LOST
 from bridge.core.sources import PositionSource, VelocitySource
 from bridge.core.state import CoreState, Counters  # noqa: F401  (Counters re-exported)
 from bridge.core.supervision import STREAMS, LinkSupervision, heartbeat, wanted_streams
@@ -61,6 +62,8 @@ WANTED = {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
           # the vehicle supervisor's (bridge/core/autopilot.py): identity, GCS id, outputs, warnings
           mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
           mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
+          # whether the position may be steered on (bridge/core/navigation.py)
+          mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
           # the vehicle's side of the mission protocol (bridge/gcs/frontend.py, sim/wire/mission.py)
           mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
           mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
@@ -100,6 +103,9 @@ class BridgeSettings:
     #                                         before it is reset to its initial value
     water_velocity_name: str = codecs.WATER_VELOCITY_NAME
     water_wait_s: float = 3.0  # wall clock: no VEL_WATER this long → observer (see tick)
+    #: vehicle time: GNSS lost, the EKF still vouching for its position: steer on its dead
+    #: reckoning (adaptation frozen) at most this long, then zero thrust (core/navigation.py)
+    gnss_dead_reckoning_s: float = 10.0
     origin: tuple[float, float] | None = None  # (lat, lon) [deg] of the local NED (0, 0)
     #                                            for GLOBAL_POSITION_INT; None: first fix
     limits: Limits = field(default_factory=Limits)
@@ -472,6 +478,8 @@ class BridgeCore:
                          f"{s.vehicle_component_id} (type {msg.type}); requesting streams")
                 out += sup.stream_requests(now)
             return out
+        if typ in ("GPS_RAW_INT", "EKF_STATUS_REPORT"):
+            return out + self._navigation(msg, now)
         if typ == "COMMAND_ACK":
             ts, tc = getattr(msg, "target_system", 0), getattr(msg, "target_component", 0)
             if (ts, tc) != (0, 0) and (ts, tc) != (s.system_id, s.component_id):
@@ -492,12 +500,53 @@ class BridgeCore:
         if not st.vehicle_seen:
             return out
         state = self._state_due(sample)
-        if state is None or not self.vehicle.may_command:
+        if state is None or not self.vehicle.may_command or st.nav.state == LOST:
             return out
         t_last = self.control.t_last
         if t_last is not None and state.t_us < t_last + self._period_us - 1000:
             return out  # not yet time for the next step at the configured rate (1 ms slack)
         return out + self.control.step(state, now)
+
+    def _navigation(self, msg, now: float) -> list:
+        """GPS_RAW_INT / EKF_STATUS_REPORT: whether the position may be steered on
+        (:class:`bridge.core.navigation.NavigationWatch`); what changes is said, as a log
+        line and a STATUSTEXT, and losing it zeroes the thrust."""
+        st = self.st
+        nav = st.nav
+        nav.dead_reckoning_s = st.settings.gnss_dead_reckoning_s
+        att = self.assembler.latest.get("attitude")
+        t_us = att.t_us if att is not None else None
+        new = (nav.gps(msg.fix_type, t_us) if msg.get_type() == "GPS_RAW_INT"
+               else nav.ekf(msg.flags, t_us))
+        return self._navigation_changed(new, now)
+
+    def _navigation_changed(self, new: str | None, now: float) -> list:
+        st = self.st
+        nav = st.nav
+        if new is None:
+            return []
+        st.counters.navigation[new] += 1
+        if st.counters.steps == 0:  # before the first step (the EKF starting): only a line
+            self.log(f"navigation: {new}" + (f" ({nav.why})" if nav.why else ""))
+            return []
+        if new == DEAD_RECKONING:
+            self.log(f"GNSS not used ({nav.why}): steering on the EKF's dead reckoning for "
+                     f"at most {nav.dead_reckoning_s:g} s of vehicle time, adaptation frozen")
+            return [codecs.statustext("vesselguide: GNSS lost, dead reckoning")]
+        if new == LOST:
+            self.log(f"position not trusted ({nav.why}): zero thrust, controller state "
+                     "held until the EKF has a GNSS position again")
+            st.hold = True
+            out = [codecs.statustext("vesselguide: position lost, thrust zeroed",
+                                     mavlink.MAV_SEVERITY_CRITICAL)]
+            if self.vehicle.may_command and st.last_fresh_wall is not None:
+                out.append(self.control.zero(now))
+            return out
+        self.log("GNSS position trusted again (3D fix, EKF absolute position): control "
+                 "resumed, adapting")
+        st.hold = True  # the next step holds the state across the gap
+        return [codecs.statustext("vesselguide: GNSS back, control resumed",
+                                  mavlink.MAV_SEVERITY_INFO)]
 
     def _verdict(self, verdict: str, sample, now: float, out: list) -> bool:
         """Act on the assembler's verdict on ``sample``; True if it was kept."""

@@ -17,6 +17,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import NamedTuple
 
+from bridge.core.navigation import OK
 from bridge.core.state import CoreState, Snapshot
 from controller.adaptive import Measurement
 from controller.interface import Estimates
@@ -166,6 +167,9 @@ class ControlStep:
             return False
         prev_meas, prev_dot = self.prev
         if self.diverged_episode:  # far off the path: learn nothing (see recover)
+            st.state = st.controller.advance(st.state, prev_meas, dt, False)
+            return False
+        if st.nav.state != OK:  # dead reckoning: steer on it, learn nothing from it
             st.state = st.controller.advance(st.state, prev_meas, dt, False)
             return False
         st.state = st.controller.advance(st.state, prev_meas, dt, True, prev_dot)

@@ -40,6 +40,9 @@ describe("bridge", {
     "report_hz": ("Hz", "vehicle time: rate of the VG_* state reports to a ground station"),
     "water_velocity_name": ("", "the DEBUG_VECT name carrying nu_r (at most 10 characters)"),
     "water_wait_s": ("s", "with water: no VEL_WATER this long switches to the observer"),
+    "gnss_dead_reckoning_s": ("s", "vehicle time: GNSS lost but the EKF still has a "
+                                   "position: steer on its dead reckoning (not adapting) "
+                                   "this long at most, then zero thrust"),
     "max_speed_m_s": ("m/s", "telemetry speeds beyond are rejected as implausible"),
     "max_position_m": ("m", "positions (and fixes from the origin) beyond are rejected"),
     "max_yaw_rate_deg_s": ("deg/s", "yaw rates beyond are rejected"),
@@ -128,6 +131,8 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
             report_hz=sec.number("report_hz", d.report_hz, positive=True),
             water_velocity_name=sec.string("water_velocity_name", d.water_velocity_name),
             water_wait_s=sec.number("water_wait_s", d.water_wait_s, positive=True),
+            gnss_dead_reckoning_s=sec.number("gnss_dead_reckoning_s",
+                                             d.gnss_dead_reckoning_s, non_negative=True),
             origin=config.origin,
             limits=Limits(
                 max_speed_m_s=sec.number("max_speed_m_s", Limits.max_speed_m_s, positive=True),

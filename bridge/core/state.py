@@ -16,6 +16,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+from bridge.core.navigation import NavigationWatch
+
 
 @dataclass
 class Counters:
@@ -35,6 +37,7 @@ class Counters:
     recoveries: Counter = field(default_factory=Counter)   # controller re-seated, by reason
     step_errors: Counter = field(default_factory=Counter)  # exceptions caught, by type
     reports_skipped: int = 0  # GCS reports not sent: a non-finite or float32-overflowing field
+    navigation: Counter = field(default_factory=Counter)  # changes of NavigationWatch, by state
 
 
 class Snapshot(NamedTuple):
@@ -71,6 +74,7 @@ class CoreState:
     last_setpoint: object = None          # what the keep-alive re-sends
     last_record: object = None            # the last step's StepRecord
     status_steps: int = 0                 # steps since the last status line
+    nav: NavigationWatch = field(default_factory=NavigationWatch)  # GNSS/EKF verdict
 
     def estimates(self):
         """The controller's current estimates, else the prior (for the observer)."""

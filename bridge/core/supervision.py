@@ -17,6 +17,7 @@ import math
 from collections.abc import Callable
 from dataclasses import replace
 
+from bridge.core.navigation import LOST
 from bridge.core.rates import StreamWatch
 from bridge.core.sources import PositionSource, VelocitySource
 from bridge.core.state import CoreState
@@ -205,6 +206,10 @@ class LinkSupervision:
         """Stale telemetry → zero thrust (kept alive); fresh → re-send the last setpoint."""
         st = self.st
         s = st.settings
+        if st.nav.state == LOST:  # zero thrust until the position is trusted again
+            if now - st.last_send_wall >= s.keepalive_s:
+                out.append(self.zero(now))
+            return
         if not st.stale and now - st.last_fresh_wall > s.telemetry_timeout_s:
             out += self.enter_stale(now)
         elif st.stale and now - st.last_send_wall >= s.keepalive_s:

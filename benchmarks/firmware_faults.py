@@ -1,0 +1,535 @@
+"""Faults in the vehicle, against real ArduSub SITL firmware with the bundled vessel as its
+JSON physics (configs/ardusub-bundled.toml, the paper's scenario): one fault per run,
+injected at a converged point, then the figures of issue 25 per run.
+
+    python -m benchmarks.firmware_faults [--fault NAME ...] [--list] [--at 300]
+        [--after 90] [--speedup 20] [--json benchmarks/firmware-faults.json] [--keep DIR]
+
+The run: the plant (``vesselguide plant --ardupilot-json``), the firmware, a relay between
+its SERIAL0 and the bridge (bridge.sitl.relay: the link that can be cut), the bridge
+(``--mode MANUAL``, never ``--arm``: the harness arms once, as the operator), and a
+recorder on SERIAL1 (truth, parameter sets, what the firmware says). A fault is an entry
+of :data:`FAULTS`: what it does at ``--at`` s of run time (vehicle clock), what it undoes
+``duration_s`` later. Figures per run:
+
+- ``max_setpoint_data_age_s``: the oldest vehicle data any non-neutral setpoint was sent
+  on (wall clock, from the bridge's tlog: the time since the last vehicle packet it had
+  received), against ``telemetry_timeout_s``;
+- ``statustext_latency_s``: from the fault being detectable (vehicle clock: the fault's
+  own first sign on the firmware's side) to the bridge's first STATUSTEXT about it (its
+  tlog, mapped to the vehicle clock through the recorder's wall/vehicle pairs), ≤ 1 s;
+- ``recovery_s``: after the fault ends, until the true distance to the path is back
+  within 2× its RMS over the 60 s before the fault and stays there for 10 s;
+- ``max_off_path_m``: the largest true distance to the path from the fault to its end
+  + 10 s (the 20 m glitch: ≤ 0.5 m);
+- ``rows``: the bridge's steps (its closing line) against the rows of its state CSV and
+  the setpoints in its tlog (nothing lost).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIG = ROOT / "configs" / "ardusub-bundled.toml"
+#: the bridge's telemetry timeout in these runs (wall clock) [s]
+TELEMETRY_TIMEOUT_S = 1.0
+
+
+# ---- the run's parts -------------------------------------------------------------------
+
+class Ctx:
+    """What a fault's inject/restore get: the run's firmware, relay, recorder, log."""
+
+    def __init__(self, fw, relay, recorder, log):
+        self.fw, self.relay, self.rec, self.log = fw, relay, recorder, log
+        self.notes: dict = {}
+
+    def set_param(self, name: str, value: float, timeout_s: float = 10.0) -> float:
+        """PARAM_SET on SERIAL1 until the firmware echoes it; returns the wall time."""
+        return self.rec.set_param(name, value, timeout_s)
+
+
+@dataclass(frozen=True)
+class Fault:
+    name: str
+    what: str
+    duration_s: float
+    inject: Callable[[Ctx], None]
+    restore: Callable[[Ctx], None]
+    #: the bridge's STATUSTEXT that answers this fault (a regular expression)
+    says: str = ""
+    #: what makes it detectable on the firmware's side (the recorder's event name)
+    sign: str = "injected"
+    #: the target of recovery_s [s] (None: not checked)
+    recovery_target_s: float | None = 60.0
+    max_off_path_target_m: float | None = None
+
+
+def _gnss(on: bool):
+    return lambda c: c.set_param("SIM_GPS1_ENABLE", 1.0 if on else 0.0)
+
+
+def _glitch(metres: float):
+    def inject(c: Ctx):
+        c.set_param("SIM_GPS1_GLTCH_X", metres / 111_319.49)  # degrees of latitude
+    return inject
+
+
+def _noise(metres: float):
+    return lambda c: c.set_param("SIM_GPS1_NOISE", metres)
+
+
+def _cut(c: Ctx):
+    c.relay.cut.set()
+    c.rec.mark("cut")
+
+
+def _uncut(c: Ctx):
+    c.relay.cut.clear()
+
+
+FAULTS: dict[str, Fault] = {f.name: f for f in (
+    Fault("gnss_loss_20s", "GNSS lost for 20 s (SIM_GPS1_ENABLE 0, then 1)", 20.0,
+          _gnss(False), _gnss(True), says="GNSS", sign="gps_lost"),
+    Fault("glitch_5m", "GNSS position glitch of 5 m north for 10 s (SIM_GPS1_GLTCH_X)",
+          10.0, _glitch(5.0), _glitch(0.0), says="", sign="gps_jump"),
+    Fault("glitch_20m", "GNSS position glitch of 20 m north for 10 s", 10.0,
+          _glitch(20.0), _glitch(0.0), says="", sign="gps_jump",
+          max_off_path_target_m=0.5),
+    Fault("glitch_100m", "GNSS position glitch of 100 m north for 10 s", 10.0,
+          _glitch(100.0), _glitch(0.0), says="", sign="gps_jump"),
+    Fault("link_cut_2s", "the link cut for 2 s (relay forwards nothing)", 2.0, _cut, _uncut,
+          says="telemetry stale", sign="cut", recovery_target_s=10.0),
+    Fault("link_cut_10s", "the link cut for 10 s", 10.0, _cut, _uncut,
+          says="telemetry stale", sign="cut", recovery_target_s=10.0),
+    Fault("link_cut_60s", "the link cut for 60 s", 60.0, _cut, _uncut,
+          says="telemetry stale", sign="cut", recovery_target_s=10.0),
+    Fault("gnss_noise_1m_60s", "GNSS noise 1 m for 60 s (SIM_GPS1_NOISE)", 60.0,
+          _noise(1.0), _noise(0.0), says="", sign="injected"),
+)}
+
+
+class Recorder:
+    """The truth recorder on SERIAL1 (bridge.sitl.firmware.TruthRecorder) that also sets
+    parameters, keeps (wall, vehicle) clock pairs and notes the firmware's GNSS state."""
+
+    def __init__(self, url, home, current, rate_hz):
+        from bridge.sitl.firmware import TruthRecorder
+        self.tr = TruthRecorder(url, home, current, rate_hz)
+        self.clock: list[tuple[float, int]] = []       # (time.time(), time_boot_ms)
+        self.events: list[tuple[str, int, float]] = []  # (name, vehicle ms, wall)
+        self.texts: list[tuple[int, str]] = []
+        self.params: dict[str, float] = {}
+        self.fix: int | None = None
+        self.ekf_flags: int | None = None
+        self._last_fix_pos = None
+        self._extra_requested = -math.inf
+
+    @property
+    def t_ms(self) -> int:
+        return self.tr.t_ms
+
+    def mark(self, name: str) -> None:
+        self.events.append((name, self.tr.t_ms, time.time()))
+
+    def pump(self) -> None:
+        from sim.wire.mav import mavlink
+        tr = self.tr
+        now = time.monotonic()
+        tr.request(now)
+        if now - self._extra_requested > 2.0:
+            self._extra_requested = now
+            for mid, hz in ((mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 5.0),
+                            (mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2.0)):
+                tr.conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                              float(mid), 1e6 / hz, 0, 0, 0, 0, 0)
+        msg = tr.conn.recv_match(blocking=True, timeout=0.05)
+        while msg is not None:
+            self._one(msg)
+            msg = tr.conn.recv_match(blocking=False)
+
+    def _one(self, msg) -> None:
+        from sim.wire.mav import mavlink
+        tr = self.tr
+        if msg.get_srcSystem() != 1:
+            return
+        typ = msg.get_type()
+        if typ == "SIM_STATE":
+            tr._sim = msg
+        elif typ == "ATTITUDE":
+            tr.t_ms = msg.time_boot_ms
+            self.clock.append((time.time(), msg.time_boot_ms))
+            if tr._sim is not None:
+                tr.rows.append(tr._truth(tr.t_ms, tr._sim))
+        elif typ == "LOCAL_POSITION_NED":
+            if not tr.position_seen:
+                tr.conn.mav.command_long_send(
+                    1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                    float(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN), 0, 0, 0, 0, 0, 0)
+            tr.position_seen = True
+        elif typ == "HEARTBEAT" and msg.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            if armed and tr.armed_since_ms is None and tr.position_seen:
+                tr.armed_since_ms = tr.t_ms
+        elif typ == "GPS_RAW_INT":
+            fix = msg.fix_type
+            if fix >= 3 and self._last_fix_pos is not None:
+                dn = (msg.lat - self._last_fix_pos[0]) * 1e-7 * 111_319.49
+                de = (msg.lon - self._last_fix_pos[1]) * 1e-7 * 111_319.49 * math.cos(
+                    math.radians(msg.lat * 1e-7))
+                if math.hypot(dn, de) > 2.0:
+                    self.mark(f"gps_jump {dn:+.1f} {de:+.1f} m")
+            self._last_fix_pos = (msg.lat, msg.lon) if fix >= 3 else None
+            if self.fix is not None and (fix >= 3) != (self.fix >= 3):
+                self.mark("gps_lost" if fix < 3 else "gps_back")
+            self.fix = fix
+        elif typ == "EKF_STATUS_REPORT":
+            if msg.flags != self.ekf_flags:
+                self.mark(f"ekf_flags 0x{msg.flags:x}")
+                self.ekf_flags = msg.flags
+        elif typ == "PARAM_VALUE":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            self.params[name] = msg.param_value
+        elif typ == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii",
+                                                                              "replace")
+            self.texts.append((tr.t_ms, text))
+
+    def set_param(self, name: str, value: float, timeout_s: float = 10.0) -> float:
+        from sim.wire.mav import mavlink
+        self.params.pop(name, None)
+        deadline = time.monotonic() + timeout_s
+        next_send = -math.inf
+        while time.monotonic() < deadline:
+            if time.monotonic() >= next_send:
+                next_send = time.monotonic() + 1.0
+                self.tr.conn.mav.param_set_send(1, 1, name.encode(), float(value),
+                                                mavlink.MAV_PARAM_TYPE_REAL32)
+            self.pump()
+            got = self.params.get(name)
+            if got is not None and math.isclose(got, value, rel_tol=1e-5, abs_tol=1e-9):
+                self.mark(f"set {name}={value:g}")
+                return time.time()
+        raise RuntimeError(f"the firmware did not confirm {name} = {value:g} "
+                           f"(no PARAM_VALUE within {timeout_s:g} s: unknown name?)")
+
+    def close(self) -> None:
+        self.tr.close()
+
+
+@dataclass
+class RunFiles:
+    work: Path
+    tlog: Path
+    states: Path
+    truth: Path
+    bridge_log: Path
+
+
+@dataclass
+class FaultRun:
+    fault: Fault
+    at_s: float
+    files: RunFiles
+    t0_ms: int = 0
+    inject_ms: int = 0
+    end_ms: int = 0
+    events: list = field(default_factory=list)
+    texts: list = field(default_factory=list)
+    clock: list = field(default_factory=list)
+    wall_s: float = 0.0
+    relay: dict = field(default_factory=dict)
+
+
+def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path,
+        extra_bridge_args=(), log=print, timeout_s: float | None = None) -> FaultRun:
+    """One run with ``fault`` injected at ``at_s`` of run time; returns its record."""
+    from bridge.sitl.children import child_env, kill_child, stop_child
+    from bridge.sitl.firmware import (
+        RELEASE_S,
+        FirmwareRun,
+        default_dir,
+        firmware_for,
+        start_json_plant,
+    )
+    from bridge.sitl.relay import Relay
+    from sim.config import load
+
+    cfg = load(CONFIG)
+    sc = cfg.scenario
+    duration = at_s + fault.duration_s + after_s
+    run = FirmwareRun(config=cfg, config_path=str(CONFIG), autopilot="ardusub",
+                      physics="bundled", duration_s=duration, speedup=speedup,
+                      extra_bridge_args=("--set", f"bridge.telemetry_timeout_s="
+                                         f"{TELEMETRY_TIMEOUT_S:g}", *extra_bridge_args))
+    fw = firmware_for(cfg, autopilot="ardusub", ardupilot_dir=default_dir(),
+                      work_dir=work / "firmware", speedup=speedup, physics="bundled")
+    files = RunFiles(work, work / "run.tlog", work / "states.csv", work / "truth-plant.csv",
+                     work / "bridge.stderr")
+    out = FaultRun(fault, at_s, files)
+    timeout_s = timeout_s or run.default_timeout_s()
+    plant = bridge = relay = rec = None
+    berr = open(files.bridge_log, "w+")  # noqa: SIM115
+    t_wall = time.monotonic()
+    try:
+        plant = start_json_plant(fw, run, work)
+        fw.start()
+        relay = Relay(fw.port(0)).start()
+        cmd = run.bridge_command(fw, str(files.tlog), files.states)
+        cmd[cmd.index(fw.url(0))] = relay.url
+        bridge = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=berr,
+                                  env=child_env(), stdin=subprocess.DEVNULL)
+        if not fw.wait_for("SERIAL1 on TCP", 30.0):
+            raise RuntimeError("the firmware did not open SERIAL1: " + fw.log_tail())
+        rec = Recorder(fw.url(1), fw.home, sc.current_ned,
+                       max(sc.control_rate_hz, 1.0 / sc.sample_period_s))
+        ctx = Ctx(fw, relay, rec, log)
+        deadline = time.monotonic() + timeout_s
+        phase = "before"
+        while True:
+            rec.pump()
+            rec.tr.arm_when_positioned(time.monotonic(), RELEASE_S)
+            t0 = rec.tr.armed_since_ms
+            if t0 is not None:
+                t = (rec.t_ms - t0) / 1000.0
+                if phase == "before" and t >= at_s:
+                    out.inject_ms = rec.t_ms
+                    rec.mark("injected")
+                    log(f"  t={t:.0f} s: {fault.what}")
+                    fault.inject(ctx)
+                    phase = "during"
+                elif phase == "during" and rec.t_ms >= out.inject_ms + fault.duration_s * 1e3:
+                    out.end_ms = rec.t_ms
+                    fault.restore(ctx)
+                    rec.mark("restored")
+                    log(f"  t={t:.0f} s: restored")
+                    phase = "after"
+                elif phase == "after" and t >= duration:
+                    break
+            if bridge.poll() is not None:
+                raise RuntimeError(f"the bridge exited early ({bridge.returncode})")
+            if not fw.alive:
+                raise RuntimeError("the firmware exited: " + fw.log_tail())
+            if plant.poll() is not None:
+                raise RuntimeError("the JSON plant exited")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the run did not finish within {timeout_s:.0f} s "
+                                   f"(vehicle time {rec.t_ms / 1000:.1f} s)")
+        stop_child(bridge, wait_s=15.0)
+        out.t0_ms = rec.tr.armed_since_ms
+    finally:
+        if rec is not None:
+            out.events, out.texts, out.clock = rec.events, rec.texts, rec.clock
+            rec.close()
+        if relay is not None:
+            out.relay = dict(relay.counts)
+            relay.close()
+        kill_child(bridge)
+        fw.stop()
+        stop_child(plant, wait_s=10.0)
+        berr.close()
+    out.wall_s = time.monotonic() - t_wall
+    return out
+
+
+# ---- the figures -----------------------------------------------------------------------
+
+def _path_tree():
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from controller.paths import period
+    from sim.config import load
+    path = load(CONFIG).scenario.controller.path
+    lap = period(path)
+    g = np.linspace(0.0, lap, 40001)
+    pts = np.array([(p.x, p.y) for p in (path.evaluate(v) for v in g)])
+    return cKDTree(pts)
+
+
+def off_path(truth_csv: Path):
+    """(run time [s], firmware time [s], true distance to the path [m]) of the plant's
+    truth rows."""
+    import numpy as np
+    with open(truth_csv, newline="") as fh:
+        rows = [(float(r["t"]), float(r["t_fw"]), float(r["x"]), float(r["y"]))
+                for r in csv.DictReader(fh)]
+    a = np.array(rows)
+    d, _ = _path_tree().query(a[:, 2:4])
+    return a[:, 0], a[:, 1], d
+
+
+def _tlog(path: Path):
+    """(wall, srcSystem, type, msg) of every packet in a tlog."""
+    from sim.wire.mav import mavutil
+    log = mavutil.mavlink_connection(str(path))
+    out = []
+    while (m := log.recv_match()) is not None:
+        out.append((m._timestamp, m.get_srcSystem(), m.get_type(), m))
+    return out
+
+
+def _wall_to_vehicle(clock):
+    import numpy as np
+    w = np.array([c[0] for c in clock])
+    v = np.array([c[1] for c in clock], dtype=float)
+    return lambda wall: float(np.interp(wall, w, v))
+
+
+def figures(run: FaultRun) -> dict:
+    import numpy as np
+    f = run.fault
+    files = run.files
+    t, t_fw, d = off_path(files.truth)
+    inject_s = run.inject_ms / 1000.0 - (t_fw[0] - t[0])
+    end_s = run.end_ms / 1000.0 - (t_fw[0] - t[0])
+    pre = d[(t >= inject_s - 60.0) & (t < inject_s)]
+    rms = float(np.sqrt(np.mean(pre ** 2))) if len(pre) else math.nan
+    recovery = None
+    after = t >= end_s
+    ta, da = t[after], d[after]
+    bad = np.nonzero(da > 2 * rms)[0]
+    if len(ta):
+        if len(bad) == 0:
+            recovery = 0.0
+        elif bad[-1] + 1 < len(ta) and ta[-1] - ta[bad[-1] + 1] >= 10.0:
+            recovery = float(ta[bad[-1] + 1] - end_s)
+    window = (t >= inject_s) & (t <= end_s + 10.0)
+    max_off = float(d[window].max()) if window.any() else math.nan
+    # the bridge's tlog: setpoints, its STATUSTEXTs, what it received
+    packets = _tlog(files.tlog)
+    last_rx = None
+    max_age = 0.0
+    setpoints = 0
+    ours = []
+    for wall, src, typ, m in packets:
+        if src == 1:
+            last_rx = wall
+        elif typ == "RC_CHANNELS_OVERRIDE":
+            setpoints += 1
+            neutral = all(getattr(m, f"chan{k}_raw") in (0, 1500, 65535) for k in (4, 5, 6))
+            if not neutral and last_rx is not None:
+                max_age = max(max_age, wall - last_rx)
+        elif typ == "STATUSTEXT":
+            text = m.text if isinstance(m.text, str) else m.text.decode("ascii", "replace")
+            ours.append((wall, text))
+    to_vehicle = _wall_to_vehicle(run.clock)
+    sign = next((e for e in run.events if e[0].startswith(f.sign) and e[1] >= run.inject_ms),
+                None)
+    sign_ms = sign[1] if sign else run.inject_ms
+    sign_wall = sign[2] if sign else None
+    said = [(w, x) for w, x in ours if (sign_wall is None or w >= sign_wall - 0.01)
+            and (not f.says or re.search(f.says, x))]
+    said = [s for s in said if to_vehicle(s[0]) <= run.end_ms + 30_000]
+    latency_v = latency_w = None
+    if said and sign_wall is not None:
+        latency_w = said[0][0] - sign_wall
+        latency_v = (to_vehicle(said[0][0]) - sign_ms) / 1000.0
+    blog = files.bridge_log.read_text(errors="replace")
+    m = re.search(r"; (\d+) steps, (\d+) setpoints", blog)
+    steps = int(m.group(1)) if m else None
+    with open(files.states, newline="") as fh:
+        state_rows = sum(1 for _ in csv.DictReader(fh))
+    return {
+        "fault": f.name, "what": f.what, "at_s": run.at_s, "duration_s": f.duration_s,
+        "wall_s": round(run.wall_s, 1),
+        "rms_before_m": round(rms, 4),
+        "max_off_path_m": round(max_off, 3),
+        "recovery_s": None if recovery is None else round(recovery, 1),
+        "recovery_target_s": f.recovery_target_s,
+        "max_setpoint_data_age_s": round(max_age, 3),
+        "telemetry_timeout_s": TELEMETRY_TIMEOUT_S,
+        "statustext": said[0][1] if said else None,
+        "statustext_latency_vehicle_s": None if latency_v is None else round(latency_v, 2),
+        "statustext_latency_wall_s": None if latency_w is None else round(latency_w, 2),
+        "bridge_statustexts": [x for _, x in ours][:20],
+        "steps": steps, "state_rows": state_rows, "tlog_setpoints": setpoints,
+        "rows_complete": steps is not None and state_rows == steps,
+        "firmware_said": sorted({x for ms, x in run.texts if ms >= run.inject_ms})[:20],
+        "events": [(e[0], round((e[1] - run.t0_ms) / 1000, 2)) for e in run.events],
+        "relay": run.relay,
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--fault", nargs="+", choices=list(FAULTS), metavar="NAME",
+                    help="the faults to run (default: all); --list names them")
+    ap.add_argument("--list", action="store_true", help="name the faults and exit")
+    ap.add_argument("--at", type=float, default=300.0, help="inject at this run time [s]")
+    ap.add_argument("--after", type=float, default=90.0,
+                    help="run this long after the fault ends [s]")
+    ap.add_argument("--speedup", type=float, default=20.0)
+    ap.add_argument("--json", metavar="OUT", default=None,
+                    help="write the figures here (e.g. benchmarks/firmware-faults.json)")
+    ap.add_argument("--keep", metavar="DIR", help="keep each run's files under DIR")
+    args = ap.parse_args(argv)
+    if args.list:
+        for f in FAULTS.values():
+            print(f"{f.name:20s} {f.what}")
+        return 0
+    from bridge.sitl.firmware import default_dir
+    b = default_dir() / "bin" / "ardusub"
+    if not (b.is_file() and os.access(b, os.X_OK)):
+        print(f"no ArduSub SITL firmware at {b}: nothing to measure", file=sys.stderr)
+        return 2
+    results = []
+    for name in args.fault or list(FAULTS):
+        fault = FAULTS[name]
+        work = Path(args.keep) / name if args.keep else Path(
+            tempfile.mkdtemp(prefix=f"vg-fault-{name}-"))
+        work.mkdir(parents=True, exist_ok=True)
+        print(f"{name}: {fault.what}; inject at {args.at:g} s, speedup {args.speedup:g}",
+              flush=True)
+        try:
+            run = fly(fault, at_s=args.at, after_s=args.after, speedup=args.speedup,
+                      work=work, log=lambda line: print(line, flush=True))
+            r = figures(run)
+        except RuntimeError as exc:
+            print(f"  failed: {exc} (files in {work})", flush=True)
+            results.append({"fault": name, "error": str(exc)})
+            continue
+        r["load_avg"] = [round(x, 2) for x in os.getloadavg()]
+        results.append(r)
+        print(f"  RMS before {r['rms_before_m']:.3f} m; max off path {r['max_off_path_m']:.3f}"
+              f" m; recovery {r['recovery_s']} s; oldest data under a setpoint "
+              f"{r['max_setpoint_data_age_s']:.2f} s; STATUSTEXT {r['statustext']!r} after "
+              f"{r['statustext_latency_vehicle_s']} s (vehicle) / "
+              f"{r['statustext_latency_wall_s']} s (wall); rows {r['state_rows']}/"
+              f"{r['steps']} steps", flush=True)
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+    print()
+    print(f"{'fault':20s} {'RMS before':>10s} {'max off':>8s} {'recovery':>9s} "
+          f"{'data age':>9s} {'text after':>10s} {'rows':>12s}")
+    for r in results:
+        if "error" in r:
+            print(f"{r['fault']:20s} failed: {r['error']}")
+            continue
+        print(f"{r['fault']:20s} {r['rms_before_m']:10.3f} {r['max_off_path_m']:8.3f} "
+              f"{str(r['recovery_s']):>9s} {r['max_setpoint_data_age_s']:9.2f} "
+              f"{str(r['statustext_latency_vehicle_s']):>10s} "
+              f"{r['state_rows']:>5d}/{r['steps']!s:<6s}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    with contextlib.suppress(KeyboardInterrupt):
+        sys.exit(main())
