@@ -46,6 +46,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "ardusub-bundled.toml"
+#: the firmware's parameters each run reads back (the fault injectors' and its failsafes')
+READ_BACK = ("SIM_GPS1_ENABLE", "SIM_GPS1_GLTCH_X", "SIM_GPS1_NOISE", "FS_GCS_ENABLE",
+             "FS_GCS_TIMEOUT", "RC_OVERRIDE_TIME", "FS_EKF_ACTION", "FS_EKF_THRESH",
+             "FS_PILOT_INPUT", "FS_PILOT_TIMEOUT")
 #: the bridge's telemetry timeout in these runs (wall clock) [s]
 TELEMETRY_TIMEOUT_S = 1.0
 
@@ -78,6 +82,10 @@ class Fault:
     #: the target of recovery_s [s] (None: not checked)
     recovery_target_s: float | None = 60.0
     max_off_path_target_m: float | None = None
+    #: the firmware disarms itself on this fault (its GCS failsafe, a reboot): the harness,
+    #: as the operator, arms it again once the fault has ended (the bridge never does
+    #: without --arm)
+    rearm: bool = False
 
 
 def _gnss(on: bool):
@@ -114,11 +122,14 @@ FAULTS: dict[str, Fault] = {f.name: f for f in (
     Fault("glitch_100m", "GNSS position glitch of 100 m north for 10 s", 10.0,
           _glitch(100.0), _glitch(0.0), says="", sign="gps_jump"),
     Fault("link_cut_2s", "the link cut for 2 s (relay forwards nothing)", 2.0, _cut, _uncut,
-          says="telemetry stale", sign="cut", recovery_target_s=10.0),
+          says="telemetry stale", sign="cut", recovery_target_s=10.0,
+          rearm=True),
     Fault("link_cut_10s", "the link cut for 10 s", 10.0, _cut, _uncut,
-          says="telemetry stale", sign="cut", recovery_target_s=10.0),
+          says="telemetry stale", sign="cut", recovery_target_s=10.0,
+          rearm=True),
     Fault("link_cut_60s", "the link cut for 60 s", 60.0, _cut, _uncut,
-          says="telemetry stale", sign="cut", recovery_target_s=10.0),
+          says="telemetry stale", sign="cut", recovery_target_s=10.0,
+          rearm=True),
     Fault("gnss_noise_1m_60s", "GNSS noise 1 m for 60 s (SIM_GPS1_NOISE)", 60.0,
           _noise(1.0), _noise(0.0), says="", sign="injected"),
 )}
@@ -138,6 +149,8 @@ class Recorder:
         self.fix: int | None = None
         self.ekf_flags: int | None = None
         self._last_fix_pos = None
+        self.armed = False
+        self._rearm_sent = -math.inf
         self._extra_requested = -math.inf
 
     @property
@@ -184,6 +197,9 @@ class Recorder:
             tr.position_seen = True
         elif typ == "HEARTBEAT" and msg.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
             armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            if armed != self.armed and tr.armed_since_ms is not None:
+                self.mark("armed" if armed else "disarmed")
+            self.armed = armed
             if armed and tr.armed_since_ms is None and tr.position_seen:
                 tr.armed_since_ms = tr.t_ms
         elif typ == "GPS_RAW_INT":
@@ -209,6 +225,27 @@ class Recorder:
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii",
                                                                               "replace")
             self.texts.append((tr.t_ms, text))
+
+    def rearm(self) -> None:
+        """The operator arms the vehicle again (once a second until it is)."""
+        from sim.wire.mav import mavlink
+        now = time.monotonic()
+        if self.armed or not self.tr.position_seen or now - self._rearm_sent < 1.0:
+            return
+        self._rearm_sent = now
+        self.mark("operator arms")
+        self.tr.conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                           1, 0, 0, 0, 0, 0, 0)
+
+    def read_params(self, names, timeout_s: float = 5.0) -> dict:
+        """PARAM_REQUEST_READ of each name; the values the firmware answered."""
+        for n in names:
+            self.params.pop(n, None)
+            self.tr.conn.mav.param_request_read_send(1, 1, n.encode(), -1)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not all(n in self.params for n in names):
+            self.pump()
+        return {n: self.params.get(n) for n in names}
 
     def set_param(self, name: str, value: float, timeout_s: float = 10.0) -> float:
         from sim.wire.mav import mavlink
@@ -254,6 +291,7 @@ class FaultRun:
     clock: list = field(default_factory=list)
     wall_s: float = 0.0
     relay: dict = field(default_factory=dict)
+    params: dict = field(default_factory=dict)
 
 
 def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path,
@@ -299,6 +337,7 @@ def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path
         rec = Recorder(fw.url(1), fw.home, sc.current_ned,
                        max(sc.control_rate_hz, 1.0 / sc.sample_period_s))
         ctx = Ctx(fw, relay, rec, log)
+        out.params = rec.read_params(READ_BACK)
         deadline = time.monotonic() + timeout_s
         phase = "before"
         while True:
@@ -321,6 +360,8 @@ def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path
                     phase = "after"
                 elif phase == "after" and t >= duration:
                     break
+                if phase == "after" and fault.rearm:
+                    rec.rearm()
             if bridge.poll() is not None:
                 raise RuntimeError(f"the bridge exited early ({bridge.returncode})")
             if not fw.alive:
@@ -417,6 +458,8 @@ def figures(run: FaultRun) -> dict:
     max_age = 0.0
     setpoints = 0
     ours = []
+    holding = False    # between the bridge's "thrust zeroed" and its "resumed"
+    steered_while_holding = 0
     for wall, src, typ, m in packets:
         if src == 1:
             last_rx = wall
@@ -425,9 +468,14 @@ def figures(run: FaultRun) -> dict:
             neutral = all(getattr(m, f"chan{k}_raw") in (0, 1500, 65535) for k in (4, 5, 6))
             if not neutral and last_rx is not None:
                 max_age = max(max_age, wall - last_rx)
+            steered_while_holding += holding and not neutral
         elif typ == "STATUSTEXT":
             text = m.text if isinstance(m.text, str) else m.text.decode("ascii", "replace")
             ours.append((wall, text))
+            if "zeroed" in text:
+                holding = True
+            elif "resumed" in text:
+                holding = False
     to_vehicle = _wall_to_vehicle(run.clock)
     sign = next((e for e in run.events if e[0].startswith(f.sign) and e[1] >= run.inject_ms),
                 None)
@@ -458,11 +506,13 @@ def figures(run: FaultRun) -> dict:
         "statustext_latency_vehicle_s": None if latency_v is None else round(latency_v, 2),
         "statustext_latency_wall_s": None if latency_w is None else round(latency_w, 2),
         "bridge_statustexts": [x for _, x in ours][:20],
+        "steered_while_zeroed": steered_while_holding,
         "steps": steps, "state_rows": state_rows, "tlog_setpoints": setpoints,
         "rows_complete": steps is not None and state_rows == steps,
         "firmware_said": sorted({x for ms, x in run.texts if ms >= run.inject_ms})[:20],
         "events": [(e[0], round((e[1] - run.t0_ms) / 1000, 2)) for e in run.events],
         "relay": run.relay,
+        "firmware_params": run.params,
     }
 
 

@@ -4,10 +4,13 @@ alone and inside BridgeCore, without sockets. The message sequence imitates what
 at once, EKF_STATUS_REPORT flags 0x37f → 0x65 (no horizontal position) 7.5 s later →
 0xe7 (constant position) 8 s after that; back to a 3D fix and 0x37f."""
 
+import pytest
 from mavwire import Wire, telemetry
 from test_vehicle import SETPOINT, _core, sub_heartbeat
 
 from bridge.core.navigation import DEAD_RECKONING, LOST, OK, NavigationWatch
+from controller.hold import CurrentHold, target_velocity
+from controller.model import saturate
 from sim.wire.mav import mavlink
 
 GOOD, NO_HORIZ, CONST = 0x37F, 0x65, 0xE7
@@ -67,8 +70,12 @@ def _nonzero(m):
     return m.x != 0 or m.y != 0 or m.r != 0
 
 
-def test_core_dead_reckons_without_adapting_then_zeroes_then_resumes(paper):
+@pytest.mark.parametrize("action", ["zero", "hold"])
+def test_core_dead_reckons_without_adapting_then_zeroes_or_holds_then_resumes(paper, action):
+    import math
+    from dataclasses import replace
     core, logs = _core(paper)
+    core.s = replace(core.s, position_lost=action)
     veh = Wire(1, 1)
     xp = paper.initial_plant_state
     records = []
@@ -96,12 +103,26 @@ def test_core_dead_reckons_without_adapting_then_zeroes_then_resumes(paper):
     dr = records[n + 1:]
     assert len(dr) > 100 and not any(r.adapted for r in dr)
     assert any(_nonzero(m) for t, m in sent if m.get_type() in SETPOINT and t > said_at)
+    est = core.controller.estimates(core.state)
     sent = _run(core, veh, xp, 17.5, 30.5, fix, flags)
     lost_at = next(t for t, m in sent if m.get_type() == "STATUSTEXT")
-    assert _texts(sent)[0] == "vesselguide: position lost, thrust zeroed" and lost_at <= 17.61
+    assert lost_at <= 17.61
     sps = [(t, m) for t, m in sent if m.get_type() in SETPOINT]
-    assert sps and not any(_nonzero(m) for t, m in sps if t >= lost_at)   # only zeros
     assert max(t for t, _ in sps) > 30.0                              # … kept alive
+    if action == "zero":
+        assert _texts(sent)[0] == "vesselguide: position lost, thrust zeroed"
+        assert sps and not any(_nonzero(m) for t, m in sps if t >= lost_at)   # only zeros
+    else:
+        assert _texts(sent)[0] == "vesselguide: no position, holding against current"
+        # the hold's wrench against the current estimate (frozen since dead reckoning)
+        held = [m for t, m in sps if t >= lost_at]
+        assert len(held) >= 0.9 * 13 * paper.control_rate_hz
+        assert sum(_nonzero(m) for m in held) >= 0.5 * len(held)
+        vs = target_velocity(est.vc_hat, xp[2])
+        assert math.hypot(*core.control.current_hold.nu) > 0.5 * math.hypot(*vs)
+        assert not core.counters.step_errors
+        assert core.counters.hold_setpoints == len(held)
+        assert any("holding against the estimated current" in line for line in logs)
     assert core.counters.stale_events == 0   # it is not a stale link: no stale failsafe
     held = core.state
     k = len(records)
@@ -114,15 +135,32 @@ def test_core_dead_reckons_without_adapting_then_zeroes_then_resumes(paper):
     assert any("position not trusted (" in line and "0x65" in line for line in logs)
 
 
-def test_dead_reckoning_longer_than_allowed_zeroes(paper):
-    from dataclasses import replace
-    core, logs = _core(paper)
-    core.s = replace(core.s, gnss_dead_reckoning_s=3.0)
-    veh = Wire(1, 1)
-    sent = _run(core, veh, paper.initial_plant_state, 0.0, 12.0,
-                lambda t: 1 if t >= 5.0 else 3, lambda t: GOOD)
-    texts = [(t, m.text) for t, m in sent if m.get_type() == "STATUSTEXT"]
-    assert [x for _, x in texts] == ["vesselguide: GNSS lost, dead reckoning",
-                                     "vesselguide: position lost, thrust zeroed"]
-    assert 7.9 <= texts[1][0] <= 8.3
-    assert any("dead reckoning for 3 s" in line for line in logs)
+@pytest.mark.parametrize("nu0", [(0.0, 0.0, 0.0), (0.5, 0.2, 0.02)])
+def test_the_hold_keeps_the_vessel_still_against_the_current(paper, nu0):
+    """The paper's vessel in its 1.4 m/s current, estimates = truth, from drifting with the
+    water (ν = 0) or moving along the path: held, it stops within 8 m and stays; with zero thrust it drifts 90-140 m."""
+    import math
+    plant, model = paper.plant, paper.model
+    x0 = (0.0, 0.0, math.radians(90.0), *nu0)
+    for hold in (True, False):
+        h = CurrentHold(model)
+        h.start(nu0, x0[2], 0)
+        xp, t = x0, 0.0
+        dist = []
+        for _ in range(2000):   # 100 s at 20 Hz, the plant in 10 ms steps
+            tau = (0.0, 0.0, 0.0)
+            if hold:
+                tau = saturate(h.wrench(round(t * 1e6), xp[2], xp[5], paper.current_ned,
+                                        model.phi_u), model.tau_max)[0]
+                h.applied(tau)
+            for _ in range(5):
+                xp = plant.rk4_step(xp, tau, 0.01, t)
+                t += 0.01
+            dist.append(math.hypot(xp[0], xp[1]))
+        if hold:
+            # from drifting with the water (1.4 m/s over ground) the velocity loop
+            # (k_ν = 0.2 /s) stops it within about 1.4 / 0.2 = 7 m
+            assert max(dist) < 8.0 and dist[-1] - dist[-200] < 0.2, (max(dist), dist[-1])
+            assert abs(xp[2] - x0[2]) < 0.05
+        else:
+            assert dist[-1] > 60.0

@@ -106,6 +106,9 @@ class BridgeSettings:
     #: vehicle time: GNSS lost, the EKF still vouching for its position: steer on its dead
     #: reckoning (adaptation frozen) at most this long, then zero thrust (core/navigation.py)
     gnss_dead_reckoning_s: float = 10.0
+    #: position lost: "hold" (the wrench against the estimated current, heading held:
+    #: controller/hold.py) or "zero" (zero thrust)
+    position_lost: str = "hold"
     origin: tuple[float, float] | None = None  # (lat, lon) [deg] of the local NED (0, 0)
     #                                            for GLOBAL_POSITION_INT; None: first fix
     limits: Limits = field(default_factory=Limits)
@@ -499,8 +502,16 @@ class BridgeCore:
             return out
         if not st.vehicle_seen:
             return out
+        if st.nav.state == LOST:
+            if isinstance(sample, Attitude) and self.vehicle.may_command and \
+                    s.position_lost == "hold" and st.last_fresh_wall is not None:
+                t_hold = self.control.t_hold
+                if t_hold is None or sample.t_us >= t_hold + self._period_us - 1000:
+                    out += self.control.hold(sample, now)
+            self._state_due(sample)  # the observer keeps taking what arrives
+            return out
         state = self._state_due(sample)
-        if state is None or not self.vehicle.may_command or st.nav.state == LOST:
+        if state is None or not self.vehicle.may_command:
             return out
         t_last = self.control.t_last
         if t_last is not None and state.t_us < t_last + self._period_us - 1000:
@@ -534,14 +545,23 @@ class BridgeCore:
                      f"at most {nav.dead_reckoning_s:g} s of vehicle time, adaptation frozen")
             return [codecs.statustext("vesselguide: GNSS lost, dead reckoning")]
         if new == LOST:
+            st.hold = True
+            self.control.current_hold = self.control.t_hold = None
+            if st.settings.position_lost == "hold":
+                self.log(f"position not trusted ({nav.why}): holding against the estimated "
+                         "current with the heading held (attitude and the learnt current "
+                         "and damping are still trusted), controller state held until the "
+                         "EKF has a GNSS position again")
+                return [codecs.statustext("vesselguide: no position, holding against current",
+                                          mavlink.MAV_SEVERITY_CRITICAL)]
             self.log(f"position not trusted ({nav.why}): zero thrust, controller state "
                      "held until the EKF has a GNSS position again")
-            st.hold = True
             out = [codecs.statustext("vesselguide: position lost, thrust zeroed",
                                      mavlink.MAV_SEVERITY_CRITICAL)]
             if self.vehicle.may_command and st.last_fresh_wall is not None:
                 out.append(self.control.zero(now))
             return out
+        self.control.current_hold = None
         self.log("GNSS position trusted again (3D fix, EKF absolute position): control "
                  "resumed, adapting")
         st.hold = True  # the next step holds the state across the gap

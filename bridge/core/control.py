@@ -20,6 +20,7 @@ from typing import NamedTuple
 from bridge.core.navigation import OK
 from bridge.core.state import CoreState, Snapshot
 from controller.adaptive import Measurement
+from controller.hold import CurrentHold
 from controller.interface import Estimates
 from controller.kinematics import relative_velocity_body
 from controller.model import saturate
@@ -96,6 +97,8 @@ class ControlStep:
         self.needs_reseat: str | None = None   # why the next step must re-seat γ
         self.at_bound_since: dict[int, int] = {}  # flat index → vehicle time [µs]
         self.recovery_logged: dict[str, int] = {}  # reason → vehicle time [µs] last said
+        self.current_hold: CurrentHold | None = None  # while the position is lost
+        self.t_hold: int | None = None           # vehicle time of the last hold setpoint
         self.diverged_episode = False  # far off the path since the last recovery
         # estimates learnt while near the path, one every 10 s of vehicle time: what a
         # path-error recovery goes back to (the newest at least 10 s old)
@@ -369,6 +372,49 @@ class ControlStep:
         self.recovery_logged[why] = t_us
         self.log(f"controller recovery ({why}): {what}")
         return [codecs.statustext(f"vesselguide: recovery ({why})")]
+
+    def hold(self, att, now: float) -> list:
+        """Position lost (bridge/core/navigation.py): at attitude ``att``, the wrench that
+        holds the vessel against the estimated current and holds its heading
+        (controller/hold.py), through the same saturation and encoder as a step; no
+        controller step, no adaptation. The first call fixes the heading to hold."""
+        st = self.st
+        out: list = []
+        self._resume(now, out)
+        st.hold = True  # the next control step holds the controller's state across this
+        est = st.estimates()
+        if est is None:
+            return out + [self.zero(now, att.t_us)]
+        if self.current_hold is None:  # from the last measured ν and heading
+            self.current_hold = CurrentHold(st.controller.model)
+            if self.prev is not None and self.t_last is not None:
+                meas = self.prev[0]
+                rec = st.last_record
+                self.current_hold.start(meas.nu_r, meas.eta[2], self.t_last,
+                                        rec.tau if rec is not None else (0.0, 0.0, 0.0))
+            else:
+                self.current_hold.start((0.0, 0.0, att.yaw_rate_rad_s), att.yaw_rad,
+                                        att.t_us)
+        tau = self.current_hold.wrench(att.t_us, att.yaw_rad, att.yaw_rate_rad_s,
+                                       est.vc_hat, est.phi_hat)
+        if not all(math.isfinite(v) for v in tau):
+            return out + [self.zero(now, att.t_us)]
+        s = st.settings
+        tau, _ = saturate(tau, self.tau_max)
+        self.current_hold.applied(tau)
+        cal = s.calibration
+        tau_norm = codecs.normalise(tau, self.tau_max) if cal is None else cal.command(tau)
+        sp = codecs.encode_setpoint(
+            s.encoder, tau_norm, target_system=s.vehicle_system_id,
+            target_component=s.vehicle_component_id, time_usec=att.t_us, rc=s.rc)
+        if st.estimator is not None:
+            st.estimator.applied(att.t_us, self._wire_wrench(sp, tau_norm))
+        self.vehicle.note_command(tau_norm)
+        st.last_setpoint = sp
+        st.last_send_wall = now
+        st.counters.hold_setpoints += 1
+        self.t_hold = att.t_us
+        return out + [sp]
 
     def zero(self, now: float, t_us: int | None = None):
         """A zero setpoint (counted, the observer told) stamped ``t_us``, else the last

@@ -42,7 +42,9 @@ describe("bridge", {
     "water_wait_s": ("s", "with water: no VEL_WATER this long switches to the observer"),
     "gnss_dead_reckoning_s": ("s", "vehicle time: GNSS lost but the EKF still has a "
                                    "position: steer on its dead reckoning (not adapting) "
-                                   "this long at most, then zero thrust"),
+                                   "this long at most, then position_lost"),
+    "position_lost": ("", "position not trusted: hold (against the estimated current, "
+                          "heading held) or zero (thrust)"),
     "max_speed_m_s": ("m/s", "telemetry speeds beyond are rejected as implausible"),
     "max_position_m": ("m", "positions (and fixes from the origin) beyond are rejected"),
     "max_yaw_rate_deg_s": ("deg/s", "yaw rates beyond are rejected"),
@@ -133,6 +135,7 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
             water_wait_s=sec.number("water_wait_s", d.water_wait_s, positive=True),
             gnss_dead_reckoning_s=sec.number("gnss_dead_reckoning_s",
                                              d.gnss_dead_reckoning_s, non_negative=True),
+            position_lost=sec.string("position_lost", d.position_lost, ("hold", "zero")),
             origin=config.origin,
             limits=Limits(
                 max_speed_m_s=sec.number("max_speed_m_s", Limits.max_speed_m_s, positive=True),

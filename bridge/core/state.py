@@ -38,6 +38,7 @@ class Counters:
     step_errors: Counter = field(default_factory=Counter)  # exceptions caught, by type
     reports_skipped: int = 0  # GCS reports not sent: a non-finite or float32-overflowing field
     navigation: Counter = field(default_factory=Counter)  # changes of NavigationWatch, by state
+    hold_setpoints: int = 0   # setpoints holding against the current (position lost)
 
 
 class Snapshot(NamedTuple):

@@ -206,7 +206,7 @@ class LinkSupervision:
         """Stale telemetry → zero thrust (kept alive); fresh → re-send the last setpoint."""
         st = self.st
         s = st.settings
-        if st.nav.state == LOST:  # zero thrust until the position is trusted again
+        if st.nav.state == LOST and s.position_lost == "zero":  # zeros until trusted again
             if now - st.last_send_wall >= s.keepalive_s:
                 out.append(self.zero(now))
             return

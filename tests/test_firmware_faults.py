@@ -1,0 +1,71 @@
+"""Faults in the vehicle against real ArduSub SITL firmware (benchmarks/firmware_faults.py's
+harness, short runs: the fault a few seconds after arming, at --speedup 20; skipped when
+the firmware is absent). What is asserted is on the vehicle's clock or in the files: the
+bridge's STATUSTEXTs and their order, how old the data under any setpoint was, no
+steering while it says thrust is zeroed, every step in the state CSV."""
+
+import os
+
+import pytest
+
+from bridge.sitl.firmware import ENV_VAR, default_dir
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(autouse=True)
+def _firmware():
+    b = default_dir() / "bin" / "ardusub"
+    if not (b.is_file() and os.access(b, os.X_OK)):
+        pytest.skip(f"no ArduSub SITL firmware at {b} (set {ENV_VAR})")
+
+
+def _fly(name, tmp_path, at_s=5.0, after_s=12.0, fault=None):
+    from benchmarks.firmware_faults import FAULTS, figures, fly
+    run = fly(fault or FAULTS[name], at_s=at_s, after_s=after_s, speedup=20.0,
+              work=tmp_path, log=lambda line: None, timeout_s=240.0)
+    return run, figures(run)
+
+
+def _common(r):
+    assert r["rows_complete"] and r["steps"] > 150, r
+    assert r["max_setpoint_data_age_s"] <= r["telemetry_timeout_s"] + 0.1, r
+    assert r["steered_while_zeroed"] == 0, r
+
+
+def test_gnss_lost_dead_reckoning_then_zero_thrust_then_back(tmp_path):
+    from dataclasses import replace
+
+    from benchmarks.firmware_faults import FAULTS
+    fault = replace(FAULTS["gnss_loss_20s"], duration_s=14.0)  # past the EKF's 7.5 s
+    run, r = _fly("gnss_loss_20s", tmp_path, fault=fault)
+    _common(r)
+    texts = r["bridge_statustexts"]
+    want = ["vesselguide: GNSS lost, dead reckoning", "vesselguide: position lost, thrust "
+            "zeroed", "vesselguide: GNSS back, control resumed"]
+    assert [t for t in texts if t in want] == want, texts
+    assert r["statustext"] == want[0]
+    assert r["statustext_latency_vehicle_s"] <= 1.0, r
+    names = [e[0] for e in r["events"]]
+    assert "gps_lost" in names and "gps_back" in names
+
+
+def test_link_cut_stale_failsafe_then_resumes(tmp_path):
+    run, r = _fly("link_cut_10s", tmp_path)
+    _common(r)
+    texts = r["bridge_statustexts"]
+    assert "vesselguide: telemetry stale, thrust zeroed" in texts, texts
+    assert texts.index("vesselguide: telemetry stale, thrust zeroed") < texts.index(
+        "vesselguide: telemetry back, control resumed")
+    assert r["relay"]["dropped"] > 100   # the bridge's socket really saw nothing
+    blog = run.files.bridge_log.read_text()
+    assert "no fresh telemetry" in blog
+    # ArduSub's GCS failsafe disarms it during a 10 s cut (FS_GCS_ENABLE, read back): the
+    # bridge waits for the operator, never arms it itself; the harness's operator re-arms
+    names = [e[0] for e in r["events"]]
+    if r["firmware_params"].get("FS_GCS_ENABLE"):
+        assert names.index("disarmed") < names.index("operator arms") < names.index("armed")
+        assert "waiting for the operator" in blog and "control handed back" in blog
+        assert "--arm: arming" not in blog
+    after = [e for e in r["events"] if e[0] == "armed"]
+    assert after and after[-1][1] < r["at_s"] + 10.0 + 12.0 - 5.0   # commanding again
