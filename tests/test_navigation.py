@@ -138,7 +138,8 @@ def test_core_dead_reckons_without_adapting_then_zeroes_or_holds_then_resumes(pa
 @pytest.mark.parametrize("nu0", [(0.0, 0.0, 0.0), (0.5, 0.2, 0.02)])
 def test_the_hold_keeps_the_vessel_still_against_the_current(paper, nu0):
     """The paper's vessel in its 1.4 m/s current, estimates = truth, from drifting with the
-    water (ν = 0) or moving along the path: held, it stops within 8 m and stays; with zero thrust it drifts 90-140 m."""
+    water (ν = 0) or moving along the path: held, it stops within 8 m and stays; with zero
+    thrust it drifts 90-140 m."""
     import math
     plant, model = paper.plant, paper.model
     x0 = (0.0, 0.0, math.radians(90.0), *nu0)
