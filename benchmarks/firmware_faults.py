@@ -86,6 +86,8 @@ class Fault:
     #: as the operator, arms it again once the fault has ended (the bridge never does
     #: without --arm)
     rearm: bool = False
+    #: the firmware restarts: the plant keeps the vessel (--keep-on-restart)
+    restart: bool = False
 
 
 def _gnss(on: bool):
@@ -100,6 +102,51 @@ def _glitch(metres: float):
 
 def _noise(metres: float):
     return lambda c: c.set_param("SIM_GPS1_NOISE", metres)
+
+
+def _serial1_opened(c: Ctx) -> int:
+    try:
+        return c.fw.log_path.read_text(errors="replace").count("SERIAL1 on TCP")
+    except OSError:
+        return 0
+
+
+def _reconnect_after(c: Ctx, before: int, timeout_s: float = 60.0) -> None:
+    """Wait for the (re)started firmware to open SERIAL1 again; the recorder reconnects."""
+    deadline = time.monotonic() + timeout_s
+    while _serial1_opened(c) <= before:
+        if time.monotonic() > deadline:
+            raise RuntimeError("the firmware did not come back: " + c.fw.log_tail())
+        time.sleep(0.05)
+    c.rec.reconnect(c.fw.url(1))
+
+
+def _reboot(c: Ctx):
+    """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, armed (param 6: ArduPilot's force value; without
+    it an armed vehicle refuses), from SERIAL1."""
+    from sim.wire.mav import mavlink
+    before = _serial1_opened(c)
+    c.rec.tr.conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0,
+                                        1, 0, 0, 0, 0, 20190226, 0)
+    _reconnect_after(c, before)
+
+
+def _sigkill_restart(c: Ctx):
+    """SIGKILL of the firmware's process group, then the same binary started again on the
+    same instance (a crash and a watchdog restart)."""
+    import signal
+    fw = c.fw
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(fw.proc.pid, signal.SIGKILL)
+    fw.proc.wait()
+    c.rec.mark("killed")
+    fw.proc = None
+    fw.start()
+    _reconnect_after(c, 0)
+
+
+def _nothing(c: Ctx):
+    pass
 
 
 def _cut(c: Ctx):
@@ -130,6 +177,10 @@ FAULTS: dict[str, Fault] = {f.name: f for f in (
     Fault("link_cut_60s", "the link cut for 60 s", 60.0, _cut, _uncut,
           says="telemetry stale", sign="cut", recovery_target_s=10.0,
           rearm=True),
+    Fault("reboot", "the firmware rebooted while armed (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)",
+          1.0, _reboot, _nothing, says="", sign="rebooted", rearm=True, restart=True),
+    Fault("sigkill_restart", "the firmware SIGKILLed and started again", 1.0,
+          _sigkill_restart, _nothing, says="", sign="killed", rearm=True, restart=True),
     Fault("gnss_noise_1m_60s", "GNSS noise 1 m for 60 s (SIM_GPS1_NOISE)", 60.0,
           _noise(1.0), _noise(0.0), says="", sign="injected"),
 )}
@@ -151,6 +202,9 @@ class Recorder:
         self._last_fix_pos = None
         self.armed = False
         self._rearm_sent = -math.inf
+        self._raw_ms: int | None = None
+        self.offset_ms = 0
+        self.boots = 0
         self._extra_requested = -math.inf
 
     @property
@@ -185,8 +239,16 @@ class Recorder:
         if typ == "SIM_STATE":
             tr._sim = msg
         elif typ == "ATTITUDE":
-            tr.t_ms = msg.time_boot_ms
-            self.clock.append((time.time(), msg.time_boot_ms))
+            raw = msg.time_boot_ms
+            if self._raw_ms is not None and raw + 1000 < self._raw_ms:  # a new boot
+                self.offset_ms += self._raw_ms
+                self.boots += 1
+                tr.position_seen = False   # its EKF starts again
+                tr.t_ms = self.offset_ms + raw
+                self.mark("rebooted")
+            self._raw_ms = raw
+            tr.t_ms = self.offset_ms + raw   # continuous over reboots (the run's clock)
+            self.clock.append((time.time(), tr.t_ms))
             if tr._sim is not None:
                 tr.rows.append(tr._truth(tr.t_ms, tr._sim))
         elif typ == "LOCAL_POSITION_NED":
@@ -225,6 +287,17 @@ class Recorder:
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii",
                                                                               "replace")
             self.texts.append((tr.t_ms, text))
+
+    def reconnect(self, url: str) -> None:
+        """A new connection to SERIAL1 (the firmware restarted); the records stay."""
+        from sim.wire.mav import mavutil
+        with contextlib.suppress(OSError):
+            self.tr.conn.close()
+        self.tr.conn = mavutil.mavlink_connection(url, source_system=254, source_component=190,
+                                                  autoreconnect=False)
+        self.tr._requested = self._extra_requested = -math.inf
+        self.tr._sim = None
+        self.mark("recorder reconnected")
 
     def rearm(self) -> None:
         """The operator arms the vehicle again (once a second until it is)."""
@@ -313,6 +386,7 @@ def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path
     duration = at_s + fault.duration_s + after_s
     run = FirmwareRun(config=cfg, config_path=str(CONFIG), autopilot="ardusub",
                       physics="bundled", duration_s=duration, speedup=speedup,
+                      extra_plant_args=("--keep-on-restart",) if fault.restart else (),
                       extra_bridge_args=("--set", f"bridge.telemetry_timeout_s="
                                          f"{TELEMETRY_TIMEOUT_S:g}", *extra_bridge_args))
     fw = firmware_for(cfg, autopilot="ardusub", ardupilot_dir=default_dir(),
@@ -437,8 +511,14 @@ def figures(run: FaultRun) -> dict:
     f = run.fault
     files = run.files
     t, t_fw, d = off_path(files.truth)
+    end_ms = run.end_ms
+    if f.rearm:  # the fault ends when the operator has armed the vehicle again
+        rearmed = [e[1] for e in run.events if e[0] == "armed" and e[1] >= run.inject_ms]
+        end_ms = max(end_ms, rearmed[0]) if rearmed else end_ms
+    # the firmware's clock of the first row against the plant's: the recorder's clock runs
+    # on over a restart (it adds the old boot's time), as the plant's does
     inject_s = run.inject_ms / 1000.0 - (t_fw[0] - t[0])
-    end_s = run.end_ms / 1000.0 - (t_fw[0] - t[0])
+    end_s = end_ms / 1000.0 - (t_fw[0] - t[0])
     pre = d[(t >= inject_s - 60.0) & (t < inject_s)]
     rms = float(np.sqrt(np.mean(pre ** 2))) if len(pre) else math.nan
     recovery = None
@@ -495,6 +575,7 @@ def figures(run: FaultRun) -> dict:
         state_rows = sum(1 for _ in csv.DictReader(fh))
     return {
         "fault": f.name, "what": f.what, "at_s": run.at_s, "duration_s": f.duration_s,
+        "fault_end_s": round(end_s, 1),
         "wall_s": round(run.wall_s, 1),
         "rms_before_m": round(rms, 4),
         "max_off_path_m": round(max_off, 3),

@@ -17,7 +17,9 @@ The vessel is the config's (dynamics (8), current) at the surface in 3 DOF: roll
 = 0, z = 0. PWM per servo channel becomes thrust per thruster and τ = B f through
 ``sim.thrusters``. Each new frame advances the plant by 1/frame_rate with τ held; a
 repeated frame_count is answered again without stepping; a smaller one (the firmware
-restarted) resets the plant. The run starts at ``release_s`` of the firmware's time (its
+restarted) resets the plant, or with ``keep_on_restart`` (``--keep-on-restart``) only the
+firmware's time: the vessel goes on from where it was, at the run's clock. The run starts
+at ``release_s`` of the firmware's time (its
 EKF needs about 40 s of it for a GPS fix): before, the vessel drifts with the current at
 ν_r = 0 (the paper's initial condition), thrust ignored, on the line that brings it to the
 configured initial state at ``release_s``; the run's t = 0 is there. So the firmware sees
@@ -141,12 +143,15 @@ class JsonPhysics:
     """The plant's side of the interface, without sockets: one answer per servo packet."""
 
     def __init__(self, config: Config, allocation: Allocation | None = None,
-                 release_s: float = 0.0):
+                 release_s: float = 0.0, keep_on_restart: bool = False):
         sc = config.scenario
         self.plant = sc.plant
         self.alloc = allocation if allocation is not None else thrusters_from_config(config)
         self.x0: PlantState = sc.initial_plant_state
         self.release_s = release_s
+        #: a firmware restart keeps the vessel's state and the run's clock (only the
+        #: firmware's time restarts), as on the water; else the plant restarts too
+        self.keep_on_restart = keep_on_restart
         #: the firmware's home: start it with --home at [origin] (DEFAULT_ORIGIN without)
         self.origin = config.origin or DEFAULT_ORIGIN
         self.counts: Counter[str] = Counter()
@@ -179,7 +184,11 @@ class JsonPhysics:
                 return self.last_reply
             if pkt.frame_count < self.last_count:
                 self.counts["reset"] += 1
-                self.reset()
+                if self.keep_on_restart and self.t_run is not None:
+                    self.t_fw, self.last_count, self.last_reply = 0.0, None, None
+                    self.tau = (0.0, 0.0, 0.0)
+                else:
+                    self.reset()
         self.counts["frames"] += 1
         dt = 1.0 / pkt.frame_rate
         if self.t_run is None and self.t_fw + dt >= self.release_s - 1e-9:
@@ -246,13 +255,14 @@ def parse_address(text: str) -> tuple[str, int]:
 
 def run_json_plant(*, config: Config, address: str, duration_s: float | None = None,
                    truth_csv: str | None = None, stop=None, release_s: float = 0.0,
+                   keep_on_restart: bool = False,
                    ready: Callable[[str], None] = print,
                    log: Callable[[str], None] = lambda s: print(s, file=sys.stderr,
                                                                 flush=True)) -> int:
     """Serve the firmware until ``duration_s`` of run time (after release), ``stop`` is set,
     or forever. Prints ``READY host:port`` once bound. Returns the exit status."""
     host, port = parse_address(address)
-    phys = JsonPhysics(config, release_s=release_s)
+    phys = JsonPhysics(config, release_s=release_s, keep_on_restart=keep_on_restart)
     sc = config.scenario
     truth = _Truth(truth_csv, 1.0 / sc.control_rate_hz) if truth_csv else None
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

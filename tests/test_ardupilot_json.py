@@ -145,6 +145,18 @@ def test_repeated_frame_is_answered_again_and_a_reset_restarts():
     assert phys.counts["reset"] == 1 and phys.t_fw == 0.0 and phys.t_run == 0.0
 
 
+def test_keep_on_restart_keeps_the_vessel_and_the_run_clock():
+    phys = JsonPhysics(load(PAPER), keep_on_restart=True)
+    for k in range(40):
+        phys.handle(_pkt(k, vectored_mix(0.5, 0.2, 0.1)))
+    x, t_run = phys.x, phys.t_run
+    msg = _answer(phys.handle(_pkt(0, [0] * 16)))     # the firmware restarted: disarmed
+    assert phys.counts["reset"] == 1 and phys.t_fw == pytest.approx(1 / 400)
+    assert phys.t_run == pytest.approx(t_run + 1 / 400) and phys.tau == (0.0, 0.0, 0.0)
+    assert phys.x != phys.x0 and abs(phys.x[0] - x[0]) < 0.01     # from where it was
+    assert msg["timestamp"] == pytest.approx(1 / 400)
+
+
 def test_firmware_ned_undoes_the_firmwares_spherical_scaling():
     # the firmware adds n / 0.0111318845 [1e-7 deg] to the home latitude (a sphere of the
     # equatorial radius): the WGS-84 meridian radius at 38.7 deg is 0.29 % shorter

@@ -294,3 +294,35 @@ def test_the_observer_starts_with_the_first_step_not_on_the_pre_arm_telemetry(pa
     ref = feed(fresh, 10.0, 11.0, armed=True, zero_velocity=False)
     assert first and len(first) == len(ref)
     assert first[0].measurement == ref[0].measurement and first[-1].tau == ref[-1].tau
+
+
+@pytest.mark.parametrize("arm", [False, True])
+def test_a_rebooted_vehicle_is_identified_again_and_armed_again_only_with_arm(arm):
+    sup, logs = _sup(arm=arm, mode="MANUAL" if arm else None)
+    veh = Wire(1, 1)
+    sup.handle(veh(sub_heartbeat(armed=True)), 0.0)
+    assert sup.may_command
+    out = sup.rebooted()
+    asked = {m.param1 for m in out if m.get_type() == "COMMAND_LONG"}
+    assert float(mavlink.MAVLINK_MSG_ID_GPS_RAW_INT) in asked
+    assert "PARAM_REQUEST_READ" in _types(out) and sup.version is None
+    sent = []
+    for k in range(1, 10):   # the new boot: disarmed
+        sent += sup.handle(veh(sub_heartbeat(armed=False)), float(k))
+        sent += sup.tick(float(k))
+    assert not sup.may_command
+    assert bool(_arm_commands(sent)) == arm
+    assert any("vehicle rebooted: identifying it again" in line for line in logs)
+    assert any(("--arm: it will be armed again" if arm else "not arming it") in line
+               for line in logs)
+
+
+def test_a_heartbeat_after_seconds_of_silence_asks_for_the_streams_again():
+    sup, logs = _sup()
+    veh = Wire(1, 1)
+    sup.handle(veh(sub_heartbeat(armed=True)), 0.0)
+    out = sup.handle(veh(sub_heartbeat(armed=True)), 1.0)
+    assert not sup.reheard and "PARAM_REQUEST_READ" not in _types(out)
+    out = sup.handle(veh(sub_heartbeat(armed=True)), 5.0)   # 4 s of silence
+    assert sup.reheard and "PARAM_REQUEST_READ" in _types(out)
+    assert any("heard again after 4.0 s of silence" in line for line in logs)

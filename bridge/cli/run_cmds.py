@@ -133,6 +133,10 @@ def _add_plant(sub) -> None:
                          "(default 0); before, the vessel drifts with the current, thrust "
                          "ignored, reaching the configured initial state at S (the firmware's "
                          "EKF needs about 40 s for a GPS fix: arm it after S)")
+    pl.add_argument("--keep-on-restart", action="store_true",
+                    help="with --ardupilot-json: when the firmware restarts (its frame count "
+                         "goes back: a reboot, a crash) the vessel keeps its state and the run "
+                         "its clock, as a real vessel would; default: the plant restarts too")
     time_options(pl)
     sim_duration_option(pl)
     pl.add_argument("--truth", metavar="CSV", help="write the true state every control step")
@@ -299,6 +303,7 @@ def _cmd_plant_json(args) -> int:
         return run_json_plant(config=cfg, address=args.ardupilot_json,
                               duration_s=args.duration, truth_csv=args.truth, stop=stop,
                               release_s=args.release_at,
+                              keep_on_restart=args.keep_on_restart,
                               ready=lambda line: print(line, flush=True))
     except ValueError as exc:
         raise UsageError(str(exc)) from None

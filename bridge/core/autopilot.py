@@ -67,6 +67,7 @@ NAVIGATION_STREAMS = ((mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 5.0),
                       (mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 5.0))
 RATE_WINDOW_BEATS = 3       # vehicle heartbeats (≈ s of vehicle time) per rate check
 RATE_MIN_FRACTION = 0.5
+REHEARD_AFTER_S = 3.0       # wall clock without a vehicle heartbeat: ask for streams again
 
 
 def modes_for(mav_type: int) -> dict[str, int] | None:
@@ -141,6 +142,9 @@ class VehicleSupervisor:
         self._beats = 0                       # gated vehicle heartbeats: the rates' clock
         self._rates = RateWindow(self.received, RATE_WINDOW_BEATS)
         self._rate_checked: set[str] = set()
+        self._last_heartbeat_wall: float | None = None
+        self.reheard = False   # set when heard again after a silence; the core clears it
+        self.reboots = 0
 
     # ---- what the core asks -----------------------------------------------------------
     @property
@@ -207,9 +211,39 @@ class VehicleSupervisor:
             self.log(f"vehicle says: {text}")
         return []
 
+    def rebooted(self) -> list:
+        """The vehicle's clock went back on every stream (the core's timeline verdict): a
+        new boot. Identify it again (version, GCS id, output and navigation streams); the
+        opt-ins act again only with --arm / --mode (a rebooted vehicle is a new start, not
+        the operator's hand-over). Returns the requests to send."""
+        self.version, self._version_tries, self.gcs_sysid = None, 0, None
+        self.ignored = self.followed = False
+        self._quiet_since_us = None
+        self._rate_checked.clear()
+        self.fallbacks.clear()
+        self._beats = 0
+        self.reboots += 1
+        if self.s.arm:
+            self._arm_done = False
+        if self.s.mode is not None:
+            self._mode_done = False
+        self.log("vehicle rebooted: identifying it again; "
+                 + ("--arm: it will be armed again once it can be" if self.s.arm else
+                    "not arming it (the bridge arms only with --arm): waiting for the "
+                    "operator"))
+        return self._identify_requests()
+
     def _heartbeat(self, msg, now: float) -> list:
         out: list = []
         first = self.heartbeat is None
+        if not first and self.gated and self._last_heartbeat_wall is not None and \
+                now - self._last_heartbeat_wall >= REHEARD_AFTER_S:
+            # silent for seconds (a cut link, a reboot): its stream rates may be gone
+            self.log(f"vehicle heard again after {now - self._last_heartbeat_wall:.1f} s of "
+                     "silence: asking for its streams again")
+            self.reheard = True
+            out += self._identify_requests()
+        self._last_heartbeat_wall = now
         self.heartbeat = msg
         if first:
             self.autopilot, self.mav_type = msg.autopilot, msg.type

@@ -475,6 +475,9 @@ class BridgeCore:
         sup = self.supervision
         out: list = sup.supervise(msg, now) if typ in SUPERVISED else []
         if typ == "HEARTBEAT":
+            if self.vehicle.reheard:
+                self.vehicle.reheard = False
+                out += sup.restart_streams(now)
             if not st.vehicle_seen:
                 st.vehicle_seen = True
                 self.log(f"vehicle heartbeat from system {s.vehicle_system_id} component "
@@ -579,6 +582,8 @@ class BridgeCore:
             if st.estimator is not None:
                 st.estimator.reset(st.estimates())
             out += self.supervision.restart_streams(now)
+            st.nav.reset()
+            out += self.vehicle.rebooted()
         elif verdict == "jump":
             st.counters.jumps += 1
             self.log(f"vehicle clock jumped ahead to {sample.t_us / 1e6:.3f} s on every stream "

@@ -448,6 +448,7 @@ class FirmwareRun:
     speedup: float
     overrides: tuple[str, ...] = ()
     extra_bridge_args: tuple[str, ...] = ()
+    extra_plant_args: tuple[str, ...] = ()
 
     def default_timeout_s(self) -> float:
         # bundled: lockstep with a Python plant, about 10x real time on an idle 2-core machine
@@ -484,7 +485,7 @@ class FirmwareRun:
         """``vesselguide plant --ardupilot-json`` on the JSON port of firmware ``instance``."""
         return [*cli("plant"), self.config_path, "--ardupilot-json",
                 f"127.0.0.1:{9002 + 10 * instance}", "--truth", str(truth_csv),
-                "--release-at", f"{RELEASE_S:g}", *self._sets()]
+                "--release-at", f"{RELEASE_S:g}", *self.extra_plant_args, *self._sets()]
 
 
 def run_firmware_sitl(*, config: Config, config_path: str, autopilot: str,
