@@ -411,7 +411,6 @@ def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path
         rec = Recorder(fw.url(1), fw.home, sc.current_ned,
                        max(sc.control_rate_hz, 1.0 / sc.sample_period_s))
         ctx = Ctx(fw, relay, rec, log)
-        out.params = rec.read_params(READ_BACK)
         deadline = time.monotonic() + timeout_s
         phase = "before"
         while True:
@@ -421,6 +420,7 @@ def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path
             if t0 is not None:
                 t = (rec.t_ms - t0) / 1000.0
                 if phase == "before" and t >= at_s:
+                    out.params = rec.read_params(READ_BACK)
                     out.inject_ms = rec.t_ms
                     rec.mark("injected")
                     log(f"  t={t:.0f} s: {fault.what}")

@@ -36,6 +36,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from bridge.core.rates import RateWindow
+from sim.wire.codecs import statustext
 from sim.wire.mav import mavlink
 
 #: ArduPilot's custom_mode numbers, by vehicle (ArduSub/mode.h, Rover/mode.h).
@@ -231,7 +232,9 @@ class VehicleSupervisor:
                  + ("--arm: it will be armed again once it can be" if self.s.arm else
                     "not arming it (the bridge arms only with --arm): waiting for the "
                     "operator"))
-        return self._identify_requests()
+        return [statustext("vesselguide: vehicle rebooted, " + (
+            "re-arming (--arm)" if self.s.arm else "not arming it"),
+            mavlink.MAV_SEVERITY_WARNING), *self._identify_requests()]
 
     def _heartbeat(self, msg, now: float) -> list:
         out: list = []
@@ -277,6 +280,9 @@ class VehicleSupervisor:
             self._arm_done = self._mode_done = True  # from now on, never override the operator
             self.log(f"vehicle armed in {self.wanted_mode}: commanding"
                      + (" (control handed back)" if self.engagements > 1 else ""))
+            if self.engagements > 1:
+                out.append(statustext("vesselguide: control handed back, commanding",
+                                      mavlink.MAV_SEVERITY_INFO))
         elif not engaged and self.engaged:
             self.engaged = False
             self.released += 1
@@ -284,6 +290,9 @@ class VehicleSupervisor:
             self.log(f"vehicle {why}: commands stopped (one zero setpoint, then silence), "
                      "controller state held; waiting for the operator to hand control back "
                      f"(armed, {self.wanted_mode})")
+            out.append(statustext("vesselguide: " + ("disarmed" if not armed else
+                                                     "mode changed") + ", commands stopped",
+                                  mavlink.MAV_SEVERITY_WARNING))
         return out
 
     def _in_mode(self, msg) -> bool:
