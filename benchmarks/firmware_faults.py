@@ -62,6 +62,7 @@ class Ctx:
     def __init__(self, fw, relay, recorder, log):
         self.fw, self.relay, self.rec, self.log = fw, relay, recorder, log
         self.notes: dict = {}
+        self.operator: Operator | None = None
 
     def set_param(self, name: str, value: float, timeout_s: float = 10.0) -> float:
         """PARAM_SET on SERIAL1 until the firmware echoes it; returns the wall time."""
@@ -88,6 +89,8 @@ class Fault:
     rearm: bool = False
     #: the firmware restarts: the plant keeps the vessel (--keep-on-restart)
     restart: bool = False
+    #: called on every pass of the loop while the fault lasts (None: nothing)
+    during: Callable[[Ctx], None] | None = None
 
 
 def _gnss(on: bool):
@@ -149,6 +152,61 @@ def _nothing(c: Ctx):
     pass
 
 
+#: ArduSub's custom modes (bridge/core/autopilot.py SUB_MODES)
+STABILIZE, MANUAL_MODE = 0, 19
+
+
+class Operator:
+    """A second ground station on SERIAL2, as the GCS id (255: ArduSub takes RC overrides
+    only from it): changes the mode, moves the sticks (RC overrides), hands back."""
+
+    def __init__(self, url: str):
+        from sim.wire.mav import mavutil
+        self.conn = mavutil.mavlink_connection(url, source_system=255, source_component=0,
+                                               autoreconnect=False)
+        self._next = -math.inf
+
+    def mode(self, custom_mode: int) -> None:
+        from sim.wire.mav import mavlink
+        self.conn.mav.set_mode_send(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
+
+    def sticks(self, forward_us: int, yaw_us: int) -> None:
+        """RC overrides on ArduSub's forward (5) and yaw (4) inputs, at most 10 Hz wall;
+        0 releases them."""
+        now = time.monotonic()
+        if now < self._next:
+            return
+        self._next = now + 0.1
+        ch = [65535] * 18   # UINT16_MAX: leave the channel alone
+        ch[3], ch[4] = yaw_us, forward_us
+        self.conn.mav.rc_channels_override_send(1, 1, *ch)
+        with contextlib.suppress(Exception):
+            while self.conn.recv_match(blocking=False) is not None:
+                pass
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.conn.close()
+
+
+def _takeover(c: Ctx):
+    c.operator = Operator(c.fw.url(2))
+    c.operator.mode(STABILIZE)
+    c.rec.mark("operator takes over")
+
+
+def _sticks(c: Ctx):
+    c.operator.sticks(1510, 1500)   # a nudge: 15 N forward (this hull has little drag)
+
+
+def _hand_back(c: Ctx):
+    for _ in range(3):
+        c.operator._next = -math.inf
+        c.operator.sticks(0, 0)   # released
+    c.operator.mode(MANUAL_MODE)
+    c.rec.mark("operator hands back")
+
+
 def _cut(c: Ctx):
     c.relay.cut.set()
     c.rec.mark("cut")
@@ -181,6 +239,13 @@ FAULTS: dict[str, Fault] = {f.name: f for f in (
           1.0, _reboot, _nothing, says="", sign="rebooted", rearm=True, restart=True),
     Fault("sigkill_restart", "the firmware SIGKILLed and started again", 1.0,
           _sigkill_restart, _nothing, says="", sign="killed", rearm=True, restart=True),
+    Fault("operator_takeover", "the operator takes over from a second GCS (SERIAL2): "
+          "STABILIZE and a forward stick for 20 s, then sticks released and MANUAL again",
+          20.0, _takeover, _hand_back, says="mode changed", sign="operator takes over",
+          during=_sticks),
+    Fault("gnss_loss_60s", "GNSS lost for 60 s: the EKF loses its position while armed "
+          "(its own failsafe)", 60.0, _gnss(False), _gnss(True), says="GNSS|position",
+          sign="gps_lost"),
     Fault("gnss_noise_1m_60s", "GNSS noise 1 m for 60 s (SIM_GPS1_NOISE)", 60.0,
           _noise(1.0), _noise(0.0), says="", sign="injected"),
 )}
@@ -270,7 +335,7 @@ class Recorder:
                 dn = (msg.lat - self._last_fix_pos[0]) * 1e-7 * 111_319.49
                 de = (msg.lon - self._last_fix_pos[1]) * 1e-7 * 111_319.49 * math.cos(
                     math.radians(msg.lat * 1e-7))
-                if math.hypot(dn, de) > 2.0:
+                if math.hypot(dn, de) > 4.0:
                     self.mark(f"gps_jump {dn:+.1f} {de:+.1f} m")
             self._last_fix_pos = (msg.lat, msg.lon) if fix >= 3 else None
             if self.fix is not None and (fix >= 3) != (self.fix >= 3):
@@ -395,7 +460,7 @@ def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path
                      work / "bridge.stderr")
     out = FaultRun(fault, at_s, files)
     timeout_s = timeout_s or run.default_timeout_s()
-    plant = bridge = relay = rec = None
+    plant = bridge = relay = rec = ctx = None
     berr = open(files.bridge_log, "w+")  # noqa: SIM115
     t_wall = time.monotonic()
     try:
@@ -426,7 +491,10 @@ def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path
                     log(f"  t={t:.0f} s: {fault.what}")
                     fault.inject(ctx)
                     phase = "during"
-                elif phase == "during" and rec.t_ms >= out.inject_ms + fault.duration_s * 1e3:
+                elif phase == "during" and fault.during is not None and \
+                        rec.t_ms < out.inject_ms + fault.duration_s * 1e3:
+                    fault.during(ctx)
+                if phase == "during" and rec.t_ms >= out.inject_ms + fault.duration_s * 1e3:
                     out.end_ms = rec.t_ms
                     fault.restore(ctx)
                     rec.mark("restored")
@@ -448,6 +516,8 @@ def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path
         stop_child(bridge, wait_s=15.0)
         out.t0_ms = rec.tr.armed_since_ms
     finally:
+        if ctx is not None and ctx.operator is not None:
+            ctx.operator.close()
         if rec is not None:
             out.events, out.texts, out.clock = rec.events, rec.texts, rec.clock
             rec.close()
@@ -552,9 +622,9 @@ def figures(run: FaultRun) -> dict:
         elif typ == "STATUSTEXT":
             text = m.text if isinstance(m.text, str) else m.text.decode("ascii", "replace")
             ours.append((wall, text))
-            if "zeroed" in text:
+            if "zeroed" in text or "commands stopped" in text:
                 holding = True
-            elif "resumed" in text:
+            elif "resumed" in text or "handed back" in text:
                 holding = False
     to_vehicle = _wall_to_vehicle(run.clock)
     sign = next((e for e in run.events if e[0].startswith(f.sign) and e[1] >= run.inject_ms),

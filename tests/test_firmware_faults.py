@@ -69,3 +69,31 @@ def test_link_cut_stale_failsafe_then_resumes(tmp_path):
         assert "--arm: arming" not in blog
     after = [e for e in r["events"] if e[0] == "armed"]
     assert after and after[-1][1] < r["at_s"] + 10.0 + 12.0 - 5.0   # commanding again
+
+
+def test_reboot_is_recognised_and_not_rearmed(tmp_path):
+    run, r = _fly("reboot", tmp_path, at_s=5.0, after_s=45.0)
+    assert r["rows_complete"] and r["steered_while_zeroed"] == 0, r
+    texts = r["bridge_statustexts"]
+    assert "vesselguide: disarmed, commands stopped" in texts, texts
+    assert "vesselguide: vehicle rebooted, not arming it" in texts, texts
+    assert texts.index("vesselguide: vehicle rebooted, not arming it") < texts.index(
+        "vesselguide: control handed back, commanding")
+    blog = run.files.bridge_log.read_text()
+    assert "--arm: arming" not in blog and "1 reboots" in blog
+    names = [e[0] for e in r["events"]]
+    # re-armed by the harness's operator only, after the reboot
+    assert names.index("rebooted") < names.index("operator arms") < len(names)
+
+
+def test_operator_takeover_stops_commands_then_hand_back(tmp_path):
+    from dataclasses import replace
+
+    from benchmarks.firmware_faults import FAULTS
+    run, r = _fly("operator_takeover", tmp_path,
+                  fault=replace(FAULTS["operator_takeover"], duration_s=8.0))
+    _common(r)
+    texts = r["bridge_statustexts"]
+    assert texts[:2] == ["vesselguide: mode changed, commands stopped",
+                         "vesselguide: control handed back, commanding"], texts
+    assert r["statustext_latency_vehicle_s"] <= 1.0, r
