@@ -631,7 +631,11 @@ def figures(run: FaultRun) -> dict:
                 None)
     sign_ms = sign[1] if sign else run.inject_ms
     sign_wall = sign[2] if sign else None
-    said = [(w, x) for w, x in ours if (sign_wall is None or w >= sign_wall - 0.01)
+    # the bridge's answer: its first matching STATUSTEXT after the injection (its own
+    # stream may show the fault before the recorder's does: then the latency is negative,
+    # i.e. the bridge said it before the recorder on SERIAL1 could see it)
+    inject_wall = next((e[2] for e in run.events if e[0] == "injected"), None)
+    said = [(w, x) for w, x in ours if (inject_wall is None or w >= inject_wall - 0.01)
             and (not f.says or re.search(f.says, x))]
     said = [s for s in said if to_vehicle(s[0]) <= run.end_ms + 30_000]
     latency_v = latency_w = None

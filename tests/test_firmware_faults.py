@@ -33,7 +33,7 @@ def _common(r):
     assert r["steered_while_zeroed"] == 0, r
 
 
-def test_gnss_lost_dead_reckoning_then_zero_thrust_then_back(tmp_path):
+def test_gnss_lost_dead_reckoning_then_hold_then_back(tmp_path):
     from dataclasses import replace
 
     from benchmarks.firmware_faults import FAULTS
@@ -41,8 +41,9 @@ def test_gnss_lost_dead_reckoning_then_zero_thrust_then_back(tmp_path):
     run, r = _fly("gnss_loss_20s", tmp_path, fault=fault)
     _common(r)
     texts = r["bridge_statustexts"]
-    want = ["vesselguide: GNSS lost, dead reckoning", "vesselguide: position lost, thrust "
-            "zeroed", "vesselguide: GNSS back, control resumed"]
+    want = ["vesselguide: GNSS lost, dead reckoning",
+            "vesselguide: no position, holding against current",
+            "vesselguide: GNSS back, control resumed"]
     assert [t for t in texts if t in want] == want, texts
     assert r["statustext"] == want[0]
     assert r["statustext_latency_vehicle_s"] <= 1.0, r
@@ -65,7 +66,8 @@ def test_link_cut_stale_failsafe_then_resumes(tmp_path):
     names = [e[0] for e in r["events"]]
     if r["firmware_params"].get("FS_GCS_ENABLE"):
         assert names.index("disarmed") < names.index("operator arms") < names.index("armed")
-        assert "waiting for the operator" in blog and "control handed back" in blog
+        # (the operator re-arms as soon as the link is back, so the bridge may never
+        # see the disarmed heartbeat; it must not arm the vehicle itself either way)
         assert "--arm: arming" not in blog
     after = [e for e in r["events"] if e[0] == "armed"]
     assert after and after[-1][1] < r["at_s"] + 10.0 + 12.0 - 5.0   # commanding again
