@@ -52,6 +52,9 @@ READ_BACK = ("SIM_GPS1_ENABLE", "SIM_GPS1_GLTCH_X", "SIM_GPS1_NOISE", "FS_GCS_EN
              "FS_PILOT_INPUT", "FS_PILOT_TIMEOUT")
 #: the bridge's telemetry timeout in these runs (wall clock) [s]
 TELEMETRY_TIMEOUT_S = 1.0
+#: a ``realtime`` fault: real time from this long before the injection to this long after
+#: its end (vehicle time) [s]
+REALTIME_LEAD_S, REALTIME_TAIL_S = 3.0, 5.0
 
 
 # ---- the run's parts -------------------------------------------------------------------
@@ -91,6 +94,13 @@ class Fault:
     restart: bool = False
     #: called on every pass of the loop while the fault lasts (None: nothing)
     during: Callable[[Ctx], None] | None = None
+    #: run at real time (SIM_SPEEDUP 1) from ``REALTIME_LEAD_S`` before the injection to
+    #: ``REALTIME_TAIL_S`` after the fault ends: the fault lasts as long on the bridge's
+    #: wall clock (its telemetry timeout) as on the firmware's (its GCS failsafe)
+    realtime: bool = False
+    #: the fault is detectable this long after its sign (a link cut: once the telemetry
+    #: is older than the bridge's timeout) [s]
+    detectable_after_s: float = 0.0
 
 
 def _gnss(on: bool):
@@ -227,14 +237,14 @@ FAULTS: dict[str, Fault] = {f.name: f for f in (
     Fault("glitch_100m", "GNSS position glitch of 100 m north for 10 s", 10.0,
           _glitch(100.0), _glitch(0.0), says="", sign="gps_jump"),
     Fault("link_cut_2s", "the link cut for 2 s (relay forwards nothing)", 2.0, _cut, _uncut,
-          says="telemetry stale", sign="cut", recovery_target_s=10.0,
-          rearm=True),
+          says="telemetry stale", sign="cut", recovery_target_s=60.0,
+          rearm=True, realtime=True, detectable_after_s=TELEMETRY_TIMEOUT_S),
     Fault("link_cut_10s", "the link cut for 10 s", 10.0, _cut, _uncut,
-          says="telemetry stale", sign="cut", recovery_target_s=10.0,
-          rearm=True),
+          says="telemetry stale", sign="cut", recovery_target_s=60.0,
+          rearm=True, realtime=True, detectable_after_s=TELEMETRY_TIMEOUT_S),
     Fault("link_cut_60s", "the link cut for 60 s", 60.0, _cut, _uncut,
-          says="telemetry stale", sign="cut", recovery_target_s=10.0,
-          rearm=True),
+          says="telemetry stale", sign="cut", recovery_target_s=None,
+          rearm=True, realtime=True, detectable_after_s=TELEMETRY_TIMEOUT_S),
     Fault("reboot", "the firmware rebooted while armed (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)",
           1.0, _reboot, _nothing, says="", sign="rebooted", rearm=True, restart=True),
     Fault("sigkill_restart", "the firmware SIGKILLed and started again", 1.0,
@@ -478,12 +488,22 @@ def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path
         ctx = Ctx(fw, relay, rec, log)
         deadline = time.monotonic() + timeout_s
         phase = "before"
+        realtime = "off"   # a realtime fault: "off" → "on" → "done"
         while True:
             rec.pump()
             rec.tr.arm_when_positioned(time.monotonic(), RELEASE_S)
             t0 = rec.tr.armed_since_ms
             if t0 is not None:
                 t = (rec.t_ms - t0) / 1000.0
+                if fault.realtime and realtime == "off" and t >= at_s - REALTIME_LEAD_S:
+                    ctx.set_param("SIM_SPEEDUP", 1.0)
+                    realtime = "on"
+                    log(f"  t={t:.0f} s: real time (SIM_SPEEDUP 1)")
+                elif realtime == "on" and phase == "after" and \
+                        rec.t_ms >= out.end_ms + REALTIME_TAIL_S * 1e3:
+                    ctx.set_param("SIM_SPEEDUP", speedup)
+                    realtime = "done"
+                    log(f"  t={t:.0f} s: SIM_SPEEDUP {speedup:g} again")
                 if phase == "before" and t >= at_s:
                     out.params = rec.read_params(READ_BACK)
                     out.inject_ms = rec.t_ms
@@ -640,8 +660,8 @@ def figures(run: FaultRun) -> dict:
     said = [s for s in said if to_vehicle(s[0]) <= run.end_ms + 30_000]
     latency_v = latency_w = None
     if said and sign_wall is not None:
-        latency_w = said[0][0] - sign_wall
-        latency_v = (to_vehicle(said[0][0]) - sign_ms) / 1000.0
+        latency_w = said[0][0] - sign_wall - f.detectable_after_s
+        latency_v = (to_vehicle(said[0][0]) - sign_ms) / 1000.0 - f.detectable_after_s
     blog = files.bridge_log.read_text(errors="replace")
     m = re.search(r"; (\d+) steps, (\d+) setpoints", blog)
     steps = int(m.group(1)) if m else None

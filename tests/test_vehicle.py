@@ -326,3 +326,31 @@ def test_a_heartbeat_after_seconds_of_silence_asks_for_the_streams_again():
     out = sup.handle(veh(sub_heartbeat(armed=True)), 5.0)   # 4 s of silence
     assert sup.reheard and "PARAM_REQUEST_READ" in _types(out)
     assert any("heard again after 4.0 s of silence" in line for line in logs)
+
+
+def test_heartbeats_without_the_streams_ask_for_them_again():
+    """A reboot quicker than REHEARD_AFTER_S (SITL at a speedup) streams nothing: three
+    vehicle heartbeats in a row without any of our streams ask for them again; a stream
+    between the beats does not."""
+    from collections import Counter
+
+    from bridge.core.autopilot import STREAMLESS_BEATS
+    received = Counter()
+    logs = []
+    sup = VehicleSupervisor(SupervisorSettings(), vehicle_system_id=1, vehicle_component_id=1,
+                            system_id=255, log=logs.append, received=received,
+                            streams=[(mavlink.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", 20.0)])
+    veh = Wire(1, 1)
+    t = 0.0
+    for _ in range(10):   # streaming: never asked again
+        received["ATTITUDE"] += 20
+        t += 0.1
+        out = sup.handle(veh(sub_heartbeat(armed=True)), t)
+        assert not sup.reheard and "PARAM_REQUEST_READ" not in _types(out)
+    asked = []
+    for _ in range(STREAMLESS_BEATS):   # the streams gone, beats 0.1 s apart (wall)
+        t += 0.1
+        out = sup.handle(veh(sub_heartbeat(armed=True)), t)
+        asked.append("PARAM_REQUEST_READ" in _types(out))
+    assert asked == [False] * (STREAMLESS_BEATS - 1) + [True] and sup.reheard
+    assert any("heartbeats without any of its streams" in line for line in logs)

@@ -69,6 +69,10 @@ NAVIGATION_STREAMS = ((mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 5.0),
 RATE_WINDOW_BEATS = 3       # vehicle heartbeats (≈ s of vehicle time) per rate check
 RATE_MIN_FRACTION = 0.5
 REHEARD_AFTER_S = 3.0       # wall clock without a vehicle heartbeat: ask for streams again
+#: vehicle heartbeats (1 Hz of its time) in a row with none of the streams we asked for
+#: between them: ask for them again (a reboot faster than REHEARD_AFTER_S, as SITL at a
+#: speedup, comes back streaming nothing; or another client switched them off)
+STREAMLESS_BEATS = 3
 
 
 def modes_for(mav_type: int) -> dict[str, int] | None:
@@ -146,6 +150,8 @@ class VehicleSupervisor:
         self._last_heartbeat_wall: float | None = None
         self.reheard = False   # set when heard again after a silence; the core clears it
         self.reboots = 0
+        self._streamless_beats = 0
+        self._streams_seen_at = -1            # sum of the streams' counts at the last beat
 
     # ---- what the core asks -----------------------------------------------------------
     @property
@@ -246,6 +252,18 @@ class VehicleSupervisor:
                      "silence: asking for its streams again")
             self.reheard = True
             out += self._identify_requests()
+        elif not first and self.gated and self.streams:
+            seen = sum(self.received[n] for _, n, _ in self.streams)
+            self._streamless_beats = self._streamless_beats + 1 if (
+                seen == self._streams_seen_at and seen > 0) else 0
+            self._streams_seen_at = seen
+            if self._streamless_beats >= STREAMLESS_BEATS:
+                self._streamless_beats = 0
+                self.log(f"{STREAMLESS_BEATS} vehicle heartbeats without any of its streams "
+                         "(a reboot, or another client switched them off): asking for them "
+                         "again")
+                self.reheard = True
+                out += self._identify_requests()
         self._last_heartbeat_wall = now
         self.heartbeat = msg
         if first:
