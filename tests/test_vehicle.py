@@ -342,6 +342,7 @@ def test_heartbeats_without_the_streams_ask_for_them_again():
                             streams=[(mavlink.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", 20.0)])
     veh = Wire(1, 1)
     t = 0.0
+    sup.handle(veh(sub_heartbeat(armed=True)), t)   # the first: identified
     for _ in range(10):   # streaming: never asked again
         received["ATTITUDE"] += 20
         t += 0.1
