@@ -34,10 +34,25 @@ def test_dead_reckoning_is_trusted_only_so_long():
     assert nav.gps(0, 5_900_000) is None
     assert nav.gps(0, 6_000_000) == LOST and "dead reckoning for 5 s" in nav.why
     assert nav.ekf(GOOD | mavlink.EKF_GPS_GLITCHING, 7_000_000) is None
-    # a fix again, but the EKF rejects it: still not trusted (the 5 s are used up)
+    # a fix again, but the EKF rejects it: still not trusted
     assert nav.gps(3, 8_000_000) is None and nav.state == LOST and "glitching" in nav.why
     assert nav.ekf(GOOD, 8_100_000) == OK
-    assert nav.ekf(GOOD | mavlink.EKF_GPS_GLITCHING, 9_000_000) == DEAD_RECKONING  # anew
+
+
+def test_a_glitching_gnss_is_not_steered_on_and_adaptation_waits_for_the_ekf_to_settle():
+    """EKF_GPS_GLITCHING: the EKF's position is disputed (a lane may have taken the jump):
+    lost at once, not dead reckoning; trusted again, adapting only settle_s later."""
+    nav = NavigationWatch(dead_reckoning_s=10.0, settle_s=10.0)
+    nav.gps(3, 0)
+    nav.ekf(GOOD, 0)
+    assert nav.settled(0)
+    assert nav.ekf(GOOD | mavlink.EKF_GPS_GLITCHING, 1_000_000) == LOST
+    assert "disputed" in nav.why and not nav.settled(2_000_000)
+    assert nav.ekf(GOOD, 12_000_000) == OK
+    assert not nav.settled(12_000_000) and not nav.settled(21_900_000)
+    assert nav.settled(22_000_000) and nav.settled(22_100_000)
+    nav.reset()
+    assert nav.settled(0)
 
 
 def test_nothing_known_is_ok():
@@ -129,7 +144,12 @@ def test_core_dead_reckons_without_adapting_then_zeroes_or_holds_then_resumes(pa
     sent = _run(core, veh, xp, 30.5, 33.0, fix, flags)
     assert _texts(sent)[0] == "vesselguide: GNSS back, control resumed"
     assert records[k].state == held and not records[k].adapted   # held across the gap
-    assert records[-1].adapted
+    assert not any(r.adapted for r in records[k:])   # the EKF settling (gnss_settle_s)
+    k = len(records)
+    sent += _run(core, veh, xp, 33.0, 41.0, fix, flags)
+    settled = [r.adapted for r in records[k:]]
+    assert not any(settled[:10]) and settled[-1]      # adapting 10 s after 30.5 s
+    assert next(r.t_us for r in records[k:] if r.adapted) >= 40_500_000
     assert any(_nonzero(m) for _, m in sent if m.get_type() in SETPOINT)
     assert any("dead reckoning for at most 10 s" in line for line in logs)
     assert any("position not trusted (" in line and "0x65" in line for line in logs)
@@ -165,3 +185,29 @@ def test_the_hold_keeps_the_vessel_still_against_the_current(paper, nu0):
             assert abs(xp[2] - x0[2]) < 0.05
         else:
             assert dist[-1] > 60.0
+
+
+def test_a_gnss_jump_is_not_steered_on_until_the_ekf_has_judged_it():
+    """Two consecutive fixes 5 m apart that their velocity does not explain: lost at once
+    (the EKF flags GPS_GLITCHING only about 1.2 s later), for jump_wait_s; moving fixes
+    that their velocity explains, and 1 m of noise, are no jump."""
+    import math
+    nav = NavigationWatch(jump_m=4.0, jump_wait_s=3.0)
+    nav.ekf(GOOD, 0)
+    lat0, deg = 387369000, 1e7 / 111_319.49   # degE7 per metre north
+    t = 0
+    for k in range(20):   # 2 m/s north, fixes at 5 Hz, ±1 m of noise
+        t = k * 200_000
+        noise = 1.0 if k % 2 else -1.0
+        assert nav.gps(3, t, (t, round(lat0 + (0.4 * k + noise) * deg), -91427000, 200, 0)) \
+            in (None, OK)
+        assert nav.state == OK
+    lat = lat0 + (0.4 * 20 + 1.0) * deg   # where the last fix (noise +1 m) predicts
+    t += 200_000
+    assert nav.gps(3, t, (t, round(lat + 5.0 * deg), -91427000, 200, 0)) == LOST
+    assert "jumped 5." in nav.why
+    t2 = t + 1_200_000
+    assert nav.ekf(GOOD | mavlink.EKF_GPS_GLITCHING, t2) is None   # the EKF agrees: still lost
+    assert nav.ekf(GOOD, t + 2_900_000) is None                   # within jump_wait_s
+    assert nav.ekf(GOOD, t + 3_000_000) == OK                     # judged: not a glitch
+    assert math.isclose(nav.jump, 5.4, abs_tol=0.2)

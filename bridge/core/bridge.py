@@ -106,6 +106,9 @@ class BridgeSettings:
     #: vehicle time: GNSS lost, the EKF still vouching for its position: steer on its dead
     #: reckoning (adaptation frozen) at most this long, then zero thrust (core/navigation.py)
     gnss_dead_reckoning_s: float = 10.0
+    #: vehicle time: the position trusted again, adaptation stays frozen this long (the
+    #: EKF settling back onto the GNSS: core/navigation.py)
+    gnss_settle_s: float = 10.0
     #: position lost: "hold" (the wrench against the estimated current, heading held:
     #: controller/hold.py) or "zero" (zero thrust)
     position_lost: str = "hold"
@@ -528,10 +531,12 @@ class BridgeCore:
         st = self.st
         nav = st.nav
         nav.dead_reckoning_s = st.settings.gnss_dead_reckoning_s
+        nav.settle_s = st.settings.gnss_settle_s
         att = self.assembler.latest.get("attitude")
         t_us = att.t_us if att is not None else None
-        new = (nav.gps(msg.fix_type, t_us) if msg.get_type() == "GPS_RAW_INT"
-               else nav.ekf(msg.flags, t_us))
+        new = (nav.gps(msg.fix_type, t_us, (msg.time_usec, msg.lat, msg.lon, msg.vel,
+                                            msg.cog))
+               if msg.get_type() == "GPS_RAW_INT" else nav.ekf(msg.flags, t_us))
         return self._navigation_changed(new, now)
 
     def _navigation_changed(self, new: str | None, now: float) -> list:
@@ -566,7 +571,7 @@ class BridgeCore:
             return out
         self.control.current_hold = None
         self.log("GNSS position trusted again (3D fix, EKF absolute position): control "
-                 "resumed, adapting")
+                 f"resumed, adapting again after {nav.settle_s:g} s of vehicle time")
         st.hold = True  # the next step holds the state across the gap
         return [codecs.statustext("vesselguide: GNSS back, control resumed",
                                   mavlink.MAV_SEVERITY_INFO)]

@@ -17,7 +17,6 @@ from collections import deque
 from collections.abc import Callable
 from typing import NamedTuple
 
-from bridge.core.navigation import OK
 from bridge.core.state import CoreState, Snapshot
 from controller.adaptive import Measurement
 from controller.hold import CurrentHold
@@ -172,7 +171,8 @@ class ControlStep:
         if self.diverged_episode:  # far off the path: learn nothing (see recover)
             st.state = st.controller.advance(st.state, prev_meas, dt, False)
             return False
-        if st.nav.state != OK:  # dead reckoning: steer on it, learn nothing from it
+        if not st.nav.settled(t_us):  # dead reckoning, or the EKF settling after it:
+            #                             steer on it, learn nothing from it
             st.state = st.controller.advance(st.state, prev_meas, dt, False)
             return False
         st.state = st.controller.advance(st.state, prev_meas, dt, True, prev_dot)

@@ -43,6 +43,8 @@ describe("bridge", {
     "gnss_dead_reckoning_s": ("s", "vehicle time: GNSS lost but the EKF still has a "
                                    "position: steer on its dead reckoning (not adapting) "
                                    "this long at most, then position_lost"),
+    "gnss_settle_s": ("s", "vehicle time: the position trusted again after a GNSS loss or "
+                           "glitch, adaptation stays frozen this long (the EKF settling)"),
     "position_lost": ("", "position not trusted: hold (against the estimated current, "
                           "heading held) or zero (thrust)"),
     "max_speed_m_s": ("m/s", "telemetry speeds beyond are rejected as implausible"),
@@ -135,6 +137,7 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
             water_wait_s=sec.number("water_wait_s", d.water_wait_s, positive=True),
             gnss_dead_reckoning_s=sec.number("gnss_dead_reckoning_s",
                                              d.gnss_dead_reckoning_s, non_negative=True),
+            gnss_settle_s=sec.number("gnss_settle_s", d.gnss_settle_s, non_negative=True),
             position_lost=sec.string("position_lost", d.position_lost, ("hold", "zero")),
             origin=config.origin,
             limits=Limits(
