@@ -18,8 +18,12 @@ of :data:`FAULTS`: what it does at ``--at`` s of run time (vehicle clock), what 
 - ``statustext_latency_s``: from the fault being detectable (vehicle clock: the fault's
   own first sign on the firmware's side) to the bridge's first STATUSTEXT about it (its
   tlog, mapped to the vehicle clock through the recorder's wall/vehicle pairs), ≤ 1 s;
-- ``recovery_s``: after the fault ends, until the true distance to the path is back
-  within 2× its RMS over the 60 s before the fault and stays there for 10 s;
+- ``recovery_s``: after the fault ends (for a fault that disarms the vehicle: once the
+  operator has armed it again), until the true distance to the path is back within 2× its
+  RMS over the 60 s before the fault and stays there, at least 10 s, to the end of the run;
+  ``recovery_undisturbed_s`` the same against 2× the RMS of the ``undisturbed`` run (no
+  fault) from 60 s before ``--at`` to its end (the paper's run is still converging at
+  300 s: the error before the fault is not the error the run would have had after it);
 - ``max_off_path_m``: the largest true distance to the path from the fault to its end
   + 10 s (the 20 m glitch: ≤ 0.5 m);
 - ``rows``: the bridge's steps (its closing line) against the rows of its state CSV and
@@ -227,6 +231,9 @@ def _uncut(c: Ctx):
 
 
 FAULTS: dict[str, Fault] = {f.name: f for f in (
+    Fault("undisturbed", "no fault: the reference (its RMS from 60 s before --at to the "
+          "end is the undisturbed RMS of the others' recovery_undisturbed_s)", 0.0,
+          _nothing, _nothing, recovery_target_s=None),
     Fault("gnss_loss_20s", "GNSS lost for 20 s (SIM_GPS1_ENABLE 0, then 1)", 20.0,
           _gnss(False), _gnss(True), says="GNSS", sign="gps_lost"),
     Fault("glitch_5m", "GNSS position glitch of 5 m north for 10 s (SIM_GPS1_GLTCH_X)",
@@ -596,7 +603,23 @@ def _wall_to_vehicle(clock):
     return lambda wall: float(np.interp(wall, w, v))
 
 
-def figures(run: FaultRun) -> dict:
+def _recovery(ta, da, end_s: float, threshold: float) -> float | None:
+    """From ``end_s`` until the distance ``da`` (at ``ta``) is within ``threshold`` and stays
+    there to the end, at least 10 s; None if it never does."""
+    import numpy as np
+    if not len(ta):
+        return None
+    bad = np.nonzero(da > threshold)[0]
+    if len(bad) == 0:
+        return 0.0
+    if bad[-1] + 1 < len(ta) and ta[-1] - ta[bad[-1] + 1] >= 10.0:
+        return float(ta[bad[-1] + 1] - end_s)
+    return None
+
+
+def figures(run: FaultRun, reference_m: float | None = None) -> dict:
+    """The run's figures; ``reference_m``: the undisturbed run's RMS over the same window
+    (from 60 s before the injection to the end), for ``recovery_undisturbed_s``."""
     import numpy as np
     f = run.fault
     files = run.files
@@ -611,15 +634,11 @@ def figures(run: FaultRun) -> dict:
     end_s = end_ms / 1000.0 - (t_fw[0] - t[0])
     pre = d[(t >= inject_s - 60.0) & (t < inject_s)]
     rms = float(np.sqrt(np.mean(pre ** 2))) if len(pre) else math.nan
-    recovery = None
     after = t >= end_s
-    ta, da = t[after], d[after]
-    bad = np.nonzero(da > 2 * rms)[0]
-    if len(ta):
-        if len(bad) == 0:
-            recovery = 0.0
-        elif bad[-1] + 1 < len(ta) and ta[-1] - ta[bad[-1] + 1] >= 10.0:
-            recovery = float(ta[bad[-1] + 1] - end_s)
+    recovery = _recovery(t[after], d[after], end_s, 2 * rms)
+    recovery_ref = (None if reference_m is None else
+                    _recovery(t[after], d[after], end_s, 2 * reference_m))
+    whole = d[t >= inject_s - 60.0]
     window = (t >= inject_s) & (t <= end_s + 10.0)
     max_off = float(d[window].max()) if window.any() else math.nan
     # the bridge's tlog: setpoints, its STATUSTEXTs, what it received
@@ -675,6 +694,9 @@ def figures(run: FaultRun) -> dict:
         "max_off_path_m": round(max_off, 3),
         "recovery_s": None if recovery is None else round(recovery, 1),
         "recovery_target_s": f.recovery_target_s,
+        "rms_window_m": round(float(np.sqrt(np.mean(whole ** 2))), 4) if len(whole) else None,
+        "reference_rms_m": reference_m,
+        "recovery_undisturbed_s": None if recovery_ref is None else round(recovery_ref, 1),
         "max_setpoint_data_age_s": round(max_age, 3),
         "telemetry_timeout_s": TELEMETRY_TIMEOUT_S,
         "statustext": said[0][1] if said else None,
@@ -714,7 +736,11 @@ def main(argv=None) -> int:
         print(f"no ArduSub SITL firmware at {b}: nothing to measure", file=sys.stderr)
         return 2
     results = []
-    for name in args.fault or list(FAULTS):
+    names = args.fault or list(FAULTS)
+    if "undisturbed" in names:   # first: the others' reference
+        names = ["undisturbed"] + [n for n in names if n != "undisturbed"]
+    reference = None
+    for name in names:
         fault = FAULTS[name]
         work = Path(args.keep) / name if args.keep else Path(
             tempfile.mkdtemp(prefix=f"vg-fault-{name}-"))
@@ -724,7 +750,9 @@ def main(argv=None) -> int:
         try:
             run = fly(fault, at_s=args.at, after_s=args.after, speedup=args.speedup,
                       work=work, log=lambda line: print(line, flush=True))
-            r = figures(run)
+            r = figures(run, reference)
+            if name == "undisturbed":
+                reference = r["rms_window_m"]
         except RuntimeError as exc:
             print(f"  failed: {exc} (files in {work})", flush=True)
             results.append({"fault": name, "error": str(exc)})
@@ -732,7 +760,8 @@ def main(argv=None) -> int:
         r["load_avg"] = [round(x, 2) for x in os.getloadavg()]
         results.append(r)
         print(f"  RMS before {r['rms_before_m']:.3f} m; max off path {r['max_off_path_m']:.3f}"
-              f" m; recovery {r['recovery_s']} s; oldest data under a setpoint "
+              f" m; recovery {r['recovery_s']} s (undisturbed reference: "
+              f"{r['recovery_undisturbed_s']} s); oldest data under a setpoint "
               f"{r['max_setpoint_data_age_s']:.2f} s; STATUSTEXT {r['statustext']!r} after "
               f"{r['statustext_latency_vehicle_s']} s (vehicle) / "
               f"{r['statustext_latency_wall_s']} s (wall); rows {r['state_rows']}/"
@@ -741,13 +770,14 @@ def main(argv=None) -> int:
             shutil.rmtree(work, ignore_errors=True)
     print()
     print(f"{'fault':20s} {'RMS before':>10s} {'max off':>8s} {'recovery':>9s} "
-          f"{'data age':>9s} {'text after':>10s} {'rows':>12s}")
+          f"{'vs undist':>9s} {'data age':>9s} {'text after':>10s} {'rows':>12s}")
     for r in results:
         if "error" in r:
             print(f"{r['fault']:20s} failed: {r['error']}")
             continue
         print(f"{r['fault']:20s} {r['rms_before_m']:10.3f} {r['max_off_path_m']:8.3f} "
-              f"{str(r['recovery_s']):>9s} {r['max_setpoint_data_age_s']:9.2f} "
+              f"{str(r['recovery_s']):>9s} {str(r['recovery_undisturbed_s']):>9s} "
+              f"{r['max_setpoint_data_age_s']:9.2f} "
               f"{str(r['statustext_latency_vehicle_s']):>10s} "
               f"{r['state_rows']:>5d}/{r['steps']!s:<6s}")
     if args.json:

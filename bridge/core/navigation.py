@@ -4,10 +4,10 @@ ArduPilot tells a companion computer both: GPS_RAW_INT.fix_type (below a 3D fix:
 receiver has no position) and EKF_STATUS_REPORT.flags (``EKF_POS_HORIZ_ABS``: the EKF has
 an absolute horizontal position; ``EKF_CONST_POS_MODE``: it has given up and holds a
 constant position; ``EKF_GPS_GLITCHING``: it is rejecting the GNSS). Measured on ArduSub
-4.7 SITL with the GNSS switched off (docs/robustness.md, "Faults in the vehicle"): the fix
-is gone within 0.4 s, the EKF dead-reckons on its IMU for 7.5 s still claiming an absolute
-position, then drops it; 8 s later it enters constant-position mode; 0.5 s after the GNSS
-is back it has its position again.
+4.7 SITL with the GNSS switched off (docs/robustness.md, "Faults in the autopilot, its
+GNSS and its link"): the fix is gone within 0.4 s, the EKF dead-reckons on its IMU for
+7.5 s still claiming an absolute position, then drops it; 8 s later it enters
+constant-position mode; 0.5 s after the GNSS is back it has its position again.
 
 :class:`NavigationWatch` (no I/O, no clock of its own: the caller gives the vehicle time)
 turns these into one of three states:
