@@ -56,6 +56,8 @@ READ_BACK = ("SIM_GPS1_ENABLE", "SIM_GPS1_GLTCH_X", "SIM_GPS1_NOISE", "FS_GCS_EN
              "FS_PILOT_INPUT", "FS_PILOT_TIMEOUT")
 #: the bridge's telemetry timeout in these runs (wall clock) [s]
 TELEMETRY_TIMEOUT_S = 1.0
+#: a restarting fault's run is this much longer (the new boot's EKF and the arming) [s]
+RESTART_WAIT_S = 60.0
 #: a ``realtime`` fault: real time from this long before the injection to this long after
 #: its end (vehicle time) [s]
 REALTIME_LEAD_S, REALTIME_TAIL_S = 3.0, 5.0
@@ -253,9 +255,9 @@ FAULTS: dict[str, Fault] = {f.name: f for f in (
           says="telemetry stale", sign="cut", recovery_target_s=None,
           rearm=True, realtime=True, detectable_after_s=TELEMETRY_TIMEOUT_S),
     Fault("reboot", "the firmware rebooted while armed (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)",
-          1.0, _reboot, _nothing, says="", sign="rebooted", rearm=True, restart=True),
+          1.0, _reboot, _nothing, says="rebooted", sign="rebooted", rearm=True, restart=True),
     Fault("sigkill_restart", "the firmware SIGKILLed and started again", 1.0,
-          _sigkill_restart, _nothing, says="", sign="killed", rearm=True, restart=True),
+          _sigkill_restart, _nothing, says="rebooted", sign="rebooted", rearm=True, restart=True),
     Fault("operator_takeover", "the operator takes over from a second GCS (SERIAL2): "
           "STABILIZE and a forward stick for 20 s, then sticks released and MANUAL again",
           20.0, _takeover, _hand_back, says="mode changed", sign="operator takes over",
@@ -465,7 +467,9 @@ def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path
 
     cfg = load(CONFIG)
     sc = cfg.scenario
-    duration = at_s + fault.duration_s + after_s
+    # a restarted firmware's EKF needs about 45 s (vehicle time) for a position and the
+    # operator's arming waits for it: after_s is counted from then
+    duration = at_s + fault.duration_s + after_s + (RESTART_WAIT_S if fault.restart else 0.0)
     run = FirmwareRun(config=cfg, config_path=str(CONFIG), autopilot="ardusub",
                       physics="bundled", duration_s=duration, speedup=speedup,
                       extra_plant_args=("--keep-on-restart",) if fault.restart else (),

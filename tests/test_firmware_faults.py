@@ -74,7 +74,7 @@ def test_link_cut_stale_failsafe_then_resumes(tmp_path):
 
 
 def test_reboot_is_recognised_and_not_rearmed(tmp_path):
-    run, r = _fly("reboot", tmp_path, at_s=5.0, after_s=45.0)
+    run, r = _fly("reboot", tmp_path, at_s=5.0, after_s=10.0)   # + RESTART_WAIT_S
     assert r["rows_complete"] and r["steered_while_zeroed"] == 0, r
     texts = r["bridge_statustexts"]
     assert "vesselguide: disarmed, commands stopped" in texts, texts

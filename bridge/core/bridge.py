@@ -514,7 +514,10 @@ class BridgeCore:
                 t_hold = self.control.t_hold
                 if t_hold is None or sample.t_us >= t_hold + self._period_us - 1000:
                     out += self.control.hold(sample, now)
-            self._state_due(sample)  # the observer keeps taking what arrives
+            if isinstance(sample, Attitude):
+                # the observer keeps the attitude; not the position the watch distrusts
+                # (a glitch, the EKF's constant position): it predicts on its model
+                self._state_due(sample)
             return out
         state = self._state_due(sample)
         if state is None or not self.vehicle.may_command:
