@@ -99,3 +99,21 @@ def test_operator_takeover_stops_commands_then_hand_back(tmp_path):
     assert texts[:2] == ["vesselguide: mode changed, commands stopped",
                          "vesselguide: control handed back, commanding"], texts
     assert r["statustext_latency_vehicle_s"] <= 1.0, r
+
+
+def test_gnss_glitch_is_held_against_not_steered_on(tmp_path):
+    """A 20 m GNSS jump: the bridge distrusts the position from the first jumped fix
+    (before the EKF's GPS_GLITCHING, ~1.2 s later), holds against the current while the
+    EKF flags it, and resumes when the flag clears."""
+    run, r = _fly("glitch_20m", tmp_path, after_s=15.0)
+    _common(r)
+    texts = r["bridge_statustexts"]
+    want = ["vesselguide: no position, holding against current",
+            "vesselguide: GNSS back, control resumed"]
+    assert [t for t in texts if t in want] == want, texts
+    assert "vesselguide: GNSS lost, dead reckoning" not in texts   # not steered on
+    assert r["statustext"] == want[0] and r["statustext_latency_vehicle_s"] <= 1.0, r
+    blog = run.files.bridge_log.read_text()
+    assert "the GNSS jumped 20." in blog
+    names = [e[0] for e in r["events"]]
+    assert any(n.startswith("gps_jump +20") for n in names), names
