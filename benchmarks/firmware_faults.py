@@ -50,6 +50,29 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "ardusub-bundled.toml"
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """What the harness needs to know of a firmware: its config (the paper's scenario
+    with the bundled plant), the operator's modes, the RC inputs of its sticks (index
+    into RC_CHANNELS_OVERRIDE's chan1..18) and the channels the bridge commands."""
+    config: Path
+    takeover_mode: tuple[str, int]
+    manual_mode: int
+    forward_ch: int
+    yaw_ch: int
+    bridge_channels: tuple[int, ...]
+
+
+#: ArduSub (vectored frame: forward 5, yaw 4, lateral 6) and ArduRover (omni boat,
+#: configs/rover-omni-bundled.toml: throttle 3, steering 1, lateral 4; bridge/core/autopilot.py)
+VEHICLES = {
+    "ardusub": Vehicle(CONFIG, ("STABILIZE", 0), 19, forward_ch=5, yaw_ch=4,
+                       bridge_channels=(4, 5, 6)),
+    "ardurover": Vehicle(ROOT / "configs" / "rover-omni-bundled.toml", ("HOLD", 4), 0,
+                         forward_ch=3, yaw_ch=1, bridge_channels=(1, 3, 4)),
+}
 #: the firmware's parameters each run reads back (the fault injectors' and its failsafes')
 READ_BACK = ("SIM_GPS1_ENABLE", "SIM_GPS1_GLTCH_X", "SIM_GPS1_NOISE", "FS_GCS_ENABLE",
              "FS_GCS_TIMEOUT", "RC_OVERRIDE_TIME", "FS_EKF_ACTION", "FS_EKF_THRESH",
@@ -68,8 +91,9 @@ REALTIME_LEAD_S, REALTIME_TAIL_S = 3.0, 5.0
 class Ctx:
     """What a fault's inject/restore get: the run's firmware, relay, recorder, log."""
 
-    def __init__(self, fw, relay, recorder, log):
+    def __init__(self, fw, relay, recorder, log, vehicle: Vehicle | None = None):
         self.fw, self.relay, self.rec, self.log = fw, relay, recorder, log
+        self.vehicle = vehicle or VEHICLES["ardusub"]
         self.notes: dict = {}
         self.operator: Operator | None = None
 
@@ -168,16 +192,15 @@ def _nothing(c: Ctx):
     pass
 
 
-#: ArduSub's custom modes (bridge/core/autopilot.py SUB_MODES)
-STABILIZE, MANUAL_MODE = 0, 19
 
 
 class Operator:
     """A second ground station on SERIAL2, as the GCS id (255: ArduSub takes RC overrides
     only from it): changes the mode, moves the sticks (RC overrides), hands back."""
 
-    def __init__(self, url: str):
+    def __init__(self, url: str, vehicle: Vehicle | None = None):
         from sim.wire.mav import mavutil
+        self.vehicle = vehicle or VEHICLES["ardusub"]
         self.conn = mavutil.mavlink_connection(url, source_system=255, source_component=0,
                                                autoreconnect=False)
         self._next = -math.inf
@@ -194,7 +217,7 @@ class Operator:
             return
         self._next = now + 0.1
         ch = [65535] * 18   # UINT16_MAX: leave the channel alone
-        ch[3], ch[4] = yaw_us, forward_us
+        ch[self.vehicle.yaw_ch - 1], ch[self.vehicle.forward_ch - 1] = yaw_us, forward_us
         self.conn.mav.rc_channels_override_send(1, 1, *ch)
         with contextlib.suppress(Exception):
             while self.conn.recv_match(blocking=False) is not None:
@@ -206,8 +229,8 @@ class Operator:
 
 
 def _takeover(c: Ctx):
-    c.operator = Operator(c.fw.url(2))
-    c.operator.mode(STABILIZE)
+    c.operator = Operator(c.fw.url(2), c.vehicle)
+    c.operator.mode(c.vehicle.takeover_mode[1])
     c.rec.mark("operator takes over")
 
 
@@ -219,7 +242,7 @@ def _hand_back(c: Ctx):
     for _ in range(3):
         c.operator._next = -math.inf
         c.operator.sticks(0, 0)   # released
-    c.operator.mode(MANUAL_MODE)
+    c.operator.mode(c.vehicle.manual_mode)
     c.rec.mark("operator hands back")
 
 
@@ -449,10 +472,12 @@ class FaultRun:
     wall_s: float = 0.0
     relay: dict = field(default_factory=dict)
     params: dict = field(default_factory=dict)
+    autopilot: str = "ardusub"
 
 
 def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path,
-        extra_bridge_args=(), log=print, timeout_s: float | None = None) -> FaultRun:
+        extra_bridge_args=(), log=print, timeout_s: float | None = None,
+        autopilot: str = "ardusub") -> FaultRun:
     """One run with ``fault`` injected at ``at_s`` of run time; returns its record."""
     from bridge.sitl.children import child_env, kill_child, stop_child
     from bridge.sitl.firmware import (
@@ -465,21 +490,22 @@ def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path
     from bridge.sitl.relay import Relay
     from sim.config import load
 
-    cfg = load(CONFIG)
+    vehicle = VEHICLES[autopilot]
+    cfg = load(vehicle.config)
     sc = cfg.scenario
     # a restarted firmware's EKF needs about 45 s (vehicle time) for a position and the
     # operator's arming waits for it: after_s is counted from then
     duration = at_s + fault.duration_s + after_s + (RESTART_WAIT_S if fault.restart else 0.0)
-    run = FirmwareRun(config=cfg, config_path=str(CONFIG), autopilot="ardusub",
+    run = FirmwareRun(config=cfg, config_path=str(vehicle.config), autopilot=autopilot,
                       physics="bundled", duration_s=duration, speedup=speedup,
                       extra_plant_args=("--keep-on-restart",) if fault.restart else (),
                       extra_bridge_args=("--set", f"bridge.telemetry_timeout_s="
                                          f"{TELEMETRY_TIMEOUT_S:g}", *extra_bridge_args))
-    fw = firmware_for(cfg, autopilot="ardusub", ardupilot_dir=default_dir(),
+    fw = firmware_for(cfg, autopilot=autopilot, ardupilot_dir=default_dir(),
                       work_dir=work / "firmware", speedup=speedup, physics="bundled")
     files = RunFiles(work, work / "run.tlog", work / "states.csv", work / "truth-plant.csv",
                      work / "bridge.stderr")
-    out = FaultRun(fault, at_s, files)
+    out = FaultRun(fault, at_s, files, autopilot=autopilot)
     timeout_s = timeout_s or run.default_timeout_s()
     plant = bridge = relay = rec = ctx = None
     berr = open(files.bridge_log, "w+")  # noqa: SIM115
@@ -496,7 +522,7 @@ def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path
             raise RuntimeError("the firmware did not open SERIAL1: " + fw.log_tail())
         rec = Recorder(fw.url(1), fw.home, sc.current_ned,
                        max(sc.control_rate_hz, 1.0 / sc.sample_period_s))
-        ctx = Ctx(fw, relay, rec, log)
+        ctx = Ctx(fw, relay, rec, log, vehicle)
         deadline = time.monotonic() + timeout_s
         phase = "before"
         realtime = "off"   # a realtime fault: "off" → "on" → "done"
@@ -565,20 +591,20 @@ def fly(fault: Fault, *, at_s: float, after_s: float, speedup: float, work: Path
 
 # ---- the figures -----------------------------------------------------------------------
 
-def _path_tree():
+def _path_tree(config: Path = CONFIG):
     import numpy as np
     from scipy.spatial import cKDTree
 
     from controller.paths import period
     from sim.config import load
-    path = load(CONFIG).scenario.controller.path
+    path = load(config).scenario.controller.path
     lap = period(path)
     g = np.linspace(0.0, lap, 40001)
     pts = np.array([(p.x, p.y) for p in (path.evaluate(v) for v in g)])
     return cKDTree(pts)
 
 
-def off_path(truth_csv: Path):
+def off_path(truth_csv: Path, config: Path = CONFIG):
     """(run time [s], firmware time [s], true distance to the path [m]) of the plant's
     truth rows."""
     import numpy as np
@@ -586,7 +612,7 @@ def off_path(truth_csv: Path):
         rows = [(float(r["t"]), float(r["t_fw"]), float(r["x"]), float(r["y"]))
                 for r in csv.DictReader(fh)]
     a = np.array(rows)
-    d, _ = _path_tree().query(a[:, 2:4])
+    d, _ = _path_tree(config).query(a[:, 2:4])
     return a[:, 0], a[:, 1], d
 
 
@@ -627,7 +653,8 @@ def figures(run: FaultRun, reference_m: float | None = None) -> dict:
     import numpy as np
     f = run.fault
     files = run.files
-    t, t_fw, d = off_path(files.truth)
+    vehicle = VEHICLES[run.autopilot]
+    t, t_fw, d = off_path(files.truth, vehicle.config)
     end_ms = run.end_ms
     if f.rearm:  # the fault ends when the operator has armed the vehicle again
         rearmed = [e[1] for e in run.events if e[0] == "armed" and e[1] >= run.inject_ms]
@@ -658,7 +685,8 @@ def figures(run: FaultRun, reference_m: float | None = None) -> dict:
             last_rx = wall
         elif typ == "RC_CHANNELS_OVERRIDE":
             setpoints += 1
-            neutral = all(getattr(m, f"chan{k}_raw") in (0, 1500, 65535) for k in (4, 5, 6))
+            neutral = all(getattr(m, f"chan{k}_raw") in (0, 1500, 65535)
+                          for k in vehicle.bridge_channels)
             if not neutral and last_rx is not None:
                 max_age = max(max_age, wall - last_rx)
             steered_while_holding += holding and not neutral
@@ -726,6 +754,8 @@ def main(argv=None) -> int:
     ap.add_argument("--after", type=float, default=90.0,
                     help="run this long after the fault ends [s]")
     ap.add_argument("--speedup", type=float, default=20.0)
+    ap.add_argument("--autopilot", choices=list(VEHICLES), default="ardusub",
+                    help="the firmware (ardurover: configs/rover-omni-bundled.toml)")
     ap.add_argument("--json", metavar="OUT", default=None,
                     help="write the figures here (e.g. benchmarks/firmware-faults.json)")
     ap.add_argument("--keep", metavar="DIR", help="keep each run's files under DIR")
@@ -735,9 +765,9 @@ def main(argv=None) -> int:
             print(f"{f.name:20s} {f.what}")
         return 0
     from bridge.sitl.firmware import default_dir
-    b = default_dir() / "bin" / "ardusub"
+    b = default_dir() / "bin" / args.autopilot
     if not (b.is_file() and os.access(b, os.X_OK)):
-        print(f"no ArduSub SITL firmware at {b}: nothing to measure", file=sys.stderr)
+        print(f"no {args.autopilot} SITL firmware at {b}: nothing to measure", file=sys.stderr)
         return 2
     results = []
     names = args.fault or list(FAULTS)
@@ -753,7 +783,8 @@ def main(argv=None) -> int:
               flush=True)
         try:
             run = fly(fault, at_s=args.at, after_s=args.after, speedup=args.speedup,
-                      work=work, log=lambda line: print(line, flush=True))
+                      work=work, log=lambda line: print(line, flush=True),
+                      autopilot=args.autopilot)
             r = figures(run, reference)
             if name == "undisturbed":
                 reference = r["rms_window_m"]
