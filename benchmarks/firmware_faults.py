@@ -3,6 +3,7 @@ JSON physics (configs/ardusub-bundled.toml, the paper's scenario): one fault per
 injected at a converged point, then the figures of issue 25 per run.
 
     python -m benchmarks.firmware_faults [--fault NAME ...] [--list] [--at 300]
+        [--autopilot ardusub|ardurover]
         [--after 90] [--speedup 20] [--json benchmarks/firmware-faults.json] [--keep DIR]
 
 The run: the plant (``vesselguide plant --ardupilot-json``), the firmware, a relay between
