@@ -36,6 +36,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from bridge.core.rates import RateWindow
+from sim.wire.codecs import statustext
 from sim.wire.mav import mavlink
 
 #: ArduPilot's custom_mode numbers, by vehicle (ArduSub/mode.h, Rover/mode.h).
@@ -62,8 +63,16 @@ IGNORED_MIN_COMMAND = 0.1   # normalised setpoint magnitude that must move some 
 SERVO_NEUTRAL_US = 1500
 SERVO_MOVED_US = 8          # an output this far from neutral has moved
 SERVO_MONITOR_HZ = 5.0
+#: the GNSS fix and the EKF's verdict, asked for with the identification (core/navigation.py)
+NAVIGATION_STREAMS = ((mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 5.0),
+                      (mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 5.0))
 RATE_WINDOW_BEATS = 3       # vehicle heartbeats (≈ s of vehicle time) per rate check
 RATE_MIN_FRACTION = 0.5
+REHEARD_AFTER_S = 3.0       # wall clock without a vehicle heartbeat: ask for streams again
+#: vehicle heartbeats (1 Hz of its time) in a row with none of the streams we asked for
+#: between them: ask for them again (a reboot faster than REHEARD_AFTER_S, as SITL at a
+#: speedup, comes back streaming nothing; or another client switched them off)
+STREAMLESS_BEATS = 3
 
 
 def modes_for(mav_type: int) -> dict[str, int] | None:
@@ -138,6 +147,11 @@ class VehicleSupervisor:
         self._beats = 0                       # gated vehicle heartbeats: the rates' clock
         self._rates = RateWindow(self.received, RATE_WINDOW_BEATS)
         self._rate_checked: set[str] = set()
+        self._last_heartbeat_wall: float | None = None
+        self.reheard = False   # set when heard again after a silence; the core clears it
+        self.reboots = 0
+        self._streamless_beats = 0
+        self._streams_seen_at = -1            # sum of the streams' counts at the last beat
 
     # ---- what the core asks -----------------------------------------------------------
     @property
@@ -204,9 +218,53 @@ class VehicleSupervisor:
             self.log(f"vehicle says: {text}")
         return []
 
+    def rebooted(self) -> list:
+        """The vehicle's clock went back on every stream (the core's timeline verdict): a
+        new boot. Identify it again (version, GCS id, output and navigation streams); the
+        opt-ins act again only with --arm / --mode (a rebooted vehicle is a new start, not
+        the operator's hand-over). Returns the requests to send."""
+        self.version, self._version_tries, self.gcs_sysid = None, 0, None
+        self.ignored = self.followed = False
+        self._quiet_since_us = None
+        self._rate_checked.clear()
+        self.fallbacks.clear()
+        self._beats = 0
+        self.reboots += 1
+        if self.s.arm:
+            self._arm_done = False
+        if self.s.mode is not None:
+            self._mode_done = False
+        self.log("vehicle rebooted: identifying it again; "
+                 + ("--arm: it will be armed again once it can be" if self.s.arm else
+                    "not arming it (the bridge arms only with --arm): waiting for the "
+                    "operator"))
+        return [statustext("vesselguide: vehicle rebooted, " + (
+            "re-arming (--arm)" if self.s.arm else "not arming it"),
+            mavlink.MAV_SEVERITY_WARNING), *self._identify_requests()]
+
     def _heartbeat(self, msg, now: float) -> list:
         out: list = []
         first = self.heartbeat is None
+        if not first and self.gated and self._last_heartbeat_wall is not None and \
+                now - self._last_heartbeat_wall >= REHEARD_AFTER_S:
+            # silent for seconds (a cut link, a reboot): its stream rates may be gone
+            self.log(f"vehicle heard again after {now - self._last_heartbeat_wall:.1f} s of "
+                     "silence: asking for its streams again")
+            self.reheard = True
+            out += self._identify_requests()
+        elif not first and self.gated and self.streams:
+            seen = sum(self.received[n] for _, n, _ in self.streams)
+            self._streamless_beats = self._streamless_beats + 1 if (
+                seen == self._streams_seen_at and seen > 0) else 0
+            self._streams_seen_at = seen
+            if self._streamless_beats >= STREAMLESS_BEATS:
+                self._streamless_beats = 0
+                self.log(f"{STREAMLESS_BEATS} vehicle heartbeats without any of its streams "
+                         "(a reboot, or another client switched them off): asking for them "
+                         "again")
+                self.reheard = True
+                out += self._identify_requests()
+        self._last_heartbeat_wall = now
         self.heartbeat = msg
         if first:
             self.autopilot, self.mav_type = msg.autopilot, msg.type
@@ -240,6 +298,9 @@ class VehicleSupervisor:
             self._arm_done = self._mode_done = True  # from now on, never override the operator
             self.log(f"vehicle armed in {self.wanted_mode}: commanding"
                      + (" (control handed back)" if self.engagements > 1 else ""))
+            if self.engagements > 1:
+                out.append(statustext("vesselguide: control handed back, commanding",
+                                      mavlink.MAV_SEVERITY_INFO))
         elif not engaged and self.engaged:
             self.engaged = False
             self.released += 1
@@ -247,6 +308,9 @@ class VehicleSupervisor:
             self.log(f"vehicle {why}: commands stopped (one zero setpoint, then silence), "
                      "controller state held; waiting for the operator to hand control back "
                      f"(armed, {self.wanted_mode})")
+            out.append(statustext("vesselguide: " + ("disarmed" if not armed else
+                                                     "mode changed") + ", commands stopped",
+                                  mavlink.MAV_SEVERITY_WARNING))
         return out
 
     def _in_mode(self, msg) -> bool:
@@ -276,6 +340,10 @@ class VehicleSupervisor:
             self.sysid, self.compid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
             float(mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW), 1e6 / SERVO_MONITOR_HZ,
             0, 0, 0, 0, 0))
+        for mid, hz in NAVIGATION_STREAMS:  # is the position GNSS-aided? (core/navigation.py)
+            out.append(mavlink.MAVLink_command_long_message(
+                self.sysid, self.compid, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                float(mid), 1e6 / hz, 0, 0, 0, 0, 0))
         return out
 
     # ---- the clock --------------------------------------------------------------------
