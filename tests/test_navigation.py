@@ -211,3 +211,42 @@ def test_a_gnss_jump_is_not_steered_on_until_the_ekf_has_judged_it():
     assert nav.ekf(GOOD, t + 2_900_000) is None                   # within jump_wait_s
     assert nav.ekf(GOOD, t + 3_000_000) == OK                     # judged: not a glitch
     assert math.isclose(nav.jump, 5.4, abs_tol=0.2)
+
+
+def test_arm_waits_for_a_trusted_position_then_arms_once(paper):
+    """--arm against a vehicle whose EKF has no absolute position yet (ArduRover's builtin
+    motorboat armed ~14 s before its EKF had one, and drifted meanwhile: the bridge would
+    only have held): no ARM request while the navigation watch distrusts the position, the
+    wait line says why; one as soon as it is trusted."""
+    core, logs = _core(paper, arm=True, mode="MANUAL")
+    veh = Wire(1, 1)
+    xp = paper.initial_plant_state
+
+    def arms(sent):
+        return [t for t, m in sent if m.get_type() == "COMMAND_LONG"
+                and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and m.param1 == 1]
+
+    def feed(t0, t1, fix_type, flags, dt=0.05):
+        out = []
+        for k in range(round(t0 / dt), round(t1 / dt)):
+            t = k * dt
+            if k % round(1 / dt) == 0:
+                out += [(t, m) for m in core.handle(veh(sub_heartbeat(mode=19)), t)]
+            if k % 4 == 0:
+                gps = mavlink.MAVLink_gps_raw_int_message(0, fix_type, 0, 0, 0, 0, 0, 0, 0, 10)
+                ekf = mavlink.MAVLink_ekf_status_report_message(flags, 0, 0, 0, 0, 0)
+                out += [(t, m) for m in core.handle(veh(gps), t)]
+                out += [(t, m) for m in core.handle(veh(ekf), t)]
+            for m in telemetry(xp, t)[:2]:
+                out += [(t, m) for m in core.handle(veh(m), t)]
+            out += [(t, m) for m in core.tick(t)]
+        return out
+
+    waiting = feed(0.0, 20.0, 0, NO_HORIZ)
+    assert core.st.nav.state == LOST
+    assert not [t for t in arms(waiting) if t >= 0.5], arms(waiting)  # none once it is known
+    assert any("a trusted position before --arm" in line and "no absolute horizontal"
+               in line for line in logs), logs
+    trusted = feed(20.0, 23.0, 3, GOOD)
+    assert core.st.nav.state == OK
+    assert arms(trusted) and arms(trusted)[0] < 20.5, arms(trusted)

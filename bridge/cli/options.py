@@ -154,8 +154,9 @@ def bridge_options(b) -> None:
 def vehicle_options(b) -> None:
     from bridge.core.autopilot import MODE_NAMES
     b.add_argument("--arm", action="store_true",
-                   help="ArduPilot: arm the vehicle once at the start (for SITL and tests; by "
-                        "default the bridge never arms and waits for the operator)")
+                   help="ArduPilot: arm the vehicle once at the start, as soon as its position "
+                        "is trusted (GNSS fix, EKF with an absolute position); for SITL and "
+                        "tests; by default the bridge never arms and waits for the operator")
     b.add_argument("--mode", choices=sorted(MODE_NAMES), metavar="NAME",
                    help="ArduPilot: select this mode once at the start, and command only while "
                         "in it (default: wait for the operator to select MANUAL)")

@@ -142,6 +142,10 @@ class VehicleSupervisor:
         self._next_arm = self._next_mode = self._next_version = -math.inf
         self._version_tries = 0
         self._next_wait = -math.inf
+        #: why the vehicle's position is not trusted ("" if it is: the navigation watch's
+        #: verdict, set by the link supervision): --arm waits for it, for a vehicle armed
+        #: without a position would only be held, and drifts meanwhile
+        self.position_untrusted = ""
         self._command_norm = 0.0              # largest |axis| of the latest setpoint
         self._quiet_since_us: int | None = None
         self._beats = 0                       # gated vehicle heartbeats: the rates' clock
@@ -373,7 +377,7 @@ class VehicleSupervisor:
             out.append(mavlink.MAVLink_set_mode_message(
                 self.sysid, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, table[self.s.mode]))
         if not self._arm_done and not armed and (in_mode or self._mode_done) \
-                and now >= self._next_arm:
+                and not self.position_untrusted and now >= self._next_arm:
             self._next_arm = now + self.s.retry_s
             self.arm_requests += 1
             if self.arm_requests == 1:
@@ -384,6 +388,8 @@ class VehicleSupervisor:
         if now >= self._next_wait:
             self._next_wait = now + self.s.wait_line_s
             need = [w for w, ok in (("armed", armed), (self.wanted_mode, in_mode)) if not ok]
+            if not self._arm_done and not armed and self.position_untrusted:
+                need.append(f"a trusted position before --arm ({self.position_untrusted})")
             who = "the operator" if (self._arm_done and self._mode_done) else "the vehicle"
             self.log(f"waiting for {who}: {' and '.join(need)} (now "
                      f"{'armed' if armed else 'disarmed'}, {self.mode_name()})"
