@@ -375,13 +375,16 @@ class TruthRecorder:
         self.conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                         1, 0, 0, 0, 0, 0, 0)
 
-    def pump(self, timeout_s: float = 0.05, most: int | None = None) -> None:
-        """Take what has arrived (``most``: at most that many messages, None: all)."""
+    def pump(self, timeout_s: float = 0.05, most: int | None = None) -> int:
+        """Take what has arrived (``most``: at most that many messages, None: all); returns
+        how many were taken."""
         from sim.wire.mav import mavlink
         msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
         left = math.inf if most is None else most
+        taken = 0
         while msg is not None and left > 0:
             left -= 1
+            taken += 1
             typ = msg.get_type()
             if msg.get_srcSystem() == 1:
                 if typ == "SIM_STATE":
@@ -403,6 +406,19 @@ class TruthRecorder:
                     if armed and self.armed_since_ms is None and self.position_seen:
                         self.armed_since_ms = self.t_ms
             msg = self.conn.recv_match(blocking=False)
+        return taken
+
+    def drain(self, until_ms: int = 0, limit_s: float = 3.0, chunk: int = 2000) -> None:
+        """Take everything already received and, if ``until_ms`` is given (the vehicle time
+        another link of the same firmware has seen), wait for this link's clock to reach
+        it; for at most ``limit_s`` of wall time. At an interruption, before the time flown
+        is read: this link may run seconds of vehicle time behind the other on a loaded
+        machine, and what the vehicle has already sent belongs in the partial run."""
+        end = time.monotonic() + limit_s
+        while time.monotonic() < end:
+            behind = self.t_ms < until_ms
+            if self.pump(0.02 if behind else 0.0, most=chunk) < chunk and not behind:
+                return
 
     def _truth(self, t_ms: int, s) -> GeoSample:
         psi = s.yaw
@@ -626,6 +642,8 @@ def _until_flown(run: FirmwareRun, fw: Firmware, recorder: TruthRecorder, *,
         if t0 is not None and recorder.t_ms >= t0 + run.duration_s * 1000 + 1000:
             return None
         if stop is not None and stop.is_set():
+            recorder.drain()
+            t0 = recorder.armed_since_ms
             return 0.0 if t0 is None else max(0.0, (recorder.t_ms - t0) / 1000.0)
         if bridge.poll() is not None:
             raise RuntimeError(f"the bridge exited early with status {bridge.returncode}: "

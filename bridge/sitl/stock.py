@@ -384,6 +384,10 @@ def _fly(fw: Firmware, gcs: _Gcs, recorder: TruthRecorder, plan: StockPlan,
         if t0 is not None and clock.t_ms >= t0 + duration_s * 1000 + 1000:
             return None
         if stop is not None and stop.is_set():
+            # what the vehicle has sent up to the GCS link's time is recorded, then the
+            # time flown is read
+            recorder.drain(until_ms=gcs.t_ms if clock is recorder else 0)
+            t0 = clock.armed_since_ms
             return 0.0 if t0 is None else max(0.0, (clock.t_ms - t0) / 1000.0)
         if not fw.alive:
             raise RuntimeError("the firmware exited: " + fw.log_tail())
