@@ -58,9 +58,23 @@ class PlantSettings:
     #: as before), each published gnss_latency_s later, stamped with the fix's time
     gnss_hz: float = 0.0
     gnss_latency_s: float = 0.0
+    #: GNSS outages (fault injection, sim time): the position streams (LOCAL_POSITION_NED,
+    #: GLOBAL_POSITION_INT) withheld for gnss_outage_s from gnss_outage_start_s, again
+    #: every gnss_outage_period_s (0: once); attitude and water velocity go on
+    gnss_outage_start_s: float = math.inf
+    gnss_outage_s: float = 0.0
+    gnss_outage_period_s: float = 0.0
 
     def in_outage(self, t_s: float) -> bool:
         return self.outage_start_s <= t_s < self.outage_start_s + self.outage_s
+
+    def in_gnss_outage(self, t_s: float) -> bool:
+        since = t_s - self.gnss_outage_start_s
+        if since < 0.0 or self.gnss_outage_s <= 0.0:
+            return False
+        if self.gnss_outage_period_s > 0.0:
+            since = math.fmod(since, self.gnss_outage_period_s)
+        return since < self.gnss_outage_s
 
     def stream_intervals_s(self) -> dict[int, float | None]:
         """The default interval of each stream by message id (None = not published)."""
@@ -101,6 +115,11 @@ describe("plant", {
     "telemetry_outage_s": ("s", "fault injection: the outage's length"),
     "gnss_hz": ("Hz", "position fixes at this rate (0: every position message is fresh)"),
     "gnss_latency_s": ("s", "each fix published this much later, stamped with its time"),
+    "gnss_outage_start_s": ("s", "fault injection: the position streams stop here (GNSS "
+                                 "lost; attitude and water velocity go on)", "none"),
+    "gnss_outage_s": ("s", "fault injection: each GNSS outage's length"),
+    "gnss_outage_period_s": ("s", "fault injection: a GNSS outage again every this long "
+                                  "(0: once)"),
 })
 
 
@@ -150,6 +169,10 @@ def plant_settings(config: Config) -> PlantSettings:
         outage_s=sec.number("telemetry_outage_s", 0.0, non_negative=True),
         gnss_hz=sec.number("gnss_hz", 0.0, non_negative=True),
         gnss_latency_s=sec.number("gnss_latency_s", 0.0, non_negative=True),
+        gnss_outage_start_s=sec.number("gnss_outage_start_s", math.inf, non_negative=True)
+        if "gnss_outage_start_s" in sec.data else math.inf,
+        gnss_outage_s=sec.number("gnss_outage_s", 0.0, non_negative=True),
+        gnss_outage_period_s=sec.number("gnss_outage_period_s", 0.0, non_negative=True),
     )
     sec.finish()
     return settings

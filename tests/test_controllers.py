@@ -240,7 +240,7 @@ def test_a_checkpoint_of_another_controller_is_refused(paper, tmp_path):
     st = paper.initial_controller_state._replace(gamma=3.0)
     checkpoint.save(str(q), st, names_u, 0, controller=ada)
     assert checkpoint.load(str(q), names_u, ada)[0] == ControllerState(
-        3.0, st.gamma_dot, st.vc_hat, st.phi_hat)  # ξ, χ restart at zero
+        3.0, st.gamma_dot, st.vc_hat, st.phi_hat)
     assert checkpoint.load(str(q), names_u)[0].gamma == 3.0  # no controller: adaptive
     with pytest.raises(checkpoint.CheckpointError, match="controller adaptive"):
         checkpoint.load(str(q), names_u, pid)

@@ -176,7 +176,7 @@ def test_checkpoint_keeps_the_observer_and_loads_old_ones(paper, tmp_path):
     assert snap is None and state.gamma == 1.5
     assert checkpoint.load(str(old), names)[0].vc_hat == (0.9, -0.9)
     bad = tmp_path / "bad.json"
-    bad.write_text(p.read_text().replace('"version": 2', '"version": 7'))
+    bad.write_text(p.read_text().replace(f'"version": {checkpoint.VERSION}', '"version": 7'))
     with pytest.raises(checkpoint.CheckpointError, match="version 7"):
         checkpoint.load_all(str(bad), names)
 

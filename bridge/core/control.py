@@ -159,7 +159,9 @@ class ControlStep:
         dt = (t_us - self.t_last) / 1e6  # exact for whole microseconds
         # Across a stale period the thrust was zero, not the τ the controller computed:
         # hold its state (no adaptation, no path progress) rather than integrate it.
-        if recovering or dt > st.settings.max_gap_s:
+        # (dt < 0: a step of another timeline, e.g. restored from a checkpoint across a
+        # reboot of the vehicle: nothing to integrate either)
+        if recovering or not 0.0 <= dt <= st.settings.max_gap_s:
             st.counters.gaps += 1
             self.log(f"telemetry gap of {dt:.2f} s on the vehicle clock: controller state "
                      "held, not integrated across it")

@@ -118,14 +118,8 @@ def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
         writer = _open_writer(ctrl, sc.model.unknown_names, tlog_path=tlog_path,
                               state_csv=state_csv, checkpoint_path=checkpoint_path, log=log)
         resources.callback(writer.close)  # drains the queue, then closes tlog and CSV
-        initial, observer_snap = _resume(ctrl, sc.model.unknown_names, checkpoint_path, log)
-        x0 = sc.initial_controller_state
-        core = BridgeCore(ctrl, initial, settings,
-                          sc.model.tau_max, sc.control_rate_hz, log=log,
-                          on_step=writer.step if state_csv else None,
-                          prior=Estimates(x0.vc_hat, x0.phi_hat))
-        if observer_snap is not None and core.estimator is not None:
-            core.estimator.restore(observer_snap)
+        core = build_core(ctrl, config, settings, checkpoint_path=checkpoint_path, log=log,
+                          on_step=writer.step if state_csv else None)
         front = gcs.wrap(core, config, log)  # parameters, commands, missions (issue 13)
         core.link_status = lambda: link_status(link) + (
             f"; log queue dropped {writer.dropped}" if writer.dropped else "")
@@ -145,10 +139,10 @@ def _open_writer(ctrl, names, *, tlog_path: str | None, state_csv: str | None,
     states = CsvStream(state_csv, state_columns(names, ctrl)) if state_csv else None
 
     def write_checkpoint(payload):
-        rec, observer = payload
+        rec, observer, own = payload
         try:
             checkpoint.save(checkpoint_path, rec.state, names, rec.t_us, observer=observer,
-                            controller=ctrl)
+                            controller=ctrl, bridge=own)
         except OSError as exc:
             log(f"could not write checkpoint {checkpoint_path}: {exc}")
 
@@ -158,25 +152,65 @@ def _open_writer(ctrl, names, *, tlog_path: str | None, state_csv: str | None,
                             log=log)
 
 
+def build_core(ctrl, config: Config, settings: BridgeSettings, *,
+               checkpoint_path: str | None = None, log=lambda line: None,
+               on_step=None) -> BridgeCore:
+    """The daemon's :class:`BridgeCore` for controller ``ctrl``: fresh, or resumed from the
+    checkpoint at ``checkpoint_path`` if there is a usable one (the controller's state, the
+    observer's, and the core's own part, :func:`checkpoint.restore`)."""
+    sc = config.scenario
+    initial, observer_snap, own = _resume(ctrl, sc.model.unknown_names, checkpoint_path, log)
+    x0 = sc.initial_controller_state
+    core = BridgeCore(ctrl, initial, settings, sc.model.tau_max, sc.control_rate_hz, log=log,
+                      on_step=on_step, prior=Estimates(x0.vc_hat, x0.phi_hat))
+    if observer_snap is not None and core.estimator is not None:
+        core.estimator.restore(observer_snap)
+    checkpoint.restore(core, own, log)  # the origin, the quantiser's residual, the last step
+    return core
+
+
+def save_checkpoint(path: str, core: BridgeCore, ctrl, names) -> bool:
+    """Write ``core``'s checkpoint now, on this thread (what the writer thread does with
+    :func:`checkpoint_payload`); False before the first step."""
+    payload = checkpoint_payload(core)
+    if payload is None:
+        return False
+    rec, observer, own = payload
+    checkpoint.save(path, rec.state, names, rec.t_us, observer=observer, controller=ctrl,
+                    bridge=own)
+    return True
+
+
+def checkpoint_payload(core: BridgeCore):
+    """(last record, observer snapshot or None, the core's own part), taken on the control
+    thread between two steps; None before the first step."""
+    rec = core.last_record
+    if rec is None:
+        return None
+    return (rec, core.estimator.snapshot() if core.estimator is not None else None,
+            checkpoint.capture(core))
+
+
 def _resume(ctrl, names, checkpoint_path: str | None, log):
-    """The controller's initial state and the observer's snapshot: from the checkpoint if
-    there is a usable one (said in one line either way), else fresh."""
+    """The controller's initial state, the observer's snapshot and the core's own part
+    (:func:`checkpoint.capture`): from the checkpoint if there is a usable one (said in one
+    line either way), else fresh."""
     initial = ctrl.initial_state()
     if not checkpoint_path:
-        return initial, None
+        return initial, None, {}
     try:
-        initial, age, observer_snap = checkpoint.load_all(checkpoint_path, names, ctrl)
+        initial, age, observer_snap, own = checkpoint.load_full(checkpoint_path, names, ctrl)
     except FileNotFoundError:
         log(f"no checkpoint at {checkpoint_path}: starting fresh")
-        return initial, None
+        return initial, None, {}
     except checkpoint.CheckpointError as exc:
         log(f"{exc}: starting fresh")
-        return initial, None
+        return initial, None, {}
     est = ctrl.estimates(initial)
     log(f"resumed from checkpoint {checkpoint_path} ({age:.1f} s old): gamma "
         f"{initial.gamma:.3f}" + (f", current ({est.vc_hat[0]:+.3f}, "
                                   f"{est.vc_hat[1]:+.3f}) m/s" if est else ""))
-    return initial, observer_snap
+    return initial, observer_snap, own
 
 
 def _serve(*, link: Link, writer: BackgroundWriter, core: BridgeCore, front, stop, log,
@@ -190,10 +224,9 @@ def _serve(*, link: Link, writer: BackgroundWriter, core: BridgeCore, front, sto
             writer.packet(buf)
 
     def save_checkpoint():
-        rec = core.last_record
-        if rec is not None:  # the observer's state is taken here, on the control thread
-            writer.checkpoint((rec, core.estimator.snapshot()
-                               if core.estimator is not None else None))
+        payload = checkpoint_payload(core)  # taken here, on the control thread
+        if payload is not None:
+            writer.checkpoint(payload)
 
     t_end = None if duration_s is None else time.monotonic() + duration_s
     next_checkpoint = time.monotonic() + checkpoint_period_s
@@ -243,4 +276,5 @@ def _serve(*, link: Link, writer: BackgroundWriter, core: BridgeCore, front, sto
     return 0
 
 
-__all__ = ["bridge_settings", "run_bridge", "state_columns", "state_row", "ConfigError"]
+__all__ = ["bridge_settings", "build_core", "run_bridge", "save_checkpoint", "state_columns",
+           "state_row", "ConfigError"]

@@ -49,6 +49,8 @@ from .truth import TruthWriter
 
 Vec3 = tuple[float, float, float]
 Message = mavlink.MAVLink_message
+#: what an injected GNSS outage withholds (plant.gnss_outage_*)
+POSITION_STREAMS = frozenset({LOCAL_POSITION_NED, GLOBAL_POSITION_INT})
 
 #: Longest single wall-clock wait, so a ``stop`` request is seen promptly.
 POLL_S = 0.1
@@ -339,6 +341,11 @@ class Endpoint:
         if due and self.settings.in_outage(t_s):  # injected outage: nothing leaves
             self.counters.telemetry_withheld += len(due)
             due = []
+        no_fix = bool(due) and self.settings.in_gnss_outage(t_s)  # injected GNSS loss
+        if no_fix:
+            withheld = [m for m in due if m in POSITION_STREAMS]
+            self.counters.telemetry_withheld += len(withheld)
+            due = [m for m in due if m not in POSITION_STREAMS]
         gnss = self.settings.gnss_hz > 0.0
         fix_now = gnss and t_s >= self._fix_due - TIME_EPS_S
         state_due = any(m in STATE_STREAMS for m in due)
@@ -365,7 +372,7 @@ class Endpoint:
             if m in ANSWERED_STREAMS:
                 group = self._in_flight.setdefault(t_s, [0, 0, False])
                 group[0] += 1
-                group[2] |= not delivered
+                group[2] |= not delivered or no_fix  # no position: nothing to answer
         if fix is not None:
             self._latest_fix = fix
         stamps: set[int] = set()
