@@ -206,15 +206,24 @@ class CsvStream:
     loses at most that much (for logs of long runs, unlike :func:`write_csv`)."""
 
     def __init__(self, path: str | os.PathLike, columns: Sequence[str],
-                 flush_period_s: float = 1.0):
+                 flush_period_s: float = 1.0, append: bool = False):
+        """``append``: continue a file that starts with the same header (a run resumed
+        after a crash: its rows are kept, a row cut short by the crash is ended with a
+        newline so that it stays a line of its own); otherwise the file is replaced."""
         import time
 
         self._time = time.monotonic
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115
-        self._w = csv.writer(self._fh, lineterminator="\n")
         self.columns = tuple(columns)
-        self._w.writerow(self.columns)
+        self.appended = append and _starts_with_header(path, self.columns)
+        self._fh = open(path, "a" if self.appended else "w", newline="",  # noqa: SIM115
+                        encoding="utf-8")
+        self._w = csv.writer(self._fh, lineterminator="\n")
+        if self.appended:
+            if not _ends_with_newline(path):
+                self._fh.write("\n")
+        else:
+            self._w.writerow(self.columns)
         self.flush_period_s = flush_period_s
         self._next = self._time() + flush_period_s
 
@@ -231,6 +240,23 @@ class CsvStream:
             self._fh.flush()
             os.fsync(self._fh.fileno())
             self._fh.close()
+
+
+def _starts_with_header(path, columns: tuple[str, ...]) -> bool:
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            return tuple(next(csv.reader(fh), ())) == columns
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return False
+
+
+def _ends_with_newline(path) -> bool:
+    with open(path, "rb") as fh:
+        fh.seek(0, os.SEEK_END)
+        if fh.tell() == 0:
+            return True
+        fh.seek(-1, os.SEEK_END)
+        return fh.read(1) == b"\n"
 
 
 class CsvRowStream:

@@ -150,3 +150,45 @@ def test_the_origin_learnt_from_the_first_fix_is_kept_across_a_restart(tmp_path)
     assert any("origin 38.5000000, -9.2500000 from the checkpoint" in line for line in said)
     configured = build_core(ctrl, cfg, replace(s, origin=(1.0, 2.0)), checkpoint_path=str(ck))
     assert configured.assembler.origin == (1.0, 2.0)  # a configured origin wins
+
+
+def test_a_resumed_core_says_so_once_the_vehicle_is_heard(tmp_path):
+    cfg = load(PAPER)
+    names = cfg.scenario.model.unknown_names
+    core, ctrl = _fresh(cfg)
+    _drive(cfg, core, cfg.scenario.initial_plant_state, 0, 40, (0.0,) * 3, [])
+    ck = str(tmp_path / "ck.json")
+    assert save_checkpoint(ck, core, ctrl, names)
+    again = build_core(ctrl, cfg, bridge_settings(cfg), checkpoint_path=ck)
+
+    def texts(msgs):
+        return [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
+
+    assert texts(again.tick(0.0)) == []  # no vehicle yet: kept for it
+    again.handle(_Wire()(_heartbeat()), 0.1)
+    said = texts(again.tick(0.2))
+    assert len(said) == 1 and said[0].startswith("vesselguide: resumed, checkpoint ")
+    assert texts(again.tick(0.3)) == []  # once
+    fresh = build_core(ctrl, cfg, bridge_settings(cfg))
+    fresh.handle(_Wire()(_heartbeat()), 0.1)
+    assert not any("resumed" in t for t in texts(fresh.tick(0.2)))
+
+
+def test_a_resumed_run_continues_its_state_csv(tmp_path):
+    from sim.output import CsvStream
+
+    p = tmp_path / "s.csv"
+    a = CsvStream(p, ("t_ms", "x"))
+    a.write({"t_ms": 1, "x": 0.5})
+    a.close()
+    with open(p, "a") as fh:
+        fh.write("2,0.2")  # a row cut short by SIGKILL
+    b = CsvStream(p, ("t_ms", "x"), append=True)
+    assert b.appended
+    b.write({"t_ms": 3, "x": 0.25})
+    b.close()
+    assert p.read_text().splitlines() == ["t_ms,x", "1,0.5", "2,0.2", "3,0.25"]
+    c = CsvStream(p, ("t_ms", "y"), append=True)  # another run's columns: replaced
+    assert not c.appended
+    c.close()
+    assert p.read_text() == "t_ms,y\n"

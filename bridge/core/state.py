@@ -71,6 +71,7 @@ class CoreState:
     last_setpoint: object = None          # what the keep-alive re-sends
     last_record: object = None            # the last step's StepRecord
     status_steps: int = 0                 # steps since the last status line
+    announcements: list = field(default_factory=list)  # STATUSTEXTs for when the vehicle is heard
 
     def estimates(self):
         """The controller's current estimates, else the prior (for the observer)."""

@@ -145,6 +145,9 @@ class LinkSupervision:
         if not st.vehicle_seen:
             self._wait_line(now)
             return out
+        if st.announcements:  # said once the vehicle is there to pass them on
+            out += [codecs.statustext(text) for text in st.announcements]
+            st.announcements.clear()
         out += self.vehicle.tick(now)
         self._maybe_switch_to_observer(now)
         self._streams_due(now, out)

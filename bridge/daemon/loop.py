@@ -20,6 +20,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 from bridge.core.bridge import FROM_GCS, WANTED, BridgeCore, BridgeSettings, StepRecord
 from bridge.core.settings import bridge_settings, robustness_settings  # noqa: F401  (their old home)
@@ -115,10 +116,13 @@ def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
         resources.callback(link.close)
         if signing_key is not None:
             signing.enable(link, signing_key)
+        resumed = _resume(ctrl, sc.model.unknown_names, checkpoint_path, log)
+        # a resumed run continues its state CSV (the tlog is always appended to)
         writer = _open_writer(ctrl, sc.model.unknown_names, tlog_path=tlog_path,
-                              state_csv=state_csv, checkpoint_path=checkpoint_path, log=log)
+                              state_csv=state_csv, checkpoint_path=checkpoint_path, log=log,
+                              append=resumed.age_s is not None)
         resources.callback(writer.close)  # drains the queue, then closes tlog and CSV
-        core = build_core(ctrl, config, settings, checkpoint_path=checkpoint_path, log=log,
+        core = build_core(ctrl, config, settings, resumed=resumed, log=log,
                           on_step=writer.step if state_csv else None)
         front = gcs.wrap(core, config, log)  # parameters, commands, missions (issue 13)
         core.link_status = lambda: link_status(link) + (
@@ -133,10 +137,14 @@ def run_bridge(*, config: Config, connect: str, settings: BridgeSettings,
 
 
 def _open_writer(ctrl, names, *, tlog_path: str | None, state_csv: str | None,
-                 checkpoint_path: str | None, log) -> BackgroundWriter:
-    """The writer thread for the tlog, the state CSV and the checkpoint (each optional)."""
+                 checkpoint_path: str | None, log, append: bool = False) -> BackgroundWriter:
+    """The writer thread for the tlog, the state CSV and the checkpoint (each optional);
+    ``append``: continue the state CSV of the run this one resumes."""
     tlog = TlogWriter(tlog_path) if tlog_path else None
-    states = CsvStream(state_csv, state_columns(names, ctrl)) if state_csv else None
+    states = (CsvStream(state_csv, state_columns(names, ctrl), append=append)
+              if state_csv else None)
+    if states is not None and states.appended:
+        log(f"state CSV {state_csv}: continued (the resumed run's rows kept)")
 
     def write_checkpoint(payload):
         rec, observer, own = payload
@@ -153,19 +161,25 @@ def _open_writer(ctrl, names, *, tlog_path: str | None, state_csv: str | None,
 
 
 def build_core(ctrl, config: Config, settings: BridgeSettings, *,
-               checkpoint_path: str | None = None, log=lambda line: None,
-               on_step=None) -> BridgeCore:
+               checkpoint_path: str | None = None, resumed: Resume | None = None,
+               log=lambda line: None, on_step=None) -> BridgeCore:
     """The daemon's :class:`BridgeCore` for controller ``ctrl``: fresh, or resumed from the
     checkpoint at ``checkpoint_path`` if there is a usable one (the controller's state, the
-    observer's, and the core's own part, :func:`checkpoint.restore`)."""
+    observer's, and the core's own part, :func:`checkpoint.restore`), or from ``resumed``
+    (:func:`_resume`'s, already read). A resumed core says so to the vehicle's ground
+    stations (a STATUSTEXT once the vehicle is heard)."""
     sc = config.scenario
-    initial, observer_snap, own = _resume(ctrl, sc.model.unknown_names, checkpoint_path, log)
+    if resumed is None:
+        resumed = _resume(ctrl, sc.model.unknown_names, checkpoint_path, log)
+    initial, observer_snap, own, age = resumed
     x0 = sc.initial_controller_state
     core = BridgeCore(ctrl, initial, settings, sc.model.tau_max, sc.control_rate_hz, log=log,
                       on_step=on_step, prior=Estimates(x0.vc_hat, x0.phi_hat))
     if observer_snap is not None and core.estimator is not None:
         core.estimator.restore(observer_snap)
     checkpoint.restore(core, own, log)  # the origin, the quantiser's residual, the last step
+    if age is not None:
+        core.st.announcements.append(f"vesselguide: resumed, checkpoint {age:.1f} s old")
     return core
 
 
@@ -191,26 +205,36 @@ def checkpoint_payload(core: BridgeCore):
             checkpoint.capture(core))
 
 
-def _resume(ctrl, names, checkpoint_path: str | None, log):
+class Resume(NamedTuple):
+    """The start of a run: the controller state, the observer's snapshot, the core's own
+    part of the checkpoint, and the checkpoint's age [s] (None: started fresh)."""
+
+    state: object
+    observer: object
+    own: dict
+    age_s: float | None
+
+
+def _resume(ctrl, names, checkpoint_path: str | None, log) -> Resume:
     """The controller's initial state, the observer's snapshot and the core's own part
     (:func:`checkpoint.capture`): from the checkpoint if there is a usable one (said in one
     line either way), else fresh."""
     initial = ctrl.initial_state()
     if not checkpoint_path:
-        return initial, None, {}
+        return Resume(initial, None, {}, None)
     try:
         initial, age, observer_snap, own = checkpoint.load_full(checkpoint_path, names, ctrl)
     except FileNotFoundError:
         log(f"no checkpoint at {checkpoint_path}: starting fresh")
-        return initial, None, {}
+        return Resume(initial, None, {}, None)
     except checkpoint.CheckpointError as exc:
         log(f"{exc}: starting fresh")
-        return initial, None, {}
+        return Resume(initial, None, {}, None)
     est = ctrl.estimates(initial)
     log(f"resumed from checkpoint {checkpoint_path} ({age:.1f} s old): gamma "
         f"{initial.gamma:.3f}" + (f", current ({est.vc_hat[0]:+.3f}, "
                                   f"{est.vc_hat[1]:+.3f}) m/s" if est else ""))
-    return initial, observer_snap, own
+    return Resume(initial, observer_snap, own, age)
 
 
 def _serve(*, link: Link, writer: BackgroundWriter, core: BridgeCore, front, stop, log,
