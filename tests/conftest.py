@@ -22,6 +22,7 @@ SERIAL_FILES = frozenset({
     "test_link.py", "test_bridge_daemon.py", "test_mavproxy.py", "test_mavsdk.py",
     "test_ardupilot.py", "test_ardusub_mission.py", "test_calibration.py",
     "test_walkthrough.py", "test_ardurover_firmware.py", "test_stock.py",
+    "test_firmware_restart.py",
 })
 #: A test marked ``lockstep`` in one of those files waits on no clock (deterministic,
 #: CPU-bound): it runs in the first part.
