@@ -51,6 +51,7 @@ class LatencyResult:
     bridge_returncode: int | None
     bridge_maxrss_mb: float | None
     bridge_stderr_tail: list[str] = field(default_factory=list)
+    sent_at: list[float] = field(default_factory=list)  # perf_counter of each state's send
 
 
 def telemetry(xp, t_us: int, current=(0.0, 0.0)) -> list:
@@ -98,10 +99,12 @@ class FakePlant:
 
 def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
             rate_hz: float = 20.0, warmup: int = 20, answer_timeout_s: float = 0.5,
-            log=lambda line: None, with_files: bool = False) -> LatencyResult:
+            log=lambda line: None, with_files: bool = False,
+            echo: bool = False) -> LatencyResult:
     """Drive a fresh bridge with ``states`` (plant states at consecutive control steps).
     ``with_files``: the bridge also writes a tlog, a state CSV and a checkpoint (the
-    writes that the control step must not wait for)."""
+    writes that the control step must not wait for). ``echo``: drive
+    :mod:`benchmarks.echo_bridge` instead (the same path without the bridge's work)."""
     peer = FakePlant()
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
@@ -110,13 +113,16 @@ def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
     rss_json = Path(work.name) / "rss.json"
     cmd = [sys.executable, "-m", "bridge.cli", "bridge", str(config_path), "--connect",
            f"udpout:127.0.0.1:{peer.port}", "--encoder", "actuator_control_target"]
-    if with_files:
+    if echo:
+        cmd = [sys.executable, "-m", "benchmarks.echo_bridge", f"udpout:127.0.0.1:{peer.port}"]
+    elif with_files:
         cmd += ["--log", str(Path(work.name) / "b.tlog"), "--out",
                 str(Path(work.name) / "b.csv"), "--checkpoint", str(Path(work.name) / "b.json")]
     proc = subprocess.Popen(wrapped(cmd, rss_json), stdin=subprocess.DEVNULL,
                             stdout=subprocess.DEVNULL, stderr=err, env=env,
                             start_new_session=True)  # a group of our own, to clean up
     latencies: list[float] = []
+    sent_at: list[float] = []
     pending: dict[int, float] = {}
     missed = 0
     rss_mb = None
@@ -131,6 +137,7 @@ def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
                 t_send = pending.pop(m.time_usec, None)
                 if t_send is not None and m.time_usec > warm_until_us:
                     latencies.append(1e3 * (t_rx - t_send))
+                    sent_at.append(t_send)
             elif typ == "COMMAND_LONG":
                 peer.send(mavlink.MAVLink_command_ack_message(
                     m.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, m.get_srcSystem(),
@@ -194,7 +201,8 @@ def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
         err.close()
         work.cleanup()
     log(f"latency: {len(latencies)} samples, {missed} missed; bridge exit {proc.returncode}")
-    return LatencyResult(latencies, len(states), missed, warmup, proc.returncode, rss_mb, tail)
+    return LatencyResult(latencies, len(states), missed, warmup, proc.returncode, rss_mb, tail,
+                         sent_at)
 
 
 def main(argv=None) -> int:
@@ -210,6 +218,9 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=2000)
     ap.add_argument("--with-files", action="store_true",
                     help="the bridge writes --log, --state-csv and --checkpoint too")
+    ap.add_argument("--echo", action="store_true",
+                    help="a trivial echo process instead of the bridge (the machine's share)")
+    ap.add_argument("--json", default=None, help="write every latency [ms] with its time")
     a = ap.parse_args(argv)
     paper = ROOT / "configs" / "paper.toml"
     sc = load(paper).scenario
@@ -218,10 +229,15 @@ def main(argv=None) -> int:
     _, _, traj = trajectory_pairs(sc, duration_s=n / sc.control_rate_hz + 1, n_pairs=10)
     states = traj.plant_states[:n]
     res = measure(config_path=paper, states=states, current=sc.current_ned,
-                  rate_hz=sc.control_rate_hz, warmup=warm, with_files=a.with_files)
+                  rate_hz=sc.control_rate_hz, warmup=warm, with_files=a.with_files,
+                  echo=a.echo)
     lat = res.latencies_ms
-    print(f"latency over {len(lat)} states ({res.missed} missed, files "
-          f"{'on' if a.with_files else 'off'}): p50 {percentile(lat, 50):.3f} ms, "
+    if a.json:
+        import json
+        Path(a.json).write_text(json.dumps({"latencies_ms": lat, "sent_at": res.sent_at}))
+    what = "echo" if a.echo else f"files {'on' if a.with_files else 'off'}"
+    print(f"latency over {len(lat)} states ({res.missed} missed, {what}): "
+          f"p50 {percentile(lat, 50):.3f} ms, "
           f"p99 {percentile(lat, 99):.3f} ms, max {max(lat):.3f} ms; bridge exit "
           f"{res.bridge_returncode}, peak RSS {res.bridge_maxrss_mb} MB")
     return 0

@@ -14,10 +14,12 @@ While it runs, the RSS of both processes (``/proc/PID/status`` VmRSS) and the ve
 the bridge has reached (the last row of its state CSV) are sampled every ``--every``
 seconds of wall clock. Afterwards the rows are built from the plant's truth as ``sitl``
 builds them (1 s grid). Figures, per 30 min window: RMS path error (truth), control steps
-per wall second, RSS of the bridge and of the plant at the window's end. Targets: the
-bridge's RSS growth ≤ 10 MB from the end of the first window to the end, no decline of
-the step rate (the last window's within 10 % of the first's), each window's RMS ≤ 2× the
-first's. ``--quick``: 10 min of vehicle time, a 20 s drop every 2 min (windows of 2 min).
+per wall second, the bridge's CPU time per control step (/proc/PID/stat), RSS of the
+bridge and of the plant at the window's end. Targets: the bridge's RSS growth ≤ 10 MB
+from the end of the first window to the end, no decline of the step rate (the bridge's
+CPU per step in the last window within 10 % of the first's: on a shared machine the
+wall-clock step rate follows the other jobs' load), each window's RMS ≤ 2× the first's.
+``--quick``: 10 min of vehicle time, a 20 s drop every 2 min (windows of 2 min).
 """
 
 from __future__ import annotations
@@ -55,6 +57,16 @@ def rss_mb(pid: int) -> float | None:
     except OSError:
         return None
     return None
+
+
+def cpu_s(pid: int) -> float | None:
+    """User + system CPU time of a running process [s] (/proc/PID/stat), None once gone."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 class CsvTail:
@@ -120,7 +132,8 @@ def soak(*, hours: float, period_s: float, drop_s: float, work: Path, every_s: f
             wall = time.monotonic() - t0
             samples.append(dict(wall_s=wall, t_s=None if tail.t_ms is None else tail.t_ms / 1e3,
                                 rows=tail.rows, bridge_rss_mb=rss_mb(bridge.pid),
-                                plant_rss_mb=rss_mb(plant.pid)))
+                                plant_rss_mb=rss_mb(plant.pid), bridge_cpu_s=cpu_s(bridge.pid),
+                                plant_cpu_s=cpu_s(plant.pid)))
             if wall >= next_log and tail.t_ms is not None:
                 s = samples[-1]
                 log(f"soak: {tail.t_ms / 3.6e6:.2f} of {hours:g} h vehicle time, wall "
@@ -179,12 +192,16 @@ def figures(rows, states, samples, duration: float, period_s: float, drop_s: flo
         a, b = w * period_s, min(duration, (w + 1) * period_s)
         e = [r["pos_err"] for r in rows if a <= r["t"] < b or (w == n_win - 1 and r["t"] == b)]
         sa, sb = _at(samples, a), _at(samples, b)
-        rate = None
+        rate = cpu_ms = None
         if sa is not None and sb is not None and sb["wall_s"] > sa["wall_s"]:
             rate = (sb["rows"] - sa["rows"]) / (sb["wall_s"] - sa["wall_s"])
+            ca, cb = sa.get("bridge_cpu_s"), sb.get("bridge_cpu_s")
+            if sb["rows"] > sa["rows"] and ca is not None and cb is not None:
+                cpu_ms = 1e3 * (cb - ca) / (sb["rows"] - sa["rows"])
         wins.append(dict(start_h=a / 3600.0, end_h=b / 3600.0,
                          rms_m=math.sqrt(sum(x * x for x in e) / len(e)) if e else None,
                          max_m=max(e) if e else None, steps_per_wall_s=rate,
+                         bridge_cpu_ms_per_step=cpu_ms,
                          bridge_rss_mb=sb and sb["bridge_rss_mb"],
                          plant_rss_mb=sb and sb["plant_rss_mb"]))
     # the first window holds the initial convergence: its RMS is the reference, as the
@@ -195,6 +212,7 @@ def figures(rows, states, samples, duration: float, period_s: float, drop_s: flo
     after_first = wins[0]["bridge_rss_mb"]
     growth = (max(rss) - after_first) if rss and after_first is not None else None
     rates = [w["steps_per_wall_s"] for w in wins if w["steps_per_wall_s"] is not None]
+    cpu = [w["bridge_cpu_ms_per_step"] for w in wins if w["bridge_cpu_ms_per_step"] is not None]
     ratio = [w["rms_m"] / rms0 for w in wins if w["rms_m"] is not None and rms0]
     expected = round(duration * 20.0)
     return dict(
@@ -208,12 +226,18 @@ def figures(rows, states, samples, duration: float, period_s: float, drop_s: flo
         plant_rss_max_mb=max(prss) if prss else None,
         step_rate_first=rates[0] if rates else None, step_rate_last=rates[-1] if rates else None,
         step_rate_min=min(rates) if rates else None,
+        bridge_cpu_ms_per_step_first=cpu[0] if cpu else None,
+        bridge_cpu_ms_per_step_last=cpu[-1] if cpu else None,
+        bridge_cpu_ms_per_step_max=max(cpu) if cpu else None,
         rms_first_m=rms0, rms_max_ratio_to_first=max(ratio) if ratio else None,
         rms_max_ratio_to_second=(max(w["rms_m"] for w in wins[1:]) / wins[1]["rms_m"]
                                  if len(wins) > 2 and wins[1]["rms_m"] else None),
         targets=dict(
             rss_growth_le_10mb=growth is not None and growth <= 10.0,
-            no_step_rate_decline=bool(rates) and rates[-1] >= 0.9 * rates[0],
+            # the bridge's own cost per step: the wall-clock step rate of a shared machine
+            # follows its load; a slowdown of the bridge itself shows as more CPU per step
+            no_step_rate_decline=(bool(cpu) and cpu[-1] <= 1.1 * cpu[0]) if cpu
+            else (bool(rates) and rates[-1] >= 0.9 * rates[0]),
             rms_each_window_le_2x_first=bool(ratio) and max(ratio) <= 2.0))
 
 

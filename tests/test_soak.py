@@ -54,3 +54,18 @@ def test_the_soak_verdicts_can_fail():
         if s["t_s"] > 300:
             s["wall_s"] = 30.0 + (s["t_s"] - 300) / 5.0  # 100 wall s per 500 steps
     assert not figures(rows, [], slow, 400.0, 100.0, 20.0)["targets"]["no_step_rate_decline"]
+
+
+def test_the_step_rate_verdict_uses_the_bridges_cpu_per_step_when_sampled():
+    rows = [dict(t=float(t), pos_err=0.1) for t in range(401)]
+    loaded = _samples(61.0)  # the wall rate halves in the last window (a busy machine) …
+    for s in loaded:
+        s["wall_s"] = s["t_s"] / 10.0 if s["t_s"] <= 300 else 30.0 + (s["t_s"] - 300) / 5.0
+        s["bridge_cpu_s"] = s["rows"] * 1e-3  # … at 1 ms of CPU per step throughout
+    f = figures(rows, [], loaded, 400.0, 100.0, 20.0)
+    assert f["bridge_cpu_ms_per_step_last"] == pytest.approx(1.0)
+    assert f["targets"]["no_step_rate_decline"]
+    for s in loaded:  # the bridge itself slower: 1.5 ms per step in the last window
+        if s["t_s"] > 300:
+            s["bridge_cpu_s"] = 6.0 + (s["rows"] - 6000) * 1.5e-3
+    assert not figures(rows, [], loaded, 400.0, 100.0, 20.0)["targets"]["no_step_rate_decline"]

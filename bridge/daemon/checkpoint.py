@@ -32,7 +32,7 @@ from typing import NamedTuple
 from controller.adaptive import ControllerState, Measurement
 from controller.interface import named
 from controller.observer import ObserverSnapshot
-from sim.output import write_json
+from sim.output import atomic_write
 
 VERSION = 3
 READABLE = (1, 2, 3)
@@ -102,11 +102,13 @@ def save(path: str, state, unknown_names, t_us: int,
     est = controller.estimates(state) if controller is not None else state
     if est is not None:  # the layout of versions 1 and 2, kept for readers of it
         extra.update(vc_hat=list(est.vc_hat), phi_hat=list(est.phi_hat))
-    write_json(path, {**extra,
+    # one C-encoded string, one write (json.dump's chunked Python encoder held the
+    # interpreter for milliseconds on the writer thread)
+    atomic_write(path, json.dumps({**extra,
         "version": VERSION, "controller": name, "unknown_names": list(unknown_names),
         "gamma": state.gamma, "gamma_dot": state.gamma_dot,
         "vehicle_time_us": t_us, "written_unix_s": time.time() if wall_s is None else wall_s,
-    })
+    }))
 
 
 def load(path: str, unknown_names, controller=None) -> tuple[ControllerState, float]:

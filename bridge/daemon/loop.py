@@ -270,10 +270,12 @@ def _serve(*, link: Link, writer: BackgroundWriter, core: BridgeCore, front, sto
                 save_checkpoint()
                 next_checkpoint = now + checkpoint_period_s
             send(front.tick(now))
+            writer.idle()  # the writer may run while this thread waits …
             try:
                 ready, _, _ = select.select([fd], [], [], TICK_S)
             except (OSError, ValueError):
                 ready = [True]
+            writer.busy()  # … and waits between its items while this one works
             if not ready:
                 continue
             try:

@@ -8,20 +8,36 @@ thread is not woken per item: it drains the queue every ``period_s`` (0.1 s), so
 on a loaded machine the control thread does not wait for the interpreter lock held by a
 writer that the OS has just descheduled. :meth:`close` drains the queue, then flushes
 and closes the files: on SIGTERM or SIGINT nothing enqueued is lost.
+
+The writer also yields to the control thread between items: the loop calls :meth:`busy`
+when its ``select`` returns and :meth:`idle` before it waits again, and the writer waits
+(the lock released) while the control thread is busy, at most ``yield_s`` per item. Without
+this, every socket call of the control step (each releases the interpreter lock) handed
+the lock to the writer, and the control thread waited a switch interval to get it back:
+with the checkpoint's encoding and the tlog's writes under way, a step took up to 10 ms
+instead of 1 (docs/robustness.md, "Realtime latency"). Its thread runs at a lower OS
+priority (nice + ``WRITER_NICE``) than the control thread.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 
+#: the writer thread's nice value (added to the process's): the scheduler runs the control
+#: thread first when both are runnable on a busy machine
+WRITER_NICE = 10
+
 
 class BackgroundWriter:
     def __init__(self, *, tlog=None, states=None, row: Callable | None = None,
                  save_checkpoint: Callable | None = None, maxsize: int = 20000,
-                 period_s: float = 0.1, log: Callable[[str], None] = lambda line: None):
+                 period_s: float = 0.1, log: Callable[[str], None] = lambda line: None,
+                 yield_s: float = 0.05):
         self.tlog = tlog
         self.states = states
         self._row = row
@@ -31,6 +47,9 @@ class BackgroundWriter:
         self.maxsize = maxsize
         self.period_s = period_s
         self._closing = threading.Event()
+        self._idle = threading.Event()  # set: the control thread waits in select
+        self._idle.set()
+        self.yield_s = yield_s
         self.dropped = 0
         self.written = 0
         self.errors = 0
@@ -57,12 +76,24 @@ class BackgroundWriter:
         if self._save is not None and rec is not None:
             self._put((2, rec, None))
 
+    def busy(self) -> None:
+        """The control thread has input to handle: the writer waits between items."""
+        self._idle.clear()
+
+    def idle(self) -> None:
+        """The control thread waits for input again: the writer may go on."""
+        self._idle.set()
+
     @property
     def pending(self) -> int:
         return len(self._q)
 
     # ---- the writer thread ----------------------------------------------------------------
     def _run(self) -> None:
+        # below the control thread for the OS scheduler too (best effort, Linux: a thread
+        # is a task with its own nice value; raising it needs no privilege)
+        with contextlib.suppress(AttributeError, OSError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WRITER_NICE)
         while True:
             closing = self._closing.wait(self.period_s)
             self._drain()
@@ -74,9 +105,12 @@ class BackgroundWriter:
             if closing:
                 return
 
-    def _drain(self) -> None:
+    def _drain(self, yielding: bool = True) -> None:
         q = self._q
+        idle = self._idle
         while q:
+            if yielding and not idle.is_set():
+                idle.wait(self.yield_s)  # the control step first (bounded: never starved)
             kind, payload, wall = q.popleft()
             try:
                 if kind == 0:
@@ -96,7 +130,7 @@ class BackgroundWriter:
         if self._thread.is_alive():
             self._closing.set()
             self._thread.join()
-        self._drain()  # anything appended after the thread's last pass
+        self._drain(yielding=False)  # anything appended after the thread's last pass
         for f in (self.tlog, self.states):
             if f is not None:
                 f.close()
