@@ -100,11 +100,13 @@ class FakePlant:
 def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
             rate_hz: float = 20.0, warmup: int = 20, answer_timeout_s: float = 0.5,
             log=lambda line: None, with_files: bool = False,
-            echo: bool = False) -> LatencyResult:
+            echo: bool = False, trace: str | os.PathLike | None = None) -> LatencyResult:
     """Drive a fresh bridge with ``states`` (plant states at consecutive control steps).
     ``with_files``: the bridge also writes a tlog, a state CSV and a checkpoint (the
     writes that the control step must not wait for). ``echo``: drive
-    :mod:`benchmarks.echo_bridge` instead (the same path without the bridge's work)."""
+    :mod:`benchmarks.echo_bridge` instead (the same path without the bridge's work).
+    ``trace``: run the bridge under :mod:`benchmarks.latency_trace`, which writes its
+    control thread's busy periods, collections and writer passes to this file."""
     peer = FakePlant()
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
@@ -115,7 +117,9 @@ def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
            f"udpout:127.0.0.1:{peer.port}", "--encoder", "actuator_control_target"]
     if echo:
         cmd = [sys.executable, "-m", "benchmarks.echo_bridge", f"udpout:127.0.0.1:{peer.port}"]
-    elif with_files:
+    elif trace is not None:
+        cmd[1:3] = ["-m", "benchmarks.latency_trace", str(trace)]
+    if with_files and not echo:
         cmd += ["--log", str(Path(work.name) / "b.tlog"), "--out",
                 str(Path(work.name) / "b.csv"), "--checkpoint", str(Path(work.name) / "b.json")]
     proc = subprocess.Popen(wrapped(cmd, rss_json), stdin=subprocess.DEVNULL,
@@ -205,6 +209,37 @@ def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
                          sent_at)
 
 
+def _overlap(x, a: float, b: float) -> float:
+    """The length of [x[0], x[1]] within [a, b]."""
+    return max(0.0, min(x[1], b) - max(x[0], a))
+
+
+def explain(latencies_ms: list[float], sent_at: list[float], trace: dict) -> list[dict]:
+    """For each latency sample, what the bridge did over its interval (the send of the
+    state to the answer's receipt), from :mod:`benchmarks.latency_trace`'s record: the
+    wait before its control thread woke (``wake_ms``: the kernel not running it, or the
+    thread busy with something else), that thread's wall and CPU time busy in the interval
+    and its context switches there (involuntary: preempted by the kernel; voluntary: a
+    wait, for the interpreter lock), the collections (ms, generation) and the writer's
+    passes overlapping it."""
+    busy, gcs, drains = trace["busy"], trace["gc"], trace["drains"]
+    out = []
+    for lat, a in zip(latencies_ms, sent_at, strict=True):
+        b = a + lat / 1e3
+        mine = [x for x in busy if x[1] > a and x[0] < b]
+        woke = [x[0] for x in mine if x[0] >= a]
+        out.append(dict(
+            latency_ms=lat, sent_at=a,
+            wake_ms=1e3 * (min(woke) - a) if woke else None,
+            busy_ms=1e3 * sum(_overlap(x, a, b) for x in mine),
+            busy_cpu_ms=1e3 * sum(x[2] for x in mine),
+            involuntary=sum(x[4] for x in mine), voluntary=sum(x[3] for x in mine),
+            gc=[(round(1e3 * (x[1] - x[0]), 3), x[2]) for x in gcs if x[1] > a and x[0] < b],
+            writer_ms=1e3 * sum(_overlap(x, a, b) for x in drains),
+            writer_items=sum(x[2] for x in drains if x[1] > a and x[0] < b)))
+    return out
+
+
 def main(argv=None) -> int:
     """``python -m benchmarks.latency [--samples N] [--with-files]``: p50/p99/max."""
     import argparse
@@ -221,25 +256,62 @@ def main(argv=None) -> int:
     ap.add_argument("--echo", action="store_true",
                     help="a trivial echo process instead of the bridge (the machine's share)")
     ap.add_argument("--json", default=None, help="write every latency [ms] with its time")
+    ap.add_argument("--trace", action="store_true",
+                    help="trace the bridge (benchmarks/latency_trace.py) and explain the "
+                         "slowest samples: wake-up, CPU, context switches, GC, writer")
     a = ap.parse_args(argv)
+    if a.trace and a.echo:
+        ap.error("--trace traces the bridge, not the echo process")
+    with open("/proc/loadavg", encoding="ascii") as fh:
+        load_before = fh.read().split()[0]
     paper = ROOT / "configs" / "paper.toml"
     sc = load(paper).scenario
     warm = 20
     n = warm + a.samples
     _, _, traj = trajectory_pairs(sc, duration_s=n / sc.control_rate_hz + 1, n_pairs=10)
     states = traj.plant_states[:n]
+    tmp = tempfile.TemporaryDirectory(prefix="vesselguide-latency-trace-")
+    trace_json = Path(tmp.name) / "trace.json" if a.trace else None
     res = measure(config_path=paper, states=states, current=sc.current_ned,
                   rate_hz=sc.control_rate_hz, warmup=warm, with_files=a.with_files,
-                  echo=a.echo)
+                  echo=a.echo, trace=trace_json)
     lat = res.latencies_ms
+    if not lat:
+        print(f"no latency samples ({res.missed} missed); bridge exit {res.bridge_returncode}:"
+              f" {' | '.join(res.bridge_stderr_tail)}", file=sys.stderr)
+        return 1
+    why = None
+    if trace_json is not None:
+        import json
+        try:
+            why = explain(lat, res.sent_at, json.loads(trace_json.read_text()))
+        except (OSError, ValueError) as exc:
+            print(f"no trace from the bridge ({exc})", file=sys.stderr)
+    tmp.cleanup()
     if a.json:
         import json
-        Path(a.json).write_text(json.dumps({"latencies_ms": lat, "sent_at": res.sent_at}))
+        Path(a.json).write_text(json.dumps({"latencies_ms": lat, "sent_at": res.sent_at,
+                                            "explained": why, "load_before": load_before}))
     what = "echo" if a.echo else f"files {'on' if a.with_files else 'off'}"
     print(f"latency over {len(lat)} states ({res.missed} missed, {what}): "
           f"p50 {percentile(lat, 50):.3f} ms, "
           f"p99 {percentile(lat, 99):.3f} ms, max {max(lat):.3f} ms; bridge exit "
-          f"{res.bridge_returncode}, peak RSS {res.bridge_maxrss_mb} MB")
+          f"{res.bridge_returncode}, peak RSS {res.bridge_maxrss_mb} MB; load average "
+          f"{load_before} before")
+    if why:
+        p99 = percentile(lat, 99)
+        tail = [w for w in why if w["latency_ms"] > p99]
+        print(f"above p99 ({len(tail)}): with a collection {sum(bool(w['gc']) for w in tail)},"
+              f" preempted (involuntary switch) {sum(w['involuntary'] > 0 for w in tail)}, "
+              f"writer running {sum(w['writer_ms'] > 0 for w in tail)}, woken > 1 ms late "
+              f"{sum((w['wake_ms'] or 0) > 1 for w in tail)}")
+        for w in sorted(why, key=lambda w: -w["latency_ms"])[:5]:
+            wake = "-" if w["wake_ms"] is None else f"{w['wake_ms']:.2f}"
+            print(f"  {w['latency_ms']:.3f} ms: woke after {wake} ms, control thread busy "
+                  f"{w['busy_ms']:.2f} ms (CPU {w['busy_cpu_ms']:.2f} ms, "
+                  f"{w['involuntary']} involuntary / {w['voluntary']} voluntary switches), "
+                  f"GC {w['gc'] or 'none'}, writer {w['writer_ms']:.2f} ms "
+                  f"({w['writer_items']} items)")
     return 0
 
 

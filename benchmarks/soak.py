@@ -183,6 +183,35 @@ def _at(samples: list[dict], t_s: float) -> dict | None:
     return have[-1] if have else None
 
 
+def drops(rows, duration: float, period_s: float, drop_s: float, *, before_s: float = 300.0,
+          hold_s: float = 30.0) -> list[dict]:
+    """Each GNSS drop (``period_s / 2 + k period_s``, ``drop_s`` long): the RMS path error
+    over the ``before_s`` before it (the undisturbed reference), the largest error from
+    its start to the next drop, and the time from its end until the error is back within
+    2× the reference and stays there for ``hold_s`` (None: not back before the next)."""
+    out = []
+    start = period_s / 2.0
+    while start + drop_s <= duration:
+        end, nxt = start + drop_s, start + period_s
+        ref = [r["pos_err"] for r in rows if start - before_s <= r["t"] < start]
+        after = [r for r in rows if start <= r["t"] < min(nxt, duration)]
+        rms = math.sqrt(sum(x * x for x in ref) / len(ref)) if ref else None
+        back = None
+        if rms is not None:
+            for i, r in enumerate(after):
+                if r["t"] < end or r["pos_err"] > 2.0 * rms:
+                    continue
+                if all(q["pos_err"] <= 2.0 * rms for q in after[i:]
+                       if q["t"] <= r["t"] + hold_s) and after[-1]["t"] >= r["t"] + hold_s:
+                    back = r["t"] - end
+                    break
+        out.append(dict(start_s=start, end_s=end, rms_before_m=rms,
+                        peak_m=max((r["pos_err"] for r in after), default=None),
+                        back_within_2x_s=back))
+        start = nxt
+    return out
+
+
 def figures(rows, states, samples, duration: float, period_s: float, drop_s: float) -> dict:
     """Per window of ``period_s``: RMS path error (truth rows), steps per wall second
     (from the samples), RSS at its end; and the verdicts against the targets."""
@@ -215,8 +244,14 @@ def figures(rows, states, samples, duration: float, period_s: float, drop_s: flo
     cpu = [w["bridge_cpu_ms_per_step"] for w in wins if w["bridge_cpu_ms_per_step"] is not None]
     ratio = [w["rms_m"] / rms0 for w in wins if w["rms_m"] is not None and rms0]
     expected = round(duration * 20.0)
+    gnss = drops(rows, duration, period_s, drop_s)
+    backs = [d["back_within_2x_s"] for d in gnss]
     return dict(
         windows=wins, period_s=period_s, drop_s=drop_s, steps=len(states),
+        drops=gnss, drop_peak_max_m=max((d["peak_m"] for d in gnss if d["peak_m"] is not None),
+                                        default=None),
+        drop_back_max_s=(max(backs) if backs and None not in backs else None),
+        drops_not_back=sum(b is None for b in backs),
         steps_expected_without_loss=expected,
         bridge_rss_first_mb=rss[0] if rss else None,
         bridge_rss_after_first_window_mb=after_first,
@@ -264,6 +299,13 @@ def plot(res: dict, path: Path) -> None:
                "o", ms=3)
     ax[1].set_ylabel("control steps / wall s")
     ax[1].set_ylim(bottom=0)
+    cpu = [(x["start_h"], x["bridge_cpu_ms_per_step"]) for x in w
+           if x["bridge_cpu_ms_per_step"] is not None]
+    if cpu:  # the bridge's own cost, which the machine's load does not change
+        twin = ax[1].twinx()
+        twin.step([c[0] for c in cpu], [c[1] for c in cpu], where="post", color="C3")
+        twin.set_ylabel("bridge CPU ms / step", color="C3")
+        twin.set_ylim(bottom=0)
     ax[2].semilogy(s["t_h"], [max(e, 1e-4) for e in s["pos_err_m"]], lw=0.5,
                    label="path error (truth, 1 s)")
     ax[2].step([x["start_h"] for x in w] + [w[-1]["end_h"]],

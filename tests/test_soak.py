@@ -69,3 +69,22 @@ def test_the_step_rate_verdict_uses_the_bridges_cpu_per_step_when_sampled():
         if s["t_s"] > 300:
             s["bridge_cpu_s"] = 6.0 + (s["rows"] - 6000) * 1.5e-3
     assert not figures(rows, [], loaded, 400.0, 100.0, 20.0)["targets"]["no_step_rate_decline"]
+
+
+def test_each_gnss_drop_gives_its_peak_and_the_time_back_within_2x_the_rms_before():
+    from benchmarks.soak import drops
+
+    def err(t):  # drops at 50 and 150 s (20 s each); back below 0.2 m 30 s after the first
+        if 50 <= t < 100:
+            return 5.0 if t < 70 else (0.5 if t < 100 else 0.1)
+        if t >= 150:
+            return 3.0  # the second never comes back
+        return 0.1
+    rows = [dict(t=float(t), pos_err=err(t)) for t in range(201)]
+    first, second = drops(rows, 200.0, 100.0, 20.0, before_s=40.0, hold_s=10.0)
+    assert (first["start_s"], first["end_s"]) == (50.0, 70.0)
+    assert first["rms_before_m"] == pytest.approx(0.1) and first["peak_m"] == 5.0
+    assert first["back_within_2x_s"] == pytest.approx(30.0)
+    assert second["back_within_2x_s"] is None and second["peak_m"] == 3.0
+    f = figures(rows, [], _samples(61.0), 200.0, 100.0, 20.0)
+    assert f["drops_not_back"] == 1 and f["drop_back_max_s"] is None
