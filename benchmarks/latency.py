@@ -237,6 +237,29 @@ def explain(latencies_ms: list[float], sent_at: list[float], trace: dict) -> lis
             gc=[(round(1e3 * (x[1] - x[0]), 3), x[2]) for x in gcs if x[1] > a and x[0] < b],
             writer_ms=1e3 * sum(_overlap(x, a, b) for x in drains),
             writer_items=sum(x[2] for x in drains if x[1] > a and x[0] < b)))
+        out[-1]["causes"] = causes(out[-1])
+    return out
+
+
+def causes(w: dict, over_ms: float = 1.0) -> list[str]:
+    """What took more than ``over_ms`` of a sample (:func:`explain`'s record): "woken late"
+    (the send to the control thread's wake-up: it was runnable but not run, or not woken),
+    "preempted" (busy wall time beyond its CPU time, with an involuntary switch), "gc",
+    "writer" (the writer thread ran in the interval), "after the answer" (the answer's
+    send to its receipt: the peer not run, or loopback), "bridge cpu"."""
+    out = []
+    if (w["wake_ms"] or 0.0) > over_ms:
+        out.append("woken late")
+    if w["involuntary"] > 0 and w["busy_ms"] - w["busy_cpu_ms"] > over_ms:
+        out.append("preempted")
+    if sum(ms for ms, _ in w["gc"]) > over_ms:
+        out.append("gc")
+    if w["writer_ms"] > over_ms:
+        out.append("writer")
+    if w["latency_ms"] - (w["wake_ms"] or 0.0) - w["busy_ms"] > over_ms:
+        out.append("after the answer")
+    if w["busy_cpu_ms"] > over_ms:
+        out.append("bridge cpu")
     return out
 
 
@@ -305,13 +328,19 @@ def main(argv=None) -> int:
               f" preempted (involuntary switch) {sum(w['involuntary'] > 0 for w in tail)}, "
               f"writer running {sum(w['writer_ms'] > 0 for w in tail)}, woken > 1 ms late "
               f"{sum((w['wake_ms'] or 0) > 1 for w in tail)}")
+        from collections import Counter
+        slow = [w for w in why if w["latency_ms"] > 5.0]
+        told = Counter(c for w in slow for c in w["causes"])
+        print(f"above 5 ms ({len(slow)}): " + (", ".join(f"{c} {n}" for c, n in
+                                                        told.most_common()) or "none")
+              + f"; none of these {sum(not w['causes'] for w in slow)}")
         for w in sorted(why, key=lambda w: -w["latency_ms"])[:5]:
             wake = "-" if w["wake_ms"] is None else f"{w['wake_ms']:.2f}"
             print(f"  {w['latency_ms']:.3f} ms: woke after {wake} ms, control thread busy "
                   f"{w['busy_ms']:.2f} ms (CPU {w['busy_cpu_ms']:.2f} ms, "
                   f"{w['involuntary']} involuntary / {w['voluntary']} voluntary switches), "
                   f"GC {w['gc'] or 'none'}, writer {w['writer_ms']:.2f} ms "
-                  f"({w['writer_items']} items)")
+                  f"({w['writer_items']} items): {', '.join(w['causes']) or '-'}")
     return 0
 
 

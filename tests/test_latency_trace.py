@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 from conftest import PAPER
 
-from benchmarks.latency import explain, measure
+from benchmarks.latency import causes, explain, measure
 
 
 def test_a_sample_is_charged_with_what_overlaps_its_interval_only():
@@ -28,6 +28,9 @@ def test_a_sample_is_charged_with_what_overlaps_its_interval_only():
     assert (slow["involuntary"], slow["voluntary"]) == (2, 1)
     assert slow["gc"] == [(0.5, 2)]
     assert slow["writer_ms"] == pytest.approx(4.2) and slow["writer_items"] == 30
+    assert quick["causes"] == [] and slow["causes"] == ["woken late", "writer"]
+    assert causes(dict(slow, wake_ms=0.1, writer_ms=0.0, involuntary=1, busy_ms=3.0,
+                       busy_cpu_ms=0.5, latency_ms=6.0)) == ["preempted", "after the answer"]
 
 
 @pytest.mark.slow
