@@ -291,19 +291,20 @@ def plot(res: dict, path: Path) -> None:
     ax[0].set_ylabel("RSS [MB]")
     ax[0].legend(loc="center right")
     w = res["windows"]
-    mids = [(x["start_h"] + x["end_h"]) / 2 for x in w if x["steps_per_wall_s"] is not None]
-    ax[1].step([x["start_h"] for x in w if x["steps_per_wall_s"] is not None],
-               [x["steps_per_wall_s"] for x in w if x["steps_per_wall_s"] is not None],
-               where="post")
-    ax[1].plot(mids, [x["steps_per_wall_s"] for x in w if x["steps_per_wall_s"] is not None],
-               "o", ms=3)
+    rated = [x for x in w if x["steps_per_wall_s"] is not None]
+    if rated:  # each window's value over the whole window (its end point repeated)
+        ax[1].step([x["start_h"] for x in rated] + [rated[-1]["end_h"]],
+                   [x["steps_per_wall_s"] for x in rated] + [rated[-1]["steps_per_wall_s"]],
+                   where="post", label="steps / wall s")
     ax[1].set_ylabel("control steps / wall s")
     ax[1].set_ylim(bottom=0)
     cpu = [(x["start_h"], x["bridge_cpu_ms_per_step"]) for x in w
            if x["bridge_cpu_ms_per_step"] is not None]
     if cpu:  # the bridge's own cost, which the machine's load does not change
         twin = ax[1].twinx()
-        twin.step([c[0] for c in cpu], [c[1] for c in cpu], where="post", color="C3")
+        ends = [x["end_h"] for x in w if x["bridge_cpu_ms_per_step"] is not None]
+        twin.step([c[0] for c in cpu] + [ends[-1]], [c[1] for c in cpu] + [cpu[-1][1]],
+                  where="post", color="C3")
         twin.set_ylabel("bridge CPU ms / step", color="C3")
         twin.set_ylim(bottom=0)
     ax[2].semilogy(s["t_h"], [max(e, 1e-4) for e in s["pos_err_m"]], lw=0.5,
