@@ -15,6 +15,7 @@ stopped with SIGTERM; its peak RSS comes from :mod:`benchmarks.rss_wrapper`.
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import select
@@ -52,6 +53,7 @@ class LatencyResult:
     bridge_maxrss_mb: float | None
     bridge_stderr_tail: list[str] = field(default_factory=list)
     sent_at: list[float] = field(default_factory=list)  # perf_counter of each state's send
+    peer_gc: list = field(default_factory=list)  # this process's collections: [start, end, gen]
 
 
 def telemetry(xp, t_us: int, current=(0.0, 0.0)) -> list:
@@ -148,6 +150,16 @@ def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
                     m.get_srcComponent()))
 
     warm_until_us = warmup * period_us
+    peer_gc: list = []  # the measuring side's own collections (its delays are not the bridge's)
+    gc_start = []
+
+    def on_gc(phase, info):
+        if phase == "start":
+            gc_start[:] = [time.perf_counter()]
+        elif gc_start:
+            peer_gc.append([gc_start[0], time.perf_counter(), info.get("generation")])
+
+    gc.callbacks.append(on_gc)
     try:
         # The bridge speaks first (udpout): its heartbeat tells the peer where it is.
         deadline = time.monotonic() + 30.0
@@ -200,13 +212,14 @@ def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
         peer.close()
+        gc.callbacks.remove(on_gc)
         err.seek(0)
         tail = err.read().strip().splitlines()[-5:]
         err.close()
         work.cleanup()
     log(f"latency: {len(latencies)} samples, {missed} missed; bridge exit {proc.returncode}")
     return LatencyResult(latencies, len(states), missed, warmup, proc.returncode, rss_mb, tail,
-                         sent_at)
+                         sent_at, peer_gc)
 
 
 def _overlap(x, a: float, b: float) -> float:
@@ -214,7 +227,8 @@ def _overlap(x, a: float, b: float) -> float:
     return max(0.0, min(x[1], b) - max(x[0], a))
 
 
-def explain(latencies_ms: list[float], sent_at: list[float], trace: dict) -> list[dict]:
+def explain(latencies_ms: list[float], sent_at: list[float], trace: dict,
+            peer_gc: list | None = None) -> list[dict]:
     """For each latency sample, what the bridge did over its interval (the send of the
     state to the answer's receipt), from :mod:`benchmarks.latency_trace`'s record: the
     wait before its control thread woke (``wake_ms``: the kernel not running it, or the
@@ -236,7 +250,8 @@ def explain(latencies_ms: list[float], sent_at: list[float], trace: dict) -> lis
             involuntary=sum(x[4] for x in mine), voluntary=sum(x[3] for x in mine),
             gc=[(round(1e3 * (x[1] - x[0]), 3), x[2]) for x in gcs if x[1] > a and x[0] < b],
             writer_ms=1e3 * sum(_overlap(x, a, b) for x in drains),
-            writer_items=sum(x[2] for x in drains if x[1] > a and x[0] < b)))
+            writer_items=sum(x[2] for x in drains if x[1] > a and x[0] < b),
+            peer_gc_ms=1e3 * sum(_overlap(x, a, b) for x in peer_gc or ())))
         out[-1]["causes"] = causes(out[-1])
     return out
 
@@ -245,7 +260,8 @@ def causes(w: dict, over_ms: float = 1.0) -> list[str]:
     """What took more than ``over_ms`` of a sample (:func:`explain`'s record): "woken late"
     (the send to the control thread's wake-up: it was runnable but not run, or not woken),
     "preempted" (busy wall time beyond its CPU time, with an involuntary switch), "gc",
-    "writer" (the writer thread ran in the interval), "after the answer" (the answer's
+    "writer" (the writer thread ran in the interval), "peer gc" (a collection in the
+    measuring process), "after the answer" (the answer's
     send to its receipt: the peer not run, or loopback), "bridge cpu"."""
     out = []
     if (w["wake_ms"] or 0.0) > over_ms:
@@ -256,6 +272,8 @@ def causes(w: dict, over_ms: float = 1.0) -> list[str]:
         out.append("gc")
     if w["writer_ms"] > over_ms:
         out.append("writer")
+    if w.get("peer_gc_ms", 0.0) > over_ms:
+        out.append("peer gc")
     if w["latency_ms"] - (w["wake_ms"] or 0.0) - w["busy_ms"] > over_ms:
         out.append("after the answer")
     if w["busy_cpu_ms"] > over_ms:
@@ -307,7 +325,7 @@ def main(argv=None) -> int:
     if trace_json is not None:
         import json
         try:
-            why = explain(lat, res.sent_at, json.loads(trace_json.read_text()))
+            why = explain(lat, res.sent_at, json.loads(trace_json.read_text()), res.peer_gc)
         except (OSError, ValueError) as exc:
             print(f"no trace from the bridge ({exc})", file=sys.stderr)
     tmp.cleanup()
@@ -340,7 +358,8 @@ def main(argv=None) -> int:
                   f"{w['busy_ms']:.2f} ms (CPU {w['busy_cpu_ms']:.2f} ms, "
                   f"{w['involuntary']} involuntary / {w['voluntary']} voluntary switches), "
                   f"GC {w['gc'] or 'none'}, writer {w['writer_ms']:.2f} ms "
-                  f"({w['writer_items']} items): {', '.join(w['causes']) or '-'}")
+                  f"({w['writer_items']} items), peer GC {w['peer_gc_ms']:.2f} ms: "
+                  f"{', '.join(w['causes']) or '-'}")
     return 0
 
 

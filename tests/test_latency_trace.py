@@ -31,6 +31,11 @@ def test_a_sample_is_charged_with_what_overlaps_its_interval_only():
     assert quick["causes"] == [] and slow["causes"] == ["woken late", "writer"]
     assert causes(dict(slow, wake_ms=0.1, writer_ms=0.0, involuntary=1, busy_ms=3.0,
                        busy_cpu_ms=0.5, latency_ms=6.0)) == ["preempted", "after the answer"]
+    # a collection in the measuring process is charged to it, not to the bridge
+    late, = explain([12.0], [20.0], {"busy": [[20.0001, 20.0008, 0.0007, 0, 0]], "gc": [],
+                                     "drains": []}, peer_gc=[[20.001, 20.0115, 2]])
+    assert late["peer_gc_ms"] == pytest.approx(10.5)
+    assert late["causes"] == ["peer gc", "after the answer"]
 
 
 @pytest.mark.slow
@@ -46,6 +51,9 @@ def test_a_traced_bridge_records_a_busy_period_for_every_answered_state(tmp_path
     assert res.bridge_returncode == 0 and len(res.latencies_ms) >= 35
     import json
     why = explain(res.latencies_ms, res.sent_at, json.loads(trace.read_text()))
-    # the answer was sent from a busy period that started after the state was sent
-    assert all(w["wake_ms"] is not None and 0 <= w["wake_ms"] <= w["latency_ms"] for w in why)
-    assert all(w["busy_cpu_ms"] > 0 for w in why)
+    # every answer was computed in a busy period overlapping its interval, most of them in one
+    # that started after the state was sent (else the thread was already busy, say on a tick)
+    assert all(w["busy_ms"] > 0 and w["busy_cpu_ms"] > 0 for w in why)
+    woke = [w for w in why if w["wake_ms"] is not None]
+    assert len(woke) >= 0.8 * len(why)
+    assert all(0 <= w["wake_ms"] <= w["latency_ms"] for w in woke)

@@ -15,8 +15,8 @@ when its ``select`` returns and :meth:`idle` before it waits again, and the writ
 this, every socket call of the control step (each releases the interpreter lock) handed
 the lock to the writer, and the control thread waited a switch interval to get it back:
 with the checkpoint's encoding and the tlog's writes under way, a step took up to 10 ms
-instead of 1 (docs/robustness.md, "Realtime latency"). Its thread runs at a lower OS
-priority (nice + ``WRITER_NICE``) than the control thread.
+instead of 1 (docs/robustness.md, "Realtime latency with the files on"). Its thread runs
+at a lower OS priority (nice + ``WRITER_NICE``) than the control thread.
 """
 
 from __future__ import annotations
