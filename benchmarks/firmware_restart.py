@@ -252,6 +252,9 @@ def figures(rows, states, packets, tlog_at_kill: bytes, tlog_end: bytes, csv_at_
     relayed = [t for _, src, t in texts if t.startswith(RESUMED_TEXT)]
     t_ms = [s["t_ms"] for s in states]
     csv_rows_at_kill = csv_at_kill.count(b"\n") - 1
+    # what the kill cost the files: the newest row and packet of the killed bridge on disk
+    rows_a = [t for t in t_ms if t <= kill_s * 1e3 + t0_ms]
+    before = [ts for ts, _ in packets if ts <= kill_wall]
     return dict(
         undisturbed_rms_m=rms, back_within_2x_rms_after_kill_s=back,
         back_target_met=back is not None and back <= 60.0,
@@ -269,6 +272,9 @@ def figures(rows, states, packets, tlog_at_kill: bytes, tlog_end: bytes, csv_at_
         tlog_bytes_at_kill=len(tlog_at_kill), tlog_bytes_end=len(tlog_end),
         csv_prefix_intact=csv_end.startswith(csv_at_kill.rsplit(b"\n", 1)[0]),
         csv_rows_at_kill=csv_rows_at_kill, csv_rows_end=len(states),
+        csv_last_row_before_kill_s=(rows_a[-1] - t0_ms) / 1e3 if rows_a else None,
+        csv_rows_missing_before_kill_s=(kill_s - (rows_a[-1] - t0_ms) / 1e3) if rows_a else None,
+        tlog_last_packet_before_kill_s=(kill_wall - before[-1]) if before else None,
         csv_time_increasing=all(b > a for a, b in zip(t_ms, t_ms[1:], strict=False)),
         max_path_err_after_kill_m=max((r["pos_err"] for r in rows if r["t"] >= kill_s),
                                       default=None))

@@ -235,6 +235,12 @@ class CsvStream:
             self._fh.flush()
             self._next = now + self.flush_period_s
 
+    def push(self) -> None:
+        """Hand the buffered rows to the OS (no fsync): they survive a kill of this process,
+        not a power cut (the periodic flush's fsync covers that)."""
+        if not self._fh.closed:
+            self._fh.flush()
+
     def close(self) -> None:
         if not self._fh.closed:
             self._fh.flush()

@@ -55,6 +55,27 @@ def test_close_writes_everything_queued(tmp_path):
     assert len([m for m in read_tlog(tmp_path / "a.tlog")]) == 500
 
 
+def test_each_pass_hands_the_rows_and_packets_to_the_os_before_any_close(tmp_path):
+    """What a SIGKILL leaves: the files as the OS has them while the writer still runs."""
+    from sim.output import CsvStream
+    from sim.wire.mav import mavlink
+
+    states = CsvStream(tmp_path / "s.csv", ["k"])  # its own flush period: 1 s
+    tlog = TlogWriter(tmp_path / "a.tlog")
+    w = BackgroundWriter(tlog=tlog, states=states, row=lambda rec: {"k": rec}, period_s=0.01)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    try:
+        for k in range(50):
+            w.step(k)
+            w.packet(mavlink.MAVLink_heartbeat_message(18, 8, 0, k, 4, 3).pack(mav))
+        assert w.wait_passes()
+        with open(tmp_path / "s.csv", newline="") as fh:
+            assert [int(r["k"]) for r in csv.DictReader(fh)] == list(range(50))
+        assert len(list(read_tlog(tmp_path / "a.tlog"))) == 50
+    finally:
+        w.close()
+
+
 @pytest.mark.slow
 def test_sigterm_loses_nothing_the_bridge_recorded(tmp_path):
     csv_path, ckpt = tmp_path / "s.csv", tmp_path / "c.json"

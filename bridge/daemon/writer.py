@@ -7,7 +7,9 @@ A full queue drops the item and counts it (``dropped``), it never blocks the loo
 thread is not woken per item: it drains the queue every ``period_s`` (0.1 s), so that
 on a loaded machine the control thread does not wait for the interpreter lock held by a
 writer that the OS has just descheduled. :meth:`close` drains the queue, then flushes
-and closes the files: on SIGTERM or SIGINT nothing enqueued is lost.
+and closes the files: on SIGTERM or SIGINT nothing enqueued is lost. After each pass the
+files' buffers go to the OS (fsync once a second): a SIGKILL loses at most what was
+enqueued since the last pass (0.1 s), not a second of buffered rows.
 
 The writer also yields to the control thread between items: the loop calls :meth:`busy`
 when its ``select`` returns and :meth:`idle` before it waits again, and the writer waits
@@ -48,6 +50,7 @@ class BackgroundWriter:
         self.period_s = period_s
         self._closing = threading.Event()
         self._idle = threading.Event()  # set: the control thread waits in select
+        self._passed = threading.Event()  # set after each pass of the writer thread
         self._idle.set()
         self.yield_s = yield_s
         self.dropped = 0
@@ -84,6 +87,15 @@ class BackgroundWriter:
         """The control thread waits for input again: the writer may go on."""
         self._idle.set()
 
+    def wait_passes(self, n: int = 2, timeout: float = 5.0) -> bool:
+        """Wait until the writer thread has made ``n`` more passes (two: everything enqueued
+        before the call has been written and handed to the OS); False on timeout."""
+        for _ in range(n):
+            self._passed.clear()
+            if not self._passed.wait(timeout):
+                return False
+        return True
+
     @property
     def pending(self) -> int:
         return len(self._q)
@@ -96,12 +108,23 @@ class BackgroundWriter:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WRITER_NICE)
         while True:
             closing = self._closing.wait(self.period_s)
+            wrote = self.written
             self._drain()
+            # each pass's writes go to the OS at once (a SIGKILL loses at most the queue, one
+            # period), and to the disk (fsync) once a flush period
+            for f in (self.tlog, self.states):
+                if f is None or self.written == wrote:
+                    continue
+                try:
+                    getattr(f, "push", lambda: None)()
+                except OSError:
+                    self.errors += 1
             if self.tlog is not None:
                 try:
                     self.tlog.maybe_flush()
                 except OSError:
                     self.errors += 1
+            self._passed.set()
             if closing:
                 return
 

@@ -48,6 +48,12 @@ class TlogWriter:
             self._fh.flush()
             os.fsync(self._fh.fileno())
 
+    def push(self) -> None:
+        """Hand the buffered packets to the OS (no fsync): they survive a kill of this
+        process, not a power cut (the periodic :meth:`flush` covers that)."""
+        if not self._fh.closed:
+            self._fh.flush()
+
     def close(self) -> None:
         if not self._fh.closed:
             self.flush()
