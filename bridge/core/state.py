@@ -76,6 +76,7 @@ class CoreState:
     last_record: object = None            # the last step's StepRecord
     status_steps: int = 0                 # steps since the last status line
     nav: NavigationWatch = field(default_factory=NavigationWatch)  # GNSS/EKF verdict
+    announcements: list = field(default_factory=list)  # STATUSTEXTs for when the vehicle is heard
 
     def estimates(self):
         """The controller's current estimates, else the prior (for the observer)."""

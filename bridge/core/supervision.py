@@ -146,6 +146,9 @@ class LinkSupervision:
         if not st.vehicle_seen:
             self._wait_line(now)
             return out
+        if st.announcements:  # said once the vehicle is there to pass them on
+            out += [codecs.statustext(text) for text in st.announcements]
+            st.announcements.clear()
         nav = st.nav
         self.vehicle.position_untrusted = "" if nav.state == OK else (nav.why or nav.state)
         out += self.vehicle.tick(now)
