@@ -250,3 +250,46 @@ def test_arm_waits_for_a_trusted_position_then_arms_once(paper):
     trusted = feed(20.0, 23.0, 3, GOOD)
     assert core.st.nav.state == OK
     assert arms(trusted) and arms(trusted)[0] < 20.5, arms(trusted)
+
+
+def test_positions_stopping_at_a_speedup_trip_the_failsafe_on_the_vehicle_clock(paper):
+    """A vehicle 40x faster than the wall clock (SITL at a speedup) whose position streams
+    stop while its attitude runs on: 1 s of wall time is 40 s of its time, so the
+    wall-clock failsafe alone would let the keep-alive re-send, for that long, a setpoint
+    computed on data seconds old (seen in the soak: 15 s). After telemetry_timeout_s of
+    the vehicle's time without a complete state: the stale STATUSTEXT and zero thrust;
+    fresh states again: control resumes."""
+    from test_vehicle import _core as core_of
+    core, logs = core_of(paper)
+    veh = Wire(1, 1)
+    xp = paper.initial_plant_state
+    speedup, dt = 40.0, 0.05
+    sent = []
+
+    def feed(t0, t1, with_position):
+        for k in range(round(t0 / dt), round(t1 / dt)):
+            t = k * dt
+            wall = t / speedup
+            if k % 20 == 0:
+                sent.extend((t, m) for m in core.handle(veh(sub_heartbeat(armed=True)), wall))
+            msgs = telemetry(xp, t)[:2] if with_position else telemetry(xp, t)[:1]
+            for m in msgs:
+                sent.extend((t, m) for m in core.handle(veh(m), wall))
+            sent.extend((t, m) for m in core.tick(wall))
+
+    feed(0.0, 10.0, True)
+    assert core.counters.steps > 150 and not core.st.stale
+    n = len(sent)
+    feed(10.0, 45.0, False)              # 0.875 s of wall time, under the 1 s timeout
+    gap = sent[n:]
+    texts = [(t, m.text) for t, m in gap if m.get_type() == "STATUSTEXT"]
+    assert texts and texts[0][1] == "vesselguide: telemetry stale, thrust zeroed", texts
+    assert texts[0][0] <= 10.0 + 1.0 + 2 * dt, texts       # 1 s of the vehicle's time
+    # no setpoint but zeros once its data is older than the timeout
+    late = [m for t, m in gap if m.get_type() in SETPOINT and t > 11.0 + 2 * dt]
+    assert late and all(not _nonzero(m) for m in late), late[:3]
+    assert any("of the vehicle's time" in line for line in logs), logs[-5:]
+    feed(45.0, 47.0, True)
+    assert not core.st.stale
+    back = [m for t, m in sent if t >= 45.0 and m.get_type() in SETPOINT]
+    assert any(_nonzero(m) for m in back)

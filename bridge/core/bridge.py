@@ -85,7 +85,7 @@ class BridgeSettings:
     vehicle_component_id: int = 1
     system_id: int = 255  # ArduPilot's (and the bundled plant's) GCS id: setpoints count
     component_id: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
-    telemetry_timeout_s: float = 1.0   # wall clock: no fresh state for this long → failsafe
+    telemetry_timeout_s: float = 1.0   # no fresh state this long (wall, or vehicle time) → failsafe
     max_skew_s: float = 0.1            # vehicle time between the parts of one state
     max_gap_s: float = 0.5             # vehicle time: longer gaps hold the controller state
     keepalive_s: float = 0.25          # wall clock: re-send the last setpoint this often
@@ -508,7 +508,11 @@ class BridgeCore:
             return out
         if not st.vehicle_seen:
             return out
+        if isinstance(sample, Attitude):
+            out += self._stale_on_vehicle_clock(sample, now)
         if st.nav.state == LOST:
+            if isinstance(sample, Attitude):
+                st.last_state_us = sample.t_us  # the hold steers on the attitude alone
             if isinstance(sample, Attitude) and self.vehicle.may_command and \
                     s.position_lost == "hold" and st.last_fresh_wall is not None:
                 t_hold = self.control.t_hold
@@ -520,12 +524,28 @@ class BridgeCore:
                 self._state_due(sample)
             return out
         state = self._state_due(sample)
+        if state is not None:
+            st.last_state_us = state.t_us
         if state is None or not self.vehicle.may_command:
             return out
         t_last = self.control.t_last
         if t_last is not None and state.t_us < t_last + self._period_us - 1000:
             return out  # not yet time for the next step at the configured rate (1 ms slack)
         return out + self.control.step(state, now)
+
+    def _stale_on_vehicle_clock(self, att, now: float) -> list:
+        """The stale failsafe on the vehicle's clock: its attitude runs on while no
+        complete state has come for ``telemetry_timeout_s`` of its time (the position
+        streams stopped). The wall-clock failsafe covers a silent link; this one a
+        vehicle faster than real time (SITL at a speedup), where a gap of seconds of
+        vehicle time passes in less wall time than the timeout and the keep-alive would
+        re-send a setpoint computed on data that old."""
+        st = self.st
+        t0 = st.last_state_us
+        if (st.stale or t0 is None or not self.vehicle.may_command
+                or att.t_us - t0 <= st.settings.telemetry_timeout_s * 1e6):
+            return []
+        return self.supervision.enter_stale(now, vehicle_gap_s=(att.t_us - t0) / 1e6)
 
     def _navigation(self, msg, now: float) -> list:
         """GPS_RAW_INT / EKF_STATUS_REPORT: whether the position may be steered on
@@ -591,6 +611,7 @@ class BridgeCore:
                 st.estimator.reset(st.estimates())
             out += self.supervision.restart_streams(now)
             st.nav.reset()
+            st.last_state_us = None  # a new clock: no state on it yet
             out += self.vehicle.rebooted()
         elif verdict == "jump":
             st.counters.jumps += 1

@@ -29,8 +29,9 @@ describe("bridge", {
     "system_id": ("", "the bridge's own system id: the vehicle's GCS id (ArduPilot "
                       "MAV_GCS_SYSID, 255), or its setpoints are ignored"),
     "component_id": ("", "the bridge's own component id"),
-    "telemetry_timeout_s": ("s", "wall clock: no fresh state this long: zero setpoints, "
-                                 "adaptation frozen"),
+    "telemetry_timeout_s": ("s", "no fresh state this long (wall clock, or the vehicle's "
+                                 "while its attitude runs on): zero setpoints, adaptation "
+                                 "frozen"),
     "max_skew_s": ("s", "vehicle time between the parts (attitude, position, velocity) of "
                         "one state"),
     "max_gap_s": ("s", "vehicle time: longer gaps hold the controller state instead of "

@@ -71,6 +71,7 @@ class CoreState:
     stale: bool = False                   # no fresh telemetry: thrust zeroed
     hold: bool = False                    # the operator had control: hold the state
     last_fresh_wall: float | None = None  # wall time of the last complete, fresh state
+    last_state_us: int | None = None      # vehicle time of the last complete state
     last_send_wall: float = -math.inf     # wall time of the last setpoint sent
     last_setpoint: object = None          # what the keep-alive re-sends
     last_record: object = None            # the last step's StepRecord

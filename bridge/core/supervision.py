@@ -225,13 +225,16 @@ class LinkSupervision:
             st.last_send_wall = now
             out.append(st.last_setpoint)
 
-    def enter_stale(self, now: float) -> list:
+    def enter_stale(self, now: float, vehicle_gap_s: float | None = None) -> list:
         """The stale failsafe: zero thrust, adaptation frozen until fresh telemetry (the
         next step then holds the controller's state across the gap).
 
         Parameters
         ----------
         now : the wall clock [s]
+        vehicle_gap_s : set when the vehicle's own clock says so (other streams run on
+            while no complete state has come for this long of its time; at a SITL speedup
+            that is less wall time than ``telemetry_timeout_s``)
 
         Returns
         -------
@@ -242,8 +245,9 @@ class LinkSupervision:
             return []
         st.stale = True
         st.counters.stale_events += 1
-        self.log(f"no fresh telemetry for {now - st.last_fresh_wall:.1f} s: "
-                 "zero thrust, adaptation frozen")
+        gap = (f"{vehicle_gap_s:.1f} s of the vehicle's time" if vehicle_gap_s is not None
+               else f"{now - st.last_fresh_wall:.1f} s")
+        self.log(f"no fresh telemetry for {gap}: zero thrust, adaptation frozen")
         return [codecs.statustext(STALE_TEXT), self.zero(now)]
 
     def _maybe_switch_to_observer(self, now: float) -> None:
