@@ -36,7 +36,9 @@ SHARED_FIXTURES = frozenset({"float_sitl", "sitl_log", "quick", "paper_run", "in
                              "wheel", "oracle_rows", "unsigned_run"})
 #: The longest files (measured), started first so that no worker is left finishing one
 #: long test alone at the end; the rest keep their order.
-LONG_FIRST = ("test_faults.py", "test_mavproxy.py", "test_batch.py", "test_hostile_core.py",
+LONG_FIRST = ("test_faults.py", "test_firmware_faults.py", "test_mavproxy.py", "test_stock.py",
+              "test_ardurover_firmware.py", "test_walkthrough.py", "test_benchmarks.py",
+              "test_batch.py", "test_hostile_core.py",
               "test_replay.py", "test_sitl.py", "test_observer.py", "test_replay_gcs.py",
               "test_disturbance.py", "test_report.py", "test_calibration.py",
               "test_signing.py", "test_hostile.py", "test_ardupilot.py")
