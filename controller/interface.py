@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from functools import cached_property
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 from .adaptive import Measurement
@@ -172,3 +173,32 @@ class OfALaw:
     @property
     def speed(self):
         return self.law.speed
+
+
+class CurrentAndDamping:
+    """The estimates of a law with v̂_c (``vc_hat``) and φ̂ (``phi_hat``) in its state and
+    ``vc_hat_max_m_s``/``phi_hat_bounds`` as their projection: :meth:`estimates`,
+    :meth:`with_estimates` and :meth:`boxes` for the adaptive and the underactuated
+    adapters (which also have ``state_fields`` and ``law``)."""
+
+    def estimates(self, state) -> Estimates:
+        return Estimates(state.vc_hat, state.phi_hat)
+
+    def with_estimates(self, state, est: Estimates):
+        return state._replace(vc_hat=tuple(est.vc_hat), phi_hat=tuple(est.phi_hat))
+
+    def boxes(self) -> tuple[Box, ...]:
+        """v̂_c within ±vc_hat_max_m_s, each φ̂_j within phi_hat_bounds[j] (the law's
+        projection), indexed by their names in ``state_fields``."""
+        return self._boxes
+
+    @cached_property
+    def _boxes(self) -> tuple[Box, ...]:
+        # built once per controller: the law is frozen, and a change of gains
+        # (bridge/gcs/frontend.py) builds a new controller (dataclasses.replace)
+        f, law = self.state_fields, self.law
+        b = law.vc_hat_max_m_s
+        return (Box(field_index(f, "vc_hat_n"), -b, b), Box(field_index(f, "vc_hat_e"), -b, b),
+                *(Box(field_index(f, f"phi_hat_{n}"), lo, hi)
+                  for n, (lo, hi) in zip(law.model.unknown_names, law.phi_hat_bounds,
+                                         strict=True)))

@@ -50,12 +50,12 @@ from .adaptive import AdaptivePathFollower, ControllerState, Measurement, dissip
 from .interface import (
     Box,
     Controller,
+    CurrentAndDamping,
     Estimates,
     Evaluated,
     Needs,
     OfALaw,
     StateField,
-    field_index,
     flat_diverged,
 )
 from .model import AXES
@@ -84,7 +84,7 @@ def adaptive_fields(unknown_names: Sequence[str], observer: bool = False
 
 
 @dataclass(frozen=True)
-class AdaptiveController(OfALaw):
+class AdaptiveController(CurrentAndDamping, OfALaw):
     """:class:`AdaptivePathFollower` (``law``) as a :class:`Controller`."""
 
     law: AdaptivePathFollower
@@ -136,28 +136,6 @@ class AdaptiveController(OfALaw):
 
     def unflatten(self, x: Sequence[float]) -> ControllerState:
         return ControllerState.from_sequence(x, self.law.has_observer)
-
-    def estimates(self, state: ControllerState) -> Estimates:
-        return Estimates(state.vc_hat, state.phi_hat)
-
-    def with_estimates(self, state: ControllerState, est: Estimates) -> ControllerState:
-        return state._replace(vc_hat=tuple(est.vc_hat), phi_hat=tuple(est.phi_hat))
-
-    def boxes(self) -> tuple[Box, ...]:
-        """v̂_c within ±vc_hat_max_m_s, each φ̂_j within phi_hat_bounds[j] (the law's
-        projection), indexed by their names in :attr:`state_fields`."""
-        return self._boxes
-
-    @cached_property
-    def _boxes(self) -> tuple[Box, ...]:
-        # built once per controller: the law is frozen, and a change of gains
-        # (bridge/gcs/frontend.py) builds a new controller (dataclasses.replace)
-        f, law = self.state_fields, self.law
-        b = law.vc_hat_max_m_s
-        return (Box(field_index(f, "vc_hat_n"), -b, b), Box(field_index(f, "vc_hat_e"), -b, b),
-                *(Box(field_index(f, f"phi_hat_{n}"), lo, hi)
-                  for n, (lo, hi) in zip(law.model.unknown_names, law.phi_hat_bounds,
-                                         strict=True)))
 
     def diverged(self, state) -> str | None:
         return adaptive_diverged(self.law, state.as_tuple())

@@ -65,13 +65,11 @@ from typing import Any, NamedTuple
 
 from .adaptive import Evaluation, Measurement
 from .interface import (
-    Box,
-    Estimates,
+    CurrentAndDamping,
     Evaluated,
     Needs,
     OfALaw,
     StateField,
-    field_index,
     flat_diverged,
 )
 from .model import AXES, VesselModel, regressor_table
@@ -426,7 +424,7 @@ def under_fields(unknown_names: Sequence[str]) -> tuple[StateField, ...]:
 
 
 @dataclass(frozen=True)
-class UnderactuatedController(OfALaw):
+class UnderactuatedController(CurrentAndDamping, OfALaw):
     """:class:`UnderactuatedFollower` (``law``) as a :class:`controller.interface.Controller`.
 
     ``reference``: the configured adaptive law (only a ground station's VG_* gains read
@@ -477,26 +475,6 @@ class UnderactuatedController(OfALaw):
 
     def unflatten(self, x):
         return UnderState.from_sequence(x, self._n())
-
-    def estimates(self, state) -> Estimates:
-        return Estimates(state.vc_hat, state.phi_hat)
-
-    def with_estimates(self, state, est: Estimates):
-        return state._replace(vc_hat=tuple(est.vc_hat), phi_hat=tuple(est.phi_hat))
-
-    def boxes(self) -> tuple[Box, ...]:
-        return self._boxes
-
-    @cached_property
-    def _boxes(self) -> tuple[Box, ...]:
-        # built once per controller: the law is frozen, and a change of gains
-        # (bridge/gcs/frontend.py) builds a new controller (dataclasses.replace)
-        f, law = self.state_fields, self.law
-        b = law.vc_hat_max_m_s
-        return (Box(field_index(f, "vc_hat_n"), -b, b), Box(field_index(f, "vc_hat_e"), -b, b),
-                *(Box(field_index(f, f"phi_hat_{n}"), lo, hi)
-                  for n, (lo, hi) in zip(law.model.unknown_names, law.phi_hat_bounds,
-                                         strict=True)))
 
     def diverged(self, state, max_abs: float = 1e6) -> str | None:
         return flat_diverged(self.flatten(state), max_abs)
