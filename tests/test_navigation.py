@@ -64,12 +64,12 @@ def _texts(sent):
     return [m.text for _, m in sent if m.get_type() == "STATUSTEXT"]
 
 
-def _run(core, veh, xp, t0, t1, fix, flags, dt=0.05):
+def _run(core, veh, xp, t0, t1, fix, flags, dt=0.05, hb=lambda: sub_heartbeat(armed=True)):  # noqa: E501
     out = []
     for k in range(round(t0 / dt), round(t1 / dt)):
         t = k * dt
         if k % round(1 / dt) == 0:
-            out += [(t, m) for m in core.handle(veh(sub_heartbeat(armed=True)), t)]
+            out += [(t, m) for m in core.handle(veh(hb()), t)]
         if k % 4 == 0:  # 5 Hz, as requested
             gps = mavlink.MAVLink_gps_raw_int_message(0, fix(t), 0, 0, 0, 0, 0, 0, 0, 10)
             ekf = mavlink.MAVLink_ekf_status_report_message(flags(t), 0, 0, 0, 0, 0)
@@ -226,21 +226,9 @@ def test_arm_waits_for_a_trusted_position_then_arms_once(paper):
         return [t for t, m in sent if m.get_type() == "COMMAND_LONG"
                 and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and m.param1 == 1]
 
-    def feed(t0, t1, fix_type, flags, dt=0.05):
-        out = []
-        for k in range(round(t0 / dt), round(t1 / dt)):
-            t = k * dt
-            if k % round(1 / dt) == 0:
-                out += [(t, m) for m in core.handle(veh(sub_heartbeat(mode=19)), t)]
-            if k % 4 == 0:
-                gps = mavlink.MAVLink_gps_raw_int_message(0, fix_type, 0, 0, 0, 0, 0, 0, 0, 10)
-                ekf = mavlink.MAVLink_ekf_status_report_message(flags, 0, 0, 0, 0, 0)
-                out += [(t, m) for m in core.handle(veh(gps), t)]
-                out += [(t, m) for m in core.handle(veh(ekf), t)]
-            for m in telemetry(xp, t)[:2]:
-                out += [(t, m) for m in core.handle(veh(m), t)]
-            out += [(t, m) for m in core.tick(t)]
-        return out
+    def feed(t0, t1, fix_type, flags):
+        return _run(core, veh, xp, t0, t1, lambda t: fix_type, lambda t: flags,
+                    hb=lambda: sub_heartbeat(mode=19))
 
     waiting = feed(0.0, 20.0, 0, NO_HORIZ)
     assert core.st.nav.state == LOST
