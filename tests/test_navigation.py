@@ -64,7 +64,7 @@ def _texts(sent):
     return [m.text for _, m in sent if m.get_type() == "STATUSTEXT"]
 
 
-def _run(core, veh, xp, t0, t1, fix, flags, dt=0.05, hb=lambda: sub_heartbeat(armed=True)):  # noqa: E501
+def _run(core, veh, xp, t0, t1, fix, flags, dt=0.05, hb=lambda: sub_heartbeat(armed=True)):
     out = []
     for k in range(round(t0 / dt), round(t1 / dt)):
         t = k * dt
