@@ -290,7 +290,11 @@ def test_sitl_with_the_firmware_writes_rows_summary_and_tlog_from_the_simulator_
     assert r.returncode == 0, r.stderr[-3000:]
     with open(out) as fh:
         rows = list(csv.DictReader(fh))
-    assert [float(x["t"]) for x in rows] == [float(k) for k in range(31)]
+    # from arming on the sample clock, to the end: the bridge's first state may come a
+    # sample after arming (it arms once the position is trusted, and steps on the next
+    # state after the armed heartbeat), and a row needs a state at or before its time
+    t = [float(x["t"]) for x in rows]
+    assert t[0] in (0.0, 1.0) and t == [t[0] + k for k in range(len(t))] and t[-1] == 30.0, t
     assert all(abs(float(x["pos_err"])) < 20 for x in rows)
     s = json.loads(summ.read_text())
     assert s["mode"] == "sitl-ardusub-builtin" and s["duration_s"] == 30.0
