@@ -57,6 +57,20 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable
 
 
+def firmware_dir_or_skip(autopilot: str = "ardusub") -> Path:
+    """The ArduPilot SITL folder (``$VESSELGUIDE_ARDUPILOT_DIR``, else ``../shared/
+    ardupilot-sitl``: :func:`bridge.sitl.firmware.default_dir`) if its ``bin/<autopilot>``
+    passes :func:`bridge.sitl.firmware.firmware_binary`'s check; else the test is skipped
+    with that check's reason."""
+    from bridge.sitl.firmware import FirmwareError, default_dir, firmware_binary
+    d = default_dir()
+    try:
+        firmware_binary(d, autopilot)
+    except FirmwareError as exc:
+        pytest.skip(str(exc))
+    return d
+
+
 @pytest.fixture(scope="session")
 def paper_config():
     from sim.config import load

@@ -17,9 +17,10 @@ import time
 
 import pytest
 from cli_helpers import ROOT, run_cli
+from conftest import firmware_dir_or_skip
 from procs import Proc
 
-from bridge.sitl.firmware import ENV_VAR, Firmware, default_dir, firmware_for
+from bridge.sitl.firmware import Firmware, firmware_for
 from sim.config import load
 from sim.wire.mav import mavlink, mavutil
 
@@ -31,11 +32,7 @@ BRIDGE = (255, 191)   # the ArduPilot config sends as the GCS id, component 191
 
 
 def _firmware_dir():
-    d = default_dir()
-    b = d / "bin" / "ardusub"
-    if not (b.is_file() and os.access(b, os.X_OK)):
-        pytest.skip(f"no ArduSub SITL firmware at {b} (set {ENV_VAR})")
-    return d
+    return firmware_dir_or_skip("ardusub")
 
 
 @pytest.fixture

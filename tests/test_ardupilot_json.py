@@ -13,6 +13,7 @@ import sys
 import numpy as np
 import pytest
 from cli_helpers import ROOT, run_cli
+from conftest import firmware_dir_or_skip
 
 from sim.ardupilot_json import (
     GRAVITY_M_S2,
@@ -350,14 +351,10 @@ def test_firmware_flies_the_json_plant_with_the_bridges_setpoints(tmp_path):
     the vehicle arms, takes the bridge's MANUAL_CONTROL, and the plant's τ (from the PWM the
     firmware mixed) follows the sign of the bridge's setpoint on every axis."""
     import csv
-    import os
 
-    from bridge.sitl.firmware import ENV_VAR, default_dir, run_firmware_sitl
+    from bridge.sitl.firmware import run_firmware_sitl
 
-    d = default_dir()
-    b = d / "bin" / "ardusub"
-    if not (b.is_file() and os.access(b, os.X_OK)):
-        pytest.skip(f"no ArduSub SITL firmware at {b} (set {ENV_VAR})")
+    d = firmware_dir_or_skip("ardusub")
     res = run_firmware_sitl(config=load(BUNDLED), config_path=str(BUNDLED),
                             autopilot="ardusub", ardupilot_dir=d, physics="bundled",
                             duration_s=20.0, speedup=50.0, tlog_path=str(tmp_path / "r.tlog"),

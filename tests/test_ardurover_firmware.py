@@ -7,14 +7,14 @@ own builtin motorboat (SIM_Sailboat.cpp) brought back onto its path by the under
 law through RC overrides in MANUAL, in a current set as SIM_TIDE_*."""
 
 import csv
-import os
 
 import numpy as np
 import pytest
 from cli_helpers import ROOT
+from conftest import firmware_dir_or_skip
 
 from bridge.sitl.calibrate import Step, identify, inertia_of, read_log, run_excitation
-from bridge.sitl.firmware import ENV_VAR, default_dir, run_firmware_sitl
+from bridge.sitl.firmware import run_firmware_sitl
 from sim.config import load
 
 OMNI = ROOT / "configs" / "rover-omni-bundled.toml"
@@ -25,11 +25,7 @@ pytestmark = pytest.mark.slow
 
 
 def _rover_dir():
-    d = default_dir()
-    b = d / "bin" / "ardurover"
-    if not (b.is_file() and os.access(b, os.X_OK)):
-        pytest.skip(f"no ArduRover SITL firmware at {b} (set {ENV_VAR})")
-    return d
+    return firmware_dir_or_skip("ardurover")
 
 
 def _plant_truth(path):

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 from cli_helpers import ROOT, main_in_process, run_cli
+from conftest import firmware_dir_or_skip
 from hypothesis import given
 from hypothesis import strategies as st
 from mavwire import Wire, heartbeat, telemetry
@@ -349,11 +350,7 @@ def test_calibrate_against_ardusub_sitl_finds_the_source_gains(tmp_path):
     """A short excitation (three magnitudes, 26 s of vehicle time at speedup 5): the
     identified full scales within 5 % (surge, sway) and 10 % (yaw) of SIM_Submarine's
     thrust through ArduSub's gain and mix; the same section again from the run's log."""
-    from bridge.sitl.firmware import ENV_VAR, default_dir
-
-    exe = default_dir() / "bin" / "ardusub"
-    if not (exe.is_file() and exe.stat().st_mode & 0o111):
-        pytest.skip(f"no ArduSub SITL firmware at {exe} (set {ENV_VAR})")
+    firmware_dir_or_skip("ardusub")
     out, log = tmp_path / "cal.toml", tmp_path / "cal.tlog"
     r = run_cli("calibrate", BUILTIN, "--autopilot", "ardusub", "--speedup", "5",
                 "--levels", "0.1,0.25,0.5", "--hold", "1.5,1.5,0.5", "--log", log,

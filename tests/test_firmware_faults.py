@@ -4,20 +4,16 @@ the firmware is absent). What is asserted is on the vehicle's clock or in the fi
 bridge's STATUSTEXTs and their order, how old the data under any setpoint was, no
 steering while it says thrust is zeroed, every step in the state CSV."""
 
-import os
 
 import pytest
-
-from bridge.sitl.firmware import ENV_VAR, default_dir
+from conftest import firmware_dir_or_skip
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(autouse=True)
 def _firmware():
-    b = default_dir() / "bin" / "ardusub"
-    if not (b.is_file() and os.access(b, os.X_OK)):
-        pytest.skip(f"no ArduSub SITL firmware at {b} (set {ENV_VAR})")
+    firmware_dir_or_skip("ardusub")
 
 
 def _fly(name, tmp_path, at_s=5.0, after_s=12.0, fault=None):

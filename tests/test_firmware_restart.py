@@ -2,18 +2,14 @@
 checkpoint (benchmarks/firmware_restart.py, a short form: killed at 20 s, 15 s after, 8×).
 Skipped when the firmware is absent."""
 
-import os
 
 import pytest
-
-from bridge.sitl.firmware import ENV_VAR, default_dir
+from conftest import firmware_dir_or_skip
 
 
 @pytest.mark.slow
 def test_a_killed_bridge_resumes_on_fresh_data_says_so_and_loses_no_record(tmp_path):
-    exe = default_dir() / "bin" / "ardusub"
-    if not (exe.is_file() and os.access(exe, os.X_OK)):
-        pytest.skip(f"no ArduSub SITL firmware at {exe} (set {ENV_VAR})")
+    firmware_dir_or_skip("ardusub")
     from benchmarks.firmware_restart import run
 
     r = run(quick=True, speedup=8.0, kill_at_s=20.0, after_s=15.0, work_dir=str(tmp_path),

@@ -5,12 +5,11 @@ mission is flown by real ArduRover SITL firmware (skipped when it is absent)."""
 import csv
 import json
 import math
-import os
 
 import pytest
 from cli_helpers import ROOT, main_in_process, run_cli
+from conftest import firmware_dir_or_skip
 
-from bridge.sitl.firmware import ENV_VAR, default_dir
 from bridge.sitl.stock import completion, stock_mission, stock_parameters, track_gamma
 from sim.config import load
 from sim.wire import geodesy
@@ -104,11 +103,7 @@ def test_the_upload_client_answers_requests_and_finishes_on_the_ack():
 
 
 def _rover():
-    d = default_dir()
-    b = d / "bin" / "ardurover"
-    if not (b.is_file() and os.access(b, os.X_OK)):
-        pytest.skip(f"no ArduRover SITL firmware at {b} (set {ENV_VAR})")
-    return d
+    return firmware_dir_or_skip("ardurover")
 
 
 @pytest.mark.slow
