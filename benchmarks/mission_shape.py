@@ -19,7 +19,9 @@ ORIGIN = (38.7369, -9.1427)
 TARGET_M = 0.05
 
 
-def _dist_to_legs(x, y, pts, closed):
+def distance_to_legs(x, y, pts, closed=False):
+    """The distance [m] from (x, y) to the polyline of waypoints ``pts`` (closed: back to
+    the first): the planned legs, the oracle of the leg path's shape."""
     segs = list(zip(pts, pts[1:] + (pts[:1] if closed else []), strict=False))
     best = math.inf
     for (ax, ay), (bx, by) in segs:
@@ -42,7 +44,7 @@ def main(argv=None) -> int:
     for name, path in (("legs", legs), ("spline", spline)):
         n = 8000
         gs = [path.length * k / n for k in range(n + 1)]
-        d = [_dist_to_legs(*path.evaluate(g)[:2], pts, legs.closed) for g in gs]
+        d = [distance_to_legs(*path.evaluate(g)[:2], pts, legs.closed) for g in gs]
         on = [dk for g, dk in zip(gs, d, strict=True)
               if any(a <= g <= b for a, b in legs.straights)] if name == "legs" else []
         s = path.sample(n)

@@ -6,22 +6,13 @@ import numpy as np
 import pytest
 from cli_helpers import ROOT
 
+from benchmarks.mission_shape import distance_to_legs
 from controller.legs import LegPath, PathError
 from controller.spline import Waypoint, waypoint_path
 from sim.wire.mission import MissionPathOptions, mission_path, read_mission_file
 
 SURVEY = [(-60, -30), (60, -30), (60, 0), (-60, 0), (-60, 30), (60, 30)]
 ORIGIN = (38.7369, -9.1427)
-
-
-def _dist_to_legs(x, y, pts, closed=False):
-    segs = list(zip(pts, pts[1:] + (pts[:1] if closed else []), strict=False))
-    best = math.inf
-    for (ax, ay), (bx, by) in segs:
-        dx, dy = bx - ax, by - ay
-        t = min(1.0, max(0.0, ((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy)))
-        best = min(best, math.hypot(x - ax - t * dx, y - ay - t * dy))
-    return best
 
 
 @pytest.fixture(scope="module")
@@ -43,13 +34,13 @@ def test_survey_plan_follows_the_legs_away_from_the_corners(survey):
     for g0, g1 in path.straights:
         for g in np.linspace(g0, g1, 200):
             p = path.evaluate(float(g))
-            worst_straight = max(worst_straight, _dist_to_legs(p.x, p.y, pts))
+            worst_straight = max(worst_straight, distance_to_legs(p.x, p.y, pts))
     for g in np.linspace(0.0, path.length, 4001):
         p = path.evaluate(float(g))
         near_corner = min(math.hypot(p.x - a, p.y - b) for a, b in pts[1:-1])
         if near_corner > 15.0:
-            worst_far = max(worst_far, _dist_to_legs(p.x, p.y, pts))
-        assert _dist_to_legs(p.x, p.y, pts) < 3.5  # inside the corner, never beyond it
+            worst_far = max(worst_far, distance_to_legs(p.x, p.y, pts))
+        assert distance_to_legs(p.x, p.y, pts) < 3.5  # inside the corner, never beyond it
     assert worst_straight < 1e-9 and worst_far < 0.05
     # most of the path is the planned legs (the spline's 30 m bulge is gone)
     assert sum(g1 - g0 for g0, g1 in path.straights) > 0.75 * path.length
@@ -109,6 +100,6 @@ def test_open_legs_hold_at_the_last_waypoint():
     assert (p.x, p.y) == pytest.approx((-65.0, -30.0), abs=1e-9)
     # the spline stays available: it bulges off the legs where the legs do not
     spline, _ = waypoint_path(wps, 1.0, shape="spline")
-    bulge = max(_dist_to_legs(*spline.evaluate(float(g))[:2], SURVEY)
+    bulge = max(distance_to_legs(*spline.evaluate(float(g))[:2], SURVEY)
                 for g in np.linspace(0, spline.length, 2000))
     assert bulge > 5.0
