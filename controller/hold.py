@@ -25,27 +25,11 @@ from __future__ import annotations
 
 import math
 
-from controller.model import regressor_table
+from controller.paths import wrap_angle
 
 #: the heading hold's natural frequency [rad/s], the velocity loop's gain [1/s]
 HOLD_OMEGA_RAD_S = 0.3
 HOLD_K_NU = 0.2
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def damping_estimate(model, phi_hat, u: float, v: float, r: float) -> list[float]:
-    """Φ(ν) φ with the known terms at their values and the uncertain ones at φ̂."""
-    tab = regressor_table(u, v, r)
-    f = [0.0, 0.0, 0.0]
-    for row, i, coef in model.known_table_terms:
-        f[row] += coef * tab[i]
-    for row, i, ph in zip(model.unknown_rows, model.unknown_table_index, phi_hat,
-                          strict=True):
-        f[row] += ph * tab[i]
-    return f
 
 
 def target_velocity(vc_hat, psi: float) -> tuple[float, float]:
@@ -91,7 +75,7 @@ class CurrentHold:
         r = self._r
         for _ in range(n):
             cn = m.coriolis_force(u, v, r)
-            d = damping_estimate(m, phi_hat, u, v, r)
+            d = m.damping_with(u, v, r, phi_hat)
             f = [self._tau[k] - cn[k] + d[k] for k in range(3)]
             du = mi[0][0] * f[0] + mi[0][1] * f[1] + mi[0][2] * f[2]
             dv = mi[1][0] * f[0] + mi[1][1] * f[1] + mi[1][2] * f[2]
@@ -109,11 +93,11 @@ class CurrentHold:
         u, v = self.nu
         us, vs = target_velocity(vc_hat, psi)
         cn = m.coriolis_force(u, v, r)
-        d = damping_estimate(m, phi_hat, u, v, r)
+        d = m.damping_with(u, v, r, phi_hat)
         au, av = self.k_nu * (us - u), self.k_nu * (vs - v)
         acc = m.mass_times(au, av, 0.0)
         i_r = m.mass_matrix[2][2]
-        yaw = -i_r * self.omega ** 2 * _wrap(psi - self.psi_hold) - 2.0 * i_r * self.omega * r
+        yaw = -i_r * self.omega ** 2 * wrap_angle(psi - self.psi_hold) - 2.0 * i_r * self.omega * r
         return (cn[0] - d[0] + acc[0], cn[1] - d[1] + acc[1], cn[2] - d[2] + yaw)
 
     def applied(self, tau) -> None:

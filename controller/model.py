@@ -235,6 +235,17 @@ class VesselModel:
             f[row] += coef * tab[i]
         return (f[0], f[1], f[2])
 
+    def damping_with(self, u: float, v: float, r: float, phi_u) -> Vec3:
+        """Φ(ν_r) φ (6) with the known coefficients at their values and the uncertain ones
+        at ``phi_u`` (an estimate φ̂, in the order of :attr:`unknown_names`) [N, N, N·m]."""
+        tab = regressor_table(u, v, r)
+        f = [0.0, 0.0, 0.0]
+        for row, i, coef in self.known_table_terms:
+            f[row] += coef * tab[i]
+        for row, i, ph in zip(self.unknown_rows, self.unknown_table_index, phi_u, strict=True):
+            f[row] += ph * tab[i]
+        return (f[0], f[1], f[2])
+
     def regressor_matrix(self, u: float, v: float, r: float, known: bool | None = None):
         """Φ(ν_r) as a dense 3×n numpy array (for tests and analysis, not the hot loop).
 
