@@ -245,16 +245,9 @@ class ControlStep:
         saturated = st.counters.saturated
         for i in range(3):
             saturated[i] += clipped[i]
-        self.vehicle.note_command(tau_norm)
-        sp = codecs.encode_setpoint(
-            s.encoder, tau_norm, target_system=s.vehicle_system_id,
-            target_component=s.vehicle_component_id, time_usec=t_us, rc=s.rc)
-        if st.estimator is not None:
-            st.estimator.applied(t_us, self._wire_wrench(sp, tau_norm))
+        sp = self._setpoint(tau_norm, t_us, now)
         out.append(sp)
         out += self.checked([codecs.TAU_REPORT_NAME, t_us, *tau])
-        st.last_setpoint = sp
-        st.last_send_wall = now
         st.counters.setpoints_sent += 1
         d = ev.diagnostics
         rec = StepRecord(t_us, meas, st.state, tau, ev.tau, clipped, d.pos_err_m,
@@ -266,6 +259,21 @@ class ControlStep:
             self.next_report_t = t_us + 1e6 / s.report_hz
             out += self.reports(rec, t_us)
         return out
+
+    def _setpoint(self, tau_norm: Vec3, t_us: int, now: float):
+        """The setpoint message of ``tau_norm`` stamped ``t_us``, sent at ``now``: the
+        vehicle supervisor and the observer told, kept for the keep-alive."""
+        st = self.st
+        s = st.settings
+        self.vehicle.note_command(tau_norm)
+        sp = codecs.encode_setpoint(
+            s.encoder, tau_norm, target_system=s.vehicle_system_id,
+            target_component=s.vehicle_component_id, time_usec=t_us, rc=s.rc)
+        if st.estimator is not None:
+            st.estimator.applied(t_us, self._wire_wrench(sp, tau_norm))
+        st.last_setpoint = sp
+        st.last_send_wall = now
+        return sp
 
     def _wire_wrench(self, sp, tau_norm: Vec3) -> Vec3:
         """The wrench the vehicle applies for setpoint ``sp``: the message decoded as the
@@ -406,14 +414,7 @@ class ControlStep:
         self.current_hold.applied(tau)
         cal = s.calibration
         tau_norm = codecs.normalise(tau, self.tau_max) if cal is None else cal.command(tau)
-        sp = codecs.encode_setpoint(
-            s.encoder, tau_norm, target_system=s.vehicle_system_id,
-            target_component=s.vehicle_component_id, time_usec=att.t_us, rc=s.rc)
-        if st.estimator is not None:
-            st.estimator.applied(att.t_us, self._wire_wrench(sp, tau_norm))
-        self.vehicle.note_command(tau_norm)
-        st.last_setpoint = sp
-        st.last_send_wall = now
+        sp = self._setpoint(tau_norm, att.t_us, now)
         st.counters.hold_setpoints += 1
         self.t_hold = att.t_us
         return out + [sp]
