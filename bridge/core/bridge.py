@@ -511,18 +511,8 @@ class BridgeCore:
         if isinstance(sample, Attitude):
             out += self._stale_on_vehicle_clock(sample, now)
         if st.nav.state == LOST:
-            if isinstance(sample, Attitude):
-                st.last_state_us = sample.t_us  # the hold steers on the attitude alone
-            if isinstance(sample, Attitude) and self.vehicle.may_command and \
-                    s.position_lost == "hold" and st.last_fresh_wall is not None:
-                t_hold = self.control.t_hold
-                if t_hold is None or sample.t_us >= t_hold + self._period_us - 1000:
-                    out += self.control.hold(sample, now)
-            if isinstance(sample, Attitude):
-                # the observer keeps the attitude; not the position the watch distrusts
-                # (a glitch, the EKF's constant position): it predicts on its model
-                self._state_due(sample)
-            return out
+            return out + (self._position_lost(sample, now) if isinstance(sample, Attitude)
+                          else [])
         state = self._state_due(sample)
         if state is not None:
             st.last_state_us = state.t_us
@@ -532,6 +522,22 @@ class BridgeCore:
         if t_last is not None and state.t_us < t_last + self._period_us - 1000:
             return out  # not yet time for the next step at the configured rate (1 ms slack)
         return out + self.control.step(state, now)
+
+    def _position_lost(self, att, now: float) -> list:
+        """An attitude while the position is not trusted: the hold's setpoint at the
+        control rate (``position_lost = "hold"``), and the attitude to the observer, not
+        the position the watch distrusts (a glitch, the EKF's constant position): it
+        predicts on its model."""
+        st = self.st
+        st.last_state_us = att.t_us  # the hold steers on the attitude alone
+        out: list = []
+        if self.vehicle.may_command and st.settings.position_lost == "hold" \
+                and st.last_fresh_wall is not None:
+            t_hold = self.control.t_hold
+            if t_hold is None or att.t_us >= t_hold + self._period_us - 1000:
+                out = self.control.hold(att, now)
+        self._state_due(att)
+        return out
 
     def _stale_on_vehicle_clock(self, att, now: float) -> list:
         """The stale failsafe on the vehicle's clock: its attitude runs on while no
