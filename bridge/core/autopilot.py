@@ -153,7 +153,6 @@ class VehicleSupervisor:
         self._rate_checked: set[str] = set()
         self._last_heartbeat_wall: float | None = None
         self.reheard = False   # set when heard again after a silence; the core clears it
-        self.reboots = 0
         self._streamless_beats = 0
         self._streams_seen_at = -1            # sum of the streams' counts at the last beat
 
@@ -233,7 +232,6 @@ class VehicleSupervisor:
         self._rate_checked.clear()
         self.fallbacks.clear()
         self._beats = 0
-        self.reboots += 1
         if self.s.arm:
             self._arm_done = False
         if self.s.mode is not None:
@@ -246,16 +244,22 @@ class VehicleSupervisor:
             "re-arming (--arm)" if self.s.arm else "not arming it"),
             mavlink.MAV_SEVERITY_WARNING), *self._identify_requests()]
 
+    def _ask_again(self, why: str) -> list:
+        """Its streams may be gone (a silence, a fast reboot): say ``why``, flag the core
+        to ask for its own streams again (``reheard``), ask for ours."""
+        self.log(why)
+        self.reheard = True
+        return self._identify_requests()
+
     def _heartbeat(self, msg, now: float) -> list:
         out: list = []
         first = self.heartbeat is None
         if not first and self.gated and self._last_heartbeat_wall is not None and \
                 now - self._last_heartbeat_wall >= REHEARD_AFTER_S:
             # silent for seconds (a cut link, a reboot): its stream rates may be gone
-            self.log(f"vehicle heard again after {now - self._last_heartbeat_wall:.1f} s of "
-                     "silence: asking for its streams again")
-            self.reheard = True
-            out += self._identify_requests()
+            out += self._ask_again(f"vehicle heard again after "
+                                   f"{now - self._last_heartbeat_wall:.1f} s of silence: "
+                                   "asking for its streams again")
         elif not first and self.gated and self.streams:
             seen = sum(self.received[n] for _, n, _ in self.streams)
             self._streamless_beats = self._streamless_beats + 1 if (
@@ -263,11 +267,9 @@ class VehicleSupervisor:
             self._streams_seen_at = seen
             if self._streamless_beats >= STREAMLESS_BEATS:
                 self._streamless_beats = 0
-                self.log(f"{STREAMLESS_BEATS} vehicle heartbeats without any of its streams "
-                         "(a reboot, or another client switched them off): asking for them "
-                         "again")
-                self.reheard = True
-                out += self._identify_requests()
+                out += self._ask_again(f"{STREAMLESS_BEATS} vehicle heartbeats without any "
+                                       "of its streams (a reboot, or another client switched "
+                                       "them off): asking for them again")
         self._last_heartbeat_wall = now
         self.heartbeat = msg
         if first:
