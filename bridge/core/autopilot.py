@@ -116,6 +116,7 @@ class VehicleSupervisor:
                  vehicle_component_id: int, system_id: int, component_id: int = 0,
                  streams: list[tuple[int, str, float]] = (),
                  received: Counter | None = None, heartbeat: Callable[[], object] | None = None,
+                 position_untrusted: Callable[[], str] = lambda: "",
                  log: Callable[[str], None] = lambda line: None):
         self.s = settings
         self.sysid, self.compid = vehicle_system_id, vehicle_component_id
@@ -142,10 +143,10 @@ class VehicleSupervisor:
         self._next_arm = self._next_mode = self._next_version = -math.inf
         self._version_tries = 0
         self._next_wait = -math.inf
-        #: why the vehicle's position is not trusted ("" if it is: the navigation watch's
-        #: verdict, set by the link supervision): --arm waits for it, for a vehicle armed
-        #: without a position would only be held, and drifts meanwhile
-        self.position_untrusted = ""
+        #: why the vehicle's position is not trusted now ("" if it is: the navigation
+        #: watch's verdict, bridge/core/navigation.py): --arm waits for it, for a vehicle
+        #: armed without a position would only be held, and drifts meanwhile
+        self.position_untrusted = position_untrusted
         self._command_norm = 0.0              # largest |axis| of the latest setpoint
         self._quiet_since_us: int | None = None
         self._beats = 0                       # gated vehicle heartbeats: the rates' clock
@@ -378,8 +379,9 @@ class VehicleSupervisor:
                 self.log(f"--mode: selecting {self.s.mode}")
             out.append(mavlink.MAVLink_set_mode_message(
                 self.sysid, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, table[self.s.mode]))
+        untrusted = "" if self._arm_done or armed else self.position_untrusted()
         if not self._arm_done and not armed and (in_mode or self._mode_done) \
-                and not self.position_untrusted and now >= self._next_arm:
+                and not untrusted and now >= self._next_arm:
             self._next_arm = now + self.s.retry_s
             self.arm_requests += 1
             if self.arm_requests == 1:
@@ -390,8 +392,8 @@ class VehicleSupervisor:
         if now >= self._next_wait:
             self._next_wait = now + self.s.wait_line_s
             need = [w for w, ok in (("armed", armed), (self.wanted_mode, in_mode)) if not ok]
-            if not self._arm_done and not armed and self.position_untrusted:
-                need.append(f"a trusted position before --arm ({self.position_untrusted})")
+            if untrusted:
+                need.append(f"a trusted position before --arm ({untrusted})")
             who = "the operator" if (self._arm_done and self._mode_done) else "the vehicle"
             self.log(f"waiting for {who}: {' and '.join(need)} (now "
                      f"{'armed' if armed else 'disarmed'}, {self.mode_name()})"

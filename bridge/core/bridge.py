@@ -302,7 +302,8 @@ class BridgeCore:
             vehicle_component_id=settings.vehicle_component_id, system_id=settings.system_id,
             component_id=settings.component_id,
             streams=[(m, STREAMS[m], control_rate_hz) for m in wanted_streams(settings)],
-            received=st.counters.received, heartbeat=heartbeat, log=log)
+            received=st.counters.received, heartbeat=heartbeat,
+            position_untrusted=st.nav.distrusted, log=log)
         self.control = ControlStep(st, self.vehicle, tau_max, initial_state, log, on_step)
         self.supervision = LinkSupervision(st, self.vehicle, self.assembler,
                                            self.control.zero, self.period_s,

@@ -75,6 +75,10 @@ class NavigationWatch:
         self.degraded_since_us, self.why, self.ok_since_us = None, "", None
         self.jumped_at_us, self._last_fix = None, None
 
+    def distrusted(self) -> str:
+        """Why the position is not trusted now ("" if it is)."""
+        return "" if self.state == OK else (self.why or self.state)
+
     def settled(self, t_us: int) -> bool:
         """Whether the controller may adapt at vehicle time ``t_us``: ok, and ``settle_s``
         since the position was trusted again."""

@@ -17,7 +17,7 @@ import math
 from collections.abc import Callable
 from dataclasses import replace
 
-from bridge.core.navigation import LOST, OK
+from bridge.core.navigation import LOST
 from bridge.core.rates import StreamWatch
 from bridge.core.sources import PositionSource, VelocitySource
 from bridge.core.state import CoreState
@@ -149,8 +149,6 @@ class LinkSupervision:
         if st.announcements:  # said once the vehicle is there to pass them on
             out += [codecs.statustext(text) for text in st.announcements]
             st.announcements.clear()
-        nav = st.nav
-        self.vehicle.position_untrusted = "" if nav.state == OK else (nav.why or nav.state)
         out += self.vehicle.tick(now)
         self._maybe_switch_to_observer(now)
         self._streams_due(now, out)
