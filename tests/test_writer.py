@@ -55,6 +55,32 @@ def test_close_writes_everything_queued(tmp_path):
     assert len([m for m in read_tlog(tmp_path / "a.tlog")]) == 500
 
 
+def test_close_does_not_yield_to_a_control_thread_that_has_stopped(tmp_path):
+    """The control loop's last mark before it ends may be ``busy`` (it handled input, then
+    the stop came): close must drain without waiting ``yield_s`` per item (here 30 s for
+    each of 20 rows: ten minutes; a lockstep run's queue made a bridge miss the 15 s
+    SIGTERM deadline)."""
+    rows = []
+
+    class _Csv:
+        def write(self, row):
+            rows.append(row)
+
+        def close(self):
+            pass
+
+    w = BackgroundWriter(states=_Csv(), row=lambda rec: {"k": rec}, yield_s=30.0,
+                         period_s=3600.0)
+    w.busy()
+    for k in range(20):
+        w.step(k)
+    closer = threading.Thread(target=w.close, daemon=True)
+    closer.start()
+    closer.join(timeout=20.0)   # bounded: a hang fails, it does not block the suite
+    assert not closer.is_alive(), "close waited on a control thread that has stopped"
+    assert [r["k"] for r in rows] == list(range(20))
+
+
 def test_each_pass_hands_the_rows_and_packets_to_the_os_before_any_close(tmp_path):
     """What a SIGKILL leaves: the files as the OS has them while the writer still runs."""
     from sim.output import CsvStream

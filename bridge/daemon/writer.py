@@ -149,7 +149,10 @@ class BackgroundWriter:
                     self._log(f"write error: {exc}")
 
     def close(self) -> None:
-        """Write everything queued, then flush and close the files."""
+        """Write everything queued, then flush and close the files. The control thread
+        has stopped: nothing to yield to (its last mark may have been :meth:`busy`, and
+        the last pass would then wait ``yield_s`` before each item left in the queue)."""
+        self._idle.set()
         if self._thread.is_alive():
             self._closing.set()
             self._thread.join()
