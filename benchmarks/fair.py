@@ -73,6 +73,9 @@ SPACES: dict[str, dict[str, Param]] = {
         # issue 23's law (branch i23-law): (24a), or the kinematic current observer
         "current_estimator": Param(choices=("gradient", "observer")),
         "current_observer_rad_s": Param(0.003, 0.3),  # its pole, when chosen
+        # its pole schedule (issue 23, third round): p̂(0) (below the pole: none) and κ
+        "current_observer_start_rad_s": Param(0.3, 8.0),
+        "current_observer_decay": Param(6.0, 64.0),
     },
     "pid": {
         "omega_xy_rad_s": Param(0.2, 2.5),
@@ -91,7 +94,8 @@ SPACES: dict[str, dict[str, Param]] = {
 }
 SHIPPED: dict[str, dict] = {
     "adaptive": {"K1": 0.04, "K2": 200.0, "lambda": 0.05, "Sigma1": 1e-3, "Gamma_scale": 1.0,
-                 "current_estimator": "gradient", "current_observer_rad_s": 0.05},
+                 "current_estimator": "gradient", "current_observer_rad_s": 0.05,
+                 "current_observer_start_rad_s": 0.3, "current_observer_decay": 16.0},
     "pid": {"omega_xy_rad_s": 1.2, "omega_psi_rad_s": 1.0, "damping_ratio": 0.2,
             "integral_ratio": 5.0},
     "los": {"compensation": "adaptive", "lookahead_m": 0.25, "integral_gain": 30.0,
@@ -120,6 +124,11 @@ def adaptive_overrides(design: dict) -> tuple[str, ...]:
     if "current_estimator" in design:
         p = design["current_observer_rad_s"] if design["current_estimator"] == "observer" else 0
         out.append(f"controller.current_observer_rad_s={float(p)!r}")
+        if p and "current_observer_start_rad_s" in design:  # the pole schedule
+            out += [f"controller.current_observer_start_rad_s="
+                    f"{float(design['current_observer_start_rad_s'])!r}",
+                    f"controller.current_observer_decay="
+                    f"{float(design.get('current_observer_decay', 16.0))!r}"]
     extra = {k: v for k, v in design.items() if k not in SHIPPED["adaptive"] and k != "beta"}
     out += [f"controller.{k}={_toml(v)}" for k, v in extra.items()]  # e.g. the law's new keys
     return tuple(out)

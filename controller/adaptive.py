@@ -50,9 +50,24 @@ from .paths import Path, PathPoint, SpeedAssignment
 
 Vec3 = tuple[float, float, float]
 FILTER_STATES = 6  # ξ and χ of the anti-windup filter
-OBSERVER_STATES = 4  # η̂ (north, east) and b̂ (north, east) of the current observer
+OBSERVER_STATES = 5  # η̂ (north, east), b̂ (north, east) and the pole p̂ of the current observer
+#: the smallest decay κ of the observer's pole schedule ṗ = −p²/κ for which its scaled error
+#: matrix A0 + diag(0, 1, 2)/κ is Hurwitz (docs/varying-currents.md, § The pole schedule)
+OBSERVER_DECAY_MIN = 3.0 + math.sqrt(3.0)  # 4.732…, the larger root of κ² − 6κ + 6
 _PI, _TWO_PI = math.pi, 2.0 * math.pi  # of paths.wrap_angle
 _new = tuple.__new__  # a NamedTuple from all its fields, without a Python-level call
+
+
+def _observer_next(obs, rates, dt, obs_k) -> tuple[float, ...]:
+    """The current observer's states ``dt`` later by the rectangle rule, its scheduled
+    pole stopped at p_ss (``obs_k`` of :class:`LawConstants`); () without an observer."""
+    if not obs:
+        return ()
+    pole = obs[4] + dt * rates[4]
+    if pole < obs_k[1]:
+        pole = obs_k[1]
+    return (obs[0] + dt * rates[0], obs[1] + dt * rates[1], obs[2] + dt * rates[2],
+            obs[3] + dt * rates[3], pole)
 
 
 @dataclass(frozen=True)
@@ -94,7 +109,8 @@ class ControllerState(NamedTuple):
 
     ξ [m, m, rad] and χ [m/s, m/s, rad/s] are the anti-windup filter (see
     :class:`AdaptivePathFollower`); both stay zero while the wrench never saturates.
-    ``obs`` is the current observer's (η̂_n [m], η̂_e [m], b̂_n [m/s²], b̂_e [m/s²]) when
+    ``obs`` is the current observer's (η̂_n [m], η̂_e [m], b̂_n [m/s²], b̂_e [m/s²],
+    p̂ [rad/s], its pole: constant p without a schedule) when
     the law has one (``current_observer_rad_s`` > 0), else empty.
     """
 
@@ -108,14 +124,14 @@ class ControllerState(NamedTuple):
 
     def as_tuple(self) -> tuple[float, ...]:
         """Flat layout ``(γ, γ̇, v̂_cn, v̂_ce, φ̂_1 … φ̂_n, ξ_u, ξ_v, ξ_r, χ_u, χ_v, χ_r)``,
-        then ``(η̂_n, η̂_e, b̂_n, b̂_e)`` with a current observer."""
+        then ``(η̂_n, η̂_e, b̂_n, b̂_e, p̂)`` with a current observer."""
         return (self.gamma, self.gamma_dot, self.vc_hat[0], self.vc_hat[1], *self.phi_hat,
                 *self.xi, *self.chi, *self.obs)
 
     @classmethod
     def from_sequence(cls, x: Sequence[float], observer: bool = False) -> ControllerState:
         """The inverse of :meth:`as_tuple`; ``observer``: the layout ends with the
-        current observer's four numbers."""
+        current observer's five numbers."""
         n_obs = OBSERVER_STATES if observer else 0
         n_u = len(x) - FILTER_STATES - 4 - n_obs
         if n_u < 0:
@@ -207,7 +223,10 @@ class LawConstants(NamedTuple):
     fossen: bool                     # C ν_r's third row (CoriolisModel.FOSSEN)
     gamma_dot_max: float
     vc_max: float                    # the box of v̂_c
-    obs_gains: tuple[float, float, float] | None  # (L1, L2, L3) of the current observer
+    #: the current observer: None without one, else (held, p_ss, 1/κ): its gains from
+    #: the pole p̂ (L1, L2, L3) = (3p̂, 3p̂², p̂³), zero when held; p̂ decays as ṗ = −p̂²/κ
+    #: to p_ss (the pole schedule)
+    obs: tuple[bool, float, float] | None
 
 
 @dataclass(frozen=True)
@@ -257,6 +276,8 @@ class AdaptivePathFollower:
     phi_hat_bounds: tuple[tuple[float, float], ...] | None = None
     gamma_dot_max: float = math.inf
     current_observer_rad_s: float = 0.0
+    observer_start_rad_s: float = 0.0  # the pole schedule's p̂(0); ≤ p: none (p̂ = p)
+    observer_decay: float = 16.0       # its κ (> OBSERVER_DECAY_MIN)
     observer_reset_m: float = 5.0
     observer_held: bool = False  # the observer's gains zero (without_adaptation)
     _n_u: int = field(init=False, repr=False)
@@ -279,6 +300,17 @@ class AdaptivePathFollower:
             raise ValueError("current_observer_rad_s must be a non-negative number")
         if not self.observer_reset_m > 0.0:
             raise ValueError("observer_reset_m must be positive")
+        if not (math.isfinite(self.observer_start_rad_s) and self.observer_start_rad_s >= 0.0):
+            raise ValueError("observer_start_rad_s must be a non-negative number")
+        if self.observer_start_rad_s > 0.0 and p == 0.0:
+            raise ValueError("current_observer_start_rad_s (the pole schedule) needs a "
+                             "current observer: current_observer_rad_s > 0")
+        if not (math.isfinite(self.observer_decay)
+                and self.observer_decay > OBSERVER_DECAY_MIN):
+            raise ValueError(f"the pole schedule's κ (current_observer_decay) must exceed "
+                             f"{OBSERVER_DECAY_MIN:.4f} (3 + √3: "
+                             f"below it the pole schedule is not stable), got "
+                             f"{self.observer_decay!r}")
         if self.phi_hat_bounds is None:
             object.__setattr__(self, "phi_hat_bounds", sign_bounds(self.model))
         elif len(self.phi_hat_bounds) != n_u or any(
@@ -296,14 +328,25 @@ class AdaptivePathFollower:
                 m.unknown_table_index, m.unknown_rows, g.Gamma, self.phi_hat_bounds,
                 strict=True)),
             m.coriolis is CoriolisModel.FOSSEN, self.gamma_dot_max, self.vc_hat_max_m_s,
-            None if p == 0.0 else (0.0, 0.0, 0.0) if self.observer_held
-            else (3.0 * p, 3.0 * p * p, p * p * p),
+            None if p == 0.0 else (self.observer_held, p, 1.0 / self.observer_decay),
         ))
 
     @property
     def observer_gains(self) -> tuple[float, float, float] | None:
-        """(L1, L2, L3) of the current observer (zeros when held), None without one."""
-        return self._k.obs_gains
+        """(L1, L2, L3) of the current observer at its steady pole p (zeros when held),
+        None without one; :meth:`observer_gains_at` gives them at a scheduled pole."""
+        return None if self._k.obs is None else self.observer_gains_at(self.current_observer_rad_s)
+
+    def observer_gains_at(self, pole: float) -> tuple[float, float, float]:
+        """(L1, L2, L3) = (3p̂, 3p̂², p̂³) at the observer's pole p̂ (zeros when held)."""
+        if self._k.obs is None or self._k.obs[0]:
+            return (0.0, 0.0, 0.0)
+        return (3.0 * pole, 3.0 * pole * pole, pole * pole * pole)
+
+    @property
+    def observer_start(self) -> float:
+        """p̂(0): the schedule's start pole, or p itself without a schedule."""
+        return max(self.current_observer_rad_s, self.observer_start_rad_s)
 
     @property
     def has_observer(self) -> bool:
@@ -317,7 +360,8 @@ class AdaptivePathFollower:
         observer η̂ = ``eta0`` (the vessel's position, north and east [m]) and b̂ = 0."""
         if len(phi_hat) != self._n_u:
             raise ValueError(f"phi_hat needs {self._n_u} entries")
-        obs = (float(eta0[0]), float(eta0[1]), 0.0, 0.0) if self.has_observer else ()
+        obs = (float(eta0[0]), float(eta0[1]), 0.0, 0.0, self.observer_start
+               ) if self.has_observer else ()
         return ControllerState(float(gamma0), self.speed.evaluate(gamma0)[0],
                                (float(vc_hat[0]), float(vc_hat[1])),
                                tuple(float(p) for p in phi_hat), obs=obs)
@@ -348,7 +392,7 @@ class AdaptivePathFollower:
         state's parts: φ̂, ξ, χ and the observer's (η̂, b̂) as sequences."""
         (M0, M1, M2, M3, M4, M5, M6, M7, M8, Mi0, Mi1, Mi2, Mi3, Mi4, Mi5, Mi6, Mi7, Mi8,
          K1a, K1b, K1c, K2a, K2b, K2c, lam, lam_beta, Sig_n, Sig_e, tm0, tm1, tm2,
-         known, unknown, fossen, gd_max, vc_max, obs_gains) = self._k
+         known, unknown, fossen, gd_max, vc_max, obs_k) = self._k
         xi_a, xi_b, xi_c = xi
         chi_a, chi_b, chi_c = chi
         xn, ye, psi = meas.eta
@@ -385,11 +429,17 @@ class AdaptivePathFollower:
         # (24a) dv̂_c/dt = Σ ρ, third entry zero (irrotational current), projected onto
         # the box |v̂_c,i| ≤ vc_hat_max (see the class docstring); with the current
         # observer instead dv̂_c/dt = b̂ + L2 e, e = η − η̂ (docs/varying-currents.md)
-        if obs_gains is not None:
-            L1, L2, L3 = obs_gains
+        if obs_k is not None:
+            # the gains at the scheduled pole p̂ (constant p without a schedule)
+            held, p_ss, inv_kappa = obs_k
+            pole = obs[4]
+            if held:
+                L1 = L2 = L3 = 0.0
+            else:
+                L1, L2, L3 = 3.0 * pole, 3.0 * pole * pole, pole * pole * pole
             eo_n, eo_e = xn - obs[0], ye - obs[1]
         if adapt:
-            if obs_gains is None:
+            if obs_k is None:
                 dvcn, dvce = Sig_n * rho0, Sig_e * rho1
             else:
                 dvcn, dvce = obs[2] + L2 * eo_n, obs[3] + L2 * eo_e
@@ -429,10 +479,14 @@ class AdaptivePathFollower:
         # one entry, in row rows[j]), projected onto [low_j, high_j]
         zb = (zba, zbb, zbc)
         phi_rates = []
+        # with the observer's pole schedule Γ rises as the pole decays: Γ p_ss / p̂
+        # (non-decreasing, so ½ φ̃ᵀ Γ(t)⁻¹ φ̃ never grows by itself; docs/varying-currents.md)
+        g_scale = p_ss / pole if obs_k is not None and pole > p_ss else 1.0
         for (i, row, gain, lo, hi), ph in zip(unknown, phi, strict=True):
             reg = tab[i]
             D[row] += reg * ph
-            rate = gain * reg * zb[row] if adapt else 0.0
+            rate = (gain if g_scale == 1.0 else gain * g_scale) * reg * zb[row] if adapt \
+                else 0.0
             if (ph >= hi and rate > 0.0) or (ph <= lo and rate < 0.0):
                 rate = 0.0
             phi_rates.append(rate)
@@ -467,10 +521,13 @@ class AdaptivePathFollower:
         rca = Mi0 * f0 + Mi1 * f1 + Mi2 * f2
         rcb = Mi3 * f0 + Mi4 * f1 + Mi5 * f2
         rcc = Mi6 * f0 + Mi7 * f1 + Mi8 * f2
-        if obs_gains is not None:
-            # η̂̇ = J ν_r + v̂_c + L1 e (8a with the estimate), b̂̇ = L3 e (held unadapted)
+        if obs_k is not None:
+            # η̂̇ = J ν_r + v̂_c + L1 e (8a with the estimate), b̂̇ = L3 e (held unadapted),
+            # the pole's schedule ṗ = −p̂²/κ down to p_ss (held unadapted or held)
             obs_rates = (c * u - s * v + vcn + L1 * eo_n, s * u + c * v + vce + L1 * eo_e,
-                         L3 * eo_n if adapt else 0.0, L3 * eo_e if adapt else 0.0)
+                         L3 * eo_n if adapt else 0.0, L3 * eo_e if adapt else 0.0,
+                         -pole * pole * inv_kappa if adapt and not held and pole > p_ss
+                         else 0.0)
         else:
             obs_rates = ()
         tau = (t0, t1, t2)
@@ -512,7 +569,7 @@ class AdaptivePathFollower:
             gamma + dt * gamma_dot, y, (vn, ve), tuple(phi_next),
             (xi_a + dt * rxa, xi_b + dt * rxb, xi_c + dt * rxc),
             (chi_a + dt * rca, chi_b + dt * rcb, chi_c + dt * rcc),
-            tuple(a + dt * b for a, b in zip(obs, obs_rates, strict=True)))), diag
+            _observer_next(obs, obs_rates, dt, obs_k))), diag
 
     def clamp(self, x: list[float]) -> list[float]:
         """The flat state with γ̇ and the estimates clamped into their boxes (in place)."""
@@ -609,6 +666,8 @@ class AdaptivePathFollower:
                 xn[j] = min(hi, max(lo, y))
             j += 1
         # j = 4 + n_u: the layout of ControllerState.as_tuple; built as the tuple it is
+        if k.obs is not None and xn[-1] < k.obs[1]:  # the scheduled pole stops at p_ss
+            xn[-1] = k.obs[1]
         return _new(ControllerState, (
             xn[0], xn[1], (xn[2], xn[3]), tuple(xn[4:j]), (xn[j], xn[j + 1], xn[j + 2]),
             (xn[j + 3], xn[j + 4], xn[j + 5]), tuple(xn[j + 6:])))
@@ -630,16 +689,20 @@ class AdaptivePathFollower:
 
         Σ⁺ and Γ⁻¹ are taken as pseudo-inverses: an estimate whose gain is zero is not
         adapted and contributes nothing. With the current observer v̂_c is not adapted
-        by (24a): V4 = V3 + ½ φ̃ᵀ Γ⁻¹ φ̃ (docs/varying-currents.md, its V̇ = −W + ρᵀ ṽ_c).
+        by (24a): V4 = V3 + ½ φ̃ᵀ Γ⁻¹ φ̃ (docs/varying-currents.md, its V̇ = −W + ρᵀ ṽ_c);
+        with its pole schedule Γ is the scheduled Γ p / p̂ of the state's pole p̂.
         """
         g = self.gains
         V = self.lyapunov_V3(x, meas)
         for i in range(2):
             if g.Sigma1[i] > 0.0 and not self.has_observer:
                 V += 0.5 * (vc_true[i] - x[2 + i]) ** 2 / g.Sigma1[i]
+        scale = 1.0
+        if self.has_observer and x[-1] > self.current_observer_rad_s:
+            scale = self.current_observer_rad_s / x[-1]
         for j, Gj in enumerate(g.Gamma):
             if Gj > 0.0:
-                V += 0.5 * (phi_u_true[j] - x[4 + j]) ** 2 / Gj
+                V += 0.5 * (phi_u_true[j] - x[4 + j]) ** 2 / (Gj * scale)
         return V
 
     def dissipation_rate(self, x: Sequence[float], meas: Measurement) -> float:

@@ -10,7 +10,7 @@ adaptation laws (24a) and (24b), the anti-windup filter and the projections — 
 arrays, and :meth:`~BatchAdaptiveLaw.step` is its sampled step (rectangle rule)
 with the box clamps
 (:meth:`~controller.adaptive.AdaptivePathFollower.step`), the current observer of
-``current_observer_rad_s`` > 0 (its states η̂, b̂ ending the flat state, re-seated as
+``current_observer_rad_s`` > 0 (its states η̂, b̂, p̂ ending the flat state, re-seated as
 :meth:`~controller.adaptive.AdaptivePathFollower.seat_observer` does) included.
 Each operation is the scalar code's operation, in the same order, on float64, so
 element i equals the scalar law's result to round-off (``tests/test_batch.py``
@@ -119,8 +119,10 @@ class BatchAdaptiveLaw:
         # the current observer (AdaptivePathFollower: current_observer_rad_s > 0)
         self.observer = key[5]
         if self.observer:
-            gains = [law.observer_gains for law in laws]
-            self.L = [column([x[i] for x in gains]) for i in range(3)]
+            # its gains from the scheduled pole p̂ (the state's last number), zero when held
+            self.obs_held = np.array([law._k.obs[0] for law in laws], dtype=bool)
+            self.obs_p_ss = per(lambda w: w.current_observer_rad_s)
+            self.obs_inv_kappa = per(lambda w: 1.0 / w.observer_decay)
             self.obs_reset = per(lambda w: w.observer_reset_m)
         self.path = BatchPath([law.path for law in laws])
         self.speed = BatchSpeed([law.speed for law in laws])
@@ -130,7 +132,7 @@ class BatchAdaptiveLaw:
         array per number."""
         flat = [s.as_tuple() for s in states]
         return [column([x[i] for x in flat])
-                for i in range(10 + self.n_u + (4 if self.observer else 0))]
+                for i in range(10 + self.n_u + (5 if self.observer else 0))]
 
     def prepare(self, meas):
         """What depends on the measurement only (cos ψ, sin ψ, the regressor table),
@@ -190,8 +192,11 @@ class BatchAdaptiveLaw:
         # (24a) dv̂_c/dt = Σ ρ, projected onto the box |v̂_c,i| ≤ vc_hat_max; with the
         # current observer dv̂_c/dt = b̂ + L2 e, e = η − η̂
         if self.observer:
-            L1, L2, L3 = self.L
             k_o = 10 + n_u
+            pole, held = x[k_o + 4], self.obs_held
+            L1 = np.where(held, 0.0, 3.0 * pole)
+            L2 = np.where(held, 0.0, 3.0 * pole * pole)
+            L3 = np.where(held, 0.0, pole * pole * pole)
             eo_n, eo_e = xn - x[k_o], ye - x[k_o + 1]
             dvcn, dvce = x[k_o + 2] + L2 * eo_n, x[k_o + 3] + L2 * eo_e
         else:
@@ -260,8 +265,13 @@ class BatchAdaptiveLaw:
         # projected onto [low_j, high_j]
         zb = (zba, zbb, zbc)
         rates = [gamma_dot, gamma_ddot, dvcn, dvce]
+        # with the observer's pole schedule: Γ p_ss / p̂ (AdaptivePathFollower._law)
+        gam = self.Gamma
+        if self.observer:
+            g_scale = np.where(pole > self.obs_p_ss, self.obs_p_ss / pole, 1.0)
+            gam = [g * g_scale for g in gam]
         for j in range(n_u):
-            rate = self.Gamma[j] * regs[j] * zb[rows[j]]
+            rate = gam[j] * regs[j] * zb[rows[j]]
             ph = phi_hat[j]
             rate = np.where(((ph >= self.hi[j]) & (rate > 0.0))
                             | ((ph <= self.lo[j]) & (rate < 0.0)), 0.0, rate)
@@ -269,9 +279,11 @@ class BatchAdaptiveLaw:
         a0, a1, a2 = mat_vec(Mi, diag, f0, f1, f2)
         rates += (r * xi_b - K1a * xi_a + chi_a, -r * xi_a - K1b * xi_b + chi_b,
                   -K1c * xi_c + chi_c, a0, a1, a2)
-        if self.observer:  # η̂̇ = J ν_r + v̂_c + L1 e, b̂̇ = L3 e
+        if self.observer:  # η̂̇ = J ν_r + v̂_c + L1 e, b̂̇ = L3 e, ṗ = −p̂²/κ down to p_ss
             rates += (c * u - s * v + vcn + L1 * eo_n, s * u + c * v + vce + L1 * eo_e,
-                      L3 * eo_n, L3 * eo_e)
+                      L3 * eo_n, L3 * eo_e,
+                      np.where(~held & (pole > self.obs_p_ss),
+                               -pole * pole * self.obs_inv_kappa, 0.0))
         tau = (t0, t1, t2)
         if not diagnostics:
             return tau, rates, None
@@ -299,4 +311,6 @@ class BatchAdaptiveLaw:
         xn[3] = np.minimum(b, np.maximum(-b, xn[3]))
         for j in range(self.n_u):
             xn[4 + j] = np.minimum(self.hi[j], np.maximum(self.lo[j], xn[4 + j]))
+        if self.observer:  # the scheduled pole stops at p_ss
+            xn[-1] = np.maximum(self.obs_p_ss, xn[-1])
         return tau, xn, diag

@@ -71,10 +71,11 @@ _AXES = ("u", "v", "r")
 def adaptive_fields(unknown_names: Sequence[str], observer: bool = False
                     ) -> tuple[StateField, ...]:
     """The layout of :meth:`ControllerState.as_tuple`, named (the CSV column names);
-    ``observer``: the law's current observer adds η̂ and b̂ (docs/varying-currents.md)."""
+    ``observer``: the law's current observer adds η̂, b̂ and its pole p̂
+    (docs/varying-currents.md)."""
     obs = (StateField("eta_hat_n", "m"), StateField("eta_hat_e", "m"),
-           StateField("vc_rate_hat_n", "m/s^2"), StateField("vc_rate_hat_e", "m/s^2")
-           ) if observer else ()
+           StateField("vc_rate_hat_n", "m/s^2"), StateField("vc_rate_hat_e", "m/s^2"),
+           StateField("observer_pole", "rad/s")) if observer else ()
     return (StateField("gamma", "m"), StateField("gamma_dot", "m/s"),
             StateField("vc_hat_n", "m/s"), StateField("vc_hat_e", "m/s"),
             *(StateField(f"phi_hat_{n}", "SI (coefficient)") for n in unknown_names),

@@ -452,6 +452,8 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = (), *,
     # and v̇_c with its error polynomial (s + p)³ (docs/varying-currents.md)
     p_obs = csec.number("current_observer_rad_s", 0.0, non_negative=True)
     reset = csec.number("current_observer_reset_m", 5.0, positive=True)
+    p_start = csec.number("current_observer_start_rad_s", 0.0, non_negative=True)
+    decay = csec.number("current_observer_decay", 16.0, positive=True)
     form = csec.string("form", "projected", CONTROLLER_FORMS)
     if form == "published":  # the law as published: no projection acting
         given = [k for k in ("vc_hat_max_m_s", "phi_hat_bounds", "gamma_dot_max_m_s")
@@ -461,6 +463,7 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = (), *,
     try:
         ctrl = AdaptivePathFollower(model, path, speed, gains, vc_max, tuple(bounds),
                                     gamma_dot_max=gd_max, current_observer_rad_s=p_obs,
+                                    observer_start_rad_s=p_start, observer_decay=decay,
                                     observer_reset_m=reset)
         if form == "published":
             ctrl = ctrl.published()
@@ -756,6 +759,10 @@ describe("controller", {
                                         "(docs/varying-currents.md); 0 = the paper's (24a)"),
     "current_observer_reset_m": ("m", "the observer's position estimate is re-seated "
                                       "beyond this distance from the measurement"),
+    "current_observer_start_rad_s": ("rad/s", "the observer's pole at the start, decaying "
+                                              "as dp/dt = -p^2/decay to current_observer_rad_s "
+                                              "(0 = no schedule)"),
+    "current_observer_decay": ("", "kappa of the pole schedule (> 3 + sqrt 3)"),
     "underactuated": ("", "[controller.underactuated]: the gains of the law `under`"),
 })
 describe("controller.Gamma", {"*": ("", "damping-adaptation gain of this uncertain term")})

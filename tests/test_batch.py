@@ -131,15 +131,18 @@ def test_batch_equals_the_scalar_loop_in_a_current_that_changes(current):
         assert math.dist(sc.plant.current_at(6.0), sc.current_ned) > 0.05
 
 
-@pytest.mark.parametrize("reset_m", [5.0, 0.002])
-def test_batch_equals_the_scalar_loop_with_the_current_observer(reset_m):
+@pytest.mark.parametrize("reset_m,start", [(5.0, 0.0), (0.002, 0.0), (5.0, 3.0)])
+def test_batch_equals_the_scalar_loop_with_the_current_observer(reset_m, start):
     """The law with the kinematic current observer (v̂_c and its rate, docs/varying-
     currents.md) in a drifting current, vectorised as the scalar law; with a 2 mm reset
-    radius η̂ is re-seated at many samples, in both alike."""
+    radius η̂ is re-seated at many samples, in both alike; with a pole schedule (from
+    3 rad/s, κ 6: still decaying at 6 s, 0.75 rad/s) the pole and the scaled Γ alike."""
     rng = np.random.default_rng(31)
     extra = ("current.type=drift", "current.speed_rate_m_s_per_min=3.0",
              "controller.current_observer_rad_s=0.15",
-             f"controller.current_observer_reset_m={reset_m}")
+             f"controller.current_observer_reset_m={reset_m}",
+             f"controller.current_observer_start_rad_s={start}",
+             "controller.current_observer_decay=6.0")
     scenarios, res = _compare(PAPER_TEXT, [_draw(rng, i, extra) for i in (0, 1)], 6.0)
     assert all(sc.controller.has_observer for sc in scenarios)
 

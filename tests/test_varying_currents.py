@@ -142,11 +142,12 @@ def test_the_observer_state_goes_through_the_registry_fields_and_a_checkpoint(tm
     ctrl = build("adaptive", sc)
     names = [f.name for f in ctrl.state_fields]
     assert names == [f.name for f in plain.state_fields] + [
-        "eta_hat_n", "eta_hat_e", "vc_rate_hat_n", "vc_rate_hat_e"]
+        "eta_hat_n", "eta_hat_e", "vc_rate_hat_n", "vc_rate_hat_e", "observer_pole"]
     x0 = ctrl.initial_state()
-    assert x0.obs == (30.0, 0.0, 0.0, 0.0)  # η̂ at the vessel's initial position
+    # η̂ at the vessel's initial position, the pole at p (no schedule)
+    assert x0.obs == (30.0, 0.0, 0.0, 0.0, sc.controller.current_observer_rad_s)
     _, x1, _ = ctrl.step(x0, measurement_of(sc.initial_plant_state), 0.05)
-    x1 = x1._replace(obs=(x1.obs[0], x1.obs[1], 1e-4, -2e-4))
+    x1 = x1._replace(obs=(x1.obs[0], x1.obs[1], 1e-4, -2e-4, x1.obs[4]))
     assert ctrl.unflatten(ctrl.flatten(x1)) == x1
     path = str(tmp_path / "ck.json")
     checkpoint.save(path, x1, sc.model.unknown_names, 1, controller=ctrl)
@@ -189,3 +190,145 @@ def test_the_shipped_varying_current_configs_run_the_observer_and_paper_does_not
     step = load(ROOT / "configs" / "paper-step.toml").scenario.current_model
     before, after = step.at(299.9), step.at(300.0)
     assert math.dist(before, after) == pytest.approx(0.5)
+
+
+# ---- the observer's pole schedule (issue 23, third round) --------------------------------
+SCHEDULE = ("controller.current_observer_rad_s=0.05", "controller.current_observer_start_rad_s=1.0",
+            "controller.current_observer_decay=8.0")
+
+
+def test_the_pole_schedule_s_error_is_the_scaled_linear_one():
+    """With ṗ = −p̂²/κ the observer's error in the scaled coordinates (e, ṽ/p̂, b̃/p̂²) is
+    x(s) = expm((A0 + diag(0, 1, 2)/κ) s) x(0) in the time s = κ ln(1 + p0 t/κ), whatever
+    the controller does (docs/varying-currents.md, § The pole schedule): checked along the
+    continuous closed loop in a ramp current, with p̂(t) = p0 / (1 + p0 t/κ)."""
+    from scipy.linalg import expm
+
+    sc = loads(PAPER_TEXT, overrides=[*RAMP, *SCHEDULE, "controller.form=published"]).scenario
+    p0, kappa = 1.0, 8.0
+    res = run(sc, mode=Mode.CONTINUOUS, duration_s=45.0, sample_period_s=15.0, rtol=1e-10,
+              atol=1e-10)
+    A = np.array([[-3.0, 1.0, 0.0], [-3.0, 1.0 / kappa, 1.0], [-1.0, 0.0, 2.0 / kappa]])
+    b = 0.02 / math.sqrt(2.0) * np.array([1.0, -1.0])
+    v0 = np.array(sc.current_ned) - np.array(sc.initial_controller_state.vc_hat)
+    worst = 0.0
+    for r in res.rows:
+        t = r["t"]
+        pole = p0 / (1.0 + p0 * t / kappa)
+        s = kappa * math.log1p(p0 * t / kappa)
+        vc = sc.plant.current_at(t)
+        for i, vhat in enumerate((r["vc_hat_n"], r["vc_hat_e"])):
+            x = expm(A * s) @ np.array([0.0, v0[i] / p0, b[i] / p0 ** 2])
+            worst = max(worst, abs((vc[i] - vhat) - pole * x[1]))
+    assert worst < 1e-6
+    # and faster than the steady pole alone: at 45 s the constant p = 0.05 observer has
+    # removed little of the 30 % error, the schedule almost all of it
+    last = res.rows[-1]
+    vc = sc.plant.current_at(last["t"])
+    assert math.hypot(vc[0] - last["vc_hat_n"], vc[1] - last["vc_hat_e"]) < 0.02 * math.hypot(*v0)
+
+
+def test_the_lyapunov_balance_with_the_scheduled_gamma_holds_along_the_continuous_loop():
+    """With the schedule Γ(t) = Γ p / p̂ rises, so V = V3 + ½ φ̃ᵀ Γ(t)⁻¹ φ̃ obeys
+    V̇ = −W + ρᵀ ṽ_c − ½ φ̃ᵀ Γ⁻¹ φ̃ p̂² / (κ p): the balance of the constant-Γ law plus a
+    term that is never positive. Integrated along the loop to 1e-6 of V(0), and that term
+    is strictly negative here (it is what lets Γ rise without breaking the proof)."""
+    from scipy.integrate import solve_ivp
+
+    sc = loads(PAPER_TEXT, overrides=[*RAMP, *SCHEDULE, "controller.form=published",
+                                      "vessel.tau_max_surge_N=1e6", "vessel.tau_max_sway_N=1e6",
+                                      "vessel.tau_max_yaw_N_m=1e6"]).scenario
+    ctrl = build("adaptive", sc)
+    law = ctrl.law
+    rhs = closed_loop_rhs(sc, ctrl)
+    n_c = len(ctrl.state_fields)
+    M, K1, Gam = law.model.mass_matrix, law.gains.K1, law.gains.Gamma
+    p_ss, kappa = law.current_observer_rad_s, law.observer_decay
+    truth = sc.phi_u_true
+
+    def extras(t, y):
+        xp, xc = y[:6], y[6:6 + n_c]
+        d = law.evaluate(xc, measurement_of(xp)).diagnostics
+        c, s = math.cos(xp[2]), math.sin(xp[2])
+        z1, z2 = d.z1, d.z2
+        Mz2 = [sum(M[i][j] * z2[j] for j in range(3)) for i in range(3)]
+        qa, qb = z1[0] + K1[0] * Mz2[0], z1[1] + K1[1] * Mz2[1]
+        vc = sc.plant.current_at(t)
+        cross = (c * qa - s * qb) * (vc[0] - xc[2]) + (s * qa + c * qb) * (vc[1] - xc[3])
+        pole = xc[-1]
+        tilde = sum((truth[j] - xc[4 + j]) ** 2 / Gam[j] for j in range(len(Gam)))
+        gamma_term = -0.5 * tilde * pole * pole / (kappa * p_ss) if pole > p_ss else 0.0
+        return cross, gamma_term
+
+    def full(t, y):
+        return [*rhs(t, y[:-2]), *extras(t, y)]
+
+    y0 = [*sc.initial_plant_state, *ctrl.flatten(ctrl.initial_state()), 0.0, 0.0, 0.0]
+    ts = np.linspace(0.0, 40.0, 9)
+    sol = solve_ivp(full, (0.0, 40.0), y0, method="DOP853", t_eval=ts, rtol=1e-10,
+                    atol=1e-10)
+    assert sol.success
+
+    def V(i):
+        y = sol.y[:, i]
+        return law.lyapunov_V4(y[6:6 + n_c], measurement_of(y[:6]),
+                               sc.plant.current_at(sol.t[i]), truth)
+
+    V0 = V(0)
+    for i in range(len(ts)):
+        diss, xterm, gterm = sol.y[-3, i], sol.y[-2, i], sol.y[-1, i]
+        assert V(i) - V0 == pytest.approx(-diss + xterm + gterm, abs=1e-6 * V0)
+    assert sol.y[-1, -1] < -1e-3 * V0
+
+
+def test_the_law_at_the_end_of_its_schedule_is_the_unscheduled_law_bit_for_bit():
+    """Once p̂ has reached the pole p the scheduled law is the constant-pole law: the same
+    τ and the same next state, to the bit; before it, Γ is scaled by p / p̂ < 1."""
+    plain = loads(PAPER_TEXT, overrides=["controller.current_observer_rad_s=0.05"]).scenario
+    sched = loads(PAPER_TEXT, overrides=list(SCHEDULE)).scenario
+    x_plain = plain.initial_controller_state
+    x_sched = sched.initial_controller_state
+    assert x_sched.obs[4] == 1.0 and x_plain.obs[4] == 0.05
+    meas = Measurement((31.0, 0.5, 1.4), (0.8, 0.2, 0.05))  # moving: the regressors act
+    at_end = x_sched._replace(obs=(*x_sched.obs[:4], 0.05))
+    assert plain.controller.step(x_plain, meas, 0.05)[:2] == \
+        sched.controller.step(at_end, meas, 0.05)[:2]
+    # during the schedule: a slower φ̂ (Γ p / p̂ = Γ / 20 here) and a decaying pole
+    _, nxt, _ = sched.controller.step(x_sched, meas, 0.05)
+    _, ref, _ = plain.controller.step(x_plain, meas, 0.05)
+    dphi = [a - b for a, b in zip(nxt.phi_hat, x_sched.phi_hat, strict=True)]
+    dref = [a - b for a, b in zip(ref.phi_hat, x_plain.phi_hat, strict=True)]
+    assert any(d != 0.0 for d in dref)
+    for d, r in zip(dphi, dref, strict=True):
+        assert d == pytest.approx(r / 20.0, rel=1e-9, abs=1e-15)
+    assert nxt.obs[4] == pytest.approx(1.0 - 0.05 * 1.0 / 8.0)
+    # and it never goes below the pole
+    x = x_sched._replace(obs=(*x_sched.obs[:4], 0.05 + 1e-6))  # one step would pass it
+    assert sched.controller.step(x, meas, 0.05)[1].obs[4] == 0.05
+
+
+def test_the_pole_schedule_s_settings_are_checked():
+    with pytest.raises(ConfigError, match=r"current_observer_decay\) must exceed 4\.7321"):
+        loads(PAPER_TEXT, overrides=[*SCHEDULE[:2], "controller.current_observer_decay=4.5"])
+    with pytest.raises(ConfigError, match=r"needs a current observer"):
+        loads(PAPER_TEXT, overrides=["controller.current_observer_start_rad_s=1.0"])
+    with pytest.raises(ConfigError, match=r"controller\.current_observer_start_rad_s: must not"):
+        loads(PAPER_TEXT, overrides=["controller.current_observer_start_rad_s=-1.0"])
+
+
+def test_a_checkpoint_from_before_the_schedule_loads_at_the_steady_pole(tmp_path):
+    """A checkpoint written before the pole existed (η̂ and b̂ only) resumes the law at its
+    constant pole p, not refused."""
+    import json
+
+    from bridge.daemon import checkpoint
+
+    sc = loads(PAPER_TEXT, overrides=list(SCHEDULE)).scenario
+    ctrl = build("adaptive", sc)
+    path = tmp_path / "ck.json"
+    checkpoint.save(str(path), ctrl.initial_state(), sc.model.unknown_names, 1, controller=ctrl)
+    d = json.loads(path.read_text())
+    assert d["state"].pop("observer_pole") == 1.0
+    path.write_text(json.dumps(d))
+    back, _ = checkpoint.load(str(path), sc.model.unknown_names, ctrl)
+    assert back.obs[4] == 0.05 and back.obs[:4] == ctrl.initial_state().obs[:4]

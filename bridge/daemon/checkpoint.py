@@ -164,10 +164,14 @@ def load_full(path: str, unknown_names, controller=None) -> Resumed:
             # a law with a current observer: its η̂, b̂ (named fields after the filter)
             extra = [] if controller is None else \
                 [f.name for f in controller.state_fields[len(nums):]]
-            if extra and not all(n in d.get("state", {}) for n in extra):
+            saved = dict(d.get("state", {}))
+            if extra and "observer_pole" not in saved and extra[-1] == "observer_pole":
+                # written before the pole schedule: the observer ran at its constant pole
+                saved["observer_pole"] = controller.law.current_observer_rad_s
+            if extra and not all(n in saved for n in extra):
                 raise CheckpointError(f"checkpoint {path}: no current-observer state "
                                       f"({', '.join(extra)}); this bridge's law has one")
-            nums += [d["state"][n] for n in extra]
+            nums += [saved[n] for n in extra]
         else:
             nums = [d["state"][f.name] for f in controller.state_fields]
             ok = True
