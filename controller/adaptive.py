@@ -621,7 +621,9 @@ class AdaptivePathFollower:
         xn, ye = meas.eta[0], meas.eta[1]
         if math.hypot(xn - state.obs[0], ye - state.obs[1]) <= self.observer_reset_m:
             return state
-        return state._replace(obs=(xn, ye, *state.obs[2:]))
+        # the observer's model was broken (a jump, a current that changed faster than it
+        # follows): its pole schedule starts again (p̂ = p0; without one p̂ = p as before)
+        return state._replace(obs=(xn, ye, state.obs[2], state.obs[3], self.observer_start))
 
     def advance(self, state: ControllerState, meas: Measurement, dt: float,
                 adapt: bool = True, state_dot: Sequence[float] | None = None

@@ -124,6 +124,7 @@ class BatchAdaptiveLaw:
             self.obs_p_ss = per(lambda w: w.current_observer_rad_s)
             self.obs_inv_kappa = per(lambda w: 1.0 / w.observer_decay)
             self.obs_reset = per(lambda w: w.observer_reset_m)
+            self.obs_start = per(lambda w: w.observer_start)
         self.path = BatchPath([law.path for law in laws])
         self.speed = BatchSpeed([law.speed for law in laws])
 
@@ -302,6 +303,7 @@ class BatchAdaptiveLaw:
                 x0 = list(x0)
                 x0[k_o] = np.where(far, meas[0], x0[k_o])
                 x0[k_o + 1] = np.where(far, meas[1], x0[k_o + 1])
+                x0[k_o + 4] = np.where(far, self.obs_start, x0[k_o + 4])  # schedule again
         tau, f0, diag = self.evaluate(x0, meas, True, pre)
         xn = [a + dt * b for a, b in zip(x0, f0, strict=True)]  # the rectangle rule
         if self.gd_bounded:

@@ -131,7 +131,7 @@ def test_batch_equals_the_scalar_loop_in_a_current_that_changes(current):
         assert math.dist(sc.plant.current_at(6.0), sc.current_ned) > 0.05
 
 
-@pytest.mark.parametrize("reset_m,start", [(5.0, 0.0), (0.002, 0.0), (5.0, 3.0)])
+@pytest.mark.parametrize("reset_m,start", [(5.0, 0.0), (0.002, 0.0), (5.0, 3.0), (0.002, 3.0)])
 def test_batch_equals_the_scalar_loop_with_the_current_observer(reset_m, start):
     """The law with the kinematic current observer (v̂_c and its rate, docs/varying-
     currents.md) in a drifting current, vectorised as the scalar law; with a 2 mm reset

@@ -174,10 +174,26 @@ def test_the_observer_is_re_seated_far_from_the_vessel_and_by_a_recovery():
     _, x2, _ = kept.step(x0, meas, 0.05)
     assert math.dist(x2.vc_hat, x0.vc_hat) > 0.1
     from controller.recovery import reseat
-    st = x1._replace(obs=(0.0, 0.0, 3e-4, 1e-4))
+    st = x1._replace(obs=(0.0, 0.0, 3e-4, 1e-4, 0.15))
     back = reseat(law, st, 12.0, 5.0, x0)
-    assert back.obs == (12.0, 5.0, 3e-4, 1e-4)
+    assert back.obs == (12.0, 5.0, 3e-4, 1e-4, 0.15)
     assert isinstance(back, ControllerState)
+
+
+def test_a_re_seat_of_the_observer_starts_its_pole_schedule_again():
+    """η̂ re-seated (its model broken: a jump, a current that changed faster than it
+    follows) sets p̂ back to the schedule's start, so the new current is learnt fast
+    again; without a schedule p̂ stays the constant pole."""
+    sc = loads(PAPER_TEXT, overrides=list(SCHEDULE)).scenario
+    law = sc.controller
+    late = sc.initial_controller_state._replace(obs=(30.0, 0.0, 0.0, 0.0, 0.05))
+    near = Measurement((31.0, 0.0, 1.0), (0.2, 0.0, 0.0))
+    far = Measurement((130.0, -40.0, 1.0), (0.2, 0.0, 0.0))
+    assert law.seat_observer(late, near).obs[4] == 0.05
+    assert law.seat_observer(late, far).obs == (130.0, -40.0, 0.0, 0.0, 1.0)
+    plain = loads(PAPER_TEXT, overrides=list(OBSERVER)).scenario
+    x = plain.initial_controller_state
+    assert plain.controller.seat_observer(x, far).obs[4] == 0.15
 
 
 def test_the_shipped_varying_current_configs_run_the_observer_and_paper_does_not():
