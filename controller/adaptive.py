@@ -41,11 +41,12 @@ for line, and ``tests/test_batch.py`` fails until it is.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
-from .model import CoriolisModel, VesselModel, regressor_table
+from .adaptive_law import law_function
+from .model import CoriolisModel, VesselModel
 from .paths import Path, PathPoint, SpeedAssignment
 
 Vec3 = tuple[float, float, float]
@@ -261,6 +262,11 @@ class AdaptivePathFollower:
     observer_held: bool = False  # the observer's gains zero (without_adaptation)
     _n_u: int = field(init=False, repr=False)
     _k: LawConstants = field(init=False, repr=False, compare=False)  # of the hot loop
+    #: the law compiled for this structure (controller/adaptive_law.py): evaluate's on
+    #: the flat state's parts (γ, γ̇, v̂_cn, v̂_ce, φ̂, ξ, χ, (η̂, b̂), meas, adapt,
+    #: diagnostics), and step's (also the instance's ``step``, shadowing the method)
+    _law: Callable = field(init=False, repr=False, compare=False)
+    _step: Callable = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         n_u = len(self.model.unknown_terms)
@@ -299,6 +305,28 @@ class AdaptivePathFollower:
             None if p == 0.0 else (0.0, 0.0, 0.0) if self.observer_held
             else (3.0 * p, 3.0 * p * p, p * p * p),
         ))
+        self._compile()
+
+    def _compile(self) -> None:
+        law, step = law_function(self._k, self.path.evaluate, self.speed.evaluate,
+                                 self.seat_observer, Evaluation, Diagnostics,
+                                 ControllerState, _new)
+        object.__setattr__(self, "_law", law)
+        object.__setattr__(self, "_step", step)
+        # the sampled loop's call goes straight to the compiled step (no Python frame
+        # of the method below in between)
+        object.__setattr__(self, "step", step)
+
+    def __getstate__(self) -> dict:
+        # the compiled law is a closure (not picklable): rebuilt on unpickling
+        d = dict(self.__dict__)
+        for name in ("_law", "_step", "step"):
+            d.pop(name, None)
+        return d
+
+    def __setstate__(self, d: dict) -> None:
+        self.__dict__.update(d)
+        self._compile()
 
     @property
     def observer_gains(self) -> tuple[float, float, float] | None:
@@ -338,181 +366,7 @@ class AdaptivePathFollower:
         """
         k = 4 + self._n_u  # the layout of ControllerState.as_tuple
         return self._law(x[0], x[1], x[2], x[3], x[4:k], x[k:k + 3], x[k + 3:k + 6],
-                         x[k + 6:], meas, adapt, diagnostics, None, None)
-
-    def _law(self, gamma, gamma_dot, vcn, vce, phi, xi, chi, obs, meas, adapt, diagnostics,
-             dt, state):
-        """The body of :meth:`evaluate` (``dt`` None: its Evaluation) and of :meth:`step`
-        (``dt`` a checked step, ``state`` the seated state: (τ, the state ``dt`` later by
-        the rectangle rule and the clamps of :meth:`_advance`, diagnostics)), on the
-        state's parts: φ̂, ξ, χ and the observer's (η̂, b̂) as sequences."""
-        (M0, M1, M2, M3, M4, M5, M6, M7, M8, Mi0, Mi1, Mi2, Mi3, Mi4, Mi5, Mi6, Mi7, Mi8,
-         K1a, K1b, K1c, K2a, K2b, K2c, lam, lam_beta, Sig_n, Sig_e, tm0, tm1, tm2,
-         known, unknown, fossen, gd_max, vc_max, obs_gains) = self._k
-        xi_a, xi_b, xi_c = xi
-        chi_a, chi_b, chi_c = chi
-        xn, ye, psi = meas.eta
-        u, v, r = meas.nu_r
-
-        p = self.path.evaluate(gamma)
-        px, py, ppsi, x_g, y_g, psi_g, x_gg, y_gg, psi_gg = p
-        vd, vdg = self.speed.evaluate(gamma)
-        c, s = math.cos(psi), math.sin(psi)
-        ns = -s  # the −s of Jᵀ's second row, negated once
-
-        # Position/heading error in the inertial frame, heading wrapped to [−π, π) as
-        # paths.wrap_angle does, written out (math page §3).
-        e0, e1, e2 = xn - px, ye - py, (psi - ppsi + _PI) % _TWO_PI - _PI
-        # z1 = Jᵀ (η − η_d)
-        z1a, z1b, z1c = c * e0 + s * e1, ns * e0 + c * e1, e2
-        # ζ = γ̇ − v_d(γ)
-        zeta = gamma_dot - vd
-        # w = Jᵀ (v̂_c − η_dᵞ v_d); α = −w − K1 z1
-        w0, w1, w2 = vcn - x_g * vd, vce - y_g * vd, -psi_g * vd
-        wa, wb, wc = c * w0 + s * w1, ns * w0 + c * w1, w2
-        al_a, al_b, al_c = -wa - K1a * z1a, -wb - K1b * z1b, -wc - K1c * z1c
-        # z2 = ν_r − α
-        z2a, z2b, z2c = u - al_a, v - al_b, r - al_c
-        # compensated errors z̄1 = z1 − ξ, z̄2 = z2 − χ (= z1, z2 unless τ saturated)
-        z1ba, z1bb, z1bc = z1a - xi_a, z1b - xi_b, z1c - xi_c
-        zba, zbb, zbc = z2a - chi_a, z2b - chi_b, z2c - chi_c
-        Mzb0 = M0 * zba + M1 * zbb + M2 * zbc
-        Mzb1 = M3 * zba + M4 * zbb + M5 * zbc
-        Mzb2 = M6 * zba + M7 * zbb + M8 * zbc
-        # ρ = J (z̄1 + K1 M z̄2)
-        qa, qb = z1ba + K1a * Mzb0, z1bb + K1b * Mzb1
-        rho0, rho1 = c * qa - s * qb, s * qa + c * qb
-        # (24a) dv̂_c/dt = Σ ρ, third entry zero (irrotational current), projected onto
-        # the box |v̂_c,i| ≤ vc_hat_max (see the class docstring); with the current
-        # observer instead dv̂_c/dt = b̂ + L2 e, e = η − η̂ (docs/varying-currents.md)
-        if obs_gains is not None:
-            L1, L2, L3 = obs_gains
-            eo_n, eo_e = xn - obs[0], ye - obs[1]
-        if adapt:
-            if obs_gains is None:
-                dvcn, dvce = Sig_n * rho0, Sig_e * rho1
-            else:
-                dvcn, dvce = obs[2] + L2 * eo_n, obs[3] + L2 * eo_e
-            if (vcn >= vc_max and dvcn > 0.0) or (vcn <= -vc_max and dvcn < 0.0):
-                dvcn = 0.0
-            if (vce >= vc_max and dvce > 0.0) or (vce <= -vc_max and dvce < 0.0):
-                dvce = 0.0
-        else:
-            dvcn = dvce = 0.0
-        # σ (12) with (24a) substituted:
-        #   σ = −K1 (ν_r − r S z1 + Jᵀ v̂_c) + r S Jᵀ (v̂_c − η_dᵞ v_d) − Jᵀ dv̂_c/dt
-        jvc_a, jvc_b = c * vcn + s * vce, ns * vcn + c * vce
-        jdv_a, jdv_b = c * dvcn + s * dvce, ns * dvcn + c * dvce
-        sig_a = -K1a * (u + r * z1b + jvc_a) - r * wb - jdv_a
-        sig_b = -K1b * (v - r * z1a + jvc_b) + r * wa - jdv_b
-        sig_c = -K1c * r
-        # αᵞ (13) = K1 Jᵀ η_dᵞ + Jᵀ (η_dᵞᵞ v_d + η_dᵞ v_dᵞ)
-        ja, jb = c * x_g + s * y_g, ns * x_g + c * y_g
-        h0 = x_gg * vd + x_g * vdg
-        h1 = y_gg * vd + y_g * vdg
-        h2 = psi_gg * vd + psi_g * vdg
-        ag_a = K1a * ja + c * h0 + s * h1
-        ag_b = K1b * jb - s * h0 + c * h1
-        ag_c = K1c * psi_g + h2
-        # Control law (15): τ = −z1 − K2 z2 + C ν_r − Φ_k φ_k − Φ_u φ̂ + M (σ + αᵞ v_d)
-        # C ν_r with p = M ν_r: (−p_v r, p_u r, p_v u − p_u v), third row 0 for "paper" —
-        # VesselModel.coriolis_force written out here to save two calls per evaluation;
-        # tests/test_adaptive.py checks τ against the matrix form for both models
-        pu = M0 * u + M1 * v + M2 * r
-        pv = M3 * u + M4 * v + M5 * r
-        Cn2 = pv * u - pu * v if fossen else 0.0
-        tab = regressor_table(u, v, r)
-        D = [0.0, 0.0, 0.0]           # Φ_k φ_k + Φ_u φ̂
-        for row, i, coef in known:
-            D[row] += coef * tab[i]
-        # Φ_u φ̂ and, in the same pass, (24b): dφ̂/dt = Γ π, π = Φ_uᵀ z̄2 (column j has
-        # one entry, in row rows[j]), projected onto [low_j, high_j]
-        zb = (zba, zbb, zbc)
-        phi_rates = []
-        for (i, row, gain, lo, hi), ph in zip(unknown, phi, strict=True):
-            reg = tab[i]
-            D[row] += reg * ph
-            rate = gain * reg * zb[row] if adapt else 0.0
-            if (ph >= hi and rate > 0.0) or (ph <= lo and rate < 0.0):
-                rate = 0.0
-            phi_rates.append(rate)
-        m0, m1, m2 = sig_a + ag_a * vd, sig_b + ag_b * vd, sig_c + ag_c * vd
-        t0 = -z1a - K2a * z2a - pv * r - D[0] + M0 * m0 + M1 * m1 + M2 * m2
-        t1 = -z1b - K2b * z2b + pu * r - D[1] + M3 * m0 + M4 * m1 + M5 * m2
-        t2 = -z1c - K2c * z2c + Cn2 - D[2] + M6 * m0 + M7 * m1 + M8 * m2
-        # Anti-windup filter: ξ̇ = −r S ξ − K1 ξ + χ,  M χ̇ = −K2 χ − ξ + Δτ, Δτ = sat(τ) − τ,
-        # sat(τ) = max(−τ_max, min(τ_max, τ)) written out (the same comparisons, NaN too)
-        y = t0 if t0 < tm0 else tm0
-        d0 = (y if y > -tm0 else -tm0) - t0
-        y = t1 if t1 < tm1 else tm1
-        d1 = (y if y > -tm1 else -tm1) - t1
-        y = t2 if t2 < tm2 else tm2
-        d2 = (y if y > -tm2 else -tm2) - t2
-        f0 = d0 - K2a * chi_a - xi_a
-        f1 = d1 - K2b * chi_b - xi_b
-        f2 = d2 - K2c * chi_c - xi_c
-        # μ = −(η_dᵞ)ᵀ J z̄1 − (αᵞ)ᵀ M z̄2, with J z̄1 = (η − η_d, wrapped) − J ξ
-        jx0, jx1 = c * xi_a - s * xi_b, s * xi_a + c * xi_b
-        mu = (-(x_g * (e0 - jx0) + y_g * (e1 - jx1) + psi_g * (e2 - xi_c))
-              - (ag_a * Mzb0 + ag_b * Mzb1 + ag_c * Mzb2))
-        # (21): γ̈ = −λ ζ − λ β μ + v_dᵞ γ̇
-        gamma_ddot = -lam * zeta - lam_beta * mu + vdg * gamma_dot
-        # projection of γ̇ onto [−γ̇_max, γ̇_max] (see the class docstring)
-        if (gamma_dot >= gd_max and gamma_ddot > 0.0) or (gamma_dot <= -gd_max
-                                                          and gamma_ddot < 0.0):
-            gamma_ddot = 0.0
-        # the anti-windup filter's rates: ξ̇ and χ̇ = M⁻¹ (−K2 χ − ξ + Δτ)
-        rxa, rxb = r * xi_b - K1a * xi_a + chi_a, -r * xi_a - K1b * xi_b + chi_b
-        rxc = -K1c * xi_c + chi_c
-        rca = Mi0 * f0 + Mi1 * f1 + Mi2 * f2
-        rcb = Mi3 * f0 + Mi4 * f1 + Mi5 * f2
-        rcc = Mi6 * f0 + Mi7 * f1 + Mi8 * f2
-        if obs_gains is not None:
-            # η̂̇ = J ν_r + v̂_c + L1 e (8a with the estimate), b̂̇ = L3 e (held unadapted)
-            obs_rates = (c * u - s * v + vcn + L1 * eo_n, s * u + c * v + vce + L1 * eo_e,
-                         L3 * eo_n if adapt else 0.0, L3 * eo_e if adapt else 0.0)
-        else:
-            obs_rates = ()
-        tau = (t0, t1, t2)
-        if dt is None:  # evaluate: the rates in the layout of ControllerState.as_tuple
-            rates = [gamma_dot, gamma_ddot, dvcn, dvce, *phi_rates, rxa, rxb, rxc, rca, rcb,
-                     rcc, *obs_rates]
-            if not diagnostics:
-                return _new(Evaluation, (tau, rates, None))
-        if diagnostics:
-            # Diagnostics and Evaluation built as the tuples they are (every field, in order)
-            diag = _new(Diagnostics, (
-                (z1a, z1b, z1c), (z2a, z2b, z2c), zeta, mu, (al_a, al_b, al_c),
-                (sig_a, sig_b, sig_c), (ag_a, ag_b, ag_c), math.hypot(e0, e1), e2, p, vd,
-                d0 != 0.0 or d1 != 0.0 or d2 != 0.0, (z1ba, z1bb, z1bc), zb))
-        else:
-            diag = None
-        if dt is None:
-            return _new(Evaluation, (tau, tuple(rates), diag))
-        if dt == 0.0:
-            return tau, state, diag
-        # step: the rectangle rule x + dt ẋ on every state, then γ̇, v̂_c and φ̂ clamped
-        # into their boxes, exactly as _advance does on the flat state
-        y = gamma_dot + dt * gamma_ddot
-        if not -gd_max <= y <= gd_max:
-            y = min(gd_max, max(-gd_max, y))
-        vn = vcn + dt * dvcn
-        if not -vc_max <= vn <= vc_max:
-            vn = min(vc_max, max(-vc_max, vn))
-        ve = vce + dt * dvce
-        if not -vc_max <= ve <= vc_max:
-            ve = min(vc_max, max(-vc_max, ve))
-        phi_next = []
-        for (_, _, _, lo, hi), ph, rate in zip(unknown, phi, phi_rates, strict=True):
-            q = ph + dt * rate
-            if not lo <= q <= hi:
-                q = min(hi, max(lo, q))
-            phi_next.append(q)
-        return tau, _new(ControllerState, (
-            gamma + dt * gamma_dot, y, (vn, ve), tuple(phi_next),
-            (xi_a + dt * rxa, xi_b + dt * rxb, xi_c + dt * rxc),
-            (chi_a + dt * rca, chi_b + dt * rcb, chi_c + dt * rcc),
-            tuple(a + dt * b for a, b in zip(obs, obs_rates, strict=True)))), diag
+                         x[k + 6:], meas, adapt, diagnostics)
 
     def clamp(self, x: list[float]) -> list[float]:
         """The flat state with γ̇ and the estimates clamped into their boxes (in place)."""
@@ -543,17 +397,12 @@ class AdaptivePathFollower:
         """τ for this sample, and the state ``dt`` seconds later with ``meas`` held.
 
         The rectangle rule (see the module docstring for why). ``adapt=False``
-        holds v̂_c and φ̂ while γ and the filter states evolve.
+        holds v̂_c and φ̂ while γ and the filter states evolve. The law's compiled step
+        (controller/adaptive_law.py: ``dt`` checked, the observer seated, the law and the
+        rectangle rule with the clamps of :meth:`_advance` in one pass); an instance
+        calls it directly (its ``step`` attribute), this method is the same call.
         """
-        if not (dt >= 0.0 and math.isfinite(dt)):
-            raise ValueError(f"dt must be finite and non-negative, got {dt!r}")
-        if state.obs:
-            state = self.seat_observer(state, meas)
-        # the law on the state's parts, advanced in the same pass (no flat copy of the
-        # state, no list of rates): the same operations as evaluate then _advance
-        gamma, gamma_dot, vc, phi, xi, chi, obs = state
-        return self._law(gamma, gamma_dot, vc[0], vc[1], phi, xi, chi, obs, meas, adapt, True,
-                         dt, state)
+        return self._step(state, meas, dt, adapt)
 
     def seat_observer(self, state: ControllerState, meas: Measurement) -> ControllerState:
         """``state`` with η̂ at the measured position if it is more than

@@ -49,6 +49,11 @@ ROWS = {"X": 0, "Y": 1, "N": 2}
 AXES = ("surge", "sway", "yaw")
 #: index of each regressor in :func:`regressor_table`
 REGRESSOR_INDEX = {name: i for i, name in enumerate(REGRESSORS)}
+#: each regressor of :func:`regressor_table` as a Python expression of u, v, r with the
+#: same operations (for the compiled law, controller/adaptive_law.py, which computes only
+#: those it uses; tests/test_adaptive_law.py checks the two agree bit for bit)
+REGRESSOR_SOURCE = ("u", "abs(u) * u", "v", "abs(v) * v", "abs(r) * v", "r", "abs(r) * r",
+                    "v * v")
 
 
 def regressor_table(u: float, v: float, r: float) -> tuple[float, ...]:

@@ -85,36 +85,48 @@ class LemniscateBernoulli:
     center_east_m: float = 0.0
     heading_offset_rad: float = 0.0
 
+    def __post_init__(self) -> None:
+        # the products of a that every evaluation used, formed once (the same values:
+        # each was a product of a and constants only)
+        a = self.a_m
+        object.__setattr__(self, "_a_products", (
+            -a, 0.5 * a, -2.0 * a, -4.0 * a, 1.0 / a, 1.0 / (a * a), 1.0 / (a * a * a)))
+
     def evaluate(self, gamma: float) -> PathPoint:
         a = self.a_m
+        na, ha, m2a, m4a, k1, k2, k3 = self._a_products
         th = gamma / a
         s, c = math.sin(th), math.cos(th)
         s2, c2 = 2.0 * s * c, c * c - s * s  # sin 2θ, cos 2θ
         # Denominator D = 1 + sin²θ and its θ-derivatives.
         D = 1.0 + s * s
         D1, D2, D3 = s2, 2.0 * c2, -4.0 * s2
-        # Numerators and their θ-derivatives.
-        Nx = (a * c, -a * s, -a * c, a * s)
-        Ny = (0.5 * a * s2, a * c2, -2.0 * a * s2, -4.0 * a * c2)
-
-        # _quotient_derivatives(Nx, D…) and (Ny, D…) written out (the hot path of the
-        # paper's scenario): q = N/D and its θ-derivatives, Leibniz on N = q D
-        n0, n1, n2, n3 = Nx
+        # q = N/D and its θ-derivatives for x (N = a cos θ) and y (N = ½ a sin 2θ), by
+        # Leibniz on N = q D (_quotient_derivatives written out: the hot path of the
+        # paper's scenario), then d/dγ = (1/a) d/dθ
+        n0, n1, n2, n3 = a * c, na * s, na * c, a * s
         x0 = n0 / D
         x1 = (n1 - x0 * D1) / D
         x2 = (n2 - 2.0 * x1 * D1 - x0 * D2) / D
         x3 = (n3 - 3.0 * x2 * D1 - 3.0 * x1 * D2 - x0 * D3) / D
-        n0, n1, n2, n3 = Ny
+        n0, n1, n2, n3 = ha * s2, a * c2, m2a * s2, m4a * c2
         y0 = n0 / D
         y1 = (n1 - y0 * D1) / D
         y2 = (n2 - 2.0 * y1 * D1 - y0 * D2) / D
         y3 = (n3 - 3.0 * y2 * D1 - 3.0 * y1 * D2 - y0 * D3) / D
-        k1, k2, k3 = 1.0 / a, 1.0 / (a * a), 1.0 / (a * a * a)  # d/dγ = (1/a) d/dθ
-        return _heading_point(
-            x0 + self.center_north_m, y0 + self.center_east_m,
-            x1 * k1, y1 * k1, x2 * k2, y2 * k2, x3 * k3, y3 * k3,
-            self.heading_offset_rad,
-        )
+        x1, y1, x2, y2, x3, y3 = x1 * k1, y1 * k1, x2 * k2, y2 * k2, x3 * k3, y3 * k3
+        # _heading_point(x0 + c_n, y0 + c_e, x1, y1, x2, y2, x3, y3, offset) written out
+        q = x1 * x1 + y1 * y1
+        if q <= 0.0:
+            raise ValueError("path tangent vanishes: heading undefined")
+        offset = self.heading_offset_rad
+        psi = math.atan2(y1, x1) + offset
+        psi = math.atan2(math.sin(psi), math.cos(psi)) if offset else psi
+        psi_g = (x1 * y2 - y1 * x2) / q
+        dq = 2.0 * (x1 * x2 + y1 * y2)
+        psi_gg = (x1 * y3 - y1 * x3) / q - psi_g * dq / q
+        return _new(PathPoint, (x0 + self.center_north_m, y0 + self.center_east_m, psi, x1,
+                                y1, psi_g, x2, y2, psi_gg))
 
 
 @dataclass(frozen=True)
