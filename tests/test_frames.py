@@ -33,6 +33,12 @@ def _same(a, b) -> None:
     # NaN != NaN: compare the fields by their repr
     assert {k: repr(getattr(a, k)) for k in a.get_fieldnames()} == \
         {k: repr(getattr(b, k)) for k in b.get_fieldnames()}
+    # the whole instance: the same attributes, in the same order, the same values
+    # (decode_frame may build it without running the class's __init__)
+    assert list(vars(a)) == list(vars(b))
+    assert {k: repr(v) for k, v in vars(a).items() if k != "_header"} == \
+        {k: repr(v) for k, v in vars(b).items() if k != "_header"}
+    assert list(vars(a.get_header()).items()) == list(vars(b.get_header()).items())
 
 
 @pytest.mark.parametrize("msgid", sorted(mavlink.mavlink_map))
@@ -59,6 +65,19 @@ def test_every_message_decodes_as_pymavlink_does(msgid):
             buf = b"\x55" * 5 + f + b"\xaa" * 3
             _same(decode_frame(mav, memoryview(buf), 5, len(f), msgid), want)
             _same(decode_frame(mav, bytearray(buf), 5, len(f), msgid), want)
+
+
+def test_most_messages_are_built_from_their_learnt_dict():
+    """The fast build (no __init__ call) is taken for the messages without arrays, the
+    hot ones among them; the comparison above covers both builds."""
+    from sim.wire.frames import spec
+
+    hot = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "DEBUG_VECT",
+           "NAMED_VALUE_FLOAT", "HEARTBEAT", "MANUAL_CONTROL", "COMMAND_LONG")
+    for name in hot:
+        cls = getattr(mavlink, f"MAVLink_{name.lower()}_message")
+        assert spec(cls.id).template is not None, name
+    assert spec(mavlink.MAVLINK_MSG_ID_DEBUG_VECT).string_names == (("_name_raw", "name"),)
 
 
 def test_a_bad_checksum_is_a_mavlink_error():

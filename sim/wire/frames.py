@@ -26,12 +26,14 @@ from .mav import mavlink
 _HEADER = mavlink.MAVLink_header
 _MAVError = mavlink.MAVError
 _crc = getattr(mavlink, "mcrf4xx", None)  # pymavlink's C CRC (fastcrc), when installed
+_new = object.__new__  # an instance without its __init__ (its __dict__ is then set)
 
 
 class _Spec:
     """What decoding one message type needs, taken once from pymavlink's class."""
 
-    __slots__ = ("cls", "extra", "size", "unpack", "order", "strings", "arrays", "zeros")
+    __slots__ = ("cls", "extra", "size", "unpack", "order", "strings", "arrays", "zeros",
+                 "template", "wire_names", "string_names")
 
     def __init__(self, cls):
         self.cls = cls
@@ -46,6 +48,54 @@ class _Spec:
         fmt = cls.unpacker.format
         fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
         self.strings = "s" in fmt  # char[] fields: terminated (rstrip NUL) as pymavlink does
+        self.template = self.wire_names = self.string_names = None
+        if not self.arrays:
+            self._learn_init(fmt)
+
+    def _learn_init(self, fmt: str) -> None:
+        """What the class's ``__init__`` leaves in an instance, learnt by running it once
+        on markers: if it stores each number under its field name and each char[] field
+        ``s`` as pymavlink's generated classes do (the bytes as ``_s_raw``, their text up
+        to the first NUL as ``s``), a message is built as a copy of that ``__dict__``
+        with the values put in (the same keys, order and values) without running
+        ``__init__``; otherwise ``template`` stays None and the class is called."""
+        cls = self.cls
+        names = list(cls.fieldnames)
+        order = self.order or range(len(names))
+        wire = [""] * len(names)
+        for i, w in enumerate(order):  # field i (argument order) is wire value w
+            wire[w] = names[i]
+        codes = [c for c in fmt.lstrip("<>=!@") if not c.isdigit()]
+        if len(codes) != len(names):
+            return
+        text = {n for n, c in zip(wire, codes, strict=True) if c == "s"}
+        marks = [f"m{k}\x00x".encode() if n in text else object() for k, n in enumerate(names)]
+        try:
+            obj = cls.__new__(cls)
+            cls.__init__(obj, *marks)
+        except Exception:  # noqa: BLE001  an __init__ that computes: called per message
+            return
+        d = dict(obj.__dict__)
+        want = {}
+        for k, (n, m) in enumerate(zip(names, marks, strict=True)):
+            if n in text:
+                want[f"_{n}_raw"] = m
+                want[n] = f"m{k}"
+            else:
+                want[n] = m
+        for key, v in d.items():
+            if key in want:
+                if not (v is want[key] or (isinstance(v, str) and v == want[key])):
+                    return
+            elif any(v is m for m in marks):
+                return
+        if not want.keys() <= d.keys():
+            return
+        for key in want:
+            d[key] = None
+        self.template = d
+        self.wire_names = tuple(n if n not in text else f"_{n}_raw" for n in wire)
+        self.string_names = tuple((f"_{n}_raw", n) for n in wire if n in text)
 
 
 _SPECS: dict[int, _Spec] = {}
@@ -185,6 +235,33 @@ def decode_frame(mav, data, j: int, size: int, msgid: int):
     elif mlen > s.size:
         payload = payload[:s.size]
     t = s.unpack(payload)
+    buf = bytearray(data[j:end])
+    hdr = _new(_HEADER)
+    if v2:  # MAVLink_header's __init__, its attributes in its order
+        hdr.__dict__ = {"mlen": mlen, "seq": data[j + 4], "srcSystem": data[j + 5],
+                        "srcComponent": data[j + 6], "msgId": msgid,
+                        "incompat_flags": data[j + 2], "compat_flags": data[j + 3]}
+    else:
+        hdr.__dict__ = {"mlen": mlen, "seq": data[j + 2], "srcSystem": data[j + 3],
+                        "srcComponent": data[j + 4], "msgId": msgid, "incompat_flags": 0,
+                        "compat_flags": 0}
+    d = s.template
+    if d is not None:
+        # the instance's __dict__ as the class's __init__ and MAVLink.decode leave it
+        # (_Spec._learn_init), the fields by name from the wire order: no __init__ call,
+        # no reordered copy of the values
+        d = d.copy()
+        d.update(zip(s.wire_names, t, strict=True))
+        for raw, name in s.string_names:  # terminated as MAVLink.decode, then as __init__
+            b = d[raw] = d[raw].rstrip(b"\x00")
+            d[name] = b.split(b"\x00", 1)[0].decode("ascii", errors="replace")
+        d["_header"] = hdr
+        d["_payload"] = buf[6:-2]
+        d["_msgbuf"] = buf
+        d["_crc"] = crc
+        m = _new(s.cls)
+        m.__dict__ = d
+        return m
     if s.order is not None:
         t = [t[o] for o in s.order]
     if s.strings:
@@ -194,15 +271,10 @@ def decode_frame(mav, data, j: int, size: int, msgid: int):
     except Exception as exc:  # noqa: BLE001 — as pymavlink: one MAVError
         raise _MAVError(f"Unable to instantiate MAVLink message of type {s.cls}: {exc}") \
             from None
-    buf = bytearray(data[j:end])
     m._msgbuf = buf
     m._payload = buf[6:-2]
     m._crc = crc
-    if v2:
-        m._header = _HEADER(msgid, data[j + 2], data[j + 3], mlen, data[j + 4], data[j + 5],
-                            data[j + 6])
-    else:
-        m._header = _HEADER(msgid, 0, 0, mlen, data[j + 2], data[j + 3], data[j + 4])
+    m._header = hdr
     return m
 
 
