@@ -368,6 +368,14 @@ class AdaptivePathFollower:
         return self._law(x[0], x[1], x[2], x[3], x[4:k], x[k:k + 3], x[k + 3:k + 6],
                          x[k + 6:], meas, adapt, diagnostics)
 
+    def evaluate_state(self, state: ControllerState, meas: Measurement, adapt: bool = True,
+                       diagnostics: bool = True) -> Evaluation:
+        """:meth:`evaluate` at ``state`` itself (the same numbers as at
+        ``state.as_tuple()``, without forming and slicing the flat copy)."""
+        gamma, gamma_dot, vc, phi, xi, chi, obs = state
+        return self._law(gamma, gamma_dot, vc[0], vc[1], phi, xi, chi, obs, meas, adapt,
+                         diagnostics)
+
     def clamp(self, x: list[float]) -> list[float]:
         """The flat state with γ̇ and the estimates clamped into their boxes (in place)."""
         g = self.gamma_dot_max
@@ -427,40 +435,49 @@ class AdaptivePathFollower:
         seated = self.seat_observer(state, meas)
         if seated is not state:
             state, state_dot = seated, None
-        return self._advance(state, state.as_tuple(), meas, dt, adapt, state_dot)
+        return self._advance(state, None, meas, dt, adapt, state_dot)
 
     def _advance(self, state, x0, meas, dt, adapt, state_dot) -> ControllerState:
+        """The rectangle rule from ``state`` with the rates ``state_dot`` (the flat
+        layout; evaluated at (state, meas, adapt) when None) and the clamps; ``x0``: the
+        flat state if the caller has it (unused: the state's parts are read)."""
         if not (dt >= 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be finite and non-negative, got {dt!r}")
         if dt == 0.0:
             return state
         if state_dot is None:
-            state_dot = self.evaluate(x0, meas, adapt, diagnostics=False).state_dot
+            state_dot = self.evaluate_state(state, meas, adapt, diagnostics=False).state_dot
         # the rectangle rule: the rates of this sample's (state, measurement) pair only
-        # (a second stage would pair γ(t + dt) with the position of t; module docstring)
-        xn = [a + dt * b for a, b in zip(x0, state_dot, strict=True)]
-        # clamp(xn) written out: γ̇ and the estimates into their boxes
+        # (a second stage would pair γ(t + dt) with the position of t; module docstring);
+        # x + dt ẋ on each entry of the flat layout, from the state's parts, then γ̇ and
+        # the estimates clamped into their boxes (clamp() written out)
+        gamma, gamma_dot, vc, phi, xi, chi, obs = state
         k = self._k
         g, b = k.gamma_dot_max, k.vc_max
-        y = xn[1]
+        r = state_dot
+        y = gamma_dot + dt * r[1]
         if not -g <= y <= g:
-            xn[1] = min(g, max(-g, y))
-        y = xn[2]
-        if not -b <= y <= b:
-            xn[2] = min(b, max(-b, y))
-        y = xn[3]
-        if not -b <= y <= b:
-            xn[3] = min(b, max(-b, y))
+            y = min(g, max(-g, y))
+        vn = vc[0] + dt * r[2]
+        if not -b <= vn <= b:
+            vn = min(b, max(-b, vn))
+        ve = vc[1] + dt * r[3]
+        if not -b <= ve <= b:
+            ve = min(b, max(-b, ve))
+        phi_next = []
         j = 4
-        for _, _, _, lo, hi in k.unknown:
-            y = xn[j]
-            if not lo <= y <= hi:
-                xn[j] = min(hi, max(lo, y))
+        for (_, _, _, lo, hi), ph in zip(k.unknown, phi, strict=True):
+            q = ph + dt * r[j]
+            if not lo <= q <= hi:
+                q = min(hi, max(lo, q))
+            phi_next.append(q)
             j += 1
         # j = 4 + n_u: the layout of ControllerState.as_tuple; built as the tuple it is
         return _new(ControllerState, (
-            xn[0], xn[1], (xn[2], xn[3]), tuple(xn[4:j]), (xn[j], xn[j + 1], xn[j + 2]),
-            (xn[j + 3], xn[j + 4], xn[j + 5]), tuple(xn[j + 6:])))
+            gamma + dt * r[0], y, (vn, ve), tuple(phi_next),
+            (xi[0] + dt * r[j], xi[1] + dt * r[j + 1], xi[2] + dt * r[j + 2]),
+            (chi[0] + dt * r[j + 3], chi[1] + dt * r[j + 4], chi[2] + dt * r[j + 5]),
+            tuple(a + dt * q for a, q in zip(obs, r[j + 6:], strict=True))))
 
     # ---- Lyapunov functions (Sec. 4, Step 4 and Step 5) ---------------------------------
     def lyapunov_V3(self, x: Sequence[float], meas: Measurement) -> float:

@@ -53,11 +53,12 @@ def diverged(ctrl: AdaptivePathFollower, x: Sequence[float],
              max_abs: float = 1e6) -> str | None:
     """"non_finite" or "absurd" (γ beyond ±1000·max_abs, γ̇, v̂_c, ξ or χ beyond
     ±max_abs, or |γ̇| beyond its bound by more than 10 %), else None."""
-    if not all(math.isfinite(v) for v in x):
+    if not all(map(math.isfinite, x)):
         return "non_finite"
     n_u = len(ctrl.gains.Gamma)  # φ̂ are bounded by their own box and scaled as they are
+    # every entry finite here: the largest magnitude beyond max_abs is "any beyond it"
     if (abs(x[0]) > 1e3 * max_abs
-            or any(abs(v) > max_abs for v in (x[1], x[2], x[3], *x[4 + n_u:]))
+            or max(map(abs, (x[1], x[2], x[3], *x[4 + n_u:]))) > max_abs
             or abs(x[1]) > 1.1 * ctrl.gamma_dot_max):
         return "absurd"
     return None

@@ -65,6 +65,7 @@ from .recovery import gamma_window
 from .recovery import reseat as adaptive_reseat
 
 Vec3 = tuple[float, float, float]
+_new = tuple.__new__  # a NamedTuple from all its fields, without a Python-level call
 _AXES = ("u", "v", "r")
 
 
@@ -114,8 +115,8 @@ class AdaptiveController(CurrentAndDamping, OfALaw):
 
     def evaluate(self, state: ControllerState, meas: Measurement,
                  adapt: bool = True) -> Evaluated:
-        ev = self.law.evaluate(state.as_tuple(), meas, adapt)
-        return Evaluated(ev.tau, ev.diagnostics, ev.state_dot)
+        tau, state_dot, diag = self.law.evaluate_state(state, meas, adapt)
+        return _new(Evaluated, (tau, diag, state_dot))  # Evaluated(τ, diagnostics, aux)
 
     def advance(self, state, meas, dt, adapt=True, aux=None) -> ControllerState:
         return self.law.advance(state, meas, dt, adapt, aux)

@@ -359,3 +359,64 @@ def test_regressor_source_is_regressor_table():
         u, v, r = (rng.choice(SPECIAL) if rng.random() < 0.2 else rng.uniform(-3, 3)
                    for _ in range(3))
         assert _bits(tuple(f(u, v, r) for f in fns), []) == _bits(regressor_table(u, v, r), [])
+
+
+def loop_advance(self, state, x0, meas, dt, state_dot):
+    """AdaptivePathFollower._advance before issue 24's second round, on the flat state
+    (the rates given), verbatim: the oracle of the advance from the state's parts."""
+    if not (dt >= 0.0 and math.isfinite(dt)):
+        raise ValueError(f"dt must be finite and non-negative, got {dt!r}")
+    if dt == 0.0:
+        return state
+    xn = [a + dt * b for a, b in zip(x0, state_dot, strict=True)]
+    k = self._k
+    g, b = k.gamma_dot_max, k.vc_max
+    y = xn[1]
+    if not -g <= y <= g:
+        xn[1] = min(g, max(-g, y))
+    y = xn[2]
+    if not -b <= y <= b:
+        xn[2] = min(b, max(-b, y))
+    y = xn[3]
+    if not -b <= y <= b:
+        xn[3] = min(b, max(-b, y))
+    j = 4
+    for _, _, _, lo, hi in k.unknown:
+        y = xn[j]
+        if not lo <= y <= hi:
+            xn[j] = min(hi, max(lo, y))
+        j += 1
+    return _new(ControllerState, (
+        xn[0], xn[1], (xn[2], xn[3]), tuple(xn[4:j]), (xn[j], xn[j + 1], xn[j + 2]),
+        (xn[j + 3], xn[j + 4], xn[j + 5]), tuple(xn[j + 6:])))
+
+
+@pytest.mark.parametrize("special", [False, True])
+def test_advance_and_evaluate_state_are_bit_identical_to_the_flat_forms(paper, special):
+    """advance from the state's parts (and with the rates left to it) against the flat
+    form; evaluate_state against evaluate on as_tuple(); the registry's evaluate too."""
+    from controller.registry import AdaptiveController
+
+    rng = random.Random(240 + special)
+    for name, law in _laws(paper).items():
+        ctrl = AdaptiveController(law, law.initial_state((0.0, 0.0), law.model.phi_u))
+        for n in range(300):
+            st, meas = _draw(rng, law, special)
+            st = law.seat_observer(st, meas)
+            x = st.as_tuple()
+            adapt = n % 4 != 0
+            ref = _outcome(law.evaluate, x, meas, adapt)
+            assert _outcome(law.evaluate_state, st, meas, adapt) == ref, (name, n)
+            got = _outcome(lambda c, s_, m, a: tuple(c.evaluate(s_, m, a)), ctrl, st, meas,
+                           adapt)
+            want = _outcome(lambda f, x_, m, a: (lambda e: (e.tau, e.diagnostics, e.state_dot))(
+                f.evaluate(x_, m, a)), law, x, meas, adapt)
+            assert got == want, (name, n)
+            try:
+                rates = law.evaluate(x, meas, adapt, diagnostics=False).state_dot
+            except ValueError:
+                continue
+            for dt in (0.05, 0.0, 1e-3, -1.0):
+                want = _outcome(loop_advance, law, st, x, meas, dt, rates)
+                assert _outcome(law.advance, st, meas, dt, adapt, rates) == want, (name, n, dt)
+                assert _outcome(law.advance, st, meas, dt, adapt) == want, (name, n, dt)
