@@ -109,3 +109,33 @@ def test_nearest_gamma_finds_the_closest_point_of_a_circle():
     # The point due east of the centre, 5 m outside, is a quarter turn along (clockwise).
     g = nearest_gamma(c, 0.0, 35.0, 0.0, 2 * math.pi * 30.0)
     assert g == pytest.approx(30.0 * math.pi / 2, abs=1e-6)
+
+
+def test_lemniscate_bernoulli_is_its_generic_form_bit_for_bit():
+    """LemniscateBernoulli.evaluate (written out, the products of a formed once) against
+    the generic form it came from: _quotient_derivatives and _heading_point, with every
+    product of a formed in place (issue 24: the controller's hot path)."""
+    import random
+    import struct
+
+    from controller.paths import _heading_point, _quotient_derivatives
+
+    def generic(p, gamma):
+        a = p.a_m
+        th = gamma / a
+        s, c = math.sin(th), math.cos(th)
+        s2, c2 = 2.0 * s * c, c * c - s * s
+        Dd = (1.0 + s * s, s2, 2.0 * c2, -4.0 * s2)
+        x0, x1, x2, x3 = _quotient_derivatives((a * c, -a * s, -a * c, a * s), Dd)
+        y0, y1, y2, y3 = _quotient_derivatives(
+            (0.5 * a * s2, a * c2, -2.0 * a * s2, -4.0 * a * c2), Dd)
+        k1, k2, k3 = 1.0 / a, 1.0 / (a * a), 1.0 / (a * a * a)
+        return _heading_point(x0 + p.center_north_m, y0 + p.center_east_m, x1 * k1, y1 * k1,
+                              x2 * k2, y2 * k2, x3 * k3, y3 * k3, p.heading_offset_rad)
+
+    rng = random.Random(24)
+    for p in (LemniscateBernoulli(40.0), LemniscateBernoulli(25.0, 3.0, -2.0, math.radians(170)),
+              LemniscateBernoulli(1e-3, heading_offset_rad=0.1), LemniscateBernoulli(123456.789)):
+        for _ in range(5000):
+            g = rng.choice([rng.uniform(-1e3, 1e3), rng.uniform(-1e8, 1e8), 0.0, -0.0])
+            assert struct.pack("9d", *p.evaluate(g)) == struct.pack("9d", *generic(p, g)), g
