@@ -78,6 +78,19 @@ def step() -> None:
         "  ControllerState.as_tuple": lambda i, x, m, s: s.as_tuple(),
         "  (an empty call, the timer's own cost)": lambda i, x, m, s: None,
     }
+    # what the bridge's core calls on every step (bridge/core/control.py), through the
+    # registry's Controller: evaluate, then the lazy advance with its rates, diverged
+    from controller.registry import build
+
+    ctrl = build("adaptive", sc)
+    evs = [ctrl.evaluate(s, m) for _, m, s in xs]
+    parts |= {
+        "the core's calls (registry Controller): evaluate":
+            lambda i, x, m, s: ctrl.evaluate(s, m, True),
+        "  advance with the rates of evaluate":
+            lambda i, x, m, s: ctrl.advance(s, m, dt_c, True, evs[i].aux),
+        "  diverged": lambda i, x, m, s: ctrl.diverged(s),
+    }
     for label, f in parts.items():
         print(f"{label:52s} {med(f, xs):7.2f} µs")
     print(f"{'plant RK4 step (Plant.rk4_step)':52s} "

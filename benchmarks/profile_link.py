@@ -13,6 +13,12 @@ each function is on the stack (inclusive) and at the top (self); a C function's 
 
 ``--replay TLOG``: ``bridge.replay.player.replay`` of that log under cProfile (sorted by
 cumulative time). Without it the SITL run's own tlog is replayed.
+
+``--cpu TLOG [--repeats N]``: CPU seconds (``time.process_time``, this process), N times
+alternated: reading the log alone (``read_tlog`` with replay's message ids), pymavlink's
+``recv_match`` scan of it (the anchor of ``benchmarks.perf_link``) and the whole
+``replay``; the ratio scan / replay is the replay ratio in CPU time, which a loaded
+machine disturbs less than the wall time.
 """
 
 from __future__ import annotations
@@ -116,6 +122,29 @@ def profile_replay(tlog: str, top: int) -> None:
     pstats.Stats(prof).sort_stats("cumulative").print_stats(top)
 
 
+def cpu_replay(tlog: str, repeats: int) -> None:
+    from benchmarks.perf_link import pymavlink_scan
+    from bridge.core.settings import bridge_settings
+    from bridge.replay.player import WANTED_IDS, replay
+    from sim.config import load
+    from sim.wire.tlog import read_tlog
+
+    cfg = load(PAPER)
+    st = bridge_settings(cfg)
+    clock = time.process_time
+    for _ in range(repeats):
+        c0 = clock()
+        n = sum(1 for _ in read_tlog(tlog, wanted=WANTED_IDS))
+        c1 = clock()
+        pymavlink_scan(tlog)
+        c2 = clock()
+        replay(config=cfg, path=tlog, settings=st, keep_rows=False)
+        c3 = clock()
+        print(f"{n} messages: read {c1 - c0:.3f} s, pymavlink scan {c2 - c1:.3f} s, replay "
+              f"{c3 - c2:.3f} s of CPU; scan / replay {(c2 - c1) / (c3 - c2):.2f}; load "
+              f"{os.getloadavg()[0]:.1f}")
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--sample"]:  # a child: python -m benchmarks.profile_link --sample OUT …
@@ -126,7 +155,12 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=600.0, help="simulated seconds")
     ap.add_argument("--replay", metavar="TLOG", help="profile replay of this log instead")
     ap.add_argument("--top", type=int, default=30, help="rows per table")
+    ap.add_argument("--cpu", metavar="TLOG", help="CPU of reading, pymavlink's scan and replay")
+    ap.add_argument("--repeats", type=int, default=3, help="with --cpu: alternations")
     a = ap.parse_args(argv)
+    if a.cpu:
+        cpu_replay(a.cpu, a.repeats)
+        return 0
     if a.replay:
         profile_replay(a.replay, a.top)
         return 0
