@@ -54,6 +54,9 @@ class LatencyResult:
     bridge_stderr_tail: list[str] = field(default_factory=list)
     sent_at: list[float] = field(default_factory=list)  # perf_counter of each state's send
     peer_gc: list = field(default_factory=list)  # this process's collections: [start, end, gen]
+    #: the bridge process's CPU [s] (user + system, every thread, start-up included), from
+    #: its rusage (benchmarks/rss_wrapper.py); None if not recorded
+    bridge_cpu_s: float | None = None
 
 
 def telemetry(xp, t_us: int, current=(0.0, 0.0)) -> list:
@@ -131,7 +134,7 @@ def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
     sent_at: list[float] = []
     pending: dict[int, float] = {}
     missed = 0
-    rss_mb = None
+    rss_mb = cpu_s = None
     period = 1.0 / rate_hz
     period_us = round(1e6 * period)
     want = "SET_ACTUATOR_CONTROL_TARGET"
@@ -207,6 +210,7 @@ def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
         except subprocess.TimeoutExpired:
             pass
         rss_mb = read_rss_mb(rss_json)
+        cpu_s = _cpu_s(rss_json)
     finally:
         if proc.poll() is None:  # SIGKILL is not forwarded: end the wrapper's group
             os.killpg(proc.pid, signal.SIGKILL)
@@ -219,7 +223,18 @@ def measure(*, config_path: str | os.PathLike, states: list, current=(0.0, 0.0),
         work.cleanup()
     log(f"latency: {len(latencies)} samples, {missed} missed; bridge exit {proc.returncode}")
     return LatencyResult(latencies, len(states), missed, warmup, proc.returncode, rss_mb, tail,
-                         sent_at, peer_gc)
+                         sent_at, peer_gc, cpu_s)
+
+
+def _cpu_s(rss_json) -> float | None:
+    import json
+
+    try:
+        with open(rss_json, encoding="utf-8") as fh:
+            d = json.load(fh)
+        return d["user_s"] + d["sys_s"]
+    except (OSError, ValueError, KeyError):
+        return None
 
 
 def _overlap(x, a: float, b: float) -> float:
@@ -337,7 +352,8 @@ def main(argv=None) -> int:
     print(f"latency over {len(lat)} states ({res.missed} missed, {what}): "
           f"p50 {percentile(lat, 50):.3f} ms, "
           f"p99 {percentile(lat, 99):.3f} ms, max {max(lat):.3f} ms; bridge exit "
-          f"{res.bridge_returncode}, peak RSS {res.bridge_maxrss_mb} MB; load average "
+          f"{res.bridge_returncode}, peak RSS {res.bridge_maxrss_mb} MB, CPU "
+          f"{'?' if res.bridge_cpu_s is None else f'{res.bridge_cpu_s:.2f}'} s; load average "
           f"{load_before} before")
     if why:
         p99 = percentile(lat, 99)

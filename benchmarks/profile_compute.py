@@ -2,6 +2,7 @@
 plant step, the campaigns' batch engine and a campaign's per-run set-up.
 
     python -m benchmarks.profile_compute step            # per-call medians of the parts
+    python -m benchmarks.profile_compute opcodes         # bytecodes of one step, by function
     python -m benchmarks.profile_compute batch [-n 2500] [-t 30] [--profile]
     python -m benchmarks.profile_compute setup [-n 500] [-t 3] [--profile]
 
@@ -97,6 +98,42 @@ def step() -> None:
           f"{med(lambda i, x, tau: plant.rk4_step(x, tau, dt_p), pp):7.2f} µs")
 
 
+def opcodes() -> None:
+    """The bytecodes one controller step executes (``sys.settrace`` with
+    ``f_trace_opcodes``), per function and the busiest lines: what the step's time is
+    made of, one bytecode per CPython operation."""
+    import collections
+    import linecache
+
+    from sim.config import load
+
+    from . import inprocess
+
+    sc = load(PAPER).scenario
+    cp, _, _ = inprocess.trajectory_pairs(sc, duration_s=60.0, n_pairs=50)
+    state, meas = cp[30]
+    law = sc.controller
+    per_fn: collections.Counter = collections.Counter()
+    per_line: collections.Counter = collections.Counter()
+
+    def trace(frame, event, arg):
+        frame.f_trace_opcodes = True
+        if event == "opcode":
+            per_fn[frame.f_code.co_name] += 1
+            per_line[(frame.f_code.co_filename, frame.f_lineno)] += 1
+        return trace
+
+    sys.settrace(trace)
+    try:
+        law.step(state, meas, 1.0 / sc.control_rate_hz)
+    finally:
+        sys.settrace(None)
+    print(f"one step: {sum(per_fn.values())} bytecodes; by function: "
+          + ", ".join(f"{k} {v}" for k, v in per_fn.most_common()))
+    for (f, line), n in per_line.most_common(15):
+        print(f"{n:4d}  {Path(f).name}:{line}  {linecache.getline(f, line).strip()[:80]}")
+
+
 def _scenarios(n: int):
     from sim.config import loads
 
@@ -163,6 +200,7 @@ def main(argv=None) -> int:
                                  description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="what", required=True)
     sub.add_parser("step", help="per-call medians of the controller step's parts and the plant")
+    sub.add_parser("opcodes", help="the bytecodes one controller step executes, by function")
     for name, n, t in (("batch", 2500, 30.0), ("setup", 500, 3.0)):
         p = sub.add_parser(name)
         p.add_argument("-n", type=int, default=n, help=f"runs (default {n})")
@@ -171,6 +209,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.what == "step":
         step()
+    elif a.what == "opcodes":
+        opcodes()
     elif a.what == "batch":
         batch(a.n, a.t, a.profile)
     else:
