@@ -15,11 +15,11 @@ import pytest
 
 from controller.adaptive import (
     AdaptivePathFollower,
-    _observer_next,
     ControllerState,
     Diagnostics,
     Evaluation,
     Measurement,
+    _observer_next,
 )
 from controller.adaptive_law import compile_factory, law_function, render
 from controller.model import CoriolisModel, DampingTerm, regressor_table
@@ -215,9 +215,12 @@ def loop_law(self, gamma, gamma_dot, vcn, vce, phi, xi, chi, obs, meas, adapt, d
 
 
 def _bits(x, out):
-    """Every number of a nested output as its 8 bytes (so -0.0 != 0.0, NaN == NaN)."""
+    """Every number of a nested output as its 8 bytes (so -0.0 != 0.0), NaN as one token:
+    a NaN's sign and payload are not defined by IEEE 754 when both operands are NaN (the
+    C compiler may swap a commutative product's operands, and CPython's specialised and
+    generic float paths then differ: −p̂·p̂ with p̂ = NaN gave ±NaN by test order)."""
     if isinstance(x, float):
-        out.append(struct.pack("<d", x))
+        out.append(b"nan" if x != x else struct.pack("<d", x))
     elif isinstance(x, (bool, int)) or x is None:
         out.append(repr(x).encode())
     elif isinstance(x, (tuple, list)):
