@@ -26,6 +26,12 @@ caller's wall clock ``now``, returns the messages to send, and keeps one flag,
   speedup); a stream below half its requested rate is asked for again the old way,
   REQUEST_DATA_STREAM for ArduPilot's stream group holding it (the counting is
   :class:`bridge.core.rates.RateWindow`, as for the core's wall-clock re-assertion).
+- **The vehicle's clock while not commanding**: at each vehicle heartbeat while not
+  engaged (disarmed, another mode), SYSTEM_TIME is asked for (MAV_CMD_REQUEST_MESSAGE):
+  ArduPilot boots disarmed and streams nothing until asked, so a reboot shows at the new
+  boot's first heartbeat as its clock far behind the streams' timeline (the core's
+  :class:`bridge.core.bridge.TelemetryAssembler` takes it as evidence on a stream of its
+  own, confirmed by the streams asked for again at once).
 """
 
 from __future__ import annotations
@@ -156,6 +162,9 @@ class VehicleSupervisor:
         self.reheard = False   # set when heard again after a silence; the core clears it
         self._streamless_beats = 0
         self._streams_seen_at = -1            # sum of the streams' counts at the last beat
+        self._last_requested: int | None = None   # MAV_CMD_REQUEST_MESSAGE's last message id
+        self._clock_refused = False           # the vehicle refused SYSTEM_TIME: not asked
+        self.clock_requests = 0
 
     # ---- what the core asks -----------------------------------------------------------
     @property
@@ -210,10 +219,18 @@ class VehicleSupervisor:
                              + _enum_name("MAV_RESULT", msg.result)
                              + " (see the vehicle's STATUSTEXT for the failed check)")
             elif msg.command == mavlink.MAV_CMD_REQUEST_MESSAGE and \
-                    msg.result != mavlink.MAV_RESULT_ACCEPTED and self.version is None:
-                self.log("the vehicle refused AUTOPILOT_VERSION: "
-                         + _enum_name("MAV_RESULT", msg.result))
-                self._version_tries = self.s.version_attempts
+                    msg.result != mavlink.MAV_RESULT_ACCEPTED:
+                # the ack does not say which message: the one we asked for last
+                if self._last_requested == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
+                    if not self._clock_refused:
+                        self._clock_refused = True
+                        self.log("the vehicle refused SYSTEM_TIME ("
+                                 + _enum_name("MAV_RESULT", msg.result) + "): a reboot is "
+                                 "seen only once its streams are back")
+                elif self.version is None:
+                    self.log("the vehicle refused AUTOPILOT_VERSION: "
+                             + _enum_name("MAV_RESULT", msg.result))
+                    self._version_tries = self.s.version_attempts
             return []
         if typ == "SERVO_OUTPUT_RAW":
             self._servo(msg)
@@ -318,7 +335,20 @@ class VehicleSupervisor:
             out.append(statustext("vesselguide: " + ("disarmed" if not armed else
                                                      "mode changed") + ", commands stopped",
                                   mavlink.MAV_SEVERITY_WARNING))
+        if not self.engaged and not self._clock_refused:
+            # Not commanding (disarmed: a reboot comes back so; a mode change): its clock
+            # at each heartbeat. A new boot streams nothing until asked, so its clock going
+            # back is seen at its first heartbeat this way, not once its streams are back.
+            out.append(self._request_message(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME))
+            self.clock_requests += 1
         return out
+
+    def _request_message(self, msgid: int):
+        """MAV_CMD_REQUEST_MESSAGE for ``msgid`` (remembered: its ack does not name it)."""
+        self._last_requested = msgid
+        return mavlink.MAVLink_command_long_message(
+            self.sysid, self.compid, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, float(msgid),
+            0, 0, 0, 0, 0, 0)
 
     def _in_mode(self, msg) -> bool:
         table = modes_for(msg.type)
@@ -362,9 +392,7 @@ class VehicleSupervisor:
                 and now >= self._next_version:
             self._version_tries += 1
             self._next_version = now + 2 * self.s.retry_s
-            out.append(mavlink.MAVLink_command_long_message(
-                self.sysid, self.compid, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                float(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION), 0, 0, 0, 0, 0, 0))
+            out.append(self._request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
         if self.engaged:
             return out
         hb = self.heartbeat

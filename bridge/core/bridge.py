@@ -64,6 +64,8 @@ WANTED = {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
           mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
           # whether the position may be steered on (bridge/core/navigation.py)
           mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+          # the vehicle's clock, asked for while not commanding: a reboot (TelemetryAssembler)
+          mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
           # the vehicle's side of the mission protocol (bridge/gcs/frontend.py, sim/wire/mission.py)
           mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
           mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
@@ -144,6 +146,15 @@ class TelemetryState(NamedTuple):
     water: WaterVelocity | None      # None unless the water velocity source
 
 
+class VehicleClock(NamedTuple):
+    """SYSTEM_TIME's ``time_boot_ms``: the vehicle's clock alone, no state. The supervisor
+    asks for it at each heartbeat while the bridge does not command (bridge/core/autopilot.py):
+    a new boot, which streams nothing until asked, shows as this clock far behind the
+    streams' timeline, evidence for a reboot on a stream of its own (never enough alone)."""
+
+    t_us: int
+
+
 class TelemetryAssembler:
     """The latest attitude, position and velocity, each on the vehicle's clock.
 
@@ -192,7 +203,7 @@ class TelemetryAssembler:
             return None
         back = any(k in self.latest and p and p[-1].t_us < self.latest[k].t_us
                    for k, p in self._pending.items())
-        adopted = {k: p[-1] for k, p in self._pending.items() if p}
+        adopted = {k: p[-1] for k, p in self._pending.items() if p and k != "clock"}
         if back:
             self.reset()
         else:
@@ -208,6 +219,8 @@ class TelemetryAssembler:
         "out_of_range" (a global fix farther than max_position_m from the origin), an
         ``implausible_*`` reason of the gate, or "reanchor" (kept: the vehicle really
         moved)."""
+        if isinstance(sample, VehicleClock):
+            return self._clock(sample)
         if isinstance(sample, Attitude):
             kind = "attitude"
         elif isinstance(sample, WaterVelocity):
@@ -245,6 +258,19 @@ class TelemetryAssembler:
             return verdict
         self.latest[kind] = sample
         return verdict
+
+    def _clock(self, sample: VehicleClock) -> str:
+        """The vehicle's clock (SYSTEM_TIME) against the newest time of the streams: more
+        than ``reboot_backstep_s`` behind it is pending evidence of a reboot ("clock_back",
+        or "reboot" once another stream agrees); anything else only clears the clock's
+        own pending list ("unused": it is not a part of a state)."""
+        if not self.latest:
+            return "unused"
+        t_ref = max(p.t_us for p in self.latest.values())
+        if sample.t_us < t_ref - self.s.reboot_backstep_s * 1e6:
+            return self._pend("clock", sample) or "clock_back"
+        self._pending.pop("clock", None)
+        return "unused"
 
     def missing(self) -> list[str]:
         return sorted(self.need - set(self.latest))
@@ -497,6 +523,8 @@ class BridgeCore:
             elif msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
                 sup.stream_ack(msg)
             return out
+        if typ == "SYSTEM_TIME":
+            return out + self._vehicle_clock(msg, now)
         try:
             sample = codecs.decode_telemetry(msg, s.limits, s.water_velocity_name)
         except Rejected as rej:
@@ -523,6 +551,22 @@ class BridgeCore:
         if t_last is not None and state.t_us < t_last + self._period_us - 1000:
             return out  # not yet time for the next step at the configured rate (1 ms slack)
         return out + self.control.step(state, now)
+
+    def _vehicle_clock(self, msg, now: float) -> list:
+        """SYSTEM_TIME (asked for while not commanding): its clock far behind the streams'
+        is a new boot's, which streams nothing until asked: ask for the streams at once;
+        their first samples on the new clock confirm the reboot (never this one alone)."""
+        out: list = []
+        sample = VehicleClock(int(msg.time_boot_ms) * 1000)
+        verdict = self.assembler.add(sample)
+        if verdict == "clock_back":
+            self.st.counters.clock_back += 1
+            self.log(f"vehicle clock (SYSTEM_TIME) at {sample.t_us / 1e6:.3f} s, behind its "
+                     "streams' timeline: a reboot? asking for the streams again")
+            out += self.supervision.restart_streams(now)
+        elif verdict == "reboot":
+            self._verdict(verdict, sample, now, out)
+        return out
 
     def _position_lost(self, att, now: float) -> list:
         """An attitude while the position is not trusted: the hold's setpoint at the

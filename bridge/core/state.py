@@ -32,6 +32,7 @@ class Counters:
     stale_events: int = 0
     gaps: int = 0
     reboots: int = 0
+    clock_back: int = 0     # SYSTEM_TIMEs behind the streams' timeline (a reboot's first sign)
     jumps: int = 0          # timeline jumps ahead adopted (the end of an outage)
     reanchors: int = 0      # position/heading jumps confirmed by consistent samples
     recoveries: Counter = field(default_factory=Counter)   # controller re-seated, by reason
