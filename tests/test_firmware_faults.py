@@ -77,6 +77,9 @@ def test_reboot_is_recognised_and_not_rearmed(tmp_path):
     assert "vesselguide: vehicle rebooted, not arming it" in texts, texts
     assert texts.index("vesselguide: vehicle rebooted, not arming it") < texts.index(
         "vesselguide: control handed back, commanding")
+    # SYSTEM_TIME asked at the new boot's first heartbeat: within 1 s of it (was 7 s)
+    assert r["statustext"] == "vesselguide: vehicle rebooted, not arming it", r
+    assert r["statustext_latency_vehicle_s"] <= 1.0, r
     blog = run.files.bridge_log.read_text()
     assert "--arm: arming" not in blog and "1 reboots" in blog
     names = [e[0] for e in r["events"]]
