@@ -111,6 +111,12 @@ class BridgeSettings:
     #: vehicle time: the position trusted again, adaptation stays frozen this long (the
     #: EKF settling back onto the GNSS: core/navigation.py)
     gnss_settle_s: float = 10.0
+    #: path error [m]: control resuming after a fault (the operator's hand-back, stale
+    #: telemetry back, a reboot, the position back) with the vessel farther than this off
+    #: its path re-seats γ at the nearest path point and keeps adaptation frozen until the
+    #: error is below it (a dead zone: the error of an uncommanded drift is no evidence
+    #: about the current or the damping); 0: off (core/control.py)
+    resume_dead_zone_m: float = 1.0
     #: position lost: "hold" (the wrench against the estimated current, heading held:
     #: controller/hold.py) or "zero" (zero thrust)
     position_lost: str = "hold"

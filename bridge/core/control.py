@@ -28,6 +28,9 @@ from sim.wire.mav import mavlink
 
 Vec3 = tuple[float, float, float]
 FLOAT32_MAX = 3.4028234663852886e38
+#: vehicle time after a resume far off the path (resume_dead_zone_m) after which the
+#: controller adapts again whatever the error [s]
+RESUME_FREEZE_MAX_S = 60.0
 
 
 class StepRecord(NamedTuple):
@@ -99,6 +102,11 @@ class ControlStep:
         self.current_hold: CurrentHold | None = None  # while the position is lost
         self.t_hold: int | None = None           # vehicle time of the last hold setpoint
         self.diverged_episode = False  # far off the path since the last recovery
+        self.resume_frozen = False     # resumed far off the path: adaptation frozen
+        #                                until within resume_within_m (_evaluate)
+        self.resume_within_m = 0.0     # max(resume_dead_zone_m, 2 × the error before)
+        self.resume_since_us = 0       # vehicle time of the resume
+        self.last_err_m = 0.0          # the path error of the last step evaluated
         # estimates learnt while near the path, one every 10 s of vehicle time: what a
         # path-error recovery goes back to (the newest at least 10 s old)
         est0 = st.controller.estimates(initial_state)
@@ -115,6 +123,7 @@ class ControlStep:
         last = self.snapshots[-1]
         self.snapshots = deque([Snapshot(None, last.vc_hat, last.phi_hat)], maxlen=4)
         self.at_bound_since.clear()
+        self.resume_frozen = False  # its vehicle time is of the old timeline
 
     # ---- the control step, in its stages -----------------------------------------------
     def step(self, parts, now: float) -> list:
@@ -125,9 +134,10 @@ class ControlStep:
         t_us, att, pos, water = parts
         st = self.st
         out: list = []
-        adapted = self._advance(t_us, self._resume(now, out))
+        resumed = self._resume(now, out)
+        adapted = self._advance(t_us, resumed)
         meas = self._measure(t_us, att, pos, water)
-        ev = self._evaluate(meas, t_us, out)
+        ev = self._evaluate(meas, t_us, out, resumed)
         self._snapshot(t_us)
         self.t_last = t_us
         self.prev = (meas, ev.aux)
@@ -170,7 +180,7 @@ class ControlStep:
                      "held, not integrated across it")
             return False
         prev_meas, prev_dot = self.prev
-        if self.diverged_episode:  # far off the path: learn nothing (see recover)
+        if self.diverged_episode or self.resume_frozen:  # far off: learn nothing
             st.state = st.controller.advance(st.state, prev_meas, dt, False)
             return False
         if not st.nav.settled(t_us):  # dead reckoning, or the EKF settling after it:
@@ -194,32 +204,71 @@ class ControlStep:
             nu = (u, v, att.yaw_rate_rad_s)
         return Measurement((pos.north_m, pos.east_m, psi), nu)
 
-    def _evaluate(self, meas: Measurement, t_us: int, out: list):
-        """Recoveries due, then τ of this state (the controller's Evaluation)."""
+    def _evaluate(self, meas: Measurement, t_us: int, out: list, resumed: bool = False):
+        """Recoveries due, then τ of this state (the controller's Evaluation); ``resumed``:
+        the first step after a stale or held period (the resume dead zone)."""
         st = self.st
         ctrl = st.controller
         lim = st.settings.divergence_path_error_m
+        dz = st.settings.resume_dead_zone_m
         here = meas.eta[:2]  # where the vessel is (measured, or the observer's estimate)
         why = self.needs_reseat or ctrl.diverged(st.state)
         if why:
             out += self.recover(why, here, t_us)
         elif self._long_at_bound(t_us):
             out += self.recover("at_bound", here, t_us)
-        ev = ctrl.evaluate(st.state, meas, not self.diverged_episode)
+        learn = not (self.diverged_episode or self.resume_frozen)
+        ev = ctrl.evaluate(st.state, meas, learn)
         err = ev.diagnostics.pos_err_m
         if not all(math.isfinite(v) for v in ev.tau):
             out += self.recover("controller_non_finite", here, t_us)
-            ev = ctrl.evaluate(st.state, meas, not self.diverged_episode)
+            ev = ctrl.evaluate(st.state, meas, learn)
         elif not self.diverged_episode and err > lim:
             out += self.recover("path_error", here, t_us)
+            if resumed and dz > 0:
+                self._freeze_on_resume(t_us, err)
+            ev = ctrl.evaluate(st.state, meas, False)
+        elif resumed and dz > 0 and err > max(dz, 2.0 * self.last_err_m):
+            # Back in control far off the path (uncommanded in the current meanwhile):
+            # take it up from the nearest path point, and learn nothing from this error.
+            out += self.recover("resume", here, t_us)
+            self._freeze_on_resume(t_us, err)
             ev = ctrl.evaluate(st.state, meas, False)
         elif self.diverged_episode and err < 0.5 * lim:
             self.diverged_episode = False
+            if self.resume_frozen:   # resumed far off: frozen until within the dead zone
+                ev = ctrl.evaluate(st.state, meas, False)
+                self.log(f"path error back to {err:.1f} m: adaptation frozen until within "
+                         f"{self.resume_within_m:.2f} m (the resume dead zone)")
+            else:
+                ev = ctrl.evaluate(st.state, meas)
+                self.log(f"path error back to {err:.1f} m: adaptation resumed")
+                out.append(codecs.statustext("vesselguide: back near the path, adapting "
+                                             "again", mavlink.MAV_SEVERITY_INFO))
+        elif self.resume_frozen and not self.diverged_episode and (
+                err < self.resume_within_m
+                or t_us - self.resume_since_us > RESUME_FREEZE_MAX_S * 1e6):
+            self.resume_frozen = False
             ev = ctrl.evaluate(st.state, meas)
-            self.log(f"path error back to {err:.1f} m: adaptation resumed")
+            self.log(f"path error {err:.2f} m, {(t_us - self.resume_since_us) / 1e6:.0f} s "
+                     "after the resume: adaptation resumed")
             out.append(codecs.statustext("vesselguide: back near the path, adapting again",
                                          mavlink.MAV_SEVERITY_INFO))
+        if not self.resume_frozen and not self.diverged_episode:
+            self.last_err_m = err
         return ev
+
+    def _freeze_on_resume(self, t_us: int, err: float) -> None:
+        """The resume dead zone: adaptation frozen until the path error is within
+        max(resume_dead_zone_m, 2 × the error before the fault), at most
+        RESUME_FREEZE_MAX_S (estimates that were still wrong before the fault would
+        otherwise hold a steady error above it for ever)."""
+        self.resume_frozen = True
+        self.resume_since_us = t_us
+        self.resume_within_m = max(self.st.settings.resume_dead_zone_m, 2.0 * self.last_err_m)
+        self.log(f"resumed {err:.1f} m off the path: adaptation frozen until within "
+                 f"{self.resume_within_m:.2f} m (resume_dead_zone_m, or twice the error "
+                 f"before), at most {RESUME_FREEZE_MAX_S:g} s")
 
     def _snapshot(self, t_us: int) -> None:
         """Keep the estimates every 10 s of vehicle time while near the path."""

@@ -46,6 +46,9 @@ describe("bridge", {
                                    "this long at most, then position_lost"),
     "gnss_settle_s": ("s", "vehicle time: the position trusted again after a GNSS loss or "
                            "glitch, adaptation stays frozen this long (the EKF settling)"),
+    "resume_dead_zone_m": ("m", "control resuming after a fault farther than this off the "
+                                "path: gamma re-seated at the nearest point, adaptation "
+                                "frozen until within it (0: off)"),
     "position_lost": ("", "position not trusted: hold (against the estimated current, "
                           "heading held) or zero (thrust)"),
     "max_speed_m_s": ("m/s", "telemetry speeds beyond are rejected as implausible"),
@@ -140,6 +143,8 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
                                              d.gnss_dead_reckoning_s, non_negative=True),
             gnss_settle_s=sec.number("gnss_settle_s", d.gnss_settle_s, non_negative=True),
             position_lost=sec.string("position_lost", d.position_lost, ("hold", "zero")),
+            resume_dead_zone_m=sec.number("resume_dead_zone_m", d.resume_dead_zone_m,
+                                          non_negative=True),
             origin=config.origin,
             limits=Limits(
                 max_speed_m_s=sec.number("max_speed_m_s", Limits.max_speed_m_s, positive=True),
