@@ -396,3 +396,66 @@ def test_the_link_hint_names_the_ids_heard_and_the_ids_configured():
     hint = Link.hint(fake)
     assert "system 42 component 1" in hint and "not the configured system 1 component 1" \
         in hint
+
+
+def _on_path(core, u=0.5):
+    """A plant state on the path at the controller's γ, heading along it."""
+    pt = core.st.controller.path.evaluate(core.state.gamma)
+    return (pt.x, pt.y, pt.psi, u, 0.0, 0.0)
+
+
+def _stale_then_back_at(paper, offset, **kw):
+    """20 steps on the path, the stale failsafe, telemetry back 5 s later ``offset``
+    (north, east) [m] from the path point (the vessel drifted meanwhile), 20 steps there,
+    then 20 on the path again; returns core, logs, the state before, what the resumed
+    steps sent and the records of the 40 steps after the gap."""
+    core, logs = _core(paper, telemetry_timeout_s=1.0, **kw)
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    core.tick(0.0)
+    for k in range(20):
+        for m in telemetry(_on_path(core), 0.05 * k):
+            core.handle(veh(m), 0.05 * k)
+    before = core.state
+    core.tick(2.0)
+    assert core.stale
+    x, y, psi, u, v, r = _on_path(core)
+    far = (x + offset[0], y + offset[1], psi, u, v, r)
+    out, records = [], []
+    for k in range(40):
+        xp = far if k < 20 else _on_path(core)
+        for m in telemetry(xp, 6.0 + 0.05 * k):
+            out += core.handle(veh(m), 6.0 + 0.05 * k)
+        records.append(core.last_record)
+    return core, logs, before, out, records
+
+
+def test_resuming_far_off_the_path_reseats_gamma_and_freezes_adaptation(paper):
+    """The resume dead zone (resume_dead_zone_m): telemetry back with the vessel 6 m off
+    its path point (it drifted, uncommanded): γ re-seated at the nearest path point,
+    adaptation frozen while the error is above max(1 m, 2× the error before), said; back
+    on the path, adapting again."""
+    core, logs, before, out, records = _stale_then_back_at(paper, (-6.0, 0.0))
+    assert core.counters.recoveries["resume"] == 1
+    assert any("adaptation frozen until within 1.00 m" in line for line in logs)
+    texts = [m.text for m in out if m.get_type() == "STATUSTEXT"]
+    assert "vesselguide: recovery (resume)" in texts
+    far, back = records[:20], records[20:]
+    assert all(rec.pos_err_m > 1.0 and not rec.adapted for rec in far)
+    assert far[-1].state.vc_hat == before.vc_hat   # learnt nothing from the drift's error
+    assert texts[-1] == "vesselguide: back near the path, adapting again"
+    assert any(rec.adapted for rec in back)
+
+
+def test_without_the_dead_zone_the_resume_adapts_on_the_drift(paper):
+    core, logs, before, out, records = _stale_then_back_at(paper, (-6.0, 0.0),
+                                                           resume_dead_zone_m=0.0)
+    assert core.counters.recoveries["resume"] == 0
+    assert any(rec.adapted for rec in records[1:20])
+    assert records[19].state.vc_hat != before.vc_hat
+
+
+def test_resuming_where_it_was_neither_reseats_nor_freezes(paper):
+    core, logs, before, out, records = _stale_then_back_at(paper, (0.3, 0.0))
+    assert core.counters.recoveries["resume"] == 0
+    assert all(rec.adapted for rec in records[1:])
