@@ -5,6 +5,11 @@ injected at a converged point, then the figures of issue 25 per run.
     python -m benchmarks.firmware_faults [--fault NAME ...] [--list] [--at 300]
         [--autopilot ardusub|ardurover]
         [--after 90] [--speedup 20] [--json benchmarks/firmware-faults.json] [--keep DIR]
+        [--tuned] [--set KEY=VALUE ...]
+
+``--tuned`` flies the fair-tuned adaptive design (the ``--set`` overrides listed in
+configs/tuned/adaptive.toml) instead of the paper's gains; ``--set`` passes any other
+override of the scenario to the bridge.
 
 The run: the plant (``vesselguide plant --ardupilot-json``), the firmware, a relay between
 its SERIAL0 and the bridge (bridge.sitl.relay: the link that can be cut), the bridge
@@ -746,6 +751,14 @@ def figures(run: FaultRun, reference_m: float | None = None) -> dict:
     }
 
 
+def tuned_overrides(path: Path = ROOT / "configs" / "tuned" / "adaptive.toml") -> list[str]:
+    """The ``--set`` overrides a tuned design file lists (its ``# --set '…'`` lines)."""
+    found = re.findall(r"^# --set '([^']+)'$", path.read_text(), flags=re.M)
+    if not found:
+        raise SystemExit(f"{path}: no '# --set' overrides listed")
+    return found
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--fault", nargs="+", choices=list(FAULTS), metavar="NAME",
@@ -760,7 +773,13 @@ def main(argv=None) -> int:
     ap.add_argument("--json", metavar="OUT", default=None,
                     help="write the figures here (e.g. benchmarks/firmware-faults.json)")
     ap.add_argument("--keep", metavar="DIR", help="keep each run's files under DIR")
+    ap.add_argument("--tuned", action="store_true",
+                    help="the bridge flies the tuned adaptive design (configs/tuned/adaptive.toml)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an override of the scenario for the bridge (repeatable)")
     args = ap.parse_args(argv)
+    overrides = (tuned_overrides() if args.tuned else []) + list(args.set)
+    bridge_args = tuple(a for kv in overrides for a in ("--set", kv))
     if args.list:
         for f in FAULTS.values():
             print(f"{f.name:20s} {f.what}")
@@ -785,7 +804,7 @@ def main(argv=None) -> int:
         try:
             run = fly(fault, at_s=args.at, after_s=args.after, speedup=args.speedup,
                       work=work, log=lambda line: print(line, flush=True),
-                      autopilot=args.autopilot)
+                      autopilot=args.autopilot, extra_bridge_args=bridge_args)
             r = figures(run, reference)
             if name == "undisturbed":
                 reference = r["rms_window_m"]
@@ -794,6 +813,7 @@ def main(argv=None) -> int:
             results.append({"fault": name, "error": str(exc)})
             continue
         r["load_avg"] = [round(x, 2) for x in os.getloadavg()]
+        r["bridge_overrides"] = overrides
         results.append(r)
         print(f"  RMS before {r['rms_before_m']:.3f} m; max off path {r['max_off_path_m']:.3f}"
               f" m; recovery {r['recovery_s']} s (undisturbed reference: "
