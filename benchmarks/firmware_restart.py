@@ -43,6 +43,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "ardusub-bundled.toml"
+#: the scenario each firmware flies (ArduRover: the omni boat, as benchmarks.firmware_faults)
+CONFIGS = {"ardusub": CONFIG, "ardurover": ROOT / "configs" / "rover-omni-bundled.toml"}
 RESUMED_TEXT = "vesselguide: resumed"
 #: the firmware's failsafe parameters, read back during the run
 FAILSAFE_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT")
@@ -116,7 +118,7 @@ def _tlog(path: Path):
 
 def run(quick: bool = False, *, speedup: float | None = None, kill_at_s: float | None = None,
         after_s: float | None = None, gcs_timeout_s: float | None = None, ardupilot_dir=None,
-        work_dir: str | None = None,
+        work_dir: str | None = None, autopilot: str = "ardusub",
         log=lambda line: print(line, file=sys.stderr, flush=True)) -> dict:
     """Fly, kill, restart, measure (the module docstring). ``quick``: killed at 30 s,
     25 s after, ``--speedup 4`` and the firmware's GCS failsafe timeout raised to 60 s
@@ -142,14 +144,15 @@ def run(quick: bool = False, *, speedup: float | None = None, kill_at_s: float |
     if gcs_timeout_s is None and quick:
         gcs_timeout_s = 60.0
     speedup = speedup if speedup is not None else (4.0 if quick else 1.0)
-    cfg = load(CONFIG)
+    config = CONFIGS[autopilot]
+    cfg = load(config)
     sc = cfg.scenario
     timeout_s = bridge_settings(cfg).telemetry_timeout_s
     tmp = None
     work = Path(work_dir) if work_dir else Path(tmp := tempfile.mkdtemp(prefix="vg-restart-"))
     work.mkdir(parents=True, exist_ok=True)
     ck, tlog, csv = work / "checkpoint.json", work / "run.tlog", work / "states.csv"
-    frun = FirmwareRun(config=cfg, config_path=str(CONFIG), autopilot="ardusub",
+    frun = FirmwareRun(config=cfg, config_path=str(config), autopilot=autopilot,
                        physics="bundled", duration_s=kill_at + after, speedup=speedup,
                        extra_bridge_args=("--checkpoint", str(ck)))
     fw = _firmware_of(frun, ardupilot_dir or default_dir(), work)
@@ -174,7 +177,7 @@ def run(quick: bool = False, *, speedup: float | None = None, kill_at_s: float |
         cmd[cmd.index("--connect") + 1] = fw.url(2)
         a, err = _bridge(cmd, work / "bridge-a.stderr")
         errs.append(err)
-        log(f"firmware_restart: ArduSub instance {fw.instance}, speedup {speedup:g}; bridge "
+        log(f"firmware_restart: {autopilot} instance {fw.instance}, speedup {speedup:g}; bridge "
             f"on {fw.url(2)}; killing it at {kill_at:g} s armed")
         _pump_until(recorder, fw, round(kill_at * 1000), deadline,
                     {"JSON plant": plant, "bridge": a}, texts, arm=True)
@@ -206,7 +209,7 @@ def run(quick: bool = False, *, speedup: float | None = None, kill_at_s: float |
     res = figures(rows, states, _tlog(tlog), tlog_at_kill, tlog.read_bytes(), csv_at_kill,
                   csv.read_bytes(), kill_wall=kill_wall, kill_s=(kill_ms - t0) / 1e3,
                   timeout_s=timeout_s, texts=texts, t0_ms=t0)
-    res.update(speedup=speedup, kill_at_s=kill_at, after_s=after,
+    res.update(autopilot=autopilot, speedup=speedup, kill_at_s=kill_at, after_s=after,
                firmware_failsafe={k: PARAMS.get(k) for k in FAILSAFE_PARAMS},
                armed_changes_s=[((t - t0) / 1e3, a) for t, a in ARMED if t0 is not None],
                checkpoint_vehicle_time_s=(ck_at_kill["vehicle_time_us"] / 1e3 - t0) / 1e3,
@@ -292,11 +295,13 @@ def main(argv=None) -> int:
     ap.add_argument("--after", type=float, default=None, help="flown after the kill [s]")
     ap.add_argument("--json", default=None)
     ap.add_argument("--work-dir", default=None)
+    ap.add_argument("--autopilot", choices=sorted(CONFIGS), default="ardusub",
+                    help="the firmware (ardurover: configs/rover-omni-bundled.toml)")
     a = ap.parse_args(argv)
     from bridge.sitl.firmware import FirmwareError
     try:
         res = run(a.quick, speedup=a.speedup, kill_at_s=a.kill_at, after_s=a.after,
-                  gcs_timeout_s=a.gcs_timeout, work_dir=a.work_dir)
+                  gcs_timeout_s=a.gcs_timeout, work_dir=a.work_dir, autopilot=a.autopilot)
     except FirmwareError as exc:
         print(f"firmware_restart: {exc}", file=sys.stderr)
         return 2
