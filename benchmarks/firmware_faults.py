@@ -30,6 +30,9 @@ of :data:`FAULTS`: what it does at ``--at`` s of run time (vehicle clock), what 
   ``recovery_undisturbed_s`` the same against 2× the RMS of the ``undisturbed`` run (no
   fault) from 60 s before ``--at`` to its end (the paper's run is still converging at
   300 s: the error before the fault is not the error the run would have had after it);
+- ``return_s`` (``return_undisturbed_s``): the same bands, until the distance is first
+  within them for at least 10 s, whatever comes after (the controller's return; a later
+  excursion, e.g. its estimates' own wander, is not counted against it);
 - ``max_off_path_m``: the largest true distance to the path from the fault to its end
   + 10 s (the 20 m glitch: ≤ 0.5 m);
 - ``rows``: the bridge's steps (its closing line) against the rows of its state CSV and
@@ -653,6 +656,24 @@ def _recovery(ta, da, end_s: float, threshold: float) -> float | None:
     return None
 
 
+def _round(x: float | None, nd: int = 1) -> float | None:
+    return None if x is None else round(x, nd)
+
+
+def first_return(ta, da, end_s: float, threshold: float, hold_s: float = 10.0) -> float | None:
+    """From ``end_s`` until the distance ``da`` (at ``ta``) is first within ``threshold``
+    and stays there at least ``hold_s`` (not necessarily to the end: a later excursion,
+    e.g. the adaptation's own wander, does not undo it); None if it never is."""
+    import numpy as np
+    ok = da <= threshold
+    for i in np.nonzero(ok & ~np.r_[False, ok[:-1]])[0]:   # each entry into the band
+        out = np.nonzero(~ok[i:])[0]
+        t_out = ta[i + out[0]] if len(out) else ta[-1]
+        if t_out - ta[i] >= hold_s or (not len(out) and ta[-1] - ta[i] >= hold_s):
+            return float(ta[i] - end_s)
+    return None
+
+
 def figures(run: FaultRun, reference_m: float | None = None) -> dict:
     """The run's figures; ``reference_m``: the undisturbed run's RMS over the same window
     (from 60 s before the injection to the end), for ``recovery_undisturbed_s``."""
@@ -731,6 +752,9 @@ def figures(run: FaultRun, reference_m: float | None = None) -> dict:
         "rms_before_m": round(rms, 4),
         "max_off_path_m": round(max_off, 3),
         "recovery_s": None if recovery is None else round(recovery, 1),
+        "return_s": _round(first_return(t[after], d[after], end_s, 2 * rms)),
+        "return_undisturbed_s": (None if reference_m is None else _round(
+            first_return(t[after], d[after], end_s, 2 * reference_m))),
         "recovery_target_s": f.recovery_target_s,
         "rms_window_m": round(float(np.sqrt(np.mean(whole ** 2))), 4) if len(whole) else None,
         "reference_rms_m": reference_m,
