@@ -355,3 +355,20 @@ def test_heartbeats_without_the_streams_ask_for_them_again():
         asked.append("PARAM_REQUEST_READ" in _types(out))
     assert asked == [False] * (STREAMLESS_BEATS - 1) + [True] and sup.reheard
     assert any("heartbeats without any of its streams" in line for line in logs)
+
+
+def test_the_ignored_watch_forgets_the_command_of_before_a_disarm():
+    """Commanding 37 %, then disarmed (a reboot), armed again with no setpoint sent yet
+    (no position: nothing to steer on): neutral outputs are no sign of being ignored."""
+    sup, logs = _sup()
+    veh = Wire(1, 1)
+    sup.handle(veh(sub_heartbeat(armed=True)), 0.0)
+    sup.note_command((0.37, 0.0, 0.0))
+    sup.handle(veh(sub_heartbeat(armed=False)), 1.0)
+    sup.handle(veh(sub_heartbeat(armed=True)), 2.0)
+    assert sup.engaged
+    for k in range(40):   # 4 s of neutral outputs, no setpoint since the re-arming
+        sup.handle(veh(mavlink.MAVLink_servo_output_raw_message(
+            int(2e6 + k * 1e5), 0, *([1500] * 8))), 2.0 + 0.1 * k)
+    assert not sup.ignored
+    assert not any("ignores our setpoints" in line for line in logs)

@@ -328,6 +328,10 @@ class VehicleSupervisor:
         elif not engaged and self.engaged:
             self.engaged = False
             self.released += 1
+            # what we commanded is over (a zero, then silence): re-engaged, the outputs
+            # are judged against the next setpoint, not this one (a rebooted ArduRover
+            # armed before its EKF had a position got no setpoint and was called deaf)
+            self._command_norm = 0.0
             why = "disarmed" if not armed else f"mode changed to {self.mode_name(msg)}"
             self.log(f"vehicle {why}: commands stopped (one zero setpoint, then silence), "
                      "controller state held; waiting for the operator to hand control back "
