@@ -5,6 +5,11 @@ injected at a converged point, then the figures of issue 25 per run.
     python -m benchmarks.firmware_faults [--fault NAME ...] [--list] [--at 300]
         [--autopilot ardusub|ardurover]
         [--after 90] [--speedup 20] [--json benchmarks/firmware-faults.json] [--keep DIR]
+        [--tuned] [--set KEY=VALUE ...]
+
+``--tuned`` flies the fair-tuned adaptive design (the ``--set`` overrides listed in
+configs/tuned/adaptive.toml) instead of the paper's gains; ``--set`` passes any other
+override of the scenario to the bridge.
 
 The run: the plant (``vesselguide plant --ardupilot-json``), the firmware, a relay between
 its SERIAL0 and the bridge (bridge.sitl.relay: the link that can be cut), the bridge
@@ -25,6 +30,9 @@ of :data:`FAULTS`: what it does at ``--at`` s of run time (vehicle clock), what 
   ``recovery_undisturbed_s`` the same against 2× the RMS of the ``undisturbed`` run (no
   fault) from 60 s before ``--at`` to its end (the paper's run is still converging at
   300 s: the error before the fault is not the error the run would have had after it);
+- ``return_s`` (``return_undisturbed_s``): the same bands, until the distance is first
+  within them for at least 10 s, whatever comes after (the controller's return; a later
+  excursion, e.g. its estimates' own wander, is not counted against it);
 - ``max_off_path_m``: the largest true distance to the path from the fault to its end
   + 10 s (the 20 m glitch: ≤ 0.5 m);
 - ``rows``: the bridge's steps (its closing line) against the rows of its state CSV and
@@ -648,6 +656,24 @@ def _recovery(ta, da, end_s: float, threshold: float) -> float | None:
     return None
 
 
+def _round(x: float | None, nd: int = 1) -> float | None:
+    return None if x is None else round(x, nd)
+
+
+def first_return(ta, da, end_s: float, threshold: float, hold_s: float = 10.0) -> float | None:
+    """From ``end_s`` until the distance ``da`` (at ``ta``) is first within ``threshold``
+    and stays there at least ``hold_s`` (not necessarily to the end: a later excursion,
+    e.g. the adaptation's own wander, does not undo it); None if it never is."""
+    import numpy as np
+    ok = da <= threshold
+    for i in np.nonzero(ok & ~np.r_[False, ok[:-1]])[0]:   # each entry into the band
+        out = np.nonzero(~ok[i:])[0]
+        t_out = ta[i + out[0]] if len(out) else ta[-1]
+        if t_out - ta[i] >= hold_s or (not len(out) and ta[-1] - ta[i] >= hold_s):
+            return float(ta[i] - end_s)
+    return None
+
+
 def figures(run: FaultRun, reference_m: float | None = None) -> dict:
     """The run's figures; ``reference_m``: the undisturbed run's RMS over the same window
     (from 60 s before the injection to the end), for ``recovery_undisturbed_s``."""
@@ -726,6 +752,9 @@ def figures(run: FaultRun, reference_m: float | None = None) -> dict:
         "rms_before_m": round(rms, 4),
         "max_off_path_m": round(max_off, 3),
         "recovery_s": None if recovery is None else round(recovery, 1),
+        "return_s": _round(first_return(t[after], d[after], end_s, 2 * rms)),
+        "return_undisturbed_s": (None if reference_m is None else _round(
+            first_return(t[after], d[after], end_s, 2 * reference_m))),
         "recovery_target_s": f.recovery_target_s,
         "rms_window_m": round(float(np.sqrt(np.mean(whole ** 2))), 4) if len(whole) else None,
         "reference_rms_m": reference_m,
@@ -746,6 +775,14 @@ def figures(run: FaultRun, reference_m: float | None = None) -> dict:
     }
 
 
+def tuned_overrides(path: Path = ROOT / "configs" / "tuned" / "adaptive.toml") -> list[str]:
+    """The ``--set`` overrides a tuned design file lists (its ``# --set '…'`` lines)."""
+    found = re.findall(r"^# --set '([^']+)'$", path.read_text(), flags=re.M)
+    if not found:
+        raise SystemExit(f"{path}: no '# --set' overrides listed")
+    return found
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--fault", nargs="+", choices=list(FAULTS), metavar="NAME",
@@ -760,7 +797,13 @@ def main(argv=None) -> int:
     ap.add_argument("--json", metavar="OUT", default=None,
                     help="write the figures here (e.g. benchmarks/firmware-faults.json)")
     ap.add_argument("--keep", metavar="DIR", help="keep each run's files under DIR")
+    ap.add_argument("--tuned", action="store_true",
+                    help="the bridge flies the tuned adaptive design (configs/tuned/adaptive.toml)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an override of the scenario for the bridge (repeatable)")
     args = ap.parse_args(argv)
+    overrides = (tuned_overrides() if args.tuned else []) + list(args.set)
+    bridge_args = tuple(a for kv in overrides for a in ("--set", kv))
     if args.list:
         for f in FAULTS.values():
             print(f"{f.name:20s} {f.what}")
@@ -785,7 +828,7 @@ def main(argv=None) -> int:
         try:
             run = fly(fault, at_s=args.at, after_s=args.after, speedup=args.speedup,
                       work=work, log=lambda line: print(line, flush=True),
-                      autopilot=args.autopilot)
+                      autopilot=args.autopilot, extra_bridge_args=bridge_args)
             r = figures(run, reference)
             if name == "undisturbed":
                 reference = r["rms_window_m"]
@@ -794,6 +837,7 @@ def main(argv=None) -> int:
             results.append({"fault": name, "error": str(exc)})
             continue
         r["load_avg"] = [round(x, 2) for x in os.getloadavg()]
+        r["bridge_overrides"] = overrides
         results.append(r)
         print(f"  RMS before {r['rms_before_m']:.3f} m; max off path {r['max_off_path_m']:.3f}"
               f" m; recovery {r['recovery_s']} s (undisturbed reference: "
