@@ -224,6 +224,31 @@ def test_core_commands_only_while_engaged_zeroes_once_and_holds_its_state(paper)
     assert any("control handed back" in line for line in logs)
 
 
+def test_the_start_of_control_far_off_the_path_adapts_a_later_hand_back_freezes(paper):
+    """The resume dead zone is for a resume: the first arming of a run whose vessel starts
+    far off its path is the law's own approach, adapted through; a hand-back far off after
+    commanding on the path is a resume, frozen."""
+    core, logs = _core(paper)
+    veh = Wire(1, 1)
+    xp = paper.initial_plant_state
+    records = []
+    core.on_step = records.append
+    _run(core, veh, xp, 0.0, 3.0, lambda t: sub_heartbeat(armed=False))
+    _run(core, veh, xp, 3.0, 9.0, lambda t: sub_heartbeat(armed=True))
+    assert records and records[0].pos_err_m > 1.0  # far off at the start
+    assert core.counters.recoveries["resume"] == 0
+    assert all(rec.adapted for rec in records[1:])
+    pt = core.st.controller.path.evaluate(core.state.gamma)  # then on its path a while
+    on = (pt.x, pt.y, pt.psi, 0.5, 0.0, 0.0)
+    _run(core, veh, on, 9.0, 10.0, lambda t: sub_heartbeat(armed=True))
+    off = (pt.x + 8.0, pt.y, pt.psi, 0.5, 0.0, 0.0)  # the operator holds it, it drifts
+    _run(core, veh, off, 10.0, 12.0, lambda t: sub_heartbeat(armed=False))
+    n = len(records)
+    _run(core, veh, off, 12.0, 13.0, lambda t: sub_heartbeat(armed=True))
+    assert core.counters.recoveries["resume"] == 1
+    assert len(records) > n and not any(rec.adapted for rec in records[n:])
+
+
 def test_core_with_the_bundled_plant_heartbeat_is_not_gated(paper):
     core, _ = _core(paper)
     veh = Wire(1, 1)
