@@ -84,41 +84,37 @@ def test_the_current_observer_s_error_is_the_linear_one_whatever_the_controller_
     assert math.hypot(vc[0] - last["vc_hat_n"], vc[1] - last["vc_hat_e"]) < 0.01 * math.hypot(*v0)
 
 
-def test_the_lyapunov_balance_of_the_observer_law_holds_along_the_continuous_loop():
-    """With the observer, V = V3 + ½ φ̃ᵀ Γ⁻¹ φ̃ obeys V̇ = −W + ρᵀ ṽ_c exactly (W the
-    dissipation of (25), ρ = J (z1 + K1 M z2)), in a ramp current, no projection and no
-    saturation: V(t) − V(0) = −∫W + ∫ρᵀṽ, integrated along with the loop; and once ṽ_c
-    has decayed V decreases."""
+def _balance_along_the_loop(overrides, T, n, more=lambda sc, law, t, xc: ()):
+    """The continuous closed loop in a ramp current with no projection and no saturation,
+    integrated with ∫W (the dissipation of (25)), ∫ρᵀṽ_c (ρ = J (z1 + K1 M z2)) and the
+    integrals of ``more`` alongside; returns (times, V(t_i) − V(0), V(0), the integrals
+    at t_i as rows)."""
     from scipy.integrate import solve_ivp
 
-    sc = loads(PAPER_TEXT, overrides=[*RAMP, *OBSERVER, "controller.form=published",
+    sc = loads(PAPER_TEXT, overrides=[*RAMP, *overrides, "controller.form=published",
                                       "vessel.tau_max_surge_N=1e6", "vessel.tau_max_sway_N=1e6",
                                       "vessel.tau_max_yaw_N_m=1e6"]).scenario
     ctrl = build("adaptive", sc)
     law = ctrl.law
     rhs = closed_loop_rhs(sc, ctrl)
     n_c = len(ctrl.state_fields)
-    M = law.model.mass_matrix
-    K1 = law.gains.K1
+    M, K1 = law.model.mass_matrix, law.gains.K1
+    k = 1 + len(more(sc, law, 0.0, ctrl.flatten(ctrl.initial_state())))
 
-    def cross(t, y):
+    def full(t, y):
         xp, xc = y[:6], y[6:6 + n_c]
         d = law.evaluate(xc, measurement_of(xp)).diagnostics
-        psi = xp[2]
-        c, s = math.cos(psi), math.sin(psi)
+        c, s = math.cos(xp[2]), math.sin(xp[2])
         z1, z2 = d.z1, d.z2
         Mz2 = [sum(M[i][j] * z2[j] for j in range(3)) for i in range(3)]
         qa, qb = z1[0] + K1[0] * Mz2[0], z1[1] + K1[1] * Mz2[1]
         vc = sc.plant.current_at(t)
-        return (c * qa - s * qb) * (vc[0] - xc[2]) + (s * qa + c * qb) * (vc[1] - xc[3])
+        cross = (c * qa - s * qb) * (vc[0] - xc[2]) + (s * qa + c * qb) * (vc[1] - xc[3])
+        return [*rhs(t, y[:-k]), cross, *more(sc, law, t, xc)]
 
-    def full(t, y):
-        return [*rhs(t, y[:-1]), cross(t, y)]
-
-    y0 = [*sc.initial_plant_state, *ctrl.flatten(ctrl.initial_state()), 0.0, 0.0]
-    ts = np.linspace(0.0, 60.0, 13)
-    sol = solve_ivp(full, (0.0, 60.0), y0, method="DOP853", t_eval=ts, rtol=1e-10,
-                    atol=1e-10)
+    y0 = [*sc.initial_plant_state, *ctrl.flatten(ctrl.initial_state()), 0.0, *[0.0] * k]
+    ts = np.linspace(0.0, T, n)
+    sol = solve_ivp(full, (0.0, T), y0, method="DOP853", t_eval=ts, rtol=1e-10, atol=1e-10)
     assert sol.success
 
     def V(i):
@@ -127,11 +123,20 @@ def test_the_lyapunov_balance_of_the_observer_law_holds_along_the_continuous_loo
                                sc.plant.current_at(sol.t[i]), sc.phi_u_true)
 
     V0 = V(0)
+    return ts, [V(i) - V0 for i in range(n)], V0, sol.y[6 + n_c:].T
+
+
+def test_the_lyapunov_balance_of_the_observer_law_holds_along_the_continuous_loop():
+    """With the observer, V = V3 + ½ φ̃ᵀ Γ⁻¹ φ̃ obeys V̇ = −W + ρᵀ ṽ_c exactly (W the
+    dissipation of (25), ρ = J (z1 + K1 M z2)), in a ramp current, no projection and no
+    saturation: V(t) − V(0) = −∫W + ∫ρᵀṽ, integrated along with the loop; and once ṽ_c
+    has decayed V decreases."""
+    ts, dV, V0, ints = _balance_along_the_loop(OBSERVER, 60.0, 13)
     for i in range(len(ts)):
-        diss, xterm = sol.y[-2, i], sol.y[-1, i]
-        assert V(i) - V0 == pytest.approx(-diss + xterm, abs=1e-6 * V0)
-    assert abs(sol.y[-1, -1] - sol.y[-1, -4]) < 1e-3 * sol.y[-2, -1]  # ṽ gone: no input
-    assert V(len(ts) - 1) < V(len(ts) - 4)
+        diss, xterm = ints[i]
+        assert dV[i] == pytest.approx(-diss + xterm, abs=1e-6 * V0)
+    assert abs(ints[-1][1] - ints[-4][1]) < 1e-3 * ints[-1][0]  # ṽ gone: no input
+    assert dV[-1] < dV[-4]
 
 
 def test_the_observer_state_goes_through_the_registry_fields_and_a_checkpoint(tmp_path):
@@ -249,52 +254,19 @@ def test_the_lyapunov_balance_with_the_scheduled_gamma_holds_along_the_continuou
     V̇ = −W + ρᵀ ṽ_c − ½ φ̃ᵀ Γ⁻¹ φ̃ p̂² / (κ p): the balance of the constant-Γ law plus a
     term that is never positive. Integrated along the loop to 1e-6 of V(0), and that term
     is strictly negative here (it is what lets Γ rise without breaking the proof)."""
-    from scipy.integrate import solve_ivp
 
-    sc = loads(PAPER_TEXT, overrides=[*RAMP, *SCHEDULE, "controller.form=published",
-                                      "vessel.tau_max_surge_N=1e6", "vessel.tau_max_sway_N=1e6",
-                                      "vessel.tau_max_yaw_N_m=1e6"]).scenario
-    ctrl = build("adaptive", sc)
-    law = ctrl.law
-    rhs = closed_loop_rhs(sc, ctrl)
-    n_c = len(ctrl.state_fields)
-    M, K1, Gam = law.model.mass_matrix, law.gains.K1, law.gains.Gamma
-    p_ss, kappa = law.current_observer_rad_s, law.observer_decay
-    truth = sc.phi_u_true
-
-    def extras(t, y):
-        xp, xc = y[:6], y[6:6 + n_c]
-        d = law.evaluate(xc, measurement_of(xp)).diagnostics
-        c, s = math.cos(xp[2]), math.sin(xp[2])
-        z1, z2 = d.z1, d.z2
-        Mz2 = [sum(M[i][j] * z2[j] for j in range(3)) for i in range(3)]
-        qa, qb = z1[0] + K1[0] * Mz2[0], z1[1] + K1[1] * Mz2[1]
-        vc = sc.plant.current_at(t)
-        cross = (c * qa - s * qb) * (vc[0] - xc[2]) + (s * qa + c * qb) * (vc[1] - xc[3])
+    def gamma_term(sc, law, t, xc):
+        p_ss, kappa, gam = law.current_observer_rad_s, law.observer_decay, law.gains.Gamma
+        truth = sc.phi_u_true
         pole = xc[-1]
-        tilde = sum((truth[j] - xc[4 + j]) ** 2 / Gam[j] for j in range(len(Gam)))
-        gamma_term = -0.5 * tilde * pole * pole / (kappa * p_ss) if pole > p_ss else 0.0
-        return cross, gamma_term
+        tilde = sum((truth[j] - xc[4 + j]) ** 2 / gam[j] for j in range(len(gam)))
+        return (-0.5 * tilde * pole * pole / (kappa * p_ss) if pole > p_ss else 0.0,)
 
-    def full(t, y):
-        return [*rhs(t, y[:-2]), *extras(t, y)]
-
-    y0 = [*sc.initial_plant_state, *ctrl.flatten(ctrl.initial_state()), 0.0, 0.0, 0.0]
-    ts = np.linspace(0.0, 40.0, 9)
-    sol = solve_ivp(full, (0.0, 40.0), y0, method="DOP853", t_eval=ts, rtol=1e-10,
-                    atol=1e-10)
-    assert sol.success
-
-    def V(i):
-        y = sol.y[:, i]
-        return law.lyapunov_V4(y[6:6 + n_c], measurement_of(y[:6]),
-                               sc.plant.current_at(sol.t[i]), truth)
-
-    V0 = V(0)
+    ts, dV, V0, ints = _balance_along_the_loop(SCHEDULE, 40.0, 9, gamma_term)
     for i in range(len(ts)):
-        diss, xterm, gterm = sol.y[-3, i], sol.y[-2, i], sol.y[-1, i]
-        assert V(i) - V0 == pytest.approx(-diss + xterm + gterm, abs=1e-6 * V0)
-    assert sol.y[-1, -1] < -1e-3 * V0
+        diss, xterm, gterm = ints[i]
+        assert dV[i] == pytest.approx(-diss + xterm + gterm, abs=1e-6 * V0)
+    assert ints[-1][2] < -1e-3 * V0
 
 
 def test_the_law_at_the_end_of_its_schedule_is_the_unscheduled_law_bit_for_bit():
