@@ -8,6 +8,7 @@ reading (pwm_to_angle_dz_trim), as oracles for the configs."""
 
 import math
 import stat
+import tomllib
 
 import numpy as np
 import pytest
@@ -144,6 +145,93 @@ def test_rover_inputs_in_whole_steps_reach_the_motors_exactly():
         assert sp.tau_norm == pytest.approx((k / 100,) * 3)
     # one µs of steering (the plain encoder) reads as 11 cd and loses its µs at the motor
     assert math.trunc(400 * int(4500 * 1 / 400) / 4500) == 0
+
+
+def _servo_range(config, outputs) -> tuple[int, int, int]:
+    """(min, trim, max) of the config's SERVOn on ``outputs`` (all alike)."""
+    params = tomllib.loads(config.read_text())["autopilot"]["parameters"]
+    got = {(params[f"SERVO{n}_MIN"], params[f"SERVO{n}_TRIM"], params[f"SERVO{n}_MAX"])
+           for n in outputs}
+    assert len(got) == 1, got
+    return got.pop()
+
+
+def _pwm_from_angle(scaled, servo, high):
+    """SRV_Channel::pwm_from_angle in float32: trim ± uint16(|scaled| · (max − trim or
+    trim − min) / high), the offset truncated towards trim."""
+    lo, trim, hi = servo
+    f = np.float32
+    up = ((scaled * f(hi - trim)) / f(high)).astype(np.float32)
+    down = ((-scaled * f(trim - lo)) / f(high)).astype(np.float32)
+    return trim + np.where(scaled > 0, np.trunc(up), -np.trunc(down)).astype(int)
+
+
+def _manual_steering(k):
+    """ModeManual::update's steering of control_in 45 k cd, float32 as the firmware:
+    4500.0 · input_expo(s / 4500, 0) (a double product stored as float)."""
+    f = np.float32
+    x = np.clip((f(45) * k.astype(np.float32)) / f(4500), f(-1), f(1)).astype(np.float32)
+    x = ((f(1) - f(0)) * x / (f(1) - f(0) * np.abs(x))).astype(np.float32)
+    return (4500.0 * x.astype(np.float64)).astype(np.float32)
+
+
+def _omni_motors(t, lat, k, servo):
+    """Each OmniX motor's µs offset for control_in t %, lateral lat %, steering 45 k cd:
+    AP_MotorsUGV::output_omni's float32 sum (throttle·0.01f, steering/4500.0f,
+    lateral·0.01f), ·100 (no scale-back here), then SRV_Channel::pwm_from_angle."""
+    f = np.float32
+    st = t.astype(np.float32) * f(0.01)
+    ss = _manual_steering(k) / f(4500.0)
+    sl = lat.astype(np.float32) * f(0.01)
+    out = []
+    for ft, fs, fl in OMNIX:
+        v = ((st * f(ft) + ss * f(fs)).astype(np.float32) + sl * f(fl)).astype(np.float32)
+        out.append(_pwm_from_angle((v * f(100.0)).astype(np.float32), servo, 100) - 1500)
+    return out
+
+
+def _skid_motors(t, k, servo):
+    """output_skid_steering (MOT_THST_ASYM 1, no saturation): left/right = throttle ±
+    steering in float32, output_throttle's ·100, set_output_scaled's ·10 on a ±1000
+    range, then SRV_Channel::pwm_from_angle."""
+    f = np.float32
+    ts = t.astype(np.float32) * f(0.01)
+    ss = _manual_steering(k) / f(4500.0)
+    out = []
+    for m in ((ts + ss).astype(np.float32), (ts - ss).astype(np.float32)):
+        scaled = ((f(100.0) * m).astype(np.float32) * f(10.0)).astype(np.float32)
+        out.append(_pwm_from_angle(scaled, servo, 1000) - 1500)
+    return out
+
+
+def test_the_firmwares_float32_mixer_gives_every_motor_its_whole_steps():
+    """Rover's mixers sum the inputs in float32 (k · 0.01f is not k/100) and
+    SRV_Channel::pwm_from_angle truncates the pulse towards trim: with SERVOn 1100/1900
+    (k % · 400/100) a sum a few ulps under 4k µs becomes 4k − 1, one motor pulse in three
+    (measured: every one of the 1040 distinct wrenches the plant applied in a 600 s run
+    is this oracle's; 458 of them are on the 1 % lattice). The configs' 1099/1901
+    (k % · 401/100 = 4k + 0.01k) truncate to exactly 4k µs on every motor, every input."""
+    t, lat, k = (a.ravel() for a in np.meshgrid(np.arange(-100, 101), np.arange(-60, 61),
+                                                 np.arange(-40, 41, 2), indexing="ij"))
+    ideal = [4 * (t * ft + k * fs + lat * fl) for ft, fs, fl in OMNIX]
+    inside = np.all([np.abs(m) < 400 for m in ideal], axis=0)  # no mixer scale-back
+    t, lat, k = t[inside], lat[inside], k[inside]
+    ideal = [m[inside] for m in ideal]
+    lost = np.mean([_omni_motors(t, lat, k, (1100, 1500, 1900))[i] != ideal[i]
+                    for i in range(4)])
+    assert lost > 0.2  # the defect the configs avoid: a 1 µs loss on a third of pulses
+    servo = _servo_range(OMNI, (1, 2, 3, 4))
+    for got, want in zip(_omni_motors(t, lat, k, servo), ideal, strict=True):
+        assert np.array_equal(got, want)
+    full = _omni_motors(*(np.array([v]) for v in (100, 0, 0)), servo)
+    assert all(int(m[0]) + 1500 >= 1900 for m in full)  # full scale still full thrust
+    # the skid-steer pair: the same truncation, the same cure
+    t, k = (a.ravel() for a in np.meshgrid(np.arange(-60, 61), np.arange(-39, 40),
+                                           indexing="ij"))
+    ideal = (4 * (t + k), 4 * (t - k))
+    assert np.mean(_skid_motors(t, k, (1100, 1500, 1900))[0] != ideal[0]) > 0.1
+    for got, want in zip(_skid_motors(t, k, _servo_range(SKID, (1, 3))), ideal, strict=True):
+        assert np.array_equal(got, want)
 
 
 def test_steps_default_off_keep_the_wire_quantum():
