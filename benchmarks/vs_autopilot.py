@@ -82,12 +82,30 @@ MOTORBOAT_AT_2_M_S = (
     "--set", 'controller.phi_hat_bounds={"X_|u|u"=[-5.0, -0.05], "N_r"=[-0.75, -0.2]}')
 
 
+#: vesselguide's design on the fully-actuated boat: "tuned" is the project's tuned law
+#: (configs/tuned/adaptive.toml, docs/tuning.md, the one rule every controller was tuned
+#: by), "paper" the paper's own gains (K1 = 0.04: minutes to learn). See
+#: docs/vs-autopilot.md for why the benchmark flies the tuned one.
+DESIGNS = ("tuned", "paper")
+
+
+def design_overrides(design: str) -> tuple[str, ...]:
+    """The ``--set`` arguments of vesselguide's adaptive law for ``design``."""
+    if design == "paper":
+        return ()
+    from benchmarks import fair
+    out: list[str] = []
+    for o in fair.adaptive_overrides(fair.tuned_design("adaptive")):
+        out += ["--set", o]
+    return tuple(out)
+
+
 def _has_controller(name: str) -> bool:
     from controller.registry import names
     return name in names()
 
 
-def boats() -> dict[str, Boat]:
+def boats(design: str = "tuned") -> dict[str, Boat]:
     under = _has_controller("under")
     return {
         "motorboat": Boat(
@@ -101,7 +119,8 @@ def boats() -> dict[str, Boat]:
             "omni", "configs/rover-omni-bundled.toml", 1.0,
             stock=("--autopilot", "ardurover", "--physics", "bundled", "--controller",
                    "autopilot"),
-            ours=("--autopilot", "ardurover", "--physics", "bundled")),
+            ours=("--autopilot", "ardurover", "--physics", "bundled",
+                  *design_overrides(design))),
         "skid": Boat(
             "skid", "configs/rover-skid-bundled.toml", 1.0,
             stock=("--autopilot", "ardurover", "--physics", "bundled", "--controller",
@@ -337,6 +356,9 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, metavar="S",
                     help="vehicle seconds per run (default: 1.5 x the path at the boat's "
                          "speed, + 60 s)")
+    ap.add_argument("--design", choices=DESIGNS, default="tuned",
+                    help="vesselguide's adaptive law on the omni boat: the project's tuned "
+                         "design (configs/tuned/adaptive.toml, default) or the paper's gains")
     ap.add_argument("--out", default="out/vs_autopilot")
     ap.add_argument("--collect", nargs="+", metavar="DIR",
                     help="run nothing: gather the runs of earlier --out folders (their "
@@ -355,7 +377,7 @@ def main(argv=None) -> int:
             [d for d in directions if d not in DIRECTIONS]
         if bad:
             raise ValueError(f"unknown: {', '.join(bad)}")
-        all_boats = boats()
+        all_boats = boats(args.design)
         chosen = [all_boats[b] for b in args.boats.split(",") if b]
     except (ValueError, KeyError) as exc:
         print(f"vs_autopilot: {exc}", file=sys.stderr)
