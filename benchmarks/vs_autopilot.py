@@ -256,6 +256,15 @@ COLUMNS = (("xte_rms_m", ".3f", " m"), ("xte_p95_m", ".3f", " m"), ("xte_max_m",
            ("station_mean_m", ".2f", " m"), ("station_p95_m", ".2f", " m"))
 
 
+def side_label(rec: dict) -> str:
+    """The table's side: the omni boat's vesselguide runs say which design they flew (read
+    from the run's own command, so folders of any round collect alike)."""
+    side = rec["side"]
+    if rec.get("boat") == "omni" and side == "vesselguide" and rec.get("command"):
+        return side + (" (tuned)" if "controller.K1=" in rec["command"] else " (paper gains)")
+    return side
+
+
 def table(results: list[dict]) -> str:
     head = ("| boat | mission | current | side | XTE RMS | p95 | max | last leg RMS | p95 | "
             "complete | time | energy | station mean | p95 |\n"
@@ -265,11 +274,11 @@ def table(results: list[dict]) -> str:
         m = r.get("metrics") or {}
         cur = f"{r['current']:g} m/s {r['direction']}"
         if r.get("error"):
-            lines.append(f"| {r['boat']} | {r['mission']} | {cur} | {r['side']} | "
+            lines.append(f"| {r['boat']} | {r['mission']} | {cur} | {side_label(r)} | "
                          f"{r['error']} |" + " |" * (len(COLUMNS) - 1))
             continue
         lines.append(
-            f"| {r['boat']} | {r['mission']} | {cur} | {r['side']} | "
+            f"| {r['boat']} | {r['mission']} | {cur} | {side_label(r)} | "
             + " | ".join(_fmt(m.get(k), spec, unit) for k, spec, unit in COLUMNS) + " |")
     return "\n".join(lines) + "\n"
 
@@ -297,7 +306,7 @@ def plot(results: list[dict], out: Path) -> list[Path]:
         for r in runs:
             rows = _read_rows(Path(r["dir"]) / "run.csv")
             ax.plot([q["y"] for q in rows], [q["x"] for q in rows], lw=1,
-                    label=f"{r['boat']} {r['side']} ({top:g} m/s {r['direction']})")
+                    label=f"{r['boat']} {side_label(r)} ({top:g} m/s {r['direction']})")
         ax.set_xlabel("east [m]")
         ax.set_ylabel("north [m]")
         ax.set_aspect("equal")

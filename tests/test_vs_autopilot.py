@@ -38,3 +38,18 @@ def test_an_unknown_design_is_refused_in_one_line(capsys):
         va.main(["--design", "fastest", "--out", "/nonexistent"])
     assert exc.value.code == 2
     assert "invalid choice: 'fastest'" in capsys.readouterr().err
+
+
+def test_the_table_says_which_design_each_omni_run_flew(tmp_path):
+    tuned = va.run_command(va.boats()["omni"], "vesselguide", "loop", 1.0, "across", tmp_path, 10)
+    paper = va.run_command(va.boats("paper")["omni"], "vesselguide", "loop", 1.0, "across",
+                           tmp_path, 10)
+    recs = [{"boat": "omni", "mission": "loop", "current": 1.0, "direction": "across",
+             "side": "vesselguide", "command": " ".join(c), "error": "timed out"}
+            for c in (tuned, paper)]
+    recs.append({"boat": "skid", "mission": "loop", "current": 1.0, "direction": "across",
+                 "side": "vesselguide", "command": "x", "error": "timed out"})
+    rows = va.table(recs).splitlines()[2:]
+    assert "| vesselguide (tuned) |" in rows[0]
+    assert "| vesselguide (paper gains) |" in rows[1]
+    assert "| vesselguide | timed out |" in rows[2]
