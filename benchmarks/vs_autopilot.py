@@ -28,7 +28,9 @@ Boats (the pieces each side needs; a side that cannot be run says why in the tab
   law of issue 21 (``--controller under``, when the registry has it).
 - ``omni``: the paper's vessel as ArduRover's omni boat (configs/rover-omni-bundled.toml,
   bundled JSON physics), 1 m/s. Both sides run: the stock AUTO with the firmware's stock
-  tuning on the same JSON physics, and vesselguide's law through RC overrides in MANUAL.
+  tuning on the same JSON physics, and vesselguide's law through RC overrides in MANUAL,
+  with the project's tuned design (configs/tuned/adaptive.toml, ``--design tuned``, the
+  default) or the paper's gains (``--design paper``); docs/vs-autopilot.md says why.
 """
 
 from __future__ import annotations
