@@ -28,7 +28,9 @@ Boats (the pieces each side needs; a side that cannot be run says why in the tab
   law of issue 21 (``--controller under``, when the registry has it).
 - ``omni``: the paper's vessel as ArduRover's omni boat (configs/rover-omni-bundled.toml,
   bundled JSON physics), 1 m/s. Both sides run: the stock AUTO with the firmware's stock
-  tuning on the same JSON physics, and vesselguide's law through RC overrides in MANUAL.
+  tuning on the same JSON physics, and vesselguide's law through RC overrides in MANUAL,
+  with the project's tuned design (configs/tuned/adaptive.toml, ``--design tuned``, the
+  default) or the paper's gains (``--design paper``); docs/vs-autopilot.md says why.
 """
 
 from __future__ import annotations
@@ -82,12 +84,30 @@ MOTORBOAT_AT_2_M_S = (
     "--set", 'controller.phi_hat_bounds={"X_|u|u"=[-5.0, -0.05], "N_r"=[-0.75, -0.2]}')
 
 
+#: vesselguide's design on the fully-actuated boat: "tuned" is the project's tuned law
+#: (configs/tuned/adaptive.toml, docs/tuning.md, the one rule every controller was tuned
+#: by), "paper" the paper's own gains (K1 = 0.04: minutes to learn). See
+#: docs/vs-autopilot.md for why the benchmark flies the tuned one.
+DESIGNS = ("tuned", "paper")
+
+
+def design_overrides(design: str) -> tuple[str, ...]:
+    """The ``--set`` arguments of vesselguide's adaptive law for ``design``."""
+    if design == "paper":
+        return ()
+    from benchmarks import fair
+    out: list[str] = []
+    for o in fair.adaptive_overrides(fair.tuned_design("adaptive")):
+        out += ["--set", o]
+    return tuple(out)
+
+
 def _has_controller(name: str) -> bool:
     from controller.registry import names
     return name in names()
 
 
-def boats() -> dict[str, Boat]:
+def boats(design: str = "tuned") -> dict[str, Boat]:
     under = _has_controller("under")
     return {
         "motorboat": Boat(
@@ -101,7 +121,8 @@ def boats() -> dict[str, Boat]:
             "omni", "configs/rover-omni-bundled.toml", 1.0,
             stock=("--autopilot", "ardurover", "--physics", "bundled", "--controller",
                    "autopilot"),
-            ours=("--autopilot", "ardurover", "--physics", "bundled")),
+            ours=("--autopilot", "ardurover", "--physics", "bundled",
+                  *design_overrides(design))),
         "skid": Boat(
             "skid", "configs/rover-skid-bundled.toml", 1.0,
             stock=("--autopilot", "ardurover", "--physics", "bundled", "--controller",
@@ -237,6 +258,15 @@ COLUMNS = (("xte_rms_m", ".3f", " m"), ("xte_p95_m", ".3f", " m"), ("xte_max_m",
            ("station_mean_m", ".2f", " m"), ("station_p95_m", ".2f", " m"))
 
 
+def side_label(rec: dict) -> str:
+    """The table's side: the omni boat's vesselguide runs say which design they flew (read
+    from the run's own command, so folders of any round collect alike)."""
+    side = rec["side"]
+    if rec.get("boat") == "omni" and side == "vesselguide" and rec.get("command"):
+        return side + (" (tuned)" if "controller.K1=" in rec["command"] else " (paper gains)")
+    return side
+
+
 def table(results: list[dict]) -> str:
     head = ("| boat | mission | current | side | XTE RMS | p95 | max | last leg RMS | p95 | "
             "complete | time | energy | station mean | p95 |\n"
@@ -246,11 +276,11 @@ def table(results: list[dict]) -> str:
         m = r.get("metrics") or {}
         cur = f"{r['current']:g} m/s {r['direction']}"
         if r.get("error"):
-            lines.append(f"| {r['boat']} | {r['mission']} | {cur} | {r['side']} | "
+            lines.append(f"| {r['boat']} | {r['mission']} | {cur} | {side_label(r)} | "
                          f"{r['error']} |" + " |" * (len(COLUMNS) - 1))
             continue
         lines.append(
-            f"| {r['boat']} | {r['mission']} | {cur} | {r['side']} | "
+            f"| {r['boat']} | {r['mission']} | {cur} | {side_label(r)} | "
             + " | ".join(_fmt(m.get(k), spec, unit) for k, spec, unit in COLUMNS) + " |")
     return "\n".join(lines) + "\n"
 
@@ -278,7 +308,7 @@ def plot(results: list[dict], out: Path) -> list[Path]:
         for r in runs:
             rows = _read_rows(Path(r["dir"]) / "run.csv")
             ax.plot([q["y"] for q in rows], [q["x"] for q in rows], lw=1,
-                    label=f"{r['boat']} {r['side']} ({top:g} m/s {r['direction']})")
+                    label=f"{r['boat']} {side_label(r)} ({top:g} m/s {r['direction']})")
         ax.set_xlabel("east [m]")
         ax.set_ylabel("north [m]")
         ax.set_aspect("equal")
@@ -337,6 +367,9 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, metavar="S",
                     help="vehicle seconds per run (default: 1.5 x the path at the boat's "
                          "speed, + 60 s)")
+    ap.add_argument("--design", choices=DESIGNS, default="tuned",
+                    help="vesselguide's adaptive law on the omni boat: the project's tuned "
+                         "design (configs/tuned/adaptive.toml, default) or the paper's gains")
     ap.add_argument("--out", default="out/vs_autopilot")
     ap.add_argument("--collect", nargs="+", metavar="DIR",
                     help="run nothing: gather the runs of earlier --out folders (their "
@@ -355,7 +388,7 @@ def main(argv=None) -> int:
             [d for d in directions if d not in DIRECTIONS]
         if bad:
             raise ValueError(f"unknown: {', '.join(bad)}")
-        all_boats = boats()
+        all_boats = boats(args.design)
         chosen = [all_boats[b] for b in args.boats.split(",") if b]
     except (ValueError, KeyError) as exc:
         print(f"vs_autopilot: {exc}", file=sys.stderr)
