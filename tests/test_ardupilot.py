@@ -270,10 +270,18 @@ def test_operator_disarm_stops_the_commands_and_the_hand_back_resumes(tmp_path, 
     t = [int(r["t_ms"]) for r in rows]
     gap = max(range(1, len(t)), key=lambda k: t[k] - t[k - 1])
     assert t[gap] - t[gap - 1] > 10_000  # the operator's time: no control steps
-    # state held: the first step after the hand-back starts where the last one left off
+    # state held: the first step after the hand-back starts from the estimates the last one
+    # left, learning nothing from it; γ too, unless the vessel drifted beyond the resume
+    # dead zone meanwhile (then γ is re-seated at the nearest path point, and said)
     assert rows[gap]["adapted"] == "0"
-    for k in ("gamma", "gamma_dot", "vc_hat_n", "vc_hat_e", "phi_hat_X_|u|u"):
+    for k in ("vc_hat_n", "vc_hat_e", "phi_hat_X_|u|u"):
         assert rows[gap][k] == rows[gap - 1][k], k
+    texts = [m.text for m in _ours(msgs[rearmed:], "STATUSTEXT")]
+    if "vesselguide: recovery (resume)" not in texts:
+        for k in ("gamma", "gamma_dot"):
+            assert rows[gap][k] == rows[gap - 1][k], k
+    else:  # re-seated: γ moved to the point nearest where the vessel drifted
+        assert rows[gap]["gamma"] != rows[gap - 1]["gamma"]
 
 
 @pytest.mark.slow
