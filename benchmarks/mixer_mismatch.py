@@ -21,9 +21,12 @@ import sys
 from . import fair
 
 
-def run(design: str, sensors: str, far: bool, ideal: bool, duration_s: float) -> dict:
+def run(design: str, sensors: str, far: bool, ideal: bool, duration_s: float,
+        region: str = "box") -> dict:
+    import sim.observed as observed_module
     import sim.plant as plant_module
     from sim.thrusters import DEFAULT_LAYOUT, pilot_full_scale, vectored_mix
+    from sim.wire.codecs import into_mixer_region
 
     full = pilot_full_scale(DEFAULT_LAYOUT)
     original = plant_module.Plant.rk4_step
@@ -40,13 +43,24 @@ def run(design: str, sensors: str, far: bool, ideal: bool, duration_s: float) ->
 
     d = fair.tuned_design("adaptive") if design == "tuned" else dict(fair.SHIPPED["adaptive"])
     start = ("initial.x_m=41.0", "initial.y_m=-41.0") if far else ()
+    saturate = observed_module.saturate
+
+    def into_region(tau, tau_max):  # the bridge's [bridge] mixer_region, on the mixer's scale
+        clipped, sat = saturate(tau, tau_max)
+        n = tuple(max(-1.0, min(1.0, clipped[i] / full[i])) for i in range(3))
+        n, scaled = into_mixer_region(n, region)
+        return tuple(n[i] * full[i] for i in range(3)), sat or scaled
+
     if not ideal:
         plant_module.Plant.rk4_step = mixed
+    if region != "box":
+        observed_module.saturate = into_region
     try:
         return fair.run("adaptive", d, "paper", sensors, duration_s=duration_s,
                         scenario_overrides=start)
     finally:
         plant_module.Plant.rk4_step = original
+        observed_module.saturate = saturate
 
 
 def main(argv=None) -> int:
@@ -58,9 +72,13 @@ def main(argv=None) -> int:
                     help="start where the firmware run armed (41, -41) m, not the paper's")
     ap.add_argument("--ideal", action="store_true", help="the per-axis clip (no mixer)")
     ap.add_argument("--duration", type=float, default=300.0)
+    ap.add_argument("--region", choices=("box", "vectored"), default="box",
+                    help="the command scaled into the mixer's linear region first "
+                         "([bridge] mixer_region)")
     a = ap.parse_args(argv)
-    f = run(a.design, a.sensors, a.far, a.ideal, a.duration)
-    print(f"{'per-axis clip' if a.ideal else 'vectored mixer'}, {a.design} design, "
+    f = run(a.design, a.sensors, a.far, a.ideal, a.duration, a.region)
+    print(f"{'per-axis clip' if a.ideal else 'vectored mixer'}, region {a.region}, "
+          f"{a.design} design, "
           f"{a.sensors} sensors, {'far' if a.far else 'paper'} start, {a.duration:g} s: "
           f"RMS last 100 s {f['rms_m']:.4g} m, converged below 0.1 m from "
           f"{f['t_conv_s']} s, saturated {100 * f['saturated']:.1f} % of steps")

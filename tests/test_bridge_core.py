@@ -459,3 +459,41 @@ def test_resuming_where_it_was_neither_reseats_nor_freezes(paper):
     core, logs, before, out, records = _stale_then_back_at(paper, (0.3, 0.0))
     assert core.counters.recoveries["resume"] == 0
     assert all(rec.adapted for rec in records[1:])
+
+
+@pytest.mark.parametrize("region", ["box", "vectored"])
+def test_the_mixer_region_scales_a_combined_command_as_a_whole(paper, region):
+    """[bridge] mixer_region = "vectored": a command beyond |surge| + |sway| + |yaw| ≤ 1 of
+    full scale (where ArduSub's vectored mixer clamps motors) is scaled into it with its
+    direction kept, counted as saturated, and the observer is told that wrench; "box"
+    sends it per axis."""
+    core, _ = _core(paper, mixer_region=region, velocity_source=VelocitySource.OBSERVER)
+    told = []
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    x, y, psi, u, v, r = paper.initial_plant_state
+    far = (x + 40.0, y - 40.0, psi + 1.0, u, v, r)  # far off: every axis asks for its all
+    sent = []
+    for k in range(40):
+        for m in telemetry(far, 0.05 * k):
+            sent += core.handle(veh(m), 0.05 * k)
+        if core.st.estimator is not None and not told:
+            orig = core.st.estimator.applied
+
+            def spy(t_us, tau, orig=orig):
+                told.append(tau)
+                return orig(t_us, tau)
+            core.st.estimator.applied = spy
+    sps = [m for m in sent if m.get_type() == "MANUAL_CONTROL"]
+    assert len(sps) > 10
+    sums = [abs(m.x) + abs(m.y) + abs(m.r) for m in sps]
+    if region == "vectored":
+        assert max(sums) <= 1000 + 2  # the mixer's linear region (whole thousandths)
+        big = [m for m, s_ in zip(sps, sums, strict=True) if s_ > 990]
+        assert big  # it did reach the boundary
+        assert all(core.counters.saturated[i] > 0 for i in range(3))
+        tmax = paper.model.tau_max
+        assert told and all(abs(t[0]) / tmax[0] + abs(t[1]) / tmax[1] + abs(t[2]) / tmax[2]
+                            <= 1.0 + 3e-3 for t in told)
+    else:
+        assert max(sums) > 1100  # per axis: a combination the mixer would clamp

@@ -130,8 +130,14 @@ class BridgeSettings:
     #: carry each axis's rounding to the encoder's quantum into the next step (error
     #: feedback): the command averages to τ instead of holding a slow rounding error
     error_feedback: bool = False
+    #: the region of normalised commands the vehicle's mixer passes linearly
+    #: (codecs.MIXER_REGIONS): a command beyond it is scaled into it, direction kept, so
+    #: the wrench the observer is told is the one the vessel gets (docs/status.md)
+    mixer_region: str = "box"
 
     def __post_init__(self) -> None:  # accept the enums' string values too
+        if self.mixer_region not in codecs.MIXER_REGIONS:
+            raise ValueError(f"mixer_region must be one of {', '.join(codecs.MIXER_REGIONS)}")
         object.__setattr__(self, "encoder", Encoder(self.encoder))
         object.__setattr__(self, "velocity_source", VelocitySource(self.velocity_source))
         object.__setattr__(self, "position_source", PositionSource(self.position_source))

@@ -288,6 +288,9 @@ class ControlStep:
         tau, clipped = saturate(ev.tau, self.tau_max)
         cal = s.calibration  # sim/wire/calibration.py: the vehicle's force of a command
         tau_norm = codecs.normalise(tau, self.tau_max) if cal is None else cal.command(tau)
+        tau_norm, scaled = codecs.into_mixer_region(tau_norm, s.mixer_region)
+        if scaled:  # beyond what the mixer passes linearly: every axis short of its ask
+            clipped = (True, True, True)
         if s.error_feedback:
             q = codecs.axis_quanta(s.encoder, s.rc)
             tau_norm, self.quant_residual = feedback_quantise(tau_norm, self.quant_residual, q)
@@ -460,9 +463,13 @@ class ControlStep:
             return out + [self.zero(now, att.t_us)]
         s = st.settings
         tau, _ = saturate(tau, self.tau_max)
-        self.current_hold.applied(tau)
         cal = s.calibration
         tau_norm = codecs.normalise(tau, self.tau_max) if cal is None else cal.command(tau)
+        tau_norm, scaled = codecs.into_mixer_region(tau_norm, s.mixer_region)
+        if scaled:  # the hold is told the wrench it gets
+            tau = (codecs.wrench_from_normalised(tau_norm, self.tau_max) if cal is None
+                   else cal.force(tau_norm))
+        self.current_hold.applied(tau)
         sp = self._setpoint(tau_norm, att.t_us, now)
         st.counters.hold_setpoints += 1
         self.t_hold = att.t_us

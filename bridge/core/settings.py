@@ -16,7 +16,7 @@ from bridge.core.bridge import BridgeSettings
 from bridge.core.gate import GateSettings
 from sim.config import Config, describe
 from sim.estimation import estimator_settings
-from sim.wire import calibration
+from sim.wire import calibration, codecs
 from sim.wire.codecs import Limits
 
 describe("bridge", {
@@ -56,6 +56,9 @@ describe("bridge", {
     "max_yaw_rate_deg_s": ("deg/s", "yaw rates beyond are rejected"),
     "error_feedback": ("", "carry each axis's rounding to the encoder's quantum into the "
                            "next command"),
+    "mixer_region": ("", "box (any combination of axes) or vectored (|surge|+|sway|+|yaw| "
+                         "<= 1 of full scale: ArduSub's vectored mixer clamps no motor); a "
+                         "command beyond is scaled into it, direction kept"),
     "gate_max_speed_m_s": ("m/s", "plausibility gate: position jumps the vessel cannot make"),
     "gate_max_accel_m_s2": ("m/s^2", "plausibility gate: velocity jumps"),
     "gate_max_yaw_rate_deg_s": ("deg/s", "plausibility gate: heading jumps"),
@@ -155,6 +158,7 @@ def bridge_settings(config: Config, **overrides) -> BridgeSettings:
                     positive=True))),
             rc=config.rc,
             error_feedback=sec.boolean("error_feedback", d.error_feedback),
+            mixer_region=sec.string("mixer_region", d.mixer_region, codecs.MIXER_REGIONS),
             **robustness_settings(sec),
             observer=estimator_settings(config),
             calibration=calibration.read(sec.table("calibration", {}),

@@ -206,6 +206,24 @@ def normalise(tau: Vec3, tau_max: Vec3) -> Vec3:
             max(-1.0, min(1.0, tau[2] / tau_max[2])))
 
 
+#: The regions of normalised commands an autopilot's mixer passes linearly (``[bridge]
+#: mixer_region``): "box" each axis within ±1 (the mixer takes any combination as asked);
+#: "vectored" |surge| + |sway| + |yaw| ≤ 1, the region where no motor of ArduSub's
+#: vectored frame (factors ±1 on every axis) clamps — outside it the firmware clamps each
+#: motor and the wrench the vessel gets is not the one asked for.
+MIXER_REGIONS = ("box", "vectored")
+
+
+def into_mixer_region(n: Vec3, region: str) -> tuple[Vec3, bool]:
+    """The normalised command ``n`` (each axis in [−1, 1]) scaled as a whole into the
+    mixer's linear ``region`` (its direction kept), and whether it was scaled."""
+    if region == "vectored":
+        s = abs(n[0]) + abs(n[1]) + abs(n[2])
+        if s > 1.0:
+            return (n[0] / s, n[1] / s, n[2] / s), True
+    return n, False
+
+
 #: RC channel values that carry no command: UINT16_MAX and 0 ("ignore" per the spec on
 #: channels 1-8 / 9-18) and UINT16_MAX − 1 ("release to RC" on 9-18). Read as a PWM they
 #: would be full thrust, so they count as zero on that axis.
