@@ -54,8 +54,11 @@ class MavProxy:
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self):
-        for line in self.p.stdout:
-            self.lines.put(line.rstrip())
+        try:
+            for line in self.p.stdout:
+                self.lines.put(line.rstrip())
+        except ValueError:  # the pipe closed by the test's teardown while reading: done
+            pass
 
     def send(self, cmd: str) -> None:
         self.p.stdin.write(cmd + "\n")
