@@ -302,7 +302,8 @@ def test_sitl_with_the_firmware_writes_rows_summary_and_tlog_from_the_simulator_
     assert t[0] in (0.0, 1.0) and t == [t[0] + k for k in range(len(t))] and t[-1] == 30.0, t
     assert all(abs(float(x["pos_err"])) < 20 for x in rows)
     s = json.loads(summ.read_text())
-    assert s["mode"] == "sitl-ardusub-builtin" and s["duration_s"] == 30.0
+    # the summary's duration is the rows' span (30 s, or 29 s when they start a sample late)
+    assert s["mode"] == "sitl-ardusub-builtin" and s["duration_s"] == t[-1] - t[0]
     msgs = _tlog(tlog)
     assert _vehicle(msgs, "HEARTBEAT") and len(_ours(msgs, "MANUAL_CONTROL")) > 200
     # the simulator's truth (SIM_STATE about the EKF origin) against the firmware's own
