@@ -23,6 +23,8 @@ import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from controller.adaptive import OBSERVER_DECAY_DEFAULT
+
 ROOT = Path(__file__).resolve().parent.parent
 TUNED_DIR = ROOT / "configs" / "tuned"
 
@@ -95,7 +97,8 @@ SPACES: dict[str, dict[str, Param]] = {
 SHIPPED: dict[str, dict] = {
     "adaptive": {"K1": 0.04, "K2": 200.0, "lambda": 0.05, "Sigma1": 1e-3, "Gamma_scale": 1.0,
                  "current_estimator": "gradient", "current_observer_rad_s": 0.05,
-                 "current_observer_start_rad_s": 0.3, "current_observer_decay": 16.0},
+                 "current_observer_start_rad_s": 0.3,
+                 "current_observer_decay": OBSERVER_DECAY_DEFAULT},
     "pid": {"omega_xy_rad_s": 1.2, "omega_psi_rad_s": 1.0, "damping_ratio": 0.2,
             "integral_ratio": 5.0},
     "los": {"compensation": "adaptive", "lookahead_m": 0.25, "integral_gain": 30.0,
@@ -128,7 +131,7 @@ def adaptive_overrides(design: dict) -> tuple[str, ...]:
             out += [f"controller.current_observer_start_rad_s="
                     f"{float(design['current_observer_start_rad_s'])!r}",
                     f"controller.current_observer_decay="
-                    f"{float(design.get('current_observer_decay', 16.0))!r}"]
+                    f"{float(design.get('current_observer_decay', OBSERVER_DECAY_DEFAULT))!r}"]
     extra = {k: v for k, v in design.items() if k not in SHIPPED["adaptive"] and k != "beta"}
     out += [f"controller.{k}={_toml(v)}" for k, v in extra.items()]  # e.g. the law's new keys
     return tuple(out)

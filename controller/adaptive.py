@@ -55,6 +55,7 @@ OBSERVER_STATES = 5  # η̂ (north, east), b̂ (north, east) and the pole p̂ of
 #: the smallest decay κ of the observer's pole schedule ṗ = −p²/κ for which its scaled error
 #: matrix A0 + diag(0, 1, 2)/κ is Hurwitz (docs/varying-currents.md, § The pole schedule)
 OBSERVER_DECAY_MIN = 3.0 + math.sqrt(3.0)  # 4.732…, the larger root of κ² − 6κ + 6
+OBSERVER_DECAY_DEFAULT = 16.0  # κ σ(κ) = 8.2: the scaled error falls as (1 + p0 t/κ)^−8.2
 _PI, _TWO_PI = math.pi, 2.0 * math.pi  # of paths.wrap_angle
 _new = tuple.__new__  # a NamedTuple from all its fields, without a Python-level call
 
@@ -278,7 +279,7 @@ class AdaptivePathFollower:
     gamma_dot_max: float = math.inf
     current_observer_rad_s: float = 0.0
     observer_start_rad_s: float = 0.0  # the pole schedule's p̂(0); ≤ p: none (p̂ = p)
-    observer_decay: float = 16.0       # its κ (> OBSERVER_DECAY_MIN)
+    observer_decay: float = OBSERVER_DECAY_DEFAULT  # its κ (> OBSERVER_DECAY_MIN)
     observer_reset_m: float = 5.0
     observer_held: bool = False  # the observer's gains zero (without_adaptation)
     _n_u: int = field(init=False, repr=False)
@@ -358,18 +359,6 @@ class AdaptivePathFollower:
     def __setstate__(self, d: dict) -> None:
         self.__dict__.update(d)
         self._compile()
-
-    @property
-    def observer_gains(self) -> tuple[float, float, float] | None:
-        """(L1, L2, L3) of the current observer at its steady pole p (zeros when held),
-        None without one; :meth:`observer_gains_at` gives them at a scheduled pole."""
-        return None if self._k.obs is None else self.observer_gains_at(self.current_observer_rad_s)
-
-    def observer_gains_at(self, pole: float) -> tuple[float, float, float]:
-        """(L1, L2, L3) = (3p̂, 3p̂², p̂³) at the observer's pole p̂ (zeros when held)."""
-        if self._k.obs is None or self._k.obs[0]:
-            return (0.0, 0.0, 0.0)
-        return (3.0 * pole, 3.0 * pole * pole, pole * pole * pole)
 
     @property
     def observer_start(self) -> float:

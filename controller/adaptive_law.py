@@ -211,9 +211,9 @@ def render(known: tuple[tuple[int, int], ...], unknown: tuple[tuple[int, int], .
         "@KNOWN@": [f"D{row} = D{row} + kc{j} * tab{i}" for j, (row, i) in enumerate(known)],
         "@UNKNOWN@": [line for j, (i, row) in enumerate(unknown) for line in (
             f"D{row} = D{row} + tab{i} * ph{j}",
-            # with the observer's pole schedule Γ p_ss / p̂ (exactly g{j} when 1.0)
-            (f"rate{j} = (g{j} if g_scale == 1.0 else g{j} * g_scale) * tab{i} * zb{_ROW[row]}"
-             " if adapt else 0.0") if observer else
+            # with the observer's pole schedule Γ p_ss / p̂ (g{j} · 1.0 is g{j} exactly)
+            f"rate{j} = g{j} * g_scale * tab{i} * zb{_ROW[row]} if adapt else 0.0"
+            if observer else
             f"rate{j} = g{j} * tab{i} * zb{_ROW[row]} if adapt else 0.0",
             f"if (ph{j} >= hi{j} and rate{j} > 0.0) or (ph{j} <= lo{j} and rate{j} < 0.0):",
             f"    rate{j} = 0.0")],

@@ -27,7 +27,7 @@ from functools import lru_cache
 from pathlib import Path as FsPath
 from typing import Any
 
-from controller.adaptive import AdaptivePathFollower, Gains
+from controller.adaptive import OBSERVER_DECAY_DEFAULT, AdaptivePathFollower, Gains
 from controller.model import AXES, CoriolisModel, DampingTerm, VesselModel, parse_term_name
 from controller.paths import (
     Circle,
@@ -453,7 +453,7 @@ def loads(text: str, source: str = "<config>", overrides: Sequence[str] = (), *,
     p_obs = csec.number("current_observer_rad_s", 0.0, non_negative=True)
     reset = csec.number("current_observer_reset_m", 5.0, positive=True)
     p_start = csec.number("current_observer_start_rad_s", 0.0, non_negative=True)
-    decay = csec.number("current_observer_decay", 16.0, positive=True)
+    decay = csec.number("current_observer_decay", OBSERVER_DECAY_DEFAULT, positive=True)
     form = csec.string("form", "projected", CONTROLLER_FORMS)
     if form == "published":  # the law as published: no projection acting
         given = [k for k in ("vc_hat_max_m_s", "phi_hat_bounds", "gamma_dot_max_m_s")
