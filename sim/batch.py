@@ -265,6 +265,12 @@ class Batch:
         not turned off, a constant current); else the numpy path above."""
         return batch_kernel.enabled() and self.current.kind == "constant"
 
+    def use_law_kernel(self) -> bool:
+        """Whether :meth:`run` steps the law with :func:`sim.batch_kernel.law_step` (numba
+        present and not turned off; any current); else
+        :meth:`controller.adaptive_batch.BatchAdaptiveLaw.step`."""
+        return batch_kernel.enabled()
+
     def _kernel_args(self) -> tuple:
         """The plant's numbers as sim.batch_kernel.plant_substeps takes them (C arrays)."""
         n = self.n
@@ -312,15 +318,26 @@ class Batch:
         last = None
         ri = 0
         kern = self._kernel_args() if self.use_kernel() else None
+        # the law compiled (sim/batch_kernel.py) wherever numba is on, any current
+        lawk = batch_kernel.law_args(self.law) if self.use_law_kernel() else None
+        if lawk is not None:
+            xc = np.array(xc)
+            if kern is not None:
+                xp = np.array(xp)
         with np.errstate(all="ignore"):
             every = max(1, n_steps // 20)
             for k in range(n_steps + 1):
                 if progress is not None and k % every == 0 and k:
                     progress(k / n_steps)
-                meas = (xp[0], xp[1], wrap_angles(xp[2]), xp[3], xp[4], xp[5])
-                tau_cmd, xc_next, (pos_err, head_err) = self.law.step(xc, meas, dt_c)
-                tm = self.tm
-                tau = [np.maximum(-tm[i], np.minimum(tm[i], tau_cmd[i])) for i in range(3)]
+                if lawk is not None:  # the same step and clamp, compiled
+                    tau_cmd, tau, xc_next, pos_err, head_err = batch_kernel.law_step(
+                        xc, xp if kern is not None else np.array(xp), dt_c, *lawk)
+                else:
+                    meas = (xp[0], xp[1], wrap_angles(xp[2]), xp[3], xp[4], xp[5])
+                    tau_cmd, xc_next, (pos_err, head_err) = self.law.step(xc, meas, dt_c)
+                    tm = self.tm
+                    tau = [np.maximum(-tm[i], np.minimum(tm[i], tau_cmd[i]))
+                           for i in range(3)]
                 if k % per == 0:
                     t = k * dt_c
                     sat = ((tau[0] != tau_cmd[0]) | (tau[1] != tau_cmd[1])
@@ -351,9 +368,10 @@ class Batch:
                     break
                 t = k * dt_c
                 if kern is not None:  # the same sub-steps, compiled (sim/batch_kernel.py)
-                    xk = np.array(xp)
-                    batch_kernel.plant_substeps(xk, np.array(tau), *kern, dt_p, self.n_sub)
-                    xp = list(xk)
+                    xk = np.array(xp)  # a copy: the recorded rows and xp stay apart
+                    batch_kernel.plant_substeps(xk, np.asarray(tau, dtype=float), *kern,
+                                                dt_p, self.n_sub)
+                    xp = xk if lawk is not None else list(xk)
                 else:
                     for i in range(self.n_sub):
                         xp = self._rk4(xp, tau, dt_p, t + i * dt_p)
