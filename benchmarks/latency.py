@@ -362,6 +362,11 @@ def main(argv=None) -> int:
               f" preempted (involuntary switch) {sum(w['involuntary'] > 0 for w in tail)}, "
               f"writer running {sum(w['writer_ms'] > 0 for w in tail)}, woken > 1 ms late "
               f"{sum((w['wake_ms'] or 0) > 1 for w in tail)}")
+        in_gc = [w for w in why if w["gc"]]
+        print(f"every sample: {len(in_gc)} of {len(why)} with a collection of the bridge in "
+              f"its interval ({sum(ms for w in in_gc for ms, _ in w['gc']):.2f} ms in all), "
+              f"{sum(w['writer_ms'] > 0 for w in why)} with the writer running, median "
+              f"control-thread CPU {percentile([w['busy_cpu_ms'] for w in why], 50):.3f} ms")
         from collections import Counter
         slow = [w for w in why if w["latency_ms"] > 5.0]
         told = Counter(c for w in slow for c in w["causes"])

@@ -1,7 +1,8 @@
 """The bridge daemon: a MAVLink link, :class:`bridge.core.bridge.BridgeCore`, a tlog, a state log.
 
 One control thread: wait on the link's socket until the next tick is due (at most
-``TICK_S``; ticks at most every ``TICK_MIN_S``), read and decode what arrived through
+``TICK_S`` after the last; after an idle wait it ticks at most every ``TICK_MIN_S``, after
+input only once ``TICK_S`` has passed), read and decode what arrived through
 :class:`bridge.daemon.link.Link` (at most ``POLL_FRAMES`` datagrams and ``POLL_S``
 seconds per round), hand them to the GCS front end
 (:class:`bridge.gcs.frontend.GcsFrontEnd`, which passes the vehicle's on to
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import math
 import select
 import sys
 import threading
@@ -258,7 +260,8 @@ def _serve(*, link: Link, writer: BackgroundWriter, core: BridgeCore, front, sto
 
     t_end = None if duration_s is None else time.monotonic() + duration_s
     next_checkpoint = time.monotonic() + checkpoint_period_s
-    next_tick = 0.0
+    last_tick = -math.inf
+    woke_on_input = False  # the last wait ended with input (a round was handled)
     fd = link.fileno()
     # Latency: the writer thread hands the interpreter back within 0.5 ms (not 5 ms) when
     # the control thread wakes, and the start-up objects leave the collector's scans.
@@ -274,15 +277,23 @@ def _serve(*, link: Link, writer: BackgroundWriter, core: BridgeCore, front, sto
             if now >= next_checkpoint:
                 save_checkpoint()
                 next_checkpoint = now + checkpoint_period_s
-            if now >= next_tick:  # not on every wake-up: a lockstep peer wakes us 20 000
-                send(front.tick(now))  # times a second
-                next_tick = now + TICK_MIN_S
+            # The tick: after an idle wait (at most every TICK_MIN_S), and after input only
+            # once TICK_S has passed since the last one, so that it runs in the gaps
+            # between states, not between the datagrams of one state (where it delayed
+            # the setpoint), nor on each of a lockstep peer's 20 000 wake-ups a second; the
+            # wait below ends by TICK_S after the last tick, so it still runs at least
+            # every TICK_S however fast input comes
+            if now - last_tick >= (TICK_S if woke_on_input else TICK_MIN_S):
+                send(front.tick(now))
+                last_tick = now
             writer.idle()  # the writer may run while this thread waits …
             try:
-                ready, _, _ = select.select([fd], [], [], TICK_S)
+                ready, _, _ = select.select([fd], [], [],
+                                            max(0.0, last_tick + TICK_S - time.monotonic()))
             except (OSError, ValueError):
                 ready = [True]
             writer.busy()  # … and waits between its items while this one works
+            woke_on_input = bool(ready)
             if not ready:
                 continue
             try:
