@@ -207,7 +207,7 @@ def campaign_figures(z: Sizes, log: Callable[[str], None]) -> list[Figure]:
     camp = timed_campaign(R, Dc, CAMPAIGN_WORKERS, chunk_size=z.campaign_chunk)
     if camp["ok_runs"] != R:
         raise RuntimeError(f"benchmark campaign: {camp['ok_runs']} of {R} runs ok")
-    from sim import batch_kernel  # numba's plant ([fast]) or numpy's, as the workers chose
+    from sim import batch_kernel  # numba's law and plant ([fast]) or numpy's, as the workers chose
     kernel = "numba" if batch_kernel.enabled() else "numpy"
     ctx = {"runs": R, "duration_s": Dc, "workers": CAMPAIGN_WORKERS, "cpu_s": camp["cpu_s"],
            "engines": camp["engines"], "plant_kernel": kernel}
@@ -470,7 +470,8 @@ def ratio_table(results: dict) -> str:
              f"{_num(r['median'], 3)}× | {r['target']['text']} | "
              f"{met('plant_step_vs_pvs_ratio')} |",
              f"| campaign {cw['runs']} × {cw['duration_s']:g} s ({cw['workers']} workers, "
-             f"{cw.get('plant_kernel', 'numpy')} plant) vs one "
+             f"{'numba law and plant' if cw.get('plant_kernel') == 'numba' else 'numpy engine'}"
+             ") vs one "
              f"whole-process `vesselguide sim` of {sim['duration_s']:g} s | {_num(cw['median'])} s "
              f"| {_num(sim['median'])} s | {_num(cs['median'], 3)}× per run | — | |",
              f"| {cx['label']} | {_num(cx['median'])} s | — | — | "

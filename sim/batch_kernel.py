@@ -1,4 +1,5 @@
-"""The batch plant's RK4 sub-steps as one compiled loop (numba), optional.
+"""The batch plant's RK4 sub-steps and the batch law's step as compiled loops (numba),
+optional.
 
 :class:`sim.batch.Batch` spends most of a campaign in its plant: 5 RK4 steps per control
 step, 4 derivative evaluations each, every one some 45 numpy operations on (N,) arrays
@@ -10,8 +11,13 @@ sines and cosines are the C library's, as numpy's on this platform
 (``tests/test_batch_kernel.py`` compares the two paths bit for bit and fails on any
 difference).
 
-Used when numba is importable (``pip install vesselguide[fast]``) and the scenarios'
-current is constant; ``VESSELGUIDE_BATCH_KERNEL=numpy`` turns it off. Without numba this
+:func:`law_step` is :meth:`controller.adaptive_batch.BatchAdaptiveLaw.step` (and the
+loop's clamp of τ) the same way: scenario by scenario, the numpy path's operations in
+its order, bit for bit (``tests/test_batch_kernel.py``).
+
+The plant kernel is used when numba is importable (``pip install vesselguide[fast]``) and
+the scenarios' current is constant, the law kernel whenever numba is importable;
+``VESSELGUIDE_BATCH_KERNEL=numpy`` turns both off. Without numba this
 module imports, :data:`AVAILABLE` is False and nothing is compiled: the numpy path is
 the reference and stays the default of an install without the extra.
 """
