@@ -3,6 +3,7 @@ the same plant trajectories and metrics, bit for bit. Skipped without numba."""
 
 import dataclasses
 import math
+import re
 import zlib
 
 import numpy as np
@@ -96,6 +97,15 @@ def _same(a, b) -> bool:
     return np.array_equal(a[ok].view(np.int64), b[ok].view(np.int64))
 
 
+def _all_known(text: str = PAPER_TEXT) -> str:
+    """Every damping term known: no φ̂, no Γ (n_u = 0)."""
+    text = text.replace("known = false", "known = true")
+    for table in (r"\[controller\.Gamma\]", r"\[initial\.estimates\.phi_hat\]"):
+        text, k = re.subn(table + r"[^\[]*", "", text)
+        assert k == 1
+    return text
+
+
 #: structures of the batch law: paths, speeds, Coriolis and M, the observer, the
 #: projections (TOML text, extra overrides)
 LAW_CASES = {
@@ -116,6 +126,7 @@ LAW_CASES = {
         "current.type=drift", "current.speed_rate_m_s_per_min=3.0",
         "controller.current_observer_rad_s=0.15", "controller.current_observer_reset_m=0.5",
         "controller.current_observer_start_rad_s=3.0", "controller.current_observer_decay=6.0")),
+    "all terms known": (_all_known(), ()),
     "ardusub": ((CONFIGS / "ardusub-builtin.toml").read_text(encoding="utf-8"), ()),
 }
 
