@@ -87,13 +87,26 @@ def scalar_rate(duration_s: float, runs: int) -> float:
     return runs / (time.perf_counter() - t0)
 
 
+def _count(minimum: int):
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+        if n < minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {n}")
+        return n
+    return parse
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.campaign", description=__doc__)
-    ap.add_argument("--runs", type=int, default=10000)
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--chunk-size", type=int, default=2500)
+    ap.add_argument("--runs", type=_count(1), default=10000)
+    ap.add_argument("--workers", type=_count(1), default=os.cpu_count() or 1)
+    ap.add_argument("--chunk-size", type=_count(1), default=2500)
     ap.add_argument("--duration", type=float, default=600.0)
-    ap.add_argument("--scalar-runs", type=int, default=3)
+    ap.add_argument("--scalar-runs", type=_count(0), default=3,
+                    help="whole scalar runs timed for the speed-up (0: skip the comparison)")
     ap.add_argument("--dask", action="store_true", help="also on a Dask LocalCluster; compare")
     ap.add_argument("--json", metavar="OUT", help="write the figures here")
     a = ap.parse_args(argv)
@@ -136,21 +149,26 @@ def main(argv=None) -> int:
             def strip(rs):
                 return [{k: v for k, v in r.items() if k != "command"} for r in rs]
             out["dask_identical"] = strip(res2.records) == strip(res.records)
-    c0 = time.process_time()
-    out["scalar_runs_per_s"] = scalar_rate(a.duration, a.scalar_runs)
-    out["scalar_cpu_s_per_run"] = (time.process_time() - c0) / a.scalar_runs
-    out["speedup_vs_scalar"] = out["runs_per_s"] / out["scalar_runs_per_s"]
-    out["cpu_speedup_per_run"] = out["scalar_cpu_s_per_run"] / out["cpu_s_per_run"]
+    if a.scalar_runs:
+        c0 = time.process_time()
+        out["scalar_runs_per_s"] = scalar_rate(a.duration, a.scalar_runs)
+        out["scalar_cpu_s_per_run"] = (time.process_time() - c0) / a.scalar_runs
+        out["speedup_vs_scalar"] = out["runs_per_s"] / out["scalar_runs_per_s"]
+        out["cpu_speedup_per_run"] = out["scalar_cpu_s_per_run"] / out["cpu_s_per_run"]
     out["load_after"] = os.getloadavg()
     print(f"campaign: {a.runs} runs of {a.duration:g} s (sampled, 100 Hz plant, 20 Hz "
           f"control), {a.workers} workers, chunks of {a.chunk_size}")
     print(f"  wall {wall:.1f} s, {out['runs_per_s']:.1f} runs/s, {ok} ok, engines "
           f"{out['engines']}; extrapolated to 10 000 runs: "
           f"{10000 / out['runs_per_s'] / 60:.1f} min")
-    print(f"  scalar loop: {out['scalar_runs_per_s']:.3f} runs/s (one process) -> "
-          f"speed-up {out['speedup_vs_scalar']:.0f}x")
-    print(f"  CPU per run: campaign {out['cpu_s_per_run'] * 1e3:.1f} ms, scalar "
-          f"{out['scalar_cpu_s_per_run'] * 1e3:.0f} ms ({out['cpu_speedup_per_run']:.0f}x); "
+    if a.scalar_runs:
+        print(f"  scalar loop: {out['scalar_runs_per_s']:.3f} runs/s (one process) -> "
+              f"speed-up {out['speedup_vs_scalar']:.0f}x")
+        scalar = (f", scalar {out['scalar_cpu_s_per_run'] * 1e3:.0f} ms "
+                  f"({out['cpu_speedup_per_run']:.0f}x)")
+    else:
+        scalar = " (scalar comparison skipped: --scalar-runs 0)"
+    print(f"  CPU per run: campaign {out['cpu_s_per_run'] * 1e3:.1f} ms{scalar}; "
           f"10 000 runs on {a.workers} idle cores: "
           f"{10000 * out['cpu_s_per_run'] / a.workers / 60:.1f} min")
     print(f"  peak RSS: main {out['peak_rss_main_mb']:.0f} MB, largest worker "
