@@ -236,6 +236,24 @@ def test_the_benchmark_runs_at_a_tiny_size(tmp_path, capsys):
     assert "speed-up" in capsys.readouterr().out
 
 
+def test_the_benchmark_skips_the_scalar_comparison_at_zero_and_refuses_bad_counts(tmp_path,
+                                                                                  capsys):
+    from benchmarks.campaign import main as bench
+
+    out = tmp_path / "b.json"
+    assert bench(["--runs", "2", "--workers", "1", "--chunk-size", "2", "--duration", "1",
+                  "--scalar-runs", "0", "--json", str(out)]) == 0
+    fig = json.loads(out.read_text())
+    assert fig["ok_runs"] == 2 and "speedup_vs_scalar" not in fig
+    assert "comparison skipped" in capsys.readouterr().out
+    for bad, said in ((["--scalar-runs", "-1"], "must be at least 0"),
+                      (["--runs", "0"], "must be at least 1"),
+                      (["--chunk-size", "x"], "not a whole number")):
+        with pytest.raises(SystemExit) as e:
+            bench(bad)
+        assert e.value.code == 2 and said in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_ctrl_c_keeps_the_written_chunks_and_the_same_command_resumes(tmp_path):
     import os
