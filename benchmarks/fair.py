@@ -69,8 +69,8 @@ SPACES: dict[str, dict[str, Param]] = {
     "adaptive": {
         "K1": Param(0.01, 5.0),           # 1/s, all three axes (24); was ≤ 1, its winner's edge
         "K2": Param(20.0, 2000.0),        # all three axes
-        "lambda": Param(0.005, 0.5),
-        "Sigma1": Param(1e-4, 0.3),       # current adaptation (24a), both axes
+        "lambda": Param(0.001, 0.5),      # was ≥ 0.005 (fourth round: its winner 0.0063)
+        "Sigma1": Param(1e-5, 0.3),       # current adaptation (24a), both axes; was ≥ 1e-4
         "Gamma_scale": Param(0.03, 30.0),  # × the paper's Γ (24b)
         # issue 23's law (branch i23-law): (24a), or the kinematic current observer
         "current_estimator": Param(choices=("gradient", "observer")),
@@ -80,7 +80,7 @@ SPACES: dict[str, dict[str, Param]] = {
         "current_observer_decay": Param(6.0, 64.0),
     },
     "pid": {
-        "omega_xy_rad_s": Param(0.2, 2.5),
+        "omega_xy_rad_s": Param(0.2, 8.0),  # was ≤ 2.5, its winner's edge (fourth round)
         "omega_psi_rad_s": Param(0.3, 2.0),
         "damping_ratio": Param(0.2, 1.5),
         "integral_ratio": Param(1.0, 10.0),
@@ -91,7 +91,7 @@ SPACES: dict[str, dict[str, Param]] = {
         "integral_gain": Param(0.3, 30.0),
         "omega_along_rad_s": Param(0.5, 4.0),
         "omega_v_rad_s": Param(1.0, 16.0),
-        "omega_psi_rad_s": Param(0.5, 2.0),
+        "omega_psi_rad_s": Param(0.5, 4.0),  # was ≤ 2 (fourth round: its winner 1.87)
     },
 }
 SHIPPED: dict[str, dict] = {

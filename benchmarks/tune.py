@@ -50,6 +50,10 @@ CASES = (
       "current.rotation_rate_deg_per_min=0.0")),
     ("T3 circle, constant current, no noise", "circle", "none", 103, ()),
     ("T4 paper, 0.5 m/s step at 120 s, RTK", "step", "rtk", 104, ("current.step_time_s=120.0",)),
+    # fourth round: the tide the table's rows lose on, its rotation three times as fast
+    # (2400 s a turn) so that 200 s charge what the 600 s row does (docs/tuning.md)
+    ("T5 paper, tidal 2400 s a turn, RTK", "tidal", "rtk", 105,
+     ("current.rotation_period_s=2400.0",)),
 )
 #: local designs are drawn in rounds of this many, each about the best so far
 LOCAL_ROUND = 5
