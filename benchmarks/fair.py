@@ -176,8 +176,15 @@ def controller_for(name: str, sc, design: dict):
 
 
 def run(controller: str, design: dict, scenario: str, sensors: str, *, seed: int = 1,
-        duration_s: float | None = None, scenario_overrides: tuple[str, ...] = ()) -> dict:
-    """One closed loop; returns :func:`figures` of its rows (plus what ran)."""
+        duration_s: float | None = None, scenario_overrides: tuple[str, ...] = (),
+        observer_prior: str | None = None, rows: list | None = None) -> dict:
+    """One closed loop; returns :func:`figures` of its rows (plus what ran).
+
+    ``observer_prior`` (a diagnostic; the contest uses the default, None: the
+    controller's initial estimates, as the bridge seeds it): ``"configured"`` starts the
+    bridge's observer at the scenario's configured current and damping, ``"truth"`` at
+    the true ones, whatever the controller. ``rows``: a list the run's rows are added to.
+    """
     from controller.observer import ObserverTuning
     from sim.config import DEFAULT_ORIGIN
     from sim.estimation import EstimatorSettings
@@ -190,6 +197,14 @@ def run(controller: str, design: dict, scenario: str, sensors: str, *, seed: int
     ctrl = controller_for(controller, sc, design)
     T = sc.duration_s if duration_s is None else duration_s
     n = SENSORS[sensors]
+    prior = None
+    if observer_prior is not None:
+        from controller.interface import Estimates
+
+        x0 = sc.initial_controller_state
+        prior = {"configured": Estimates(tuple(x0.vc_hat), tuple(x0.phi_hat)),
+                 "truth": Estimates(tuple(sc.current_ned), tuple(sc.model.phi_u))
+                 }[observer_prior]
     if n is None:
         res = run_observed(sc, source="water", seed=seed, duration_s=T, controller=ctrl)
     else:
@@ -208,7 +223,10 @@ def run(controller: str, design: dict, scenario: str, sensors: str, *, seed: int
         res = run_observed(sc, source="observer", noise=noise, seed=seed, duration_s=T,
                            gnss=GnssModel(rate_hz=n["gnss_hz"], latency_s=n["gnss_latency_s"],
                                           quantised=True, origin=cfg.origin or DEFAULT_ORIGIN),
-                           estimator=EstimatorSettings(tuning=tuning), controller=ctrl)
+                           estimator=EstimatorSettings(tuning=tuning), controller=ctrl,
+                           observer_prior=prior)
+    if rows is not None:
+        rows.extend(res.rows)
     return {"controller": controller, "scenario": scenario, "sensors": sensors, "seed": seed,
             **figures(res.rows)}
 

@@ -69,9 +69,14 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
                  noise: SensorNoise | None = None, gnss: GnssModel | None = None,
                  estimator: EstimatorSettings | None = None, seed: int = 1,
                  duration_s: float | None = None, sample_period_s: float | None = None,
-                 controller_override=None, state0=None, controller=None) -> RunResult:
+                 controller_override=None, state0=None, controller=None,
+                 observer_prior: Estimates | None = None) -> RunResult:
     """Run the closed loop through sensors; rows as ``sim.runner`` plus EXTRA_COLUMNS
     (the true current, the observer's current, |ν̂_r − ν_r| and |η̂ − η| in position).
+
+    ``observer_prior``: the observer's initial current and damping; by default, as the
+    bridge does, the controller's initial estimates (an oracle's are the truth), or the
+    scenario's configured ones for a controller without estimates.
 
     ``controller_override``/``state0``: another controller with ``step(state, meas, dt)``
     (e.g. the PID baseline or the oracle); its rows then carry the path error of the
@@ -100,10 +105,12 @@ def run_observed(scenario: Scenario, *, source: str = "observer",
     plant = sc.plant
     sensors = Sensors(plant, noise, np.random.default_rng(seed))
     adaptive = ctrl.estimates(state) is not None  # a controller with v̂_c and φ̂
-    # the observer starts from the scenario's initial estimates (v̂_c, φ̂) whatever the
-    # controller (the PID baseline has none of its own)
+    # the observer starts from the controller's initial estimates (v̂_c, φ̂), as in the
+    # bridge; from the scenario's for a controller without them (the PID baseline)
     x0 = sc.initial_controller_state
     est_state = ctrl.estimates(state) if adaptive else Estimates(x0.vc_hat, x0.phi_hat)
+    if observer_prior is not None:
+        est_state = Estimates(tuple(observer_prior.vc_hat), tuple(observer_prior.phi_hat))
     est = (VelocityEstimator(sc.model, estimator, est_state) if source == "observer"
            else None)
     n_sub = sc.plant_steps_per_control

@@ -350,3 +350,26 @@ def test_invariant_an_exact_observer_on_the_exact_model_is_the_water_loop(paper)
     last = a[-1]  # the observer's current never moved off the truth it started at
     assert (last["obs_vc_n"], last["obs_vc_e"]) == pytest.approx(paper.current_ned, abs=1e-9)
 
+
+
+def test_observer_prior_seeds_the_observer_and_defaults_to_the_controllers(paper):
+    """``observer_prior`` (issue 23's RTK diagnostic): the default is the controller's
+    initial estimates (the rows are bit-identical when they are passed explicitly); the
+    truth as the prior starts the observer's current there, the oracle's default."""
+    from controller.interface import Estimates
+
+    x0 = paper.initial_controller_state
+    default = run_observed(paper, source="observer", duration_s=3.0)
+    same = run_observed(paper, source="observer", duration_s=3.0,
+                        observer_prior=Estimates(tuple(x0.vc_hat), tuple(x0.phi_hat)))
+    assert same.rows == default.rows
+    truth = run_observed(paper, source="observer", duration_s=3.0,
+                         observer_prior=Estimates(tuple(paper.current_ned),
+                                                  tuple(paper.model.phi_u)))
+    first = next(r for r in truth.rows if r["obs_vc_n"] is not None)
+    first_default = next(r for r in default.rows if r["obs_vc_n"] is not None)
+    err = math.hypot(first["obs_vc_n"] - paper.current_ned[0],
+                     first["obs_vc_e"] - paper.current_ned[1])
+    err_default = math.hypot(first_default["obs_vc_n"] - paper.current_ned[0],
+                             first_default["obs_vc_e"] - paper.current_ned[1])
+    assert err < 0.05 < err_default  # configured 30 % off: 0.42 m/s
