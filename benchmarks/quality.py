@@ -5,7 +5,7 @@ tidal, the 0.5 m/s step at 300 s), each with the exact state (``none``), RTK and
 GNSS (:data:`benchmarks.fair.SENSORS`, the observer as velocity source), every controller
 with its tuned design (``configs/tuned/``, written by :mod:`benchmarks.tune`; the oracle
 shares the adaptive design): the RMS path error over the last 100 s, the max after 300 s
-and the time to converge below 0.1 m. Same runs (seed 1, the tuning used 101–104)
+and the time to converge below 0.1 m. Same runs (seed 1, the tuning used 101–105)
 for every controller. ``--write-readme`` replaces the table between the markers
 :data:`BEGIN` and :data:`END` of README.md (as ``vesselguide bench`` does in
 docs/results.md). Two worker processes.
