@@ -120,13 +120,17 @@ def evaluate_all(controller: str, designs: list[dict], pool, horizon: float) -> 
 
 
 def tune(controller: str, pool, *, random_n: int, local_n: int, seed: int,
-         horizon: float, log=print) -> tuple[dict, list[dict]]:
+         horizon: float, log=print, previous: dict | None = None) -> tuple[dict, list[dict]]:
+    """The search for one controller; ``previous`` (``--keep-previous``): a design
+    evaluated with the shipped one before the draws (the previous round's winner, so
+    that a round never ends worse by its own objective); the draws are the same."""
     space = dict(fair.SPACES[controller])
     shipped = dict(fair.SHIPPED[controller])
     for k, v in shipped.items():  # keys a merged law adds to SHIPPED must have a space
         space.setdefault(k, fair.Param(choices=(v,)))
     rng = np.random.default_rng(seed)
-    first = [shipped] + [_feasible_draw(controller, space, rng) for _ in range(random_n)]
+    start = [shipped] + ([dict(previous)] if previous and previous != shipped else [])
+    first = start + [_feasible_draw(controller, space, rng) for _ in range(random_n)]
     evals = evaluate_all(controller, first, pool, horizon)
     for e in evals:
         log(_line(controller, e))
@@ -159,7 +163,8 @@ def write(controller: str, best: dict, evals: list[dict], args) -> str:
              f'controller = "{controller}"',
              f"objective = {best['objective']:.6g}",
              f"evaluations = {len(evals)}",
-             f"search = \"shipped + {args.random} random + {args.local} local, seed "
+             f"search = \"shipped{' + previous' if args.keep_previous else ''} + "
+             f"{args.random} random + {args.local} local, seed "
              f"{args.seed}, horizon {args.horizon:g} s\"",
              "", "[design]"]
     lines += [f"{k} = {fair._toml(v)}" for k, v in best["design"].items()]
@@ -186,6 +191,9 @@ def main(argv=None) -> int:
     ap.add_argument("--horizon", type=float, default=HORIZON_S)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--dry-run", action="store_true", help="do not write configs/tuned/")
+    ap.add_argument("--keep-previous", action="store_true",
+                    help="evaluate the design in configs/tuned/ (the previous round's "
+                         "winner) with the shipped one; `--random 0 --local 0` re-scores it")
     args = ap.parse_args(argv)
     if args.random < 0 or args.local < 0 or args.workers < 1 or not args.horizon > 100.0:
         print("tune: --random/--local must be ≥ 0, --workers ≥ 1, --horizon > 100 s",
@@ -194,8 +202,9 @@ def main(argv=None) -> int:
     t0 = time.monotonic()
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for c in args.controllers:
+            prev = fair.tuned_design(c) if args.keep_previous else None
             best, evals = tune(c, pool, random_n=args.random, local_n=args.local,
-                               seed=args.seed, horizon=args.horizon)
+                               seed=args.seed, horizon=args.horizon, previous=prev)
             print(f"best {c}: J={best['objective']:+.3f} {best['design']}")
             if not args.dry_run:
                 print("wrote", write(c, best, evals, args))

@@ -117,3 +117,31 @@ def test_noise_free_oracle_on_the_circle_improves_with_gain_and_has_no_sampling_
            for k2 in (50.0, 200.0)]
     assert rms[1] < 0.5 * rms[0]
     assert rms[1] < 0.1 * 1.0 * 0.05 / 2  # a tenth of the old half-sample lead at 1 m/s
+
+
+class _FakePool:
+    """pool.map without runs: a case's RMS is the design's distance from a target."""
+
+    def __init__(self, target):
+        self.target = target
+
+    def map(self, fn, jobs):
+        out = []
+        for _controller, design, case, horizon in jobs:
+            d = sum((math.log(design[k]) - math.log(v)) ** 2 for k, v in self.target.items())
+            fig = {"rms_m": 0.01 * math.exp(d), "t_settle_s": 0.0, "t_end_s": horizon,
+                   "saturated": 0.0}
+            out.append({"case": case[0], "score": tune.case_score(fig), **fig})
+        return out
+
+
+def test_keep_previous_evaluates_the_previous_winner_and_draws_the_same():
+    prev = {**fair.SHIPPED["pid"], "omega_xy_rad_s": 2.5, "omega_psi_rad_s": 0.542}
+    pool = _FakePool({"omega_xy_rad_s": 2.5, "omega_psi_rad_s": 0.542})
+    kw = dict(random_n=3, local_n=0, seed=23, horizon=200.0, log=lambda _l: None)
+    best0, ev0 = tune.tune("pid", pool, **kw)
+    best1, ev1 = tune.tune("pid", pool, previous=prev, **kw)
+    assert len(ev1) == len(ev0) + 1 and ev1[1]["design"] == prev
+    assert [e["design"] for e in ev1[2:]] == [e["design"] for e in ev0[1:]]
+    assert best1["design"] == prev and best0["design"] != prev
+    assert best1["objective"] < best0["objective"]
