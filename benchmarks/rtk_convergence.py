@@ -15,7 +15,8 @@ rows (paper, circle, loop6) with RTK:
 3. the first 30 s of the paper's RTK run: the law's v̂_c, the observer's current, the truth.
 
 The design is ``configs/tuned/adaptive.toml`` with ``--set`` changes (numbers only). About
-a minute on one core. docs/tuning.md (fourth round) quotes what it printed.
+a minute on one core. ``--objective``: only the design's objective on the tuning cases.
+docs/tuning.md (fourth round) quotes what it printed.
 """
 
 from __future__ import annotations
@@ -38,6 +39,9 @@ def main(argv=None) -> int:
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=120.0)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--objective", action="store_true",
+                    help="only print the design's objective J on the tuning cases "
+                         "(benchmarks.tune.CASES, 2 workers)")
     args = ap.parse_args(argv)
     design = fair.tuned_design("adaptive")
     for kv in args.set:
@@ -53,6 +57,15 @@ def main(argv=None) -> int:
             return 2
     T = args.duration
     print(f"design: {design}")
+    if args.objective:
+        from concurrent.futures import ProcessPoolExecutor
+
+        from . import tune
+
+        with ProcessPoolExecutor(max_workers=2) as pool:
+            e = tune.evaluate_all("adaptive", [design], pool, tune.HORIZON_S)[0]
+        print(tune._line("adaptive", e))
+        return 0
     print("\n1. convergence below 0.1 m, RTK; the observer seeded at: the controller's "
           "estimates (the contest) · the configured · the truth")
     for row in ROWS:
