@@ -157,13 +157,14 @@ def _line(controller: str, e: dict) -> str:
 def write(controller: str, best: dict, evals: list[dict], args) -> str:
     path = fair.TUNED_DIR / f"{controller}.toml"
     fair.TUNED_DIR.mkdir(parents=True, exist_ok=True)
+    prev = " + previous" if getattr(args, "keep_previous", False) else ""
     lines = [f"# {controller}: written by `python -m benchmarks.tune` (docs/tuning.md); edit",
              "# by re-running it. The design of the lowest objective over "
              f"{len(evals)} evaluations.",
              f'controller = "{controller}"',
              f"objective = {best['objective']:.6g}",
              f"evaluations = {len(evals)}",
-             f"search = \"shipped{' + previous' if args.keep_previous else ''} + "
+             f"search = \"shipped{prev} + "
              f"{args.random} random + {args.local} local, seed "
              f"{args.seed}, horizon {args.horizon:g} s\"",
              "", "[design]"]
