@@ -497,3 +497,92 @@ def test_the_mixer_region_scales_a_combined_command_as_a_whole(paper, region):
                             <= 1.0 + 3e-3 for t in told)
     else:
         assert max(sums) > 1100  # per axis: a combination the mixer would clamp
+
+
+def test_after_a_gap_gamma_and_the_current_observer_are_taken_up_where_the_vessel_is():
+    """The take-up after a gap (bridge/core/control.py, ``_take_up``): telemetry back after
+    the stale failsafe with the vessel 0.8 m further along its path (it went on under the
+    firmware's last command; below the resume dead zone's 1 m): the first step's γ is the
+    path point nearest the vessel (not the held γ 0.8 m behind it), the current observer's
+    η̂ is at the measured position, and its v̂_c is not moved by the gap (held η̂, η − η̂
+    read as current: v̂̇_c = b̂ + L2 (η − η̂))."""
+    from conftest import ROOT
+
+    from sim.config import loads
+    sc = loads((ROOT / "configs" / "paper.toml").read_text(),
+               overrides=["controller.current_observer_rad_s=0.1",   # the fake's water
+                          "initial.estimates.vc_hat_north_m_s=0.0",  # is still: v̂_c
+                          "initial.estimates.vc_hat_east_m_s=0.0"]).scenario  # right
+    assert sc.controller.has_observer
+    core, logs = _core(sc, telemetry_timeout_s=1.0)
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    core.tick(0.0)
+    path = core.st.controller.path
+
+    def at(g, u=0.5):
+        pt = path.evaluate(g)
+        return (pt.x, pt.y, pt.psi, u, 0.0, 0.0)
+
+    for k in range(40):
+        for m in telemetry(at(core.state.gamma), 0.05 * k):
+            core.handle(veh(m), 0.05 * k)
+        if k == 19:
+            learnt = core.state.vc_hat
+    before = core.state
+    core.tick(3.0)
+    assert core.stale
+    g_on = before.gamma + 0.8
+    records = []
+    for k in range(20):
+        for m in telemetry(at(g_on + 0.025 * k), 7.0 + 0.05 * k):
+            core.handle(veh(m), 7.0 + 0.05 * k)
+        records.append(core.last_record)
+    first = records[0]
+    assert core.counters.recoveries["resume"] == 0   # below the dead zone: no recovery
+    assert first.pos_err_m < 0.05                     # held γ: 0.8 m
+    assert abs(first.state.gamma - g_on) < 0.05
+    # v̂_c learns after the gap at the rate it learnt before it (the last 20 steps), not
+    # from the 0.8 m of held η̂
+    moved, rate_before = (math.dist(records[-1].state.vc_hat, before.vc_hat),
+                          math.dist(before.vc_hat, learnt))
+    assert moved < 2.0 * rate_before
+    pt = path.evaluate(g_on)
+    assert math.dist(first.state.obs[:2], (pt.x, pt.y)) < 0.01
+    assert any("taken up after the gap" in line for line in logs)
+
+
+def test_resuming_beside_a_stretch_going_the_other_way_joins_the_path_going_its_way(paper):
+    """The reboot of the firmware fault harness (ArduSub, the tuned design): 44 s adrift
+    took the vessel (heading 9.9°) 11.9 m from its nearest path point, where the path runs
+    161° against that heading; re-seated there the law turned on the spot first (ArduSub's
+    yaw: 60 N·m, 40 s for the turn). The resume re-seats γ where the path runs within 90°
+    of the heading instead, as that point is at most twice as far (21.0 m, 51°), and says
+    so; facing the nearest point's way it keeps the nearest."""
+    from controller.paths import wrap_angle
+
+    for heading_deg, joins in ((9.85, True), (9.85 - 161.35, False)):
+        core, logs = _core(paper, telemetry_timeout_s=1.0)
+        veh = Wire(1, 1)
+        core.handle(veh(heartbeat()), 0.0)
+        core.tick(0.0)
+        for k in range(20):
+            for m in telemetry(_on_path(core), 0.05 * k):
+                core.handle(veh(m), 0.05 * k)
+        core.tick(2.0)
+        assert core.stale
+        far = (-7.78, -21.56, math.radians(heading_deg), 0.0, 0.0, 0.0)
+        for m in telemetry(far, 6.0):
+            core.handle(veh(m), 6.0)
+        rec = core.last_record
+        rc = core.counters.recoveries
+        assert rc["resume"] + rc["path_error"] == 1
+        pt = paper.controller.path.evaluate(rec.state.gamma)
+        off = math.hypot(far[0] - pt.x, far[1] - pt.y)
+        against = abs(math.degrees(wrap_angle(far[2] - pt.psi)))
+        if joins:
+            assert against <= 90.0 and 11.9 < off <= 2 * 11.95, (against, off)
+            assert any("joining the path going the vessel's way" in line for line in logs)
+        else:
+            assert against < 1.0 and off < 11.95
+            assert not any("joining the path" in line for line in logs)

@@ -23,6 +23,7 @@ from controller.hold import CurrentHold
 from controller.interface import Estimates
 from controller.kinematics import relative_velocity_body
 from controller.model import saturate
+from controller.paths import nearest_gamma, period, wrap_angle
 from sim.wire import codecs
 from sim.wire.mav import mavlink
 
@@ -31,6 +32,15 @@ FLOAT32_MAX = 3.4028234663852886e38
 #: vehicle time after a resume far off the path (resume_dead_zone_m) after which the
 #: controller adapts again whatever the error [s]
 RESUME_FREEZE_MAX_S = 60.0
+#: the take-up after a gap looks for the nearest path point within twice the vessel's
+#: distance from the held path point plus this, about the held γ [m]
+TAKE_UP_WINDOW_M = 10.0
+TAKE_UP_MARGIN_M = 0.05
+#: a re-seat far off the path joins it where it runs the vessel's way (within this of the
+#: vessel's heading) if such a point is at most JOIN_DISTANCE_FACTOR times as far as the
+#: nearest point [rad]
+JOIN_HEADING_RAD = 0.5 * math.pi
+JOIN_DISTANCE_FACTOR = 2.0
 
 
 class StepRecord(NamedTuple):
@@ -137,6 +147,8 @@ class ControlStep:
         resumed = self._resume(now, out)
         adapted = self._advance(t_us, resumed)
         meas = self._measure(t_us, att, pos, water)
+        if resumed:
+            self._take_up(meas)
         ev = self._evaluate(meas, t_us, out, resumed)
         self._snapshot(t_us)
         self.t_last = t_us
@@ -204,6 +216,50 @@ class ControlStep:
             nu = (u, v, att.yaw_rate_rad_s)
         return Measurement((pos.north_m, pos.east_m, psi), nu)
 
+    def _take_up(self, meas: Measurement) -> None:
+        """The first step after a gap in which the controller's state was held (telemetry
+        stale, the position not trusted, the vehicle disarmed, in another mode or
+        rebooted): the state of before the gap is taken up where the vessel is now.
+
+        * if the vessel is further from the held γ's path point than twice the path error
+          of the last step before the gap (+ TAKE_UP_MARGIN_M), γ goes to the path point
+          nearest the vessel, searched about the held γ (γ̇ kept): the vessel went on
+          (under the firmware's last command) or drifted while γ stood still, and that
+          distance to the held γ is not an error of the law;
+        * a current observer's η̂ goes to the measured position (v̂_c, b̂ and its pole p̂
+          kept): η̂ was held while the vessel moved, and η − η̂ would otherwise be read by
+          the observer as current (v̂̇_c = b̂ + L2 (η − η̂)).
+
+        The estimates are kept: what they learnt before the gap still holds."""
+        st = self.st
+        ctrl = st.controller
+        path = ctrl.path
+        names = [f.name for f in ctrl.state_fields]
+        x = list(ctrl.flatten(st.state))
+        gamma, here = x[0], meas.eta[:2]
+        moved = False
+        if math.isfinite(gamma) and abs(gamma) <= 1e9:
+            p = path.evaluate(gamma)
+            off = math.hypot(here[0] - p.x, here[1] - p.y)
+            moved = off > 2.0 * self.last_err_m + TAKE_UP_MARGIN_M
+        if moved:
+            half = 2.0 * off + TAKE_UP_WINDOW_M
+            lap = period(path)
+            if lap is not None:
+                half = min(half, 0.5 * lap)
+            x[0] = nearest_gamma(path, here[0], here[1], gamma - half, gamma + half)
+        if "eta_hat_n" in names and "eta_hat_e" in names:
+            x[names.index("eta_hat_n")], x[names.index("eta_hat_e")] = here
+        elif not moved:
+            return
+        st.state = ctrl.unflatten(x)
+        said = ([f"γ {gamma:.2f} → {x[0]:.2f} m (the path point nearest the vessel)"]
+                if moved else [])
+        if "eta_hat_n" in names:
+            said.append("the current observer's η̂ at the measured position (its v̂_c, b̂ "
+                        "and pole kept)")
+        self.log("taken up after the gap: " + "; ".join(said))
+
     def _evaluate(self, meas: Measurement, t_us: int, out: list, resumed: bool = False):
         """Recoveries due, then τ of this state (the controller's Evaluation); ``resumed``:
         the first step after a stale or held period (the resume dead zone)."""
@@ -224,14 +280,14 @@ class ControlStep:
             out += self.recover("controller_non_finite", here, t_us)
             ev = ctrl.evaluate(st.state, meas, learn)
         elif not self.diverged_episode and err > lim:
-            out += self.recover("path_error", here, t_us)
+            out += self.recover("path_error", here, t_us, meas.eta[2])
             if resumed and dz > 0:
                 self._freeze_on_resume(t_us, err)
             ev = ctrl.evaluate(st.state, meas, False)
         elif resumed and dz > 0 and err > max(dz, 2.0 * self.last_err_m):
             # Back in control far off the path (uncommanded in the current meanwhile):
             # take it up from the nearest path point, and learn nothing from this error.
-            out += self.recover("resume", here, t_us)
+            out += self.recover("resume", here, t_us, meas.eta[2])
             self._freeze_on_resume(t_us, err)
             ev = ctrl.evaluate(st.state, meas, False)
         elif self.diverged_episode and err < 0.5 * lim:
@@ -388,7 +444,44 @@ class ControlStep:
                 self.at_bound_since.pop(i, None)
         return "at_bound" if long_ else None
 
-    def recover(self, why: str, here: tuple[float, float], t_us: int) -> list:
+    def _join_the_vessels_way(self, state, here: tuple[float, float], heading: float):
+        """``state`` re-seated at the nearest path point; if the path runs there more than
+        JOIN_HEADING_RAD against the vessel's ``heading`` (a drift took it beside a stretch
+        going the other way), γ at the nearest point where the path runs within
+        JOIN_HEADING_RAD of the heading instead, if that is at most JOIN_DISTANCE_FACTOR
+        times as far (searched over a lap of a closed path, or about γ): the vessel joins
+        its path going its way rather than turning on the spot first. Turning is what is
+        slow (ArduSub's yaw is 60 N·m at full scale, shared with surge and sway in its
+        vectored mixer: 161° took 40 s after a reboot, the vessel drifting meanwhile);
+        moving sideways a few metres more is not. γ̇ = v_d(γ) there."""
+        ctrl = self.st.controller
+        path = ctrl.path
+        g0 = ctrl.flatten(state)[0]
+        p = path.evaluate(g0)
+        if abs(wrap_angle(heading - p.psi)) <= JOIN_HEADING_RAD:
+            return state
+        d0 = math.hypot(here[0] - p.x, here[1] - p.y)
+        lap = period(path)
+        half = 0.5 * lap if lap is not None else 4.0 * d0 + 2.0 * TAKE_UP_WINDOW_M
+        n = 2000
+        best, best_d = None, JOIN_DISTANCE_FACTOR * d0
+        for i in range(n + 1):
+            g = g0 - half + 2.0 * half * i / n
+            q = path.evaluate(g)
+            d = math.hypot(here[0] - q.x, here[1] - q.y)
+            if d <= best_d and abs(wrap_angle(heading - q.psi)) <= JOIN_HEADING_RAD:
+                best, best_d = g, d
+        if best is None:
+            return state
+        q = path.evaluate(best)
+        self.log(f"joining the path going the vessel's way: γ {g0:.2f} → {best:.2f} m, "
+                 f"{best_d:.1f} m off (the nearest point, {d0:.1f} m off, runs "
+                 f"{math.degrees(abs(wrap_angle(heading - p.psi))):.0f}° against the heading; "
+                 f"here {math.degrees(abs(wrap_angle(heading - q.psi))):.0f}°)")
+        return ctrl.at_path_point(state, best, ctrl.speed.evaluate(best)[0])
+
+    def recover(self, why: str, here: tuple[float, float], t_us: int,
+                heading: float | None = None) -> list:
         """Put the controller back on its feet; the messages saying so (at most one per
         reason per 5 s of vehicle time).
 
@@ -424,8 +517,11 @@ class ControlStep:
                 _, vc, phi = old[-1] if old else self.snapshots[0]
                 st = c.with_estimates(st, Estimates(vc, phi))
             shared.state = c.reseat(st, here[0], here[1], self.initial_state)
-            what = (f"γ re-seated at {shared.state.gamma:.2f} m, the nearest path point to "
-                    f"({here[0]:.1f}, {here[1]:.1f}) m; anti-windup filter reset"
+            if heading is not None:
+                shared.state = self._join_the_vessels_way(shared.state, here, heading)
+            what = (f"γ re-seated at {c.flatten(shared.state)[0]:.2f} m, the nearest path "
+                    f"point to ({here[0]:.1f}, {here[1]:.1f}) m (going the vessel's way when "
+                    "far off); anti-windup filter reset"
                     + ("; estimates of 10 s before restored, adaptation frozen until back"
                        if why == "path_error" else ""))
         said = self.recovery_logged.get(why)
