@@ -202,6 +202,7 @@ class VelocityObserver:
         self.rejected = dict.fromkeys(KINDS, 0)
         self.too_late = 0
         self.reacquired = 0
+        self.reseated = 0  # fixes after a gap taken as the position (reseat)
         self._consecutive = dict.fromkeys(KINDS, 0)
 
     # ---- set-up and checkpoints -------------------------------------------------------
@@ -260,6 +261,44 @@ class VelocityObserver:
         self._phi_u = tuple(snap.phi_u)
         self._inputs = [(self.t_us, self.tau)]
         self._snaps = []
+
+    def reseat(self, t_us: int, north: float, east: float,
+               v_ground: tuple[float, float] | None = None) -> None:
+        """Take a fix after a gap as the truth of position (and, with ``v_ground``, of
+        ν_r = Jᵀ(v_ground − v̂_c)): for a fix the gate rejected because the model ran without
+        measurements on an input it could not know (a link cut: the firmware held its last
+        command while the bridge told the observer zero). The filter is predicted to
+        ``t_us``; heading, yaw rate, current and damping are kept with their covariance;
+        position and ν_r get the sensors' variance (position_std_m, and
+        initial_velocity_std_m_s for ν_r), their cross terms zero, so that neither the
+        current nor the damping is pulled by the gap's error (what re-acquiring after
+        ``gate_reset_count`` rejections, P × 10, does). Late measurements older than the
+        fix are then too late (as after :meth:`restore`)."""
+        if self.t_us is None:
+            raise ValueError("observer not started")
+        t_us = int(t_us)
+        x, P = self.x, self.P
+        if t_us > self.t_us:
+            x, P, self.tau = self._propagate(x.copy(), P.copy(), self.t_us, t_us)
+            self.t_us = t_us
+        x, P = x.copy(), P.copy()
+        x[NORTH], x[EAST] = float(north), float(east)
+        tn = self.tuning
+        idx = [NORTH, EAST]
+        if v_ground is not None:
+            x[U], x[V] = relative_velocity_body(float(x[PSI]), v_ground[0], v_ground[1],
+                                                (float(x[VCN]), float(x[VCE])))
+            idx += [U, V]
+        P[idx, :] = 0.0
+        P[:, idx] = 0.0
+        P[NORTH, NORTH] = P[EAST, EAST] = tn.position_std_m ** 2
+        if v_ground is not None:
+            P[U, U] = P[V, V] = tn.initial_velocity_std_m_s ** 2
+        self.x, self.P = x, P
+        self._inputs = [(self.t_us, self.tau)] + [i for i in self._inputs if i[0] > self.t_us]
+        self._snaps = []
+        self._consecutive = dict.fromkeys(KINDS, 0)
+        self.reseated += 1
 
     def set_damping(self, phi_u: Sequence[float]) -> None:
         """Use these coefficients for the uncertain damping terms from now on (ignored

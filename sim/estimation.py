@@ -22,6 +22,11 @@ from controller.model import VesselModel
 from controller.observer import Estimate, ObserverSnapshot, ObserverTuning, VelocityObserver
 from sim.wire.codecs import Attitude, Position
 
+#: a position fix the observer's gate rejects is taken as the position (the filter
+#: re-seated, VelocityObserver.reseat) when it comes more than this, and 3 fix intervals,
+#: after the previous fix [s, vehicle time]
+RESEAT_GAP_S = 1.0
+
 
 class ObserverDamping(StrEnum):
     """Which uncertain damping coefficients the observer's model uses."""
@@ -58,6 +63,9 @@ class VelocityEstimator:
         self._attitude: Attitude | None = None
         self._pending: ObserverSnapshot | None = None  # restored from a checkpoint
         self.last: Estimate | None = None
+        self.fixes = 0                          # position fixes given to the observer
+        self._last_fix_us: int | None = None    # the newest one's time
+        self._fix_interval_us: int | None = None  # the interval before it, if no gap
 
     @property
     def started(self) -> bool:
@@ -93,10 +101,32 @@ class VelocityEstimator:
             if not obs.started:
                 self._start(sample)
                 return False
-            obs.measure(sample.t_us, "position", (sample.north_m, sample.east_m))
-            if self.s.use_ground_velocity:
-                obs.measure(sample.t_us, "ground_velocity",
-                            (sample.v_north_m_s, sample.v_east_m_s))
+            after_gap = self._after_gap(sample.t_us)
+            verdict = obs.measure(sample.t_us, "position", (sample.north_m, sample.east_m))
+            vg = (sample.v_north_m_s, sample.v_east_m_s)
+            if verdict == "rejected" and after_gap:
+                # the model ran open-loop through the gap, on an input it could not know:
+                # the fix is right and the filter wrong (not a jump of the sensor)
+                obs.reseat(sample.t_us, sample.north_m, sample.east_m,
+                           vg if self.s.use_ground_velocity else None)
+            elif self.s.use_ground_velocity:
+                obs.measure(sample.t_us, "ground_velocity", vg)
+            self.fixes += 1
+        return False
+
+    def _after_gap(self, t_us: int) -> bool:
+        """Whether a fix at ``t_us`` follows a gap in the fixes: more than RESEAT_GAP_S
+        and 3 fix intervals after the previous fix (the time bookkeeping of the fixes)."""
+        last, interval = self._last_fix_us, self._fix_interval_us
+        if last is None or t_us <= last:
+            self._last_fix_us = t_us if last is None else last
+            return False
+        gap = t_us - last
+        self._last_fix_us = t_us
+        limit = max(RESEAT_GAP_S * 1e6, 3 * (interval or 0))
+        if gap > limit:
+            return True
+        self._fix_interval_us = gap
         return False
 
     def _start(self, pos: Position) -> None:
@@ -131,7 +161,8 @@ class VelocityEstimator:
     def counters(self) -> dict:
         o = self.observer
         return {"accepted": dict(o.accepted), "rejected": dict(o.rejected),
-                "too_late": o.too_late, "reacquired": o.reacquired}
+                "too_late": o.too_late, "reacquired": o.reacquired,
+                **({"reseated": o.reseated} if o.reseated else {})}
 
 
 def _describe_keys() -> None:

@@ -350,3 +350,55 @@ def test_invariant_an_exact_observer_on_the_exact_model_is_the_water_loop(paper)
     last = a[-1]  # the observer's current never moved off the truth it started at
     assert (last["obs_vc_n"], last["obs_vc_e"]) == pytest.approx(paper.current_ned, abs=1e-9)
 
+
+
+def _gap_run(paper, monkeypatch, reseat: bool):
+    """The estimator on the plant under _tau with the true current: 60 s measured, then
+    2.1 s without any sample while the estimator is told zero thrust (the bridge's stale
+    failsafe) though the plant keeps _tau (the firmware holding its last RC override
+    through a link cut), then 5 s measured again. Returns the estimator, its current
+    before the gap and after, and its position error at the first fix after the gap."""
+    import sim.estimation as estimation
+    if not reseat:
+        monkeypatch.setattr(estimation, "RESEAT_GAP_S", 1e9)
+    plant = paper.plant
+    est = VelocityEstimator(paper.model, EstimatorSettings(), paper.initial_controller_state)
+    dt, n_sub = 0.05, 5
+    x = (30.0, 0.0, math.pi / 2, 0.5, 0.0, 0.0)
+    gap = (60.0, 62.1)
+    before = first_err = None
+    for k in range(round(67.0 / dt)):
+        t, t_us = k * dt, k * 50_000
+        tau = _tau(t)
+        if not gap[0] <= t < gap[1]:
+            vg = plant.ground_velocity_ned(x)
+            est.add(Attitude(t_us, x[2], x[5]))
+            est.add(Position(t_us, x[0], x[1], vg[0], vg[1]))
+            if est.started:
+                est.applied(t_us, tau)
+            if t >= gap[1] and first_err is None:
+                e = est.observer.estimate(t_us)
+                first_err = math.hypot(e.eta[0] - x[0], e.eta[1] - x[1])
+        elif before is None:
+            before = est.observer.estimate(t_us).current
+            est.applied(t_us, (0.0, 0.0, 0.0))
+        for i in range(n_sub):
+            x = plant.rk4_step(x, tau, dt / n_sub, t + i * dt / n_sub)
+    return est, before, est.observer.estimate(t_us).current, first_err
+
+
+def test_a_fix_rejected_after_a_gap_reseats_the_observer_and_keeps_its_current(paper,
+                                                                               monkeypatch):
+    """After 2.1 s without samples on a wrong input (told zero, the plant under _tau) the
+    first fix fails the gate: it is taken as the position (VelocityObserver.reseat) and
+    the current estimate stays where it was; without the re-seat the filter rejects
+    gate_reset_count fixes, steers on its own drifting prediction for a second, then
+    re-acquires with its covariance × 10, which pulls the current far off."""
+    est, before, after, first_err = _gap_run(paper, monkeypatch, reseat=True)
+    assert est.observer.reseated == 1 and est.observer.reacquired == 0
+    assert first_err < 0.01
+    moved = math.dist(before, after)
+    _, b0, a0, err0 = _gap_run(paper, monkeypatch, reseat=False)
+    moved_without = math.dist(b0, a0)
+    assert err0 > 0.1                      # the prediction through the gap was wrong
+    assert moved < 0.2 * moved_without

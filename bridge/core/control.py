@@ -117,6 +117,8 @@ class ControlStep:
         self.resume_within_m = 0.0     # max(resume_dead_zone_m, 2 × the error before)
         self.resume_since_us = 0       # vehicle time of the resume
         self.last_err_m = 0.0          # the path error of the last step evaluated
+        self.take_up_due = False       # a gap ended: _take_up at the first step with a fix
+        self.take_up_fixes = 0         # the observer's fix count when the gap ended
         # estimates learnt while near the path, one every 10 s of vehicle time: what a
         # path-error recovery goes back to (the newest at least 10 s old)
         est0 = st.controller.estimates(initial_state)
@@ -145,11 +147,16 @@ class ControlStep:
         st = self.st
         out: list = []
         resumed = self._resume(now, out)
+        est = st.estimator
+        if resumed:  # taken up at the first step with a position fix after the gap
+            self.take_up_due, self.take_up_fixes = True, est.fixes if est is not None else 0
         adapted = self._advance(t_us, resumed)
         meas = self._measure(t_us, att, pos, water)
-        if resumed:
+        take_up = self.take_up_due and (est is None or est.fixes > self.take_up_fixes)
+        if take_up:
+            self.take_up_due = False
             self._take_up(meas)
-        ev = self._evaluate(meas, t_us, out, resumed)
+        ev = self._evaluate(meas, t_us, out, resumed or take_up)
         self._snapshot(t_us)
         self.t_last = t_us
         self.prev = (meas, ev.aux)
@@ -192,7 +199,9 @@ class ControlStep:
                      "held, not integrated across it")
             return False
         prev_meas, prev_dot = self.prev
-        if self.diverged_episode or self.resume_frozen:  # far off: learn nothing
+        if self.diverged_episode or self.resume_frozen or self.take_up_due:
+            # far off, or the observer's prediction through the gap not yet corrected by a
+            # fix: learn nothing
             st.state = st.controller.advance(st.state, prev_meas, dt, False)
             return False
         if not st.nav.settled(t_us):  # dead reckoning, or the EKF settling after it:
@@ -217,9 +226,12 @@ class ControlStep:
         return Measurement((pos.north_m, pos.east_m, psi), nu)
 
     def _take_up(self, meas: Measurement) -> None:
-        """The first step after a gap in which the controller's state was held (telemetry
-        stale, the position not trusted, the vehicle disarmed, in another mode or
-        rebooted): the state of before the gap is taken up where the vessel is now.
+        """The first step with a position fix after a gap in which the controller's state
+        was held (telemetry stale, the position not trusted, the vehicle disarmed, in
+        another mode or rebooted; with the observer velocity source the step after its
+        first fix, so that its prediction through the gap has been corrected or re-seated:
+        sim/estimation.py; adaptation frozen until then): the state of before the gap is
+        taken up where the vessel is now.
 
         * if the vessel is further from the held γ's path point than twice the path error
           of the last step before the gap (+ TAKE_UP_MARGIN_M), γ goes to the path point
