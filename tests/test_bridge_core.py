@@ -499,13 +499,17 @@ def test_the_mixer_region_scales_a_combined_command_as_a_whole(paper, region):
         assert max(sums) > 1100  # per axis: a combination the mixer would clamp
 
 
-def test_after_a_gap_gamma_and_the_current_observer_are_taken_up_where_the_vessel_is():
+@pytest.mark.parametrize("source", ["water", "observer"])
+def test_after_a_gap_gamma_and_the_current_observer_are_taken_up_where_the_vessel_is(source):
     """The take-up after a gap (bridge/core/control.py, ``_take_up``): telemetry back after
     the stale failsafe with the vessel 0.8 m further along its path (it went on under the
     firmware's last command; below the resume dead zone's 1 m): the first step's γ is the
     path point nearest the vessel (not the held γ 0.8 m behind it), the current observer's
     η̂ is at the measured position, and its v̂_c is not moved by the gap (held η̂, η − η̂
-    read as current: v̂̇_c = b̂ + L2 (η − η̂))."""
+    read as current: v̂̇_c = b̂ + L2 (η − η̂)). With the observer velocity source the take-up
+    comes at the step after the first fix (its prediction through the gap corrected first),
+    and adaptation waits for it; the error before the gap, not that of the held γ meanwhile,
+    is what the vessel's move is compared with."""
     from conftest import ROOT
 
     from sim.config import loads
@@ -514,7 +518,7 @@ def test_after_a_gap_gamma_and_the_current_observer_are_taken_up_where_the_vesse
                           "initial.estimates.vc_hat_north_m_s=0.0",  # is still: v̂_c
                           "initial.estimates.vc_hat_east_m_s=0.0"]).scenario  # right
     assert sc.controller.has_observer
-    core, logs = _core(sc, telemetry_timeout_s=1.0)
+    core, logs = _core(sc, telemetry_timeout_s=1.0, velocity_source=VelocitySource(source))
     veh = Wire(1, 1)
     core.handle(veh(heartbeat()), 0.0)
     core.tick(0.0)
@@ -538,16 +542,22 @@ def test_after_a_gap_gamma_and_the_current_observer_are_taken_up_where_the_vesse
         for m in telemetry(at(g_on + 0.025 * k), 7.0 + 0.05 * k):
             core.handle(veh(m), 7.0 + 0.05 * k)
         records.append(core.last_record)
-    first = records[0]
+    # the observer: no step at the first samples (its fix comes after the attitude), one
+    # waiting for the fix (held γ, not adapting), then the take-up
+    k = 0 if source == "water" else 2
+    first = records[k]
+    if k:
+        assert records[1].t_us == 7_050_000 and not records[1].adapted
+        assert not first.adapted and records[k + 1].adapted
     assert core.counters.recoveries["resume"] == 0   # below the dead zone: no recovery
     assert first.pos_err_m < 0.05                     # held γ: 0.8 m
-    assert abs(first.state.gamma - g_on) < 0.05
+    assert abs(first.state.gamma - (g_on + 0.025 * k)) < 0.05
     # v̂_c learns after the gap at the rate it learnt before it (the last 20 steps), not
     # from the 0.8 m of held η̂
     moved, rate_before = (math.dist(records[-1].state.vc_hat, before.vc_hat),
                           math.dist(before.vc_hat, learnt))
     assert moved < 2.0 * rate_before
-    pt = path.evaluate(g_on)
+    pt = path.evaluate(g_on + 0.025 * k)
     assert math.dist(first.state.obs[:2], (pt.x, pt.y)) < 0.01
     assert any("taken up after the gap" in line for line in logs)
 

@@ -156,7 +156,7 @@ class ControlStep:
         if take_up:
             self.take_up_due = False
             self._take_up(meas)
-        ev = self._evaluate(meas, t_us, out, resumed or take_up)
+        ev = self._evaluate(meas, t_us, out, take_up)  # the resume dead zone at the take-up
         self._snapshot(t_us)
         self.t_last = t_us
         self.prev = (meas, ev.aux)
@@ -322,8 +322,8 @@ class ControlStep:
                      "after the resume: adaptation resumed")
             out.append(codecs.statustext("vesselguide: back near the path, adapting again",
                                          mavlink.MAV_SEVERITY_INFO))
-        if not self.resume_frozen and not self.diverged_episode:
-            self.last_err_m = err
+        if not (self.resume_frozen or self.diverged_episode or self.take_up_due):
+            self.last_err_m = err  # (not the held γ's error while the take-up waits)
         return ev
 
     def _freeze_on_resume(self, t_us: int, err: float) -> None:
