@@ -17,9 +17,19 @@ import math
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
+import numpy as np
+
 from controller.adaptive import ControllerState, Measurement
 from controller.model import VesselModel
-from controller.observer import Estimate, ObserverSnapshot, ObserverTuning, VelocityObserver
+from controller.observer import (
+    N_STATES,
+    VCE,
+    VCN,
+    Estimate,
+    ObserverSnapshot,
+    ObserverTuning,
+    VelocityObserver,
+)
 from sim.wire.codecs import Attitude, Position
 
 #: a position fix the observer's gate rejects is taken as the position (the filter
@@ -64,6 +74,7 @@ class VelocityEstimator:
         self._pending: ObserverSnapshot | None = None  # restored from a checkpoint
         self.last: Estimate | None = None
         self.fixes = 0                          # position fixes given to the observer
+        self._carry = None  # (indices, x, P) of the current and damping across a reboot
         self._last_fix_us: int | None = None    # the newest one's time
         self._fix_interval_us: int | None = None  # the interval before it, if no gap
 
@@ -73,9 +84,19 @@ class VelocityEstimator:
 
     def reset(self, state: ControllerState | None = None) -> None:
         """A new timeline (vehicle reboot): start again at the next fix, keeping the
-        current estimate of ``state`` (or the last one)."""
-        cur = self.observer.estimate(self.observer.t_us).current if self.started else None
-        self.observer = VelocityObserver(self.model, self.s.tuning, self.observer.phi_u)
+        current estimate of ``state`` (or the last one) and, if the observer ran, its
+        current and damping estimates *with their covariance*: the water and the hull did
+        not change with the vehicle's clock. (Restarted with the initial covariance, 1 m/s
+        on the current, the new filter traded its current against ν_r while the new boot's
+        EKF settled: the controller's v̂_c followed 0.14 m/s off and φ̂ to a bound, and the
+        vessel wandered 9 cm off its path 40 s after the reboot's return.)"""
+        old = self.observer
+        cur = old.estimate(old.t_us).current if self.started else None
+        self._carry = None
+        if self.started:
+            idx = [VCN, VCE] + list(range(N_STATES, old.n))
+            self._carry = (idx, old.x[idx].copy(), old.P[np.ix_(idx, idx)].copy())
+        self.observer = VelocityObserver(self.model, self.s.tuning, old.phi_u)
         self._attitude = None
         base = self._initial if state is None else state
         self._initial = base if cur is None else base._replace(vc_hat=cur)
@@ -144,6 +165,11 @@ class VelocityEstimator:
         vg = (pos.v_north_m_s, pos.v_east_m_s) if self.s.use_ground_velocity else None
         obs.start(pos.t_us, pos.north_m, pos.east_m, att.yaw_rad, self._initial.vc_hat, vg,
                   att.yaw_rate_rad_s)
+        carry, self._carry = self._carry, None
+        if carry is not None and len(obs.x) == len(carry[1]) + N_STATES - 2:
+            idx, xs, Ps = carry
+            obs.x[idx] = xs
+            obs.P[np.ix_(idx, idx)] = Ps
 
     def measurement(self, t_us: int, state: ControllerState) -> Measurement:
         """The controller's measurement at ``t_us``: the observer's η̂ and ν̂_r there."""

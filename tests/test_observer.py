@@ -402,3 +402,34 @@ def test_a_fix_rejected_after_a_gap_reseats_the_observer_and_keeps_its_current(p
     moved_without = math.dist(b0, a0)
     assert err0 > 0.1                      # the prediction through the gap was wrong
     assert moved < 0.2 * moved_without
+
+
+def test_a_reboot_keeps_the_current_and_damping_with_their_covariance(paper):
+    """VelocityEstimator.reset (the vehicle rebooted): the new filter starts at the next fix
+    with the old one's current and damping estimates and their covariance (the water and
+    the hull did not change with the vehicle's clock), not the initial 1 m/s on the
+    current; position, ν_r and heading start afresh from the fix."""
+    from controller.observer import N_STATES, VCE, VCN
+    plant = paper.plant
+    est = VelocityEstimator(paper.model, EstimatorSettings(), paper.initial_controller_state)
+    x = (30.0, 0.0, math.pi / 2, 0.5, 0.0, 0.0)
+    for k in range(600):
+        t_us = k * 50_000
+        vg = plant.ground_velocity_ned(x)
+        est.add(Attitude(t_us, x[2], x[5]))
+        est.add(Position(t_us, x[0], x[1], vg[0], vg[1]))
+        est.applied(t_us, _tau(k * 0.05))
+        for i in range(5):
+            x = plant.rk4_step(x, _tau(k * 0.05), 0.01, k * 0.05 + i * 0.01)
+    old = est.observer
+    idx = [VCN, VCE] + list(range(N_STATES, old.n))
+    x_old, P_old = old.x[idx].copy(), old.P[np.ix_(idx, idx)].copy()
+    assert P_old[0, 0] < 0.05 ** 2       # learnt: far below the initial (1 m/s)²
+    est.reset()
+    vg = plant.ground_velocity_ned(x)
+    est.add(Attitude(2_000_000, x[2], x[5]))   # the new boot's clock
+    est.add(Position(2_000_000, x[0], x[1], vg[0], vg[1]))
+    new = est.observer
+    assert new.started and new is not old
+    assert np.array_equal(new.x[idx], x_old) and np.array_equal(new.P[np.ix_(idx, idx)], P_old)
+    assert new.x[0] == x[0] and new.P[0, 0] == new.tuning.initial_position_std_m ** 2
