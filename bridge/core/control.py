@@ -274,7 +274,8 @@ class ControlStep:
 
     def _evaluate(self, meas: Measurement, t_us: int, out: list, resumed: bool = False):
         """Recoveries due, then τ of this state (the controller's Evaluation); ``resumed``:
-        the first step after a stale or held period (the resume dead zone)."""
+        the take-up step after a stale or held period (the first with a position fix:
+        the resume dead zone is judged there)."""
         st = self.st
         ctrl = st.controller
         lim = st.settings.divergence_path_error_m
