@@ -596,3 +596,40 @@ def test_resuming_beside_a_stretch_going_the_other_way_joins_the_path_going_its_
         else:
             assert against < 1.0 and off < 11.95
             assert not any("joining the path" in line for line in logs)
+
+
+@pytest.mark.parametrize("source", ["water", "observer"])
+def test_the_hold_cancels_the_current_that_pairs_with_its_velocity(paper, source,
+                                                                     monkeypatch):
+    """The position-less hold (controller/hold.py) starts from the last measured ν_r and
+    steers the water velocity that cancels a current. With the observer as the velocity
+    source that current is the observer's own estimate at that measurement (the pair whose
+    sum is the ground velocity the fixes gave), not the law's v̂_c, which follows it
+    through its own filter and lags it; with a DVL's water velocity it is v̂_c."""
+    from controller.hold import CurrentHold
+    from sim.wire.codecs import Attitude
+
+    seen = []
+    orig = CurrentHold.wrench
+
+    def spy(self, t_us, psi, r, vc_hat, phi_hat):
+        seen.append(tuple(vc_hat))
+        return orig(self, t_us, psi, r, vc_hat, phi_hat)
+    monkeypatch.setattr(CurrentHold, "wrench", spy)
+    core, _ = _core(paper, velocity_source=VelocitySource(source))
+    veh = Wire(1, 1)
+    core.handle(veh(heartbeat()), 0.0)
+    xp = paper.initial_plant_state
+    for k in range(60):
+        for m in telemetry(xp, 0.05 * k):
+            core.handle(veh(m), 0.05 * k)
+    vc_law = tuple(core.state.vc_hat)
+    sent = core.control.hold(Attitude(3_000_000, xp[2], 0.0), 3.0)
+    assert any(m.get_type() in SETPOINT for m in sent) and len(seen) == 1
+    if source == "observer":
+        vc_obs = core.st.estimator.last.current
+        assert math.dist(vc_obs, vc_law) > 1e-3      # the two differ here …
+        assert seen[0] == pytest.approx(vc_obs, abs=1e-12)   # … and the hold takes the pair's
+    else:
+        assert core.st.estimator is None
+        assert seen[0] == pytest.approx(vc_law, abs=1e-12)
