@@ -567,7 +567,7 @@ class ControlStep:
                 self.current_hold.start((0.0, 0.0, att.yaw_rate_rad_s), att.yaw_rad,
                                         att.t_us)
         tau = self.current_hold.wrench(att.t_us, att.yaw_rad, att.yaw_rate_rad_s,
-                                       self._hold_current(est), est.phi_hat)
+                                       est.vc_hat, est.phi_hat)
         if not all(math.isfinite(v) for v in tau):
             return out + [self.zero(now, att.t_us)]
         s = st.settings
@@ -583,20 +583,6 @@ class ControlStep:
         st.counters.hold_setpoints += 1
         self.t_hold = att.t_us
         return out + [sp]
-
-    def _hold_current(self, est):
-        """The current the hold cancels. With the observer as the velocity source, the
-        observer's own current estimate at the last measurement: the hold starts from that
-        measurement's ν̂_r, and only the observer's pair (ν̂_r, its current) sums to the
-        ground velocity the fixes gave; the law's v̂_c converges to the observer's current
-        through its own filter and lags it (the tuned design by 0.01–0.03 m/s, a 0.71 m
-        drift in a 20 s glitch hold). Otherwise (water or ground velocity) the law's v̂_c."""
-        est_obs = self.st.estimator
-        if est_obs is not None and est_obs.last is not None:
-            vc = est_obs.last.current
-            if all(math.isfinite(v) for v in vc):
-                return vc
-        return est.vc_hat
 
     def zero(self, now: float, t_us: int | None = None):
         """A zero setpoint (counted, the observer told) stamped ``t_us``, else the last
