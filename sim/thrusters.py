@@ -160,6 +160,29 @@ def vectored_mix(forward: float, lateral: float, yaw: float) -> list[int]:
     return out
 
 
+#: ArduRover's FRAME_TYPE_OMNIX factors for motors 1–4 (AP_MotorsUGV::setup_omni):
+#: (throttle, steering, lateral).
+OMNIX_FACTORS = ((1.0, -1.0, -1.0), (1.0, -1.0, 1.0), (1.0, 1.0, -1.0), (1.0, 1.0, 1.0))
+
+
+def omnix_manual_mix(throttle: float, steering: float, lateral: float) -> list[int]:
+    """The 16 servo pulses ArduRover's MANUAL mode gives an OmniX frame for normalised
+    pilot inputs (each in [−1, 1]); outputs 5–16 neutral. Mode.cpp's
+    get_pilot_desired_steering_and_throttle first divides throttle and steering by
+    |throttle| + |steering| when above 1 (every frame with skid steering, omni included);
+    output_omni then gives each motor Σ factor · input and divides every motor by the
+    largest |output| above 1. Pulses truncated to whole µs, as the firmware's."""
+    sat = abs(throttle) + abs(steering)
+    if sat > 1.0:
+        throttle, steering = throttle / sat, steering / sat
+    out = [ft * throttle + fs * steering + fl * lateral for ft, fs, fl in OMNIX_FACTORS]
+    largest = max(1.0, *(abs(v) for v in out))
+    pwm = [TRIM_US] * 16
+    for i, v in enumerate(out):
+        pwm[i] = int(TRIM_US + RANGE_US * v / largest)
+    return pwm
+
+
 #: f_max so that full forward (all four at ±f_max) gives 600 N: 600 / (4 cos 45°)
 DEFAULT_MAX_THRUST_N = 600.0 / (4.0 * math.cos(math.radians(45.0)))
 #: (channel, x, y, direction) of ArduSub's vectored motors 1–4, in its mixer's pattern:

@@ -88,6 +88,74 @@ def test_the_skid_config_has_surge_and_yaw_and_no_sway():
         assert tau[2] == pytest.approx(steer * tau_max[2], abs=0.005 * tau_max[2])
 
 
+def manual_omni_pwm(throttle: float, steering: float, lateral: float) -> list[float]:
+    """ArduRover MANUAL on the OmniX frame, written from its source: the mode
+    (Rover/mode.cpp, get_pilot_desired_steering_and_throttle: have_skid_steering() is true
+    for omni frames) divides throttle and steering by their saturation |t| + |s| when it
+    exceeds 1; ModeManual passes lateral as read; output_omni sums each motor's factors and
+    divides every motor by the largest |output| above 1. Pulses unrounded (1500 ± 400 µs)."""
+    sat = abs(max(-1.0, min(1.0, steering))) + abs(max(-1.0, min(1.0, throttle)))
+    if sat > 1.0:
+        steering, throttle = steering / sat, throttle / sat
+    out = [t * throttle + s * steering + lat * lateral for t, s, lat in OMNIX]
+    largest = max(1.0, *(abs(v) for v in out))
+    return [1500 + 400 * v / largest for v in out] + [1500] * 12
+
+
+def manual_skid_pwm(throttle: float, steering: float) -> list[float]:
+    """ArduRover MANUAL on a skid-steer pair: the mode's |t| + |s| scaling, then
+    output_skid_steering (MOT_THST_ASYM 1, MOT_STR_THR_MIX 0.5) with its own saturation
+    scaling (max(t + |s|, (t − |s|)/−1) above 1), ThrottleLeft on 1, ThrottleRight on 3."""
+    sat = abs(steering) + abs(throttle)
+    if sat > 1.0:
+        steering, throttle = steering / sat, throttle / sat
+    value = max(throttle + abs(steering), -(throttle - abs(steering)))
+    if value > 1.0:  # STR_THR_MIX 0.5: steering kept at its fair share, throttle the rest
+        steering /= value
+        throttle = (1.0 - abs(steering)) if throttle >= 0.0 else (abs(steering) - 1.0)
+    pwm = [1500.0] * 16
+    pwm[0] = 1500 + 400 * (throttle + steering)
+    pwm[2] = 1500 + 400 * (throttle - steering)
+    return pwm
+
+
+def test_the_omni_region_is_the_wrench_arduRovers_manual_chain_gives():
+    """[bridge] mixer_region = "omni": the command the bridge tells its observer is, on
+    every input (saturating ones above all), the wrench the firmware's MANUAL chain gives
+    through the omni config's thrusters — and neither "box" nor "vectored" is, where the
+    mode's throttle + steering scaling acts."""
+    cfg = load(OMNI)
+    alloc = from_config(cfg)
+    tau_max = np.array(cfg.scenario.model.tau_max)
+    rng = np.random.default_rng(20)
+    wrong = {"box": 0, "vectored": 0}
+    scaled = 0
+    for n in [*rng.uniform(-1, 1, (400, 3)), (1, 0.5, 1), (1, 1, 0), (0, 1, 1), (-1, 1, -1),
+              (0.3, 0.3, 0.3), (0.5, 0, 0.5)]:
+        n = tuple(float(v) for v in n)
+        got = alloc.wrench(manual_omni_pwm(n[0], n[2], n[1]))  # throttle, steering, lateral
+        m, was = codecs.into_mixer_region(n, "omni")
+        assert np.allclose(np.array(m) * tau_max, got, atol=1e-6 * tau_max.max()), n
+        assert was == (abs(n[0]) + abs(n[2]) > 1 or sum(map(abs, n)) > 1)
+        scaled += was
+        for other in wrong:
+            o, _ = codecs.into_mixer_region(n, other)
+            wrong[other] += not np.allclose(np.array(o) * tau_max, got, atol=1e-3)
+    assert scaled > 300 and wrong["box"] >= scaled and wrong["vectored"] > 100
+    assert codecs.into_mixer_region((0.3, -0.3, 0.3), "omni") == ((0.3, -0.3, 0.3), False)
+    # (1, 0.5, 1): the mode halves throttle and steering, then output_omni divides by 1.5
+    m, _ = codecs.into_mixer_region((1.0, 0.5, 1.0), "omni")
+    assert m == pytest.approx((1 / 3, 1 / 3, 1 / 3))
+    # the skid-steer pair (no sway): the same region is its chain too
+    skid = load(SKID)
+    salloc = from_config(skid)
+    smax = np.array(skid.scenario.model.tau_max)
+    for thr, steer in [*rng.uniform(-1, 1, (200, 2)), (1, 1), (-1, 0.4), (0.2, -1)]:
+        got = salloc.wrench(manual_skid_pwm(float(thr), float(steer)))
+        m, _ = codecs.into_mixer_region((float(thr), 0.0, float(steer)), "omni")
+        assert np.allclose(np.array(m) * smax, got, atol=2e-3 * smax.max()), (thr, steer)
+
+
 def test_a_layout_that_pushes_on_an_axis_it_leaves_out_is_refused():
     side = Thruster(1, 0.0, 0.0, 90.0, 10.0)
     fwd = (Thruster(2, 0.0, -0.4, 0.0, 10.0), Thruster(3, 0.0, 0.4, 0.0, 10.0))

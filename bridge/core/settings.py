@@ -56,9 +56,11 @@ describe("bridge", {
     "max_yaw_rate_deg_s": ("deg/s", "yaw rates beyond are rejected"),
     "error_feedback": ("", "carry each axis's rounding to the encoder's quantum into the "
                            "next command"),
-    "mixer_region": ("", "box (any combination of axes) or vectored (|surge|+|sway|+|yaw| "
-                         "<= 1 of full scale: ArduSub's vectored mixer clamps no motor); a "
-                         "command beyond is scaled into it, direction kept"),
+    "mixer_region": ("", "box (any combination of axes), vectored (|surge|+|sway|+|yaw| "
+                         "<= 1 of full scale: ArduSub's vectored mixer clamps no motor; a "
+                         "command beyond is scaled into it, direction kept) or omni "
+                         "(ArduRover MANUAL's own scalings on a skid-steer or OmniX frame: "
+                         "throttle+steering, then all three)"),
     "gate_max_speed_m_s": ("m/s", "plausibility gate: position jumps the vessel cannot make"),
     "gate_max_accel_m_s2": ("m/s^2", "plausibility gate: velocity jumps"),
     "gate_max_yaw_rate_deg_s": ("deg/s", "plausibility gate: heading jumps"),

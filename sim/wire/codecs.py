@@ -210,17 +210,44 @@ def normalise(tau: Vec3, tau_max: Vec3) -> Vec3:
 #: mixer_region``): "box" each axis within ±1 (the mixer takes any combination as asked);
 #: "vectored" |surge| + |sway| + |yaw| ≤ 1, the region where no motor of ArduSub's
 #: vectored frame (factors ±1 on every axis) clamps — outside it the firmware clamps each
-#: motor and the wrench the vessel gets is not the one asked for.
-MIXER_REGIONS = ("box", "vectored")
+#: motor and the wrench the vessel gets is not the one asked for; "omni" what ArduRover's
+#: MANUAL mode does to the inputs of a skid-steering or omni frame (OmniX), exactly
+#: (:func:`into_mixer_region`).
+MIXER_REGIONS = ("box", "vectored", "omni")
 
 
 def into_mixer_region(n: Vec3, region: str) -> tuple[Vec3, bool]:
-    """The normalised command ``n`` (each axis in [−1, 1]) scaled as a whole into the
-    mixer's linear ``region`` (its direction kept), and whether it was scaled."""
+    """The normalised command ``n`` (each axis in [−1, 1]: surge, sway, yaw) brought into
+    the mixer's linear ``region``, and whether it was changed.
+
+    "vectored": scaled as a whole into |surge| + |sway| + |yaw| ≤ 1, its direction kept
+    (ArduSub clamps each motor outside it; the bridge scales first so that none clamps).
+
+    "omni": the two scalings ArduRover itself applies, in its order, so that the wrench
+    the observer is told is the one the motors give. ``Mode::get_pilot_desired_steering_
+    and_throttle`` (Rover/mode.cpp), on every frame with skid steering (omni frames
+    included), divides throttle and steering (not lateral) by |throttle| + |steering|
+    when that exceeds 1; then ``AP_MotorsUGV::output_omni`` gives motor i throttle·T_i +
+    steering·S_i + lateral·L_i and scales every motor back by the largest |output| when it
+    exceeds 1 — with OmniX's factors (T, S, L) = (1, ±1, ±1), all four sign pairs, that is
+    |throttle| + |steering| + |lateral|. The direction is not kept where both act: (1, 0.5,
+    1) (surge, sway, yaw) becomes (0.5, 0.5, 0.5)/1.5, not (1, 0.5, 1)/2.5. On a skid-steer
+    pair (no sway) ``output_skid_steering`` then scales nothing more (MOT_THST_ASYM 1:
+    max(t + |s|, |s| − t) = |t| + |s| ≤ 1), so the region is its chain too."""
     if region == "vectored":
         s = abs(n[0]) + abs(n[1]) + abs(n[2])
         if s > 1.0:
             return (n[0] / s, n[1] / s, n[2] / s), True
+    elif region == "omni":
+        thr, lat, steer = n
+        a = abs(thr) + abs(steer)
+        if a > 1.0:  # the mode: throttle and steering together, lateral untouched
+            thr, steer = thr / a, steer / a
+        m = abs(thr) + abs(steer) + abs(lat)
+        if m > 1.0:  # output_omni: every motor back by the largest
+            thr, lat, steer = thr / m, lat / m, steer / m
+        if a > 1.0 or m > 1.0:
+            return (thr, lat, steer), True
     return n, False
 
 
