@@ -11,6 +11,7 @@ from bridge.core.bridge import BridgeCore, BridgeSettings, VelocitySource
 from controller.adaptive import Measurement
 from controller.model import saturate
 from sim.runner import Mode, run
+from sim.wire import codecs
 from sim.wire.codecs import Encoder, normalise
 from sim.wire.mav import mavlink
 
@@ -461,7 +462,7 @@ def test_resuming_where_it_was_neither_reseats_nor_freezes(paper):
     assert all(rec.adapted for rec in records[1:])
 
 
-@pytest.mark.parametrize("region", ["box", "vectored"])
+@pytest.mark.parametrize("region", ["box", "vectored", "omni"])
 def test_the_mixer_region_scales_a_combined_command_as_a_whole(paper, region):
     """[bridge] mixer_region = "vectored": a command beyond |surge| + |sway| + |yaw| ≤ 1 of
     full scale (where ArduSub's vectored mixer clamps motors) is scaled into it with its
@@ -469,6 +470,8 @@ def test_the_mixer_region_scales_a_combined_command_as_a_whole(paper, region):
     sends it per axis."""
     core, _ = _core(paper, mixer_region=region, velocity_source=VelocitySource.OBSERVER)
     told = []
+    recs = []
+    core.on_step = recs.append
     veh = Wire(1, 1)
     core.handle(veh(heartbeat()), 0.0)
     x, y, psi, u, v, r = paper.initial_plant_state
@@ -487,7 +490,23 @@ def test_the_mixer_region_scales_a_combined_command_as_a_whole(paper, region):
     sps = [m for m in sent if m.get_type() == "MANUAL_CONTROL"]
     assert len(sps) > 10
     sums = [abs(m.x) + abs(m.y) + abs(m.r) for m in sps]
-    if region == "vectored":
+    if region == "omni":  # ArduRover MANUAL: surge + yaw within 1, then all three
+        assert max(sums) <= 1000 + 2
+        assert max(abs(m.x) + abs(m.r) for m in sps) <= 1000 + 2
+        assert all(core.counters.saturated[i] > 0 for i in range(3))
+        tmax = paper.model.tau_max
+        assert told and all(abs(t[0]) / tmax[0] + abs(t[1]) / tmax[1] + abs(t[2]) / tmax[2]
+                            <= 1.0 + 3e-3 for t in told)
+        # each setpoint is the firmware's own image of the law's (clipped) ask
+        # (tests/test_ardurover.py: that image is the firmware's MANUAL chain)
+        assert len(recs) == len(sps)
+        scaled = 0
+        for rec, sp in zip(recs, sps, strict=True):
+            want, was = codecs.into_mixer_region(normalise(rec.tau, tmax), "omni")
+            assert (sp.x, sp.y, sp.r) == pytest.approx(tuple(1000 * w for w in want), abs=3)
+            scaled += was
+        assert scaled > 5
+    elif region == "vectored":
         assert max(sums) <= 1000 + 2  # the mixer's linear region (whole thousandths)
         big = [m for m, s_ in zip(sps, sums, strict=True) if s_ > 990]
         assert big  # it did reach the boundary
