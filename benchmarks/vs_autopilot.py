@@ -43,6 +43,7 @@ import shlex
 import subprocess
 import sys
 import time
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
@@ -260,11 +261,29 @@ COLUMNS = (("xte_rms_m", ".3f", " m"), ("xte_p95_m", ".3f", " m"), ("xte_max_m",
 
 def side_label(rec: dict) -> str:
     """The table's side: the omni boat's vesselguide runs say which design they flew (read
-    from the run's own command, so folders of any round collect alike)."""
+    from the run's own command, so folders of any round collect alike), and a vesselguide
+    run flown with a ``[bridge] mixer_region`` other than "box" says which (recorded with
+    the run since that key existed; runs of earlier rounds have none: "box")."""
     side = rec["side"]
+    notes = []
     if rec.get("boat") == "omni" and side == "vesselguide" and rec.get("command"):
-        return side + (" (tuned)" if "controller.K1=" in rec["command"] else " (paper gains)")
-    return side
+        notes.append("tuned" if "controller.K1=" in rec["command"] else "paper gains")
+    region = rec.get("mixer_region", "box")
+    if side == "vesselguide" and region != "box":
+        notes.append(f"region {region}")
+    return side + (f" ({', '.join(notes)})" if notes else "")
+
+
+def mixer_region_of(config: str, extra: tuple[str, ...]) -> str:
+    """The ``[bridge] mixer_region`` a run of ``config`` with these arguments flies."""
+    for a, b in zip(extra, extra[1:], strict=False):
+        if a == "--set" and b.startswith("bridge.mixer_region="):
+            return b.split("=", 1)[1].strip().strip('"')
+    try:
+        with open(ROOT / config, "rb") as f:
+            return str(tomllib.load(f).get("bridge", {}).get("mixer_region", "box"))
+    except (OSError, tomllib.TOMLDecodeError):
+        return "box"
 
 
 def table(results: list[dict]) -> str:
@@ -411,6 +430,9 @@ def main(argv=None) -> int:
                                                           else boat.why_not_ours)
                             results.append(rec)
                             continue
+                        if side != "stock":
+                            rec["mixer_region"] = mixer_region_of(
+                                boat.ours_config or boat.config, extra)
                         cmd = run_command(boat, side, mission, speed, direction,
                                           out / name, args.speedup, args.duration)
                         # as run from the checkout (the config and mission paths relative)
