@@ -408,7 +408,10 @@ def ratios_section(results: dict) -> str:
     rev = f"commit {(src.get('commit') or 'unknown')[:10]}"
     if src.get("modified"):
         rev += f" with {len(src['modified'])} modified file(s)"
-    state = ("an idle machine" if max(a, b) < 0.5 else
+    # the load at the start is other work's; the end's 1-min average holds the benchmark's
+    # own campaign workers (2 of them at full load for about a minute), so it is only said
+    state = (f"an idle machine (load average {a:.1f} at the start; {b:.1f} at the end, "
+             "the benchmark's own campaign workers included)" if a < 0.5 else
              f"a **loaded** machine (load average {a:.1f} at the start, {b:.1f} at the end, "
              f"on {m['cpu_count']} CPUs: other work shared the cores, so these are not the "
              "idle machine's figures; the lockstep ratio and the latency suffer most)")

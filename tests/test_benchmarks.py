@@ -261,6 +261,23 @@ def test_the_ratios_section_is_rewritten_between_its_own_markers(quick, tmp_path
     assert not write_ratios(results, bare) and bare.read_text() == "no markers\n"
 
 
+def test_the_ratios_section_judges_idle_by_the_load_before_its_own_work(quick):
+    """The end's 1-min load average holds the benchmark's own campaign workers: a run that
+    starts idle is an idle machine's whatever its end says; one that starts loaded is not."""
+    from benchmarks.perf_link import rows
+    from benchmarks.suite import ratios_section
+    results, _ = quick
+    results = {**results, "link": rows(_link_figures())}
+
+    def said(start, end):
+        m = {**results["machine"], "loadavg_1_5_15_start": [start, 0.0, 0.0],
+             "loadavg_1_5_15_end": [end, 0.0, 0.0]}
+        return ratios_section({**results, "machine": m})
+    assert "an idle machine (load average 0.2 at the start; 0.9 at the end" in said(0.2, 0.9)
+    assert "**loaded**" not in said(0.2, 0.9)
+    assert "a **loaded** machine (load average 1.5 at the start" in said(1.5, 0.3)
+
+
 @pytest.mark.parametrize("args, says", [
     (["--write-results"], "go with --ratios"),
     (["--campaign-runs", "5"], "go with --ratios"),
