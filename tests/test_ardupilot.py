@@ -326,13 +326,19 @@ def test_sitl_with_the_firmware_writes_rows_summary_and_tlog_from_the_simulator_
 @pytest.mark.slow
 def test_the_gate_and_opt_ins_work_with_ardurover_too(tmp_path):
     """The motorboat is not the paper's vessel (no sway), but identification, Rover's mode
-    table (MANUAL = 0, from INITIALISING) and arming are the same code."""
+    table (MANUAL = 0) and arming are the same code. The firmware boots into HOLD
+    (INITIAL_MODE 4): with Rover's default, MANUAL, whether the bridge sees it still
+    INITIALISING (and selects MANUAL) or already in MANUAL (nothing to select) is a race
+    with the firmware's start-up, which an idle machine lost three times in four."""
     d = _firmware_dir()
     exe = d / "bin" / "ardurover"
     if not os.access(exe, os.X_OK):
         pytest.skip(f"no ArduRover SITL firmware at {exe}")
+    hold = tmp_path / "hold.parm"
+    hold.write_text("INITIAL_MODE 4\n")
     fw = Firmware(exe, model="motorboat", work_dir=tmp_path / "firmware", speedup=SPEEDUP,
-                  defaults=[d / "params" / "rover.parm", d / "params" / "motorboat.parm"])
+                  defaults=[d / "params" / "rover.parm", d / "params" / "motorboat.parm",
+                            hold])
     with fw:
         br = _bridge(tmp_path, fw, "--encoder", "rc_override", "--arm", "--mode", "MANUAL")
         try:
