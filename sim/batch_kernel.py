@@ -43,6 +43,16 @@ def enabled() -> bool:
     return AVAILABLE and os.environ.get(ENV, "").strip().lower() != "numpy"
 
 
+def _mv3(A, j, diag, a, b, c):
+    """Row-major 3×3 ``A[:, j]`` (9, N) times (a, b, c), each row's sum left to right as
+    the numpy path writes it; only the diagonal when ``diag``. Inlined where used."""
+    if diag:
+        return A[0, j] * a, A[4, j] * b, A[8, j] * c
+    return (A[0, j] * a + A[1, j] * b + A[2, j] * c,
+            A[3, j] * a + A[4, j] * b + A[5, j] * c,
+            A[6, j] * a + A[7, j] * b + A[8, j] * c)
+
+
 def _plant_substeps(x, tau, M, Mi, diag, fossen, rows, idx, coef, vcn, vce, dt, n_sub):
     """``n_sub`` RK4 steps of (8a, 8b) with τ held, scenario by scenario, in place on
     ``x`` (6, N); the operations of sim.batch.Batch._plant_f and _rk4, in their order."""
@@ -60,11 +70,7 @@ def _plant_substeps(x, tau, M, Mi, diag, fossen, rows, idx, coef, vcn, vce, dt, 
             sp, su, sv, sr = psi, u, v, r  # the stage's ψ, ν_r (x and y do not enter)
             for st in range(4):
                 c, s = math.cos(sp), math.sin(sp)
-                if diag:
-                    pu, pv = M[0, j] * su, M[4, j] * sv
-                else:
-                    pu = M[0, j] * su + M[1, j] * sv + M[2, j] * sr
-                    pv = M[3, j] * su + M[4, j] * sv + M[5, j] * sr
+                pu, pv, _ = _mv3(M, j, diag, su, sv, sr)
                 cn0 = -pv * sr
                 cn1 = pu * sr
                 cn2 = pv * su - pu * sv if fossen else 0.0
@@ -86,12 +92,7 @@ def _plant_substeps(x, tau, M, Mi, diag, fossen, rows, idx, coef, vcn, vce, dt, 
                 f0 = t0 - cn0 + d0
                 f1 = t1 - cn1 + d1
                 f2 = t2 - cn2 + d2
-                if diag:
-                    a0, a1, a2 = Mi[0, j] * f0, Mi[4, j] * f1, Mi[8, j] * f2
-                else:
-                    a0 = Mi[0, j] * f0 + Mi[1, j] * f1 + Mi[2, j] * f2
-                    a1 = Mi[3, j] * f0 + Mi[4, j] * f1 + Mi[5, j] * f2
-                    a2 = Mi[6, j] * f0 + Mi[7, j] * f1 + Mi[8, j] * f2
+                a0, a1, a2 = _mv3(Mi, j, diag, f0, f1, f2)
                 k[st, 0] = c * su - s * sv + vc0
                 k[st, 1] = s * su + c * sv + vc1
                 k[st, 2] = sr
@@ -113,17 +114,21 @@ def _plant_substeps(x, tau, M, Mi, diag, fossen, rows, idx, coef, vcn, vce, dt, 
         x[0, j], x[1, j], x[2, j], x[3, j], x[4, j], x[5, j] = px, py, psi, u, v, r
 
 
-def _compile():
+def _jit(f, inline=False):
     # no fastmath: IEEE operations as written (no reassociation, no fused multiply-add);
     # cached on disk beside this file (or numba's user cache), compiled in memory when no
     # cache folder can be written
+    opts = {"inline": "always"} if inline else {}
     try:
-        return numba.njit(cache=True, fastmath=False, error_model="numpy")(_plant_substeps)
+        return numba.njit(cache=True, fastmath=False, error_model="numpy", **opts)(f)
     except RuntimeError:
-        return numba.njit(cache=False, fastmath=False, error_model="numpy")(_plant_substeps)
+        return numba.njit(cache=False, fastmath=False, error_model="numpy", **opts)(f)
 
 
-plant_substeps = _compile() if AVAILABLE else None
+
+if AVAILABLE:
+    _mv3 = _jit(_mv3, inline=True)
+plant_substeps = _jit(_plant_substeps) if AVAILABLE else None
 
 
 # ---- the batch law (controller.adaptive_batch.BatchAdaptiveLaw.step), compiled ----------
@@ -265,12 +270,7 @@ def _law_step(x, xp, dt, tm, M, Mi, diag, fossen, K1, K2, lam, lam_beta, Sigma1,
         z2a, z2b, z2c = u - al_a, v - al_b, r - al_c
         z1ba, z1bb = z1a - xi_a, z1b - xi_b
         zba, zbb, zbc = z2a - chi_a, z2b - chi_b, z2c - chi_c
-        if diag:
-            Mzb0, Mzb1, Mzb2 = M[0, j] * zba, M[4, j] * zbb, M[8, j] * zbc
-        else:
-            Mzb0 = M[0, j] * zba + M[1, j] * zbb + M[2, j] * zbc
-            Mzb1 = M[3, j] * zba + M[4, j] * zbb + M[5, j] * zbc
-            Mzb2 = M[6, j] * zba + M[7, j] * zbb + M[8, j] * zbc
+        Mzb0, Mzb1, Mzb2 = _mv3(M, j, diag, zba, zbb, zbc)
         qa, qb = z1ba + K1a * Mzb0, z1bb + K1b * Mzb1
         rho0, rho1 = c * qa - s * qb, s * qa + c * qb
         pole = 0.0
@@ -303,11 +303,7 @@ def _law_step(x, xp, dt, tm, M, Mi, diag, fossen, K1, K2, lam, lam_beta, Sigma1,
         ag_a = K1a * ja + c * h0 + s * h1
         ag_b = K1b * jb - s * h0 + c * h1
         ag_c = K1c * psi_g + h2
-        if diag:
-            pu, pv = M[0, j] * u, M[4, j] * v
-        else:
-            pu = M[0, j] * u + M[1, j] * v + M[2, j] * r
-            pv = M[3, j] * u + M[4, j] * v + M[5, j] * r
+        pu, pv, _ = _mv3(M, j, diag, u, v, r)
         Cn2 = pv * u - pu * v if fossen else 0.0
         D[0] = 0.0
         D[1] = 0.0
@@ -358,12 +354,7 @@ def _law_step(x, xp, dt, tm, M, Mi, diag, fossen, K1, K2, lam, lam_beta, Sigma1,
             if (ph >= hi[q, j] and rate > 0.0) or (ph <= lo[q, j] and rate < 0.0):
                 rate = 0.0
             rates[4 + q] = rate
-        if diag:
-            a0, a1, a2 = Mi[0, j] * f0, Mi[4, j] * f1, Mi[8, j] * f2
-        else:
-            a0 = Mi[0, j] * f0 + Mi[1, j] * f1 + Mi[2, j] * f2
-            a1 = Mi[3, j] * f0 + Mi[4, j] * f1 + Mi[5, j] * f2
-            a2 = Mi[6, j] * f0 + Mi[7, j] * f1 + Mi[8, j] * f2
+        a0, a1, a2 = _mv3(Mi, j, diag, f0, f1, f2)
         rates[4 + n_u] = r * xi_b - K1a * xi_a + chi_a
         rates[5 + n_u] = -r * xi_a - K1b * xi_b + chi_b
         rates[6 + n_u] = -K1c * xi_c + chi_c
@@ -440,17 +431,6 @@ def law_args(law) -> tuple:
             ints([i for _, i in law.known_terms]), rows(law.coef_known),
             ints(law.unknown_idx), ints(law.unknown_rows), law.observer, obs, kind, rows(pp),
             rows([law.path.off])[0].copy(), law.path.has_off, skind, rows(sv))
-
-
-def _jit(f, inline=False):
-    # no fastmath: IEEE operations as written (no reassociation, no fused multiply-add);
-    # cached on disk beside this file (or numba's user cache), compiled in memory when no
-    # cache folder can be written
-    opts = {"inline": "always"} if inline else {}
-    try:
-        return numba.njit(cache=True, fastmath=False, error_model="numpy", **opts)(f)
-    except RuntimeError:
-        return numba.njit(cache=False, fastmath=False, error_model="numpy", **opts)(f)
 
 
 if AVAILABLE:
