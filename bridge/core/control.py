@@ -355,9 +355,7 @@ class ControlStep:
         st = self.st
         s = st.settings
         tau, clipped = saturate(ev.tau, self.tau_max)
-        cal = s.calibration  # sim/wire/calibration.py: the vehicle's force of a command
-        tau_norm = codecs.normalise(tau, self.tau_max) if cal is None else cal.command(tau)
-        tau_norm, scaled = codecs.into_mixer_region(tau_norm, s.mixer_region)
+        tau_norm, scaled = self._command(tau)
         if scaled:  # beyond what the mixer passes linearly: every axis short of its ask
             clipped = (True, True, True)
         if s.error_feedback:
@@ -406,9 +404,22 @@ class ControlStep:
         s = self.st.settings
         wire = codecs.decode_setpoint(sp, system_id=s.vehicle_system_id,
                                       component_id=s.vehicle_component_id, rc=s.rc)
-        n = tau_norm if wire is None else wire.tau_norm
+        return self._force(tau_norm if wire is None else wire.tau_norm)
+
+    def _command(self, tau: Vec3) -> tuple[Vec3, bool]:
+        """The normalised command of the (saturated) wrench ``tau``, through the
+        calibration if there is one (sim/wire/calibration.py), brought into the mixer's
+        linear region (``[bridge] mixer_region``); and whether the region scaled it."""
+        s = self.st.settings
         cal = s.calibration
-        return codecs.wrench_from_normalised(n, self.tau_max) if cal is None else cal.force(n)
+        n = codecs.normalise(tau, self.tau_max) if cal is None else cal.command(tau)
+        return codecs.into_mixer_region(n, s.mixer_region)
+
+    def _force(self, tau_norm: Vec3) -> Vec3:
+        """The wrench the vehicle applies for the normalised command ``tau_norm``."""
+        cal = self.st.settings.calibration
+        return (codecs.wrench_from_normalised(tau_norm, self.tau_max) if cal is None
+                else cal.force(tau_norm))
 
     # ---- messages for a ground station ---------------------------------------------------
     def reports(self, rec: StepRecord, time_usec: int) -> list:
@@ -570,14 +581,10 @@ class ControlStep:
                                        est.vc_hat, est.phi_hat)
         if not all(math.isfinite(v) for v in tau):
             return out + [self.zero(now, att.t_us)]
-        s = st.settings
         tau, _ = saturate(tau, self.tau_max)
-        cal = s.calibration
-        tau_norm = codecs.normalise(tau, self.tau_max) if cal is None else cal.command(tau)
-        tau_norm, scaled = codecs.into_mixer_region(tau_norm, s.mixer_region)
+        tau_norm, scaled = self._command(tau)
         if scaled:  # the hold is told the wrench it gets
-            tau = (codecs.wrench_from_normalised(tau_norm, self.tau_max) if cal is None
-                   else cal.force(tau_norm))
+            tau = self._force(tau_norm)
         self.current_hold.applied(tau)
         sp = self._setpoint(tau_norm, att.t_us, now)
         st.counters.hold_setpoints += 1
