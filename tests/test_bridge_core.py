@@ -405,11 +405,9 @@ def _on_path(core, u=0.5):
     return (pt.x, pt.y, pt.psi, u, 0.0, 0.0)
 
 
-def _stale_then_back_at(paper, offset, **kw):
-    """20 steps on the path, the stale failsafe, telemetry back 5 s later ``offset``
-    (north, east) [m] from the path point (the vessel drifted meanwhile), 20 steps there,
-    then 20 on the path again; returns core, logs, the state before, what the resumed
-    steps sent and the records of the 40 steps after the gap."""
+def _on_path_then_stale(paper, **kw):
+    """20 steps on the path, then the stale failsafe at 2 s (telemetry_timeout_s 1 s);
+    returns core, logs, the vehicle's wire and the state before the gap."""
     core, logs = _core(paper, telemetry_timeout_s=1.0, **kw)
     veh = Wire(1, 1)
     core.handle(veh(heartbeat()), 0.0)
@@ -420,6 +418,15 @@ def _stale_then_back_at(paper, offset, **kw):
     before = core.state
     core.tick(2.0)
     assert core.stale
+    return core, logs, veh, before
+
+
+def _stale_then_back_at(paper, offset, **kw):
+    """20 steps on the path, the stale failsafe, telemetry back 5 s later ``offset``
+    (north, east) [m] from the path point (the vessel drifted meanwhile), 20 steps there,
+    then 20 on the path again; returns core, logs, the state before, what the resumed
+    steps sent and the records of the 40 steps after the gap."""
+    core, logs, veh, before = _on_path_then_stale(paper, **kw)
     x, y, psi, u, v, r = _on_path(core)
     far = (x + offset[0], y + offset[1], psi, u, v, r)
     out, records = [], []
@@ -591,15 +598,7 @@ def test_resuming_beside_a_stretch_going_the_other_way_joins_the_path_going_its_
     from controller.paths import wrap_angle
 
     for heading_deg, joins in ((9.85, True), (9.85 - 161.35, False)):
-        core, logs = _core(paper, telemetry_timeout_s=1.0)
-        veh = Wire(1, 1)
-        core.handle(veh(heartbeat()), 0.0)
-        core.tick(0.0)
-        for k in range(20):
-            for m in telemetry(_on_path(core), 0.05 * k):
-                core.handle(veh(m), 0.05 * k)
-        core.tick(2.0)
-        assert core.stale
+        core, logs, veh, _ = _on_path_then_stale(paper)
         far = (-7.78, -21.56, math.radians(heading_deg), 0.0, 0.0, 0.0)
         for m in telemetry(far, 6.0):
             core.handle(veh(m), 6.0)
